@@ -1,0 +1,28 @@
+"""The root `dcwm` Typer app: one command per pipeline stage."""
+
+from __future__ import annotations
+
+import typer
+
+from . import datasets
+from .collect import collect_command
+from .doctor import doctor_command
+
+app = typer.Typer(
+    name="dcwm",
+    help="Discrete Codebook World Models: collect data, pretrain, fine-tune, evaluate, share datasets.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_show_locals=False,
+)
+app.command("collect")(collect_command)
+app.add_typer(datasets.app, name="datasets")
+app.command("doctor")(doctor_command)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

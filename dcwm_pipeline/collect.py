@@ -1,0 +1,105 @@
+"""`dcwm collect`: roll out a policy for N seeded episodes and log them to one dataset per format."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from dcwm_pipeline.config import to_dict
+from dcwm_pipeline.data import DatasetMetadata, Episode, create_writer, parse_formats
+from dcwm_pipeline.envs import make_env, parse_env_id, load_env_config
+from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.policies import make_policy, policy_label
+from dcwm_pipeline.rollout import rollout
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    task: str = "mw/reach-v3"
+    policy: str = "scripted"
+    episodes: int = 10
+    seed: int = 0
+    noise: float = 0.0
+    epsilon: float = 0.0
+    formats: tuple[str, ...] = ("hdf5",)
+    out: str = "datasets"
+    name: str | None = None  # file stem; default "<task>_<policy label>"
+    cameras: tuple[str, ...] = ()
+    image_size: int = 128
+    overwrite: bool = False
+    env: dict[str, Any] = field(default_factory=dict)  # overrides of configs/env/<suite>.yaml
+
+    def stem(self, task: str) -> str:
+        return self.name or f"{task}_{policy_label(self.policy, self.noise, self.epsilon)}"
+
+
+@dataclass
+class CollectResult:
+    paths: list[Path]
+    episodes: int
+    steps: int
+    successes: int
+    seconds: float
+    returns: list[float]
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / self.episodes if self.episodes else 0.0
+
+
+def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | None = None) -> CollectResult:
+    """Collect `config.episodes` episodes with seeds seed, seed+1, …; every finished episode is durable."""
+    if config.episodes < 1:
+        raise DcwmError(f"--episodes must be ≥ 1, got {config.episodes}")
+    if config.image_size < 16 or config.image_size > 1024:
+        raise DcwmError(f"--image-size must be in [16, 1024], got {config.image_size}")
+    formats = parse_formats(",".join(config.formats))
+    prefix, task = parse_env_id(config.task)
+    env_config = load_env_config(prefix, config.env)
+    env = make_env(f"{prefix}/{task}", env_config)
+    try:
+        unknown = [c for c in config.cameras if c not in env.spec.cameras]
+        if unknown:
+            raise DcwmError(f"unknown camera {unknown[0]!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}")
+        policy = make_policy(config.policy, env.spec, config.noise, config.epsilon, config.seed)
+        spec = env.spec
+        metadata = DatasetMetadata(
+            env_id=spec.env_id, suite=spec.suite, task=spec.task, obs_dim=spec.obs_dim, act_dim=spec.act_dim,
+            action_repeat=spec.action_repeat, control_freq=spec.control_freq, max_episode_steps=spec.episode_length,
+            has_success=spec.has_success, cameras=tuple(config.cameras),
+            image_size=(config.image_size, config.image_size) if config.cameras else None,
+            policy=policy.describe(), env_config=to_dict(env_config), seed=config.seed,
+        )
+        config_text = yaml.safe_dump({"collect": to_dict(config), "env": to_dict(env_config)}, sort_keys=False)
+        out = Path(config.out)
+        paths = [out / f"{config.stem(task)}.{fmt}" for fmt in formats]
+        for p in paths:  # check every output before creating any, so a refusal writes nothing
+            if p.exists() and not config.overwrite:
+                raise DcwmError(f"{p} already exists; pass --overwrite to replace it")
+        writers = []
+        try:
+            for fmt, p in zip(formats, paths):
+                writers.append(create_writer(fmt, p, metadata, config_text, overwrite=config.overwrite))
+            start = time.perf_counter()
+            steps = successes = 0
+            returns: list[float] = []
+            for i in range(config.episodes):
+                episode = rollout(env, policy, config.seed + i, config.cameras, config.image_size)
+                for writer in writers:
+                    writer.write(episode)
+                steps += episode.length
+                successes += episode.success_any
+                returns.append(episode.total_return)
+                if on_episode is not None:
+                    on_episode(i, episode)
+        finally:
+            for writer in writers:
+                writer.close()
+        return CollectResult(paths, config.episodes, steps, successes, time.perf_counter() - start, returns)
+    finally:
+        env.close()

@@ -1,0 +1,76 @@
+"""Datasets: the canonical Episode, and readers/writers for HDF5 and MCAP chosen by file type."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol
+
+from dcwm_pipeline.data.episode import DatasetMetadata, Episode
+from dcwm_pipeline.data.hdf5_io import HDF5_MAGIC, HDF5Reader, HDF5Writer
+from dcwm_pipeline.data.mcap_io import MCAP_MAGIC, MCAPReader, MCAPWriter
+from dcwm_pipeline.errors import DcwmError
+
+FORMATS = {"hdf5": HDF5Writer, "mcap": MCAPWriter}
+
+__all__ = ["Episode", "DatasetMetadata", "DatasetReader", "EpisodeWriter", "FORMATS", "open_dataset",
+           "create_writer", "parse_formats"]
+
+
+class EpisodeWriter(Protocol):
+    path: Path
+    extension: str
+
+    def write(self, episode: Episode) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class DatasetReader(Protocol):
+    path: Path
+    metadata: DatasetMetadata
+    config_text: str
+    complete: bool
+
+    def __len__(self) -> int: ...
+
+    def episode(self, index: int) -> Episode: ...
+
+    def close(self) -> None: ...
+
+
+def parse_formats(text: str) -> list[str]:
+    """'hdf5,mcap' → ['hdf5', 'mcap'], rejecting unknown or repeated names."""
+    names = [n.strip().lower() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in FORMATS]
+    if not names or unknown:
+        raise DcwmError(f"unknown format {', '.join(unknown) or repr(text)}; choose from {', '.join(FORMATS)}")
+    return list(dict.fromkeys(names))
+
+
+def create_writer(fmt: str, path: Path, metadata: DatasetMetadata, config_text: str = "", overwrite: bool = False) -> EpisodeWriter:
+    return FORMATS[fmt](path, metadata, config_text=config_text, overwrite=overwrite)
+
+
+def open_dataset(path: str | Path, recover: bool = False) -> DatasetReader:
+    """Open a dataset of any supported format, recognised by its magic bytes (not its extension).
+
+    `recover=True` keeps the intact episodes of a file cut inside a record (MCAP); HDF5 files either open
+    or are refused, since HDF5 keeps its index at the end.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise DcwmError(f"dataset not found: {path}")
+    if path.is_dir():
+        raise DcwmError(f"{path} is a folder; give an .hdf5 or .mcap file")
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+    except OSError as exc:
+        raise DcwmError(f"cannot read {path}: {exc.strerror}") from None
+    if head == HDF5_MAGIC:
+        return HDF5Reader(path)
+    if head == MCAP_MAGIC:
+        return MCAPReader(path, recover=recover)
+    if not head:
+        raise DcwmError(f"{path} is empty")
+    raise DcwmError(f"{path} is neither an HDF5 nor an MCAP dataset")

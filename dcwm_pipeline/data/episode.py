@@ -1,0 +1,164 @@
+"""The canonical episode and dataset metadata that every format (HDF5, MCAP, LeRobot) stores losslessly."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from dcwm_pipeline import SCHEMA_VERSION, __version__
+from dcwm_pipeline.errors import DcwmError
+
+STEP_FIELDS = ("actions", "rewards", "terminations", "truncations", "success")
+
+
+@dataclass
+class Episode:
+    """One trajectory of T agent steps. Observations keep the final state (T+1 rows), as Minari does."""
+
+    observations: np.ndarray  # [T+1, obs_dim] float32
+    actions: np.ndarray  # [T, act_dim] float32 in [-1, 1]
+    rewards: np.ndarray  # [T] float32
+    terminations: np.ndarray  # [T] bool
+    truncations: np.ndarray  # [T] bool
+    success: np.ndarray  # [T] bool
+    images: dict[str, np.ndarray] = field(default_factory=dict)  # camera -> [T+1, H, W, 3] uint8
+    info: dict[str, Any] = field(default_factory=dict)  # seed, policy, noise, … (JSON-serialisable)
+
+    @property
+    def length(self) -> int:
+        return int(self.actions.shape[0])
+
+    @property
+    def success_any(self) -> bool:
+        return bool(self.success.any())
+
+    @property
+    def success_final(self) -> bool:
+        return bool(self.success[-1]) if self.length else False
+
+    @property
+    def total_return(self) -> float:
+        return float(self.rewards.sum(dtype=np.float64))
+
+    def problems(self, obs_dim: int | None = None, act_dim: int | None = None) -> list[str]:
+        """Everything wrong with this episode as short sentences (empty when it is valid)."""
+        out: list[str] = []
+        obs, act = self.observations, self.actions
+        T = act.shape[0] if act.ndim >= 1 else -1
+        if obs.ndim != 2:
+            return [f"observations must be 2-D [T+1, obs_dim], got shape {obs.shape}"]
+        if act.ndim != 2:
+            return [f"actions must be 2-D [T, act_dim], got shape {act.shape}"]
+        if T < 1:
+            out.append("episode has no steps")
+        if obs.shape[0] != T + 1:
+            out.append(f"observations have {obs.shape[0]} rows, expected T+1 = {T + 1}")
+        if obs_dim is not None and obs.shape[1] != obs_dim:
+            out.append(f"observation size {obs.shape[1]} != dataset obs_dim {obs_dim}")
+        if act_dim is not None and act.shape[1] != act_dim:
+            out.append(f"action size {act.shape[1]} != dataset act_dim {act_dim}")
+        for name in ("rewards", "terminations", "truncations", "success"):
+            arr = getattr(self, name)
+            if arr.shape != (T,):
+                out.append(f"{name} has shape {arr.shape}, expected ({T},)")
+        if out:
+            return out
+        for name, arr in (("observations", obs), ("actions", act), ("rewards", self.rewards)):
+            bad = ~np.isfinite(arr)
+            if bad.any():
+                row = int(np.argwhere(bad)[0][0])
+                out.append(f"{name} has {int(bad.sum())} non-finite values (first at row {row})")
+        if np.isfinite(act).all() and (np.abs(act) > 1.0 + 1e-6).any():
+            out.append(f"actions leave [-1, 1] (max |a| = {float(np.abs(act).max()):.3g})")
+        done = self.terminations.astype(bool) | self.truncations.astype(bool)
+        if T >= 1 and not done[-1]:
+            out.append("last step is neither terminated nor truncated")
+        if T >= 2 and done[:-1].any():
+            out.append(f"episode ends early: step {int(np.argmax(done[:-1]))} is terminal but is not the last")
+        if T >= 1 and (self.terminations.astype(bool) & self.truncations.astype(bool)).any():
+            out.append("a step is both terminated and truncated")
+        for cam, frames in self.images.items():
+            if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3:
+                out.append(f"images/{cam} must be uint8 [T+1, H, W, 3], got {frames.dtype} {frames.shape}")
+            elif frames.shape[0] != T + 1:
+                out.append(f"images/{cam} has {frames.shape[0]} frames, expected T+1 = {T + 1}")
+        return out
+
+    def check(self, obs_dim: int | None = None, act_dim: int | None = None, where: str = "episode") -> None:
+        problems = self.problems(obs_dim, act_dim)
+        if problems:
+            raise DcwmError(f"{where}: {problems[0]}" + (f" (+{len(problems) - 1} more)" if len(problems) > 1 else ""))
+
+
+def episode_from_arrays(arrays: dict[str, np.ndarray], images: dict[str, np.ndarray] | None = None,
+                        info: dict[str, Any] | None = None) -> Episode:
+    """Build an Episode from raw arrays with canonical dtypes (the readers' common path)."""
+    return Episode(
+        observations=np.asarray(arrays["observations"], dtype=np.float32),
+        actions=np.asarray(arrays["actions"], dtype=np.float32),
+        rewards=np.asarray(arrays["rewards"], dtype=np.float32),
+        terminations=np.asarray(arrays["terminations"], dtype=bool),
+        truncations=np.asarray(arrays["truncations"], dtype=bool),
+        success=np.asarray(arrays["success"], dtype=bool),
+        images={k: np.asarray(v, dtype=np.uint8) for k, v in (images or {}).items()},
+        info=dict(info or {}),
+    )
+
+
+@dataclass(frozen=True)
+class DatasetMetadata:
+    """Describes a whole dataset: where it came from and how to read it. Stored as JSON in every format."""
+
+    env_id: str
+    suite: str
+    task: str
+    obs_dim: int
+    act_dim: int
+    action_repeat: int
+    control_freq: float
+    max_episode_steps: int  # agent steps
+    has_success: bool = True
+    cameras: tuple[str, ...] = ()
+    image_size: tuple[int, int] | None = None  # (H, W)
+    policy: dict[str, Any] = field(default_factory=dict)  # name, noise, epsilon, …
+    env_config: dict[str, Any] = field(default_factory=dict)
+    seed: int | None = None
+    dcwm_version: str = __version__
+    schema_version: str = SCHEMA_VERSION
+
+    def to_json(self) -> str:
+        data = dataclasses.asdict(self)
+        data["cameras"] = list(self.cameras)
+        data["image_size"] = list(self.image_size) if self.image_size else None
+        return json.dumps(data, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str, where: str = "dataset") -> DatasetMetadata:
+        try:
+            data = json.loads(text)
+        except (TypeError, ValueError):
+            raise DcwmError(f"{where}: dataset metadata is not valid JSON") from None
+        if not isinstance(data, dict):
+            raise DcwmError(f"{where}: dataset metadata must be a JSON object")
+        names = {f.name for f in dataclasses.fields(cls)}
+        required = {f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING}
+        missing = sorted(required - set(data))
+        if missing:
+            raise DcwmError(f"{where}: dataset metadata lacks {', '.join(missing)}")
+        data = {k: v for k, v in data.items() if k in names}  # newer writers may add keys
+        data["cameras"] = tuple(data.get("cameras") or ())
+        data["image_size"] = tuple(data["image_size"]) if data.get("image_size") else None
+        return cls(**data)
+
+    def episode_problems(self, episode: Episode) -> list[str]:
+        """Episode problems, including a mismatch with this dataset's sizes and cameras."""
+        out = episode.problems(self.obs_dim, self.act_dim)
+        if set(episode.images) != set(self.cameras):
+            out.append(f"episode cameras {sorted(episode.images)} != dataset cameras {sorted(self.cameras)}")
+        if episode.length > self.max_episode_steps:
+            out.append(f"episode has {episode.length} steps, more than max_episode_steps {self.max_episode_steps}")
+        return out

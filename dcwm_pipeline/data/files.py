@@ -1,0 +1,28 @@
+"""Output-path rules shared by every dataset writer: refuse to clobber, fail early and in one line."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+from dcwm_pipeline.errors import DcwmError
+
+
+def prepare_output(path: Path, overwrite: bool) -> Path:
+    """Make sure `path` can be created: parent exists and is writable; an existing path needs `overwrite`."""
+    path = Path(path)
+    if path.exists() or path.is_symlink():
+        if not overwrite:
+            raise DcwmError(f"{path} already exists; pass --overwrite to replace it")
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DcwmError(f"cannot create folder {path.parent}: {exc.strerror}") from None
+    if not os.access(path.parent, os.W_OK):
+        raise DcwmError(f"cannot write to {path.parent}: permission denied")
+    return path

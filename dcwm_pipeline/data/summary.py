@@ -1,0 +1,113 @@
+"""Whole-dataset summaries and validation, format-independent (used by `dcwm datasets inspect/validate`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dcwm_pipeline.data import DatasetReader
+
+
+def dataset_format(reader: DatasetReader) -> str:
+    return "mcap" if type(reader).__name__.startswith("MCAP") else "hdf5"
+
+
+def interrupted_note(reader: DatasetReader) -> str | None:
+    """Why the writer did not finish, or None for a cleanly closed dataset."""
+    if reader.complete:
+        return None
+    reason = getattr(reader, "truncated_reason", None)
+    return f"the writer did not finish (killed or crashed{': ' + reason if reason else ''}); every finished episode is readable"
+
+
+@dataclass
+class DatasetSummary:
+    path: Path
+    format: str
+    size_bytes: int
+    complete: bool
+    episodes: int
+    steps: int
+    success_any: float
+    success_final: float
+    return_mean: float
+    return_std: float
+    length_min: int
+    length_max: int
+    observation_shape: list[int]
+    action_shape: list[int]
+    image_shapes: dict[str, list[int]]
+    metadata: dict[str, Any]
+    note: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dict(self.__dict__)
+        d["path"] = str(self.path)
+        return d
+
+
+def summarize(reader: DatasetReader) -> DatasetSummary:
+    lengths, returns, s_any, s_final = [], [], [], []
+    image_shapes: dict[str, list[int]] = {}
+    for i in range(len(reader)):
+        ep = reader.episode(i)
+        lengths.append(ep.length)
+        returns.append(ep.total_return)
+        s_any.append(ep.success_any)
+        s_final.append(ep.success_final)
+        if not image_shapes:
+            image_shapes = {cam: list(frames.shape[1:]) for cam, frames in ep.images.items()}
+    md = reader.metadata
+    n = len(lengths)
+    import json
+
+    return DatasetSummary(
+        path=reader.path, format=dataset_format(reader), size_bytes=Path(reader.path).stat().st_size,
+        complete=reader.complete, episodes=n, steps=int(sum(lengths)),
+        success_any=float(np.mean(s_any)) if n else 0.0, success_final=float(np.mean(s_final)) if n else 0.0,
+        return_mean=float(np.mean(returns)) if n else 0.0, return_std=float(np.std(returns)) if n else 0.0,
+        length_min=min(lengths, default=0), length_max=max(lengths, default=0),
+        observation_shape=[md.obs_dim], action_shape=[md.act_dim], image_shapes=image_shapes,
+        metadata=json.loads(md.to_json()), note=interrupted_note(reader),
+    )
+
+
+@dataclass
+class ValidationReport:
+    episodes: int = 0
+    steps: int = 0
+    problems: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def validate(reader: DatasetReader) -> ValidationReport:
+    """Check every field of every episode against the dataset metadata, plus episode boundaries."""
+    report = ValidationReport()
+    md = reader.metadata
+    if md.obs_dim < 1 or md.act_dim < 1:
+        report.problems.append(f"metadata has obs_dim={md.obs_dim}, act_dim={md.act_dim}")
+    note = interrupted_note(reader)
+    if note:
+        report.warnings.append(note)
+    for name in getattr(reader, "incomplete_groups", []):
+        report.warnings.append(f"{name} was being written when the writer stopped; it is skipped")
+    if len(reader) == 0:
+        report.problems.append("dataset holds no episodes")
+    for i in range(len(reader)):
+        ep = reader.episode(i)
+        report.episodes += 1
+        report.steps += ep.length
+        for problem in md.episode_problems(ep):
+            report.problems.append(f"episode {i}: {problem}")
+        if md.image_size:
+            for cam, frames in ep.images.items():
+                if tuple(frames.shape[1:3]) != tuple(md.image_size):
+                    report.problems.append(f"episode {i}: images/{cam} are {frames.shape[1:3]}, metadata says {md.image_size}")
+    return report

@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Set up dcwm on a fresh Debian/Ubuntu machine: system libraries for headless MuJoCo rendering and video,
+# then a virtual environment in .venv with the pinned, tested dependency set (constraints.txt).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+SYSTEM_PACKAGES=(libegl1 libgl1 libgl1-mesa-dri libosmesa6 libglib2.0-0)
+if command -v apt-get >/dev/null 2>&1; then
+  missing=()
+  for pkg in "${SYSTEM_PACKAGES[@]}"; do
+    dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
+  done
+  if [ ${#missing[@]} -gt 0 ]; then
+    SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+    echo "installing system packages: ${missing[*]}"
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+  fi
+fi
+
+PYTHON=${PYTHON:-python3.11}
+command -v "$PYTHON" >/dev/null 2>&1 || PYTHON=python3
+"$PYTHON" -c 'import sys; assert sys.version_info[:2] == (3, 11), f"dcwm is tested on Python 3.11, found {sys.version.split()[0]}"'
+[ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
+.venv/bin/python -m pip install --quiet --upgrade "pip>=24"
+# PyPI's Linux torch is the CUDA build (~4 GB); it also runs on the CPU.
+.venv/bin/python -m pip install --quiet -c constraints.txt -e ".[dev]"
+.venv/bin/dcwm --help >/dev/null
+echo "dcwm is installed in .venv (activate with: source .venv/bin/activate)"

@@ -1,0 +1,90 @@
+"""The `dcwm` command line as a user meets it: real subprocesses, exit codes, one-line errors."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+DCWM = [sys.executable, "-m", "dcwm_pipeline.cli.app"]
+
+
+def run(*args, cwd=None):
+    return subprocess.run([*DCWM, *args], capture_output=True, text=True, cwd=cwd, timeout=300,
+                          env={**os.environ, "COLUMNS": "200"})
+
+
+def assert_user_error(result, fragment):
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr and "Traceback" not in result.stdout
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and fragment in lines[0], result.stderr
+
+
+def test_collect_inspect_validate_end_to_end(tmp_path):
+    result = run("collect", "--task", "mw/reach-v3", "--policy", "scripted", "--episodes", "2", "--seed", "0",
+                 "--format", "hdf5,mcap", "--out", str(tmp_path), "--cameras", "corner2", "--image-size", "32")
+    assert result.returncode == 0, result.stderr
+    assert "success_any 100.0%" in result.stdout
+    for ext in ("hdf5", "mcap"):
+        path = tmp_path / f"reach-v3_scripted.{ext}"
+        inspect = run("datasets", "inspect", str(path))
+        assert inspect.returncode == 0 and "images/corner2" in inspect.stdout and "any 100.0%" in inspect.stdout
+        validate = run("datasets", "validate", str(path))
+        assert validate.returncode == 0 and "valid" in validate.stdout and "2 episodes, 200 steps" in validate.stdout
+    as_json = run("datasets", "inspect", "--json", str(tmp_path / "reach-v3_scripted.hdf5"))
+    import json
+
+    assert json.loads(as_json.stdout)["episodes"] == 2
+    again = run("collect", "--episodes", "1", "--format", "hdf5,mcap", "--out", str(tmp_path))
+    assert_user_error(again, "already exists; pass --overwrite")
+    assert (tmp_path / "reach-v3_scripted.mcap").stat().st_size > 0  # nothing already written was lost
+    assert run("collect", "--episodes", "1", "--format", "mcap", "--out", str(tmp_path), "--overwrite").returncode == 0
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["collect", "--task", "mw/reach-v9"], "unknown task 'mw/reach-v9'; did you mean"),
+    (["collect", "--task", "cartpole"], "unknown environment"),
+    (["collect", "--policy", "expert"], "unknown policy 'expert'"),
+    (["collect", "--task", "dmc/walker-walk", "--policy", "scripted"], "scripted policy exists only for MetaWorld"),
+    (["collect", "--cameras", "nope"], "unknown camera 'nope'"),
+    (["collect", "--format", "parquet"], "unknown format parquet"),
+    (["collect", "--episodes", "0"], "--episodes must be"),
+    (["collect", "--set", "action_repeat"], "key=value"),
+    (["collect", "--set", "frame_skip=3"], "unknown config key(s) frame_skip"),
+])
+def test_bad_collect_input_is_one_line_and_exit_2(tmp_path, args, fragment):
+    assert_user_error(run(*args, "--episodes" if "--episodes" not in args else "--seed", "1", "--out", str(tmp_path)), fragment)
+
+
+def test_unwritable_output_is_a_user_error(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert_user_error(run("collect", "--episodes", "1", "--out", str(blocker / "sub")), "cannot create folder")
+
+
+def test_bad_files_given_to_inspect_and_validate(tmp_path, small_datasets):
+    (tmp_path / "junk.hdf5").write_bytes(b"not a dataset")
+    data = small_datasets["hdf5"].read_bytes()
+    (tmp_path / "cut.hdf5").write_bytes(data[: len(data) // 3])
+    mcap = small_datasets["mcap"].read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(mcap[: len(mcap) // 2])
+    for command in ("inspect", "validate"):
+        assert_user_error(run("datasets", command, str(tmp_path / "junk.hdf5")), "neither an HDF5 nor an MCAP")
+        assert_user_error(run("datasets", command, str(tmp_path / "cut.hdf5")), "corrupt or truncated HDF5")
+        assert_user_error(run("datasets", command, str(tmp_path / "cut.mcap")), "truncated or corrupt at byte")
+        assert_user_error(run("datasets", command, str(tmp_path / "missing.mcap")), "dataset not found")
+    recovered = run("datasets", "inspect", "--recover", str(tmp_path / "cut.mcap"))
+    assert recovered.returncode == 0 and "interrupted" in recovered.stdout
+
+
+def test_every_command_has_help():
+    for args in ([], ["collect"], ["datasets"], ["datasets", "inspect"], ["datasets", "validate"], ["doctor"]):
+        result = run(*args, "--help")
+        assert result.returncode == 0 and "Usage" in result.stdout and len(result.stdout.splitlines()) < 80
+
+
+def test_doctor_checks_rendering_and_stepping():
+    result = run("doctor")
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "headless rendering" in result.stdout and "failed" not in result.stdout
