@@ -1,4 +1,4 @@
-"""`dcwm collect`: roll out a policy and log trajectories to HDF5 and/or MCAP."""
+"""`dcwm collect`: roll out a policy and log trajectories to HDF5, MCAP and/or LeRobot v3."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from rich.table import Table
 from .common import console, human_bytes, split_list, user_errors
 from dcwm_pipeline.collect import CollectConfig, collect
 from dcwm_pipeline.config import parse_overrides
+from dcwm_pipeline.data.summary import dataset_size
 
 
 @user_errors
@@ -23,7 +24,7 @@ def collect_command(
     seed: int = typer.Option(0, "--seed", help="Seed of the first episode."),
     noise: float = typer.Option(0.0, "--noise", help="Gaussian action noise σ added to the policy (then clipped)."),
     epsilon: float = typer.Option(0.0, "--epsilon", help="Probability of a uniformly random action at each step."),
-    fmt: str = typer.Option("hdf5", "--format", "-f", help="Comma-separated output formats: hdf5, mcap."),
+    fmt: str = typer.Option("hdf5", "--format", "-f", help="Comma-separated output formats: hdf5, mcap, lerobot (a LeRobot v3.0 folder <name>.lerobot)."),
     out: Path = typer.Option(Path("datasets"), "--out", "-o", help="Output folder; one file per format."),
     name: str = typer.Option(None, "--name", help="File stem (default <task>_<policy>[-n<σ>][-e<ε>])."),
     cameras: str = typer.Option("", "--cameras", help="Comma-separated cameras to record, e.g. corner2 (default: none)."),
@@ -62,7 +63,7 @@ def collect_command(
     table.add_column("dataset", overflow="fold")
     table.add_column("size", justify="right")
     for path in result.paths:
-        table.add_row(str(path), human_bytes(path.stat().st_size))
+        table.add_row(str(path), human_bytes(dataset_size(path)))
     console.print(table)
     returns = np.asarray(result.returns)
     console.print(

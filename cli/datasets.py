@@ -1,24 +1,27 @@
-"""`dcwm datasets …`: look inside and check datasets of any supported format."""
+"""`dcwm datasets …`: look inside, check, convert, merge and share datasets of any supported format."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
+import numpy as np
 import typer
 from rich.table import Table
 
-from .common import console, err_console, human_bytes, user_errors
-from dcwm_pipeline.data import open_dataset
-from dcwm_pipeline.data.summary import summarize, validate
+from .common import console, err_console, human_bytes, split_list, user_errors
+from dcwm_pipeline.data import FORMATS, open_dataset
+from dcwm_pipeline.data.summary import dataset_size, summarize, validate
 
-app = typer.Typer(help="Inspect and validate datasets (HDF5, MCAP).", no_args_is_help=True)
+app = typer.Typer(help="Inspect, validate, convert, merge and share datasets (HDF5, MCAP, LeRobot v3, hf://USER/NAME).",
+                  no_args_is_help=True)
+DATASET_HELP = "A dataset: an .hdf5 or .mcap file, a LeRobot v3.0 folder, or hf://USER/NAME[@REVISION] on the Hub."
 
 
 @app.command("inspect")
 @user_errors
 def inspect_command(
-    path: Path = typer.Argument(..., help="An .hdf5 or .mcap dataset."),
+    path: str = typer.Argument(..., help=DATASET_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     recover: bool = typer.Option(False, "--recover", help="Show the intact episodes of a file cut inside a record."),
 ) -> None:
@@ -53,7 +56,7 @@ def inspect_command(
 
 @app.command("validate")
 @user_errors
-def validate_command(path: Path = typer.Argument(..., help="An .hdf5 or .mcap dataset.")) -> None:
+def validate_command(path: str = typer.Argument(..., help=DATASET_HELP)) -> None:
     """Check every field: shapes, dtypes, finiteness, action range, episode boundaries, metadata agreement.
 
     Exit 0: valid (an interrupted dataset whose finished episodes are valid is reported, and valid).
@@ -71,3 +74,130 @@ def validate_command(path: Path = typer.Argument(..., help="An .hdf5 or .mcap da
     if len(report.problems) > 20:
         err_console.print(f"… and {len(report.problems) - 20} more problems", highlight=False)
     raise typer.Exit(1)
+
+
+def _formats_help() -> str:
+    return " | ".join(FORMATS)
+
+
+@app.command("convert")
+@user_errors
+def convert_command(
+    src: str = typer.Argument(..., help=DATASET_HELP),
+    to: str = typer.Option(..., "--to", help=f"Output format: {_formats_help()}."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output file (.hdf5/.mcap) or folder (lerobot)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output (only once the new one is complete)."),
+) -> None:
+    """Convert a dataset to another format, losslessly (arrays, images, metadata, config, per-episode info).
+
+    Example: dcwm datasets convert datasets/reach/reach-v3_scripted.hdf5 --to lerobot --out datasets/reach/reach-v3.lerobot
+    """
+    from dcwm_pipeline.data.convert import convert_dataset
+
+    result = convert_dataset(src, to, out, overwrite=overwrite)
+    console.print(f"converted {result.episodes} episodes ({result.steps} steps) to {result.format} in {result.seconds:.1f} s: "
+                  f"{result.path} ({human_bytes(dataset_size(result.path))})", highlight=False)
+
+
+@app.command("merge")
+@user_errors
+def merge_command(
+    sources: list[str] = typer.Argument(..., help="Two or more datasets of the same environment and protocol."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output file (.hdf5/.mcap) or folder (lerobot)."),
+    to: str = typer.Option(None, "--to", help=f"Output format: {_formats_help()} (default: named by --out's suffix, else the first source's)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
+) -> None:
+    """Merge datasets into one: every episode of every source, in order (policies may differ)."""
+    from dcwm_pipeline.data.merge import merge_datasets
+
+    result = merge_datasets(sources, out, to, overwrite=overwrite)
+    console.print(f"merged {len(sources)} datasets: {result.episodes} episodes ({result.steps} steps) → {result.path} "
+                  f"({result.format}, {human_bytes(dataset_size(result.path))})", highlight=False)
+
+
+@app.command("stats")
+@user_errors
+def stats_command(
+    path: str = typer.Argument(..., help=DATASET_HELP),
+    out: Path = typer.Option(None, "--out", "-o", help="Folder for the PNG histograms (default <dataset>_stats next to it)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the statistics as JSON."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing histogram files."),
+) -> None:
+    """Per-feature mean/std/min/max, and episode-length and success histograms as PNG."""
+    from dcwm_pipeline.data.hub import is_hub_path, parse_hub_path
+    from dcwm_pipeline.data.stats import dataset_stats, plot_histograms
+    from dcwm_pipeline.errors import DcwmError
+
+    if out is None:
+        if is_hub_path(path):
+            out = Path(f"{parse_hub_path(path)[0].split('/')[1]}_stats")
+        else:
+            local = Path(path)
+            out = local.with_name(f"{local.stem}_stats")
+    existing = [p for p in (out / "episode_lengths.png", out / "success.png") if p.exists()]
+    if existing and not overwrite:
+        raise DcwmError(f"{existing[0]} already exists; pass --overwrite to replace it")
+    with open_dataset(path) as reader:
+        stats = dataset_stats(reader)
+        title = reader.metadata.env_id
+    plots = plot_histograms(stats, out, title)
+    if as_json:
+        print(json.dumps({**stats.to_dict(), "plots": [str(p) for p in plots]}, indent=2))
+        return
+    table = Table(title=f"{path}: {len(stats.lengths)} episodes, {sum(stats.lengths)} steps "
+                        "(mean/std averaged over dimensions; --json for each)")
+    for column in ("feature", "dims", "mean", "std", "min", "max"):
+        table.add_column(column, justify="left" if column == "feature" else "right")
+    for name, f in stats.features.items():
+        if not f["count"]:
+            continue
+        dims = len(f["mean"])
+        if dims == 1:
+            cells = [f"{f[k][0]:.4g}" for k in ("mean", "std", "min", "max")]
+        else:  # one line per feature: mean and std averaged over dimensions, min and max over all; --json has each
+            cells = [f"{np.mean(f['mean']):.4g}", f"{np.mean(f['std']):.4g}", f"{np.min(f['min']):.4g}", f"{np.max(f['max']):.4g}"]
+        table.add_row(name, str(dims), *cells)
+    console.print(table)
+    s_any = np.mean(stats.success_any) if stats.success_any else 0.0
+    console.print(f"episode length {min(stats.lengths)}–{max(stats.lengths)}, success_any {s_any:.1%}; "
+                  f"histograms: {', '.join(str(p) for p in plots)}", highlight=False)
+
+
+@app.command("push")
+@user_errors
+def push_command(
+    path: str = typer.Argument(..., help="A local dataset (HDF5/MCAP is converted to LeRobot v3.0 for the upload)."),
+    repo_id: str = typer.Option(..., "--repo-id", help="USER/NAME of the Hub dataset repository (created if missing)."),
+    private: bool = typer.Option(False, "--private", help="Create the repository as private."),
+    include: str = typer.Option("", "--include", help="Also upload these formats under dcwm/: hdf5, mcap (comma-separated)."),
+    license: str = typer.Option("apache-2.0", "--license", help="License named in the dataset card."),
+) -> None:
+    """Upload a dataset to the Hugging Face Hub: LeRobot v3.0 layout + dataset card, tagged v3.0.
+
+    Uses huggingface_hub's login (`hf auth login` or HF_TOKEN) and endpoint (HF_ENDPOINT).
+    """
+    from dcwm_pipeline.data.hub import push
+
+    result = push(path, repo_id, private=private, include=split_list(include), license=license)
+    console.print(f"pushed {len(result.files)} files to {result.url} (commit {result.commit[:10]}, tag {result.tag})",
+                  highlight=False)
+
+
+@app.command("pull")
+@user_errors
+def pull_command(
+    repo_id: str = typer.Argument(..., help="USER/NAME of a Hub dataset (hf://USER/NAME also accepted)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Folder to download into."),
+    revision: str = typer.Option(None, "--revision", help="Branch, tag (e.g. v3.0) or commit; default main."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing folder (only once the download is complete)."),
+) -> None:
+    """Download a dataset from the Hugging Face Hub and check that it is a LeRobot v3.0 dataset."""
+    from dcwm_pipeline.data.hub import is_hub_path, parse_hub_path, pull
+
+    if is_hub_path(repo_id):
+        repo_id, at = parse_hub_path(repo_id)
+        revision = revision or at
+    result = pull(repo_id, out, revision=revision, overwrite=overwrite)
+    if not result.version_tag:
+        err_console.print(f"[yellow]warning:[/] {repo_id} has no v3.0 tag (LeRobot looks datasets up by it)", highlight=False)
+    console.print(f"pulled {result.repo_id}@{result.revision}: {result.files} files into {result.path}", highlight=False)

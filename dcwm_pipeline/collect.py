@@ -11,7 +11,7 @@ from typing import Any
 import yaml
 
 from dcwm_pipeline.config import to_dict
-from dcwm_pipeline.data import DatasetMetadata, Episode, create_writer, parse_formats
+from dcwm_pipeline.data import FORMATS, DatasetMetadata, Episode, create_writer, parse_formats
 from dcwm_pipeline.envs import make_env, parse_env_id, load_env_config
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.policies import make_policy, policy_label
@@ -77,7 +77,7 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
         )
         config_text = yaml.safe_dump({"collect": to_dict(config), "env": to_dict(env_config)}, sort_keys=False)
         out = Path(config.out)
-        paths = [out / f"{config.stem(task)}.{fmt}" for fmt in formats]
+        paths = [out / f"{config.stem(task)}{FORMATS[fmt].extension}" for fmt in formats]
         for p in paths:  # check every output before creating any, so a refusal writes nothing
             if p.exists() and not config.overwrite:
                 raise DcwmError(f"{p} already exists; pass --overwrite to replace it")

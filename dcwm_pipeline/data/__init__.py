@@ -1,4 +1,4 @@
-"""Datasets: the canonical Episode, and readers/writers for HDF5 and MCAP chosen by file type."""
+"""Datasets: the canonical Episode, and readers/writers for HDF5, MCAP and LeRobot v3 chosen by file type."""
 
 from __future__ import annotations
 
@@ -7,13 +7,15 @@ from typing import Protocol
 
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode
 from dcwm_pipeline.data.hdf5_io import HDF5_MAGIC, HDF5Reader, HDF5Writer
+from dcwm_pipeline.data.lerobot_io import LeRobotReader, LeRobotWriter, is_lerobot_folder
 from dcwm_pipeline.data.mcap_io import MCAP_MAGIC, MCAPReader, MCAPWriter
 from dcwm_pipeline.errors import DcwmError
 
-FORMATS = {"hdf5": HDF5Writer, "mcap": MCAPWriter}
+FORMATS = {"hdf5": HDF5Writer, "mcap": MCAPWriter, "lerobot": LeRobotWriter}
 
 __all__ = ["Episode", "DatasetMetadata", "DatasetReader", "EpisodeWriter", "FORMATS", "open_dataset",
-           "create_writer", "parse_formats"]
+           "create_writer", "parse_formats", "dataset_format", "HDF5Reader", "HDF5Writer", "MCAPReader", "MCAPWriter",
+           "LeRobotReader", "LeRobotWriter"]
 
 
 class EpisodeWriter(Protocol):
@@ -51,17 +53,29 @@ def create_writer(fmt: str, path: Path, metadata: DatasetMetadata, config_text: 
     return FORMATS[fmt](path, metadata, config_text=config_text, overwrite=overwrite)
 
 
+def dataset_format(reader: DatasetReader) -> str:
+    """'hdf5', 'mcap' or 'lerobot' for an open reader."""
+    return {HDF5Reader: "hdf5", MCAPReader: "mcap", LeRobotReader: "lerobot"}.get(type(reader), "unknown")
+
+
 def open_dataset(path: str | Path, recover: bool = False) -> DatasetReader:
-    """Open a dataset of any supported format, recognised by its magic bytes (not its extension).
+    """Open a dataset of any supported format: a file by its magic bytes (not its extension), a LeRobot
+    v3.0 folder by its layout, `hf://USER/NAME[@REVISION]` by pulling it from the Hub once into the cache.
 
     `recover=True` keeps the intact episodes of a file cut inside a record (MCAP); HDF5 files either open
     or are refused, since HDF5 keeps its index at the end.
     """
+    from dcwm_pipeline.data.hub import is_hub_path, resolve_hub_path
+
+    if is_hub_path(path):
+        path = resolve_hub_path(str(path))
     path = Path(path)
     if not path.exists():
         raise DcwmError(f"dataset not found: {path}")
     if path.is_dir():
-        raise DcwmError(f"{path} is a folder; give an .hdf5 or .mcap file")
+        if is_lerobot_folder(path):
+            return LeRobotReader(path)
+        raise DcwmError(f"{path} is a folder but not a LeRobot dataset (no meta/ or data/); give an .hdf5 or .mcap file")
     try:
         with open(path, "rb") as fh:
             head = fh.read(8)
@@ -73,4 +87,4 @@ def open_dataset(path: str | Path, recover: bool = False) -> DatasetReader:
         return MCAPReader(path, recover=recover)
     if not head:
         raise DcwmError(f"{path} is empty")
-    raise DcwmError(f"{path} is neither an HDF5 nor an MCAP dataset")
+    raise DcwmError(f"{path} is neither an HDF5 nor an MCAP dataset (nor a LeRobot folder)")

@@ -26,3 +26,26 @@ def prepare_output(path: Path, overwrite: bool) -> Path:
     if not os.access(path.parent, os.W_OK):
         raise DcwmError(f"cannot write to {path.parent}: permission denied")
     return path
+
+
+def replace_path(src: Path, dst: Path, overwrite: bool) -> None:
+    """Rename a finished file or folder `src` to `dst`; an existing `dst` (allowed by `overwrite`) is
+    moved aside first and deleted only after the new one is in place, so no moment loses both."""
+    src, dst = Path(src), Path(dst)
+    backup = None
+    if dst.exists() or dst.is_symlink():
+        if not overwrite:
+            raise DcwmError(f"{dst} already exists; pass --overwrite to replace it")
+        backup = dst.with_name(f".{dst.name}.old")
+        _remove(backup)
+        os.replace(dst, backup)
+    os.replace(src, dst)
+    if backup is not None:
+        _remove(backup)
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()

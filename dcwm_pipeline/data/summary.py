@@ -8,11 +8,15 @@ from typing import Any
 
 import numpy as np
 
-from dcwm_pipeline.data import DatasetReader
+from dcwm_pipeline.data import DatasetReader, dataset_format
 
 
-def dataset_format(reader: DatasetReader) -> str:
-    return "mcap" if type(reader).__name__.startswith("MCAP") else "hdf5"
+def dataset_size(path: Path) -> int:
+    """Bytes on disk of a dataset file, or of every file in a dataset folder (LeRobot)."""
+    path = Path(path)
+    if path.is_dir():
+        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    return path.stat().st_size
 
 
 def interrupted_note(reader: DatasetReader) -> str | None:
@@ -65,7 +69,7 @@ def summarize(reader: DatasetReader) -> DatasetSummary:
     import json
 
     return DatasetSummary(
-        path=reader.path, format=dataset_format(reader), size_bytes=Path(reader.path).stat().st_size,
+        path=reader.path, format=dataset_format(reader), size_bytes=dataset_size(reader.path),
         complete=reader.complete, episodes=n, steps=int(sum(lengths)),
         success_any=float(np.mean(s_any)) if n else 0.0, success_final=float(np.mean(s_final)) if n else 0.0,
         return_mean=float(np.mean(returns)) if n else 0.0, return_std=float(np.std(returns)) if n else 0.0,

@@ -1,0 +1,91 @@
+"""Convert a dataset between HDF5, MCAP and LeRobot v3: episode by episode through the canonical Episode.
+
+Lossless for every field both formats hold (all three hold all of them): arrays keep their dtype and
+bits, images their pixels, and the dataset metadata, resolved config and per-episode info carry over.
+The output is built under a temporary name and renamed into place when complete, so a failed or
+interrupted conversion never leaves a half-written dataset under the requested name, and an existing
+output is replaced (with --overwrite) only once the new one is whole.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+from dcwm_pipeline.data import FORMATS, DatasetMetadata, Episode, create_writer, open_dataset
+from dcwm_pipeline.data.files import replace_path
+from dcwm_pipeline.errors import DcwmError
+
+
+@dataclass
+class ConvertResult:
+    path: Path
+    format: str
+    episodes: int
+    steps: int
+    seconds: float
+
+
+def format_for_path(path: Path) -> str | None:
+    """The format a path's suffix names (.hdf5/.h5, .mcap, .lerobot), or None."""
+    return {".hdf5": "hdf5", ".h5": "hdf5", ".mcap": "mcap", ".lerobot": "lerobot"}.get(Path(path).suffix.lower())
+
+
+def check_output(out: Path, overwrite: bool, sources: list[Path] = ()) -> None:
+    """Refuse an existing output without `overwrite`, and an output that is one of the sources."""
+    out = Path(out)
+    for src in sources:
+        if Path(src).exists() and out.exists() and out.resolve() == Path(src).resolve():
+            raise DcwmError(f"--out {out} is the source dataset; write to another path")
+    if (out.exists() or out.is_symlink()) and not overwrite:
+        raise DcwmError(f"{out} already exists; pass --overwrite to replace it")
+
+
+def write_dataset(episodes: Iterable[Episode], fmt: str, out: Path, metadata: DatasetMetadata, config_text: str = "",
+                  overwrite: bool = False, on_episode: Callable[[int, Episode], None] | None = None) -> ConvertResult:
+    """Write `episodes` (an iterable of Episode) as a new `fmt` dataset at `out`, atomically."""
+    if fmt not in FORMATS:
+        raise DcwmError(f"unknown format {fmt!r}; choose from {', '.join(FORMATS)}")
+    out = Path(out)
+    check_output(out, overwrite)
+    start = time.perf_counter()
+    tmp = out.with_name(f".{out.name}.partial")
+    target = out if fmt == "lerobot" else tmp  # the LeRobot writer builds in its own .partial folder and renames
+    n = steps = 0
+    try:
+        with create_writer(fmt, target, metadata, config_text, overwrite=True if fmt != "lerobot" else overwrite) as writer:
+            for episode in episodes:
+                writer.write(episode)
+                n += 1
+                steps += episode.length
+                if on_episode is not None:
+                    on_episode(n - 1, episode)
+    except BaseException:
+        for leftover in (tmp, out.with_name(out.name + ".partial")):
+            if leftover.is_dir():
+                shutil.rmtree(leftover, ignore_errors=True)
+            elif leftover.exists():
+                leftover.unlink()
+        raise
+    if target == tmp:
+        replace_path(tmp, out, overwrite)
+    return ConvertResult(out, fmt, n, steps, time.perf_counter() - start)
+
+
+def convert_dataset(src: str | Path, fmt: str, out: Path, overwrite: bool = False,
+                    on_episode: Callable[[int, Episode], None] | None = None) -> ConvertResult:
+    """Read every episode of `src` (any format, or hf://USER/NAME) and write them as `fmt` at `out`."""
+    fmt = fmt.lower()
+    if fmt not in FORMATS:
+        raise DcwmError(f"unknown format {fmt!r}; choose from {', '.join(FORMATS)}")
+    out = Path(out)
+    check_output(out, overwrite, [Path(str(src))])
+    with open_dataset(src) as reader:
+        if len(reader) == 0:
+            raise DcwmError(f"{src} holds no episodes; nothing to convert")
+        if out.exists() and out.resolve() == Path(reader.path).resolve():
+            raise DcwmError(f"--out {out} is the source dataset; write to another path")
+        return write_dataset(iter(reader), fmt, out, reader.metadata, reader.config_text, overwrite, on_episode)

@@ -1,0 +1,228 @@
+"""Share datasets through the Hugging Face Hub, with the `huggingface_hub` client.
+
+push: the LeRobot v3.0 layout (converted first when the source is HDF5/MCAP), optionally the HDF5/MCAP
+files under `dcwm/`, and a generated dataset card, as one commit; then the `v3.0` tag on that commit,
+which is how LeRobot marks (and finds) the format version of a dataset repository.
+pull: one revision into a folder (built under a temporary name, renamed when whole).
+`hf://USER/NAME[@REVISION]` names a Hub dataset wherever a dataset path is accepted: the first use pulls
+its LeRobot files into dcwm's cache (`$DCWM_CACHE`, default ~/.cache/dcwm), later uses read the cache and
+need no network.
+
+Offline-first: every failure to reach the Hub, and every refusal from it, is one DcwmError line. The
+endpoint is `$HF_ENDPOINT` (huggingface_hub's own setting), read at call time.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from dcwm_pipeline.data.files import replace_path
+from dcwm_pipeline.errors import DcwmError
+
+HUB_PREFIX = "hf://"
+DEFAULT_ENDPOINT = "https://huggingface.co"
+VERSION_TAG = "v3.0"  # LeRobot's CODEBASE_VERSION (checked against lerobot in the tests)
+LEROBOT_PATTERNS = ["meta/*", "data/*", "videos/*", "README.md"]
+EXTRA_FOLDER = "dcwm"
+_REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*/[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+
+def endpoint() -> str:
+    return (os.environ.get("HF_ENDPOINT") or DEFAULT_ENDPOINT).rstrip("/")
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("DCWM_CACHE") or Path.home() / ".cache" / "dcwm")
+
+
+def check_repo_id(repo_id: str) -> str:
+    if not _REPO_ID.match(repo_id or "") or len(repo_id) > 96:
+        raise DcwmError(f"invalid Hub dataset name {repo_id!r}; use USER/NAME (letters, digits, '.', '_', '-')")
+    return repo_id
+
+
+def is_hub_path(path: str | Path) -> bool:
+    # Path("hf://a/b") collapses the double slash to "hf:/a/b"; accept both spellings
+    return str(path).startswith(("hf://", "hf:/"))
+
+
+def parse_hub_path(text: str | Path) -> tuple[str, str | None]:
+    """'hf://USER/NAME@REV' → ('USER/NAME', 'REV'); the revision is None when not given."""
+    rest = re.sub(r"^hf:/+", "", str(text))
+    repo_id, _, revision = rest.partition("@")
+    return check_repo_id(repo_id.strip("/")), (revision or None)
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc)
+    for needle, reason in (("Failed to resolve", "name resolution failed"), ("Name or service not known", "name resolution failed"),
+                           ("Connection refused", "connection refused"), ("timed out", "timed out"),
+                           ("Network is unreachable", "network unreachable")):
+        if needle in text:
+            return reason
+    return type(exc).__name__
+
+
+@contextmanager
+def hub_errors(action: str, repo_id: str, revision: str | None = None) -> Iterator[None]:
+    """Turn what huggingface_hub raises into one line that says what failed and what still works."""
+    import requests
+    from huggingface_hub.errors import (HfHubHTTPError, LocalEntryNotFoundError, OfflineModeIsEnabled,
+                                        RepositoryNotFoundError, RevisionNotFoundError)
+
+    unreachable = f"cannot reach the Hugging Face Hub at {endpoint()}"
+    offline_hint = f"{action} needs the Hub; local datasets and already-cached hf:// datasets work offline"
+    try:
+        yield
+    except OfflineModeIsEnabled:
+        raise DcwmError(f"{unreachable} (HF_HUB_OFFLINE is set); {offline_hint}") from None
+    except RepositoryNotFoundError:
+        raise DcwmError(f"dataset {repo_id} not found on {endpoint()} (or it is private and this token cannot see it)") from None
+    except RevisionNotFoundError:
+        raise DcwmError(f"revision {revision!r} not found in dataset {repo_id}") from None
+    except LocalEntryNotFoundError as exc:  # snapshot_download's answer when the Hub is unreachable and nothing is cached
+        raise DcwmError(f"{unreachable} ({_reason(exc.__context__ or exc)}); {offline_hint}") from None
+    except HfHubHTTPError as exc:
+        status = exc.response.status_code if exc.response is not None else None
+        if status in (401, 403):
+            raise DcwmError(f"the Hub refused to {action} {repo_id} (HTTP {status}): log in with `hf auth login` "
+                            "or set HF_TOKEN to a token with write access") from None
+        first = (str(exc).splitlines() or [""])[0]
+        raise DcwmError(f"the Hub answered HTTP {status} to {action} {repo_id}: {first}") from None
+    except (requests.ConnectionError, requests.Timeout) as exc:
+        raise DcwmError(f"{unreachable} ({_reason(exc)}); {offline_hint}") from None
+
+
+# ---------------------------------------------------------------------------------------------- pull
+
+@dataclass
+class PullResult:
+    path: Path
+    repo_id: str
+    revision: str
+    files: int
+    version_tag: bool  # the repository carries LeRobot's v3.0 tag
+
+
+def pull(repo_id: str, out: Path, revision: str | None = None, overwrite: bool = False,
+         lerobot_only: bool = False) -> PullResult:
+    """Download one revision of a Hub dataset into `out` and check it is a LeRobot v3.0 dataset."""
+    from huggingface_hub import HfApi, snapshot_download
+
+    from dcwm_pipeline.data.convert import check_output
+    from dcwm_pipeline.data.lerobot_io import check_lerobot_folder
+
+    check_repo_id(repo_id)
+    out = Path(out)
+    check_output(out, overwrite)
+    tmp = out.with_name(f".{out.name}.partial")
+    if tmp.exists():
+        shutil.rmtree(tmp, ignore_errors=True)
+    api = HfApi(endpoint=endpoint())
+    try:
+        with hub_errors("pull", repo_id, revision):
+            refs = api.list_repo_refs(repo_id, repo_type="dataset")
+            snapshot_download(repo_id, repo_type="dataset", revision=revision, local_dir=tmp, endpoint=endpoint(),
+                              allow_patterns=LEROBOT_PATTERNS if lerobot_only else None)
+        shutil.rmtree(tmp / ".cache", ignore_errors=True)  # huggingface_hub's download bookkeeping
+        try:
+            check_lerobot_folder(tmp)
+        except DcwmError as exc:
+            raise DcwmError(f"{repo_id}@{revision or 'main'} is not a usable LeRobot dataset: "
+                            f"{str(exc).replace(str(tmp), '').strip(': ')}") from None
+        files = sum(1 for p in tmp.rglob("*") if p.is_file())
+        replace_path(tmp, out, overwrite)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    tags = {t.name for t in refs.tags}
+    return PullResult(out, repo_id, revision or "main", files, VERSION_TAG in tags)
+
+
+def resolve_hub_path(text: str) -> Path:
+    """The local folder of `hf://USER/NAME[@REV]`: the cached copy, pulled on first use."""
+    repo_id, revision = parse_hub_path(text)
+    local = cache_dir() / "hub" / "datasets" / repo_id / (revision or "main")
+    if (local / "meta" / "info.json").is_file():
+        return local
+    local.parent.mkdir(parents=True, exist_ok=True)
+    pull(repo_id, local, revision, overwrite=True, lerobot_only=True)
+    return local
+
+
+# ---------------------------------------------------------------------------------------------- push
+
+@dataclass
+class PushResult:
+    repo_id: str
+    url: str
+    commit: str
+    tag: str
+    files: list[str] = field(default_factory=list)
+
+
+def push(path: str | Path, repo_id: str, private: bool = False, include: tuple[str, ...] = (),
+         license: str | None = None) -> PushResult:
+    """Upload a dataset (any format) to the Hub as LeRobot v3.0 + card (+ `include` formats), tag it v3.0."""
+    from huggingface_hub import CommitOperationAdd, HfApi
+
+    from dcwm_pipeline.data import dataset_format, open_dataset
+    from dcwm_pipeline.data.cards import LICENSE, dataset_card
+    from dcwm_pipeline.data.convert import write_dataset
+    from dcwm_pipeline.data.summary import summarize
+
+    check_repo_id(repo_id)
+    unknown = [f for f in include if f not in ("hdf5", "mcap")]
+    if unknown:
+        raise DcwmError(f"--include takes hdf5 and/or mcap, not {', '.join(unknown)}")
+    if is_hub_path(path):
+        raise DcwmError("push takes a local dataset; pull the hf:// dataset first")
+    name = repo_id.split("/")[1]
+    with tempfile.TemporaryDirectory(prefix="dcwm-push-") as staging, open_dataset(path) as reader:
+        staging = Path(staging)
+        if len(reader) == 0:
+            raise DcwmError(f"{path} holds no episodes; nothing to push")
+        summary = summarize(reader)
+        source_format = dataset_format(reader)
+        if source_format == "lerobot":
+            lerobot_root = Path(reader.path)
+        else:
+            lerobot_root = staging / f"{name}.lerobot"
+            write_dataset(iter(reader), "lerobot", lerobot_root, reader.metadata, reader.config_text)
+        extras: dict[str, Path] = {}
+        for fmt in dict.fromkeys(include):
+            if fmt == source_format:
+                extras[f"{EXTRA_FOLDER}/{name}.{fmt}"] = Path(reader.path)
+            else:
+                target = staging / f"{name}.{fmt}"
+                write_dataset(iter(reader), fmt, target, reader.metadata, reader.config_text)
+                extras[f"{EXTRA_FOLDER}/{name}.{fmt}"] = target
+        operations = []
+        for file in sorted(p for p in lerobot_root.rglob("*") if p.is_file()):
+            rel = file.relative_to(lerobot_root).as_posix()
+            if rel.startswith(("images/", ".cache/")) or rel == "README.md":
+                continue
+            operations.append(CommitOperationAdd(path_in_repo=rel, path_or_fileobj=str(file)))
+        for rel, file in extras.items():
+            operations.append(CommitOperationAdd(path_in_repo=rel, path_or_fileobj=str(file)))
+        card = dataset_card(summary, repo_id, list(extras), license or LICENSE)
+        operations.append(CommitOperationAdd(path_in_repo="README.md", path_or_fileobj=card.encode()))
+
+        api = HfApi(endpoint=endpoint())
+        with hub_errors("push", repo_id):
+            api.create_repo(repo_id, repo_type="dataset", private=private, exist_ok=True)
+            commit = api.create_commit(repo_id, operations, repo_type="dataset",
+                                       commit_message=f"dcwm: {summary.episodes} episodes of {reader.metadata.env_id} (LeRobot {VERSION_TAG})")
+            refs = api.list_repo_refs(repo_id, repo_type="dataset")
+            if any(t.name == VERSION_TAG for t in refs.tags):  # the tag moves to the newest push, as lerobot does
+                api.delete_tag(repo_id, tag=VERSION_TAG, repo_type="dataset")
+            api.create_tag(repo_id, tag=VERSION_TAG, revision=commit.oid, repo_type="dataset")
+        return PushResult(repo_id, f"{endpoint()}/datasets/{repo_id}", commit.oid, VERSION_TAG,
+                          [op.path_in_repo for op in operations])
