@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import sys
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -72,32 +73,66 @@ def _reason(exc: BaseException) -> str:
 
 @contextmanager
 def hub_errors(action: str, repo_id: str, revision: str | None = None) -> Iterator[None]:
-    """Turn what huggingface_hub raises into one line that says what failed and what still works."""
+    """Turn what huggingface_hub raises into one line that says what failed and what still works.
+
+    The client wraps some failures (an LFS upload error becomes a RuntimeError), so the whole chain of
+    causes is searched for the first exception this knows.
+    """
+    try:
+        yield
+    except DcwmError:
+        raise
+    except Exception as exc:
+        chain, seen = [], exc
+        while seen is not None and len(chain) < 10:
+            chain.append(seen)
+            seen = seen.__cause__ or seen.__context__
+        for cause in chain:
+            message = _hub_message(cause, action, repo_id, revision)
+            if message:
+                raise DcwmError(message) from None
+        raise
+
+
+def _hub_message(exc: BaseException, action: str, repo_id: str, revision: str | None) -> str | None:
     import requests
     from huggingface_hub.errors import (HfHubHTTPError, LocalEntryNotFoundError, OfflineModeIsEnabled,
                                         RepositoryNotFoundError, RevisionNotFoundError)
 
     unreachable = f"cannot reach the Hugging Face Hub at {endpoint()}"
     offline_hint = f"{action} needs the Hub; local datasets and already-cached hf:// datasets work offline"
-    try:
-        yield
-    except OfflineModeIsEnabled:
-        raise DcwmError(f"{unreachable} (HF_HUB_OFFLINE is set); {offline_hint}") from None
-    except RepositoryNotFoundError:
-        raise DcwmError(f"dataset {repo_id} not found on {endpoint()} (or it is private and this token cannot see it)") from None
-    except RevisionNotFoundError:
-        raise DcwmError(f"revision {revision!r} not found in dataset {repo_id}") from None
-    except LocalEntryNotFoundError as exc:  # snapshot_download's answer when the Hub is unreachable and nothing is cached
-        raise DcwmError(f"{unreachable} ({_reason(exc.__context__ or exc)}); {offline_hint}") from None
-    except HfHubHTTPError as exc:
+    if isinstance(exc, OfflineModeIsEnabled):
+        return f"{unreachable} (HF_HUB_OFFLINE is set); {offline_hint}"
+    if isinstance(exc, RepositoryNotFoundError):
+        return f"dataset {repo_id} not found on {endpoint()} (or it is private and this token cannot see it)"
+    if isinstance(exc, RevisionNotFoundError):
+        return f"revision {revision!r} not found in dataset {repo_id}"
+    if isinstance(exc, LocalEntryNotFoundError):  # snapshot_download's answer when offline and nothing is cached
+        return f"{unreachable} ({_reason(exc.__context__ or exc)}); {offline_hint}"
+    if isinstance(exc, HfHubHTTPError):
         status = exc.response.status_code if exc.response is not None else None
         if status in (401, 403):
-            raise DcwmError(f"the Hub refused to {action} {repo_id} (HTTP {status}): log in with `hf auth login` "
-                            "or set HF_TOKEN to a token with write access") from None
-        first = (str(exc).splitlines() or [""])[0]
-        raise DcwmError(f"the Hub answered HTTP {status} to {action} {repo_id}: {first}") from None
-    except (requests.ConnectionError, requests.Timeout) as exc:
-        raise DcwmError(f"{unreachable} ({_reason(exc)}); {offline_hint}") from None
+            return (f"the Hub refused to {action} {repo_id} (HTTP {status}): log in with `hf auth login` "
+                    "or set HF_TOKEN to a token with write access")
+        return f"the Hub answered HTTP {status} to {action} {repo_id}: {(str(exc).splitlines() or [''])[0]}"
+    if isinstance(exc, (requests.ConnectionError, requests.Timeout)):
+        return f"{unreachable} ({_reason(exc)}); {offline_hint}"
+    return None
+
+
+@contextmanager
+def _progress_bars(enabled: bool) -> Iterator[None]:
+    """huggingface_hub's tqdm bars help in a terminal and clutter logs and tests everywhere else."""
+    from huggingface_hub.utils import are_progress_bars_disabled, disable_progress_bars, enable_progress_bars
+
+    was_disabled = are_progress_bars_disabled()
+    if not enabled:
+        disable_progress_bars()
+    try:
+        yield
+    finally:
+        if not was_disabled:
+            enable_progress_bars()
 
 
 # ---------------------------------------------------------------------------------------------- pull
@@ -127,7 +162,7 @@ def pull(repo_id: str, out: Path, revision: str | None = None, overwrite: bool =
         shutil.rmtree(tmp, ignore_errors=True)
     api = HfApi(endpoint=endpoint())
     try:
-        with hub_errors("pull", repo_id, revision):
+        with hub_errors("pull", repo_id, revision), _progress_bars(sys.stderr.isatty()):
             refs = api.list_repo_refs(repo_id, repo_type="dataset")
             snapshot_download(repo_id, repo_type="dataset", revision=revision, local_dir=tmp, endpoint=endpoint(),
                               allow_patterns=LEROBOT_PATTERNS if lerobot_only else None)
@@ -189,6 +224,9 @@ def push(path: str | Path, repo_id: str, private: bool = False, include: tuple[s
         staging = Path(staging)
         if len(reader) == 0:
             raise DcwmError(f"{path} holds no episodes; nothing to push")
+        api = HfApi(endpoint=endpoint())
+        with hub_errors("push", repo_id):  # first, so an unreachable Hub or a missing login fails before any work
+            api.create_repo(repo_id, repo_type="dataset", private=private, exist_ok=True)
         summary = summarize(reader)
         source_format = dataset_format(reader)
         if source_format == "lerobot":
@@ -215,9 +253,7 @@ def push(path: str | Path, repo_id: str, private: bool = False, include: tuple[s
         card = dataset_card(summary, repo_id, list(extras), license or LICENSE)
         operations.append(CommitOperationAdd(path_in_repo="README.md", path_or_fileobj=card.encode()))
 
-        api = HfApi(endpoint=endpoint())
-        with hub_errors("push", repo_id):
-            api.create_repo(repo_id, repo_type="dataset", private=private, exist_ok=True)
+        with hub_errors("push", repo_id), _progress_bars(sys.stderr.isatty()):
             commit = api.create_commit(repo_id, operations, repo_type="dataset",
                                        commit_message=f"dcwm: {summary.episodes} episodes of {reader.metadata.env_id} (LeRobot {VERSION_TAG})")
             refs = api.list_repo_refs(repo_id, repo_type="dataset")
