@@ -154,11 +154,21 @@ class LeRobotWriter:
             shutil.rmtree(images)
         replace_path(self._partial, self.path, self._overwrite)
 
+    def abort(self) -> None:
+        """Drop everything written: nothing appears under the final name."""
+        if not self._closed:
+            self._closed = True
+            with _quiet():
+                self._ds.finalize()  # closes LeRobot's parquet writers before their folder goes
+            shutil.rmtree(self._partial, ignore_errors=True)
+
     def __enter__(self) -> LeRobotWriter:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        # A `with` block that fails (a conversion refused half-way) leaves nothing; an explicit close() after an
+        # interruption (what `collect` does) keeps the finished episodes.
+        self.abort() if exc_type is not None else self.close()
 
 
 def check_lerobot_folder(path: Path) -> dict:
