@@ -7,6 +7,7 @@ import typer
 from . import datasets
 from .collect import collect_command
 from .doctor import doctor_command
+from .pretrain import pretrain_command
 
 app = typer.Typer(
     name="dcwm",
@@ -16,6 +17,7 @@ app = typer.Typer(
     pretty_exceptions_show_locals=False,
 )
 app.command("collect")(collect_command)
+app.command("pretrain")(pretrain_command)
 app.add_typer(datasets.app, name="datasets")
 app.command("doctor")(doctor_command)
 

@@ -88,3 +88,13 @@ def test_doctor_checks_rendering_and_stepping():
     result = run("doctor")
     assert result.returncode == 0, result.stdout + result.stderr
     assert "headless rendering" in result.stdout and "failed" not in result.stdout
+
+
+def test_pyproject_lists_every_package_so_a_wheel_install_is_complete():
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(root).parts) for p in (root / "dcwm_pipeline").rglob("__init__.py")}
+    assert found | {"dcwm_pipeline.cli"} == listed

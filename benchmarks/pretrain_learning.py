@@ -1,0 +1,80 @@
+"""Does offline pretraining learn? Collect scripted + noisy-scripted data, pretrain, evaluate with no online data.
+
+For each task: 50 scripted + 50 noisy-scripted (σ = 0.3) episodes, `dcwm pretrain` for --steps updates of
+the chosen preset, then held-out next-code accuracy / reward error and the success rate of the MPPI agent
+and of the prior policy over 20 evaluation episodes (seeds 10_000…, never in the data). Protocol: MetaWorld
+v3, action repeat 2, 100 agent steps per episode.
+
+    python benchmarks/pretrain_learning.py --tasks reach-v3,push-v3 --steps 3000 --out runs/bench
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+import warnings
+from pathlib import Path
+
+warnings.filterwarnings("ignore")
+
+
+def main() -> None:
+    from dcwm_pipeline.collect import CollectConfig, collect
+    from dcwm_pipeline.envs import make_env
+    from dcwm_pipeline.policies.agent_policy import AgentPolicy
+    from dcwm_pipeline.rollout import rollout
+    from dcwm_pipeline.training.checkpoint import load_agent
+    from dcwm_pipeline.training.offline import PretrainConfig, pretrain
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", default="reach-v3,push-v3")
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--preset", default="small")
+    parser.add_argument("--episodes", type=int, default=50, help="episodes per data source")
+    parser.add_argument("--eval-episodes", type=int, default=20)
+    parser.add_argument("--bc-alpha", type=float, default=2.5)
+    parser.add_argument("--out", default="runs/bench/pretrain_learning")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    out = Path(args.out)
+    results = {}
+    for task in args.tasks.split(","):
+        data_dir = out / task / "data"
+        paths = []
+        for noise, seed in ((0.0, 0), (0.3, 1000)):
+            cfg = CollectConfig(task=f"mw/{task}", policy="scripted", episodes=args.episodes, seed=seed, noise=noise,
+                                formats=("hdf5",), out=str(data_dir), overwrite=True)
+            r = collect(cfg)
+            paths.append(str(r.paths[0]))
+            print(f"[{task}] collected {r.episodes} episodes noise={noise}: success_any {r.success_rate:.0%}", flush=True)
+        t0 = time.perf_counter()
+        res = pretrain(PretrainConfig(datasets=tuple(paths), preset=args.preset, steps=args.steps, out=str(out / task / "run"),
+                                      seed=args.seed, overwrite=True, bc_alpha=args.bc_alpha, log_every=100, eval_every=500))
+        train_s = time.perf_counter() - t0
+        m = res.metrics
+        print(f"[{task}] pretrain {args.steps} steps in {train_s:.0f} s ({args.steps / train_s:.1f} updates/s): "
+              f"held-out next-code acc {m['heldout_next_code_acc']:.3f} (horizon {m['heldout_horizon_code_acc']:.3f}), "
+              f"reward MAE {m['heldout_reward_mae']:.3f}, Q {m['q_mean']:.1f}", flush=True)
+        agent = load_agent(res.run_dir, device="cpu")
+        env = make_env(f"mw/{task}")
+        row = {"pretrain_seconds": train_s, **{k: m[k] for k in ("heldout_next_code_acc", "heldout_horizon_code_acc",
+                                                                  "heldout_reward_mae", "q_mean")}}
+        for mode in ("mppi", "policy"):
+            t1 = time.perf_counter()
+            eps = [rollout(env, AgentPolicy(agent, mode), 10_000 + i) for i in range(args.eval_episodes)]
+            row[f"{mode}_success_any"] = sum(e.success_any for e in eps) / len(eps)
+            row[f"{mode}_success_final"] = sum(e.success_final for e in eps) / len(eps)
+            row[f"{mode}_return"] = sum(e.total_return for e in eps) / len(eps)
+            row[f"{mode}_ms_per_action"] = 1000 * (time.perf_counter() - t1) / sum(e.length for e in eps)
+            print(f"[{task}] {mode}: success_any {row[f'{mode}_success_any']:.0%}, success_final "
+                  f"{row[f'{mode}_success_final']:.0%}, return {row[f'{mode}_return']:.0f} "
+                  f"({row[f'{mode}_ms_per_action']:.1f} ms/action)", flush=True)
+        results[task] = row
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    print(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,171 @@
+"""The DCWM agent: world model + critic + prior policy, their update, and acting with MPPI or the policy."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from dcwm_pipeline.data.replay import Batch
+from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.model.config import AgentConfig
+from dcwm_pipeline.model.world_model import WorldModel, code_cross_entropy, fast_softmax
+from dcwm_pipeline.planning.mppi import MPPIPlanner
+
+ActMode = Literal["mppi", "policy"]
+
+
+def resolve_device(name: str) -> torch.device:
+    """'auto' → CUDA when present, else the CPU; asking for CUDA without one is a user error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name not in ("cpu", "cuda") and not name.startswith("cuda:"):
+        raise DcwmError(f"unknown device {name!r}; use auto, cpu or cuda")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise DcwmError("--device cuda was asked for but no CUDA device is available; use --device auto or cpu")
+    return torch.device(name)
+
+
+class DCWMAgent:
+    def __init__(self, obs_dim: int, act_dim: int, cfg: AgentConfig, device: torch.device | str = "cpu", seed: int = 0) -> None:
+        self.cfg, self.obs_dim, self.act_dim = cfg, obs_dim, act_dim
+        self.device = torch.device(device)
+        init = torch.Generator().manual_seed(seed)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=init)))
+            self.model = WorldModel(obs_dim, act_dim, cfg).to(self.device)
+        m = self.model
+        self.wm_optim = torch.optim.AdamW([*m.encoder.parameters(), *m.dynamics.parameters(), *m.reward.parameters()], lr=cfg.lr_wm)
+        self.critic_optim = torch.optim.Adam(m.critic.parameters(), lr=cfg.lr_ac)
+        self.actor_optim = torch.optim.Adam(m.actor.parameters(), lr=cfg.lr_ac)
+        self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)
+        self.planner = MPPIPlanner(m, cfg, act_dim, self.generator)
+        self.updates = 0
+        self._actor_metrics: dict[str, float] = {}  # the actor steps every other update; report its latest values
+
+    # ---- acting ------------------------------------------------------------------------------------
+    def reset(self) -> None:
+        self.planner.reset()
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, mode: ActMode = "mppi", explore_std: float = 0.0) -> np.ndarray:
+        """obs [obs_dim] or [E, obs_dim] → action(s) in [-1, 1]; explore_std > 0 adds exploration."""
+        single = obs.ndim == 1
+        o = torch.as_tensor(np.atleast_2d(obs), dtype=torch.float32, device=self.device)
+        if mode == "mppi":
+            a = self.planner.plan(o, explore_std)
+        elif mode == "policy":
+            a = self.model.pi(self.model.features(self.model.encode(o)))
+            if explore_std > 0:
+                a = (a + explore_std * torch.randn(a.shape, generator=self.generator, device=self.device)).clamp(-1, 1)
+        else:
+            raise DcwmError(f"unknown act mode {mode!r}; use mppi or policy")
+        out = a.cpu().numpy().astype(np.float32)
+        return out[0] if single else out
+
+    # ---- learning ----------------------------------------------------------------------------------
+    def _tensors(self, batch: Batch) -> dict[str, torch.Tensor]:
+        s = self.cfg.reward_scale
+        t = lambda x: torch.as_tensor(x, dtype=torch.float32, device=self.device)  # noqa: E731
+        return {"obs": t(batch.obs), "act": t(batch.actions), "rew": t(batch.rewards) * s, "ret": t(batch.nstep_return) * s,
+                "disc": t(batch.nstep_discount), "next": t(batch.nstep_obs)}
+
+    def world_model_loss(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        """Horizon rollout in latent space: consistency (CE on next-code indices, or MSE) + reward MSE, weighted ρᵗ."""
+        cfg, m = self.cfg, self.model
+        H = b["act"].shape[1]
+        with torch.no_grad():
+            target_codes = m.encode(b["obs"][:, 1:])
+            target_idx = m.fsq.codes_to_indices(target_codes)
+        feat = m.features(m.encode(b["obs"][:, 0]))
+        total = cons_sum = rew_sum = acc_sum = 0.0
+        weight_sum = 0.0
+        for t in range(H):
+            a = b["act"][:, t]
+            logits = m.dynamics_logits(feat, a)
+            if cfg.consistency == "ce":
+                cons = code_cross_entropy(logits, target_idx[:, t])
+            else:
+                cons = F.mse_loss(fast_softmax(logits) @ m.fsq.codebook, target_codes[:, t])
+            rew = F.mse_loss(m.predict_reward(feat, a), b["rew"][:, t])
+            w = cfg.rho ** t
+            total = total + w * (cfg.consistency_coef * cons + cfg.reward_coef * rew)
+            weight_sum += w
+            cons_sum += cons.detach()
+            rew_sum += rew.detach()
+            acc_sum += (logits.detach().argmax(-1) == target_idx[:, t]).float().mean()
+            if cfg.dynamics == "stochastic":
+                next_codes = m.sample_codes(logits, self.generator)
+            else:
+                next_codes = fast_softmax(logits) @ m.fsq.codebook
+            feat = m.features(next_codes)
+        usage = (F.one_hot(target_idx[:, 0], cfg.num_codes).sum(0) > 0).float().sum(-1).mean() / cfg.num_codes
+        metrics = {"consistency_loss": float(cons_sum) / H, "reward_loss": float(rew_sum) / H,
+                   "next_code_acc": float(acc_sum) / H, "codebook_usage": float(usage)}
+        return total / weight_sum, metrics
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One gradient step of world model and critic; the actor and targets every `actor_update_freq`."""
+        cfg, m = self.cfg, self.model
+        b = self._tensors(batch)
+        wm_loss, metrics = self.world_model_loss(b)
+        self.wm_optim.zero_grad(set_to_none=True)
+        wm_loss.backward()
+        wm_params = [p for g in self.wm_optim.param_groups for p in g["params"]]
+        metrics["wm_grad_norm"] = float(torch.nn.utils.clip_grad_norm_(wm_params, cfg.grad_clip))
+        self.wm_optim.step()
+
+        with torch.no_grad():  # critic and actor learn on detached codes: no value gradient reaches the encoder
+            feat0 = m.features(m.encode(b["obs"][:, 0]))
+            featn = m.features(m.encode(b["next"]))
+            noise = (torch.randn(b["act"][:, 0].shape, generator=self.generator, device=self.device) * cfg.policy_noise)
+            an = (m.pi(featn, target=True) + noise.clamp(-cfg.noise_clip, cfg.noise_clip)).clamp(-1, 1)
+            heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.device)[:2]
+            y = b["ret"] + b["disc"] * m.q(featn, an, heads, target=True).min(0).values
+        q = m.q(feat0, b["act"][:, 0])
+        critic_loss = ((q - y.unsqueeze(0)) ** 2).mean(1).sum()
+        self.critic_optim.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        torch.nn.utils.clip_grad_norm_(m.critic.parameters(), cfg.grad_clip)
+        self.critic_optim.step()
+        metrics.update(wm_loss=float(wm_loss.detach()), critic_loss=float(critic_loss.detach()), q_mean=float(q.detach().mean()),
+                       q_target=float(y.mean()))
+
+        if self.updates % cfg.actor_update_freq == 0:
+            m.critic.requires_grad_(False)
+            a = m.pi(feat0)
+            qa = m.q(feat0, a).mean(0)
+            actor_loss = -qa.mean()
+            if cfg.bc_alpha > 0:  # TD3+BC: keep the actor near the data where Q is untrustworthy
+                lam = cfg.bc_alpha / qa.abs().mean().detach().clamp_min(1e-6)
+                bc = F.mse_loss(a, b["act"][:, 0])
+                actor_loss = lam * actor_loss + bc
+                self._actor_metrics["bc_loss"] = float(bc)
+            self.actor_optim.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            torch.nn.utils.clip_grad_norm_(m.actor.parameters(), cfg.grad_clip)
+            self.actor_optim.step()
+            m.critic.requires_grad_(True)
+            m.soft_update_targets(cfg.tau)
+            self._actor_metrics["actor_loss"] = float(actor_loss.detach())
+        metrics.update(self._actor_metrics)
+        self.updates += 1
+        return metrics
+
+    @torch.no_grad()
+    def evaluate_model(self, batch: Batch) -> dict[str, float]:
+        """Held-out world-model quality: one-step and horizon next-code accuracy (expected codes), reward error."""
+        m, b = self.model, self._tensors(batch)
+        target_idx = m.fsq.codes_to_indices(m.encode(b["obs"][:, 1:]))
+        feat = m.features(m.encode(b["obs"][:, 0]))
+        accs, errs = [], []
+        for t in range(b["act"].shape[1]):
+            a = b["act"][:, t]
+            logits = m.dynamics_logits(feat, a)
+            accs.append(float((logits.argmax(-1) == target_idx[:, t]).float().mean()))
+            errs.append(float((m.predict_reward(feat, a) - b["rew"][:, t]).abs().mean()) / self.cfg.reward_scale)
+            feat = m.expected_features(fast_softmax(logits))
+        return {"heldout_next_code_acc": accs[0], "heldout_horizon_code_acc": float(np.mean(accs)),
+                "heldout_reward_mae": errs[0], "heldout_horizon_reward_mae": float(np.mean(errs))}

@@ -1,0 +1,132 @@
+"""Replay: episodes in flat arrays, horizon slices that never cross an episode, n-step returns.
+
+Episodes are appended whole, so every derived index (valid slice starts, n-step targets) is computed
+once per episode, not per sample: sampling is a few vectorised gathers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dcwm_pipeline.data.episode import Episode
+from dcwm_pipeline.errors import DcwmError
+
+
+@dataclass
+class Batch:
+    """A batch of B slices: obs [B, H+1, obs_dim], actions/rewards [B, H, …], and n-step critic targets."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    nstep_return: np.ndarray  # [B] Σ_{k<m} γ^k r_{t+k}, m = min(n, steps left in the episode)
+    nstep_discount: np.ndarray  # [B] γ^m, or 0 when the episode terminated within those m steps
+    nstep_obs: np.ndarray  # [B, obs_dim] observation at t+m to bootstrap from
+
+
+class ReplayBuffer:
+    def __init__(self, obs_dim: int, act_dim: int, horizon: int, n_step: int, gamma: float) -> None:
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.horizon, self.n_step, self.gamma = horizon, n_step, gamma
+        self._obs: list[np.ndarray] = []
+        self._act: list[np.ndarray] = []
+        self._rew: list[np.ndarray] = []
+        self._term: list[np.ndarray] = []
+        self._ret: list[np.ndarray] = []
+        self._disc: list[np.ndarray] = []
+        self._next: list[np.ndarray] = []  # absolute obs row of the bootstrap observation
+        self._starts: list[np.ndarray] = []  # (obs_row, step_row) of every valid slice start
+        self._obs_rows = 0
+        self._step_rows = 0
+        self._dirty = True
+        self.episodes = 0
+
+    def __len__(self) -> int:
+        """Number of transitions."""
+        return self._step_rows
+
+    @property
+    def num_slices(self) -> int:
+        return int(sum(len(s) for s in self._starts))
+
+    def add(self, episode: Episode) -> None:
+        problems = episode.problems(self.obs_dim, self.act_dim)
+        if problems:
+            raise DcwmError(f"cannot replay episode: {problems[0]}")
+        T = episode.length
+        rewards = episode.rewards.astype(np.float32)
+        term = episode.terminations.astype(bool)
+        t = np.arange(T)
+        m = np.minimum(self.n_step, T - t)  # steps until the bootstrap state, never past the episode end
+        powers = self.gamma ** np.arange(self.n_step)
+        padded = np.concatenate([rewards, np.zeros(self.n_step, np.float32)])
+        window = np.lib.stride_tricks.sliding_window_view(padded, self.n_step)[:T]
+        mask = np.arange(self.n_step)[None, :] < m[:, None]
+        ret = (window * powers * mask).sum(1)
+        terminated_within = np.zeros(T, bool)
+        if term.any():
+            terminated_within = t + m >= T  # the only terminal step is the last one
+            terminated_within &= term[-1]
+        disc = np.where(terminated_within, 0.0, self.gamma ** m)
+        self._obs.append(episode.observations.astype(np.float32))
+        self._act.append(episode.actions.astype(np.float32))
+        self._rew.append(rewards)
+        self._term.append(term)
+        self._ret.append(ret.astype(np.float32))
+        self._disc.append(disc.astype(np.float32))
+        self._next.append((self._obs_rows + t + m).astype(np.int64))
+        if T >= self.horizon:
+            s = np.arange(T - self.horizon + 1)
+            self._starts.append(np.stack([self._obs_rows + s, self._step_rows + s], 1))
+        self._obs_rows += T + 1
+        self._step_rows += T
+        self.episodes += 1
+        self._dirty = True
+
+    def _consolidate(self) -> None:
+        if not self._dirty:
+            return
+        self.obs = np.concatenate(self._obs)
+        self.act = np.concatenate(self._act)
+        self.rew = np.concatenate(self._rew)
+        self.ret = np.concatenate(self._ret)
+        self.disc = np.concatenate(self._disc)
+        self.next_row = np.concatenate(self._next)
+        self.starts = np.concatenate(self._starts) if self._starts else np.zeros((0, 2), np.int64)
+        self._dirty = False
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        self._consolidate()
+        if len(self.starts) == 0:
+            raise DcwmError(f"replay holds no episode of at least {self.horizon} steps")
+        pick = self.starts[rng.integers(0, len(self.starts), batch_size)]
+        o, s = pick[:, 0], pick[:, 1]
+        H = self.horizon
+        obs = self.obs[o[:, None] + np.arange(H + 1)]
+        actions = self.act[s[:, None] + np.arange(H)]
+        rewards = self.rew[s[:, None] + np.arange(H)]
+        return Batch(obs, actions, rewards, self.ret[s], self.disc[s], self.obs[self.next_row[s]])
+
+    def obs_stats(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-dimension mean and std of every stored observation (for input normalisation)."""
+        self._consolidate()
+        return self.obs.mean(0), self.obs.std(0)
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """Everything needed to rebuild this buffer exactly (saved inside online checkpoints)."""
+        self._consolidate()
+        lengths = np.array([len(a) for a in self._act], dtype=np.int64)
+        return {"obs": self.obs, "act": self.act, "rew": self.rew,
+                "term": np.concatenate(self._term) if self._term else np.zeros(0, bool), "lengths": lengths}
+
+    def load_state_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        o = s = 0
+        for T in arrays["lengths"].tolist():
+            term = arrays["term"][s: s + T]
+            ep = Episode(arrays["obs"][o: o + T + 1], arrays["act"][s: s + T], arrays["rew"][s: s + T],
+                         term, ~term & (np.arange(T) == T - 1), np.zeros(T, bool))
+            self.add(ep)
+            o += T + 1
+            s += T

@@ -1,0 +1,98 @@
+"""The agent's hyperparameters: one frozen dataclass, presets in `configs/agent/<preset>.yaml`."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from dcwm_pipeline.config import CONFIGS_DIR, build, read_yaml
+from dcwm_pipeline.errors import DcwmError
+
+ENCODINGS = ("codebook", "onehot", "label")
+DYNAMICS = ("stochastic", "deterministic")
+CONSISTENCY = ("ce", "mse")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """World model, critic, actor and planner settings. Defaults are the published (`paper`) values."""
+
+    preset: str = "paper"
+    # world model
+    latent_dim: int = 512  # d: latent positions
+    fsq_levels: tuple[int, ...] = (5, 3)  # b = len(levels) channels, |C| = prod(levels) codes per position
+    enc_dim: int = 256
+    mlp_dim: int = 512
+    num_q: int = 5
+    horizon: int = 5  # latent rollout length in the world-model loss
+    rho: float = 0.9  # per-step weight of the rollout loss
+    consistency_coef: float = 1.0
+    reward_coef: float = 1.0
+    gumbel_tau: float = 1.0
+    reward_scale: float = 1.0  # rewards (and so Q) are multiplied by this inside the agent
+    # ablations
+    encoding: str = "codebook"  # codebook | onehot | label
+    dynamics: str = "stochastic"  # stochastic (Gumbel-softmax samples) | deterministic (expected code)
+    consistency: str = "ce"  # ce (cross-entropy on code indices) | mse (on codes)
+    # critic and prior policy (TD3 style)
+    gamma: float = 0.99
+    n_step: int = 3
+    tau: float = 0.005
+    policy_noise: float = 0.2
+    noise_clip: float = 0.3
+    actor_update_freq: int = 2
+    bc_alpha: float = 0.0  # TD3+BC: 0 turns the behaviour-cloning term off
+    # optimisation
+    lr_wm: float = 1e-4
+    lr_ac: float = 3e-4
+    grad_clip: float = 20.0
+    batch_size: int = 512
+    # MPPI
+    mppi_horizon: int = 3
+    iterations: int = 6
+    num_samples: int = 512
+    num_pi_trajs: int = 24
+    num_elites: int = 64
+    min_std: float = 0.05
+    max_std: float = 2.0
+    temperature: float = 0.5
+    # exploration during online training: std decays linearly over `explore_episodes` episodes
+    explore_start: float = 1.0
+    explore_end: float = 0.05
+    explore_episodes: int = 250
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.encoding in ENCODINGS, f"encoding must be one of {ENCODINGS}"),
+            (self.dynamics in DYNAMICS, f"dynamics must be one of {DYNAMICS}"),
+            (self.consistency in CONSISTENCY, f"consistency must be one of {CONSISTENCY}"),
+            (all(level >= 2 for level in self.fsq_levels) and self.fsq_levels, "fsq_levels must be integers ≥ 2"),
+            (self.num_elites <= self.num_samples + self.num_pi_trajs, "num_elites exceeds the number of trajectories"),
+            (self.num_q >= 2, "num_q must be ≥ 2 (targets use the min of two heads)"),
+            (min(self.latent_dim, self.horizon, self.mppi_horizon, self.iterations, self.n_step, self.batch_size) >= 1,
+             "sizes and horizons must be ≥ 1"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise DcwmError(f"agent config: {message}")
+
+    @property
+    def code_channels(self) -> int:
+        return len(self.fsq_levels)
+
+    @property
+    def num_codes(self) -> int:
+        return math.prod(self.fsq_levels)
+
+
+def load_agent_config(preset: str, overrides: dict[str, Any] | None = None) -> AgentConfig:
+    """A preset from configs/agent/<preset>.yaml with `--set key=value` overrides."""
+    path = CONFIGS_DIR / "agent" / f"{preset}.yaml"
+    if not path.exists():
+        known = sorted(p.stem for p in (CONFIGS_DIR / "agent").glob("*.yaml"))
+        raise DcwmError(f"unknown preset {preset!r}; choose from {', '.join(known)}")
+    values = read_yaml(path)
+    values.update(overrides or {})
+    values["preset"] = preset
+    return build(AgentConfig, values)

@@ -1,0 +1,58 @@
+"""Building blocks: Linear→LayerNorm→Mish MLPs and a batched ensemble of them (the critic heads)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def mlp(in_dim: int, hidden: list[int], out_dim: int) -> nn.Sequential:
+    """Linear→LayerNorm→Mish for each hidden layer, then a plain Linear."""
+    layers: list[nn.Module] = []
+    for width in hidden:
+        layers += [nn.Linear(in_dim, width), nn.LayerNorm(width), nn.Mish()]
+        in_dim = width
+    layers.append(nn.Linear(in_dim, out_dim))
+    return nn.Sequential(*layers)
+
+
+class EnsembleLinear(nn.Module):
+    """E independent linear layers applied in one batched matmul: x [E, B, in] → [E, B, out]."""
+
+    def __init__(self, num: int, in_dim: int, out_dim: int) -> None:
+        super().__init__()
+        bound = 1 / math.sqrt(in_dim)
+        self.weight = nn.Parameter(torch.empty(num, in_dim, out_dim).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(num, 1, out_dim).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor, heads: torch.Tensor | None = None) -> torch.Tensor:
+        w, b = (self.weight, self.bias) if heads is None else (self.weight[heads], self.bias[heads])
+        return torch.baddbmm(b, x, w)
+
+
+class EnsembleMLP(nn.Module):
+    """An ensemble of `mlp`s with per-member LayerNorm; `heads` evaluates only a subset (planning uses 2 of 5)."""
+
+    def __init__(self, num: int, in_dim: int, hidden: list[int], out_dim: int) -> None:
+        super().__init__()
+        self.num = num
+        dims = [in_dim, *hidden]
+        self.linears = nn.ModuleList(EnsembleLinear(num, a, b) for a, b in zip(dims[:-1], dims[1:]))
+        self.norm_weight = nn.ParameterList(nn.Parameter(torch.ones(num, 1, w)) for w in hidden)
+        self.norm_bias = nn.ParameterList(nn.Parameter(torch.zeros(num, 1, w)) for w in hidden)
+        self.out = EnsembleLinear(num, dims[-1], out_dim)
+
+    def forward(self, x: torch.Tensor, heads: torch.Tensor | None = None) -> torch.Tensor:
+        """x [B, in] → [E, B, out] (E = len(heads) when given)."""
+        n = self.num if heads is None else len(heads)
+        h = x.unsqueeze(0).expand(n, *x.shape)
+        for i, linear in enumerate(self.linears):
+            w, b = self.norm_weight[i], self.norm_bias[i]
+            if heads is not None:
+                w, b = w[heads], b[heads]
+            h = linear(h, heads)
+            h = F.mish(F.layer_norm(h, h.shape[-1:]) * w + b)
+        return self.out(h, heads)

@@ -1,0 +1,94 @@
+"""MPPI on expected codes (DC-MPC), batched over samples and over environments.
+
+Each call: encode the observation, roll the prior policy out for `num_pi_trajs` trajectories (the first
+noiseless, the rest with `policy_noise` so the deterministic actor contributes distinct candidates), then
+`iterations` rounds of: sample `num_samples` action sequences around the mean, score them with
+J = Σₕ γʰ R(ĉₕ, aₕ) + γᴴ Q(ĉ_H, π(ĉ_H)) on expected codes (Q: mean of 2 random heads of the ensemble),
+keep `num_elites`, and refit mean/std with weights exp(temperature·(J − max J)). The mean is warm-started
+by shifting the previous plan one step.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import torch
+
+from dcwm_pipeline.model.config import AgentConfig
+
+
+class LatentModel(Protocol):
+    """What the planner needs of a model (the WorldModel, or an analytic toy model in tests)."""
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor: ...
+    def features(self, codes: torch.Tensor) -> torch.Tensor: ...
+    def next_features(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor: ...
+    def predict_reward(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor: ...
+    def q(self, feat: torch.Tensor, action: torch.Tensor, heads: torch.Tensor | None = None) -> torch.Tensor: ...
+    def pi(self, feat: torch.Tensor) -> torch.Tensor: ...
+
+
+class MPPIPlanner:
+    def __init__(self, model: LatentModel, cfg: AgentConfig, act_dim: int, generator: torch.Generator) -> None:
+        self.model, self.cfg, self.act_dim = model, cfg, act_dim
+        self.generator = generator
+        self._mean: torch.Tensor | None = None
+
+    def reset(self) -> None:
+        """Forget the warm start (call at every episode start)."""
+        self._mean = None
+
+    def _randn(self, *shape: int, device: torch.device) -> torch.Tensor:
+        return torch.randn(*shape, generator=self.generator, device=self.generator.device).to(device)
+
+    def value(self, feat: torch.Tensor, actions: torch.Tensor, heads: torch.Tensor | None) -> torch.Tensor:
+        """J of action sequences actions [B, H, A] from features feat [B, F]."""
+        G = torch.zeros(feat.shape[0], device=feat.device)
+        discount = 1.0
+        for h in range(actions.shape[1]):
+            a = actions[:, h]
+            G = G + discount * self.model.predict_reward(feat, a)
+            feat = self.model.next_features(feat, a)
+            discount *= self.cfg.gamma
+        return G + discount * self.model.q(feat, self.model.pi(feat), heads).mean(0)
+
+    @torch.no_grad()
+    def plan(self, obs: torch.Tensor, explore_std: float = 0.0) -> torch.Tensor:
+        """obs [E, obs_dim] → first actions [E, A]. `explore_std` > 0 samples an elite and adds noise."""
+        cfg, device = self.cfg, obs.device
+        E, H, A, N, P, K = obs.shape[0], cfg.mppi_horizon, self.act_dim, cfg.num_samples, cfg.num_pi_trajs, cfg.num_elites
+        feat0 = self.model.features(self.model.encode(obs))
+        actions = torch.empty(E, N + P, H, A, device=device)
+        if P:
+            f = feat0.repeat_interleave(P, 0)
+            noise_scale = torch.full((E, P, 1), cfg.policy_noise, device=device)
+            noise_scale[:, 0] = 0.0
+            for h in range(H):
+                a = self.model.pi(f).view(E, P, A)
+                a = (a + noise_scale * self._randn(E, P, A, device=device)).clamp(-1, 1)
+                actions[:, N:, h] = a
+                if h < H - 1:
+                    f = self.model.next_features(f, a.view(E * P, A))
+        mean = torch.zeros(E, H, A, device=device)
+        if self._mean is not None and self._mean.shape == mean.shape:
+            mean[:, :-1] = self._mean[:, 1:]
+        std = torch.full((E, H, A), cfg.max_std, device=device)
+        feat = feat0.repeat_interleave(N + P, 0)
+        heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.generator.device)[:2].to(device)
+        for _ in range(cfg.iterations):
+            actions[:, :N] = (mean.unsqueeze(1) + std.unsqueeze(1) * self._randn(E, N, H, A, device=device)).clamp(-1, 1)
+            value = self.value(feat, actions.view(E * (N + P), H, A), heads).view(E, N + P)
+            value = torch.nan_to_num(value, nan=-1e9)
+            elite_value, elite_idx = value.topk(K, dim=1)
+            elite_actions = actions.gather(1, elite_idx[:, :, None, None].expand(E, K, H, A))
+            score = torch.exp(cfg.temperature * (elite_value - elite_value.max(1, keepdim=True).values))
+            score = score / score.sum(1, keepdim=True)
+            w = score[:, :, None, None]
+            mean = (w * elite_actions).sum(1)
+            std = ((w * (elite_actions - mean.unsqueeze(1)) ** 2).sum(1)).sqrt().clamp(cfg.min_std, cfg.max_std)
+        self._mean = mean
+        if explore_std <= 0:
+            return mean[:, 0].clamp(-1, 1)
+        pick = torch.multinomial(score.to(self.generator.device), 1, generator=self.generator).squeeze(1).to(device)
+        chosen = elite_actions[torch.arange(E, device=device), pick, 0]
+        return (chosen + explore_std * self._randn(E, A, device=device)).clamp(-1, 1)

@@ -1,0 +1,1 @@
+"""Training loops (offline pretraining, online fine-tuning), checkpoints and metric logs."""

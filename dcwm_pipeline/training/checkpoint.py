@@ -1,0 +1,162 @@
+"""Checkpoints: safetensors weights + JSON/YAML state, written atomically; loading never unpickles.
+
+    <run>/checkpoints/<step>/model.safetensors      model parameters and buffers
+                            /optim.safetensors      optimiser tensors and the torch generator state
+                            /state.json             step, optimiser structure, numpy RNG, datasets, extra
+                            /config.yaml            agent config + environment sizes (human-readable)
+                            /replay.safetensors     (optional) replay arrays, for online runs
+    <run>/checkpoints/last -> <step>                 a symlink swapped atomically
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from safetensors import SafetensorError
+from safetensors.numpy import load_file as load_numpy, save_file as save_numpy
+from safetensors.torch import load_file, save_file
+
+from dcwm_pipeline.agent import DCWMAgent, resolve_device
+from dcwm_pipeline.config import build, to_dict
+from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.model.config import AgentConfig
+
+
+@dataclass
+class CheckpointInfo:
+    """What a checkpoint says about itself besides the weights."""
+
+    path: Path
+    step: int
+    env_id: str
+    obs_dim: int
+    act_dim: int
+    config: AgentConfig
+    datasets: list[dict[str, Any]] = field(default_factory=list)
+    extra: dict[str, Any] = field(default_factory=dict)  # loop state: RNG, counters, …
+
+
+def _optim_to_flat(name: str, optim: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    sd = optim.state_dict()
+    tensors, meta = {}, {"param_groups": sd["param_groups"], "state": {}}
+    for idx, state in sd["state"].items():
+        meta["state"][str(idx)] = {}
+        for key, value in state.items():
+            if torch.is_tensor(value):
+                tensors[f"{name}/{idx}/{key}"] = value.detach().cpu().contiguous()
+                meta["state"][str(idx)][key] = "tensor"
+            else:
+                meta["state"][str(idx)][key] = value
+    return tensors, meta
+
+
+def _optim_from_flat(name: str, optim: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
+    state = {}
+    for idx, entries in meta["state"].items():
+        state[int(idx)] = {k: tensors[f"{name}/{idx}/{k}"] if v == "tensor" else v for k, v in entries.items()}
+    optim.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+
+
+def save_checkpoint(run_dir: Path, step: int, agent: DCWMAgent, env_id: str, datasets: list[dict[str, Any]],
+                    extra: dict[str, Any] | None = None, replay: dict[str, np.ndarray] | None = None) -> Path:
+    """Write checkpoints/<step>/ via a temporary folder and rename, then point `last` at it."""
+    root = Path(run_dir) / "checkpoints"
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = root / f".tmp-{step}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    state_dict = {k: v.detach().cpu().contiguous() for k, v in agent.model.state_dict().items()}
+    save_file(state_dict, str(tmp / "model.safetensors"))
+    tensors: dict[str, torch.Tensor] = {"rng/generator": agent.generator.get_state()}
+    optim_meta = {}
+    for name, optim in (("wm", agent.wm_optim), ("critic", agent.critic_optim), ("actor", agent.actor_optim)):
+        t, meta = _optim_to_flat(name, optim)
+        tensors.update(t)
+        optim_meta[name] = meta
+    save_file(tensors, str(tmp / "optim.safetensors"))
+    state = {"step": step, "updates": agent.updates, "env_id": env_id, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
+             "datasets": datasets, "optimizers": optim_meta, "extra": extra or {}}
+    (tmp / "state.json").write_text(json.dumps(state, indent=1))
+    (tmp / "config.yaml").write_text(yaml.safe_dump({"env_id": env_id, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
+                                                     "agent": to_dict(agent.cfg)}, sort_keys=False))
+    if replay:
+        save_numpy({k: np.ascontiguousarray(v) for k, v in replay.items()}, str(tmp / "replay.safetensors"))
+    for f in tmp.iterdir():  # make the files durable before they become visible
+        with open(f, "rb") as fh:
+            os.fsync(fh.fileno())
+    final = root / str(step)
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    link = root / f".last-{os.getpid()}"
+    if link.is_symlink() or link.exists():
+        link.unlink()
+    link.symlink_to(str(step))
+    os.replace(link, root / "last")
+    return final
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A run folder (its checkpoints/last) or a checkpoint folder → the checkpoint folder."""
+    path = Path(path)
+    if not path.exists():
+        raise DcwmError(f"checkpoint not found: {path}")
+    for candidate in (path, path / "checkpoints" / "last", path / "last"):
+        if (candidate / "model.safetensors").exists() and (candidate / "state.json").exists():
+            return candidate.resolve()
+    raise DcwmError(f"{path} is neither a run folder with checkpoints/last nor a checkpoint folder")
+
+
+def read_checkpoint_info(path: str | Path) -> CheckpointInfo:
+    ckpt = resolve_checkpoint(path)
+    try:
+        state = json.loads((ckpt / "state.json").read_text())
+        config = yaml.safe_load((ckpt / "config.yaml").read_text())
+        agent_cfg = build(AgentConfig, config["agent"])
+        return CheckpointInfo(ckpt, int(state["step"]), state["env_id"], int(state["obs_dim"]), int(state["act_dim"]),
+                              agent_cfg, state.get("datasets", []), state.get("extra", {}))
+    except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError) as exc:
+        raise DcwmError(f"{ckpt} is a corrupt checkpoint ({type(exc).__name__}: {exc})") from None
+
+
+def load_checkpoint(path: str | Path, device: str = "auto", agent: DCWMAgent | None = None,
+                    with_training_state: bool = True) -> tuple[DCWMAgent, CheckpointInfo]:
+    """Rebuild the agent (or load into `agent`), with optimisers and RNG when `with_training_state`."""
+    info = read_checkpoint_info(path)
+    if agent is None:
+        agent = DCWMAgent(info.obs_dim, info.act_dim, info.config, resolve_device(device))
+    try:
+        weights = load_file(str(info.path / "model.safetensors"), device=str(agent.device))
+        agent.model.load_state_dict(weights)
+        if with_training_state:
+            state = json.loads((info.path / "state.json").read_text())
+            tensors = load_file(str(info.path / "optim.safetensors"))
+            for name, optim in (("wm", agent.wm_optim), ("critic", agent.critic_optim), ("actor", agent.actor_optim)):
+                _optim_from_flat(name, optim, tensors, state["optimizers"][name])
+            agent.generator.set_state(tensors["rng/generator"])
+            agent.updates = int(state["updates"])
+    except (SafetensorError, RuntimeError, KeyError, OSError, ValueError) as exc:
+        raise DcwmError(f"{info.path}: cannot load checkpoint ({str(exc).splitlines()[0]})") from None
+    return agent, info
+
+
+def load_replay_arrays(path: str | Path) -> dict[str, np.ndarray] | None:
+    ckpt = resolve_checkpoint(path)
+    f = ckpt / "replay.safetensors"
+    return load_numpy(str(f)) if f.exists() else None
+
+
+def load_agent(path: str | Path, device: str = "auto") -> DCWMAgent:
+    """The agent API for later stages: weights from a run folder (its last checkpoint) or a checkpoint folder."""
+    agent, _ = load_checkpoint(path, device, with_training_state=False)
+    agent.model.eval()
+    return agent

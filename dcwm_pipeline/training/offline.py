@@ -1,0 +1,156 @@
+"""`dcwm pretrain`: learn world model, critic and prior policy from logged datasets alone.
+
+Read top to bottom: load datasets → hold out episodes → replay → agent → loop(update, log, evaluate,
+checkpoint). A killed run resumes from its last checkpoint with the same step count, RNG and metrics.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+
+from dcwm_pipeline.agent import DCWMAgent, resolve_device
+from dcwm_pipeline.config import to_dict
+from dcwm_pipeline.data.replay import ReplayBuffer
+from dcwm_pipeline.data.sources import load_datasets
+from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.model.config import load_agent_config
+from dcwm_pipeline.training.checkpoint import load_checkpoint, read_checkpoint_info, save_checkpoint
+from dcwm_pipeline.training.logger import MetricsLogger
+
+METRICS = ["wm_loss", "consistency_loss", "reward_loss", "next_code_acc", "codebook_usage", "critic_loss", "q_mean",
+           "q_target", "actor_loss", "bc_loss", "wm_grad_norm", "heldout_next_code_acc", "heldout_horizon_code_acc",
+           "heldout_reward_mae", "heldout_horizon_reward_mae", "updates_per_s", "elapsed_s"]
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    datasets: tuple[str, ...]
+    preset: str = "small"
+    steps: int = 2000
+    out: str | None = None  # default runs/pretrain/<timestamp>_<task>_<seed>
+    seed: int = 0
+    device: str = "auto"
+    checkpoint_every: int = 1000
+    log_every: int = 50
+    eval_every: int = 250
+    heldout_fraction: float = 0.1
+    bc_alpha: float | None = None  # None: the preset's value
+    resume: bool = False
+    overwrite: bool = False
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class PretrainResult:
+    run_dir: Path
+    step: int
+    metrics: dict[str, float]
+    seconds: float
+
+
+def _run_dir(cfg: PretrainConfig, task: str) -> Path:
+    if cfg.out:
+        return Path(cfg.out)
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / "pretrain" / f"{stamp}_{task.replace('/', '-')}_{cfg.seed}"
+
+
+def _split(n: int, fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Held-out episode indices (at least one when there are two or more episodes) and the rest."""
+    order = rng.permutation(n)
+    k = min(n - 1, max(1, int(round(n * fraction)))) if n >= 2 and fraction > 0 else 0
+    return np.sort(order[k:]), np.sort(order[:k])
+
+
+def pretrain(cfg: PretrainConfig, on_step: Callable[[int, dict[str, float]], None] | None = None) -> PretrainResult:
+    if cfg.steps < 1:
+        raise DcwmError(f"--steps must be ≥ 1, got {cfg.steps}")
+    agent_cfg = load_agent_config(cfg.preset, cfg.overrides)
+    if cfg.bc_alpha is not None:
+        agent_cfg = replace(agent_cfg, bc_alpha=cfg.bc_alpha)
+    data = load_datasets(list(cfg.datasets))
+    md = data.metadata
+    run_dir = _run_dir(cfg, md.env_id)
+
+    start_step = 0
+    if run_dir.exists() and any(run_dir.iterdir()):
+        if cfg.resume:
+            info = read_checkpoint_info(run_dir)
+            if info.config != agent_cfg:
+                raise DcwmError(f"{run_dir} was trained with preset {info.config.preset!r} and other settings; "
+                                "resume with the same --preset/--set, or start a new --out")
+            if info.env_id != md.env_id:
+                raise DcwmError(f"{run_dir} holds a checkpoint of {info.env_id}, the datasets are {md.env_id}")
+            start_step = info.step
+        elif cfg.overwrite:
+            shutil.rmtree(run_dir)
+        else:
+            raise DcwmError(f"{run_dir} already exists; pass --resume to continue it or --overwrite to replace it")
+    elif cfg.resume:
+        raise DcwmError(f"nothing to resume: {run_dir} has no checkpoint")
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+    rng = np.random.default_rng(cfg.seed)
+    train_idx, heldout_idx = _split(len(data.episodes), cfg.heldout_fraction, rng)
+    train = ReplayBuffer(md.obs_dim, md.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma)
+    heldout = ReplayBuffer(md.obs_dim, md.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma)
+    for i in train_idx:
+        train.add(data.episodes[i])
+    for i in heldout_idx:
+        heldout.add(data.episodes[i])
+    if train.num_slices == 0:
+        raise DcwmError(f"no training episode has the {agent_cfg.horizon} steps a horizon slice needs")
+
+    device = resolve_device(cfg.device)
+    agent = DCWMAgent(md.obs_dim, md.act_dim, agent_cfg, device, seed=cfg.seed)
+    mean, std = train.obs_stats()
+    agent.model.set_obs_stats(torch.as_tensor(mean, device=device), torch.as_tensor(std, device=device))
+    if start_step:
+        agent, info = load_checkpoint(run_dir, agent=agent)
+        rng.bit_generator.state = info.extra["numpy_rng"]
+    heldout_batch = heldout.sample(512, np.random.default_rng(cfg.seed + 1)) if heldout.num_slices else None
+
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(
+        {"command": "pretrain", "pretrain": to_dict(cfg), "agent": to_dict(agent_cfg), "env_id": md.env_id,
+         "datasets": data.records, "heldout_episodes": heldout_idx.tolist(), "device": str(device)}, sort_keys=False))
+    logger = MetricsLogger(run_dir, METRICS, resume_step=start_step if start_step else None)
+
+    def checkpoint(step: int) -> None:
+        save_checkpoint(run_dir, step, agent, md.env_id, data.records, extra={"numpy_rng": rng.bit_generator.state})
+
+    t0 = time.perf_counter()
+    window_start, window_steps = t0, 0
+    metrics: dict[str, float] = {}
+    step = start_step
+    try:
+        for step in range(start_step + 1, cfg.steps + 1):
+            metrics = agent.update(train.sample(agent_cfg.batch_size, rng))
+            window_steps += 1
+            if step % cfg.eval_every == 0 and heldout_batch is not None:
+                metrics.update(agent.evaluate_model(heldout_batch))
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                now = time.perf_counter()
+                metrics["updates_per_s"] = window_steps / max(now - window_start, 1e-9)
+                metrics["elapsed_s"] = now - t0
+                window_start, window_steps = now, 0
+                logger.log(step, metrics)
+            if on_step is not None:
+                on_step(step, metrics)
+            if step % cfg.checkpoint_every == 0 and step != cfg.steps:
+                checkpoint(step)
+        if heldout_batch is not None:
+            metrics.update(agent.evaluate_model(heldout_batch))
+        checkpoint(step)
+    finally:
+        logger.close()
+    return PretrainResult(run_dir, step, metrics, time.perf_counter() - t0)

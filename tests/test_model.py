@@ -1,0 +1,108 @@
+import numpy as np
+import pytest
+import torch
+
+from dcwm_pipeline.agent import DCWMAgent
+from dcwm_pipeline.data.replay import ReplayBuffer
+from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.model import FSQ, AgentConfig, load_agent_config
+from dcwm_pipeline.model.world_model import code_cross_entropy, fast_log_softmax, fast_softmax
+
+TINY = dict(latent_dim=8, mlp_dim=32, enc_dim=32, batch_size=32, num_samples=32, num_pi_trajs=4, num_elites=8, iterations=2)
+
+
+@pytest.mark.parametrize("levels", [(5, 3), (8, 5, 5, 5), (4, 4)])
+def test_fsq_codes_lie_on_the_grid_and_round_trip_through_indices(levels):
+    fsq = FSQ(levels)
+    codes = fsq(torch.randn(1000, len(levels)) * 3)
+    for ch, level in enumerate(levels):
+        allowed = torch.unique(fsq.codebook[:, ch])
+        assert len(allowed) == level and codes[:, ch].abs().max() <= 1.0
+        assert torch.isin(codes[:, ch], allowed).all()
+    idx = fsq.codes_to_indices(codes)
+    assert idx.min() >= 0 and idx.max() < np.prod(levels)
+    torch.testing.assert_close(fsq.indices_to_codes(idx), codes)
+    all_idx = torch.arange(fsq.num_codes)
+    assert torch.equal(fsq.codes_to_indices(fsq.indices_to_codes(all_idx)), all_idx)
+    reached = torch.unique(fsq.codes_to_indices(fsq(torch.randn(20_000, len(levels)) * 1.5)))
+    assert len(reached) == fsq.num_codes  # the squash reaches every code
+
+
+def test_fsq_gradients_pass_straight_through_rounding():
+    fsq = FSQ((5, 3))
+    z = torch.randn(64, 2, requires_grad=True)
+    fsq(z).sum().backward()
+    assert z.grad is not None and (z.grad.abs() > 0).all()
+    z2 = z.detach().clone().requires_grad_()
+    (fsq.bound(z2) / fsq.half_width).sum().backward()
+    torch.testing.assert_close(z.grad, z2.grad)  # identical to the gradient of the un-rounded path
+
+
+def test_fast_softmax_and_cross_entropy_match_torch():
+    x = torch.randn(7, 11, 15) * 10
+    torch.testing.assert_close(fast_softmax(x), torch.softmax(x, -1))
+    torch.testing.assert_close(fast_log_softmax(x), torch.log_softmax(x, -1))
+    t = torch.randint(0, 15, (7, 11))
+    torch.testing.assert_close(code_cross_entropy(x, t), torch.nn.functional.cross_entropy(x.reshape(-1, 15), t.reshape(-1)))
+
+
+def test_presets_load_and_bad_settings_are_user_errors():
+    paper = load_agent_config("paper")
+    assert paper.latent_dim == 512 and paper.num_codes == 15 and paper.num_samples == 512 and paper.num_q == 5
+    small = load_agent_config("small", {"latent_dim": 32})
+    assert small.preset == "small" and small.latent_dim == 32
+    with pytest.raises(DcwmError, match="unknown preset"):
+        load_agent_config("huge")
+    with pytest.raises(DcwmError, match="encoding"):
+        AgentConfig(encoding="words")
+    with pytest.raises(DcwmError, match="unknown config key"):
+        load_agent_config("small", {"latentdim": 3})
+
+
+def _toy_buffer(cfg: AgentConfig, episodes: int = 8, T: int = 30) -> ReplayBuffer:
+    """A deterministic linear system: the next observation is a fixed function of (obs, action)."""
+    from dcwm_pipeline.data.episode import Episode
+
+    rng = np.random.default_rng(0)
+    buf = ReplayBuffer(6, 2, cfg.horizon, cfg.n_step, cfg.gamma)
+    A = rng.normal(size=(6, 6)) * 0.3
+    B = rng.normal(size=(2, 6))
+    for _ in range(episodes):
+        obs = [rng.normal(size=6)]
+        acts = rng.uniform(-1, 1, (T, 2))
+        for a in acts:
+            obs.append(np.tanh(obs[-1] @ A + a @ B))
+        obs = np.array(obs, np.float32)
+        trunc = np.zeros(T, bool)
+        trunc[-1] = True
+        buf.add(Episode(obs, acts.astype(np.float32), -np.abs(obs[1:, 0]).astype(np.float32), np.zeros(T, bool), trunc, np.zeros(T, bool)))
+    return buf
+
+
+@pytest.mark.parametrize("overrides", [{}, {"encoding": "onehot"}, {"encoding": "label"}, {"dynamics": "deterministic"}, {"consistency": "mse"}])
+def test_dynamics_cross_entropy_falls_on_a_fixed_small_dataset(overrides):
+    cfg = AgentConfig(**{**TINY, **overrides, "lr_wm": 1e-3})
+    buf = _toy_buffer(cfg)
+    agent = DCWMAgent(6, 2, cfg, seed=0)
+    rng = np.random.default_rng(0)
+    batch = buf.sample(64, rng)
+    key = "consistency_loss"
+    first = agent.update(batch)[key]
+    for _ in range(150):
+        last = agent.update(batch)[key]
+    assert last < 0.6 * first, (first, last)
+    assert np.isfinite(agent.update(batch)["critic_loss"])
+
+
+def test_agent_is_reproducible_for_a_seed():
+    cfg = AgentConfig(**TINY)
+    buf = _toy_buffer(cfg)
+    runs = []
+    for _ in range(2):
+        agent = DCWMAgent(6, 2, cfg, seed=3)
+        rng = np.random.default_rng(3)
+        metrics = [agent.update(buf.sample(32, rng))["wm_loss"] for _ in range(3)]
+        agent.generator.manual_seed(9)
+        runs.append((metrics, agent.act(np.zeros(6, np.float32))))
+    assert runs[0][0] == runs[1][0]
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])

@@ -1,0 +1,71 @@
+import torch
+
+from dcwm_pipeline.model import AgentConfig
+from dcwm_pipeline.planning import MPPIPlanner
+
+TARGETS = torch.tensor([[0.6, -0.5, 0.3], [-0.7, 0.2, 0.9], [0.1, 0.8, -0.4]])  # best action at each step
+GOAL = TARGETS[0]
+
+
+class StepTargets:
+    """Analytic latent model with a known optimum: the feature carries the step index h, r = -‖a − T[h]‖²,
+    Q = 0. The best 3-step plan is a_h = T[h] exactly, with J* = 0."""
+
+    def encode(self, obs):
+        return obs
+
+    def features(self, codes):
+        return codes
+
+    def next_features(self, feat, action):
+        return feat + 1.0
+
+    def predict_reward(self, feat, action):
+        h = feat[:, 0].long().clamp(0, len(TARGETS) - 1)
+        return -((action - TARGETS[h]) ** 2).sum(-1)
+
+    def q(self, feat, action, heads=None):
+        return torch.zeros(1, feat.shape[0])
+
+    def pi(self, feat):
+        return torch.zeros(feat.shape[0], 3)
+
+
+CFG = AgentConfig(mppi_horizon=3, iterations=6, num_samples=256, num_pi_trajs=8, num_elites=32, gamma=1.0, temperature=0.5)
+
+
+def test_mppi_finds_the_known_optimum_far_better_than_random_shooting():
+    planner = MPPIPlanner(StepTargets(), CFG, act_dim=3, generator=torch.Generator().manual_seed(0))
+    x0 = torch.zeros(1, 3)
+    first = planner.plan(x0)
+    plan = planner._mean  # the refined mean sequence [1, H, A]
+    j_star = float(planner.value(x0, TARGETS[None], None))
+    j_mppi = float(planner.value(x0, plan, None))
+    g = torch.Generator().manual_seed(1)
+    budget = CFG.iterations * (CFG.num_samples + CFG.num_pi_trajs)
+    random_plans = torch.rand(budget, 3, 3, generator=g) * 2 - 1
+    j_random = float(planner.value(x0.expand(budget, 3), random_plans, None).max())
+    assert j_star == 0.0
+    assert j_mppi > j_star - 0.02, (j_mppi, j_star)
+    assert (j_star - j_mppi) < 0.2 * (j_star - j_random), (j_star, j_mppi, j_random)
+    torch.testing.assert_close(first[0], GOAL, atol=0.1, rtol=0)
+
+
+def test_mppi_is_batched_over_environments_and_warm_starts_by_shifting():
+    planner = MPPIPlanner(StepTargets(), CFG, act_dim=3, generator=torch.Generator().manual_seed(0))
+    obs = torch.tensor([[0.0, 0, 0], [1.0, 0, 0]])  # the second env is one step further along
+    actions = planner.plan(obs)
+    assert actions.shape == (2, 3)
+    torch.testing.assert_close(actions, TARGETS[:2], atol=0.1, rtol=0)
+    previous = planner._mean.clone()
+    planner.cfg = AgentConfig(**{**CFG.__dict__, "iterations": 1, "max_std": 1e-3, "min_std": 1e-4, "num_pi_trajs": 0})
+    planner.plan(obs)
+    torch.testing.assert_close(planner._mean[:, :-1], previous[:, 1:], atol=0.01, rtol=0)
+    planner.reset()
+    assert planner._mean is None
+
+
+def test_exploration_adds_noise_and_stays_in_bounds():
+    planner = MPPIPlanner(StepTargets(), CFG, act_dim=3, generator=torch.Generator().manual_seed(0))
+    a = torch.stack([planner.plan(torch.zeros(1, 3), explore_std=0.5)[0] for _ in range(20)])
+    assert a.abs().max() <= 1.0 and a.std(0).min() > 0.05
