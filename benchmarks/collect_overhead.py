@@ -44,13 +44,13 @@ def bare_loop(task: str, episodes: int, action_repeat: int = 2, env_steps: int =
 
 
 def collector(task: str, episodes: int, formats: tuple[str, ...]) -> float:
-    """Agent steps per second of `dcwm collect` (rollout + writing), timed the same way as the bare loop."""
+    """Agent steps per second of `dcwm collect`: from the first reset until every file is closed (building the
+    environment is left out, as it is for the bare loop)."""
     from dcwm_pipeline.collect import CollectConfig, collect
 
     with tempfile.TemporaryDirectory() as out:
-        start = time.perf_counter()
         result = collect(CollectConfig(task=f"mw/{task}", policy="scripted", episodes=episodes, formats=formats, out=out))
-        return result.steps / (time.perf_counter() - start)
+        return result.steps / result.seconds
 
 
 def main() -> None:
