@@ -2,6 +2,7 @@
 
 import json
 import shutil
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -14,6 +15,7 @@ from dcwm_pipeline.data.merge import merge_datasets
 from dcwm_pipeline.data.stats import dataset_stats
 from dcwm_pipeline.errors import DcwmError
 from test_cli import assert_user_error, run
+from hf_caches import isolated_hf_caches  # noqa: F401  (autouse)
 from test_datasets import assert_same_episode
 
 FORMATS = ["hdf5", "mcap", "lerobot"]
@@ -118,7 +120,7 @@ def test_cli_convert_stats_merge_and_collect_lerobot(sources, tmp_path):
     data = json.loads(stats.stdout)
     assert data["features"]["actions"]["count"] == 300 and len(data["features"]["observations"]["mean"]) == 39
     for png in data["plots"]:
-        assert open(png, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+        assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [p.split("/")[-1] for p in data["plots"]] == ["episode_lengths.png", "success.png"]
     assert_user_error(run("datasets", "stats", str(tmp_path / "r.lerobot")), "already exists; pass --overwrite")
     merged = run("datasets", "merge", str(sources["hdf5"]), str(tmp_path / "r.lerobot"), "--out", str(tmp_path / "m.hdf5"))

@@ -15,6 +15,7 @@ from dcwm_pipeline.data.hub import VERSION_TAG, parse_hub_path, pull, push
 from dcwm_pipeline.errors import DcwmError
 from hub_standin import HubStandIn
 from test_cli import assert_user_error
+from hf_caches import isolated_hf_caches  # noqa: F401  (autouse)
 from test_datasets import assert_same_episode
 
 LEROBOT_FILES = {"meta/info.json", "meta/stats.json", "meta/tasks.parquet", "meta/dcwm.json",
@@ -36,9 +37,14 @@ def hub(hub_server, monkeypatch, tmp_path):
     monkeypatch.setenv("HF_TOKEN", "hf_stand_in_token")
     monkeypatch.setenv("HF_HOME", str(tmp_path / "hf_home"))
     monkeypatch.setenv("DCWM_CACHE", str(tmp_path / "dcwm_cache"))
-    import huggingface_hub.constants
+    import huggingface_hub.constants as constants
+    import huggingface_hub.file_download as file_download
 
-    monkeypatch.setattr(huggingface_hub.constants, "ENDPOINT", hub_server.url)  # in case it was imported before
+    # What HF_ENDPOINT set before the import would have given (another test may have imported huggingface_hub)
+    template = hub_server.url + "/{repo_id}/resolve/{revision}/{filename}"
+    monkeypatch.setattr(constants, "ENDPOINT", hub_server.url)
+    monkeypatch.setattr(constants, "HUGGINGFACE_CO_URL_TEMPLATE", template)
+    monkeypatch.setattr(file_download, "HUGGINGFACE_CO_URL_TEMPLATE", template)
     return hub_server
 
 

@@ -96,8 +96,13 @@ def hub_errors(action: str, repo_id: str, revision: str | None = None) -> Iterat
 
 def _hub_message(exc: BaseException, action: str, repo_id: str, revision: str | None) -> str | None:
     import requests
-    from huggingface_hub.errors import (HfHubHTTPError, LocalEntryNotFoundError, OfflineModeIsEnabled,
-                                        RepositoryNotFoundError, RevisionNotFoundError)
+    from huggingface_hub.errors import (
+        HfHubHTTPError,
+        LocalEntryNotFoundError,
+        OfflineModeIsEnabled,
+        RepositoryNotFoundError,
+        RevisionNotFoundError,
+    )
 
     unreachable = f"cannot reach the Hugging Face Hub at {endpoint()}"
     offline_hint = f"{action} needs the Hub; local datasets and already-cached hf:// datasets work offline"
