@@ -65,10 +65,11 @@ def routes(state) -> list[str]:
 def test_push_uploads_lerobot_layout_card_and_files_in_one_commit_then_tags_v3(hub, small_datasets):
     result = push(small_datasets["hdf5"], "alice/reach", include=("hdf5", "mcap"))
     calls = routes(hub.state)
-    assert calls[:5] == ["POST /api/repos/create", "POST /api/validate-yaml", "POST /api/datasets/alice/reach/preupload/main",
-                         "GET /api/datasets/alice/reach/revision/main", "POST /datasets/alice/reach.git/info/lfs/objects/batch"]
+    assert calls[:6] == ["POST /api/repos/create", "GET /api/datasets/alice/reach/tree/main", "POST /api/validate-yaml",
+                         "POST /api/datasets/alice/reach/preupload/main", "GET /api/datasets/alice/reach/revision/main",
+                         "POST /datasets/alice/reach.git/info/lfs/objects/batch"]
     lfs_puts = calls.count("PUT /lfs-upload/<sha256>")
-    assert calls[5 + lfs_puts:] == ["POST /api/datasets/alice/reach/commit/main", "GET /api/datasets/alice/reach/refs",
+    assert calls[6 + lfs_puts:] == ["POST /api/datasets/alice/reach/commit/main", "GET /api/datasets/alice/reach/refs",
                                     "POST /api/datasets/alice/reach/tag/<commit>"]
     repo = hub.state.repos["alice/reach"]
     assert len(repo.commits) == 2 and repo.branches["main"] == result.commit  # initial commit + ours
@@ -116,6 +117,20 @@ def test_pushing_again_moves_the_tag_and_reuses_stored_lfs_objects(hub, small_da
     assert "PUT /lfs-upload/<sha256>" not in calls  # the LFS batch said those objects exist: nothing re-sent
     repo = hub.state.repos["alice/reach"]
     assert second.commit != first.commit and repo.tags == {"v3.0": second.commit}
+    assert second.deleted == []
+
+
+def test_push_deletes_what_an_earlier_push_left_in_the_dataset_folders(hub, small_datasets):
+    push(small_datasets["hdf5"], "alice/reach", include=("hdf5", "mcap"))
+    repo = hub.state.repos["alice/reach"]
+    repo.commits[-1].files["data/chunk-000/file-001.parquet"] = (b"PAR1 stale", True)  # e.g. a bigger earlier dataset
+    repo.commits[-1].files["notes.txt"] = (b"the owner's own file", False)
+    hub.state.log.clear()
+    result = push(small_datasets["mcap"], "alice/reach")
+    assert "GET /api/datasets/alice/reach/tree/main" in routes(hub.state)  # the file listing
+    assert result.deleted == ["data/chunk-000/file-001.parquet", "dcwm/reach.hdf5", "dcwm/reach.mcap"]
+    files = repo.resolve("main").files
+    assert set(files) == LEROBOT_FILES | {"README.md", ".gitattributes", "notes.txt"}
 
 
 def test_dataset_card_describes_the_data_and_how_to_load_it(hub, small_datasets):

@@ -32,6 +32,7 @@ DEFAULT_ENDPOINT = "https://huggingface.co"
 VERSION_TAG = "v3.0"  # LeRobot's CODEBASE_VERSION (checked against lerobot in the tests)
 LEROBOT_PATTERNS = ["meta/*", "data/*", "videos/*", "README.md"]
 EXTRA_FOLDER = "dcwm"
+OWNED_FOLDERS = ("meta/", "data/", "videos/", "images/", f"{EXTRA_FOLDER}/")  # what a push replaces as a whole
 _REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*/[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
@@ -205,13 +206,14 @@ class PushResult:
     url: str
     commit: str
     tag: str
-    files: list[str] = field(default_factory=list)
+    files: list[str] = field(default_factory=list)  # uploaded
+    deleted: list[str] = field(default_factory=list)  # left by an earlier push, removed in the same commit
 
 
 def push(path: str | Path, repo_id: str, private: bool = False, include: tuple[str, ...] = (),
          license: str | None = None) -> PushResult:
     """Upload a dataset (any format) to the Hub as LeRobot v3.0 + card (+ `include` formats), tag it v3.0."""
-    from huggingface_hub import CommitOperationAdd, HfApi
+    from huggingface_hub import CommitOperationAdd, CommitOperationDelete, HfApi
 
     from dcwm_pipeline.data import dataset_format, open_dataset
     from dcwm_pipeline.data.cards import LICENSE, dataset_card
@@ -259,6 +261,12 @@ def push(path: str | Path, repo_id: str, private: bool = False, include: tuple[s
         operations.append(CommitOperationAdd(path_in_repo="README.md", path_or_fileobj=card.encode()))
 
         with hub_errors("push", repo_id), _progress_bars(sys.stderr.isatty()):
+            # Files a previous push left in the dataset's folders would be read as part of this one (LeRobot
+            # globs data/*/*.parquet): delete the ones this push does not replace, in the same commit.
+            uploading = {op.path_in_repo for op in operations}
+            stale = [p for p in api.list_repo_files(repo_id, repo_type="dataset")
+                     if p.startswith(OWNED_FOLDERS) and p not in uploading]
+            operations += [CommitOperationDelete(path_in_repo=p) for p in stale]
             commit = api.create_commit(repo_id, operations, repo_type="dataset",
                                        commit_message=f"dcwm: {summary.episodes} episodes of {reader.metadata.env_id} (LeRobot {VERSION_TAG})")
             refs = api.list_repo_refs(repo_id, repo_type="dataset")
@@ -266,4 +274,4 @@ def push(path: str | Path, repo_id: str, private: bool = False, include: tuple[s
                 api.delete_tag(repo_id, tag=VERSION_TAG, repo_type="dataset")
             api.create_tag(repo_id, tag=VERSION_TAG, revision=commit.oid, repo_type="dataset")
         return PushResult(repo_id, f"{endpoint()}/datasets/{repo_id}", commit.oid, VERSION_TAG,
-                          [op.path_in_repo for op in operations])
+                          sorted(uploading), sorted(stale))
