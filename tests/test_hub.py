@@ -222,3 +222,17 @@ def test_cli_push_pull_round_trip_and_missing_login(hub, small_datasets, tmp_pat
     assert "pulled alice/reach@v3.0: 8 files" in pulled.stdout
     digest = hashlib.sha256((tmp_path / "got/data/chunk-000/file-000.parquet").read_bytes()).hexdigest()
     assert digest in hub.state.lfs
+
+
+def test_lerobot_itself_loads_a_pushed_dataset_from_the_hub_by_its_v3_tag(hub, small_datasets, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    push(small_datasets["hdf5"], "alice/reach", include=("hdf5",))
+    hub.state.log.clear()
+    ds = LeRobotDataset("alice/reach", root=tmp_path / "lerobot_root", revision="v3.0", video_backend="pyav")
+    calls = routes(hub.state)
+    assert calls[:2] == ["GET /api/datasets/alice/reach/refs", "GET /api/datasets/alice/reach/revision/v3.0"]
+    assert ds.num_episodes == 3 and len(ds) == 303
+    with open_dataset(small_datasets["hdf5"]) as reader:
+        first = reader.episode(0)
+    assert ds[0]["observation.state"].numpy().tolist() == first.observations[0].tolist()
