@@ -7,6 +7,8 @@ import typer
 from . import datasets
 from .collect import collect_command
 from .doctor import doctor_command
+from .evaluate import evaluate_command
+from .finetune import finetune_command
 from .pretrain import pretrain_command
 
 app = typer.Typer(
@@ -18,6 +20,8 @@ app = typer.Typer(
 )
 app.command("collect")(collect_command)
 app.command("pretrain")(pretrain_command)
+app.command("finetune")(finetune_command)
+app.command("evaluate")(evaluate_command)
 app.add_typer(datasets.app, name="datasets")
 app.command("doctor")(doctor_command)
 

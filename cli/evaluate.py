@@ -1,0 +1,58 @@
+"""`dcwm evaluate`: success rates, returns, videos and plots for a checkpoint or a reference policy."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from dcwm_pipeline.config import parse_overrides
+
+from .common import console, user_errors
+
+
+@user_errors
+def evaluate_command(
+    checkpoint: Path = typer.Option(None, "--checkpoint", "-c", help="A run folder (its last checkpoint) or a checkpoint folder."),
+    policy: str = typer.Option(None, "--policy", help="Evaluate a reference policy instead: scripted | random."),
+    task: str = typer.Option("mw/reach-v3", "--task", "-t", help="mw/<task> or dmc/<domain>-<task>."),
+    episodes: int = typer.Option(20, "--episodes", "-n", help="Episodes; episode i uses seed SEED+i."),
+    seed: int = typer.Option(0, "--seed"),
+    mode: str = typer.Option("mppi", "--mode", help="mppi (plan with the world model) | policy (the prior policy)."),
+    videos: int = typer.Option(0, "--videos", help="Record mp4 videos of the first K episodes."),
+    camera: str = typer.Option("corner2", "--camera", help="Camera for the videos."),
+    video_size: int = typer.Option(256, "--video-size", help="Video frame size in pixels."),
+    out: Path = typer.Option(None, "--out", "-o", help="Output folder (default runs/evaluate/<timestamp>_<task>_<seed>)."),
+    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
+    env_set: list[str] = typer.Option(None, "--set", help="Override the environment protocol, e.g. --set max_env_steps=500."),
+) -> None:
+    """Run seeded evaluation episodes; write eval_info.json, metrics.csv, videos/*.mp4 and plots/*.png.
+
+    Example: dcwm evaluate --checkpoint runs/reach --task mw/reach-v3 --episodes 20 --videos 2 --out runs/reach-eval
+    """
+    from dcwm_pipeline.evaluation.evaluate import EvaluateConfig, evaluate
+
+    cfg = EvaluateConfig(task=task, checkpoint=str(checkpoint) if checkpoint else None, policy=policy, mode=mode,
+                         episodes=episodes, seed=seed, videos=videos, camera=camera, video_size=video_size,
+                         out=str(out) if out else None, device=device, overwrite=overwrite, env=parse_overrides(env_set))
+    progress = Progress(TextColumn("[bold]evaluate"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                        TimeElapsedColumn(), console=console, disable=not console.is_terminal)
+    wins = {"n": 0}
+    with progress:
+        bar = progress.add_task("evaluate", total=episodes, info="")
+
+        def on_episode(i: int, row: dict) -> None:
+            wins["n"] += row["success_any"]
+            progress.update(bar, advance=1, info=f"success {wins['n'] / (i + 1):.0%}")
+
+        info = evaluate(cfg, on_episode)
+    a = info["aggregate"]
+    console.print(
+        f"{info['task']} ({info['mode']}), {a['episodes']} episodes: success_any {a['success_any']:.0%} "
+        f"(95% CI {a['success_any_ci95'][0]:.0%}–{a['success_any_ci95'][1]:.0%}), success_final {a['success_final']:.0%}, "
+        f"return {a['return_mean']:.1f} ± {a['return_std']:.1f}\nresults: {info['out']}/eval_info.json, metrics.csv"
+        + (f", videos/ ({videos})" if videos else "") + f"; plots: {', '.join(Path(p).name for p in info['plots'])}",
+        highlight=False,
+    )

@@ -1,0 +1,131 @@
+"""`dcwm evaluate`: seeded episodes of a checkpoint (MPPI or prior policy) or a reference policy, with
+eval_info.json, metrics.csv, mp4 videos and PNG plots in one folder."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from dcwm_pipeline.config import to_dict
+from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
+from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.evaluation.metrics import aggregate
+from dcwm_pipeline.evaluation.plots import plot_learning_curve, plot_reference_comparison, plot_success_per_task
+from dcwm_pipeline.evaluation.video import write_mp4
+from dcwm_pipeline.rollout import rollout
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    task: str = "mw/reach-v3"
+    checkpoint: str | None = None
+    policy: str | None = None  # 'scripted' | 'random' instead of a checkpoint: reference rows
+    mode: str = "mppi"  # mppi | policy (for checkpoints)
+    episodes: int = 20
+    seed: int = 0
+    videos: int = 0
+    camera: str = "corner2"
+    video_size: int = 256
+    out: str | None = None
+    device: str = "auto"
+    overwrite: bool = False
+    env: dict[str, Any] = field(default_factory=dict)
+
+
+def _out_dir(cfg: EvaluateConfig, task: str) -> Path:
+    if cfg.out:
+        return Path(cfg.out)
+    return Path("runs") / "evaluate" / f"{datetime.now():%Y%m%d-%H%M%S}_{task}_{cfg.seed}"
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_suffix(".json.partial")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)
+
+
+def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    if (cfg.checkpoint is None) == (cfg.policy is None):
+        raise DcwmError("give either --checkpoint or --policy (scripted|random)")
+    if cfg.episodes < 1:
+        raise DcwmError(f"--episodes must be ≥ 1, got {cfg.episodes}")
+    if not 0 <= cfg.videos <= cfg.episodes:
+        raise DcwmError(f"--videos {cfg.videos} must be between 0 and --episodes {cfg.episodes}")
+    if cfg.mode not in ("mppi", "policy"):
+        raise DcwmError(f"unknown --mode {cfg.mode!r}; use mppi or policy")
+    prefix, task = parse_env_id(cfg.task)
+    env_cfg = load_env_config(prefix, cfg.env)
+    env = make_env(f"{prefix}/{task}", env_cfg)
+    try:
+        if cfg.videos and cfg.camera not in env.spec.cameras:
+            raise DcwmError(f"unknown camera {cfg.camera!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}")
+        run_dir, env_steps, label = None, 0, cfg.policy or ""
+        if cfg.checkpoint is not None:
+            from dcwm_pipeline.policies.agent_policy import AgentPolicy
+            from dcwm_pipeline.training.checkpoint import load_agent, read_checkpoint_info
+
+            info = read_checkpoint_info(cfg.checkpoint)
+            if (info.obs_dim, info.act_dim) != (env.spec.obs_dim, env.spec.act_dim):
+                raise DcwmError(f"checkpoint {cfg.checkpoint} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit "
+                                f"{env.spec.env_id} (obs {env.spec.obs_dim}, action {env.spec.act_dim})")
+            policy = AgentPolicy(load_agent(info.path, cfg.device), cfg.mode, source=str(info.path))
+            run_dir = info.path.parent.parent
+            env_steps = int(info.extra.get("env_steps", 0))
+            label = f"dcwm {cfg.mode} ({'fine-tuned' if env_steps else 'pretrained, no online data'})"
+        else:
+            from dcwm_pipeline.policies import make_policy
+
+            policy = make_policy(cfg.policy, env.spec, seed=cfg.seed)
+        out = _out_dir(cfg, task)
+        if out.exists() and any(out.iterdir()):
+            if not cfg.overwrite:
+                raise DcwmError(f"{out} already exists; pass --overwrite to replace it")
+            shutil.rmtree(out)
+        (out / "plots").mkdir(parents=True, exist_ok=True)
+
+        rows = []
+        for i in range(cfg.episodes):
+            seed = cfg.seed + i
+            cams = (cfg.camera,) if i < cfg.videos else ()
+            ep = rollout(env, policy, seed, cams, cfg.video_size)
+            video = None
+            if cams:
+                video = write_mp4(out / "videos" / f"episode_{i:03d}_seed{seed}.mp4", ep.images[cfg.camera], env.spec.control_freq)
+                video = str(video.relative_to(out))
+            row = {"seed": seed, "success_any": ep.success_any, "success_final": ep.success_final,
+                   "return": ep.total_return, "length": ep.length, "video": video}
+            rows.append(row)
+            if on_episode is not None:
+                on_episode(i, row)
+        with open(out / "metrics.csv", "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        agg = aggregate(rows, cfg.seed)
+        eval_info = {
+            "task": env.spec.env_id,
+            "mode": cfg.mode if cfg.checkpoint else cfg.policy,
+            "checkpoint": str(cfg.checkpoint) if cfg.checkpoint else None,
+            "protocol": {**to_dict(env_cfg), "episode_length": env.spec.episode_length, "control_freq": env.spec.control_freq,
+                         "seeds": [cfg.seed, cfg.seed + cfg.episodes - 1], "online_env_steps": env_steps},
+            "episodes": rows,
+            "aggregate": agg,
+        }
+        _write_json(out / "eval_info.json", eval_info)
+        plots = [plot_success_per_task({task: agg}, out / "plots" / "success_per_task.png")]
+        if prefix == "mw":
+            plots.append(plot_reference_comparison(task, agg, env_steps, label, out / "plots" / "vs_published.png"))
+        if run_dir is not None and (run_dir / "metrics.csv").exists():
+            plots.append(plot_learning_curve(run_dir / "metrics.csv", out / "plots" / "learning_curve.png"))
+        eval_info["out"] = str(out)
+        eval_info["plots"] = [str(p) for p in plots if p]
+        return eval_info
+    finally:
+        env.close()

@@ -1,0 +1,110 @@
+"""PNG plots: a run's learning curve, success per task, and the run beside the published DCWM / TD-MPC2 curves."""
+
+from __future__ import annotations
+
+import csv
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+REFERENCE_TABLE = "reference_mw_success.csv"
+
+
+def reference_curves(task: str) -> dict[str, list[tuple[int, float]]]:
+    """Published mean success vs env steps for a MetaWorld task: {'DCWM': [(step, success)], 'TD-MPC2': …}."""
+    curves: dict[str, list[tuple[int, float]]] = {}
+    text = resources.files("dcwm_pipeline.evaluation").joinpath(REFERENCE_TABLE).read_text()
+    for row in csv.DictReader(text.splitlines()):
+        if row["task"] == task:
+            curves.setdefault(row["method"], []).append((int(row["env_step"]), float(row["success"])))
+    return curves
+
+
+def _read_metrics(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def plot_learning_curve(metrics_csv: Path, out: Path) -> Path | None:
+    """Success vs env steps for an online run; losses and held-out accuracy vs updates for a pretraining run."""
+    rows = _read_metrics(metrics_csv)
+    if not rows:
+        return None
+    fig, ax = plt.subplots(figsize=(6, 4))
+    if "eval_success_any" in rows[0]:
+        pts = [(float(r["env_step"]), float(r["eval_success_any"])) for r in rows if r.get("eval_success_any")]
+        fin = [(float(r["env_step"]), float(r["eval_success_final"])) for r in rows if r.get("eval_success_final")]
+        if pts:
+            ax.plot(*zip(*pts), marker="o", label="success_any")
+        if fin:
+            ax.plot(*zip(*fin), marker="s", label="success_final")
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("success rate")
+        ax.set_ylim(-0.05, 1.05)
+    else:
+        for key, label in (("next_code_acc", "next-code accuracy (train)"), ("heldout_next_code_acc", "next-code accuracy (held out)")):
+            pts = [(float(r["step"]), float(r[key])) for r in rows if r.get(key)]
+            if pts:
+                ax.plot(*zip(*pts), label=label)
+        ax.set_xlabel("updates")
+        ax.set_ylabel("accuracy")
+        ax2 = ax.twinx()
+        pts = [(float(r["step"]), float(r["consistency_loss"])) for r in rows if r.get("consistency_loss")]
+        if pts:
+            ax2.plot(*zip(*pts), color="gray", linestyle="--", label="CE loss")
+            ax2.set_ylabel("cross-entropy")
+    ax.legend(loc="best")
+    ax.set_title(f"learning curve: {metrics_csv.parent.name}")
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def plot_success_per_task(results: dict[str, dict[str, Any]], out: Path) -> Path:
+    """Bars of success_any and success_final per task, with the bootstrap 95% interval on success_any."""
+    tasks = list(results)
+    fig, ax = plt.subplots(figsize=(max(4, 1.6 * len(tasks) + 2), 4))
+    xs = range(len(tasks))
+    s_any = [results[t]["success_any"] for t in tasks]
+    s_fin = [results[t]["success_final"] for t in tasks]
+    err = [[a - results[t]["success_any_ci95"][0] for a, t in zip(s_any, tasks)],
+           [results[t]["success_any_ci95"][1] - a for a, t in zip(s_any, tasks)]]
+    ax.bar([x - 0.2 for x in xs], s_any, 0.4, yerr=err, capsize=4, label="success_any")
+    ax.bar([x + 0.2 for x in xs], s_fin, 0.4, label="success_final")
+    ax.set_xticks(list(xs), tasks)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate")
+    ax.legend(loc="best")
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def plot_reference_comparison(task: str, ours: dict[str, Any], env_steps: int, label: str, out: Path) -> Path | None:
+    """Our success_any at `env_steps` online steps over the published DCWM and TD-MPC2 curves for the task."""
+    curves = reference_curves(task)
+    if not curves:
+        return None
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for method, pts in curves.items():
+        ax.plot(*zip(*sorted(pts)), marker=".", label=f"{method} (published, online from scratch)")
+    lo, hi = ours["success_any_ci95"]
+    ax.errorbar([env_steps], [ours["success_any"]], yerr=[[ours["success_any"] - lo], [hi - ours["success_any"]]],
+                fmt="*", markersize=14, color="black", capsize=4, label=label)
+    ax.set_xscale("symlog", linthresh=1e4)
+    ax.set_xlabel("online env steps")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_title(task)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out

@@ -1,0 +1,38 @@
+"""mp4 videos of episodes (H.264 through imageio's bundled ffmpeg)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from dcwm_pipeline.errors import DcwmError
+
+
+def write_mp4(path: Path, frames: np.ndarray, fps: float) -> Path:
+    """frames [T, H, W, 3] uint8 → H.264 mp4 (yuv420p, so every player opens it); written via a temp file."""
+    import imageio.v2 as imageio
+
+    if frames.ndim != 4 or frames.shape[-1] != 3 or len(frames) == 0:
+        raise DcwmError(f"cannot write a video from frames of shape {frames.shape}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".partial.mp4")
+    writer = imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, pixelformat="yuv420p", macro_block_size=16)
+    try:
+        for frame in frames:
+            writer.append_data(frame)
+    finally:
+        writer.close()
+    tmp.replace(path)
+    return path
+
+
+def read_frame_count(path: Path) -> int:
+    import imageio.v2 as imageio
+
+    reader = imageio.get_reader(path)
+    try:
+        return sum(1 for _ in reader)
+    finally:
+        reader.close()

@@ -1,0 +1,248 @@
+"""`dcwm finetune`: online training in the environment with MPPI, replaying offline ∪ online data.
+
+Read top to bottom: build env and agent (from a pretrained checkpoint, or from scratch with random seed
+episodes) → each episode: act with MPPI plus scheduled exploration noise, one update per agent step on a
+batch mixed from the offline datasets and the online buffer → store the episode → evaluate → checkpoint
+(with the online buffer and loop state, so `--resume` after a kill loses nothing but the unfinished episode).
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+
+from dcwm_pipeline.agent import DCWMAgent, resolve_device
+from dcwm_pipeline.config import to_dict
+from dcwm_pipeline.data.episode import DatasetMetadata, Episode
+from dcwm_pipeline.data.replay import Batch, ReplayBuffer
+from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
+from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.model.config import AgentConfig, load_agent_config
+from dcwm_pipeline.policies import RandomPolicy
+from dcwm_pipeline.policies.agent_policy import AgentPolicy
+from dcwm_pipeline.rollout import rollout
+from dcwm_pipeline.training.checkpoint import load_checkpoint, load_replay_arrays, read_checkpoint_info, save_checkpoint
+from dcwm_pipeline.training.logger import MetricsLogger
+
+METRICS = ["env_step", "episode", "episode_return", "episode_success_any", "episode_success_final", "explore_std",
+           "env_steps_per_s", "wm_loss", "consistency_loss", "reward_loss", "next_code_acc", "critic_loss", "q_mean",
+           "actor_loss", "eval_success_any", "eval_success_final", "eval_return", "elapsed_s"]
+EVAL_SEED_BASE = 10_000_000  # evaluation seeds never collide with training episodes' seeds
+
+
+@dataclass(frozen=True)
+class FinetuneConfig:
+    task: str
+    checkpoint: str | None = None
+    from_scratch: bool = False
+    preset: str = "small"  # from scratch only; a checkpoint brings its own
+    steps: int = 20_000  # online budget in env steps
+    out: str | None = None
+    seed: int = 0
+    device: str = "auto"
+    offline_ratio: float = 0.5  # share of each batch drawn from the offline datasets
+    updates_per_step: int = 1
+    seed_episodes: int = 5  # from scratch: random-action episodes before learning starts
+    eval_every: int = 5_000  # env steps
+    eval_episodes: int = 5
+    checkpoint_every: int = 5_000  # env steps (taken at the next episode end)
+    record: str | None = None  # also write the online episodes as a dataset (.hdf5 / .mcap)
+    bc_alpha: float | None = 0.0  # online: no behaviour cloning unless asked
+    resume: bool = False
+    overwrite: bool = False
+    overrides: dict[str, Any] = field(default_factory=dict)
+    env: dict[str, Any] = field(default_factory=dict)
+
+
+def explore_std(cfg: AgentConfig, episode: int) -> float:
+    """Exploration noise, decaying linearly from explore_start to explore_end over explore_episodes."""
+    frac = min(1.0, episode / max(cfg.explore_episodes, 1))
+    return cfg.explore_start + frac * (cfg.explore_end - cfg.explore_start)
+
+
+def mixed_batch(offline: ReplayBuffer | None, online: ReplayBuffer, size: int, ratio: float, rng: np.random.Generator) -> Batch:
+    """`ratio` of the batch from offline data, the rest from the online buffer (all from whichever has data)."""
+    n_off = 0 if offline is None else (size if online.num_slices == 0 else int(round(size * ratio)))
+    parts = [b.sample(n, rng) for b, n in ((offline, n_off), (online, size - n_off)) if n > 0 and b is not None]
+    if len(parts) == 1:
+        return parts[0]
+    return Batch(*(np.concatenate([getattr(p, f) for p in parts]) for f in Batch.__dataclass_fields__))
+
+
+def _run_dir(cfg: FinetuneConfig, task: str) -> Path:
+    if cfg.out:
+        return Path(cfg.out)
+    kind = "scratch" if cfg.from_scratch else "finetune"
+    return Path("runs") / "finetune" / f"{datetime.now():%Y%m%d-%H%M%S}_{task}_{kind}_{cfg.seed}"
+
+
+def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None] | None = None) -> dict[str, Any]:
+    if cfg.from_scratch == (cfg.checkpoint is not None):
+        raise DcwmError("give either --checkpoint RUN_OR_CKPT or --from-scratch")
+    if cfg.steps < 1 or not 0.0 <= cfg.offline_ratio <= 1.0:
+        raise DcwmError("--steps must be ≥ 1 and --offline-ratio in [0, 1]")
+    prefix, task = parse_env_id(cfg.task)
+    env = make_env(f"{prefix}/{task}", load_env_config(prefix, cfg.env))
+    spec = env.spec
+    device = resolve_device(cfg.device)
+    run_dir = _run_dir(cfg, task)
+    resuming = False
+    if run_dir.exists() and any(run_dir.iterdir()):
+        if cfg.resume:
+            resuming = True
+        elif cfg.overwrite:
+            shutil.rmtree(run_dir)
+        else:
+            raise DcwmError(f"{run_dir} already exists; pass --resume to continue it or --overwrite to replace it")
+    elif cfg.resume:
+        raise DcwmError(f"nothing to resume: {run_dir} has no checkpoint")
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+    # ---- agent and offline data
+    offline: ReplayBuffer | None = None
+    datasets: list[dict[str, Any]] = []
+    if cfg.checkpoint is not None:
+        info = read_checkpoint_info(cfg.checkpoint)
+        if (info.obs_dim, info.act_dim) != (spec.obs_dim, spec.act_dim):
+            raise DcwmError(f"checkpoint {cfg.checkpoint} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit "
+                            f"{spec.env_id} (obs {spec.obs_dim}, action {spec.act_dim})")
+        agent_cfg = replace(load_agent_config(info.config.preset, {**to_dict(info.config), **cfg.overrides}),
+                            **({"bc_alpha": cfg.bc_alpha} if cfg.bc_alpha is not None else {}))
+        agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
+        agent, _ = load_checkpoint(info.path, agent=agent)
+        datasets = info.datasets
+        if datasets and cfg.offline_ratio > 0:
+            from dcwm_pipeline.data.sources import load_datasets
+
+            data = load_datasets([d["path"] for d in datasets], expect_dims=(spec.obs_dim, spec.act_dim))
+            offline = ReplayBuffer(spec.obs_dim, spec.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma)
+            for ep in data.episodes:
+                offline.add(ep)
+    else:
+        agent_cfg = load_agent_config(cfg.preset, cfg.overrides)
+        if cfg.bc_alpha is not None:
+            agent_cfg = replace(agent_cfg, bc_alpha=cfg.bc_alpha)
+        agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
+    online = ReplayBuffer(spec.obs_dim, spec.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma)
+    rng = np.random.default_rng(cfg.seed)
+    state = {"env_steps": 0, "episode": 0, "next_eval": cfg.eval_every, "next_checkpoint": cfg.checkpoint_every,
+             "stats_set": cfg.checkpoint is not None}
+    if resuming:
+        rinfo = read_checkpoint_info(run_dir)
+        if rinfo.env_id != spec.env_id or rinfo.config != agent_cfg:
+            raise DcwmError(f"{run_dir} holds a run of {rinfo.env_id} with other settings; resume with the same task and options")
+        agent, _ = load_checkpoint(run_dir, agent=agent)
+        online.load_state_arrays(load_replay_arrays(run_dir) or {"obs": np.zeros((0, spec.obs_dim)), "act": np.zeros((0, spec.act_dim)),
+                                                                "rew": np.zeros(0), "term": np.zeros(0, bool), "lengths": np.zeros(0, int)})
+        state.update({k: rinfo.extra[k] for k in state})
+        rng.bit_generator.state = rinfo.extra["numpy_rng"]
+
+    (run_dir / "config.yaml").write_text(yaml.safe_dump({"command": "finetune", "finetune": to_dict(cfg), "agent": to_dict(agent_cfg),
+                                                         "env_id": spec.env_id, "offline_datasets": datasets}, sort_keys=False))
+    logger = MetricsLogger(run_dir, METRICS, resume_step=state["env_steps"] if resuming else None)
+    recorder = None
+    if cfg.record:
+        from dcwm_pipeline.data import create_writer
+
+        fmt = "mcap" if cfg.record.endswith(".mcap") else "hdf5"
+        md = DatasetMetadata(env_id=spec.env_id, suite=spec.suite, task=spec.task, obs_dim=spec.obs_dim, act_dim=spec.act_dim,
+                             action_repeat=spec.action_repeat, control_freq=spec.control_freq, max_episode_steps=spec.episode_length,
+                             has_success=spec.has_success, policy={"policy": "dcwm-finetune", "checkpoint": cfg.checkpoint},
+                             seed=cfg.seed)
+        record_path = Path(cfg.record)
+        if resuming and record_path.exists():
+            record_path = record_path.with_name(f"{record_path.stem}_from{state['env_steps']}{record_path.suffix}")
+        recorder = create_writer(fmt, record_path, md, overwrite=cfg.overwrite)
+
+    def checkpoint() -> None:
+        save_checkpoint(run_dir, state["env_steps"], agent, spec.env_id, datasets, replay=online.state_arrays() if online.episodes else None,
+                        extra={**state, "numpy_rng": rng.bit_generator.state})
+
+    def evaluate_now() -> dict[str, float]:
+        policy = AgentPolicy(agent, "mppi")
+        eps = [rollout(env, policy, EVAL_SEED_BASE + cfg.seed * 1000 + k) for k in range(cfg.eval_episodes)]
+        return {"eval_success_any": float(np.mean([e.success_any for e in eps])),
+                "eval_success_final": float(np.mean([e.success_final for e in eps])),
+                "eval_return": float(np.mean([e.total_return for e in eps]))}
+
+    t0 = time.perf_counter()
+    last: dict[str, float] = {}
+    try:
+        while state["env_steps"] < cfg.steps:
+            ep_index = state["episode"]
+            seed = cfg.seed * 1_000_000 + ep_index
+            learning = offline is not None or online.num_slices > 0 and ep_index >= cfg.seed_episodes
+            random_phase = cfg.from_scratch and ep_index < cfg.seed_episodes
+            std = explore_std(agent_cfg, ep_index)
+            if random_phase:
+                episode = rollout(env, RandomPolicy(spec.act_dim), seed)
+            else:
+                if not state["stats_set"] and online.episodes:
+                    mean, sd = online.obs_stats()
+                    agent.model.set_obs_stats(torch.as_tensor(mean, device=device), torch.as_tensor(sd, device=device))
+                    state["stats_set"] = True
+                episode, metrics = _learning_episode(env, agent, offline, online, cfg, seed, std, rng, learning)
+                last.update(metrics)
+            online.add(episode)
+            if recorder is not None:
+                recorder.write(episode)
+            state["env_steps"] += episode.length * spec.action_repeat
+            state["episode"] += 1
+            row = {"env_step": state["env_steps"], "episode": state["episode"], "episode_return": episode.total_return,
+                   "episode_success_any": float(episode.success_any), "episode_success_final": float(episode.success_final),
+                   "explore_std": 1.0 if random_phase else std, "env_steps_per_s": state["env_steps"] / (time.perf_counter() - t0),
+                   "elapsed_s": time.perf_counter() - t0, **{k: v for k, v in last.items() if k in METRICS}}
+            if state["env_steps"] >= state["next_eval"] or state["env_steps"] >= cfg.steps:
+                row.update(evaluate_now())
+                state["next_eval"] += cfg.eval_every
+            logger.log(state["env_steps"], row)
+            if on_episode is not None:
+                on_episode(row)
+            if state["env_steps"] >= state["next_checkpoint"] and state["env_steps"] < cfg.steps:
+                checkpoint()
+                state["next_checkpoint"] += cfg.checkpoint_every
+        checkpoint()
+    finally:
+        logger.close()
+        if recorder is not None:
+            recorder.close()
+        env.close()
+    return {"run_dir": run_dir, "env_steps": state["env_steps"], "episodes": state["episode"], "last": row,
+            "seconds": time.perf_counter() - t0}
+
+
+def _learning_episode(env, agent: DCWMAgent, offline, online, cfg: FinetuneConfig, seed: int, std: float,
+                      rng: np.random.Generator, learning: bool) -> tuple[Episode, dict[str, float]]:
+    """One episode acting with MPPI + exploration noise, `updates_per_step` updates after each agent step."""
+    policy = AgentPolicy(agent, "mppi", explore_std=std)
+    spec = env.spec
+    T = spec.episode_length
+    obs = np.empty((T + 1, spec.obs_dim), np.float32)
+    act = np.empty((T, spec.act_dim), np.float32)
+    rew = np.empty(T, np.float32)
+    term, trunc, succ = np.zeros(T, bool), np.zeros(T, bool), np.zeros(T, bool)
+    policy.reset(seed)
+    obs[0] = env.reset(seed)
+    metrics: dict[str, float] = {}
+    for t in range(T):
+        act[t] = policy.act(obs[t])
+        step = env.step(act[t])
+        obs[t + 1], rew[t], term[t], trunc[t], succ[t] = step.observation, step.reward, step.terminated, step.truncated, step.success
+        if learning:
+            for _ in range(cfg.updates_per_step):
+                metrics = agent.update(mixed_batch(offline, online, agent.cfg.batch_size, cfg.offline_ratio, rng))
+        if step.terminated or step.truncated:
+            break
+    n = t + 1
+    trunc[t] = trunc[t] or not term[t]
+    ep = Episode(obs[: n + 1], act[:n], rew[:n], term[:n], trunc[:n], succ[:n], info={"seed": int(seed), "explore_std": std})
+    return ep, metrics

@@ -1,0 +1,120 @@
+"""The whole pipeline end to end on a tiny budget, `dcwm evaluate`'s outputs, and finetune's resume after SIGKILL."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from dcwm_pipeline.data import open_dataset
+from dcwm_pipeline.evaluation.video import read_frame_count
+from dcwm_pipeline.training.checkpoint import load_replay_arrays, read_checkpoint_info
+
+DCWM = [sys.executable, "-m", "dcwm_pipeline.cli.app"]
+
+
+def run(*args):
+    return subprocess.run([*DCWM, *map(str, args)], capture_output=True, text=True, timeout=600)
+
+
+def assert_user_error(result, fragment):
+    assert result.returncode == 2, result.stdout + result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert "Traceback" not in result.stderr and len(lines) == 1 and fragment in lines[0], result.stderr
+
+
+@pytest.fixture(scope="module")
+def pretrained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pipeline")
+    assert run("collect", "--episodes", 2, "--out", root / "data").returncode == 0
+    res = run("pretrain", "--dataset", root / "data" / "reach-v3_scripted.hdf5", "--preset", "tiny", "--steps", 5, "--out", root / "pre")
+    assert res.returncode == 0, res.stderr
+    return root
+
+
+def test_tiny_pipeline_collect_pretrain_finetune_evaluate(pretrained, tmp_path):
+    ft = run("finetune", "--checkpoint", pretrained / "pre", "--task", "mw/reach-v3", "--steps", 400, "--eval-every", 400,
+             "--eval-episodes", 1, "--checkpoint-every", 200, "--out", tmp_path / "ft", "--record", tmp_path / "online.mcap")
+    assert ft.returncode == 0, ft.stderr
+    rows = list(csv.DictReader(open(tmp_path / "ft" / "metrics.csv")))
+    assert [int(r["env_step"]) for r in rows] == [200, 400] and rows[-1]["eval_success_any"] != ""
+    info = read_checkpoint_info(tmp_path / "ft")
+    assert info.step == 400 and info.extra["episode"] == 2 and info.datasets[0]["episodes"] == 2
+    with open_dataset(tmp_path / "online.mcap") as rec:
+        assert len(rec) == 2 and rec.metadata.policy["policy"] == "dcwm-finetune"
+
+    ev = run("evaluate", "--checkpoint", tmp_path / "ft", "--task", "mw/reach-v3", "--episodes", 2, "--seed", 5, "--mode", "mppi",
+             "--videos", 1, "--camera", "corner2", "--video-size", 64, "--out", tmp_path / "eval")
+    assert ev.returncode == 0, ev.stderr
+    data = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
+    assert set(data) >= {"task", "mode", "protocol", "episodes", "aggregate"}
+    assert data["task"] == "mw/reach-v3" and data["mode"] == "mppi"
+    assert data["protocol"]["action_repeat"] == 2 and data["protocol"]["max_env_steps"] == 200
+    assert [e["seed"] for e in data["episodes"]] == [5, 6]
+    for e in data["episodes"]:
+        assert set(e) == {"seed", "success_any", "success_final", "return", "length", "video"} and e["length"] == 100
+    agg = data["aggregate"]
+    assert set(agg) == {"success_any", "success_final", "return_mean", "return_std", "success_any_ci95", "episodes"}
+    assert 0 <= agg["success_any_ci95"][0] <= agg["success_any"] <= agg["success_any_ci95"][1] <= 1 and agg["episodes"] == 2
+    video = tmp_path / "eval" / data["episodes"][0]["video"]
+    assert data["episodes"][1]["video"] is None and read_frame_count(video) == 101
+    for plot in ("success_per_task.png", "vs_published.png", "learning_curve.png"):
+        assert (tmp_path / "eval" / "plots" / plot).stat().st_size > 1000
+    assert len(list(csv.DictReader(open(tmp_path / "eval" / "metrics.csv")))) == 2
+
+
+def test_reference_policies_evaluate_and_scripted_succeeds(tmp_path):
+    ev = run("evaluate", "--policy", "scripted", "--task", "mw/reach-v3", "--episodes", 3, "--out", tmp_path / "ref")
+    assert ev.returncode == 0, ev.stderr
+    assert json.loads((tmp_path / "ref" / "eval_info.json").read_text())["aggregate"]["success_any"] == 1.0
+
+
+def test_finetune_killed_resumes_from_its_checkpoint_with_its_buffer(pretrained, tmp_path):
+    args = ["finetune", "--checkpoint", pretrained / "pre", "--task", "mw/reach-v3", "--eval-every", 100000,
+            "--checkpoint-every", 200, "--out", tmp_path / "ft"]
+    proc = subprocess.Popen([*DCWM, *map(str, args), "--steps", "100000"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    last = tmp_path / "ft" / "checkpoints" / "last"
+    deadline = time.time() + 300
+    while time.time() < deadline and not (last.exists() and int(last.resolve().name) >= 400):
+        assert proc.poll() is None, proc.stderr.read().decode()
+        time.sleep(0.1)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    killed_at = int(last.resolve().name)
+    assert killed_at >= 400
+    assert len(load_replay_arrays(last)["lengths"]) == killed_at // 200
+    resumed = run(*args, "--steps", killed_at + 400, "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    rows = list(csv.DictReader(open(tmp_path / "ft" / "metrics.csv")))
+    assert [int(r["env_step"]) for r in rows] == list(range(200, killed_at + 401, 200))
+    info = read_checkpoint_info(tmp_path / "ft")
+    assert info.step == killed_at + 400 and info.extra["episode"] == (killed_at + 400) // 200
+    assert len(load_replay_arrays(tmp_path / "ft")["lengths"]) == (killed_at + 400) // 200
+
+
+def test_bad_evaluate_and_finetune_input(pretrained, tmp_path):
+    ckpt = pretrained / "pre"
+    assert_user_error(run("evaluate", "--checkpoint", tmp_path / "missing", "--out", tmp_path / "a"), "checkpoint not found")
+    assert_user_error(run("evaluate", "--checkpoint", ckpt, "--task", "dmc/cartpole-swingup", "--out", tmp_path / "b"),
+                      "do not fit dmc/cartpole-swingup")
+    assert_user_error(run("evaluate", "--checkpoint", ckpt, "--videos", 1, "--camera", "nope", "--episodes", 1, "--out", tmp_path / "c"),
+                      "unknown camera 'nope'")
+    assert_user_error(run("evaluate", "--checkpoint", ckpt, "--videos", 3, "--episodes", 2, "--out", tmp_path / "d"),
+                      "--videos 3 must be between 0 and --episodes 2")
+    assert_user_error(run("evaluate", "--out", tmp_path / "e"), "either --checkpoint or --policy")
+    assert_user_error(run("finetune", "--checkpoint", ckpt, "--task", "dmc/cartpole-swingup", "--out", tmp_path / "f"), "do not fit")
+    assert_user_error(run("finetune", "--task", "mw/reach-v3", "--out", tmp_path / "g"), "--checkpoint RUN_OR_CKPT or --from-scratch")
+
+
+def test_from_scratch_starts_with_random_seed_episodes_then_learns(tmp_path):
+    res = run("finetune", "--from-scratch", "--preset", "tiny", "--task", "mw/reach-v3", "--steps", 400, "--seed-episodes", 1,
+              "--eval-every", 400, "--eval-episodes", 1, "--out", tmp_path / "scratch")
+    assert res.returncode == 0, res.stderr
+    rows = list(csv.DictReader(open(tmp_path / "scratch" / "metrics.csv")))
+    assert rows[0]["wm_loss"] == "" and rows[1]["wm_loss"] != ""  # no learning during the random seed episode
+    info = read_checkpoint_info(tmp_path / "scratch")
+    assert info.datasets == [] and info.config.preset == "tiny"
