@@ -77,8 +77,7 @@ def main() -> None:
     from dcwm_pipeline.agent import DCWMAgent
     from dcwm_pipeline.data.episode import Episode
     from dcwm_pipeline.data.replay import ReplayBuffer
-    from dcwm_pipeline.model import load_agent_config
-    from dcwm_pipeline.model import world_model
+    from dcwm_pipeline.model import load_agent_config, world_model
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", default="small,paper")

@@ -7,13 +7,21 @@ from pathlib import Path
 
 import numpy as np
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from rich.table import Table
 
-from .common import console, human_bytes, split_list, user_errors
 from dcwm_pipeline.collect import CollectConfig, collect
 from dcwm_pipeline.config import parse_overrides
 from dcwm_pipeline.data.summary import dataset_size
+
+from .common import console, human_bytes, split_list, user_errors
 
 
 @user_errors

@@ -9,9 +9,10 @@ import numpy as np
 import typer
 from rich.table import Table
 
-from .common import console, err_console, human_bytes, split_list, user_errors
 from dcwm_pipeline.data import FORMATS, open_dataset
 from dcwm_pipeline.data.summary import dataset_size, summarize, validate
+
+from .common import console, err_console, human_bytes, split_list, user_errors
 
 app = typer.Typer(help="Inspect, validate, convert, merge and share datasets (HDF5, MCAP, LeRobot v3, hf://USER/NAME).",
                   no_args_is_help=True)

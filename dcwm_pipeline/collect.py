@@ -12,7 +12,7 @@ import yaml
 
 from dcwm_pipeline.config import to_dict
 from dcwm_pipeline.data import FORMATS, DatasetMetadata, Episode, create_writer, parse_formats
-from dcwm_pipeline.envs import make_env, parse_env_id, load_env_config
+from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.policies import make_policy, policy_label
 from dcwm_pipeline.rollout import rollout

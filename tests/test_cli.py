@@ -1,24 +1,8 @@
 """The `dcwm` command line as a user meets it: real subprocesses, exit codes, one-line errors."""
 
-import os
-import subprocess
-import sys
 
 import pytest
-
-DCWM = [sys.executable, "-m", "dcwm_pipeline.cli.app"]
-
-
-def run(*args, cwd=None):
-    return subprocess.run([*DCWM, *args], capture_output=True, text=True, cwd=cwd, timeout=300,
-                          env={**os.environ, "COLUMNS": "200"})
-
-
-def assert_user_error(result, fragment):
-    assert result.returncode == 2, result.stderr
-    assert "Traceback" not in result.stderr and "Traceback" not in result.stdout
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:") and fragment in lines[0], result.stderr
+from cli_helpers import assert_user_error, run
 
 
 def test_collect_inspect_validate_end_to_end(tmp_path):

@@ -7,6 +7,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from hf_caches import isolated_hf_caches  # noqa: F401  (autouse)
+from test_cli import assert_user_error, run
+from test_datasets import assert_same_episode
 
 from dcwm_pipeline.collect import CollectConfig, collect
 from dcwm_pipeline.data import open_dataset
@@ -14,9 +17,6 @@ from dcwm_pipeline.data.convert import convert_dataset
 from dcwm_pipeline.data.merge import merge_datasets
 from dcwm_pipeline.data.stats import dataset_stats
 from dcwm_pipeline.errors import DcwmError
-from test_cli import assert_user_error, run
-from hf_caches import isolated_hf_caches  # noqa: F401  (autouse)
-from test_datasets import assert_same_episode
 
 FORMATS = ["hdf5", "mcap", "lerobot"]
 OUT_NAME = {"hdf5": "out.hdf5", "mcap": "out.mcap", "lerobot": "out.lerobot"}

@@ -9,14 +9,14 @@ import sys
 
 import pytest
 import yaml
+from hf_caches import isolated_hf_caches  # noqa: F401  (autouse)
+from hub_standin import HubStandIn
+from test_cli import assert_user_error
+from test_datasets import assert_same_episode
 
 from dcwm_pipeline.data import open_dataset
 from dcwm_pipeline.data.hub import VERSION_TAG, parse_hub_path, pull, push
 from dcwm_pipeline.errors import DcwmError
-from hub_standin import HubStandIn
-from test_cli import assert_user_error
-from hf_caches import isolated_hf_caches  # noqa: F401  (autouse)
-from test_datasets import assert_same_episode
 
 LEROBOT_FILES = {"meta/info.json", "meta/stats.json", "meta/tasks.parquet", "meta/dcwm.json",
                  "meta/episodes/chunk-000/file-000.parquet", "data/chunk-000/file-000.parquet"}

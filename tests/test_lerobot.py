@@ -5,13 +5,13 @@ import shutil
 
 import numpy as np
 import pytest
+from hf_caches import isolated_hf_caches  # noqa: F401  (autouse)
+from test_cli import assert_user_error, run
+from test_datasets import METADATA, assert_same_episode, make_episode
 
 from dcwm_pipeline.data import LeRobotWriter, open_dataset
 from dcwm_pipeline.data.convert import convert_dataset
 from dcwm_pipeline.errors import DcwmError
-from hf_caches import isolated_hf_caches  # noqa: F401  (autouse)
-from test_cli import assert_user_error, run
-from test_datasets import METADATA, assert_same_episode, make_episode
 
 
 @pytest.fixture(scope="module")

@@ -5,26 +5,14 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import pytest
+from cli_helpers import DCWM, assert_user_error, run
 
 from dcwm_pipeline.data import open_dataset
 from dcwm_pipeline.evaluation.video import read_frame_count
 from dcwm_pipeline.training.checkpoint import load_replay_arrays, read_checkpoint_info
-
-DCWM = [sys.executable, "-m", "dcwm_pipeline.cli.app"]
-
-
-def run(*args):
-    return subprocess.run([*DCWM, *map(str, args)], capture_output=True, text=True, timeout=600)
-
-
-def assert_user_error(result, fragment):
-    assert result.returncode == 2, result.stdout + result.stderr
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert "Traceback" not in result.stderr and len(lines) == 1 and fragment in lines[0], result.stderr
 
 
 @pytest.fixture(scope="module")

@@ -4,29 +4,21 @@ import csv
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
+from cli_helpers import DCWM, assert_user_error, run
 
 from dcwm_pipeline.data import HDF5Writer
 from dcwm_pipeline.data.hdf5_io import HDF5Reader
-from dcwm_pipeline.training.checkpoint import load_agent, load_checkpoint, read_checkpoint_info, save_checkpoint
+from dcwm_pipeline.training.checkpoint import (
+    load_agent,
+    load_checkpoint,
+    read_checkpoint_info,
+    save_checkpoint,
+)
 from dcwm_pipeline.training.offline import PretrainConfig, pretrain
-
-DCWM = [sys.executable, "-m", "dcwm_pipeline.cli.app"]
-
-
-def run(*args):
-    return subprocess.run([*DCWM, *args], capture_output=True, text=True, timeout=300)
-
-
-def assert_user_error(result, fragment):
-    assert result.returncode == 2, result.stdout + result.stderr
-    assert "Traceback" not in result.stderr
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and fragment in lines[0], result.stderr
 
 
 def metrics_rows(run_dir):

@@ -17,7 +17,11 @@ from dcwm_pipeline.config import to_dict
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.evaluation.metrics import aggregate
-from dcwm_pipeline.evaluation.plots import plot_learning_curve, plot_reference_comparison, plot_success_per_task
+from dcwm_pipeline.evaluation.plots import (
+    plot_learning_curve,
+    plot_reference_comparison,
+    plot_success_per_task,
+)
 from dcwm_pipeline.evaluation.video import write_mp4
 from dcwm_pipeline.rollout import rollout
 

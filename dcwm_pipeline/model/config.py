@@ -57,6 +57,12 @@ class AgentConfig:
     min_std: float = 0.05
     max_std: float = 2.0
     temperature: float = 0.5
+    # Where each plan starts: "shift" (the previous plan shifted one step; zeros at an episode start, as
+    # published) or "policy" (the prior policy's trajectory, searched within mppi_init_std of it). A model
+    # learned from narrow offline data cannot rank actions far from that data, so planning from it
+    # needs the second; None for mppi_init_std means max_std.
+    mppi_mean_init: str = "shift"
+    mppi_init_std: float | None = None
     # exploration during online training: std decays linearly over `explore_episodes` episodes
     explore_start: float = 1.0
     explore_end: float = 0.05
@@ -67,6 +73,8 @@ class AgentConfig:
             (self.encoding in ENCODINGS, f"encoding must be one of {ENCODINGS}"),
             (self.dynamics in DYNAMICS, f"dynamics must be one of {DYNAMICS}"),
             (self.consistency in CONSISTENCY, f"consistency must be one of {CONSISTENCY}"),
+            (self.mppi_mean_init in ("shift", "policy"), "mppi_mean_init must be shift or policy"),
+            (self.num_pi_trajs >= 1 or self.mppi_mean_init == "shift", "mppi_mean_init=policy needs num_pi_trajs ≥ 1"),
             (all(level >= 2 for level in self.fsq_levels) and self.fsq_levels, "fsq_levels must be integers ≥ 2"),
             (self.num_elites <= self.num_samples + self.num_pi_trajs, "num_elites exceeds the number of trajectories"),
             (self.num_q >= 2, "num_q must be ≥ 2 (targets use the min of two heads)"),

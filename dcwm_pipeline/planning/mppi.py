@@ -70,9 +70,12 @@ class MPPIPlanner:
                 if h < H - 1:
                     f = self.model.next_features(f, a.view(E * P, A))
         mean = torch.zeros(E, H, A, device=device)
-        if self._mean is not None and self._mean.shape == mean.shape:
+        if cfg.mppi_mean_init == "policy":
+            mean = actions[:, N].clone()  # the noiseless prior-policy trajectory
+        elif self._mean is not None and self._mean.shape == mean.shape:
             mean[:, :-1] = self._mean[:, 1:]
-        std = torch.full((E, H, A), cfg.max_std, device=device)
+        init_std = cfg.max_std if cfg.mppi_init_std is None else cfg.mppi_init_std
+        std = torch.full((E, H, A), init_std, device=device)
         feat = feat0.repeat_interleave(N + P, 0)
         heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.generator.device)[:2].to(device)
         for _ in range(cfg.iterations):

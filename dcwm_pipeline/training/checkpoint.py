@@ -21,7 +21,8 @@ import numpy as np
 import torch
 import yaml
 from safetensors import SafetensorError
-from safetensors.numpy import load_file as load_numpy, save_file as save_numpy
+from safetensors.numpy import load_file as load_numpy
+from safetensors.numpy import save_file as save_numpy
 from safetensors.torch import load_file, save_file
 
 from dcwm_pipeline.agent import DCWMAgent, resolve_device
@@ -103,6 +104,23 @@ def save_checkpoint(run_dir: Path, step: int, agent: DCWMAgent, env_id: str, dat
     link.symlink_to(str(step))
     os.replace(link, root / "last")
     return final
+
+
+def prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> bool:
+    """Create the run folder; an existing one needs `resume` (returns True) or `overwrite` (it is replaced)."""
+    resuming = False
+    if run_dir.exists() and any(run_dir.iterdir()):
+        if resume:
+            resolve_checkpoint(run_dir)  # a folder without a checkpoint cannot be resumed
+            resuming = True
+        elif overwrite:
+            shutil.rmtree(run_dir)
+        else:
+            raise DcwmError(f"{run_dir} already exists; pass --resume to continue it or --overwrite to replace it")
+    elif resume:
+        raise DcwmError(f"nothing to resume: {run_dir} has no checkpoint")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return resuming
 
 
 def resolve_checkpoint(path: str | Path) -> Path:

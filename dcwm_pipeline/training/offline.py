@@ -6,7 +6,6 @@ checkpoint). A killed run resumes from its last checkpoint with the same step co
 
 from __future__ import annotations
 
-import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -24,7 +23,12 @@ from dcwm_pipeline.data.replay import ReplayBuffer
 from dcwm_pipeline.data.sources import load_datasets
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.model.config import load_agent_config
-from dcwm_pipeline.training.checkpoint import load_checkpoint, read_checkpoint_info, save_checkpoint
+from dcwm_pipeline.training.checkpoint import (
+    load_checkpoint,
+    prepare_run_dir,
+    read_checkpoint_info,
+    save_checkpoint,
+)
 from dcwm_pipeline.training.logger import MetricsLogger
 
 METRICS = ["wm_loss", "consistency_loss", "reward_loss", "next_code_acc", "codebook_usage", "critic_loss", "q_mean",
@@ -83,22 +87,14 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, dict[str, float]], Non
     run_dir = _run_dir(cfg, md.env_id)
 
     start_step = 0
-    if run_dir.exists() and any(run_dir.iterdir()):
-        if cfg.resume:
-            info = read_checkpoint_info(run_dir)
-            if info.config != agent_cfg:
-                raise DcwmError(f"{run_dir} was trained with preset {info.config.preset!r} and other settings; "
-                                "resume with the same --preset/--set, or start a new --out")
-            if info.env_id != md.env_id:
-                raise DcwmError(f"{run_dir} holds a checkpoint of {info.env_id}, the datasets are {md.env_id}")
-            start_step = info.step
-        elif cfg.overwrite:
-            shutil.rmtree(run_dir)
-        else:
-            raise DcwmError(f"{run_dir} already exists; pass --resume to continue it or --overwrite to replace it")
-    elif cfg.resume:
-        raise DcwmError(f"nothing to resume: {run_dir} has no checkpoint")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    if prepare_run_dir(run_dir, cfg.resume, cfg.overwrite):
+        info = read_checkpoint_info(run_dir)
+        if info.config != agent_cfg:
+            raise DcwmError(f"{run_dir} was trained with preset {info.config.preset!r} and other settings; "
+                            "resume with the same --preset/--set, or start a new --out")
+        if info.env_id != md.env_id:
+            raise DcwmError(f"{run_dir} holds a checkpoint of {info.env_id}, the datasets are {md.env_id}")
+        start_step = info.step
 
     rng = np.random.default_rng(cfg.seed)
     train_idx, heldout_idx = _split(len(data.episodes), cfg.heldout_fraction, rng)

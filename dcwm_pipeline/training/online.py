@@ -8,7 +8,6 @@ batch mixed from the offline datasets and the online buffer → store the episod
 
 from __future__ import annotations
 
-import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -30,7 +29,13 @@ from dcwm_pipeline.model.config import AgentConfig, load_agent_config
 from dcwm_pipeline.policies import RandomPolicy
 from dcwm_pipeline.policies.agent_policy import AgentPolicy
 from dcwm_pipeline.rollout import rollout
-from dcwm_pipeline.training.checkpoint import load_checkpoint, load_replay_arrays, read_checkpoint_info, save_checkpoint
+from dcwm_pipeline.training.checkpoint import (
+    load_checkpoint,
+    load_replay_arrays,
+    prepare_run_dir,
+    read_checkpoint_info,
+    save_checkpoint,
+)
 from dcwm_pipeline.training.logger import MetricsLogger
 
 METRICS = ["env_step", "episode", "episode_return", "episode_success_any", "episode_success_final", "explore_std",
@@ -95,17 +100,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     spec = env.spec
     device = resolve_device(cfg.device)
     run_dir = _run_dir(cfg, task)
-    resuming = False
-    if run_dir.exists() and any(run_dir.iterdir()):
-        if cfg.resume:
-            resuming = True
-        elif cfg.overwrite:
-            shutil.rmtree(run_dir)
-        else:
-            raise DcwmError(f"{run_dir} already exists; pass --resume to continue it or --overwrite to replace it")
-    elif cfg.resume:
-        raise DcwmError(f"nothing to resume: {run_dir} has no checkpoint")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    resuming = prepare_run_dir(run_dir, cfg.resume, cfg.overwrite)
 
     # ---- agent and offline data
     offline: ReplayBuffer | None = None
