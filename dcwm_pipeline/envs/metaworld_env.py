@@ -73,11 +73,12 @@ class MetaWorldEnv:
         action = np.asarray(action, dtype=np.float32)
         if action.shape != (self.spec.act_dim,):
             raise DcwmError(f"action has shape {action.shape}, {self.spec.env_id} expects ({self.spec.act_dim},)")
-        if not np.all(np.isfinite(action)):
-            raise DcwmError(f"non-finite action {action.tolist()} for {self.spec.env_id}")
+        if not (-1.0 <= action.min() and action.max() <= 1.0):  # one cheap test on the hot path; NaN fails it too
+            if not np.isfinite(action).all():
+                raise DcwmError(f"non-finite action {action.tolist()} for {self.spec.env_id}")
+            action = np.clip(action, -1.0, 1.0)
         if self._env_steps >= self.config.max_env_steps:
             raise DcwmError("episode is over: call reset() before step()")
-        action = np.clip(action, -1.0, 1.0)
         reward = 0.0
         info: dict = {}
         for _ in range(min(self.config.action_repeat, self.config.max_env_steps - self._env_steps)):
