@@ -142,7 +142,7 @@ class DCWMAgent:
                 lam = cfg.bc_alpha / qa.abs().mean().detach().clamp_min(1e-6)
                 bc = F.mse_loss(a, b["act"][:, 0])
                 actor_loss = lam * actor_loss + bc
-                self._actor_metrics["bc_loss"] = float(bc)
+                self._actor_metrics["bc_loss"] = float(bc.detach())
             self.actor_optim.zero_grad(set_to_none=True)
             actor_loss.backward()
             torch.nn.utils.clip_grad_norm_(m.actor.parameters(), cfg.grad_clip)
