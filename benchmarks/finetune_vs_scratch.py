@@ -17,7 +17,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 
@@ -49,20 +48,23 @@ def main() -> None:
         for kind, extra in (("finetuned", ["--checkpoint", args.checkpoint]), ("scratch", ["--from-scratch", "--preset", preset, *same_agent])):
             run_dir = out / f"{kind}_seed{seed}"
             cmd = [sys.executable, "-m", "dcwm_pipeline.cli.app", "finetune", *extra, *common, "--out", str(run_dir)]
-            jobs[(kind, seed)] = (subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE), run_dir, time.time())
+            jobs[(kind, seed)] = (subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE), run_dir)
     results: dict[str, dict] = {}
-    for (kind, seed), (proc, run_dir, start) in jobs.items():
+    for (kind, seed), (proc, run_dir) in jobs.items():
         _, err = proc.communicate()
         if proc.returncode != 0:
             raise SystemExit(f"{kind} seed {seed} failed: {err.decode()[-2000:]}")
-        rows = [r for r in csv.DictReader(open(run_dir / "metrics.csv")) if r["eval_success_any"]]
+        with open(run_dir / "metrics.csv", newline="") as fh:
+            all_rows = list(csv.DictReader(fh))
+        rows = [r for r in all_rows if r["eval_success_any"]]
         results[f"{kind}_seed{seed}"] = {
-            "curve": [(int(r["env_step"]), float(r["eval_success_any"]), float(r["eval_success_final"])) for r in rows],
-            "seconds": time.time() - start,
+            "curve": [(int(r["env_step"]), float(r["eval_success_any"]), float(r["eval_success_final"]), float(r["eval_return"]))
+                      for r in rows],
+            "seconds": float(all_rows[-1]["elapsed_s"]),  # the run's own clock, not when we got round to collecting it
         }
     print(f"{args.task}, {args.steps} online env steps, preset {preset}, eval {args.eval_episodes} episodes every {args.eval_every}")
     for name, r in results.items():
-        curve = ", ".join(f"{s}: {a:.0%}/{f:.0%}" for s, a, f in r["curve"])
+        curve = ", ".join(f"{s}: {a:.0%}/{f:.0%} (return {ret:.0f})" for s, a, f, ret in r["curve"])
         print(f"{name:<18} {r['seconds'] / 60:5.1f} min   success_any/final at env step  {curve}")
     (out / "results.json").write_text(json.dumps(results, indent=2))
 
