@@ -27,7 +27,7 @@ from .common import console, human_bytes, split_list, user_errors
 @user_errors
 def collect_command(
     task: str = typer.Option("mw/reach-v3", "--task", "-t", help="mw/<task> (50 MetaWorld v3 tasks) or dmc/<domain>-<task>."),
-    policy: str = typer.Option("scripted", "--policy", "-p", help="random | scripted (MetaWorld experts)."),
+    policy: str = typer.Option("scripted", "--policy", "-p", help="random | scripted (MetaWorld experts) | agent:<run or checkpoint> (a trained agent, MPPI)."),
     episodes: int = typer.Option(10, "--episodes", "-n", help="Number of episodes; episode i uses seed SEED+i."),
     seed: int = typer.Option(0, "--seed", help="Seed of the first episode."),
     noise: float = typer.Option(0.0, "--noise", help="Gaussian action noise σ added to the policy (then clipped)."),

@@ -106,3 +106,12 @@ def test_from_scratch_starts_with_random_seed_episodes_then_learns(tmp_path):
     assert rows[0]["wm_loss"] == "" and rows[1]["wm_loss"] != ""  # no learning during the random seed episode
     info = read_checkpoint_info(tmp_path / "scratch")
     assert info.datasets == [] and info.config.preset == "tiny"
+
+
+def test_collect_with_a_trained_agent(pretrained, tmp_path):
+    res = run("collect", "--policy", f"agent:{pretrained / 'pre'}", "--episodes", 1, "--out", tmp_path)
+    assert res.returncode == 0, res.stderr
+    with open_dataset(tmp_path / "reach-v3_agent.hdf5") as ds:
+        assert len(ds) == 1 and ds.metadata.policy["policy"] == "agent-mppi"
+    assert_user_error(run("collect", "--task", "dmc/cartpole-swingup", "--policy", f"agent:{pretrained / 'pre'}", "--out", tmp_path),
+                      "do not fit dmc/cartpole-swingup")

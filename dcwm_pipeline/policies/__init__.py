@@ -15,22 +15,36 @@ __all__ = ["Policy", "RandomPolicy", "ScriptedPolicy", "NoisyPolicy", "make_poli
 
 def make_policy(name: str, spec: EnvSpec, noise: float = 0.0, epsilon: float = 0.0, seed: int = 0) -> Policy:
     """Build a collection policy by name for an environment; noise/epsilon wrap it when non-zero."""
-    if name == "random":
-        policy: Policy = RandomPolicy(spec.act_dim, seed)
+    if name.startswith("agent:"):
+        policy: Policy = _agent_policy(name[len("agent:"):], spec)
+    elif name == "random":
+        policy = RandomPolicy(spec.act_dim, seed)
     elif name == "scripted":
         if spec.suite != "metaworld":
             raise DcwmError(f"the scripted policy exists only for MetaWorld tasks, not {spec.env_id}; use --policy random")
         policy = ScriptedPolicy(spec.task)
     else:
-        raise DcwmError(f"unknown policy {name!r}; choose one of: {', '.join(POLICY_NAMES)}")
+        raise DcwmError(f"unknown policy {name!r}; choose one of: {', '.join(POLICY_NAMES)}, agent:<checkpoint>")
     if noise or epsilon:
         policy = NoisyPolicy(policy, spec.act_dim, noise=noise, epsilon=epsilon, seed=seed)
     return policy
 
 
+def _agent_policy(path: str, spec: EnvSpec) -> Policy:
+    """A trained DCWM agent (its last checkpoint) acting with MPPI."""
+    from dcwm_pipeline.policies.agent_policy import AgentPolicy
+    from dcwm_pipeline.training.checkpoint import load_agent, read_checkpoint_info
+
+    info = read_checkpoint_info(path)
+    if (info.obs_dim, info.act_dim) != (spec.obs_dim, spec.act_dim):
+        raise DcwmError(f"checkpoint {path} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit {spec.env_id} "
+                        f"(obs {spec.obs_dim}, action {spec.act_dim})")
+    return AgentPolicy(load_agent(info.path, "cpu"), "mppi", source=str(info.path))
+
+
 def policy_label(name: str, noise: float = 0.0, epsilon: float = 0.0) -> str:
-    """A short file-name-safe label, e.g. 'scripted', 'scripted-n0.1-e0.05'."""
-    label = name
+    """A short file-name-safe label, e.g. 'scripted', 'scripted-n0.1-e0.05', 'agent'."""
+    label = "agent" if name.startswith("agent:") else name
     if noise:
         label += f"-n{noise:g}"
     if epsilon:
