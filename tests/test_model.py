@@ -24,8 +24,19 @@ def test_fsq_codes_lie_on_the_grid_and_round_trip_through_indices(levels):
     torch.testing.assert_close(fsq.indices_to_codes(idx), codes)
     all_idx = torch.arange(fsq.num_codes)
     assert torch.equal(fsq.codes_to_indices(fsq.indices_to_codes(all_idx)), all_idx)
-    reached = torch.unique(fsq.codes_to_indices(fsq(torch.randn(20_000, len(levels)) * 1.5)))
-    assert len(reached) == fsq.num_codes  # the squash reaches every code
+    # the squash reaches every level of every channel, hence (channels being independent) every code
+    dense = torch.linspace(-6, 6, 4001)
+    witnesses = []
+    for ch, level in enumerate(levels):
+        z = torch.zeros(len(dense), len(levels))
+        z[:, ch] = dense
+        values = fsq(z)[:, ch]
+        assert len(torch.unique(values)) == level
+        witnesses.append([float(dense[values == v][0]) for v in torch.unique(values)])
+    import itertools
+
+    grid = torch.tensor(list(itertools.product(*witnesses)))
+    assert len(torch.unique(fsq.codes_to_indices(fsq(grid)))) == fsq.num_codes
 
 
 def test_fsq_gradients_pass_straight_through_rounding():
