@@ -29,6 +29,8 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=2_500)
     parser.add_argument("--eval-episodes", type=int, default=5)
     parser.add_argument("--out", default="runs/bench/finetune_vs_scratch")
+    parser.add_argument("--set", dest="agent_set", action="append", default=[],
+                        help="an agent setting given to both runs, e.g. --set explore_episodes=50")
     args = parser.parse_args()
     from dcwm_pipeline.config import to_dict
     from dcwm_pipeline.model import load_agent_config
@@ -44,7 +46,8 @@ def main() -> None:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     for seed in args.seeds.split(","):
         common = ["--task", args.task, "--steps", str(args.steps), "--seed", seed, "--eval-every", str(args.eval_every),
-                  "--eval-episodes", str(args.eval_episodes), "--checkpoint-every", str(args.steps), "--overwrite"]
+                  "--eval-episodes", str(args.eval_episodes), "--checkpoint-every", str(args.steps), "--overwrite",
+                  *[f"--set={kv}" for kv in args.agent_set]]
         for kind, extra in (("finetuned", ["--checkpoint", args.checkpoint]), ("scratch", ["--from-scratch", "--preset", preset, *same_agent])):
             run_dir = out / f"{kind}_seed{seed}"
             cmd = [sys.executable, "-m", "dcwm_pipeline.cli.app", "finetune", *extra, *common, "--out", str(run_dir)]

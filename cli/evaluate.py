@@ -27,6 +27,8 @@ def evaluate_command(
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
     env_set: list[str] = typer.Option(None, "--set", help="Override the environment protocol, e.g. --set max_env_steps=500."),
+    plan_set: list[str] = typer.Option(None, "--plan", help="Plan with other MPPI settings than the checkpoint's, "
+                                       "e.g. --plan mppi_trust_radius=0.2 (the offline recipe; see README)."),
 ) -> None:
     """Run seeded evaluation episodes; write eval_info.json, metrics.csv, videos/*.mp4 and plots/*.png.
 
@@ -36,7 +38,8 @@ def evaluate_command(
 
     cfg = EvaluateConfig(task=task, checkpoint=str(checkpoint) if checkpoint else None, policy=policy, mode=mode,
                          episodes=episodes, seed=seed, videos=videos, camera=camera, video_size=video_size,
-                         out=str(out) if out else None, device=device, overwrite=overwrite, env=parse_overrides(env_set))
+                         out=str(out) if out else None, device=device, overwrite=overwrite, env=parse_overrides(env_set),
+                         planner=parse_overrides(plan_set))
     progress = Progress(TextColumn("[bold]evaluate"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                         TimeElapsedColumn(), console=console, disable=not console.is_terminal)
     wins = {"n": 0}

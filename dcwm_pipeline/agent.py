@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Literal
+import dataclasses
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -10,7 +11,7 @@ import torch.nn.functional as F
 
 from dcwm_pipeline.data.replay import Batch
 from dcwm_pipeline.errors import DcwmError
-from dcwm_pipeline.model.config import AgentConfig
+from dcwm_pipeline.model.config import PLANNER_KEYS, AgentConfig
 from dcwm_pipeline.model.world_model import WorldModel, code_cross_entropy, fast_softmax
 from dcwm_pipeline.planning.mppi import MPPIPlanner
 
@@ -46,6 +47,15 @@ class DCWMAgent:
         self._actor_metrics: dict[str, float] = {}  # the actor steps every other update; report its latest values
 
     # ---- acting ------------------------------------------------------------------------------------
+    def set_planner(self, **overrides: Any) -> None:
+        """Plan with other MPPI settings than the trained ones (e.g. mppi_trust_radius=0.2 offline)."""
+        bad = sorted(set(overrides) - set(PLANNER_KEYS))
+        if bad:
+            raise DcwmError(f"{', '.join(bad)}: not a planner setting; choose from {', '.join(PLANNER_KEYS)}")
+        self.cfg = dataclasses.replace(self.cfg, **overrides)  # re-validates
+        self.planner.cfg = self.cfg
+        self.planner.reset()
+
     def reset(self) -> None:
         self.planner.reset()
 
@@ -89,18 +99,19 @@ class DCWMAgent:
                 cons = code_cross_entropy(logits, target_idx[:, t])
             else:
                 cons = F.mse_loss(fast_softmax(logits) @ m.fsq.codebook, target_codes[:, t])
-            rew = F.mse_loss(m.predict_reward(feat, a), b["rew"][:, t])
+            if cfg.dynamics == "stochastic":
+                next_codes = m.sample_codes(logits, self.generator)
+            else:
+                next_codes = fast_softmax(logits) @ m.fsq.codebook
+            next_feat = m.features(next_codes)
+            rew = F.mse_loss(m.predict_reward(feat, a, next_feat), b["rew"][:, t])
             w = cfg.rho ** t
             total = total + w * (cfg.consistency_coef * cons + cfg.reward_coef * rew)
             weight_sum += w
             cons_sum += cons.detach()
             rew_sum += rew.detach()
             acc_sum += (logits.detach().argmax(-1) == target_idx[:, t]).float().mean()
-            if cfg.dynamics == "stochastic":
-                next_codes = m.sample_codes(logits, self.generator)
-            else:
-                next_codes = fast_softmax(logits) @ m.fsq.codebook
-            feat = m.features(next_codes)
+            feat = next_feat
         usage = (F.one_hot(target_idx[:, 0], cfg.num_codes).sum(0) > 0).float().sum(-1).mean() / cfg.num_codes
         metrics = {"consistency_loss": float(cons_sum) / H, "reward_loss": float(rew_sum) / H,
                    "next_code_acc": float(acc_sum) / H, "codebook_usage": float(usage)}
@@ -165,7 +176,8 @@ class DCWMAgent:
             a = b["act"][:, t]
             logits = m.dynamics_logits(feat, a)
             accs.append(float((logits.argmax(-1) == target_idx[:, t]).float().mean()))
-            errs.append(float((m.predict_reward(feat, a) - b["rew"][:, t]).abs().mean()) / self.cfg.reward_scale)
-            feat = m.expected_features(fast_softmax(logits))
+            next_feat = m.expected_features(fast_softmax(logits))
+            errs.append(float((m.predict_reward(feat, a, next_feat) - b["rew"][:, t]).abs().mean()) / self.cfg.reward_scale)
+            feat = next_feat
         return {"heldout_next_code_acc": accs[0], "heldout_horizon_code_acc": float(np.mean(accs)),
                 "heldout_reward_mae": errs[0], "heldout_horizon_reward_mae": float(np.mean(errs))}

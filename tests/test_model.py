@@ -90,7 +90,8 @@ def _toy_buffer(cfg: AgentConfig, episodes: int = 8, T: int = 30) -> ReplayBuffe
     return buf
 
 
-@pytest.mark.parametrize("overrides", [{}, {"encoding": "onehot"}, {"encoding": "label"}, {"dynamics": "deterministic"}, {"consistency": "mse"}])
+@pytest.mark.parametrize("overrides", [{}, {"encoding": "onehot"}, {"encoding": "label"}, {"dynamics": "deterministic"}, {"consistency": "mse"},
+                                       {"reward_input": "next_code"}])
 def test_dynamics_cross_entropy_falls_on_a_fixed_small_dataset(overrides):
     cfg = AgentConfig(**{**TINY, **overrides, "lr_wm": 1e-3})
     buf = _toy_buffer(cfg)
@@ -103,6 +104,27 @@ def test_dynamics_cross_entropy_falls_on_a_fixed_small_dataset(overrides):
         last = agent.update(batch)[key]
     assert last < 0.6 * first, (first, last)
     assert np.isfinite(agent.update(batch)["critic_loss"])
+
+
+def test_next_code_reward_values_actions_only_through_their_predicted_consequence():
+    """reward_input=next_code: R reads ĉ' alone, and still learns a reward that is a function of s'."""
+    cfg = AgentConfig(**{**TINY, "reward_input": "next_code", "lr_wm": 1e-3})
+    buf = _toy_buffer(cfg)
+    agent = DCWMAgent(6, 2, cfg, seed=0)
+    m = agent.model
+    feat = torch.zeros(4, m.feature_dim)
+    nxt = torch.randn(4, m.feature_dim)
+    r1 = m.predict_reward(feat, torch.ones(4, 2), nxt)
+    r2 = m.predict_reward(feat + 1, -torch.ones(4, 2), nxt)
+    torch.testing.assert_close(r1, r2)
+    rng = np.random.default_rng(0)
+    batch = buf.sample(64, rng)
+    first = agent.update(batch)["reward_loss"]
+    for _ in range(150):
+        last = agent.update(batch)["reward_loss"]
+    assert last < 0.5 * first, (first, last)
+    with pytest.raises(DcwmError, match="reward_input"):
+        AgentConfig(reward_input="action")
 
 
 def test_agent_is_reproducible_for_a_seed():

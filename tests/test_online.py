@@ -55,6 +55,14 @@ def test_tiny_pipeline_collect_pretrain_finetune_evaluate(pretrained, tmp_path):
     assert len(list(csv.DictReader(open(tmp_path / "eval" / "metrics.csv")))) == 2
 
 
+def test_evaluate_with_other_planner_settings_records_them(pretrained, tmp_path):
+    ev = run("evaluate", "--checkpoint", pretrained / "pre", "--task", "mw/reach-v3", "--episodes", 1, "--plan", "mppi_trust_radius=0.2",
+             "--plan", "mppi_mean_init=policy", "--out", tmp_path / "eval")
+    assert ev.returncode == 0, ev.stderr
+    data = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
+    assert data["planner"] == {"mppi_trust_radius": 0.2, "mppi_mean_init": "policy"} and data["aggregate"]["episodes"] == 1
+
+
 def test_reference_policies_evaluate_and_scripted_succeeds(tmp_path):
     ev = run("evaluate", "--policy", "scripted", "--task", "mw/reach-v3", "--episodes", 3, "--out", tmp_path / "ref")
     assert ev.returncode == 0, ev.stderr
@@ -94,6 +102,10 @@ def test_bad_evaluate_and_finetune_input(pretrained, tmp_path):
     assert_user_error(run("evaluate", "--checkpoint", ckpt, "--videos", 3, "--episodes", 2, "--out", tmp_path / "d"),
                       "--videos 3 must be between 0 and --episodes 2")
     assert_user_error(run("evaluate", "--out", tmp_path / "e"), "either --checkpoint or --policy")
+    assert_user_error(run("evaluate", "--checkpoint", ckpt, "--plan", "num_q=3", "--out", tmp_path / "h"), "num_q: not a planner setting")
+    assert_user_error(run("evaluate", "--checkpoint", ckpt, "--plan", "mppi_trust_radius=-1", "--out", tmp_path / "i"),
+                      "mppi_trust_radius must be > 0")
+    assert_user_error(run("evaluate", "--policy", "scripted", "--plan", "iterations=2", "--out", tmp_path / "j"), "needs --checkpoint")
     assert_user_error(run("finetune", "--checkpoint", ckpt, "--task", "dmc/cartpole-swingup", "--out", tmp_path / "f"), "do not fit")
     assert_user_error(run("finetune", "--task", "mw/reach-v3", "--out", tmp_path / "g"), "--checkpoint RUN_OR_CKPT or --from-scratch")
 

@@ -20,7 +20,7 @@ class StepTargets:
     def next_features(self, feat, action):
         return feat + 1.0
 
-    def predict_reward(self, feat, action):
+    def predict_reward(self, feat, action, next_feat):
         h = feat[:, 0].long().clamp(0, len(TARGETS) - 1)
         return -((action - TARGETS[h]) ** 2).sum(-1)
 
@@ -69,3 +69,17 @@ def test_exploration_adds_noise_and_stays_in_bounds():
     planner = MPPIPlanner(StepTargets(), CFG, act_dim=3, generator=torch.Generator().manual_seed(0))
     a = torch.stack([planner.plan(torch.zeros(1, 3), explore_std=0.5)[0] for _ in range(20)])
     assert a.abs().max() <= 1.0 and a.std(0).min() > 0.05
+
+
+def test_trust_radius_keeps_every_candidate_near_the_prior_policy():
+    """The optimum T lies far from the prior policy (π = 0); with a radius of 0.2 the plan goes as far
+    towards T as the box allows and no further, in every step and dimension."""
+    cfg = AgentConfig(**{**CFG.__dict__, "mppi_trust_radius": 0.2})
+    planner = MPPIPlanner(StepTargets(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
+    seen = []
+    value = planner.value
+    planner.value = lambda feat, actions, heads: (seen.append(actions.clone()), value(feat, actions, heads))[1]
+    first = planner.plan(torch.zeros(1, 3))
+    assert max(float(a.abs().max()) for a in seen) <= 0.2 + 1e-6
+    torch.testing.assert_close(planner._mean[0], TARGETS.clamp(-0.2, 0.2), atol=0.08, rtol=0)
+    torch.testing.assert_close(first[0], GOAL.clamp(-0.2, 0.2), atol=0.08, rtol=0)

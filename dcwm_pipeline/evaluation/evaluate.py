@@ -41,6 +41,7 @@ class EvaluateConfig:
     device: str = "auto"
     overwrite: bool = False
     env: dict[str, Any] = field(default_factory=dict)
+    planner: dict[str, Any] = field(default_factory=dict)  # MPPI settings other than the checkpoint's
 
 
 def _out_dir(cfg: EvaluateConfig, task: str) -> Path:
@@ -58,6 +59,8 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
 def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
     if (cfg.checkpoint is None) == (cfg.policy is None):
         raise DcwmError("give either --checkpoint or --policy (scripted|random)")
+    if cfg.planner and cfg.checkpoint is None:
+        raise DcwmError("--plan sets how a checkpoint plans; it needs --checkpoint")
     if cfg.episodes < 1:
         raise DcwmError(f"--episodes must be ≥ 1, got {cfg.episodes}")
     if not 0 <= cfg.videos <= cfg.episodes:
@@ -79,7 +82,10 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
             if (info.obs_dim, info.act_dim) != (env.spec.obs_dim, env.spec.act_dim):
                 raise DcwmError(f"checkpoint {cfg.checkpoint} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit "
                                 f"{env.spec.env_id} (obs {env.spec.obs_dim}, action {env.spec.act_dim})")
-            policy = AgentPolicy(load_agent(info.path, cfg.device), cfg.mode, source=str(info.path))
+            agent = load_agent(info.path, cfg.device)
+            if cfg.planner:
+                agent.set_planner(**cfg.planner)
+            policy = AgentPolicy(agent, cfg.mode, source=str(info.path))
             run_dir = info.path.parent.parent
             env_steps = int(info.extra.get("env_steps", 0))
             label = f"dcwm {cfg.mode} ({'fine-tuned' if env_steps else 'pretrained, no online data'})"
@@ -117,6 +123,7 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
             "task": env.spec.env_id,
             "mode": cfg.mode if cfg.checkpoint else cfg.policy,
             "checkpoint": str(cfg.checkpoint) if cfg.checkpoint else None,
+            "planner": dict(cfg.planner),
             "protocol": {**to_dict(env_cfg), "episode_length": env.spec.episode_length, "control_freq": env.spec.control_freq,
                          "seeds": [cfg.seed, cfg.seed + cfg.episodes - 1], "online_env_steps": env_steps},
             "episodes": rows,

@@ -12,6 +12,9 @@ from dcwm_pipeline.errors import DcwmError
 ENCODINGS = ("codebook", "onehot", "label")
 DYNAMICS = ("stochastic", "deterministic")
 CONSISTENCY = ("ce", "mse")
+# Settings that only change how the agent plans, so they may differ from the ones it was trained with.
+PLANNER_KEYS = ("mppi_horizon", "iterations", "num_samples", "num_pi_trajs", "num_elites", "min_std", "max_std",
+                "temperature", "mppi_mean_init", "mppi_init_std", "mppi_trust_radius")
 
 
 @dataclass(frozen=True)
@@ -30,6 +33,7 @@ class AgentConfig:
     consistency_coef: float = 1.0
     reward_coef: float = 1.0
     gumbel_tau: float = 1.0
+    reward_input: str = "code_action"  # code_action: R(c, a) as published | next_code: R(ĉ') of the predicted next code
     reward_scale: float = 1.0  # rewards (and so Q) are multiplied by this inside the agent
     # ablations
     encoding: str = "codebook"  # codebook | onehot | label
@@ -63,6 +67,10 @@ class AgentConfig:
     # needs the second; None for mppi_init_std means max_std.
     mppi_mean_init: str = "shift"
     mppi_init_std: float | None = None
+    # A trust region: every sampled action stays within this distance (per dimension) of the prior policy's
+    # trajectory, so the planner only ranks actions the data supports (offline, cf. MBOP and LOOP's ARC).
+    # None: unconstrained, as published. Refits are convex combinations of samples, so they stay inside too.
+    mppi_trust_radius: float | None = None
     # exploration during online training: std decays linearly over `explore_episodes` episodes
     explore_start: float = 1.0
     explore_end: float = 0.05
@@ -73,8 +81,11 @@ class AgentConfig:
             (self.encoding in ENCODINGS, f"encoding must be one of {ENCODINGS}"),
             (self.dynamics in DYNAMICS, f"dynamics must be one of {DYNAMICS}"),
             (self.consistency in CONSISTENCY, f"consistency must be one of {CONSISTENCY}"),
+            (self.reward_input in ("code_action", "next_code"), "reward_input must be code_action or next_code"),
             (self.mppi_mean_init in ("shift", "policy"), "mppi_mean_init must be shift or policy"),
-            (self.num_pi_trajs >= 1 or self.mppi_mean_init == "shift", "mppi_mean_init=policy needs num_pi_trajs ≥ 1"),
+            (self.num_pi_trajs >= 1 or (self.mppi_mean_init == "shift" and self.mppi_trust_radius is None),
+             "mppi_mean_init=policy and mppi_trust_radius need num_pi_trajs ≥ 1"),
+            (self.mppi_trust_radius is None or self.mppi_trust_radius > 0, "mppi_trust_radius must be > 0 (or null)"),
             (all(level >= 2 for level in self.fsq_levels) and self.fsq_levels, "fsq_levels must be integers ≥ 2"),
             (self.num_elites <= self.num_samples + self.num_pi_trajs, "num_elites exceeds the number of trajectories"),
             (self.num_q >= 2, "num_q must be ≥ 2 (targets use the min of two heads)"),

@@ -50,7 +50,7 @@ class WorldModel(nn.Module):
         hidden = [cfg.mlp_dim, cfg.mlp_dim]
         self.encoder = mlp(obs_dim, [cfg.enc_dim], d * b)
         self.dynamics = mlp(self.feature_dim + act_dim, hidden, d * C)
-        self.reward = mlp(self.feature_dim + act_dim, hidden, 1)
+        self.reward = mlp(self.feature_dim + (act_dim if cfg.reward_input == "code_action" else 0), hidden, 1)
         self.critic = EnsembleMLP(cfg.num_q, self.feature_dim + act_dim, hidden, 1)
         self.actor = mlp(self.feature_dim, hidden, act_dim)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
@@ -108,8 +108,16 @@ class WorldModel(nn.Module):
         hard = (soft == soft.amax(-1, keepdim=True)).to(soft.dtype)
         return (hard - soft.detach() + soft) @ self.fsq.codebook
 
-    def predict_reward(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self.reward(torch.cat([feat, action], -1)).squeeze(-1)
+    def predict_reward(self, feat: torch.Tensor, action: torch.Tensor, next_feat: torch.Tensor) -> torch.Tensor:
+        """Reward of the step feat --action--> next_feat.
+
+        `code_action` (published) reads (c, a). `next_code` reads only the predicted next code, so an action
+        is valued solely through its predicted consequence: on narrow offline data R(c, a) learns shortcuts
+        such as "small actions come with high reward" (experts slow down at the goal), which MPPI exploits.
+        """
+        if self.cfg.reward_input == "code_action":
+            return self.reward(torch.cat([feat, action], -1)).squeeze(-1)
+        return self.reward(next_feat).squeeze(-1)
 
     def q(self, feat: torch.Tensor, action: torch.Tensor, heads: torch.Tensor | None = None, target: bool = False) -> torch.Tensor:
         """Q values [E, B] of the ensemble (or of `heads`)."""

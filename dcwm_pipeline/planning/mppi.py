@@ -23,7 +23,7 @@ class LatentModel(Protocol):
     def encode(self, obs: torch.Tensor) -> torch.Tensor: ...
     def features(self, codes: torch.Tensor) -> torch.Tensor: ...
     def next_features(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor: ...
-    def predict_reward(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor: ...
+    def predict_reward(self, feat: torch.Tensor, action: torch.Tensor, next_feat: torch.Tensor) -> torch.Tensor: ...
     def q(self, feat: torch.Tensor, action: torch.Tensor, heads: torch.Tensor | None = None) -> torch.Tensor: ...
     def pi(self, feat: torch.Tensor) -> torch.Tensor: ...
 
@@ -47,8 +47,9 @@ class MPPIPlanner:
         discount = 1.0
         for h in range(actions.shape[1]):
             a = actions[:, h]
-            G = G + discount * self.model.predict_reward(feat, a)
-            feat = self.model.next_features(feat, a)
+            next_feat = self.model.next_features(feat, a)
+            G = G + discount * self.model.predict_reward(feat, a, next_feat)
+            feat = next_feat
             discount *= self.cfg.gamma
         return G + discount * self.model.q(feat, self.model.pi(feat), heads).mean(0)
 
@@ -78,8 +79,16 @@ class MPPIPlanner:
         std = torch.full((E, H, A), init_std, device=device)
         feat = feat0.repeat_interleave(N + P, 0)
         heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.generator.device)[:2].to(device)
+        if cfg.mppi_trust_radius is not None:  # the box around the prior policy's trajectory, within [-1, 1]
+            prior = actions[:, N].unsqueeze(1)
+            lo, hi = (prior - cfg.mppi_trust_radius).clamp(min=-1), (prior + cfg.mppi_trust_radius).clamp(max=1)
+            mean = torch.maximum(torch.minimum(mean, hi[:, 0]), lo[:, 0])
+            actions[:, N:] = torch.maximum(torch.minimum(actions[:, N:], hi), lo)  # the noisy prior trajectories too
         for _ in range(cfg.iterations):
-            actions[:, :N] = (mean.unsqueeze(1) + std.unsqueeze(1) * self._randn(E, N, H, A, device=device)).clamp(-1, 1)
+            sample = mean.unsqueeze(1) + std.unsqueeze(1) * self._randn(E, N, H, A, device=device)
+            if cfg.mppi_trust_radius is not None:
+                sample = torch.maximum(torch.minimum(sample, hi), lo)
+            actions[:, :N] = sample.clamp(-1, 1)
             value = self.value(feat, actions.view(E * (N + P), H, A), heads).view(E, N + P)
             value = torch.nan_to_num(value, nan=-1e9)
             elite_value, elite_idx = value.topk(K, dim=1)
