@@ -2,7 +2,7 @@
 
 For each task: 50 scripted + 50 noisy-scripted (σ = 0.3) episodes, `dcwm pretrain` for --steps updates of
 the chosen preset, then held-out next-code accuracy / reward error and the success rate of the MPPI agent
-and of the prior policy over 20 evaluation episodes (seeds 10_000…, never in the data). Protocol: MetaWorld
+and of the prior policy over 20 evaluation episodes (seeds --eval-seed…, default 10_000, never in the data). Protocol: MetaWorld
 v3, action repeat 2, 100 agent steps per episode.
 
 Planners evaluated: the prior policy; MPPI with the checkpoint's (published) settings; and MPPI inside a trust
@@ -43,6 +43,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--set", dest="agent_set", action="append", default=[], help="agent setting for pretraining")
     parser.add_argument("--trust-radius", type=float, default=0.2)
+    parser.add_argument("--eval-seed", type=int, default=10_000, help="first evaluation seed (data seeds are < 2,000)")
     parser.add_argument("--runs", default="", help="TASK=RUN_DIR,… : evaluate these runs, skip collect and pretrain")
     args = parser.parse_args()
     from dcwm_pipeline.config import parse_overrides
@@ -69,7 +70,7 @@ def main() -> None:
         for name, mode, planner_cfg in (("policy", "policy", agent.cfg), ("mppi", "mppi", agent.cfg), ("mppi_trust", "mppi", trust)):
             agent.planner.cfg = planner_cfg
             t1 = time.perf_counter()
-            eps = [rollout(env, AgentPolicy(agent, mode), 10_000 + i) for i in range(args.eval_episodes)]
+            eps = [rollout(env, AgentPolicy(agent, mode), args.eval_seed + i) for i in range(args.eval_episodes)]
             row[f"{name}_success_any"] = sum(e.success_any for e in eps) / len(eps)
             row[f"{name}_success_final"] = sum(e.success_final for e in eps) / len(eps)
             row[f"{name}_return"] = sum(e.total_return for e in eps) / len(eps)

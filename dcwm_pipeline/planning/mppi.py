@@ -5,7 +5,8 @@ noiseless, the rest with `policy_noise` so the deterministic actor contributes d
 `iterations` rounds of: sample `num_samples` action sequences around the mean, score them with
 J = Σₕ γʰ R(ĉₕ, aₕ) + γᴴ Q(ĉ_H, π(ĉ_H)) on expected codes (Q: mean of 2 random heads of the ensemble),
 keep `num_elites`, and refit mean/std with weights exp(temperature·(J − max J)). The mean is warm-started
-by shifting the previous plan one step.
+by shifting the previous plan one step. Optionally (`mppi_trust_radius`) every candidate is kept within a box
+around the prior policy's trajectory: a model learned offline can rank only actions its data supports.
 """
 
 from __future__ import annotations
