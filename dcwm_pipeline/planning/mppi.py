@@ -83,12 +83,12 @@ class MPPIPlanner:
         if cfg.mppi_trust_radius is not None:  # the box around the prior policy's trajectory, within [-1, 1]
             prior = actions[:, N].unsqueeze(1)
             lo, hi = (prior - cfg.mppi_trust_radius).clamp(min=-1), (prior + cfg.mppi_trust_radius).clamp(max=1)
-            mean = torch.maximum(torch.minimum(mean, hi[:, 0]), lo[:, 0])
-            actions[:, N:] = torch.maximum(torch.minimum(actions[:, N:], hi), lo)  # the noisy prior trajectories too
+            mean = mean.clamp(lo[:, 0], hi[:, 0])
+            actions[:, N:] = actions[:, N:].clamp(lo, hi)  # the noisy prior trajectories too
         for _ in range(cfg.iterations):
             sample = mean.unsqueeze(1) + std.unsqueeze(1) * self._randn(E, N, H, A, device=device)
             if cfg.mppi_trust_radius is not None:
-                sample = torch.maximum(torch.minimum(sample, hi), lo)
+                sample = sample.clamp(lo, hi)
             actions[:, :N] = sample.clamp(-1, 1)
             value = self.value(feat, actions.view(E * (N + P), H, A), heads).view(E, N + P)
             value = torch.nan_to_num(value, nan=-1e9)
