@@ -3,10 +3,14 @@ scratch, for the same online budget, evaluated with the same seeds.
 
 Runs `dcwm finetune --checkpoint CKPT` and `dcwm finetune --from-scratch` (same preset, seed and budget)
 as two processes side by side (one thread each, so neither is starved), then prints success_any /
-success_final at each evaluation, the final difference, and the wall-clock cost of each.
+success_final at each evaluation, the mean over seeds, the final difference, the wall-clock cost of each, and
+plots the curves to OUT/finetune_vs_scratch.png.
 
     python benchmarks/finetune_vs_scratch.py --checkpoint runs/bench/pretrain_learning/push-v3/run \
         --task mw/push-v3 --steps 10000 --seeds 0 --out runs/bench/finetune_vs_scratch
+
+Seeds run in separate invocations (one pair fills two cores) are pooled afterwards with
+`--summarize A/results.json B/results.json --out DIR`.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from pathlib import Path
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--checkpoint", help="the pretrained run or checkpoint to fine-tune")
     parser.add_argument("--task", default="mw/push-v3")
     parser.add_argument("--steps", type=int, default=10_000, help="online env steps for each run")
     parser.add_argument("--seeds", default="0")
@@ -31,7 +35,20 @@ def main() -> None:
     parser.add_argument("--out", default="runs/bench/finetune_vs_scratch")
     parser.add_argument("--set", dest="agent_set", action="append", default=[],
                         help="an agent setting given to both runs, e.g. --set explore_episodes=50")
+    parser.add_argument("--summarize", nargs="+", metavar="RESULTS_JSON",
+                        help="pool earlier results.json files (runs nothing)")
     args = parser.parse_args()
+    out = Path(args.out)
+    if args.summarize:
+        pooled: dict[str, dict] = {}
+        for path in args.summarize:
+            saved = json.loads(Path(path).read_text())
+            pooled.update(saved["runs"])
+            args.task, args.steps = saved["task"], saved["steps"]
+        report(args.task, args.steps, pooled, out)
+        return
+    if not args.checkpoint:
+        parser.error("--checkpoint is required unless --summarize is given")
     from dcwm_pipeline.config import to_dict
     from dcwm_pipeline.model import load_agent_config
     from dcwm_pipeline.training.checkpoint import read_checkpoint_info
@@ -41,7 +58,6 @@ def main() -> None:
     preset_cfg = to_dict(load_agent_config(preset))
     # the scratch agent gets exactly the checkpoint's settings (preset plus whatever --set it was trained with)
     same_agent = [f"--set={k}={v}" for k, v in ckpt_cfg.items() if preset_cfg[k] != v and k != "bc_alpha"]
-    out = Path(args.out)
     jobs = {}
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     for seed in args.seeds.split(","):
@@ -65,11 +81,36 @@ def main() -> None:
                       for r in rows],
             "seconds": float(all_rows[-1]["elapsed_s"]),  # the run's own clock, not when we got round to collecting it
         }
-    print(f"{args.task}, {args.steps} online env steps, preset {preset}, eval {args.eval_episodes} episodes every {args.eval_every}")
+    print(f"preset {preset}, eval {args.eval_episodes} episodes every {args.eval_every}")
+    (out / "results.json").write_text(json.dumps({"task": args.task, "steps": args.steps, "runs": results}, indent=2))
+    report(args.task, args.steps, results, out)
+
+
+def report(task: str, steps: int, results: dict[str, dict], out: Path) -> None:
+    """Each run's curve, then per kind the mean over seeds at each evaluation and at the end, and a plot."""
+    from dcwm_pipeline.evaluation.plots import plot_finetune_vs_scratch
+
+    print(f"{task}, {steps} online env steps")
     for name, r in results.items():
         curve = ", ".join(f"{s}: {a:.0%}/{f:.0%} (return {ret:.0f})" for s, a, f, ret in r["curve"])
         print(f"{name:<18} {r['seconds'] / 60:5.1f} min   success_any/final at env step  {curve}")
-    (out / "results.json").write_text(json.dumps(results, indent=2))
+    final: dict[str, tuple[float, float, float, float]] = {}
+    for kind in ("finetuned", "scratch"):
+        runs = [r for name, r in results.items() if name.rsplit("_seed", 1)[0] == kind and r["curve"]]
+        if not runs:
+            continue
+        n = min(len(r["curve"]) for r in runs)
+        means = [[sum(r["curve"][i][j] for r in runs) / len(runs) for j in range(4)] for i in range(n)]
+        curve = ", ".join(f"{s:.0f}: {a:.0%}/{f:.0%} (return {ret:.0f})" for s, a, f, ret in means)
+        minutes = sum(r["seconds"] for r in runs) / len(runs) / 60
+        print(f"{kind + ' mean':<18} {minutes:5.1f} min   {len(runs)} seeds: {curve}")
+        final[kind] = (means[-1][1], means[-1][2], means[-1][3], minutes)
+    if len(final) == 2:
+        (fa, ff, fr, fm), (sa, sf, sr, sm) = final["finetuned"], final["scratch"]
+        print(f"at the end, fine-tuned minus scratch: success_any {fa - sa:+.0%}, success_final {ff - sf:+.0%}, "
+              f"return {fr - sr:+.0f}; wall clock {fm - sm:+.1f} min per run ({fm / sm - 1:+.0%})")
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"plot: {plot_finetune_vs_scratch(task, results, out / 'finetune_vs_scratch.png')}")
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 
 import pytest
@@ -127,3 +128,18 @@ def test_collect_with_a_trained_agent(pretrained, tmp_path):
         assert len(ds) == 1 and ds.metadata.policy["policy"] == "agent-mppi"
     assert_user_error(run("collect", "--task", "dmc/cartpole-swingup", "--policy", f"agent:{pretrained / 'pre'}", "--out", tmp_path),
                       "do not fit dmc/cartpole-swingup")
+
+
+def test_finetune_vs_scratch_pools_seeds_into_means_and_a_plot(tmp_path):
+    """The benchmark's --summarize: seeds run in separate invocations pool into one mean curve per kind."""
+    for seed, (ft, sc) in enumerate([(0.2, 0.0), (0.6, 0.1)]):
+        runs = {f"finetuned_seed{seed}": {"curve": [[500, 0.0, 0.0, 10.0], [1000, ft, ft / 2, 300.0]], "seconds": 600.0},
+                f"scratch_seed{seed}": {"curve": [[500, 0.0, 0.0, 5.0], [1000, sc, 0.0, 20.0]], "seconds": 480.0}}
+        (tmp_path / f"r{seed}.json").write_text(json.dumps({"task": "mw/push-v3", "steps": 1000, "runs": runs}))
+    bench = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "finetune_vs_scratch.py")
+    res = subprocess.run([sys.executable, bench, "--summarize", tmp_path / "r0.json", tmp_path / "r1.json", "--out", tmp_path / "pool"],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert "finetuned mean      10.0 min   2 seeds: 500: 0%/0% (return 10), 1000: 40%/20% (return 300)" in res.stdout
+    assert "success_any +35%, success_final +20%, return +280; wall clock +2.0 min per run (+25%)" in res.stdout
+    assert (tmp_path / "pool" / "finetune_vs_scratch.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -108,3 +108,31 @@ def plot_reference_comparison(task: str, ours: dict[str, Any], env_steps: int, l
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return out
+
+
+def plot_finetune_vs_scratch(task: str, results: dict[str, dict[str, Any]], out: Path) -> Path:
+    """Eval success_any vs online env steps, one thin line per seed and a thick mean per kind (finetuned, scratch).
+
+    `results` maps "<kind>_seed<N>" to {"curve": [(env_step, success_any, success_final, return), …]}, as
+    benchmarks/finetune_vs_scratch.py writes it.
+    """
+    fig, ax = plt.subplots(figsize=(6, 4))
+    colors = {"finetuned": "tab:blue", "scratch": "tab:orange"}
+    for kind, color in colors.items():
+        curves = [r["curve"] for name, r in results.items() if name.rsplit("_seed", 1)[0] == kind and r["curve"]]
+        for curve in curves:
+            ax.plot([c[0] for c in curve], [c[1] for c in curve], color=color, alpha=0.3, linewidth=1)
+        n = min((len(c) for c in curves), default=0)
+        if n:
+            steps = [curves[0][i][0] for i in range(n)]
+            mean = [sum(c[i][1] for c in curves) / len(curves) for i in range(n)]
+            ax.plot(steps, mean, color=color, marker="o", linewidth=2.5, label=f"{kind} (mean of {len(curves)} seeds)")
+    ax.set_xlabel("online env steps")
+    ax.set_ylabel("eval success_any")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_title(f"{task}: fine-tuned vs from scratch")
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
