@@ -41,11 +41,12 @@ def main() -> None:
     out = Path(args.out)
     if args.summarize:
         pooled: dict[str, dict] = {}
-        for path in args.summarize:
-            saved = json.loads(Path(path).read_text())
-            pooled.update(saved["runs"])
-            args.task, args.steps = saved["task"], saved["steps"]
-        report(args.task, args.steps, pooled, out)
+        saved = [json.loads(Path(path).read_text()) for path in args.summarize]
+        if len({(s["task"], s["steps"]) for s in saved}) > 1:
+            raise SystemExit("--summarize: the results are for different tasks or budgets; pool one (task, steps) at a time")
+        for s in saved:
+            pooled.update(s["runs"])
+        report(saved[0]["task"], saved[0]["steps"], pooled, out)
         return
     if not args.checkpoint:
         parser.error("--checkpoint is required unless --summarize is given")
@@ -82,7 +83,9 @@ def main() -> None:
             "seconds": float(all_rows[-1]["elapsed_s"]),  # the run's own clock, not when we got round to collecting it
         }
     print(f"preset {preset}, eval {args.eval_episodes} episodes every {args.eval_every}")
-    (out / "results.json").write_text(json.dumps({"task": args.task, "steps": args.steps, "runs": results}, indent=2))
+    (out / "results.json").write_text(json.dumps({"task": args.task, "steps": args.steps, "checkpoint": args.checkpoint,
+                                                     "set": args.agent_set, "eval_episodes": args.eval_episodes,
+                                                     "runs": results}, indent=2))
     report(args.task, args.steps, results, out)
 
 

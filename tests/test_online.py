@@ -143,3 +143,7 @@ def test_finetune_vs_scratch_pools_seeds_into_means_and_a_plot(tmp_path):
     assert "finetuned mean      10.0 min   2 seeds: 500: 0%/0% (return 10), 1000: 40%/20% (return 300)" in res.stdout
     assert "success_any +35%, success_final +20%, return +280; wall clock +2.0 min per run (+25%)" in res.stdout
     assert (tmp_path / "pool" / "finetune_vs_scratch.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    other = json.loads((tmp_path / "r1.json").read_text()) | {"task": "mw/pick-place-v3"}
+    (tmp_path / "r2.json").write_text(json.dumps(other))
+    res = subprocess.run([sys.executable, bench, "--summarize", tmp_path / "r0.json", tmp_path / "r2.json"], capture_output=True, text=True)
+    assert res.returncode == 1 and "different tasks or budgets" in res.stderr and "Traceback" not in res.stderr

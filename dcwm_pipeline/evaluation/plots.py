@@ -111,7 +111,8 @@ def plot_reference_comparison(task: str, ours: dict[str, Any], env_steps: int, l
 
 
 def plot_finetune_vs_scratch(task: str, results: dict[str, dict[str, Any]], out: Path) -> Path:
-    """Eval success_any vs online env steps, one thin line per seed and a thick mean per kind (finetuned, scratch).
+    """Eval success vs online env steps per kind (finetuned, scratch): thin success_any per seed, thick means of
+    success_any (solid) and success_final (dashed).
 
     `results` maps "<kind>_seed<N>" to {"curve": [(env_step, success_any, success_final, return), …]}, as
     benchmarks/finetune_vs_scratch.py writes it.
@@ -125,10 +126,12 @@ def plot_finetune_vs_scratch(task: str, results: dict[str, dict[str, Any]], out:
         n = min((len(c) for c in curves), default=0)
         if n:
             steps = [curves[0][i][0] for i in range(n)]
-            mean = [sum(c[i][1] for c in curves) / len(curves) for i in range(n)]
-            ax.plot(steps, mean, color=color, marker="o", linewidth=2.5, label=f"{kind} (mean of {len(curves)} seeds)")
+            seeds = f"{len(curves)} seed{'s' * (len(curves) > 1)}"
+            for col, style, metric in ((1, "-", "success_any"), (2, "--", "success_final")):
+                mean = [sum(c[i][col] for c in curves) / len(curves) for i in range(n)]
+                ax.plot(steps, mean, color=color, marker="o", linestyle=style, linewidth=2.5, label=f"{kind} {metric} (mean, {seeds})")
     ax.set_xlabel("online env steps")
-    ax.set_ylabel("eval success_any")
+    ax.set_ylabel("eval success rate")
     ax.set_ylim(-0.05, 1.05)
     ax.set_title(f"{task}: fine-tuned vs from scratch")
     ax.legend(loc="best", fontsize=8)
