@@ -40,12 +40,14 @@ def main() -> None:
     args = parser.parse_args()
     out = Path(args.out)
     if args.summarize:
-        pooled: dict[str, dict] = {}
-        saved = [json.loads(Path(path).read_text()) for path in args.summarize]
-        if len({(s["task"], s["steps"]) for s in saved}) > 1:
+        try:
+            saved = [json.loads(Path(path).read_text()) for path in args.summarize]
+            keys = {(s["task"], s["steps"]) for s in saved}
+            pooled = {name: run for s in saved for name, run in s["runs"].items()}
+        except (OSError, ValueError, TypeError, KeyError, AttributeError) as err:
+            raise SystemExit(f"--summarize: not a results.json of this benchmark ({type(err).__name__}: {err})") from None
+        if len(keys) > 1:
             raise SystemExit("--summarize: the results are for different tasks or budgets; pool one (task, steps) at a time")
-        for s in saved:
-            pooled.update(s["runs"])
         report(saved[0]["task"], saved[0]["steps"], pooled, out)
         return
     if not args.checkpoint:

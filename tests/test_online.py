@@ -147,3 +147,6 @@ def test_finetune_vs_scratch_pools_seeds_into_means_and_a_plot(tmp_path):
     (tmp_path / "r2.json").write_text(json.dumps(other))
     res = subprocess.run([sys.executable, bench, "--summarize", tmp_path / "r0.json", tmp_path / "r2.json"], capture_output=True, text=True)
     assert res.returncode == 1 and "different tasks or budgets" in res.stderr and "Traceback" not in res.stderr
+    (tmp_path / "r3.json").write_text('{"task": "mw/push-v3"')  # truncated
+    res = subprocess.run([sys.executable, bench, "--summarize", tmp_path / "r3.json"], capture_output=True, text=True)
+    assert res.returncode == 1 and "not a results.json of this benchmark" in res.stderr and "Traceback" not in res.stderr
