@@ -93,19 +93,19 @@ def main() -> None:
 
 def report(task: str, steps: int, results: dict[str, dict], out: Path) -> None:
     """Each run's curve, then per kind the mean over seeds at each evaluation and at the end, and a plot."""
-    from dcwm_pipeline.evaluation.plots import plot_finetune_vs_scratch
+    from dcwm_pipeline.evaluation.plots import mean_curve, plot_finetune_vs_scratch, runs_by_kind
 
     print(f"{task}, {steps} online env steps")
     for name, r in results.items():
         curve = ", ".join(f"{s}: {a:.0%}/{f:.0%} (return {ret:.0f})" for s, a, f, ret in r["curve"])
         print(f"{name:<18} {r['seconds'] / 60:5.1f} min   success_any/final at env step  {curve}")
     final: dict[str, tuple[float, float, float, float]] = {}
+    kinds = runs_by_kind(results)
     for kind in ("finetuned", "scratch"):
-        runs = [r for name, r in results.items() if name.rsplit("_seed", 1)[0] == kind and r["curve"]]
-        if not runs:
+        if kind not in kinds:
             continue
-        n = min(len(r["curve"]) for r in runs)
-        means = [[sum(r["curve"][i][j] for r in runs) / len(runs) for j in range(4)] for i in range(n)]
+        runs = kinds[kind]
+        means = mean_curve([r["curve"] for r in runs])
         curve = ", ".join(f"{s:.0f}: {a:.0%}/{f:.0%} (return {ret:.0f})" for s, a, f, ret in means)
         minutes = sum(r["seconds"] for r in runs) / len(runs) / 60
         print(f"{kind + ' mean':<18} {minutes:5.1f} min   {len(runs)} seeds: {curve}")

@@ -110,6 +110,21 @@ def plot_reference_comparison(task: str, ours: dict[str, Any], env_steps: int, l
     return out
 
 
+def runs_by_kind(results: dict[str, dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    """Group finetune-vs-scratch runs ("<kind>_seed<N>" → {"curve": …}) with a curve into {kind: [run per seed]}."""
+    kinds: dict[str, list[dict[str, Any]]] = {}
+    for name, run in results.items():
+        if run["curve"]:
+            kinds.setdefault(name.rsplit("_seed", 1)[0], []).append(run)
+    return kinds
+
+
+def mean_curve(curves: list[list]) -> list[list[float]]:
+    """Column-wise mean over seeds of [(env_step, success_any, success_final, return), …], up to the shortest."""
+    n = min(len(c) for c in curves)
+    return [[sum(c[i][j] for c in curves) / len(curves) for j in range(len(curves[0][0]))] for i in range(n)]
+
+
 def plot_finetune_vs_scratch(task: str, results: dict[str, dict[str, Any]], out: Path) -> Path:
     """Eval success vs online env steps per kind (finetuned, scratch): thin success_any per seed, thick means of
     success_any (solid) and success_final (dashed).
@@ -118,18 +133,17 @@ def plot_finetune_vs_scratch(task: str, results: dict[str, dict[str, Any]], out:
     benchmarks/finetune_vs_scratch.py writes it.
     """
     fig, ax = plt.subplots(figsize=(6, 4))
-    colors = {"finetuned": "tab:blue", "scratch": "tab:orange"}
-    for kind, color in colors.items():
-        curves = [r["curve"] for name, r in results.items() if name.rsplit("_seed", 1)[0] == kind and r["curve"]]
+    kinds = runs_by_kind(results)
+    for kind, color in (("finetuned", "tab:blue"), ("scratch", "tab:orange")):
+        curves = [run["curve"] for run in kinds.get(kind, [])]
         for curve in curves:
             ax.plot([c[0] for c in curve], [c[1] for c in curve], color=color, alpha=0.3, linewidth=1)
-        n = min((len(c) for c in curves), default=0)
-        if n:
-            steps = [curves[0][i][0] for i in range(n)]
+        if curves:
+            mean = mean_curve(curves)
             seeds = f"{len(curves)} seed{'s' * (len(curves) > 1)}"
             for col, style, metric in ((1, "-", "success_any"), (2, "--", "success_final")):
-                mean = [sum(c[i][col] for c in curves) / len(curves) for i in range(n)]
-                ax.plot(steps, mean, color=color, marker="o", linestyle=style, linewidth=2.5, label=f"{kind} {metric} (mean, {seeds})")
+                ax.plot([m[0] for m in mean], [m[col] for m in mean], color=color, marker="o", linestyle=style,
+                        linewidth=2.5, label=f"{kind} {metric} (mean, {seeds})")
     ax.set_xlabel("online env steps")
     ax.set_ylabel("eval success rate")
     ax.set_ylim(-0.05, 1.05)
