@@ -22,8 +22,13 @@ PYTHON=${PYTHON:-python3.11}
 command -v "$PYTHON" >/dev/null 2>&1 || PYTHON=python3
 "$PYTHON" -c 'import sys; assert sys.version_info[:2] == (3, 11), f"dcwm is tested on Python 3.11, found {sys.version.split()[0]}"'
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
+if [ ! -x .venv/bin/torchrun ]; then
+  free_gb=$(df -Pk . | awk 'NR==2 {print int($4 / 1048576)}')
+  if [ "$free_gb" -lt 10 ]; then echo "warning: .venv needs about 9 GB (CUDA torch); only ${free_gb} GB free here" >&2; fi
+fi
 .venv/bin/python -m pip install --quiet --upgrade "pip>=24"
 # PyPI's Linux torch is the CUDA build (~4 GB); it also runs on the CPU.
-.venv/bin/python -m pip install --quiet -c constraints.txt -e ".[dev]"
+# --no-cache-dir: the CUDA wheels would otherwise sit twice on disk (cache + venv), ~4 GB more at peak.
+.venv/bin/python -m pip install --quiet --no-cache-dir -c constraints.txt -e ".[dev]"
 .venv/bin/dcwm --help >/dev/null
 echo "dcwm is installed in .venv (activate with: source .venv/bin/activate)"
