@@ -43,7 +43,7 @@ def main() -> None:
         try:
             saved = [json.loads(Path(path).read_text()) for path in args.summarize]
             keys = {(s["task"], s["steps"]) for s in saved}
-            pooled = {name: run for s in saved for name, run in s["runs"].items()}
+            pooled = pool(saved)
         except (OSError, ValueError, TypeError, KeyError, AttributeError) as err:
             raise SystemExit(f"--summarize: not a results.json of this benchmark ({type(err).__name__}: {err})") from None
         if len(keys) > 1:
@@ -76,19 +76,40 @@ def main() -> None:
         _, err = proc.communicate()
         if proc.returncode != 0:
             raise SystemExit(f"{kind} seed {seed} failed: {err.decode()[-2000:]}")
-        with open(run_dir / "metrics.csv", newline="") as fh:
-            all_rows = list(csv.DictReader(fh))
-        rows = [r for r in all_rows if r["eval_success_any"]]
-        results[f"{kind}_seed{seed}"] = {
-            "curve": [(int(r["env_step"]), float(r["eval_success_any"]), float(r["eval_success_final"]), float(r["eval_return"]))
-                      for r in rows],
-            "seconds": float(all_rows[-1]["elapsed_s"]),  # the run's own clock, not when we got round to collecting it
-        }
+        results[f"{kind}_seed{seed}"] = run_result(run_dir)
     print(f"preset {preset}, eval {args.eval_episodes} episodes every {args.eval_every}")
     (out / "results.json").write_text(json.dumps({"task": args.task, "steps": args.steps, "checkpoint": args.checkpoint,
                                                      "set": args.agent_set, "eval_episodes": args.eval_episodes,
                                                      "runs": results}, indent=2))
     report(args.task, args.steps, results, out)
+
+
+def pool(saved: list[dict]) -> dict[str, dict]:
+    """All runs of several results.json in one dict. Runs made with --set settings that not every file shares
+    become kinds of their own, "finetuned [mppi_trust_radius=0.2]_seed0", so different recipes are not averaged."""
+    common = set.intersection(*(set(s.get("set", [])) for s in saved))
+    pooled: dict[str, dict] = {}
+    for s in saved:
+        extra = [kv for kv in s.get("set", []) if kv not in common]
+        for name, run in s["runs"].items():
+            kind, seed = name.rsplit("_seed", 1)
+            key = f"{kind} [{', '.join(extra)}]_seed{seed}" if extra else name
+            if key in pooled:
+                raise ValueError(f"{key} is in two of the files")
+            pooled[key] = run
+    return pooled
+
+
+def run_result(run_dir: Path) -> dict:
+    """A finished finetune run's evaluation curve [(env_step, success_any, success_final, return)] and wall clock."""
+    with open(run_dir / "metrics.csv", newline="") as fh:
+        all_rows = list(csv.DictReader(fh))
+    rows = [r for r in all_rows if r["eval_success_any"]]
+    return {
+        "curve": [(int(r["env_step"]), float(r["eval_success_any"]), float(r["eval_success_final"]), float(r["eval_return"]))
+                  for r in rows],
+        "seconds": float(all_rows[-1]["elapsed_s"]),  # the run's own clock, not when we got round to collecting it
+    }
 
 
 def report(task: str, steps: int, results: dict[str, dict], out: Path) -> None:
@@ -101,19 +122,18 @@ def report(task: str, steps: int, results: dict[str, dict], out: Path) -> None:
         print(f"{name:<18} {r['seconds'] / 60:5.1f} min   success_any/final at env step  {curve}")
     final: dict[str, tuple[float, float, float, float]] = {}
     kinds = runs_by_kind(results)
-    for kind in ("finetuned", "scratch"):
-        if kind not in kinds:
-            continue
-        runs = kinds[kind]
+    for kind, runs in sorted(kinds.items()):
         means = mean_curve([r["curve"] for r in runs])
         curve = ", ".join(f"{s:.0f}: {a:.0%}/{f:.0%} (return {ret:.0f})" for s, a, f, ret in means)
         minutes = sum(r["seconds"] for r in runs) / len(runs) / 60
         print(f"{kind + ' mean':<18} {minutes:5.1f} min   {len(runs)} seeds: {curve}")
         final[kind] = (means[-1][1], means[-1][2], means[-1][3], minutes)
-    if len(final) == 2:
-        (fa, ff, fr, fm), (sa, sf, sr, sm) = final["finetuned"], final["scratch"]
-        print(f"at the end, fine-tuned minus scratch: success_any {fa - sa:+.0%}, success_final {ff - sf:+.0%}, "
-              f"return {fr - sr:+.0f}; wall clock {fm - sm:+.1f} min per run ({fm / sm - 1:+.0%})")
+    for ft, (fa, ff, fr, fm) in final.items():
+        for sc, (sa, sf, sr, sm) in final.items():
+            if ft.startswith("finetuned") and sc.startswith("scratch"):
+                name = "fine-tuned minus scratch" if (ft, sc) == ("finetuned", "scratch") else f"{ft} minus {sc}"
+                print(f"at the end, {name}: success_any {fa - sa:+.0%}, success_final {ff - sf:+.0%}, "
+                      f"return {fr - sr:+.0f}; wall clock {fm - sm:+.1f} min per run ({fm / sm - 1:+.0%})")
     out.mkdir(parents=True, exist_ok=True)
     print(f"plot: {plot_finetune_vs_scratch(task, results, out / 'finetune_vs_scratch.png')}")
 

@@ -143,6 +143,18 @@ def test_finetune_vs_scratch_pools_seeds_into_means_and_a_plot(tmp_path):
     assert "finetuned mean      10.0 min   2 seeds: 500: 0%/0% (return 10), 1000: 40%/20% (return 300)" in res.stdout
     assert "success_any +35%, success_final +20%, return +280; wall clock +2.0 min per run (+25%)" in res.stdout
     assert (tmp_path / "pool" / "finetune_vs_scratch.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # a recipe that not every file shares (here a planner setting) is a kind of its own, not averaged in
+    trust = {"task": "mw/push-v3", "steps": 1000, "set": ["mppi_trust_radius=0.2"],
+             "runs": {"finetuned_seed0": {"curve": [[500, 0.5, 0.5, 900.0], [1000, 0.9, 0.7, 1400.0]], "seconds": 630.0}}}
+    (tmp_path / "trust.json").write_text(json.dumps(trust))
+    res = subprocess.run([sys.executable, bench, "--summarize", tmp_path / "r0.json", tmp_path / "r1.json", tmp_path / "trust.json",
+                          "--out", tmp_path / "pool3"], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert "finetuned mean      10.0 min   2 seeds: 500: 0%/0% (return 10), 1000: 40%/20% (return 300)" in res.stdout
+    assert ("finetuned [mppi_trust_radius=0.2] minus scratch: success_any +85%, success_final +70%, return +1380"
+            in res.stdout)
+    res = subprocess.run([sys.executable, bench, "--summarize", tmp_path / "r0.json", tmp_path / "r0.json"], capture_output=True, text=True)
+    assert res.returncode == 1 and "finetuned_seed0 is in two of the files" in res.stderr and "Traceback" not in res.stderr
     other = json.loads((tmp_path / "r1.json").read_text()) | {"task": "mw/pick-place-v3"}
     (tmp_path / "r2.json").write_text(json.dumps(other))
     res = subprocess.run([sys.executable, bench, "--summarize", tmp_path / "r0.json", tmp_path / "r2.json"], capture_output=True, text=True)

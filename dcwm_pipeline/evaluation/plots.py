@@ -126,16 +126,19 @@ def mean_curve(curves: list[list]) -> list[list[float]]:
 
 
 def plot_finetune_vs_scratch(task: str, results: dict[str, dict[str, Any]], out: Path) -> Path:
-    """Eval success vs online env steps per kind (finetuned, scratch): thin success_any per seed, thick means of
-    success_any (solid) and success_final (dashed).
+    """Eval success vs online env steps per kind (finetuned, scratch, and recipes of either such as
+    "finetuned [mppi_trust_radius=0.2]"): thin success_any per seed, thick means of success_any (solid) and
+    success_final (dashed).
 
     `results` maps "<kind>_seed<N>" to {"curve": [(env_step, success_any, success_final, return), …]}, as
     benchmarks/finetune_vs_scratch.py writes it.
     """
     fig, ax = plt.subplots(figsize=(6, 4))
     kinds = runs_by_kind(results)
-    for kind, color in (("finetuned", "tab:blue"), ("scratch", "tab:orange")):
-        curves = [run["curve"] for run in kinds.get(kind, [])]
+    colors = iter(["tab:blue", "tab:green", "tab:purple", "tab:red", "tab:brown"])
+    for kind in sorted(kinds):
+        curves = [run["curve"] for run in kinds[kind]]
+        color = "tab:orange" if kind == "scratch" else "tab:gray" if kind.startswith("scratch") else next(colors, "black")
         for curve in curves:
             ax.plot([c[0] for c in curve], [c[1] for c in curve], color=color, alpha=0.3, linewidth=1)
         if curves:
@@ -148,8 +151,7 @@ def plot_finetune_vs_scratch(task: str, results: dict[str, dict[str, Any]], out:
     ax.set_ylabel("eval success rate")
     ax.set_ylim(-0.05, 1.05)
     ax.set_title(f"{task}: fine-tuned vs from scratch")
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out, dpi=100)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.15), fontsize=8)  # below the axes: recipe names are long
+    fig.savefig(out, dpi=100, bbox_inches="tight")
     plt.close(fig)
     return out
