@@ -130,7 +130,8 @@ def report(task: str, steps: int, results: dict[str, dict], out: Path) -> None:
         final[kind] = (means[-1][1], means[-1][2], means[-1][3], minutes)
     for ft, (fa, ff, fr, fm) in final.items():
         for sc, (sa, sf, sr, sm) in final.items():
-            if ft.startswith("finetuned") and sc.startswith("scratch"):
+            # each recipe against plain scratch and against scratch with the same recipe
+            if ft.startswith("finetuned") and sc.startswith("scratch") and sc in ("scratch", ft.replace("finetuned", "scratch", 1)):
                 name = "fine-tuned minus scratch" if (ft, sc) == ("finetuned", "scratch") else f"{ft} minus {sc}"
                 print(f"at the end, {name}: success_any {fa - sa:+.0%}, success_final {ff - sf:+.0%}, "
                       f"return {fr - sr:+.0f}; wall clock {fm - sm:+.1f} min per run ({fm / sm - 1:+.0%})")
