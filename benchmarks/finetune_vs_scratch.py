@@ -95,7 +95,7 @@ def pool(saved: list[dict]) -> dict[str, dict]:
             kind, seed = name.rsplit("_seed", 1)
             key = f"{kind} [{', '.join(extra)}]_seed{seed}" if extra else name
             if key in pooled:
-                raise ValueError(f"{key} is in two of the files")
+                raise SystemExit(f"--summarize: {key} is in two of the files")
             pooled[key] = run
     return pooled
 
@@ -129,9 +129,12 @@ def report(task: str, steps: int, results: dict[str, dict], out: Path) -> None:
         print(f"{kind + ' mean':<18} {minutes:5.1f} min   {len(runs)} seeds: {curve}")
         final[kind] = (means[-1][1], means[-1][2], means[-1][3], minutes)
     for ft, (fa, ff, fr, fm) in final.items():
-        for sc, (sa, sf, sr, sm) in final.items():
-            # each recipe against plain scratch and against scratch with the same recipe
-            if ft.startswith("finetuned") and sc.startswith("scratch") and sc in ("scratch", ft.replace("finetuned", "scratch", 1)):
+        if not ft.startswith("finetuned"):
+            continue
+        # each recipe against plain scratch and against scratch with the same recipe
+        for sc in dict.fromkeys(["scratch", ft.replace("finetuned", "scratch", 1)]):
+            if sc in final:
+                sa, sf, sr, sm = final[sc]
                 name = "fine-tuned minus scratch" if (ft, sc) == ("finetuned", "scratch") else f"{ft} minus {sc}"
                 print(f"at the end, {name}: success_any {fa - sa:+.0%}, success_final {ff - sf:+.0%}, "
                       f"return {fr - sr:+.0f}; wall clock {fm - sm:+.1f} min per run ({fm / sm - 1:+.0%})")
