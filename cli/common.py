@@ -36,6 +36,12 @@ def user_errors(func: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
+def given(**options: Any) -> dict[str, Any]:
+    """The options a user gave (Typer default None means "not given"), so a command's dataclass and its recipe
+    hold every default once."""
+    return {k: v for k, v in options.items() if v is not None}
+
+
 def split_list(text: str | None) -> tuple[str, ...]:
     """'a,b , c' → ('a', 'b', 'c')."""
     return tuple(s.strip() for s in (text or "").split(",") if s.strip())

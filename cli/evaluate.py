@@ -9,7 +9,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from dcwm_pipeline.config import parse_overrides
 
-from .common import console, user_errors
+from .common import console, given, user_errors
 
 
 @user_errors
@@ -18,7 +18,9 @@ def evaluate_command(
     policy: str = typer.Option(None, "--policy", help="Evaluate a reference policy instead: scripted | random."),
     task: str = typer.Option("mw/reach-v3", "--task", "-t", help="mw/<task> or dmc/<domain>-<task>."),
     episodes: int = typer.Option(20, "--episodes", "-n", help="Episodes; episode i uses seed SEED+i."),
-    seed: int = typer.Option(0, "--seed"),
+    seed: int = typer.Option(None, "--seed", help="First episode seed [default: 10000000, never a seed of collected data]."),
+    baselines: bool = typer.Option(True, "--baselines/--no-baselines", help="Also run the prior policy and (MetaWorld) the "
+                                   "scripted expert on the same seeds, for comparison."),
     mode: str = typer.Option("mppi", "--mode", help="mppi (plan with the world model) | policy (the prior policy)."),
     videos: int = typer.Option(0, "--videos", help="Record mp4 videos of the first K episodes."),
     camera: str = typer.Option("corner2", "--camera", help="Camera for the videos."),
@@ -36,10 +38,10 @@ def evaluate_command(
     """
     from dcwm_pipeline.evaluation.evaluate import EvaluateConfig, evaluate
 
-    cfg = EvaluateConfig(task=task, checkpoint=str(checkpoint) if checkpoint else None, policy=policy, mode=mode,
-                         episodes=episodes, seed=seed, videos=videos, camera=camera, video_size=video_size,
-                         out=str(out) if out else None, device=device, overwrite=overwrite, env=parse_overrides(env_set),
-                         planner=parse_overrides(plan_set))
+    cfg = EvaluateConfig(**given(task=task, checkpoint=str(checkpoint) if checkpoint else None, policy=policy, mode=mode,
+                                 episodes=episodes, seed=seed, baselines=baselines, videos=videos, camera=camera,
+                                 video_size=video_size, out=str(out) if out else None, device=device, overwrite=overwrite,
+                                 env=parse_overrides(env_set), planner=parse_overrides(plan_set)))
     progress = Progress(TextColumn("[bold]evaluate"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                         TimeElapsedColumn(), console=console, disable=not console.is_terminal)
     wins = {"n": 0}
@@ -59,3 +61,6 @@ def evaluate_command(
         + (f", videos/ ({videos})" if videos else "") + f"; plots: {', '.join(Path(p).name for p in info['plots'])}",
         highlight=False,
     )
+    for name, b in info["baselines"].items():
+        console.print(f"  same seeds, {name}: success_any {b['success_any']:.0%}, success_final {b['success_final']:.0%}, "
+                      f"return {b['return_mean']:.1f}", highlight=False)

@@ -9,47 +9,52 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from dcwm_pipeline.config import parse_overrides
 
-from .common import console, user_errors
+from .common import console, given, user_errors
 
 
 @user_errors
 def finetune_command(
     checkpoint: Path = typer.Option(None, "--checkpoint", "-c", help="Pretrained run folder or checkpoint folder."),
     from_scratch: bool = typer.Option(False, "--from-scratch", help="Train the same agent with no checkpoint (random seed episodes)."),
-    task: str = typer.Option("mw/reach-v3", "--task", "-t", help="mw/<task> or dmc/<domain>-<task>."),
-    steps: int = typer.Option(20_000, "--steps", help="Online budget in env steps (action repeat included)."),
-    preset: str = typer.Option("small", "--preset", help="Agent preset for --from-scratch (a checkpoint brings its own)."),
+    task: str = typer.Option(None, "--task", "-t", help="mw/<task> or dmc/<domain>-<task> [default: the checkpoint's task]."),
+    recipe: str = typer.Option(None, "--recipe", help="Algorithm recipe (configs/recipe/) for --from-scratch [default: paper]; "
+                               "a checkpoint keeps the one it was pretrained with."),
+    steps: int = typer.Option(None, "--steps", help="Online budget in env steps, action repeat included [default: 20000]."),
+    preset: str = typer.Option(None, "--preset", help="Size preset for --from-scratch [default: small]; a checkpoint brings its own."),
     out: Path = typer.Option(None, "--out", "-o", help="Run folder (default runs/finetune/<timestamp>_<task>_<kind>_<seed>)."),
-    seed: int = typer.Option(0, "--seed"),
-    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda."),
-    offline_ratio: float = typer.Option(0.5, "--offline-ratio", help="Share of each batch from the checkpoint's offline datasets."),
-    updates_per_step: int = typer.Option(1, "--updates-per-step", help="Gradient updates per agent step."),
-    seed_episodes: int = typer.Option(5, "--seed-episodes", help="Random episodes before learning (--from-scratch)."),
-    eval_every: int = typer.Option(5_000, "--eval-every", help="Evaluate every K env steps (and at the end)."),
-    eval_episodes: int = typer.Option(5, "--eval-episodes", help="Episodes per evaluation."),
-    checkpoint_every: int = typer.Option(5_000, "--checkpoint-every", help="Checkpoint (with the online buffer) every K env steps."),
+    seed: int = typer.Option(None, "--seed", help="[default: 0]"),
+    device: str = typer.Option(None, "--device", help="auto | cpu | cuda [default: auto]."),
+    offline_ratio: float = typer.Option(None, "--offline-ratio", help="Share of each batch from the checkpoint's offline datasets [default: 0.5]."),
+    updates_per_step: int = typer.Option(None, "--updates-per-step", help="Gradient updates per agent step [default: 1]."),
+    seed_episodes: int = typer.Option(None, "--seed-episodes", help="Random episodes before learning, --from-scratch "
+                                      "[default: the recipe's; paper 10]."),
+    eval_every: int = typer.Option(None, "--eval-every", help="Evaluate every K env steps, and at the end [default: 5000]."),
+    eval_episodes: int = typer.Option(None, "--eval-episodes", help="Episodes per evaluation [default: 5]."),
+    checkpoint_every: int = typer.Option(None, "--checkpoint-every", help="Checkpoint (with the online buffer) every K env steps [default: 5000]."),
     record: Path = typer.Option(None, "--record", help="Also write the online episodes as a dataset (.hdf5 or .mcap)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out (and --record file)."),
-    agent_set: list[str] = typer.Option(None, "--set", help="Override an agent setting, e.g. --set explore_episodes=50."),
+    agent_set: list[str] = typer.Option(None, "--set", help="Override an agent setting (wins over checkpoint and recipe), "
+                                        "e.g. --set explore_episodes=50."),
 ) -> None:
     """Fine-tune a pretrained agent online (or train one from scratch for comparison).
 
     Example: dcwm finetune --checkpoint runs/reach --task mw/reach-v3 --steps 20000 --out runs/reach-ft
     """
-    from dcwm_pipeline.training.online import FinetuneConfig, finetune
+    from dcwm_pipeline.training.online import finetune, finetune_config
 
-    cfg = FinetuneConfig(task=task, checkpoint=str(checkpoint) if checkpoint else None, from_scratch=from_scratch, preset=preset,
-                         steps=steps, out=str(out) if out else None, seed=seed, device=device, offline_ratio=offline_ratio,
-                         updates_per_step=updates_per_step, seed_episodes=seed_episodes, eval_every=eval_every,
-                         eval_episodes=eval_episodes, checkpoint_every=checkpoint_every, record=str(record) if record else None,
-                         resume=resume, overwrite=overwrite, overrides=parse_overrides(agent_set))
+    cfg = finetune_config(**given(task=task, checkpoint=str(checkpoint) if checkpoint else None, from_scratch=from_scratch,
+                                  recipe=recipe, preset=preset, steps=steps, out=str(out) if out else None, seed=seed, device=device,
+                                  offline_ratio=offline_ratio, updates_per_step=updates_per_step, seed_episodes=seed_episodes,
+                                  eval_every=eval_every, eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
+                                  record=str(record) if record else None, resume=resume, overwrite=overwrite,
+                                  overrides=parse_overrides(agent_set)))
     progress = Progress(TextColumn("[bold]finetune"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f} env steps"),
                         TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn(),
                         console=console, disable=not console.is_terminal)
     wins = {"n": 0, "episodes": 0}
     with progress:
-        bar = progress.add_task("finetune", total=steps, info="")
+        bar = progress.add_task("finetune", total=cfg.steps, info="")
 
         def on_episode(row: dict) -> None:
             wins["n"] += row["episode_success_any"]

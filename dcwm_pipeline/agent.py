@@ -136,18 +136,20 @@ class DCWMAgent:
             heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.device)[:2]
             y = b["ret"] + b["disc"] * m.q(featn, an, heads, target=True).min(0).values
         q = m.q(feat0, b["act"][:, 0])
-        critic_loss = ((q - y.unsqueeze(0)) ** 2).mean(1).sum()
+        critic_loss = ((q - y.unsqueeze(0)) ** 2).mean()  # a mean over heads and samples, as in the reference
         self.critic_optim.zero_grad(set_to_none=True)
         critic_loss.backward()
         torch.nn.utils.clip_grad_norm_(m.critic.parameters(), cfg.grad_clip)
         self.critic_optim.step()
+        m.soft_update(m.critic, m.critic_target, cfg.tau)  # the Q target follows every critic step
         metrics.update(wm_loss=float(wm_loss.detach()), critic_loss=float(critic_loss.detach()), q_mean=float(q.detach().mean()),
                        q_target=float(y.mean()))
 
         if self.updates % cfg.actor_update_freq == 0:
             m.critic.requires_grad_(False)
             a = m.pi(feat0)
-            qa = m.q(feat0, a).mean(0)
+            heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.device)[:2]
+            qa = m.q(feat0, a, heads).mean(0)  # the mean of 2 random heads, as the reference's actor
             actor_loss = -qa.mean()
             if cfg.bc_alpha > 0:  # TD3+BC: keep the actor near the data where Q is untrustworthy
                 lam = cfg.bc_alpha / qa.abs().mean().detach().clamp_min(1e-6)
@@ -159,7 +161,7 @@ class DCWMAgent:
             torch.nn.utils.clip_grad_norm_(m.actor.parameters(), cfg.grad_clip)
             self.actor_optim.step()
             m.critic.requires_grad_(True)
-            m.soft_update_targets(cfg.tau)
+            m.soft_update(m.actor, m.actor_target, cfg.tau)  # the policy target follows actor steps only
             self._actor_metrics["actor_loss"] = float(actor_loss.detach())
         metrics.update(self._actor_metrics)
         self.updates += 1

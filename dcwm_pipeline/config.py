@@ -96,3 +96,43 @@ def to_dict(config: Any) -> dict[str, Any]:
         return v
 
     return {k: plain(v) for k, v in dataclasses.asdict(config).items()}
+
+
+CONFIG_KINDS = {"preset": "agent", "recipe": "recipe"}  # what a name names → its folder under configs/
+
+
+def config_file(kind: str, name: str) -> Path:
+    """configs/<folder>/<name>.yaml of a named preset or recipe; a name is a name, never a path."""
+    folder = CONFIGS_DIR / CONFIG_KINDS[kind]
+    known = sorted(p.stem for p in folder.glob("*.yaml"))
+    if name not in known:
+        raise DcwmError(f"unknown {kind} {name!r}; choose from {', '.join(known)}")
+    return folder / f"{name}.yaml"
+
+
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+    """A whole pipeline's algorithm settings in one file (configs/recipe/<name>.yaml): agent keys on top of
+    the size preset, and the pretrain/finetune schedule keys on top of those commands' defaults."""
+
+    name: str
+    agent: dict[str, Any]
+    pretrain: dict[str, Any]
+    finetune: dict[str, Any]
+
+
+def load_recipe(name: str) -> Recipe:
+    data = read_yaml(config_file("recipe", name))
+    unknown = sorted(set(data) - {"agent", "pretrain", "finetune"})
+    if unknown:
+        raise DcwmError(f"recipe {name!r}: unknown section(s) {', '.join(unknown)}; use agent, pretrain, finetune")
+    sections = {k: data.get(k) or {} for k in ("agent", "pretrain", "finetune")}
+    for key, value in sections.items():
+        if not isinstance(value, dict):
+            raise DcwmError(f"recipe {name!r}: section {key!r} must be a mapping")
+    return Recipe(name, **sections)
+
+
+def build_with_recipe(cls: type[T], given: dict[str, Any], recipe: str, section: str) -> T:
+    """A command's config in precedence order: the dataclass defaults < the recipe's `section` < `given` (flags)."""
+    return build(cls, {**getattr(load_recipe(recipe), section), **given})

@@ -31,7 +31,8 @@ class StepTargets:
         return torch.zeros(feat.shape[0], 3)
 
 
-CFG = AgentConfig(mppi_horizon=3, iterations=6, num_samples=256, num_pi_trajs=8, num_elites=32, gamma=1.0, temperature=0.5)
+CFG = AgentConfig(mppi_horizon=3, iterations=6, num_samples=256, num_pi_trajs=8, num_elites=32, plan_discount=1.0,
+                  temperature=0.5, mppi_action="mean")
 
 
 def test_mppi_finds_the_known_optimum_far_better_than_random_shooting():
@@ -83,3 +84,35 @@ def test_trust_radius_keeps_every_candidate_near_the_prior_policy():
     assert max(float(a.abs().max()) for a in seen) <= 0.2 + 1e-6
     torch.testing.assert_close(planner._mean[0], TARGETS.clamp(-0.2, 0.2), atol=0.08, rtol=0)
     torch.testing.assert_close(first[0], GOAL.clamp(-0.2, 0.2), atol=0.08, rtol=0)
+
+
+class ConstantReward(StepTargets):
+    """r = 1 at every step and Q = 10, so J = Σₕ ρʰ + ρᴴ·10 tells which discount the planner used."""
+
+    def predict_reward(self, feat, action, next_feat):
+        return torch.ones(feat.shape[0])
+
+    def q(self, feat, action, heads=None):
+        return torch.full((2, feat.shape[0]), 10.0)
+
+
+def test_planner_discounts_with_plan_discount_not_gamma():
+    for rho in (0.9, 0.5):
+        cfg = AgentConfig(**{**CFG.__dict__, "plan_discount": rho, "gamma": 0.99})
+        planner = MPPIPlanner(ConstantReward(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
+        j = float(planner.value(torch.zeros(1, 3), torch.zeros(1, 3, 3), None))
+        assert abs(j - (1 + rho + rho**2 + 10 * rho**3)) < 1e-5, (rho, j)
+
+
+def test_sample_mode_acts_with_an_elite_and_mean_mode_with_the_weighted_mean():
+    """As published (mppi_action sample), the action taken is the first action of one scored candidate."""
+    cfg = AgentConfig(**{**CFG.__dict__, "mppi_action": "sample"})
+    planner = MPPIPlanner(StepTargets(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
+    seen = []
+    value = planner.value
+    planner.value = lambda feat, actions, heads: (seen.append(actions[:, 0].clone()), value(feat, actions, heads))[1]
+    first = planner.plan(torch.zeros(1, 3))[0]
+    assert (seen[-1] - first).abs().sum(-1).min() < 1e-6  # one of the last round's candidates, exactly
+    torch.testing.assert_close(first, GOAL, atol=0.15, rtol=0)
+    mean_planner = MPPIPlanner(StepTargets(), CFG, act_dim=3, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(mean_planner.plan(torch.zeros(1, 3))[0], mean_planner._mean[0, 0].clamp(-1, 1))

@@ -24,6 +24,7 @@ from dcwm_pipeline.evaluation.plots import (
 )
 from dcwm_pipeline.evaluation.video import write_mp4
 from dcwm_pipeline.rollout import rollout
+from dcwm_pipeline.training.online import EVAL_SEED_BASE
 
 
 @dataclass(frozen=True)
@@ -33,7 +34,8 @@ class EvaluateConfig:
     policy: str | None = None  # 'scripted' | 'random' instead of a checkpoint: reference rows
     mode: str = "mppi"  # mppi | policy (for checkpoints)
     episodes: int = 20
-    seed: int = 0
+    seed: int = EVAL_SEED_BASE  # episode i uses seed + i: never a seed `collect` gave the data, the same as finetune's evaluations
+    baselines: bool = True  # with a checkpoint: also the prior policy and (MetaWorld) the scripted expert, same seeds
     videos: int = 0
     camera: str = "corner2"
     video_size: int = 256
@@ -54,6 +56,11 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
     tmp = path.with_suffix(".json.partial")
     tmp.write_text(json.dumps(data, indent=2))
     os.replace(tmp, path)
+
+
+def _row(ep: Any, seed: int) -> dict[str, Any]:
+    return {"seed": seed, "success_any": ep.success_any, "success_final": ep.success_final, "return": ep.total_return,
+            "length": ep.length}
 
 
 def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
@@ -109,8 +116,7 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
             if cams:
                 video = write_mp4(out / "videos" / f"episode_{i:03d}_seed{seed}.mp4", ep.images[cfg.camera], env.spec.control_freq)
                 video = str(video.relative_to(out))
-            row = {"seed": seed, "success_any": ep.success_any, "success_final": ep.success_final,
-                   "return": ep.total_return, "length": ep.length, "video": video}
+            row = {**_row(ep, seed), "video": video}
             rows.append(row)
             if on_episode is not None:
                 on_episode(i, row)
@@ -119,15 +125,27 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
             writer.writeheader()
             writer.writerows(rows)
         agg = aggregate(rows, cfg.seed)
+        baselines = {}
+        if cfg.checkpoint is not None and cfg.baselines:
+            from dcwm_pipeline.policies import make_policy
+
+            others = {"prior policy": AgentPolicy(agent, "policy")} if cfg.mode == "mppi" else {}
+            if env.spec.suite == "metaworld":
+                others["scripted expert"] = make_policy("scripted", env.spec, seed=cfg.seed)
+            for name, other in others.items():
+                baselines[name] = aggregate([_row(rollout(env, other, cfg.seed + i), cfg.seed + i) for i in range(cfg.episodes)],
+                                            cfg.seed)
         eval_info = {
             "task": env.spec.env_id,
             "mode": cfg.mode if cfg.checkpoint else cfg.policy,
             "checkpoint": str(cfg.checkpoint) if cfg.checkpoint else None,
+            "agent": to_dict(agent.cfg) if cfg.checkpoint else None,
             "planner": dict(cfg.planner),
             "protocol": {**to_dict(env_cfg), "episode_length": env.spec.episode_length, "control_freq": env.spec.control_freq,
                          "seeds": [cfg.seed, cfg.seed + cfg.episodes - 1], "online_env_steps": env_steps},
             "episodes": rows,
             "aggregate": agg,
+            "baselines": baselines,
         }
         _write_json(out / "eval_info.json", eval_info)
         plots = [plot_success_per_task({task: agg}, out / "plots" / "success_per_task.png")]

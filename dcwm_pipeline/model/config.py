@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from dcwm_pipeline.config import CONFIGS_DIR, build, read_yaml
+from dcwm_pipeline.config import build, config_file, load_recipe, read_yaml
 from dcwm_pipeline.errors import DcwmError
 
 ENCODINGS = ("codebook", "onehot", "label")
@@ -14,14 +14,15 @@ DYNAMICS = ("stochastic", "deterministic")
 CONSISTENCY = ("ce", "mse")
 # Settings that only change how the agent plans, so they may differ from the ones it was trained with.
 PLANNER_KEYS = ("mppi_horizon", "iterations", "num_samples", "num_pi_trajs", "num_elites", "min_std", "max_std",
-                "temperature", "mppi_mean_init", "mppi_init_std", "mppi_trust_radius")
+                "temperature", "plan_discount", "mppi_action", "mppi_mean_init", "mppi_init_std", "mppi_trust_radius")
 
 
 @dataclass(frozen=True)
 class AgentConfig:
     """World model, critic, actor and planner settings. Defaults are the published (`paper`) values."""
 
-    preset: str = "paper"
+    preset: str = "paper"  # the size preset (configs/agent/) these values started from
+    recipe: str = "paper"  # the algorithm recipe (configs/recipe/) applied on top of it
     # world model
     latent_dim: int = 512  # d: latent positions
     fsq_levels: tuple[int, ...] = (5, 3)  # b = len(levels) channels, |C| = prod(levels) codes per position
@@ -35,6 +36,10 @@ class AgentConfig:
     gumbel_tau: float = 1.0
     reward_input: str = "code_action"  # code_action: R(c, a) as published | next_code: R(ĉ') of the predicted next code
     reward_scale: float = 1.0  # rewards (and so Q) are multiplied by this inside the agent
+    # Observations enter the encoder raw, as in the reference. `true` standardises them with the statistics of
+    # the first data (std floored at 1e-3): dimensions that never move in that data (object height,
+    # quaternion) then jump by tens of σ at the first contact and scramble the codes.
+    obs_norm: bool = False
     # ablations
     encoding: str = "codebook"  # codebook | onehot | label
     dynamics: str = "stochastic"  # stochastic (Gumbel-softmax samples) | deterministic (expected code)
@@ -61,6 +66,12 @@ class AgentConfig:
     min_std: float = 0.05
     max_std: float = 2.0
     temperature: float = 0.5
+    # The planner discounts rewards and the terminal value with ρ (the reference's `_single_estimate_value`),
+    # not with the critic's γ: at horizon 3 the terminal Q weighs 0.73, not 0.97.
+    plan_discount: float = 0.9
+    # The action taken: "sample" (an elite drawn by its score, as published: use_mppi_mean False) or "mean"
+    # (the score-weighted mean of the elites, which no elite may have proposed).
+    mppi_action: str = "sample"
     # Where each plan starts: "shift" (the previous plan shifted one step; zeros at an episode start, as
     # published) or "policy" (the prior policy's trajectory, searched within mppi_init_std of it). A model
     # learned from narrow offline data cannot rank actions far from that data, so planning from it
@@ -83,6 +94,8 @@ class AgentConfig:
             (self.consistency in CONSISTENCY, f"consistency must be one of {CONSISTENCY}"),
             (self.reward_input in ("code_action", "next_code"), "reward_input must be code_action or next_code"),
             (self.mppi_mean_init in ("shift", "policy"), "mppi_mean_init must be shift or policy"),
+            (self.mppi_action in ("sample", "mean"), "mppi_action must be sample or mean"),
+            (0.0 < self.plan_discount <= 1.0 and 0.0 < self.gamma <= 1.0, "gamma and plan_discount must be in (0, 1]"),
             (self.num_pi_trajs >= 1 or (self.mppi_mean_init == "shift" and self.mppi_trust_radius is None),
              "mppi_mean_init=policy and mppi_trust_radius need num_pi_trajs ≥ 1"),
             (self.mppi_trust_radius is None or self.mppi_trust_radius > 0, "mppi_trust_radius must be > 0 (or null)"),
@@ -105,13 +118,15 @@ class AgentConfig:
         return math.prod(self.fsq_levels)
 
 
-def load_agent_config(preset: str, overrides: dict[str, Any] | None = None) -> AgentConfig:
-    """A preset from configs/agent/<preset>.yaml with `--set key=value` overrides."""
-    path = CONFIGS_DIR / "agent" / f"{preset}.yaml"
-    if not path.exists():
-        known = sorted(p.stem for p in (CONFIGS_DIR / "agent").glob("*.yaml"))
-        raise DcwmError(f"unknown preset {preset!r}; choose from {', '.join(known)}")
-    values = read_yaml(path)
+def load_agent_config(preset: str, overrides: dict[str, Any] | None = None, recipe: str | None = None) -> AgentConfig:
+    """Values in precedence order: AgentConfig defaults < preset (configs/agent/) < recipe (configs/recipe/) < overrides.
+
+    `recipe` None keeps the recipe named in `overrides` (a checkpoint's config) and applies no recipe file.
+    """
+    values = read_yaml(config_file("preset", preset))
+    if recipe is not None:
+        values.update(load_recipe(recipe).agent)
+        values["recipe"] = recipe
     values.update(overrides or {})
     values["preset"] = preset
     return build(AgentConfig, values)

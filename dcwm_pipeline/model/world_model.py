@@ -127,11 +127,11 @@ class WorldModel(nn.Module):
     def pi(self, feat: torch.Tensor, target: bool = False) -> torch.Tensor:
         return torch.tanh((self.actor_target if target else self.actor)(feat))
 
+    @staticmethod
     @torch.no_grad()
-    def soft_update_targets(self, tau: float) -> None:
-        for net, target in ((self.critic, self.critic_target), (self.actor, self.actor_target)):
-            for p, tp in zip(net.parameters(), target.parameters()):
-                tp.lerp_(p, tau)
+    def soft_update(net: nn.Module, target: nn.Module, tau: float) -> None:
+        """Polyak averaging of `target` towards `net` (TD3's target networks)."""
+        torch._foreach_lerp_(list(target.parameters()), list(net.parameters()), tau)
 
     def set_obs_stats(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         self.obs_mean.copy_(mean)

@@ -3,9 +3,10 @@
 Each call: encode the observation, roll the prior policy out for `num_pi_trajs` trajectories (the first
 noiseless, the rest with `policy_noise` so the deterministic actor contributes distinct candidates), then
 `iterations` rounds of: sample `num_samples` action sequences around the mean, score them with
-J = Σₕ γʰ R(ĉₕ, aₕ) + γᴴ Q(ĉ_H, π(ĉ_H)) on expected codes (Q: mean of 2 random heads of the ensemble),
+J = Σₕ ρʰ R(ĉₕ, aₕ) + ρᴴ Q(ĉ_H, π(ĉ_H)) on expected codes (Q: mean of 2 random heads of the ensemble),
 keep `num_elites`, and refit mean/std with weights exp(temperature·(J − max J)). The mean is warm-started
-by shifting the previous plan one step. Optionally (`mppi_trust_radius`) every candidate is kept within a box
+by shifting the previous plan one step. The action taken is an elite drawn by its score (`mppi_action`
+sample, as published) or the weighted mean; ρ is `plan_discount`. Optionally (`mppi_trust_radius`) every candidate is kept within a box
 around the prior policy's trajectory: a model learned offline can rank only actions its data supports.
 """
 
@@ -51,12 +52,12 @@ class MPPIPlanner:
             next_feat = self.model.next_features(feat, a)
             G = G + discount * self.model.predict_reward(feat, a, next_feat)
             feat = next_feat
-            discount *= self.cfg.gamma
+            discount *= self.cfg.plan_discount
         return G + discount * self.model.q(feat, self.model.pi(feat), heads).mean(0)
 
     @torch.no_grad()
     def plan(self, obs: torch.Tensor, explore_std: float = 0.0) -> torch.Tensor:
-        """obs [E, obs_dim] → first actions [E, A]. `explore_std` > 0 samples an elite and adds noise."""
+        """obs [E, obs_dim] → first actions [E, A]; `explore_std` > 0 adds Gaussian exploration noise."""
         cfg, device = self.cfg, obs.device
         E, H, A, N, P, K = obs.shape[0], cfg.mppi_horizon, self.act_dim, cfg.num_samples, cfg.num_pi_trajs, cfg.num_elites
         feat0 = self.model.features(self.model.encode(obs))
@@ -100,8 +101,11 @@ class MPPIPlanner:
             mean = (w * elite_actions).sum(1)
             std = ((w * (elite_actions - mean.unsqueeze(1)) ** 2).sum(1)).sqrt().clamp(cfg.min_std, cfg.max_std)
         self._mean = mean
-        if explore_std <= 0:
-            return mean[:, 0].clamp(-1, 1)
-        pick = torch.multinomial(score.to(self.generator.device), 1, generator=self.generator).squeeze(1).to(device)
-        chosen = elite_actions[torch.arange(E, device=device), pick, 0]
-        return (chosen + explore_std * self._randn(E, A, device=device)).clamp(-1, 1)
+        if cfg.mppi_action == "mean":
+            chosen = mean[:, 0]
+        else:
+            pick = torch.multinomial(score.to(self.generator.device), 1, generator=self.generator).squeeze(1).to(device)
+            chosen = elite_actions[torch.arange(E, device=device), pick, 0]
+        if explore_std > 0:
+            chosen = chosen + explore_std * self._randn(E, A, device=device)
+        return chosen.clamp(-1, 1)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -18,7 +18,7 @@ import torch
 import yaml
 
 from dcwm_pipeline.agent import DCWMAgent, resolve_device
-from dcwm_pipeline.config import to_dict
+from dcwm_pipeline.config import build_with_recipe, to_dict
 from dcwm_pipeline.data.replay import ReplayBuffer
 from dcwm_pipeline.data.sources import load_datasets
 from dcwm_pipeline.errors import DcwmError
@@ -39,8 +39,12 @@ METRICS = ["wm_loss", "consistency_loss", "reward_loss", "next_code_acc", "codeb
 @dataclass(frozen=True)
 class PretrainConfig:
     datasets: tuple[str, ...]
-    preset: str = "small"
-    steps: int = 2000
+    recipe: str = "offline-to-online"  # configs/recipe/: algorithm settings and this schedule
+    preset: str = "small"  # configs/agent/: sizes
+    steps: int | None = None  # gradient updates; None: `epochs` passes over the training transitions
+    epochs: float = 40.0  # with steps None: updates = epochs × transitions / batch size, within [min_steps, max_steps]
+    min_steps: int = 1000
+    max_steps: int = 10_000
     out: str | None = None  # default runs/pretrain/<timestamp>_<task>_<seed>
     seed: int = 0
     device: str = "auto"
@@ -48,7 +52,6 @@ class PretrainConfig:
     log_every: int = 50
     eval_every: int = 250
     heldout_fraction: float = 0.1
-    bc_alpha: float | None = None  # None: the preset's value
     resume: bool = False
     overwrite: bool = False
     overrides: dict[str, Any] = field(default_factory=dict)
@@ -76,12 +79,22 @@ def _split(n: int, fraction: float, rng: np.random.Generator) -> tuple[np.ndarra
     return np.sort(order[k:]), np.sort(order[:k])
 
 
-def pretrain(cfg: PretrainConfig, on_step: Callable[[int, dict[str, float]], None] | None = None) -> PretrainResult:
-    if cfg.steps < 1:
+def auto_steps(cfg: PretrainConfig, transitions: int, batch_size: int) -> int:
+    """Updates set by the data's size, so a user need not know how many a dataset needs."""
+    return int(min(cfg.max_steps, max(cfg.min_steps, round(cfg.epochs * transitions / batch_size))))
+
+
+def pretrain_config(**given: Any) -> PretrainConfig:
+    """A PretrainConfig from the values a user gave; the rest from the recipe's `pretrain` section, then the defaults."""
+    recipe = given.get("recipe") or PretrainConfig.recipe
+    return build_with_recipe(PretrainConfig, {**given, "recipe": recipe}, recipe, "pretrain")
+
+
+def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]], None] | None = None) -> PretrainResult:
+    """Train; `on_step(step, total_steps, metrics)` after every update."""
+    if cfg.steps is not None and cfg.steps < 1:
         raise DcwmError(f"--steps must be ≥ 1, got {cfg.steps}")
-    agent_cfg = load_agent_config(cfg.preset, cfg.overrides)
-    if cfg.bc_alpha is not None:
-        agent_cfg = replace(agent_cfg, bc_alpha=cfg.bc_alpha)
+    agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe)
     data = load_datasets(list(cfg.datasets))
     md = data.metadata
     run_dir = _run_dir(cfg, md.env_id)
@@ -106,18 +119,20 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, dict[str, float]], Non
         heldout.add(data.episodes[i])
     if train.num_slices == 0:
         raise DcwmError(f"no training episode has the {agent_cfg.horizon} steps a horizon slice needs")
+    total_steps = cfg.steps or auto_steps(cfg, len(train), agent_cfg.batch_size)
 
     device = resolve_device(cfg.device)
     agent = DCWMAgent(md.obs_dim, md.act_dim, agent_cfg, device, seed=cfg.seed)
-    mean, std = train.obs_stats()
-    agent.model.set_obs_stats(torch.as_tensor(mean, device=device), torch.as_tensor(std, device=device))
+    if agent_cfg.obs_norm:
+        mean, std = train.obs_stats()
+        agent.model.set_obs_stats(torch.as_tensor(mean, device=device), torch.as_tensor(std, device=device))
     if start_step:
         agent, info = load_checkpoint(run_dir, agent=agent)
         rng.bit_generator.state = info.extra["numpy_rng"]
     heldout_batch = heldout.sample(512, np.random.default_rng(cfg.seed + 1)) if heldout.num_slices else None
 
     (run_dir / "config.yaml").write_text(yaml.safe_dump(
-        {"command": "pretrain", "pretrain": to_dict(cfg), "agent": to_dict(agent_cfg), "env_id": md.env_id,
+        {"command": "pretrain", "pretrain": {**to_dict(cfg), "steps": total_steps}, "agent": to_dict(agent_cfg), "env_id": md.env_id,
          "datasets": data.records, "heldout_episodes": heldout_idx.tolist(), "device": str(device)}, sort_keys=False))
     logger = MetricsLogger(run_dir, METRICS, resume_step=start_step if start_step else None)
 
@@ -129,20 +144,20 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, dict[str, float]], Non
     metrics: dict[str, float] = {}
     step = start_step
     try:
-        for step in range(start_step + 1, cfg.steps + 1):
+        for step in range(start_step + 1, total_steps + 1):
             metrics = agent.update(train.sample(agent_cfg.batch_size, rng))
             window_steps += 1
             if step % cfg.eval_every == 0 and heldout_batch is not None:
                 metrics.update(agent.evaluate_model(heldout_batch))
-            if step % cfg.log_every == 0 or step == cfg.steps:
+            if step % cfg.log_every == 0 or step == total_steps:
                 now = time.perf_counter()
                 metrics["updates_per_s"] = window_steps / max(now - window_start, 1e-9)
                 metrics["elapsed_s"] = now - t0
                 window_start, window_steps = now, 0
                 logger.log(step, metrics)
             if on_step is not None:
-                on_step(step, metrics)
-            if step % cfg.checkpoint_every == 0 and step != cfg.steps:
+                on_step(step, total_steps, metrics)
+            if step % cfg.checkpoint_every == 0 and step != total_steps:
                 checkpoint(step)
         if heldout_batch is not None:
             metrics.update(agent.evaluate_model(heldout_batch))

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -20,7 +20,7 @@ import torch
 import yaml
 
 from dcwm_pipeline.agent import DCWMAgent, resolve_device
-from dcwm_pipeline.config import to_dict
+from dcwm_pipeline.config import build_with_recipe, to_dict
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode
 from dcwm_pipeline.data.replay import Batch, ReplayBuffer
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
@@ -49,6 +49,7 @@ class FinetuneConfig:
     task: str
     checkpoint: str | None = None
     from_scratch: bool = False
+    recipe: str | None = None  # configs/recipe/; None: the checkpoint's recipe, or `paper` from scratch
     preset: str = "small"  # from scratch only; a checkpoint brings its own
     steps: int = 20_000  # online budget in env steps
     out: str | None = None
@@ -56,12 +57,11 @@ class FinetuneConfig:
     device: str = "auto"
     offline_ratio: float = 0.5  # share of each batch drawn from the offline datasets
     updates_per_step: int = 1
-    seed_episodes: int = 5  # from scratch: random-action episodes before learning starts
+    seed_episodes: int = 5  # from scratch: random-action episodes, then a burst of one update per seed step
     eval_every: int = 5_000  # env steps
     eval_episodes: int = 5
     checkpoint_every: int = 5_000  # env steps (taken at the next episode end)
     record: str | None = None  # also write the online episodes as a dataset (.hdf5 / .mcap)
-    bc_alpha: float | None = 0.0  # online: no behaviour cloning unless asked
     resume: bool = False
     overwrite: bool = False
     overrides: dict[str, Any] = field(default_factory=dict)
@@ -69,9 +69,23 @@ class FinetuneConfig:
 
 
 def explore_std(cfg: AgentConfig, episode: int) -> float:
-    """Exploration noise, decaying linearly from explore_start to explore_end over explore_episodes."""
-    frac = min(1.0, episode / max(cfg.explore_episodes, 1))
+    """Exploration noise, decaying linearly from explore_start to explore_end over explore_episodes.
+
+    `episode` counts planned episodes (the random seed episodes are not in it, as in the reference)."""
+    frac = min(1.0, max(episode, 0) / max(cfg.explore_episodes, 1))
     return cfg.explore_start + frac * (cfg.explore_end - cfg.explore_start)
+
+
+def finetune_config(**given: Any) -> FinetuneConfig:
+    """A FinetuneConfig from the values a user gave; the rest from the recipe's `finetune` section, then the defaults.
+
+    The recipe is the one named, else the checkpoint's (it is recorded in its agent config), else `paper`."""
+    info = read_checkpoint_info(given["checkpoint"]) if given.get("checkpoint") else None
+    recipe = given.get("recipe") or (info.config.recipe if info else "paper")
+    task = given.get("task") or (info.env_id if info else None)
+    if task is None:
+        raise DcwmError("--from-scratch needs --task (mw/<task> or dmc/<domain>-<task>)")
+    return build_with_recipe(FinetuneConfig, {**given, "recipe": recipe, "task": task}, recipe, "finetune")
 
 
 def mixed_batch(offline: ReplayBuffer | None, online: ReplayBuffer, size: int, ratio: float, rng: np.random.Generator) -> Batch:
@@ -110,8 +124,10 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
         if (info.obs_dim, info.act_dim) != (spec.obs_dim, spec.act_dim):
             raise DcwmError(f"checkpoint {cfg.checkpoint} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit "
                             f"{spec.env_id} (obs {spec.obs_dim}, action {spec.act_dim})")
-        agent_cfg = replace(load_agent_config(info.config.preset, {**to_dict(info.config), **cfg.overrides}),
-                            **({"bc_alpha": cfg.bc_alpha} if cfg.bc_alpha is not None else {}))
+        if cfg.recipe is not None and cfg.recipe != info.config.recipe:
+            raise DcwmError(f"{cfg.checkpoint} was pretrained with the {info.config.recipe!r} recipe; a checkpoint keeps its "
+                            "recipe (change single settings with --set)")
+        agent_cfg = load_agent_config(info.config.preset, {**to_dict(info.config), **cfg.overrides})
         agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
         agent, _ = load_checkpoint(info.path, agent=agent)
         datasets = info.datasets
@@ -123,9 +139,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
             for ep in data.episodes:
                 offline.add(ep)
     else:
-        agent_cfg = load_agent_config(cfg.preset, cfg.overrides)
-        if cfg.bc_alpha is not None:
-            agent_cfg = replace(agent_cfg, bc_alpha=cfg.bc_alpha)
+        agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe or "paper")
         agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
     online = ReplayBuffer(spec.obs_dim, spec.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma)
     rng = np.random.default_rng(cfg.seed)
@@ -175,15 +189,20 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
         while state["env_steps"] < cfg.steps:
             ep_index = state["episode"]
             seed = cfg.seed * 1_000_000 + ep_index
-            learning = offline is not None or online.num_slices > 0 and ep_index >= cfg.seed_episodes
-            random_phase = cfg.from_scratch and ep_index < cfg.seed_episodes
-            std = explore_std(agent_cfg, ep_index)
+            seed_phase = cfg.seed_episodes if cfg.from_scratch else 0
+            learning = offline is not None or online.num_slices > 0 and ep_index >= seed_phase
+            random_phase = ep_index < seed_phase
+            std = explore_std(agent_cfg, ep_index - seed_phase)
             if random_phase:
                 episode = rollout(env, RandomPolicy(spec.act_dim), seed)
             else:
                 if not state["stats_set"] and online.episodes:
-                    mean, sd = online.obs_stats()
-                    agent.model.set_obs_stats(torch.as_tensor(mean, device=device), torch.as_tensor(sd, device=device))
+                    if agent_cfg.obs_norm:
+                        mean, sd = online.obs_stats()
+                        agent.model.set_obs_stats(torch.as_tensor(mean, device=device), torch.as_tensor(sd, device=device))
+                    # The reference's start-up: one update per random seed step before the first planned episode.
+                    for _ in range(len(online) * cfg.updates_per_step):
+                        last.update(agent.update(mixed_batch(offline, online, agent.cfg.batch_size, cfg.offline_ratio, rng)))
                     state["stats_set"] = True
                 episode, metrics = _learning_episode(env, agent, offline, online, cfg, seed, std, rng, learning)
                 last.update(metrics)
