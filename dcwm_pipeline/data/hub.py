@@ -19,6 +19,7 @@ import re
 import shutil
 import sys
 import tempfile
+import urllib.parse
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -33,7 +34,12 @@ VERSION_TAG = "v3.0"  # LeRobot's CODEBASE_VERSION (checked against lerobot in t
 LEROBOT_PATTERNS = ["meta/*", "data/*", "videos/*", "README.md"]
 EXTRA_FOLDER = "dcwm"
 OWNED_FOLDERS = ("meta/", "data/", "videos/", "images/", f"{EXTRA_FOLDER}/")  # what a push replaces as a whole
-_REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*/[A-Za-z0-9][A-Za-z0-9._-]*$")
+# The Hub's rules (huggingface_hub's validate_repo_id): each part starts and ends with a letter, digit or '_'
+_REPO_PART = r"[A-Za-z0-9_](?:[A-Za-z0-9._-]*[A-Za-z0-9_])?"
+_REPO_ID = re.compile(rf"{_REPO_PART}/{_REPO_PART}")
+# A branch, tag or commit (git's ref rules, narrowed): parts of letters, digits, '.', '_', '+', '-' between '/'
+_REVISION_PART = re.compile(r"[A-Za-z0-9_+-](?:[A-Za-z0-9._+-]*[A-Za-z0-9_+-])?")
+MAX_REPO_ID, MAX_REVISION = 96, 200
 
 
 def endpoint() -> str:
@@ -45,9 +51,24 @@ def cache_dir() -> Path:
 
 
 def check_repo_id(repo_id: str) -> str:
-    if not _REPO_ID.match(repo_id or "") or len(repo_id) > 96:
-        raise DcwmError(f"invalid Hub dataset name {repo_id!r}; use USER/NAME (letters, digits, '.', '_', '-')")
+    """USER/NAME by the Hub's rules; it becomes two folders of the cache, so nothing else may pass."""
+    if (not _REPO_ID.fullmatch(repo_id or "") or len(repo_id) > MAX_REPO_ID
+            or ".." in repo_id or "--" in repo_id or repo_id.endswith(".git")):
+        raise DcwmError(f"invalid Hub dataset name {repo_id!r}; use USER/NAME (letters, digits, '.', '_', '-'; "
+                        f"no '..' or '--'; at most {MAX_REPO_ID} characters)")
     return repo_id
+
+
+def check_revision(revision: str | None) -> str | None:
+    """A branch, tag or commit name (None: main); it names a cache folder, so it must not be a path."""
+    if revision is None:
+        return None
+    if (len(revision) > MAX_REVISION or ".." in revision or revision.endswith(".lock")
+            or not all(_REVISION_PART.fullmatch(part) for part in revision.split("/"))):
+        shown = revision if len(revision) <= 60 else revision[:60] + "…"
+        raise DcwmError(f"invalid revision {shown!r}: give a branch, tag or commit name (letters, digits, '.', '_', "
+                        f"'+', '-', parts joined by '/'; no '..'; at most {MAX_REVISION} characters)")
+    return revision
 
 
 def is_hub_path(path: str | Path) -> bool:
@@ -58,8 +79,8 @@ def is_hub_path(path: str | Path) -> bool:
 def parse_hub_path(text: str | Path) -> tuple[str, str | None]:
     """'hf://USER/NAME@REV' → ('USER/NAME', 'REV'); the revision is None when not given."""
     rest = re.sub(r"^hf:/+", "", str(text))
-    repo_id, _, revision = rest.partition("@")
-    return check_repo_id(repo_id.strip("/")), (revision or None)
+    repo_id, at, revision = rest.partition("@")
+    return check_repo_id(repo_id.strip("/")), check_revision(revision if at else None)
 
 
 def _reason(exc: BaseException) -> str:
@@ -161,6 +182,7 @@ def pull(repo_id: str, out: Path, revision: str | None = None, overwrite: bool =
     from dcwm_pipeline.data.lerobot_io import check_lerobot_folder
 
     check_repo_id(repo_id)
+    check_revision(revision)
     out = Path(out)
     check_output(out, overwrite)
     tmp = out.with_name(f".{out.name}.partial")
@@ -187,10 +209,21 @@ def pull(repo_id: str, out: Path, revision: str | None = None, overwrite: bool =
     return PullResult(out, repo_id, revision or "main", files, VERSION_TAG in tags)
 
 
+def cache_entry(repo_id: str, revision: str | None) -> Path:
+    """The cache folder of one revision: one folder per revision ('refs/pr/1' → 'refs%2Fpr%2F1'), and
+    always inside the cache root, even through a symlink planted in the cache."""
+    root = cache_dir() / "hub" / "datasets"
+    local = root / check_repo_id(repo_id) / urllib.parse.quote(check_revision(revision) or "main", safe="")
+    if not local.resolve().is_relative_to(root.resolve()):
+        raise DcwmError(f"the cache folder of hf://{repo_id}@{revision or 'main'} ({local}) leads outside the cache "
+                        f"{root}; remove it")
+    return local
+
+
 def resolve_hub_path(text: str) -> Path:
     """The local folder of `hf://USER/NAME[@REV]`: the cached copy, pulled on first use."""
     repo_id, revision = parse_hub_path(text)
-    local = cache_dir() / "hub" / "datasets" / repo_id / (revision or "main")
+    local = cache_entry(repo_id, revision)
     if (local / "meta" / "info.json").is_file():
         return local
     local.parent.mkdir(parents=True, exist_ok=True)
