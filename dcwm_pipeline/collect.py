@@ -12,6 +12,7 @@ import yaml
 
 from dcwm_pipeline.config import to_dict
 from dcwm_pipeline.data import FORMATS, DatasetMetadata, Episode, create_writer, parse_formats
+from dcwm_pipeline.data.files import check_file_name
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.policies import make_policy, policy_label
@@ -58,6 +59,8 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
         raise DcwmError(f"--episodes must be ≥ 1, got {config.episodes}")
     if config.image_size < 16 or config.image_size > 1024:
         raise DcwmError(f"--image-size must be in [16, 1024], got {config.image_size}")
+    if config.name is not None:
+        check_file_name(config.name, "--name")
     formats = parse_formats(",".join(config.formats))
     prefix, task = parse_env_id(config.task)
     env_config = load_env_config(prefix, config.env)
@@ -82,6 +85,7 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
             if p.exists() and not config.overwrite:
                 raise DcwmError(f"{p} already exists; pass --overwrite to replace it")
         writers = []
+        finished = False
         try:
             for fmt, p in zip(formats, paths):
                 writers.append(create_writer(fmt, p, metadata, config_text, overwrite=config.overwrite))
@@ -97,9 +101,10 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
                 returns.append(episode.total_return)
                 if on_episode is not None:
                     on_episode(i, episode)
+            finished = True
         finally:
-            for writer in writers:
-                writer.close()
+            for writer in writers:  # a failed or interrupted collect keeps its episodes but is not complete
+                writer.close(complete=finished)
         return CollectResult(paths, config.episodes, steps, successes, time.perf_counter() - start, returns)
     finally:
         env.close()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import types
 import typing
 from pathlib import Path
@@ -15,6 +16,18 @@ from dcwm_pipeline.errors import DcwmError
 T = TypeVar("T")
 
 CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
+_CONFIG_NAME = re.compile(r"[A-Za-z0-9_.-]+")
+
+
+def check_config_name(kind: str, name: str) -> Path:
+    """configs/<kind>/<name>.yaml for a preset name: a name, not a path, so `--preset ../../x` reads nothing else."""
+    folder = CONFIGS_DIR / kind
+    path = folder / f"{name}.yaml"
+    if (not _CONFIG_NAME.fullmatch(name or "") or ".." in name or not path.is_file()
+            or not path.resolve().is_relative_to(folder.resolve())):
+        known = sorted(p.stem for p in folder.glob("*.yaml"))
+        raise DcwmError(f"unknown preset {name!r}; choose from {', '.join(known)} (a name from configs/{kind}/, not a path)")
+    return path
 
 
 def read_yaml(path: Path) -> dict[str, Any]:

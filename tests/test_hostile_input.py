@@ -4,9 +4,13 @@ Each test crafts its files with h5py or plain bytes, as a hostile user or a bad 
 what the reader, `validate`, `convert` and `collect` make of them.
 """
 
+import os
+
 import pytest
 from cli_helpers import assert_user_error, run
 
+from dcwm_pipeline import config
+from dcwm_pipeline.collect import CollectConfig, collect
 from dcwm_pipeline.data import hub, open_dataset
 from dcwm_pipeline.errors import DcwmError
 
@@ -58,3 +62,25 @@ def test_cli_refuses_a_revision_that_is_a_path_in_one_line(tmp_path, monkeypatch
     assert_user_error(run("datasets", "inspect", "hf://a/b@../../../../../escaped"), "invalid revision")
     assert_user_error(run("datasets", "pull", "a/b", "--revision", "../x", "--out", tmp_path / "p"), "invalid revision")
     assert files_under(tmp_path) == []
+
+
+# ------------------------------------------------------------------------------- file and preset names
+
+def test_collect_names_are_file_names_not_paths(tmp_path):
+    out = tmp_path / "out"
+    assert_user_error(run("collect", "--episodes", "1", "--name", "../escaped", "--out", out), "must be a plain file name")
+    assert_user_error(run("collect", "--episodes", "1", "--name", tmp_path / "absolute", "--out", out),
+                      "must be a plain file name")
+    for name in ("a/b", "..", "", "a\\b"):
+        with pytest.raises(DcwmError, match="must be a plain file name"):
+            collect(CollectConfig(episodes=1, name=name, out=str(out)))
+    assert files_under(tmp_path) == []
+
+
+def test_presets_are_names_under_configs_agent(tmp_path):
+    assert config.check_config_name("agent", "tiny") == config.CONFIGS_DIR / "agent" / "tiny.yaml"
+    (tmp_path / "evil.yaml").write_text("latent_dim: 1\n")
+    relative = os.path.relpath(tmp_path / "evil", config.CONFIGS_DIR / "agent")
+    for bad in (relative, str(tmp_path / "evil"), "../env/metaworld", "tiny/..", "", "nope", "ti ny"):
+        with pytest.raises(DcwmError, match="unknown preset .*choose from paper, small, tiny"):
+            config.check_config_name("agent", bad)

@@ -9,6 +9,14 @@ from pathlib import Path
 from dcwm_pipeline.errors import DcwmError
 
 
+def check_file_name(name: str, what: str) -> str:
+    """A name the user gives to a file is a name, not a path: joined to its folder it must stay there."""
+    if not name or ".." in name or any(c in name for c in "/\\\0") or Path(name).is_absolute():
+        raise DcwmError(f"{what} {name!r} must be a plain file name (not empty; no '/', '\\' or '..'); "
+                        "the folder is given by --out")
+    return name
+
+
 def prepare_output(path: Path, overwrite: bool) -> Path:
     """Make sure `path` can be created: parent exists and is writable; an existing path needs `overwrite`."""
     path = Path(path)
