@@ -61,9 +61,10 @@ def validate_command(path: str = typer.Argument(..., help=DATASET_HELP)) -> None
     """Check every field: shapes, dtypes, finiteness, action range, episode boundaries, metadata agreement.
 
     Exit 0: valid (an interrupted dataset whose finished episodes are valid is reported, and valid).
-    Exit 1: episodes with problems. Exit 2: the file cannot be read (corrupt, truncated or foreign).
+    Exit 1: episodes with problems, or damaged since they were written. Exit 2: the file cannot be read
+    (corrupt, truncated or foreign).
     """
-    with open_dataset(path) as reader:
+    with open_dataset(path, allow_damaged=True) as reader:
         report = validate(reader)
     for warning in report.warnings:
         err_console.print(f"[yellow]warning:[/] {warning}", highlight=False, soft_wrap=True)

@@ -51,6 +51,7 @@ def test_conversion_refuses_existing_output_and_replaces_it_only_when_complete(s
     shutil.copy(sources["hdf5"], bad)
     with h5py.File(bad, "r+") as f:
         f["episode_2/observations"][5, 0] = np.nan
+        del f["episode_2"].attrs["sha256"]  # as in a file from before the digests, so the writer is the one to refuse
     with pytest.raises(DcwmError, match="episode 2: observations has 1 non-finite"):
         convert_dataset(bad, "mcap", out, overwrite=True)
     assert out.read_bytes() == before  # the old output survives a failed overwrite

@@ -126,6 +126,13 @@ def test_validate_reports_nan_written_behind_our_back(tmp_path, small_datasets):
     shutil.copy(small_datasets["hdf5"], path)
     with h5py.File(path, "r+") as f:
         f["episode_1/rewards"][3] = np.nan
+    with open_dataset(path, allow_damaged=True) as reader:
+        report = validate(reader)
+    assert not report.ok and report.problems == [
+        "damaged: episode_1: the sha256 of rewards differs from the one recorded when it was written"]
+    with h5py.File(path, "r+") as f:  # a file from before the digests: the values themselves are checked
+        for name in f:
+            del f[name].attrs["sha256"]
     with open_dataset(path) as reader:
         report = validate(reader)
     assert not report.ok and report.problems == ["episode 1: rewards has 1 non-finite values (first at row 3)"]

@@ -99,6 +99,7 @@ def _write(path, episodes, obs_dim=39, nan=False):
 
         with h5py.File(path, "r+") as f:
             f["episode_0/observations"][3, 2] = np.nan
+            del f["episode_0"].attrs["sha256"]  # as in a file from before the digests: the content check speaks
     return path
 
 

@@ -24,7 +24,7 @@ class EpisodeWriter(Protocol):
 
     def write(self, episode: Episode) -> None: ...
 
-    def close(self) -> None: ...
+    def close(self, complete: bool = True) -> None: ...  # complete=False: the producer stopped early
 
 
 class DatasetReader(Protocol):
@@ -58,12 +58,13 @@ def dataset_format(reader: DatasetReader) -> str:
     return {HDF5Reader: "hdf5", MCAPReader: "mcap", LeRobotReader: "lerobot"}.get(type(reader), "unknown")
 
 
-def open_dataset(path: str | Path, recover: bool = False) -> DatasetReader:
+def open_dataset(path: str | Path, recover: bool = False, allow_damaged: bool = False) -> DatasetReader:
     """Open a dataset of any supported format: a file by its magic bytes (not its extension), a LeRobot
     v3.0 folder by its layout, `hf://USER/NAME[@REVISION]` by pulling it from the Hub once into the cache.
 
     `recover=True` keeps the intact episodes of a file cut inside a record (MCAP); HDF5 files either open
-    or are refused, since HDF5 keeps its index at the end.
+    or are refused, since HDF5 keeps its index at the end. A damaged HDF5 (finished episodes that no longer
+    read back as written) is refused unless `allow_damaged`, with which `validate` lists the damage.
     """
     from dcwm_pipeline.data.hub import is_hub_path, resolve_hub_path
 
@@ -82,7 +83,7 @@ def open_dataset(path: str | Path, recover: bool = False) -> DatasetReader:
     except OSError as exc:
         raise DcwmError(f"cannot read {path}: {exc.strerror}") from None
     if head == HDF5_MAGIC:
-        return HDF5Reader(path)
+        return HDF5Reader(path, allow_damaged=allow_damaged)
     if head == MCAP_MAGIC:
         return MCAPReader(path, recover=recover)
     if not head:

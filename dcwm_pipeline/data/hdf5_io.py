@@ -4,15 +4,23 @@ Layout (readable with plain h5py):
     /                      attrs: metadata (JSON), config (YAML text), total_episodes, total_steps, complete
     /episode_<i>/observations [T+1, obs_dim] f32     /episode_<i>/actions [T, act_dim] f32
                  rewards, terminations, truncations [T]; infos/success [T]; images/<camera> [T+1, H, W, 3] u8
-                 attrs: index, length, seed, info (JSON), complete (written last)
+                 attrs: index, length, seed, info (JSON), sha256 (JSON), complete (written last)
 
 Crash safety: every episode is written whole (block writes, not row appends) and the file is flushed
 after it; the group's `complete` attribute is set last. After a `kill -9` the file holds every finished
 episode, the reader skips a half-written one, and `validate` reports the file as interrupted.
+
+Damage: `total_episodes` counts the episodes that are on disk (raised only after each one is flushed), and
+each finished episode records the sha256 of every dataset and of its info. So a finished episode that no
+longer reads back as written (a bad disk, a broken copy, an edit) is told apart from the one a writer was
+busy with when it stopped: `validate` reports it as damaged, and readers refuse the file rather than skip
+it. Files from before the digests read as before, without that check. Links are never written, and a
+soft or external link is never followed. The file is marked complete only when every write succeeded.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,11 +30,32 @@ import numpy as np
 
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode, episode_from_arrays
 from dcwm_pipeline.data.files import prepare_output
-from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.errors import DamagedDataError, DcwmError
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 _FLOAT_FILTERS = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
 _IMAGE_FILTERS = {"compression": "gzip", "compression_opts": 1}
+_STEP_DATASETS = {"observations": "observations", "actions": "actions", "rewards": "rewards",
+                  "terminations": "terminations", "truncations": "truncations", "infos/success": "success"}
+_FLOAT_DATASETS = ("observations", "actions", "rewards")
+
+
+def _datasets(episode: Episode) -> dict[str, np.ndarray]:
+    """The datasets of one episode group by their path inside it: what is written, digested and read back."""
+    arrays = {path: getattr(episode, field) for path, field in _STEP_DATASETS.items()}
+    return arrays | {f"images/{cam}": frames for cam, frames in episode.images.items()}
+
+
+def _digests(arrays: dict[str, np.ndarray], info: str) -> dict[str, str]:
+    """sha256 of each dataset (dtype, shape and bytes) and of the info text, to tell a damaged episode."""
+    out = {}
+    for path, array in arrays.items():
+        array = np.ascontiguousarray(array)
+        digest = hashlib.sha256(f"{array.dtype.str}{array.shape}".encode())
+        digest.update(array)
+        out[path] = digest.hexdigest()
+    out["info"] = hashlib.sha256(info.encode()).hexdigest()
+    return out
 
 
 class HDF5Writer:
@@ -50,54 +79,63 @@ class HDF5Writer:
         attrs["complete"] = False
         self._episodes = 0
         self._steps = 0
+        self._failed = False
         self._file.flush()
 
     def write(self, episode: Episode) -> None:
         episode.check(self.metadata.obs_dim, self.metadata.act_dim, where=f"episode {self._episodes}")
+        self._failed = True  # until this episode is on disk: a write that fails leaves the file unfinished
         group = self._file.create_group(f"episode_{self._episodes}")
         T = episode.length
-
-        def put(parent: h5py.Group, name: str, data: np.ndarray, **filters) -> None:
-            chunks = (min(len(data), 1024), *data.shape[1:]) if data.ndim > 0 and len(data) else None
-            parent.create_dataset(name, data=data, chunks=chunks, **filters)
-
-        put(group, "observations", episode.observations, **_FLOAT_FILTERS)
-        put(group, "actions", episode.actions, **_FLOAT_FILTERS)
-        put(group, "rewards", episode.rewards, **_FLOAT_FILTERS)
-        put(group, "terminations", episode.terminations)
-        put(group, "truncations", episode.truncations)
-        put(group.create_group("infos"), "success", episode.success)
-        if episode.images:
-            images = group.create_group("images")
-            for cam, frames in episode.images.items():
-                images.create_dataset(cam, data=frames, chunks=(1, *frames.shape[1:]), **_IMAGE_FILTERS)
+        arrays = _datasets(episode)
+        for path, data in arrays.items():
+            if path.startswith("images/"):
+                group.create_dataset(path, data=data, chunks=(1, *data.shape[1:]), **_IMAGE_FILTERS)
+            else:
+                chunks = (min(len(data), 1024), *data.shape[1:]) if data.ndim > 0 and len(data) else None
+                group.create_dataset(path, data=data, chunks=chunks, **(_FLOAT_FILTERS if path in _FLOAT_DATASETS else {}))
+        info = json.dumps(episode.info, sort_keys=True)
         group.attrs["index"] = self._episodes
         group.attrs["length"] = T
         group.attrs["seed"] = int(episode.info.get("seed", -1))
-        group.attrs["info"] = json.dumps(episode.info, sort_keys=True)
+        group.attrs["info"] = info
+        group.attrs["sha256"] = json.dumps(_digests(arrays, info), sort_keys=True)
         group.attrs["complete"] = True
-        self._episodes += 1
+        self._file.flush()
+        self._episodes += 1  # counted only once it is on disk, so the count never covers an unfinished episode
         self._steps += T
         self._file.attrs["total_episodes"] = self._episodes
         self._file.attrs["total_steps"] = self._steps
         self._file.flush()
+        self._failed = False
 
-    def close(self) -> None:
-        if self._file.id.valid:
-            self._file.attrs["complete"] = True
+    def close(self, complete: bool = True) -> None:
+        """Close the file, marking it complete only when every write succeeded, the caller finished
+        (`complete=False`: it stopped early) and everything before the mark is on disk."""
+        if not self._file.id.valid:
+            return
+        try:
+            if complete and not self._failed:
+                self._file.flush()
+                self._file.attrs["complete"] = True
+        finally:
             self._file.close()
 
     def __enter__(self) -> HDF5Writer:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        self.close(complete=exc_type is None)
 
 
 class HDF5Reader:
-    """Reads a dcwm HDF5 dataset; corrupt, truncated or foreign files raise a one-line DcwmError."""
+    """Reads a dcwm HDF5 dataset; corrupt, truncated or foreign files raise a one-line DcwmError.
 
-    def __init__(self, path: Path) -> None:
+    A damaged file (see the module's doc) is refused unless `allow_damaged`, which `validate` uses to list
+    what is damaged (`damaged`) next to the finished episodes it can still read.
+    """
+
+    def __init__(self, path: Path, allow_damaged: bool = False) -> None:
         self.path = Path(path)
         with open(self.path, "rb") as fh:
             if fh.read(8) != HDF5_MAGIC:
@@ -105,7 +143,7 @@ class HDF5Reader:
         try:
             self._file = h5py.File(self.path, "r")
         except OSError as exc:
-            raise DcwmError(f"{self.path} is a corrupt or truncated HDF5 file ({str(exc).split(';')[0]})") from None
+            raise DcwmError(f"{self.path} is a corrupt or truncated HDF5 file ({_short(exc)})") from None
         attrs = self._file.attrs
         if "metadata" not in attrs:
             self._file.close()
@@ -114,29 +152,85 @@ class HDF5Reader:
         self.config_text = _text(attrs.get("config", ""))
         self.complete = bool(attrs.get("complete", False))
         self._names: list[str] = []
-        self.incomplete_groups: list[str] = []
-        groups = [k for k in self._file.keys() if k.startswith("episode_")]
-        for name in sorted(groups, key=_episode_number):
+        self.incomplete_groups: list[str] = []  # the one a writer was busy with when it stopped
+        self.damaged: list[str] = []  # what no longer reads back as written, as sentences
+        self.undigested: list[str] = []  # finished episodes from before digests: their arrays cannot be checked
+        self._sort_groups()
+        if self.damaged and not allow_damaged:
+            self._file.close()
+            more = f" (and {len(self.damaged) - 1} more)" if len(self.damaged) > 1 else ""
+            raise DamagedDataError(self.path, self.damaged[0] + more)
+
+    def _sort_groups(self) -> None:
+        """Finished, unfinished or damaged: a group the recorded count covers was finished, so if it cannot
+        be read now it was damaged after writing; past the count it is the one the writer was busy with."""
+        try:
+            recorded = int(self._file.attrs.get("total_episodes", 0))
+        except (TypeError, ValueError):
+            recorded = 0
+            self.damaged.append("its total_episodes attribute is not a count")
+        numbers = {name: _episode_number(name) for name in self._file.keys() if name.startswith("episode_")}
+        for name in sorted(numbers, key=numbers.get):
             try:
-                ok = bool(self._file[name].attrs.get("complete", False))
-            except (OSError, KeyError, RuntimeError):
-                ok = False
-            (self._names if ok else self.incomplete_groups).append(name)
+                problem = self._group_problem(name)
+            except _LinkFound as exc:
+                self.damaged.append(str(exc))
+                continue
+            if problem is None:
+                self._names.append(name)
+            elif 0 <= numbers[name] < recorded:
+                self.damaged.append(f"{name} {problem}, though the file records {recorded} finished episodes")
+            else:
+                self.incomplete_groups.append(name)
+        present = {n for n in numbers.values() if 0 <= n < recorded}
+        if len(present) < recorded:
+            first = next(i for i in range(recorded) if i not in present)
+            more = f" (and {recorded - len(present) - 1} more)" if recorded - len(present) > 1 else ""
+            self.damaged.append(f"episode_{first} is missing{more}, though the file records {recorded} finished episodes")
+
+    def _group_problem(self, name: str) -> str | None:
+        """Why the group `name` is not a finished episode, or None when it is."""
+        try:
+            group = _member(self._file, name)
+            if not isinstance(group, h5py.Group):
+                return "is not a group"
+            if not bool(group.attrs.get("complete", False)):
+                return "is not marked finished"
+            if "sha256" not in group.attrs:
+                self.undigested.append(name)
+        except (OSError, KeyError, RuntimeError, ValueError) as exc:
+            return f"cannot be read ({_short(exc)})"
+        return None
 
     def __len__(self) -> int:
         return len(self._names)
 
     def episode(self, index: int) -> Episode:
+        """Episode `index`, checked against the digests written with it; a damaged one raises DamagedDataError."""
         name = self._names[index]
         try:
-            group = self._file[name]
-            arrays = {k: group[k][()] for k in ("observations", "actions", "rewards", "terminations", "truncations")}
-            arrays["success"] = group["infos/success"][()]
-            images = {cam: ds[()] for cam, ds in group["images"].items()} if "images" in group else {}
-            info = json.loads(_text(group.attrs.get("info", "{}")))
-        except (OSError, KeyError, RuntimeError, ValueError) as exc:
-            raise DcwmError(f"{self.path}: {name} is corrupt ({str(exc).split(';')[0]})") from None
-        return episode_from_arrays(arrays, images, info)
+            group = _member(self._file, name)
+            arrays = {path: _member(group, path)[()] for path in _STEP_DATASETS}
+            if group.get("images", getlink=True) is not None:
+                images = _member(group, "images")
+                arrays |= {f"images/{cam}": _member(images, cam)[()] for cam in images.keys()}
+            info = _text(group.attrs.get("info", "{}"))
+            written = json.loads(_text(group.attrs["sha256"])) if "sha256" in group.attrs else None
+            if not isinstance(written, dict | None):
+                raise ValueError("its sha256 attribute is not a mapping")
+            info_dict = json.loads(info)
+        except _LinkFound as exc:
+            raise DamagedDataError(self.path, str(exc)) from None
+        except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
+            raise DamagedDataError(self.path, f"{name} cannot be read ({_short(exc)})") from None
+        if written is not None:
+            actual = _digests(arrays, info)
+            changed = sorted(k for k in written.keys() | actual.keys() if written.get(k) != actual.get(k))
+            if changed:
+                raise DamagedDataError(self.path, f"{name}: the sha256 of {', '.join(changed)} differs from the one "
+                                                  "recorded when it was written")
+        images = {path.removeprefix("images/"): a for path, a in arrays.items() if path.startswith("images/")}
+        return episode_from_arrays({field: arrays[path] for path, field in _STEP_DATASETS.items()}, images, info_dict)
 
     def __iter__(self) -> Iterator[Episode]:
         for i in range(len(self)):
@@ -150,6 +244,30 @@ class HDF5Reader:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class _LinkFound(Exception):
+    """A soft or external link where dcwm writes only groups and datasets."""
+
+
+def _member(group: h5py.Group, path: str) -> h5py.Group | h5py.Dataset:
+    """group[path] through hard links only: dcwm never writes links, and a soft or external one would
+    read another object or another file (an external link reaches anywhere on disk)."""
+    obj = group
+    for part in path.split("/"):
+        link = obj.get(part, getlink=True)
+        if isinstance(link, h5py.ExternalLink | h5py.SoftLink):
+            where = f"{obj.name.rstrip('/')}/{part}".lstrip("/")
+            target = f"{link.filename}:{link.path}" if isinstance(link, h5py.ExternalLink) else link.path
+            kind = "an external" if isinstance(link, h5py.ExternalLink) else "a soft"
+            raise _LinkFound(f"{where} is {kind} link to {target} (dcwm files hold no links; it is not followed)")
+        obj = obj[part]
+    return obj
+
+
+def _short(exc: BaseException) -> str:
+    """h5py's message without its quotes (KeyError) and details after ';'."""
+    return str(exc.args[0] if isinstance(exc, KeyError) and exc.args else exc).split(";")[0]
 
 
 def _text(value) -> str:

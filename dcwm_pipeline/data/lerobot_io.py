@@ -140,7 +140,8 @@ class LeRobotWriter:
             self._ds.save_episode()
         self._infos.append(dict(episode.info))
 
-    def close(self) -> None:
+    def close(self, complete: bool = True) -> None:
+        """Finalize and move into place, also after a producer stopped early: the finished episodes are kept."""
         if self._closed:
             return
         self._closed = True

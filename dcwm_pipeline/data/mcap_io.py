@@ -156,7 +156,8 @@ class MCAPWriter:
         self._clock_ns = t_end + dt
         self._episodes += 1
 
-    def close(self) -> None:
+    def close(self, complete: bool = True) -> None:
+        """Write the summary and footer, also after a producer stopped early, so plain readers open the file."""
         if not self._stream.closed:
             self._writer.finish()
             self._stream.close()

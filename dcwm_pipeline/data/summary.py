@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from dcwm_pipeline.data import DatasetReader, dataset_format
+from dcwm_pipeline.errors import DamagedDataError
 
 
 def dataset_size(path: Path) -> int:
@@ -92,7 +93,10 @@ class ValidationReport:
 
 
 def validate(reader: DatasetReader) -> ValidationReport:
-    """Check every field of every episode against the dataset metadata, plus episode boundaries."""
+    """Check every field of every episode against the dataset metadata, plus episode boundaries.
+
+    Open the reader with `allow_damaged=True` so that a damaged file is reported here, as problems.
+    """
     report = ValidationReport()
     md = reader.metadata
     if md.obs_dim < 1 or md.act_dim < 1:
@@ -102,10 +106,20 @@ def validate(reader: DatasetReader) -> ValidationReport:
         report.warnings.append(note)
     for name in getattr(reader, "incomplete_groups", []):
         report.warnings.append(f"{name} was being written when the writer stopped; it is skipped")
-    if len(reader) == 0:
+    undigested = getattr(reader, "undigested", [])
+    if undigested:
+        report.warnings.append(f"{len(undigested)} episodes carry no sha256 digests (written by an older dcwm), "
+                               "so damage inside their arrays cannot be detected")
+    damaged = getattr(reader, "damaged", [])
+    report.problems += [f"damaged: {problem}" for problem in damaged]
+    if len(reader) == 0 and not damaged:
         report.problems.append("dataset holds no episodes")
     for i in range(len(reader)):
-        ep = reader.episode(i)
+        try:
+            ep = reader.episode(i)
+        except DamagedDataError as exc:
+            report.problems.append(f"damaged: {exc.problem}")
+            continue
         report.episodes += 1
         report.steps += ep.length
         for problem in md.episode_problems(ep):
