@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import re
 import types
 import typing
 from pathlib import Path
@@ -16,18 +15,6 @@ from dcwm_pipeline.errors import DcwmError
 T = TypeVar("T")
 
 CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
-_CONFIG_NAME = re.compile(r"[A-Za-z0-9_.-]+")
-
-
-def check_config_name(kind: str, name: str) -> Path:
-    """configs/<kind>/<name>.yaml for a preset name: a name, not a path, so `--preset ../../x` reads nothing else."""
-    folder = CONFIGS_DIR / kind
-    path = folder / f"{name}.yaml"
-    if (not _CONFIG_NAME.fullmatch(name or "") or ".." in name or not path.is_file()
-            or not path.resolve().is_relative_to(folder.resolve())):
-        known = sorted(p.stem for p in folder.glob("*.yaml"))
-        raise DcwmError(f"unknown preset {name!r}; choose from {', '.join(known)} (a name from configs/{kind}/, not a path)")
-    return path
 
 
 def read_yaml(path: Path) -> dict[str, Any]:
@@ -117,10 +104,11 @@ CONFIG_KINDS = {"preset": "agent", "recipe": "recipe"}  # what a name names → 
 def config_file(kind: str, name: str) -> Path:
     """configs/<folder>/<name>.yaml of a named preset or recipe; a name is a name, never a path."""
     folder = CONFIGS_DIR / CONFIG_KINDS[kind]
-    known = sorted(p.stem for p in folder.glob("*.yaml"))
-    if name not in known:
-        raise DcwmError(f"unknown {kind} {name!r}; choose from {', '.join(known)}")
-    return folder / f"{name}.yaml"
+    known = sorted(p.stem for p in folder.glob("*.yaml"))  # only names listed here: `../../x` names nothing
+    path = folder / f"{name}.yaml"
+    if name not in known or not path.resolve().is_relative_to(folder.resolve()):
+        raise DcwmError(f"unknown {kind} {name!r}; choose from {', '.join(known)} (a name from configs/{folder.name}/, not a path)")
+    return path
 
 
 @dataclasses.dataclass(frozen=True)

@@ -96,12 +96,12 @@ def test_collect_names_are_file_names_not_paths(tmp_path):
 
 
 def test_presets_are_names_under_configs_agent(tmp_path):
-    assert config.check_config_name("agent", "tiny") == config.CONFIGS_DIR / "agent" / "tiny.yaml"
+    assert config.config_file("preset", "tiny") == config.CONFIGS_DIR / "agent" / "tiny.yaml"
     (tmp_path / "evil.yaml").write_text("latent_dim: 1\n")
     relative = os.path.relpath(tmp_path / "evil", config.CONFIGS_DIR / "agent")
     for bad in (relative, str(tmp_path / "evil"), "../env/metaworld", "tiny/..", "", "nope", "ti ny"):
         with pytest.raises(DcwmError, match="unknown preset .*choose from paper, small, tiny"):
-            config.check_config_name("agent", bad)
+            config.config_file("preset", bad)
 
 
 # ------------------------------------------------------------------------------- damaged HDF5

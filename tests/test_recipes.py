@@ -4,13 +4,13 @@ and the reference details (planner discount, target-update rates) are what the c
 import numpy as np
 import pytest
 import torch
+from test_model import TINY, _toy_buffer
 
 from dcwm_pipeline.agent import DCWMAgent
 from dcwm_pipeline.config import CONFIGS_DIR, load_recipe
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.model import AgentConfig, load_agent_config
 from dcwm_pipeline.training.offline import PretrainConfig, auto_steps, pretrain_config
-from test_model import TINY, _toy_buffer
 
 # The published DC-MPC settings (paper + aidanscannell/dcmpc), written out here independently of the code.
 PUBLISHED = {

@@ -29,7 +29,7 @@ from dcwm_pipeline.training.online import EVAL_SEED_BASE
 
 @dataclass(frozen=True)
 class EvaluateConfig:
-    task: str = "mw/reach-v3"
+    task: str | None = None  # None: the checkpoint's task (a reference --policy needs one)
     checkpoint: str | None = None
     policy: str | None = None  # 'scripted' | 'random' instead of a checkpoint: reference rows
     mode: str = "mppi"  # mppi | policy (for checkpoints)
@@ -74,7 +74,14 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
         raise DcwmError(f"--videos {cfg.videos} must be between 0 and --episodes {cfg.episodes}")
     if cfg.mode not in ("mppi", "policy"):
         raise DcwmError(f"unknown --mode {cfg.mode!r}; use mppi or policy")
-    prefix, task = parse_env_id(cfg.task)
+    env_id = cfg.task
+    if env_id is None:
+        if cfg.checkpoint is None:
+            raise DcwmError("--policy needs --task (mw/<task> or dmc/<domain>-<task>)")
+        from dcwm_pipeline.training.checkpoint import read_checkpoint_info
+
+        env_id = read_checkpoint_info(cfg.checkpoint).env_id
+    prefix, task = parse_env_id(env_id)
     env_cfg = load_env_config(prefix, cfg.env)
     env = make_env(f"{prefix}/{task}", env_cfg)
     try:
