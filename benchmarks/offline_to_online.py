@@ -7,15 +7,16 @@ resumes where it stopped):
     pretrain  `dcwm pretrain` defaults (recipe offline-to-online, preset small)    <out>/<task>/<seed>/pretrain/
     offline   the scripted expert, the prior policy and MPPI, 10 episodes each     <out>/<task>/<seed>/offline.json
     finetune  `dcwm finetune --checkpoint` defaults for --online-steps env steps   <out>/<task>/<seed>/finetune/
-    done      the evaluations of the fine-tuned run, read from its metrics.csv     <out>/<task>/<seed>/result.json
+    done      the evaluations of the fine-tuned run, read from its metrics.csv     <results>/<task>_seed<seed>.json
 
 Evaluation seeds (10,000,000 + 1000·seed + k) are never data seeds. Jobs run in --workers processes at one
 torch thread each. `--summarize` (also run at the end) prints one table, the mean over tasks with a 95 %
-bootstrap CI, writes summary.csv / summary.json, and plots the fine-tuned success against the published curves.
+bootstrap CI, writes summary.csv / summary.json and a plot (fine-tuned success beside the published from-scratch
+DCWM / TD-MPC2 success at 100k env steps) into --results, which is kept in the repository.
 
     python benchmarks/offline_to_online.py --tasks drawer-close-v3,button-press-v3,push-v3,hammer-v3,sweep-into-v3,\\
         pick-place-v3,coffee-pull-v3,assembly-v3 --seeds 0 --online-steps 10000 --workers 2 --out runs/bench/o2o
-    python benchmarks/offline_to_online.py --summarize --out runs/bench/o2o
+    python benchmarks/offline_to_online.py --summarize
 """
 
 from __future__ import annotations
@@ -33,7 +34,8 @@ from typing import Any
 DATA_SEED_STRIDE = 100_000  # job seed s collects from seeds s·100000 + [0, 50) and + [1000, 1050)
 
 
-def run_job(task: str, seed: int, out: str, online_steps: int, eval_every: int, eval_episodes: int) -> dict[str, Any]:
+def run_job(task: str, seed: int, out: str, results: str, online_steps: int, eval_every: int, eval_episodes: int,
+            pretrain_steps: int | None = None) -> dict[str, Any]:
     """All stages of one (task, seed), in this process; returns its result (also written to result.json)."""
     import warnings
 
@@ -41,20 +43,20 @@ def run_job(task: str, seed: int, out: str, online_steps: int, eval_every: int, 
     import torch
 
     torch.set_num_threads(1)
-    import numpy as np
 
     from dcwm_pipeline.collect import CollectConfig, collect
+    from dcwm_pipeline.config import to_dict
     from dcwm_pipeline.envs import make_env
     from dcwm_pipeline.evaluation.metrics import aggregate
     from dcwm_pipeline.policies import make_policy
     from dcwm_pipeline.policies.agent_policy import AgentPolicy
     from dcwm_pipeline.rollout import rollout
-    from dcwm_pipeline.training.checkpoint import load_agent
+    from dcwm_pipeline.training.checkpoint import load_agent, read_checkpoint_info
     from dcwm_pipeline.training.offline import pretrain, pretrain_config
     from dcwm_pipeline.training.online import EVAL_SEED_BASE, finetune, finetune_config
 
     job = Path(out) / task / str(seed)
-    result_path = job / "result.json"
+    result_path = Path(results) / f"{task}_seed{seed}.json"
     if result_path.exists():
         return json.loads(result_path.read_text())
     t0 = time.perf_counter()
@@ -75,7 +77,8 @@ def run_job(task: str, seed: int, out: str, online_steps: int, eval_every: int, 
     t = time.perf_counter()
     run = job / "pretrain"
     if not (run / "checkpoints" / "last").exists() or not (run / "done").exists():
-        pretrain(pretrain_config(datasets=tuple(paths), out=str(run), seed=seed, overwrite=True))
+        pretrain(pretrain_config(datasets=tuple(paths), out=str(run), seed=seed, overwrite=True,
+                                 **({"steps": pretrain_steps} if pretrain_steps else {})))
         (run / "done").write_text("")
     timings["pretrain_s"] = time.perf_counter() - t
 
@@ -110,9 +113,10 @@ def run_job(task: str, seed: int, out: str, online_steps: int, eval_every: int, 
                  for r in csv.DictReader(fh) if r.get("eval_success_any")]
     result = {"task": task, "seed": seed, "online_steps": online_steps, "eval_episodes": eval_episodes,
               "recipe": cfg.recipe, "offline": offline, "finetune": evals, "timings": timings,
-              "pretrain_steps": _pretrain_steps(run), "seconds": time.perf_counter() - t0}
+              "pretrain_steps": _pretrain_steps(run), "seconds": time.perf_counter() - t0,
+              "agent": to_dict(read_checkpoint_info(ft).config)}
+    result_path.parent.mkdir(parents=True, exist_ok=True)
     result_path.write_text(json.dumps(result, indent=2))
-    del np
     return result
 
 
@@ -123,14 +127,14 @@ def _pretrain_steps(run: Path) -> int:
 
 
 def summarize(out: Path) -> None:
-    """One table over every result.json under `out`: per task (mean over seeds) and the mean over tasks."""
+    """One table over every <task>_seed<seed>.json in `out`: per task (mean over seeds) and the mean over tasks."""
     import numpy as np
 
     from dcwm_pipeline.evaluation.metrics import bootstrap_ci
 
-    results = [json.loads(p.read_text()) for p in sorted(out.glob("*/*/result.json"))]
+    results = [json.loads(p.read_text()) for p in sorted(out.glob("*_seed*.json"))]
     if not results:
-        raise SystemExit(f"no result.json under {out}")
+        raise SystemExit(f"no <task>_seed<seed>.json results in {out}")
     by_task: dict[str, list[dict[str, Any]]] = {}
     for r in results:
         by_task.setdefault(r["task"], []).append(r)
@@ -165,7 +169,7 @@ def summarize(out: Path) -> None:
     def cell(r: dict[str, Any], c: str) -> str:
         return f"{r[c + '_success_any']:.0%} / {r[c + '_success_final']:.0%}"
 
-    heads = ["scripted", "offline policy", "offline MPPI", *[f"fine-tuned {s // 1000}k" for s in steps]]
+    heads = ["scripted", "offline policy", "offline MPPI", *[f"fine-tuned {s / 1000:g}k" for s in steps]]
     names = [*cols, *[f"ft{s}" for s in steps]]
     print("success_any / success_final, mean over seeds; fine-tuned = MPPI after N online env steps")
     print("| task | seeds | " + " | ".join(heads) + " | minutes |")
@@ -199,6 +203,8 @@ def _plot(results: list[dict[str, Any]], path: Path) -> None:
         ys = [np.mean([r["offline"]["offline_mppi"][metric] for r in results]),
               *[np.mean([e[metric] for r in results for e in r["finetune"] if e["env_step"] == s]) for s in steps]]
         ax.plot(xs, np.array(ys) * 100, style, label=f"dcwm offline→online ({metric})")
+    expert = 100 * np.mean([r["offline"]["scripted"]["success_any"] for r in results])
+    ax.axhline(expert, color="gray", ls="-.", label="scripted expert (success_any)")
     for method, color in (("DCWM", "tab:green"), ("TD-MPC2", "tab:red")):  # published, from scratch, first point ≥ 100k
         at = [reference_curves(t).get(method, []) for t in tasks]
         vals = [next(v for step, v in curve if step >= 100_000) for curve in at if curve]
@@ -223,18 +229,23 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=5_000)
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--out", default="runs/bench/offline_to_online")
-    parser.add_argument("--summarize", action="store_true", help="only print the table of the finished jobs in --out")
+    parser.add_argument("--out", default="runs/bench/offline_to_online", help="run folders (data, checkpoints)")
+    parser.add_argument("--results", default=str(Path(__file__).parent / "results" / "offline_to_online"),
+                        help="one JSON per finished job, the summary and the plot")
+    parser.add_argument("--summarize", action="store_true", help="only print the table of the finished jobs in --results")
+    parser.add_argument("--pretrain-steps", type=int, default=None, help="[default: pretrain's own, by data size] (smoke checks)")
     args = parser.parse_args()
     out = Path(args.out)
+    results = Path(args.results)
     if args.summarize:
-        summarize(out)
+        summarize(results)
         return
     os.environ["OMP_NUM_THREADS"] = "1"  # inherited by the workers: two torch processes on 2 cores must not spin
     jobs = [(t.strip(), int(s)) for s in args.seeds.split(",") for t in args.tasks.split(",") if t.strip()]
     failed = []
     with ProcessPoolExecutor(args.workers) as pool:
-        futures = {pool.submit(run_job, t, s, str(out), args.online_steps, args.eval_every, args.eval_episodes): (t, s)
+        futures = {pool.submit(run_job, t, s, str(out), str(results), args.online_steps, args.eval_every, args.eval_episodes,
+                               args.pretrain_steps): (t, s)
                    for t, s in jobs}
         for fut in as_completed(futures):
             t, s = futures[fut]
@@ -250,7 +261,7 @@ def main() -> None:
                 (out / t / str(s)).mkdir(parents=True, exist_ok=True)
                 (out / t / str(s) / "error.txt").write_text(traceback.format_exc())
                 print(f"FAILED {t} seed {s}: see {out / t / str(s) / 'error.txt'}", flush=True)
-    summarize(out)
+    summarize(results)
     if failed:
         raise SystemExit(f"{len(failed)} job(s) failed: {failed}")
 

@@ -82,6 +82,9 @@ class AgentConfig:
     # trajectory, so the planner only ranks actions the data supports (offline, cf. MBOP and LOOP's ARC).
     # None: unconstrained, as published. Refits are convex combinations of samples, so they stay inside too.
     mppi_trust_radius: float | None = None
+    # Online, the trust region widens linearly from mppi_trust_radius to this over `explore_episodes` planned
+    # episodes, as the model learns the states the agent itself visits. None: the radius stays fixed.
+    trust_radius_end: float | None = None
     # exploration during online training: std decays linearly over `explore_episodes` episodes
     explore_start: float = 1.0
     explore_end: float = 0.05
@@ -99,6 +102,8 @@ class AgentConfig:
             (self.num_pi_trajs >= 1 or (self.mppi_mean_init == "shift" and self.mppi_trust_radius is None),
              "mppi_mean_init=policy and mppi_trust_radius need num_pi_trajs ≥ 1"),
             (self.mppi_trust_radius is None or self.mppi_trust_radius > 0, "mppi_trust_radius must be > 0 (or null)"),
+            (self.trust_radius_end is None or (self.mppi_trust_radius is not None and self.trust_radius_end > 0),
+             "trust_radius_end needs mppi_trust_radius and must be > 0"),
             (all(level >= 2 for level in self.fsq_levels) and self.fsq_levels, "fsq_levels must be integers ≥ 2"),
             (self.num_elites <= self.num_samples + self.num_pi_trajs, "num_elites exceeds the number of trajectories"),
             (self.num_q >= 2, "num_q must be ≥ 2 (targets use the min of two heads)"),

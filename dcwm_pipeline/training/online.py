@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -74,6 +74,14 @@ def explore_std(cfg: AgentConfig, episode: int) -> float:
     `episode` counts planned episodes (the random seed episodes are not in it, as in the reference)."""
     frac = min(1.0, max(episode, 0) / max(cfg.explore_episodes, 1))
     return cfg.explore_start + frac * (cfg.explore_end - cfg.explore_start)
+
+
+def trust_radius(cfg: AgentConfig, episode: int) -> float | None:
+    """The planner's trust radius after `episode` planned episodes: widening on the exploration schedule."""
+    if cfg.trust_radius_end is None or cfg.mppi_trust_radius is None:
+        return cfg.mppi_trust_radius
+    frac = min(1.0, max(episode, 0) / max(cfg.explore_episodes, 1))
+    return cfg.mppi_trust_radius + frac * (cfg.trust_radius_end - cfg.mppi_trust_radius)
 
 
 def finetune_config(**given: Any) -> FinetuneConfig:
@@ -147,7 +155,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
              "stats_set": cfg.checkpoint is not None}
     if resuming:
         rinfo = read_checkpoint_info(run_dir)
-        if rinfo.env_id != spec.env_id or rinfo.config != agent_cfg:
+        if rinfo.env_id != spec.env_id or replace(rinfo.config, mppi_trust_radius=agent_cfg.mppi_trust_radius) != agent_cfg:
             raise DcwmError(f"{run_dir} holds a run of {rinfo.env_id} with other settings; resume with the same task and options")
         agent, _ = load_checkpoint(run_dir, agent=agent)
         online.load_state_arrays(load_replay_arrays(run_dir) or {"obs": np.zeros((0, spec.obs_dim)), "act": np.zeros((0, spec.act_dim)),
@@ -193,6 +201,8 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
             learning = offline is not None or online.num_slices > 0 and ep_index >= seed_phase
             random_phase = ep_index < seed_phase
             std = explore_std(agent_cfg, ep_index - seed_phase)
+            if agent_cfg.trust_radius_end is not None:  # checkpoints and evaluations keep the radius reached so far
+                agent.set_planner(mppi_trust_radius=trust_radius(agent_cfg, ep_index - seed_phase))
             if random_phase:
                 episode = rollout(env, RandomPolicy(spec.act_dim), seed)
             else:
