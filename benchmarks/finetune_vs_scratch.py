@@ -57,17 +57,18 @@ def main() -> None:
     from dcwm_pipeline.training.checkpoint import read_checkpoint_info
 
     ckpt_cfg = to_dict(read_checkpoint_info(args.checkpoint).config)
-    preset = ckpt_cfg["preset"]
-    preset_cfg = to_dict(load_agent_config(preset))
-    # the scratch agent gets exactly the checkpoint's settings (preset plus whatever --set it was trained with)
-    same_agent = [f"--set={k}={v}" for k, v in ckpt_cfg.items() if preset_cfg[k] != v and k != "bc_alpha"]
+    preset, recipe = ckpt_cfg["preset"], ckpt_cfg["recipe"]
+    base_cfg = to_dict(load_agent_config(preset, recipe=recipe))
+    # the scratch agent gets exactly the checkpoint's settings (preset and recipe plus whatever --set it was trained with)
+    same_agent = [f"--set={k}={v}" for k, v in ckpt_cfg.items() if base_cfg[k] != v]
     jobs = {}
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     for seed in args.seeds.split(","):
         common = ["--task", args.task, "--steps", str(args.steps), "--seed", seed, "--eval-every", str(args.eval_every),
                   "--eval-episodes", str(args.eval_episodes), "--checkpoint-every", str(args.steps), "--overwrite",
                   *[f"--set={kv}" for kv in args.agent_set]]
-        for kind, extra in (("finetuned", ["--checkpoint", args.checkpoint]), ("scratch", ["--from-scratch", "--preset", preset, *same_agent])):
+        for kind, extra in (("finetuned", ["--checkpoint", args.checkpoint]), ("scratch", ["--from-scratch", "--recipe", recipe, "--preset", preset,
+                                                                                           *same_agent])):
             run_dir = out / f"{kind}_seed{seed}"
             cmd = [sys.executable, "-m", "dcwm_pipeline.cli.app", "finetune", *extra, *common, "--out", str(run_dir)]
             jobs[(kind, seed)] = (subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE), run_dir)

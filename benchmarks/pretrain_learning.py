@@ -38,7 +38,7 @@ def main() -> None:
     parser.add_argument("--preset", default="small")
     parser.add_argument("--episodes", type=int, default=50, help="episodes per data source")
     parser.add_argument("--eval-episodes", type=int, default=20)
-    parser.add_argument("--bc-alpha", type=float, default=2.5)
+    parser.add_argument("--recipe", default="offline-to-online")
     parser.add_argument("--out", default="runs/bench/pretrain_learning")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--set", dest="agent_set", action="append", default=[], help="agent setting for pretraining")
@@ -98,7 +98,7 @@ def _collect_and_pretrain(args: argparse.Namespace, out: Path, task: str, overri
         print(f"[{task}] collected {r.episodes} episodes noise={noise}: success_any {r.success_rate:.0%}", flush=True)
     t0 = time.perf_counter()
     res = pretrain(PretrainConfig(datasets=tuple(paths), preset=args.preset, steps=args.steps, out=str(out / task / "run"),
-                                  seed=args.seed, overwrite=True, bc_alpha=args.bc_alpha, log_every=100, eval_every=500,
+                                  seed=args.seed, overwrite=True, recipe=args.recipe, log_every=100, eval_every=500,
                                   overrides=overrides))
     train_s = time.perf_counter() - t0
     print(f"[{task}] pretrain {args.steps} steps in {train_s:.0f} s ({args.steps / train_s:.1f} updates/s)", flush=True)

@@ -33,6 +33,10 @@ def test_tiny_pipeline_collect_pretrain_finetune_evaluate(pretrained, tmp_path):
     assert [int(r["env_step"]) for r in rows] == [200, 400] and rows[-1]["eval_success_any"] != ""
     info = read_checkpoint_info(tmp_path / "ft")
     assert info.step == 400 and info.extra["episode"] == 2 and info.datasets[0]["episodes"] == 2
+    # the default recipe's trust region widens on the exploration schedule; the checkpoint keeps the radius reached
+    cfg = info.config
+    assert cfg.recipe == "offline-to-online" and cfg.trust_radius_end == 0.2
+    assert cfg.mppi_trust_radius == pytest.approx(0.05 + (0.2 - 0.05) * 1 / cfg.explore_episodes)
     with open_dataset(tmp_path / "online.mcap") as rec:
         assert len(rec) == 2 and rec.metadata.policy["policy"] == "dcwm-finetune"
 
@@ -40,7 +44,11 @@ def test_tiny_pipeline_collect_pretrain_finetune_evaluate(pretrained, tmp_path):
              "--videos", 1, "--camera", "corner2", "--video-size", 64, "--out", tmp_path / "eval")
     assert ev.returncode == 0, ev.stderr
     data = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
-    assert set(data) >= {"task", "mode", "protocol", "episodes", "aggregate"}
+    assert set(data) >= {"task", "mode", "protocol", "episodes", "aggregate", "agent", "baselines"}
+    assert data["agent"]["recipe"] == "offline-to-online" and data["agent"]["mppi_trust_radius"] == cfg.mppi_trust_radius
+    assert set(data["baselines"]) == {"prior policy", "scripted expert"}  # on the same seeds
+    assert data["baselines"]["scripted expert"]["episodes"] == 2 and data["baselines"]["scripted expert"]["success_any"] == 1.0
+    assert "same seeds, scripted expert: success_any 100%" in ev.stdout
     assert data["task"] == "mw/reach-v3" and data["mode"] == "mppi"
     assert data["protocol"]["action_repeat"] == 2 and data["protocol"]["max_env_steps"] == 200
     assert [e["seed"] for e in data["episodes"]] == [5, 6]
@@ -57,11 +65,13 @@ def test_tiny_pipeline_collect_pretrain_finetune_evaluate(pretrained, tmp_path):
 
 
 def test_evaluate_with_other_planner_settings_records_them(pretrained, tmp_path):
-    ev = run("evaluate", "--checkpoint", pretrained / "pre", "--task", "mw/reach-v3", "--episodes", 1, "--plan", "mppi_trust_radius=0.2",
-             "--plan", "mppi_mean_init=policy", "--out", tmp_path / "eval")
+    ev = run("evaluate", "--checkpoint", pretrained / "pre", "--episodes", 1, "--plan", "mppi_trust_radius=0.2",
+             "--plan", "mppi_mean_init=policy", "--no-baselines", "--out", tmp_path / "eval")
     assert ev.returncode == 0, ev.stderr
     data = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
     assert data["planner"] == {"mppi_trust_radius": 0.2, "mppi_mean_init": "policy"} and data["aggregate"]["episodes"] == 1
+    assert data["task"] == "mw/reach-v3" and data["baselines"] == {}  # the checkpoint's task by default
+    assert data["episodes"][0]["seed"] == 10_000_000  # never a seed `collect` gives data by default
 
 
 def test_reference_policies_evaluate_and_scripted_succeeds(tmp_path):
@@ -109,16 +119,25 @@ def test_bad_evaluate_and_finetune_input(pretrained, tmp_path):
     assert_user_error(run("evaluate", "--policy", "scripted", "--plan", "iterations=2", "--out", tmp_path / "j"), "needs --checkpoint")
     assert_user_error(run("finetune", "--checkpoint", ckpt, "--task", "dmc/cartpole-swingup", "--out", tmp_path / "f"), "do not fit")
     assert_user_error(run("finetune", "--task", "mw/reach-v3", "--out", tmp_path / "g"), "--checkpoint RUN_OR_CKPT or --from-scratch")
+    assert_user_error(run("finetune", "--checkpoint", ckpt, "--recipe", "paper", "--out", tmp_path / "k"),
+                      "was pretrained with the 'offline-to-online' recipe")
+    assert_user_error(run("finetune", "--from-scratch", "--out", tmp_path / "l"), "--from-scratch needs --task")
+    assert_user_error(run("finetune", "--from-scratch", "--task", "mw/reach-v3", "--recipe", "nope", "--out", tmp_path / "m"),
+                      "unknown recipe 'nope'")
 
 
 def test_from_scratch_starts_with_random_seed_episodes_then_learns(tmp_path):
-    res = run("finetune", "--from-scratch", "--preset", "tiny", "--task", "mw/reach-v3", "--steps", 400, "--seed-episodes", 1,
-              "--eval-every", 400, "--eval-episodes", 1, "--out", tmp_path / "scratch")
+    res = run("finetune", "--from-scratch", "--preset", "tiny", "--task", "mw/reach-v3", "--steps", 600, "--seed-episodes", 1,
+              "--eval-every", 600, "--eval-episodes", 1, "--out", tmp_path / "scratch")
     assert res.returncode == 0, res.stderr
     rows = list(csv.DictReader(open(tmp_path / "scratch" / "metrics.csv")))
     assert rows[0]["wm_loss"] == "" and rows[1]["wm_loss"] != ""  # no learning during the random seed episode
+    # the reference's schedule: exploration decays from the first planned episode, not from the seed episodes
+    assert float(rows[1]["explore_std"]) == 1.0 and float(rows[2]["explore_std"]) < 1.0
     info = read_checkpoint_info(tmp_path / "scratch")
-    assert info.datasets == [] and info.config.preset == "tiny"
+    assert info.datasets == [] and info.config.preset == "tiny" and info.config.recipe == "paper"
+    # a burst of one update per random seed step (100), then one per agent step of the 2 planned episodes
+    assert json.loads((info.path / "state.json").read_text())["updates"] == 100 + 2 * 100
 
 
 def test_collect_with_a_trained_agent(pretrained, tmp_path):

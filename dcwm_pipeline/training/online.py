@@ -1,8 +1,9 @@
 """`dcwm finetune`: online training in the environment with MPPI, replaying offline ∪ online data.
 
 Read top to bottom: build env and agent (from a pretrained checkpoint, or from scratch with random seed
-episodes) → each episode: act with MPPI plus scheduled exploration noise, one update per agent step on a
-batch mixed from the offline datasets and the online buffer → store the episode → evaluate → checkpoint
+episodes and then a burst of updates) → each episode: act with MPPI plus scheduled exploration noise (and the
+recipe's widening trust region), one update per agent step on a batch mixed from the offline datasets and the
+online buffer → store the episode → evaluate → checkpoint
 (with the online buffer and loop state, so `--resume` after a kill loses nothing but the unfinished episode).
 """
 
@@ -152,7 +153,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     online = ReplayBuffer(spec.obs_dim, spec.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma)
     rng = np.random.default_rng(cfg.seed)
     state = {"env_steps": 0, "episode": 0, "next_eval": cfg.eval_every, "next_checkpoint": cfg.checkpoint_every,
-             "stats_set": cfg.checkpoint is not None}
+             "stats_set": cfg.checkpoint is not None}  # the start-up is done (name kept: earlier runs' checkpoints hold it)
     if resuming:
         rinfo = read_checkpoint_info(run_dir)
         if rinfo.env_id != spec.env_id or replace(rinfo.config, mppi_trust_radius=agent_cfg.mppi_trust_radius) != agent_cfg:
