@@ -16,9 +16,9 @@ from .common import console, given, user_errors
 def evaluate_command(
     checkpoint: Path = typer.Option(None, "--checkpoint", "-c", help="A run folder (its last checkpoint) or a checkpoint folder."),
     policy: str = typer.Option(None, "--policy", help="Evaluate a reference policy instead: scripted | random."),
-    task: str = typer.Option(None, "--task", "-t", help="mw/<task> or dmc/<domain>-<task> [default: the checkpoint's task]."),
+    task: str = typer.Option(None, "--task", "-t", help="mw/<task> or dmc/<domain>-<task> (default: the checkpoint's task)."),
     episodes: int = typer.Option(20, "--episodes", "-n", help="Episodes; episode i uses seed SEED+i."),
-    seed: int = typer.Option(None, "--seed", help="First episode seed [default: 10000000, never a seed of collected data]."),
+    seed: int = typer.Option(None, "--seed", help="First episode seed (default: 10000000, never a seed of collected data)."),
     baselines: bool = typer.Option(True, "--baselines/--no-baselines", help="Also run the prior policy and (MetaWorld) the "
                                    "scripted expert on the same seeds, for comparison."),
     mode: str = typer.Option("mppi", "--mode", help="mppi (plan with the world model) | policy (the prior policy)."),

@@ -22,17 +22,17 @@ from .common import console, given, user_errors
 @user_errors
 def pretrain_command(
     dataset: list[str] = typer.Option(..., "--dataset", "-d", help="A dataset (.hdf5, .mcap, LeRobot folder); repeat for more."),
-    recipe: str = typer.Option(None, "--recipe", help="Algorithm recipe from configs/recipe/ [default: offline-to-online; "
-                               "paper = the published settings]."),
+    recipe: str = typer.Option(None, "--recipe", help="Algorithm recipe from configs/recipe/ (default: offline-to-online; "
+                               "paper = the published settings)."),
     preset: str = typer.Option(None, "--preset", help="Size preset from configs/agent/: small (CPU, default), paper (published), tiny."),
     steps: int = typer.Option(None, "--steps", help="Total gradient updates (a resumed run continues up to this) "
-                              "[default: 40 passes over the training data, 1,000–10,000]."),
+                              "(default: 40 passes over the training data, 1,000–10,000)."),
     out: Path = typer.Option(None, "--out", "-o", help="Run folder (default runs/pretrain/<timestamp>_<task>_<seed>)."),
-    seed: int = typer.Option(None, "--seed", help="[default: 0]"),
-    device: str = typer.Option(None, "--device", help="auto | cpu | cuda [default: auto]."),
-    checkpoint_every: int = typer.Option(None, "--checkpoint-every", help="Checkpoint every K updates, and at the end [default: 1000]."),
-    eval_every: int = typer.Option(None, "--eval-every", help="Held-out world-model evaluation every K updates [default: 250]."),
-    log_every: int = typer.Option(None, "--log-every", help="Write a metrics.csv row every K updates [default: 50]."),
+    seed: int = typer.Option(None, "--seed", help="Seed of the agent and of its data sampling (default: 0)."),
+    device: str = typer.Option(None, "--device", help="auto | cpu | cuda (default: auto)."),
+    checkpoint_every: int = typer.Option(None, "--checkpoint-every", help="Checkpoint every K updates, and at the end (default: 1000)."),
+    eval_every: int = typer.Option(None, "--eval-every", help="Held-out world-model evaluation every K updates (default: 250)."),
+    log_every: int = typer.Option(None, "--log-every", help="Write a metrics.csv row every K updates (default: 50)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
     agent_set: list[str] = typer.Option(None, "--set", help="Override an agent setting (it wins over preset and recipe), "

@@ -93,3 +93,25 @@ def test_q_target_follows_every_update_and_the_policy_target_only_actor_steps():
     agent.update(buf.sample(16, rng))
     expected = q_before[0] + cfg.tau * (next(m.critic.parameters()) - q_before[0])
     torch.testing.assert_close(next(m.critic_target.parameters()), expected)
+
+
+@pytest.mark.parametrize("command, config", [("pretrain", PretrainConfig), ("finetune", "FinetuneConfig"), ("evaluate", "EvaluateConfig")])
+def test_help_states_the_dataclass_defaults(command, config):
+    """Flags default to "not given" so the dataclass holds each default once; `--help` names them: keep both in step."""
+    import re
+
+    import typer
+    from dcwm_pipeline.cli.app import app
+
+    from dcwm_pipeline.evaluation.evaluate import EvaluateConfig
+    from dcwm_pipeline.training.online import FinetuneConfig
+
+    cls = {"FinetuneConfig": FinetuneConfig, "EvaluateConfig": EvaluateConfig}.get(config, config)
+    fields = {f.name: f.default for f in __import__("dataclasses").fields(cls)}
+    checked = 0
+    for param in typer.main.get_command(app).commands[command].params:
+        m = re.search(r"\(default: ([-\w.]+)[,;).]", param.help or "")
+        if m and fields.get(param.name) is not None:  # None: a default that depends (on the checkpoint, the data)
+            assert str(fields[param.name]) == m.group(1), (command, param.name)
+            checked += 1
+    assert checked >= 1

@@ -70,3 +70,23 @@ def test_bad_episodes_and_empty_replay_are_user_errors():
     bad.rewards[2] = np.nan
     with pytest.raises(DcwmError, match="non-finite"):
         buf.add(bad)
+
+
+def test_mixed_batches_draw_online_data_in_proportion_until_the_ratio_caps_it():
+    """One online episode must not make up half of every batch (that collapsed a pretrained policy)."""
+    from dcwm_pipeline.training.online import mixed_batch
+
+    def buffer(episodes: int, value: float) -> ReplayBuffer:
+        buf = ReplayBuffer(3, 2, 2, 1, 0.9)
+        for _ in range(episodes):
+            T = 11
+            buf.add(Episode(np.full((T + 1, 3), value, np.float32), np.zeros((T, 2), np.float32), np.zeros(T, np.float32),
+                            np.zeros(T, bool), np.arange(T) == T - 1, np.zeros(T, bool)))
+        return buf
+
+    rng = np.random.default_rng(0)
+    offline = buffer(9, 0.0)
+    for online_episodes, online_share in ((0, 0.0), (1, 0.1), (9, 0.5), (30, 0.5)):
+        batch = mixed_batch(offline, buffer(online_episodes, 1.0), 1000, 0.5, rng)
+        assert len(batch.obs) == 1000 and abs(batch.obs[:, 0, 0].mean() - online_share) < 1e-9, online_episodes
+    assert mixed_batch(None, buffer(2, 1.0), 10, 0.5, rng).obs.min() == 1.0  # from scratch: online only

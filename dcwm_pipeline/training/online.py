@@ -56,7 +56,7 @@ class FinetuneConfig:
     out: str | None = None
     seed: int = 0
     device: str = "auto"
-    offline_ratio: float = 0.5  # share of each batch drawn from the offline datasets
+    offline_ratio: float = 0.5  # least share of each batch drawn from the offline datasets (see mixed_batch)
     updates_per_step: int = 1
     seed_episodes: int = 5  # from scratch: random-action episodes, then a burst of one update per seed step
     eval_every: int = 5_000  # env steps
@@ -98,8 +98,16 @@ def finetune_config(**given: Any) -> FinetuneConfig:
 
 
 def mixed_batch(offline: ReplayBuffer | None, online: ReplayBuffer, size: int, ratio: float, rng: np.random.Generator) -> Batch:
-    """`ratio` of the batch from offline data, the rest from the online buffer (all from whichever has data)."""
-    n_off = 0 if offline is None else (size if online.num_slices == 0 else int(round(size * ratio)))
+    """A batch from offline data and the online buffer in proportion to their sizes, with at least `ratio` offline.
+
+    A fixed 50/50 split draws half of every batch from the first online episode: on drawer-close, 100 such
+    updates took a pretrained prior policy from returns of 1,200 to 5, where 100 offline-only updates kept 1,180.
+    """
+    if offline is None or online.num_slices == 0:
+        n_off = 0 if offline is None else size
+    else:
+        online_share = min(1.0 - ratio, online.num_slices / (online.num_slices + offline.num_slices))
+        n_off = int(round(size * (1.0 - online_share)))
     parts = [b.sample(n, rng) for b, n in ((offline, n_off), (online, size - n_off)) if n > 0 and b is not None]
     if len(parts) == 1:
         return parts[0]
