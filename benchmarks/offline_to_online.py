@@ -35,7 +35,7 @@ DATA_SEED_STRIDE = 100_000  # job seed s collects from seeds s·100000 + [0, 50)
 
 
 def run_job(task: str, seed: int, out: str, results: str, online_steps: int, eval_every: int, eval_episodes: int,
-            pretrain_steps: int | None = None) -> dict[str, Any]:
+            pretrain_steps: int | None = None, finetune_set: dict[str, Any] | None = None) -> dict[str, Any]:
     """All stages of one (task, seed), in this process; returns its result (also written to result.json)."""
     import warnings
 
@@ -104,7 +104,8 @@ def run_job(task: str, seed: int, out: str, results: str, online_steps: int, eva
     ft = job / "finetune"
     resume = (ft / "checkpoints" / "last").exists()
     cfg = finetune_config(checkpoint=str(run), steps=online_steps, eval_every=eval_every, eval_episodes=eval_episodes,
-                          checkpoint_every=eval_every, out=str(ft), seed=seed, resume=resume, overwrite=not resume)
+                          checkpoint_every=eval_every, out=str(ft), seed=seed, resume=resume, overwrite=not resume,
+                          overrides=dict(finetune_set or {}))
     finetune(cfg)
     timings["finetune_s"] = time.perf_counter() - t
     with open(ft / "metrics.csv", newline="") as fh:
@@ -112,7 +113,7 @@ def run_job(task: str, seed: int, out: str, results: str, online_steps: int, eva
                   "success_final": float(r["eval_success_final"]), "return": float(r["eval_return"])}
                  for r in csv.DictReader(fh) if r.get("eval_success_any")]
     result = {"task": task, "seed": seed, "online_steps": online_steps, "eval_episodes": eval_episodes,
-              "recipe": cfg.recipe, "offline": offline, "finetune": evals, "timings": timings,
+              "recipe": cfg.recipe, "finetune_set": dict(finetune_set or {}), "offline": offline, "finetune": evals, "timings": timings,
               "pretrain_steps": _pretrain_steps(run), "seconds": time.perf_counter() - t0,
               "agent": to_dict(read_checkpoint_info(ft).config)}
     result_path.parent.mkdir(parents=True, exist_ok=True)
@@ -234,18 +235,22 @@ def main() -> None:
                         help="one JSON per finished job, the summary and the plot")
     parser.add_argument("--summarize", action="store_true", help="only print the table of the finished jobs in --results")
     parser.add_argument("--pretrain-steps", type=int, default=None, help="[default: pretrain's own, by data size] (smoke checks)")
+    parser.add_argument("--finetune-set", action="append", default=[], metavar="KEY=VALUE",
+                        help="an agent setting for the online stage only (e.g. to fine-tune existing checkpoints otherwise)")
     args = parser.parse_args()
     out = Path(args.out)
     results = Path(args.results)
     if args.summarize:
         summarize(results)
         return
+    from dcwm_pipeline.config import parse_overrides
+
     os.environ["OMP_NUM_THREADS"] = "1"  # inherited by the workers: two torch processes on 2 cores must not spin
     jobs = [(t.strip(), int(s)) for s in args.seeds.split(",") for t in args.tasks.split(",") if t.strip()]
     failed = []
     with ProcessPoolExecutor(args.workers) as pool:
         futures = {pool.submit(run_job, t, s, str(out), str(results), args.online_steps, args.eval_every, args.eval_episodes,
-                               args.pretrain_steps): (t, s)
+                               args.pretrain_steps, parse_overrides(args.finetune_set)): (t, s)
                    for t, s in jobs}
         for fut in as_completed(futures):
             t, s = futures[fut]

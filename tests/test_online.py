@@ -33,10 +33,8 @@ def test_tiny_pipeline_collect_pretrain_finetune_evaluate(pretrained, tmp_path):
     assert [int(r["env_step"]) for r in rows] == [200, 400] and rows[-1]["eval_success_any"] != ""
     info = read_checkpoint_info(tmp_path / "ft")
     assert info.step == 400 and info.extra["episode"] == 2 and info.datasets[0]["episodes"] == 2
-    # the default recipe's trust region widens on the exploration schedule; the checkpoint keeps the radius reached
     cfg = info.config
-    assert cfg.recipe == "offline-to-online" and cfg.trust_radius_end == 0.2
-    assert cfg.mppi_trust_radius == pytest.approx(0.05 + (0.2 - 0.05) * 1 / cfg.explore_episodes)
+    assert cfg.recipe == "offline-to-online" and cfg.mppi_trust_radius == 0.05  # the checkpoint keeps its recipe
     with open_dataset(tmp_path / "online.mcap") as rec:
         assert len(rec) == 2 and rec.metadata.policy["policy"] == "dcwm-finetune"
 
@@ -124,6 +122,16 @@ def test_bad_evaluate_and_finetune_input(pretrained, tmp_path):
     assert_user_error(run("finetune", "--from-scratch", "--out", tmp_path / "l"), "--from-scratch needs --task")
     assert_user_error(run("finetune", "--from-scratch", "--task", "mw/reach-v3", "--recipe", "nope", "--out", tmp_path / "m"),
                       "unknown recipe 'nope'")
+
+
+def test_a_widening_trust_region_is_kept_in_checkpoints_and_resumes(pretrained, tmp_path):
+    args = ["finetune", "--checkpoint", pretrained / "pre", "--eval-every", 600, "--eval-episodes", 1, "--checkpoint-every", 200,
+            "--set", "trust_radius_end=0.2", "--set", "explore_episodes=4", "--out", tmp_path / "ft"]
+    assert run(*args, "--steps", 400).returncode == 0
+    assert read_checkpoint_info(tmp_path / "ft").config.mppi_trust_radius == pytest.approx(0.05 + 0.15 * 1 / 4)
+    resumed = run(*args, "--steps", 600, "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    assert read_checkpoint_info(tmp_path / "ft").config.mppi_trust_radius == pytest.approx(0.05 + 0.15 * 2 / 4)
 
 
 def test_from_scratch_starts_with_random_seed_episodes_then_learns(tmp_path):
