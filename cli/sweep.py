@@ -1,0 +1,152 @@
+"""`dcwm sweep`: tasks × seeds × stages on Ray, with a live view and one report; `dcwm sweep report DIR` again later."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import typer
+from rich.live import Live
+from rich.table import Table
+
+from dcwm_pipeline.config import parse_overrides
+
+from .common import console, split_list, user_errors
+
+app = typer.Typer(
+    help="Run tasks × seeds × stages as a grid of Ray tasks (local cores, or a cluster with --address); resumable.\n\n"
+         "Example: dcwm sweep --tasks mw/reach-v3,mw/push-v3 --seeds 0,1,2 --out runs/sweep/two\n\n"
+         "Example: dcwm sweep --file configs/sweep/offline-to-online.yaml --out runs/sweep/o2o\n\n"
+         "Then: dcwm sweep report runs/sweep/two",
+    invoke_without_command=True,
+    no_args_is_help=True,
+    subcommand_metavar="[report FOLDER]",
+)
+
+
+def _fmt(x: float, pct: bool = True) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "–"
+    return f"{x:.0%}" if pct else f"{x:.0f}"
+
+
+def _progress_table(run) -> Table:
+    from dcwm_pipeline.sweep.runner import STATES
+    from dcwm_pipeline.sweep.spec import STAGES
+
+    table = Table(title=f"sweep {run.out}", title_justify="left")
+    table.add_column("stage")
+    for s in STATES:
+        table.add_column(s, justify="right")
+    for stage in STAGES:
+        jobs = [j for j in run.jobs if j.job.stage == stage]
+        if jobs:
+            table.add_row(stage, *[str(sum(j.state == s for j in jobs)) or "" for s in STATES])
+    eta = run.eta_seconds()
+    table.caption = f"{len(run.jobs)} jobs on {run.workers} CPUs · ETA " + ("?" if eta is None else f"{eta / 60:.1f} min")
+    return table
+
+
+def print_report(report) -> None:
+    steps = report.eval_steps
+    table = Table(title=f"sweep report: {report.out}", title_justify="left")
+    for col in ("task", "seeds", "success_any", "success_final", *[f"return @{s:,}" for s in steps], "final return", "minutes"):
+        table.add_column(col, justify="left" if col == "task" else "right")
+    for r in [*report.rows, report.mean]:
+        table.add_row(r["task"], str(r["seeds"]), _fmt(r["success_any"]), _fmt(r["success_final"]),
+                      *[_fmt(r[f"return@{s}"], pct=False) for s in steps], _fmt(r["final_return"], pct=False),
+                      f"{r['minutes']:.1f}", end_section=r is report.rows[-1])
+    console.print(table)
+    lo, hi = report.ci95["success_any"]
+    console.print(f"mean over {len(report.rows)} tasks: success_any {_fmt(report.mean['success_any'])} (95% CI {_fmt(lo)}–{_fmt(hi)}), "
+                  f"IQM {_fmt(report.iqm['success_any'])}; success_final {_fmt(report.mean['success_final'])}, "
+                  f"IQM {_fmt(report.iqm['success_final'])}", highlight=False)
+    if report.missing:
+        console.print(f"{len(report.missing)} job(s) not finished, e.g. {report.missing[0]}", highlight=False)
+    if report.files:
+        console.print("report: " + ", ".join(str(p) for p in report.files), highlight=False)
+
+
+@app.callback()
+@user_errors
+def sweep_command(
+    ctx: typer.Context,
+    file: Path = typer.Option(None, "--file", "-f", help="Sweep file (YAML: tasks, seeds, stages, recipe, preset, retries, "
+                              "and per-stage options; see configs/sweep/). Flags win over it."),
+    tasks: str = typer.Option(None, "--tasks", "-t", help="Comma-separated task ids and task sets: mw/reach-v3, dmc/walker-walk, "
+                              "mt10, mt50 (= all), ml10-train, ml10-test, ml45-train, ml45-test."),
+    seeds: str = typer.Option(None, "--seeds", help="Comma-separated seeds (default: 0)."),
+    stages: str = typer.Option(None, "--stages", help="Comma-separated stages, run in chain order "
+                               "(default: collect,pretrain,finetune,evaluate)."),
+    out: Path = typer.Option(None, "--out", "-o", help="Sweep folder: <out>/<task>/<seed>/<stage>/; a re-run skips finished jobs."),
+    workers: int = typer.Option(None, "--workers", "-w", help="CPUs of the local Ray, one job each (default: all cores)."),
+    address: str = typer.Option(None, "--address", help="Join a running Ray cluster (e.g. ray://HOST:10001 or auto) "
+                                "instead of starting one; its nodes must see --out."),
+    recipe: str = typer.Option(None, "--recipe", help="Recipe of pretrain (and of a from-scratch finetune)."),
+    preset: str = typer.Option(None, "--preset", help="Size preset of pretrain (and of a from-scratch finetune)."),
+    retries: int = typer.Option(None, "--retries", help="Runs again a failed or killed job this many times (default: 2)."),
+    sweep_set: list[str] = typer.Option(None, "--set", help="A stage option, STAGE.KEY=VALUE: e.g. --set finetune.steps=5000 "
+                                        "--set collect.episodes=20 --set pretrain.overrides.bc_alpha=0."),
+) -> None:
+    """Run a sweep: every (task, seed, stage) is one Ray task at one CPU and one torch thread."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from dcwm_pipeline.errors import DcwmError
+    from dcwm_pipeline.sweep.report import build_report, write_report
+    from dcwm_pipeline.sweep.runner import run_sweep
+    from dcwm_pipeline.sweep.spec import load_spec
+
+    if out is None:
+        raise DcwmError("--out is required: the sweep folder (e.g. runs/sweep/NAME)")
+    if workers is not None and workers < 1:
+        raise DcwmError(f"--workers must be ≥ 1, got {workers}")
+    flags = {k: v for k, v in {"tasks": split_list(tasks) if tasks else None, "seeds": split_list(seeds) if seeds else None,
+                               "stages": split_list(stages) if stages else None, "recipe": recipe, "preset": preset,
+                               "retries": retries}.items() if v is not None}
+    if file is None and "tasks" not in flags:
+        raise DcwmError("give --tasks (e.g. mw/reach-v3,mw/push-v3 or mt10) or --file SWEEP.yaml")
+    spec = load_spec(file, {**parse_overrides(sweep_set), **flags}, out)
+
+    seen: dict[str, str] = {}
+    live = Live(console=console, refresh_per_second=2, transient=False) if console.is_terminal else None
+
+    def on_update(run) -> None:
+        if live is not None:
+            live.update(_progress_table(run))
+            return
+        for j in run.jobs:  # not a terminal: one line per finished job
+            if j.state != seen.get(j.job.key) and j.state in ("done", "failed", "blocked"):
+                secs = f" in {j.record['seconds']:.0f} s" if j.record else ""
+                why = f": {j.error}" + (f" (log: {j.log})" if j.log else "") if j.error else ""
+                console.print(f"{j.state} {j.job.key}{secs}{why}", highlight=False, soft_wrap=True)
+            seen[j.job.key] = j.state
+
+    t0 = time.perf_counter()
+    if live is not None:
+        with live:
+            run = run_sweep(spec, out, workers, address, on_update)
+    else:
+        run = run_sweep(spec, out, workers, address, on_update)
+    console.print(f"{len(run.jobs)} jobs in {time.perf_counter() - t0:.0f} s: {run.count('done')} run, {run.count('skipped')} "
+                  f"already done, {run.count('failed')} failed, {run.count('blocked')} not started (upstream failed)", highlight=False)
+    for j in run.failed if live is not None else []:  # without a terminal each was printed when it failed
+        console.print(f"[red]failed[/] {j.job.key}: {j.error} (log: {j.log})", highlight=False, soft_wrap=True)
+    if run.count("done") + run.count("skipped"):
+        print_report(write_report(build_report(run.out)))
+    if run.failed or run.count("blocked"):
+        raise SystemExit(1)  # some jobs failed: exit 1, like `datasets validate` with problems
+
+
+@app.command("report")
+@user_errors
+def report_command(
+    folder: Path = typer.Argument(..., help="A sweep folder (--out of `dcwm sweep`)."),
+) -> None:
+    """Table per task, mean over tasks (bootstrap 95% CI, IQM), report/summary.csv and report.png, from finished jobs.
+
+    Example: dcwm sweep report runs/sweep/two
+    """
+    from dcwm_pipeline.sweep.report import build_report, write_report
+
+    print_report(write_report(build_report(folder)))

@@ -1,0 +1,213 @@
+"""One job of a sweep, run in the calling process: a Ray worker, or the driver when run one by one.
+
+A job's outputs are the stage's usual run layout in <out>/<task>/<seed>/<stage>/, its stdout and stderr go to
+log.txt there, and a `done` file (its record: options, seconds, a summary of the results) is written last and
+atomically. A job without `done` is unfinished: run again, it resumes from the stage's last checkpoint
+(pretrain, finetune) or starts over (collect, evaluate), so nothing half-written is ever read as a result.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import os
+import socket
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from dcwm_pipeline.sweep.spec import Job
+
+TEST_KILL_ENV = "DCWM_SWEEP_TEST_KILL"  # "<task>/<seed>/<stage>:<marker file>": see _test_kill_once
+
+
+def plain(value: Any) -> Any:
+    """JSON's view of a value (tuples → lists), so options compare equal after a round trip through `done`."""
+    return json.loads(json.dumps(value, default=str))
+
+
+def read_done(job_dir: Path) -> dict[str, Any] | None:
+    path = job_dir / "done"
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None  # written atomically, so a bad one was damaged later: run the job again
+
+
+def _write_done(job_dir: Path, record: dict[str, Any]) -> None:
+    tmp = job_dir / "done.partial"
+    with open(tmp, "w") as fh:
+        json.dump(record, fh, indent=1)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, job_dir / "done")
+
+
+def staging_log(job_dir: Path) -> Path:
+    """Where a job's log is until its stage has set up its folder (pretrain/finetune/evaluate may replace the folder)."""
+    return job_dir.parent / f".{job_dir.name}.log.txt"
+
+
+def log_path(job_dir: Path) -> Path:
+    """The log of the job's latest attempt."""
+    final, staging = job_dir / "log.txt", staging_log(job_dir)
+    return staging if staging.exists() and (not final.exists() or staging.stat().st_mtime > final.stat().st_mtime) else final
+
+
+@contextlib.contextmanager
+def _job_log(job_dir: Path) -> Iterator[Callable[[], None]]:
+    """Send this process's stdout and stderr (file descriptors too: MuJoCo, warnings) to the job's log.
+
+    Yields `place()`, which moves the log into the job folder once the stage has created it; every attempt appends."""
+    job_dir.parent.mkdir(parents=True, exist_ok=True)
+    final, staging = job_dir / "log.txt", staging_log(job_dir)
+    if final.exists() and not staging.exists():
+        os.replace(final, staging)  # the earlier attempts' log, kept and appended to
+    fh = open(staging, "a", buffering=1)
+    fh.write(f"==== {datetime.now(UTC):%Y-%m-%d %H:%M:%S} UTC, {socket.gethostname()} pid {os.getpid()}\n")
+    fh.flush()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    os.dup2(fh.fileno(), 1)
+    os.dup2(fh.fileno(), 2)
+    placed = False
+
+    def place() -> None:
+        nonlocal placed
+        if not placed and job_dir.is_dir():
+            os.replace(staging, final)
+            placed = True
+
+    try:
+        yield place
+    except BaseException:
+        traceback.print_exc(file=fh)
+        raise
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        os.close(saved[0])
+        os.close(saved[1])
+        fh.close()
+        job_dir.mkdir(parents=True, exist_ok=True)
+        place()
+
+
+def _test_kill_once(job: Job) -> None:
+    """Test hook: with DCWM_SWEEP_TEST_KILL="<task>/<seed>/<stage>:<marker>", that job's process dies (os._exit)
+    mid-run the first time, leaving the marker; later attempts run normally. Unset, it does nothing."""
+    spec = os.environ.get(TEST_KILL_ENV)
+    if not spec:
+        return
+    key, _, marker = spec.rpartition(":")
+    if key == job.key and not os.path.exists(marker):
+        Path(marker).write_text(f"killed {job.key} pid {os.getpid()}\n")
+        os._exit(137)
+
+
+def run_job(out: str, job: Job, options: dict[str, Any], upstream: dict[str, Any] | None) -> dict[str, Any]:
+    """Run one stage (or return its record if it is already done with these options); its record, also in `done`."""
+    job_dir = job.dir(Path(out))
+    done = read_done(job_dir)
+    if done is not None and done.get("options") == plain(options):
+        return done
+    import torch
+
+    torch.set_num_threads(1)  # one core per job: several torch processes on the same cores must not spin
+    t0 = time.perf_counter()
+    with _job_log(job_dir) as place:
+        print(f"{job.key}: {json.dumps(plain(options))}", flush=True)
+        ticks = {"n": 0}
+
+        def tick(*_: Any) -> None:  # each episode / update of the stage: its folder exists now
+            if ticks["n"] == 0:
+                place()
+                _test_kill_once(job)
+            ticks["n"] += 1
+
+        result = STAGES[job.stage](job, job_dir, options, upstream, tick)
+        print(f"{job.key}: done in {time.perf_counter() - t0:.1f} s", flush=True)
+    record = {"task": job.task, "seed": job.seed, "stage": job.stage, "options": plain(options),
+              "upstream": upstream["dir"] if upstream else None, "dir": str(job_dir), "seconds": time.perf_counter() - t0,
+              "finished": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}", "host": socket.gethostname(),
+              "result": plain(result)}
+    _write_done(job_dir, record)
+    return record
+
+
+def _collect(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None,
+             tick: Callable[..., None]) -> dict[str, Any]:
+    from dcwm_pipeline.collect import CollectConfig, collect
+    from dcwm_pipeline.config import build
+
+    datasets, sources = [], []
+    for source in options["sources"]:
+        cfg = build(CollectConfig, {**source, "out": str(job_dir), "overwrite": True})  # an unfinished attempt's files go
+        res = collect(cfg, on_episode=tick)
+        datasets += [str(p.resolve()) for p in res.paths]
+        sources.append({"paths": [str(p.resolve()) for p in res.paths], "episodes": res.episodes, "steps": res.steps,
+                        "success_rate": res.success_rate})
+    return {"datasets": datasets, "sources": sources}
+
+
+def _pretrain(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None,
+              tick: Callable[..., None]) -> dict[str, Any]:
+    from dcwm_pipeline.training.offline import pretrain, pretrain_config
+
+    assert upstream is not None  # spec.check_options refuses a pretrain with no collect
+    resume = (job_dir / "checkpoints" / "last").exists()  # an attempt killed after a checkpoint continues from it
+    cfg = pretrain_config(**options, datasets=tuple(upstream["result"]["datasets"]), out=str(job_dir), seed=job.seed,
+                          resume=resume, overwrite=not resume)
+    res = pretrain(cfg, on_step=tick)
+    keep = ("heldout_next_code_acc", "heldout_reward_mae", "next_code_acc", "consistency_loss", "q_mean")
+    return {"run_dir": str(res.run_dir.resolve()), "steps": res.step, "resumed": resume,
+            "metrics": {k: float(res.metrics[k]) for k in keep if k in res.metrics}}
+
+
+def finetune_evaluations(run_dir: Path) -> list[dict[str, float]]:
+    """The evaluations a fine-tuning run logged: env step, success_any, success_final, return."""
+    with open(run_dir / "metrics.csv", newline="") as fh:
+        return [{"env_step": int(float(r["env_step"])), "success_any": float(r["eval_success_any"]),
+                 "success_final": float(r["eval_success_final"]), "return": float(r["eval_return"])}
+                for r in csv.DictReader(fh) if r.get("eval_success_any")]
+
+
+def _finetune(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None,
+              tick: Callable[..., None]) -> dict[str, Any]:
+    from dcwm_pipeline.training.online import finetune, finetune_config
+
+    resume = (job_dir / "checkpoints" / "last").exists()
+    start = {"checkpoint": upstream["result"]["run_dir"]} if upstream else {"from_scratch": True}
+    cfg = finetune_config(**options, **start, task=job.task, out=str(job_dir), seed=job.seed, resume=resume,
+                          overwrite=not resume)
+    res = finetune(cfg, on_episode=tick)
+    return {"run_dir": str(Path(res["run_dir"]).resolve()), "env_steps": res["env_steps"], "episodes": res["episodes"],
+            "from_scratch": upstream is None, "resumed": resume, "evaluations": finetune_evaluations(job_dir)}
+
+
+def _evaluate(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None,
+              tick: Callable[..., None]) -> dict[str, Any]:
+    from dcwm_pipeline.config import build
+    from dcwm_pipeline.evaluation.evaluate import EvaluateConfig, evaluate
+
+    assert upstream is not None  # spec.check_options refuses an evaluate with nothing trained
+    cfg = build(EvaluateConfig, {**options, "task": job.task, "checkpoint": upstream["result"]["run_dir"], "out": str(job_dir),
+                                 "overwrite": True})
+    info = evaluate(cfg, on_episode=tick)
+    return {"aggregate": info["aggregate"], "baselines": info["baselines"], "online_env_steps": info["protocol"]["online_env_steps"],
+            "episodes": [{k: e[k] for k in ("seed", "success_any", "success_final", "return")} for e in info["episodes"]],
+            "checkpoint": upstream["result"]["run_dir"]}
+
+
+STAGES: dict[str, Callable[..., dict[str, Any]]] = {"collect": _collect, "pretrain": _pretrain, "finetune": _finetune,
+                                                    "evaluate": _evaluate}

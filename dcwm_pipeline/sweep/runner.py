@@ -1,0 +1,221 @@
+"""The grid on Ray: one task per (task, seed, stage) at one CPU and one torch thread, chained by ObjectRefs.
+
+With no address a local Ray on `workers` CPUs starts and stops with the sweep; with one, the sweep joins that
+cluster (its workers must see the sweep folder: results are files). Jobs done in an earlier run (their `done`
+file, with the same options) are not submitted again; a failed or killed job is retried `spec.retries` times by
+Ray and then reported, and only the jobs that start from it are held back.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.sweep.jobs import TEST_KILL_ENV, log_path, plain, read_done, run_job, staging_log
+from dcwm_pipeline.sweep.spec import Job, SweepSpec, job_options, plan
+
+STATES = ("queued", "running", "done", "skipped", "failed", "blocked")
+
+
+@dataclass
+class JobState:
+    job: Job
+    upstream: Job | None
+    options: dict[str, Any]
+    state: str = "queued"  # queued → running → done | failed; skipped (done before); blocked (its upstream failed)
+    record: dict[str, Any] | None = None
+    error: str | None = None
+    log: Path | None = None
+    submitted: float = 0.0
+    ref: Any = None  # its Ray ObjectRef, while it runs
+
+
+@dataclass
+class SweepRun:
+    """What a sweep did: every job's state, and the wall clock."""
+
+    out: Path
+    jobs: list[JobState]
+    seconds: float = 0.0
+    workers: int = 0
+    overhead: dict[str, float] = field(default_factory=dict)
+
+    def count(self, state: str) -> int:
+        return sum(j.state == state for j in self.jobs)
+
+    @property
+    def failed(self) -> list[JobState]:
+        return [j for j in self.jobs if j.state == "failed"]
+
+    def eta_seconds(self) -> float | None:
+        """Remaining wall clock: each unfinished job at its stage's mean duration so far, spread over the workers."""
+        times: dict[str, list[float]] = {}
+        for j in self.jobs:
+            if j.record is not None:
+                times.setdefault(j.job.stage, []).append(j.record["seconds"])
+        left = [j for j in self.jobs if j.state in ("queued", "running")]
+        if not left:
+            return 0.0
+        if any(j.job.stage not in times for j in left):
+            return None
+        now = time.time()
+        total = 0.0
+        for j in left:
+            mean = sum(times[j.job.stage]) / len(times[j.job.stage])
+            total += max(0.0, mean - (now - j.submitted)) if j.state == "running" else mean
+        return total / max(1, min(self.workers, len(left)))
+
+
+def prepare(spec: SweepSpec, out: Path) -> SweepRun:
+    """The grid's jobs with their options; done ones marked skipped. A done job with other options is refused."""
+    out = Path(out).resolve()
+    states = []
+    clash = []
+    for job, up in plan(spec, out):
+        opts = job_options(spec, job, up)
+        st = JobState(job, up, opts)
+        done = read_done(job.dir(out))
+        if done is not None:
+            if done.get("options") != plain(opts):
+                clash.append(job.key)
+            st.state, st.record = "skipped", done
+        states.append(st)
+    if clash:
+        raise DcwmError(f"{out} holds {len(clash)} job(s) done with other options (first: {clash[0]}); give the same options "
+                        "or another --out")
+    return SweepRun(out, states)
+
+
+def _env_vars() -> dict[str, str]:
+    """The workers' environment: one OpenMP/MKL thread per job (and the test hook, when a test sets it)."""
+    env = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    if os.environ.get(TEST_KILL_ENV):
+        env[TEST_KILL_ENV] = os.environ[TEST_KILL_ENV]
+    return env
+
+
+def _one_line(exc: BaseException) -> str:
+    """The original error of a Ray task failure, on one line."""
+    cause = getattr(exc, "cause", None) or exc
+    text = str(cause).strip().splitlines()
+    if type(exc).__name__ in ("WorkerCrashedError", "NodeDiedError", "OutOfMemoryError"):
+        return f"{type(exc).__name__}: the worker process died (killed, or out of memory)"
+    return f"{type(cause).__name__}: {text[-1] if text else ''}"[:300]
+
+
+def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: str | None = None,
+              on_update: Callable[[SweepRun], None] | None = None, poll_s: float = 0.5) -> SweepRun:
+    """Run every unfinished job of the grid on Ray and wait for all; `on_update(run)` whenever a state changes."""
+    import ray
+
+    t0 = time.perf_counter()
+    run = prepare(spec, out)
+    run.out.mkdir(parents=True, exist_ok=True)
+    (run.out / "sweep.yaml").write_text(yaml.safe_dump(spec.to_dict(), sort_keys=False))
+    todo = [j for j in run.jobs if j.state == "queued"]
+    started_here = False
+    if todo:
+        if address:
+            ray.init(address=address, log_to_driver=False)
+            started_here = True
+        elif not ray.is_initialized():
+            ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
+                     logging_level="ERROR")  # the jobs log to their folders; Ray's start-up lines are noise here
+            started_here = True
+    try:
+        run.workers = int(ray.cluster_resources().get("CPU", 1)) if todo else (workers or 1)
+        run.overhead["ray_start_s"] = time.perf_counter() - t0
+        gpus = ray.cluster_resources().get("GPU", 0.0) if todo else 0.0
+        task = ray.remote(run_job)
+        by_key = {j.job.key: j for j in run.jobs}
+        refs: dict[Any, JobState] = {}
+        for st in todo:
+            up = by_key.get(st.upstream.key) if st.upstream else None
+            if st.upstream is not None and up is None:  # done by an earlier sweep, not in this one's stages
+                upstream: Any = read_done(st.upstream.dir(run.out))
+            else:
+                upstream = up.record if up is not None and up.state == "skipped" else (up.ref if up is not None else None)
+            num_gpus = min(1.0, gpus / max(run.workers, 1)) if gpus and st.job.stage != "collect" else 0.0
+            st.ref = task.options(num_cpus=1, num_gpus=num_gpus, max_retries=spec.retries, retry_exceptions=True,
+                                  runtime_env={"env_vars": _env_vars()}, name=st.job.key).remote(
+                str(run.out), st.job, st.options, upstream)
+            st.submitted = time.time()
+            refs[st.ref] = st
+        if on_update:
+            on_update(run)
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1, timeout=poll_s)
+            changed = False
+            for ref in ready:
+                st = refs[ref]
+                try:
+                    st.record = ray.get(ref)
+                    st.state = "done"
+                except Exception as exc:  # noqa: BLE001  a job's failure is reported, the grid goes on
+                    up = by_key.get(st.upstream.key) if st.upstream else None
+                    if up is not None and up.state in ("failed", "blocked"):
+                        st.state, st.error = "blocked", f"its {st.upstream.stage} failed"
+                    else:
+                        st.state, st.error = "failed", _one_line(exc)
+                        st.log = log_path(st.job.dir(run.out))
+                changed = True
+            for st in (refs[r] for r in pending):  # started: its log was opened since it was submitted
+                if st.state == "queued":
+                    d = st.job.dir(run.out)
+                    for p in (staging_log(d), d / "log.txt"):
+                        if p.exists() and p.stat().st_mtime >= st.submitted - 1:
+                            st.state, changed = "running", True
+                            break
+            if changed and on_update:
+                on_update(run)
+        _settle_blocked(run)
+    finally:
+        if started_here:
+            ray.shutdown()
+    run.seconds = time.perf_counter() - t0
+    if on_update:
+        on_update(run)
+    return run
+
+
+def _settle_blocked(run: SweepRun) -> None:
+    """A job reported failed because the job it starts from failed (Ray hands the error on) is 'blocked' instead."""
+    by_key = {j.job.key: j for j in run.jobs}
+    for st in run.jobs:  # upstream first: plan() orders the chain
+        up = by_key.get(st.upstream.key) if st.upstream else None
+        if st.state == "failed" and up is not None and up.state in ("failed", "blocked"):
+            st.state, st.error, st.log = "blocked", f"its {up.job.stage} failed", None
+
+
+def run_sequential(spec: SweepSpec, out: Path, on_update: Callable[[SweepRun], None] | None = None) -> SweepRun:
+    """The same jobs one by one in this process, no Ray: the reference a Ray sweep's results are compared with."""
+    t0 = time.perf_counter()
+    run = prepare(spec, out)
+    run.workers = 1
+    by_key = {j.job.key: j for j in run.jobs}
+    for st in run.jobs:
+        if st.state != "queued":
+            continue
+        up = by_key.get(st.upstream.key) if st.upstream else None
+        upstream = (up.record if up is not None else read_done(st.upstream.dir(run.out))) if st.upstream else None
+        if st.upstream is not None and upstream is None:
+            st.state, st.error = "blocked", f"its {st.upstream.stage} failed"
+            continue
+        st.state = "running"
+        try:
+            st.record = run_job(str(run.out), st.job, st.options, upstream)
+            st.state = "done"
+        except Exception as exc:  # noqa: BLE001
+            st.state, st.error, st.log = "failed", _one_line(exc), log_path(st.job.dir(run.out))
+        if on_update:
+            on_update(run)
+    run.seconds = time.perf_counter() - t0
+    return run

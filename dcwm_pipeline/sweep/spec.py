@@ -1,0 +1,297 @@
+"""A sweep's grid: which tasks, seeds and stages, and each stage's options, checked before anything runs.
+
+A sweep file is YAML with the keys of `SweepSpec`; stage options are the keyword arguments of the stage's own
+config (`CollectConfig`, `pretrain_config`, `finetune_config`, `EvaluateConfig`), so every default stays where
+it is written. The keys a sweep sets itself per job (task, seed, out, upstream checkpoint or datasets, resume)
+are refused in a stage's options.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from dcwm_pipeline.config import read_yaml
+from dcwm_pipeline.errors import DcwmError
+
+STAGES = ("collect", "pretrain", "finetune", "evaluate")
+# What the sweep sets per job; a stage's options may not.
+MANAGED = {
+    "collect": {"task", "seed", "out", "overwrite"},
+    "pretrain": {"datasets", "out", "seed", "resume", "overwrite"},
+    "finetune": {"task", "checkpoint", "from_scratch", "out", "seed", "resume", "overwrite"},
+    "evaluate": {"task", "checkpoint", "policy", "out", "overwrite"},
+}
+COLLECT_KEYS = {"sources", "seed_stride"}  # the collect stage's own keys; the rest are shared by its sources
+
+
+def task_sets() -> dict[str, list[str]]:
+    """MetaWorld's own benchmark task sets, read from the `metaworld` package: mt10, mt50 (= all), ml10/ml45 train/test."""
+    from metaworld import env_dict
+
+    sets = {"mt10": list(env_dict.MT10_V3), "mt50": list(env_dict.MT50_V3), "all": list(env_dict.MT50_V3)}
+    for name, split in (("ml10", env_dict.ML10_V3), ("ml45", env_dict.ML45_V3)):
+        for part in ("train", "test"):
+            sets[f"{name}-{part}"] = list(split[part])
+    return {k: [f"mw/{t}" for t in v] for k, v in sets.items()}
+
+
+def resolve_tasks(items: list[str] | tuple[str, ...]) -> tuple[str, ...]:
+    """Task ids and set names → canonical task ids, in order, each once; an unknown one is a one-line error."""
+    from dcwm_pipeline.envs import parse_env_id
+
+    sets = None
+    out: list[str] = []
+    for item in items:
+        name = str(item).strip()
+        if not name:
+            continue
+        if "/" not in name:
+            sets = sets or task_sets()
+            if name.lower() not in sets:
+                raise DcwmError(f"unknown task or task set {name!r}: give mw/<task>, dmc/<domain>-<task> or one of "
+                                f"{', '.join(sets)}")
+            ids = sets[name.lower()]
+        else:
+            prefix, task = parse_env_id(name)
+            ids = [f"{prefix}/{task}"]
+        out += [t for t in ids if t not in out]
+    if not out:
+        raise DcwmError("no tasks: give --tasks (e.g. mw/reach-v3,mw/push-v3 or mt10) or `tasks:` in the sweep file")
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class CollectStage:
+    """The collect stage: one dataset per source (a CollectConfig's options); source seeds never overlap across sweep seeds."""
+
+    sources: tuple[dict[str, Any], ...] = ({},)  # each: CollectConfig keys plus seed_offset
+    seed_stride: int = 100_000  # sweep seed s collects episodes from seed s·stride + seed_offset on
+
+    def source_configs(self, task: str, seed: int) -> list[dict[str, Any]]:
+        """Each source's CollectConfig keyword arguments for one (task, seed), the sweep's own keys included."""
+        out = []
+        for src in self.sources:
+            src = dict(src)
+            offset = src.pop("seed_offset", 0)
+            out.append({**src, "task": task, "seed": seed * self.seed_stride + int(offset)})
+        return out
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """Tasks × seeds × stages, and the options of each stage (the keyword arguments of its config)."""
+
+    tasks: tuple[str, ...]
+    seeds: tuple[int, ...] = (0,)
+    stages: tuple[str, ...] = STAGES
+    recipe: str | None = None  # pretrain's recipe (and a from-scratch finetune's); None: theirs
+    preset: str | None = None  # pretrain's size preset (and a from-scratch finetune's); None: theirs
+    retries: int = 2  # a failed or killed job runs again this many times, then it is reported
+    collect: CollectStage = field(default_factory=CollectStage)
+    pretrain: dict[str, Any] = field(default_factory=dict)
+    finetune: dict[str, Any] = field(default_factory=dict)
+    evaluate: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["tasks"], d["seeds"], d["stages"] = list(self.tasks), list(self.seeds), list(self.stages)
+        d["collect"] = {"seed_stride": self.collect.seed_stride, "sources": [dict(s) for s in self.collect.sources]}
+        return d
+
+
+def merge_dotted(values: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """Apply `stage.key=value` overrides (from --set) onto a sweep file's mapping, nested by dots."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in values.items()}
+    for dotted, value in overrides.items():
+        *path, last = dotted.split(".")
+        node = out
+        for part in path:
+            if not isinstance(node.get(part, {}), dict):
+                raise DcwmError(f"--set {dotted}: {part!r} is not a section")
+            node[part] = dict(node.get(part) or {})
+            node = node[part]
+        node[last] = value
+    return out
+
+
+def _as_list(value: Any, key: str) -> list[Any]:
+    if value is None:
+        return []
+    if isinstance(value, str):
+        return [v.strip() for v in value.split(",") if v.strip()]
+    if isinstance(value, list | tuple):
+        return list(value)
+    raise DcwmError(f"sweep key {key!r} must be a list or a comma-separated string, got {value!r}")
+
+
+def _mapping(value: Any, key: str) -> dict[str, Any]:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise DcwmError(f"sweep key {key!r} must be a mapping of options, got {value!r}")
+    return dict(value)
+
+
+def build_spec(values: dict[str, Any], out: Path | None = None) -> SweepSpec:
+    """A checked SweepSpec from a mapping (a sweep file with the command line's values on top).
+
+    `out`, when given, is the sweep folder: a stage already done there counts as an upstream stage."""
+    known = {f.name for f in dataclasses.fields(SweepSpec)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise DcwmError(f"unknown sweep key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+    tasks = resolve_tasks(_as_list(values.get("tasks"), "tasks"))
+    try:
+        seeds = tuple(int(s) for s in _as_list(values.get("seeds", [0]), "seeds"))
+    except (TypeError, ValueError):
+        raise DcwmError(f"seeds must be integers, got {values.get('seeds')!r}") from None
+    if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
+        raise DcwmError(f"seeds must be distinct integers ≥ 0, got {list(seeds)}")
+    stages = tuple(str(s) for s in _as_list(values.get("stages", list(STAGES)), "stages"))
+    bad = [s for s in stages if s not in STAGES]
+    if bad or not stages or len(set(stages)) != len(stages):
+        raise DcwmError(f"stages must be distinct names from {', '.join(STAGES)}, got {', '.join(stages) or 'none'}")
+    stages = tuple(s for s in STAGES if s in stages)  # the chain's order, whatever order they were given in
+    retries = values.get("retries", SweepSpec.retries)
+    if not isinstance(retries, int) or isinstance(retries, bool) or retries < 0:
+        raise DcwmError(f"retries must be an integer ≥ 0, got {retries!r}")
+
+    collect = _mapping(values.get("collect"), "collect")
+    shared = {k: v for k, v in collect.items() if k not in COLLECT_KEYS}
+    raw_sources = collect.get("sources", [{}])
+    if not isinstance(raw_sources, list) or not raw_sources:
+        raise DcwmError("collect.sources must be a non-empty list of collect options (one dataset each)")
+    sources = tuple({**shared, **_mapping(s, "collect.sources[]")} for s in raw_sources)
+    stride = collect.get("seed_stride", CollectStage.seed_stride)
+    if not isinstance(stride, int) or stride < 1:
+        raise DcwmError(f"collect.seed_stride must be an integer ≥ 1, got {stride!r}")
+
+    spec = SweepSpec(tasks=tasks, seeds=seeds, stages=stages, recipe=values.get("recipe"), preset=values.get("preset"),
+                     retries=retries, collect=CollectStage(sources, stride),
+                     **{s: _mapping(values.get(s), s) for s in ("pretrain", "finetune", "evaluate")})
+    check_options(spec, out)
+    return spec
+
+
+def load_spec(path: Path | None, overrides: dict[str, Any], out: Path | None = None) -> SweepSpec:
+    """The sweep file (if any) with the command line's values (and --set stage.key=value) on top."""
+    values = read_yaml(path) if path is not None else {}
+    return build_spec(merge_dotted(values, overrides), out)
+
+
+def _refuse(stage: str, options: dict[str, Any], cls: type) -> None:
+    names = {f.name for f in dataclasses.fields(cls)} - MANAGED[stage]
+    managed = sorted(set(options) & MANAGED[stage])
+    if managed:
+        raise DcwmError(f"{stage} option(s) {', '.join(managed)} are set by the sweep for each job; remove them")
+    unknown = sorted(set(options) - names)
+    if unknown:
+        raise DcwmError(f"unknown {stage} option(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
+
+
+def check_options(spec: SweepSpec, out: Path | None = None) -> None:
+    """Every stage's options build its config (names, types, recipe and preset names, agent keys) before any job starts."""
+    from dcwm_pipeline.collect import CollectConfig
+    from dcwm_pipeline.config import build
+    from dcwm_pipeline.data.files import check_file_name
+    from dcwm_pipeline.evaluation.evaluate import EvaluateConfig
+    from dcwm_pipeline.model.config import load_agent_config
+    from dcwm_pipeline.training.offline import PretrainConfig, pretrain_config
+    from dcwm_pipeline.training.online import FinetuneConfig
+
+    task = spec.tasks[0]
+    stems = set()
+    for src in spec.collect.sources:
+        opts = {k: v for k, v in src.items() if k != "seed_offset"}
+        _refuse("collect", opts, CollectConfig)
+        if not isinstance(src.get("seed_offset", 0), int):
+            raise DcwmError(f"collect seed_offset must be an integer, got {src['seed_offset']!r}")
+        cfg = build(CollectConfig, {**opts, "task": task})
+        if cfg.name is not None:
+            check_file_name(cfg.name, "collect name")
+        stem = cfg.stem("TASK")
+        if stem in stems:
+            raise DcwmError(f"two collect sources write the same dataset name {stem!r}; give one of them a `name`")
+        stems.add(stem)
+    _refuse("pretrain", spec.pretrain, PretrainConfig)
+    pre = pretrain_config(**pretrain_options(spec), datasets=("x.hdf5",))
+    load_agent_config(pre.preset, pre.overrides, recipe=pre.recipe)
+    _refuse("finetune", spec.finetune, FinetuneConfig)
+    build(FinetuneConfig, {**spec.finetune, "task": task})
+    _refuse("evaluate", spec.evaluate, EvaluateConfig)
+    build(EvaluateConfig, {**spec.evaluate, "task": task})
+    for t in spec.tasks:
+        for s in spec.seeds:
+            for stage in spec.stages:
+                if stage in ("pretrain", "evaluate") and upstream_stage(spec, t, s, stage, out) is None:
+                    need = "collect" if stage == "pretrain" else "pretrain or finetune"
+                    raise DcwmError(f"stage {stage} needs {need} in the stages (or already done in the sweep folder)")
+
+
+def pretrain_options(spec: SweepSpec) -> dict[str, Any]:
+    """pretrain_config keyword arguments: the sweep's recipe and preset under the stage's own options."""
+    top = {k: v for k, v in (("recipe", spec.recipe), ("preset", spec.preset)) if v is not None}
+    return {**top, **spec.pretrain}
+
+
+def finetune_options(spec: SweepSpec, from_scratch: bool) -> dict[str, Any]:
+    """finetune_config keyword arguments; the sweep's recipe and preset apply only from scratch (a checkpoint keeps its own)."""
+    top = {k: v for k, v in (("recipe", spec.recipe), ("preset", spec.preset)) if v is not None} if from_scratch else {}
+    return {**top, **spec.finetune}
+
+
+@dataclass(frozen=True)
+class Job:
+    """One (task, seed, stage) of the grid; its folder is <out>/<task>/<seed>/<stage>/."""
+
+    task: str
+    seed: int
+    stage: str
+
+    @property
+    def key(self) -> str:
+        return f"{self.task}/{self.seed}/{self.stage}"
+
+    def dir(self, out: Path) -> Path:
+        return Path(out) / self.task / str(self.seed) / self.stage
+
+
+def is_done(job_dir: Path) -> bool:
+    return (job_dir / "done").is_file()
+
+
+def upstream_stage(spec: SweepSpec, task: str, seed: int, stage: str, out: Path | None) -> str | None:
+    """The stage a job starts from: the nearest earlier stage of the chain that this sweep runs or that is done in `out`.
+
+    collect has none; pretrain needs collect; finetune without a pretrain stage trains from scratch; evaluate takes
+    the fine-tuned agent, else the pretrained one."""
+    chain = {"collect": (), "pretrain": ("collect",), "finetune": ("pretrain",), "evaluate": ("finetune", "pretrain")}[stage]
+    for up in chain:
+        if up in spec.stages or (out is not None and is_done(Job(task, seed, up).dir(out))):
+            return up
+    return None
+
+
+def plan(spec: SweepSpec, out: Path) -> list[tuple[Job, Job | None]]:
+    """Every job with the job it starts from (None: none), upstream jobs first."""
+    jobs = []
+    for seed in spec.seeds:
+        for task in spec.tasks:
+            for stage in spec.stages:
+                up = upstream_stage(spec, task, seed, stage, out)
+                jobs.append((Job(task, seed, stage), Job(task, seed, up) if up else None))
+    return jobs
+
+
+def job_options(spec: SweepSpec, job: Job, upstream: Job | None) -> dict[str, Any]:
+    """What a job is run with, apart from its upstream's outputs: recorded in its `done`, compared on a re-run."""
+    if job.stage == "collect":
+        return {"sources": spec.collect.source_configs(job.task, job.seed)}
+    if job.stage == "pretrain":
+        return pretrain_options(spec)
+    if job.stage == "finetune":
+        return finetune_options(spec, from_scratch=upstream is None)
+    return dict(spec.evaluate)

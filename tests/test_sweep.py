@@ -1,0 +1,143 @@
+"""`dcwm sweep` on a real local Ray (2 CPUs): a tiny 2-task × 2-seed grid of every stage, a job killed mid-run,
+re-runs, failures, the report, and the one-line errors of bad input."""
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+import ray
+from cli_helpers import assert_user_error, run
+
+from dcwm_pipeline.sweep.jobs import TEST_KILL_ENV
+from dcwm_pipeline.sweep.report import build_report, iqm, write_report
+from dcwm_pipeline.sweep.runner import run_sequential, run_sweep
+from dcwm_pipeline.sweep.spec import STAGES, build_spec, load_spec, resolve_tasks
+
+TINY = {"tasks": ["mw/reach-v3", "mw/push-v3"], "seeds": [0, 1], "preset": "tiny", "retries": 2,
+        "collect": {"episodes": 2}, "pretrain": {"steps": 10},
+        "finetune": {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200},
+        "evaluate": {"episodes": 1, "baselines": False}}
+KILLED = "mw/push-v3/1/pretrain"
+
+
+@pytest.fixture(scope="module")
+def ray_session():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def grid(ray_session, tmp_path_factory):
+    """The tiny grid on Ray; one job's worker dies (os._exit) at its first update, once."""
+    root = tmp_path_factory.mktemp("sweep")
+    marker = root / "killed-once"
+    os.environ[TEST_KILL_ENV] = f"{KILLED}:{marker}"
+    try:
+        result = run_sweep(build_spec(TINY), root / "ray", workers=2)
+    finally:
+        del os.environ[TEST_KILL_ENV]
+    return root, result, marker
+
+
+def _comparable(record: dict) -> dict:
+    """A job's results without what names its folder."""
+    res = dict(record["result"])
+    for key in ("run_dir", "checkpoint", "datasets", "sources"):
+        res.pop(key, None)
+    return res
+
+
+def test_sweep_results_equal_the_same_jobs_run_one_by_one(grid, tmp_path):
+    root, result, _ = grid
+    assert [j.state for j in result.jobs] == ["done"] * 16, [(j.job.key, j.state, j.error) for j in result.jobs]
+    alone = run_sequential(build_spec(TINY), tmp_path / "seq")
+    assert [j.state for j in alone.jobs] == ["done"] * 16
+    for a, b in zip(result.jobs, alone.jobs):
+        assert a.job == b.job and _comparable(a.record) == _comparable(b.record), a.job.key
+    for task in ("mw/reach-v3", "mw/push-v3"):
+        for seed in (0, 1):
+            weights = [(d / task / str(seed) / "finetune" / "checkpoints" / "last" / "model.safetensors").read_bytes()
+                       for d in (root / "ray", tmp_path / "seq")]
+            assert weights[0] == weights[1]
+    ev = json.loads((root / "ray" / "mw/reach-v3/0/evaluate/eval_info.json").read_text())  # the stage's own run layout
+    assert ev["task"] == "mw/reach-v3" and ev["protocol"]["online_env_steps"] == 200
+
+
+def test_a_job_killed_mid_run_is_retried_and_the_sweep_finishes(grid):
+    root, result, marker = grid
+    assert marker.exists()  # the hook did kill the worker once
+    job_dir = root / "ray" / KILLED
+    log = (job_dir / "log.txt").read_text()
+    assert log.count("==== ") == 2 and "done in" in log  # two attempts, one log; the second finished
+    assert json.loads((job_dir / "done").read_text())["result"]["steps"] == 10
+    assert all(j.state == "done" for j in result.jobs)
+
+
+def test_a_rerun_skips_done_jobs_and_redoes_only_unfinished_ones(grid):
+    root, _, _ = grid
+    out = root / "ray"
+    stamps = {p: p.stat().st_mtime_ns for p in out.glob("*/*/*/*/done")}
+    again = run_sweep(build_spec(TINY), out, workers=2)
+    assert [j.state for j in again.jobs] == ["skipped"] * 16
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    (out / "mw/push-v3/1/evaluate/done").unlink()  # as if the sweep was killed during that job
+    third = run_sweep(build_spec(TINY), out, workers=2)
+    assert [j.job.key for j in third.jobs if j.state == "done"] == ["mw/push-v3/1/evaluate"]
+    assert third.count("skipped") == 15
+
+
+def test_report_has_a_row_per_task_the_mean_with_ci_and_iqm_a_csv_and_a_plot(grid):
+    root, _, _ = grid
+    report = write_report(build_report(root / "ray"))
+    assert [r["task"] for r in report.rows] == ["mw/push-v3", "mw/reach-v3"] and report.eval_steps == [200]
+    assert all(r["seeds"] == 2 and "return@200" in r and r["minutes"] > 0 for r in report.rows)
+    lo, hi = report.ci95["success_any"]
+    assert 0 <= lo <= report.mean["success_any"] <= hi <= 1 and 0 <= report.iqm["success_any"] <= 1 and not report.missing
+    assert (root / "ray" / "report" / "summary.csv").read_text().count("\n") == 4  # header, 2 tasks, mean
+    assert (root / "ray" / "report" / "report.png").stat().st_size > 1000
+    res = run("sweep", "report", root / "ray")
+    assert res.returncode == 0 and "mw/reach-v3" in res.stdout and "IQM" in res.stdout, res.stderr
+
+
+def test_a_failing_job_is_retried_then_reported_in_one_line_and_the_rest_goes_on(tmp_path):
+    res = run("sweep", "--tasks", "mw/reach-v3,dmc/cartpole-swingup", "--stages", "collect", "--set", "collect.episodes=1",
+              "--retries", 1, "--workers", 2, "--out", tmp_path / "sw")
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert "Traceback" not in res.stdout + res.stderr
+    line = next(x for x in res.stdout.splitlines() if x.startswith("failed dmc/cartpole-swingup/0/collect:"))
+    assert "scripted policy exists only for MetaWorld" in line and "log.txt" in line
+    log = (tmp_path / "sw" / "dmc/cartpole-swingup/0/collect/log.txt").read_text()
+    assert log.count("==== ") == 2 and "DcwmError" in log  # retried once, each attempt's traceback in the log
+    assert (tmp_path / "sw" / "mw/reach-v3/0/collect/done").exists()
+
+
+def test_bad_input_fails_fast_with_one_line_before_anything_starts(tmp_path):
+    out = tmp_path / "sw"
+    assert_user_error(run("sweep", "--tasks", "mw/reach-v3,mw/nope-v3", "--out", out), "unknown task 'mw/nope-v3'")
+    assert_user_error(run("sweep", "--tasks", "mt11", "--out", out), "unknown task or task set 'mt11'")
+    assert_user_error(run("sweep", "--tasks", "mw/reach-v3", "--set", "pretrain.stepz=5", "--out", out), "unknown pretrain option(s) stepz")
+    assert_user_error(run("sweep", "--tasks", "mw/reach-v3", "--set", "finetune.seed=5", "--out", out), "set by the sweep")
+    assert_user_error(run("sweep", "--tasks", "mw/reach-v3", "--stages", "pretrain", "--out", out), "needs collect")
+    assert_user_error(run("sweep", "--tasks", "mw/reach-v3", "--seeds", "0,x", "--out", out), "seeds must be integers")
+    assert_user_error(run("sweep", "--file", tmp_path / "missing.yaml", "--out", out), "config file not found")
+    assert not out.exists()
+
+
+def test_task_sets_are_metaworlds_own():
+    import metaworld
+
+    assert resolve_tasks(["mt10"]) == tuple(f"mw/{t}" for t in metaworld.env_dict.MT10_V3)
+    assert len(resolve_tasks(["all"])) == 50 and len(resolve_tasks(["ml45-train"])) == 45
+    assert resolve_tasks(["ml45-test", "mw/reach", "mw/reach-v3"])[-1] == "mw/reach-v3"  # once, canonical
+    assert iqm([0, 0, 1, 1, 1, 1, 1, 10]) == 1.0
+
+
+def test_the_offline_to_online_sweep_file_is_the_benchmarks_protocol():
+    path = Path(__file__).resolve().parent.parent / "configs" / "sweep" / "offline-to-online.yaml"
+    spec = load_spec(path, {})
+    assert len(spec.tasks) == 8 and spec.stages == STAGES and "mw/assembly-v3" in spec.tasks
+    sources = spec.collect.source_configs("mw/push-v3", 2)
+    assert [(s["episodes"], s["seed"], s.get("noise", 0.0), s["policy"]) for s in sources] == [
+        (50, 200_000, 0.0, "scripted"), (50, 201_000, 0.3, "scripted")]
