@@ -51,8 +51,9 @@ def _progress_table(run) -> Table:
 def print_report(report) -> None:
     steps = report.eval_steps
     table = Table(title=f"sweep report: {report.out}", title_justify="left")
-    for col in ("task", "seeds", "success_any", "success_final", *[f"return @{s:,}" for s in steps], "final return", "minutes"):
-        table.add_column(col, justify="left" if col == "task" else "right")
+    table.add_column("task", overflow="fold")
+    for col in ("seeds", "success\nany", "success\nfinal", *[f"return\n@{s:,}" for s in steps], "final\nreturn", "min"):
+        table.add_column(col, justify="right")
     for r in [*report.rows, report.mean]:
         table.add_row(r["task"], str(r["seeds"]), _fmt(r["success_any"]), _fmt(r["success_final"]),
                       *[_fmt(r[f"return@{s}"], pct=False) for s in steps], _fmt(r["final_return"], pct=False),

@@ -112,7 +112,7 @@ def _one_line(exc: BaseException) -> str:
 
 def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: str | None = None,
               on_update: Callable[[SweepRun], None] | None = None, poll_s: float = 0.5) -> SweepRun:
-    """Run every unfinished job of the grid on Ray and wait for all; `on_update(run)` whenever a state changes."""
+    """Run every unfinished job of the grid on Ray and wait for all; `on_update(run)` after each poll of the jobs."""
     import ray
 
     t0 = time.perf_counter()
@@ -153,7 +153,6 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: s
         pending = list(refs)
         while pending:
             ready, pending = ray.wait(pending, num_returns=1, timeout=poll_s)
-            changed = False
             for ref in ready:
                 st = refs[ref]
                 try:
@@ -166,15 +165,14 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: s
                     else:
                         st.state, st.error = "failed", _one_line(exc)
                         st.log = log_path(st.job.dir(run.out))
-                changed = True
             for st in (refs[r] for r in pending):  # started: its log was opened since it was submitted
                 if st.state == "queued":
                     d = st.job.dir(run.out)
                     for p in (staging_log(d), d / "log.txt"):
                         if p.exists() and p.stat().st_mtime >= st.submitted - 1:
-                            st.state, changed = "running", True
+                            st.state = "running"
                             break
-            if changed and on_update:
+            if on_update:  # every poll, so a live view's ETA moves
                 on_update(run)
         _settle_blocked(run)
     finally:
