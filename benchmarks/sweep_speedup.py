@@ -40,7 +40,7 @@ def side(mode: str, out: Path) -> dict:
     if mode == "ray":
         import ray
 
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
         result["ray_init_s"] = time.perf_counter() - t0
         run = run_sweep(spec, out, workers=2)
 

@@ -60,9 +60,12 @@ def print_report(report) -> None:
                       f"{r['minutes']:.1f}", end_section=r is report.rows[-1])
     console.print(table)
     lo, hi = report.ci95["success_any"]
-    console.print(f"mean over {len(report.rows)} tasks: success_any {_fmt(report.mean['success_any'])} (95% CI {_fmt(lo)}–{_fmt(hi)}), "
-                  f"IQM {_fmt(report.iqm['success_any'])}; success_final {_fmt(report.mean['success_final'])}, "
-                  f"IQM {_fmt(report.iqm['success_final'])}", highlight=False)
+    if math.isnan(report.mean["success_any"]):
+        console.print("no success rates yet: they come from the finetune and evaluate stages", highlight=False)
+    else:
+        console.print(f"mean over {len(report.rows)} tasks: success_any {_fmt(report.mean['success_any'])} (95% CI {_fmt(lo)}–{_fmt(hi)}), "
+                      f"IQM {_fmt(report.iqm['success_any'])}; success_final {_fmt(report.mean['success_final'])}, "
+                      f"IQM {_fmt(report.iqm['success_final'])}", highlight=False)
     if report.missing:
         console.print(f"{len(report.missing)} job(s) not finished, e.g. {report.missing[0]}", highlight=False)
     if report.files:
@@ -82,8 +85,8 @@ def sweep_command(
                                "(default: collect,pretrain,finetune,evaluate)."),
     out: Path = typer.Option(None, "--out", "-o", help="Sweep folder: <out>/<task>/<seed>/<stage>/; a re-run skips finished jobs."),
     workers: int = typer.Option(None, "--workers", "-w", help="CPUs of the local Ray, one job each (default: all cores)."),
-    address: str = typer.Option(None, "--address", help="Join a running Ray cluster (e.g. ray://HOST:10001 or auto) "
-                                "instead of starting one; its nodes must see --out."),
+    address: str = typer.Option(None, "--address", help="Join a running Ray cluster instead of starting one: HOST:6379 "
+                                "(`ray start --head`), auto, or ray://HOST:10001 (Ray Client); its nodes must see --out."),
     recipe: str = typer.Option(None, "--recipe", help="Recipe of pretrain (and of a from-scratch finetune)."),
     preset: str = typer.Option(None, "--preset", help="Size preset of pretrain (and of a from-scratch finetune)."),
     retries: int = typer.Option(None, "--retries", help="Runs again a failed or killed job this many times (default: 2)."),

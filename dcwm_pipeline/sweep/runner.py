@@ -101,6 +101,21 @@ def _env_vars() -> dict[str, str]:
     return env
 
 
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """A HOST:PORT (or ray://HOST:PORT) that nothing listens on is one line now, not minutes of Ray's reconnects."""
+    import socket
+
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    if address == "auto" or not sep or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise DcwmError(f"cannot reach the Ray cluster at {address} ({exc.strerror or exc}); start it with "
+                        "`ray start --head` there, or leave out --address for a local Ray") from None
+
+
 def _one_line(exc: BaseException) -> str:
     """The original error of a Ray task failure, on one line."""
     cause = getattr(exc, "cause", None) or exc
@@ -117,17 +132,25 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: s
 
     t0 = time.perf_counter()
     run = prepare(spec, out)
+    if address:
+        _check_reachable(address)
     run.out.mkdir(parents=True, exist_ok=True)
     (run.out / "sweep.yaml").write_text(yaml.safe_dump(spec.to_dict(), sort_keys=False))
     todo = [j for j in run.jobs if j.state == "queued"]
     started_here = False
     if todo:
         if address:
-            ray.init(address=address, log_to_driver=False)
+            try:
+                ray.init(address=address, log_to_driver=False, logging_level="ERROR")
+            except (OSError, RuntimeError, ValueError) as exc:  # nothing there, a wrong port, a refused token
+                first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                raise DcwmError(f"cannot join the Ray cluster at {address}: {first}") from None
             started_here = True
         elif not ray.is_initialized():
-            ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
-                     logging_level="ERROR")  # the jobs log to their folders; Ray's start-up lines are noise here
+            # "local": a new Ray of our own, even where `ray start` left a cluster running. The jobs log to their
+            # folders, so Ray's own start-up lines stay out of the console.
+            ray.init(address="local", num_cpus=workers or os.cpu_count() or 1, include_dashboard=False,
+                     log_to_driver=False, logging_level="ERROR")
             started_here = True
     try:
         run.workers = int(ray.cluster_resources().get("CPU", 1)) if todo else (workers or 1)
