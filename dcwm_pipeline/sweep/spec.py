@@ -212,7 +212,7 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
         cfg = build(CollectConfig, {**opts, "task": task})
         if cfg.name is not None:
             check_file_name(cfg.name, "collect name")
-        stem = cfg.stem("TASK")
+        stem = cfg.stem(task.split("/", 1)[1])
         if stem in stems:
             raise DcwmError(f"two collect sources write the same dataset name {stem!r}; give one of them a `name`")
         stems.add(stem)
@@ -220,7 +220,8 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
     pre = pretrain_config(**pretrain_options(spec), datasets=("x.hdf5",))
     load_agent_config(pre.preset, pre.overrides, recipe=pre.recipe)
     _refuse("finetune", spec.finetune, FinetuneConfig)
-    build(FinetuneConfig, {**spec.finetune, "task": task})
+    ft = build(FinetuneConfig, {**spec.finetune, "task": task})
+    load_agent_config(pre.preset, ft.overrides)  # its agent keys exist and parse (a checkpoint brings the rest)
     _refuse("evaluate", spec.evaluate, EvaluateConfig)
     build(EvaluateConfig, {**spec.evaluate, "task": task})
     for t in spec.tasks:
