@@ -3,12 +3,14 @@ re-runs, failures, the report, and the one-line errors of bad input."""
 
 import json
 import os
+import re
 from pathlib import Path
 
 import pytest
 import ray
 from cli_helpers import assert_user_error, run
 
+from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.sweep.jobs import TEST_KILL_ENV
 from dcwm_pipeline.sweep.report import build_report, iqm, write_report
 from dcwm_pipeline.sweep.runner import run_sequential, run_sweep
@@ -116,13 +118,20 @@ def test_a_failing_job_is_retried_then_reported_in_one_line_and_the_rest_goes_on
 def test_bad_input_fails_fast_with_one_line_before_anything_starts(tmp_path):
     out = tmp_path / "sw"
     assert_user_error(run("sweep", "--tasks", "mw/reach-v3,mw/nope-v3", "--out", out), "unknown task 'mw/nope-v3'")
-    assert_user_error(run("sweep", "--tasks", "mt11", "--out", out), "unknown task or task set 'mt11'")
     assert_user_error(run("sweep", "--tasks", "mw/reach-v3", "--set", "pretrain.stepz=5", "--out", out), "unknown pretrain option(s) stepz")
-    assert_user_error(run("sweep", "--tasks", "mw/reach-v3", "--set", "finetune.seed=5", "--out", out), "set by the sweep")
-    assert_user_error(run("sweep", "--tasks", "mw/reach-v3", "--stages", "pretrain", "--out", out), "needs collect")
-    assert_user_error(run("sweep", "--tasks", "mw/reach-v3", "--seeds", "0,x", "--out", out), "seeds must be integers")
-    assert_user_error(run("sweep", "--file", tmp_path / "missing.yaml", "--out", out), "config file not found")
     assert not out.exists()
+    bad = {"unknown task or task set 'mt11'": {"tasks": ["mt11"]},
+           "set by the sweep": {"finetune": {"seed": 5}},
+           "needs collect": {"stages": ["pretrain"]},
+           "seeds must be integers": {"seeds": "0,x"},
+           "unknown config key(s) explore_epsiodes for AgentConfig": {"finetune": {"overrides": {"explore_epsiodes": 3}}},
+           "the same dataset name 'reach-v3_scripted'": {"collect": {"sources": [{}, {"seed_offset": 5}]}},
+           "unknown sweep key(s) bogus": {"bogus": 1}}
+    for message, values in bad.items():
+        with pytest.raises(DcwmError, match=re.escape(message)):
+            build_spec({"tasks": ["mw/reach-v3"], **values})
+    with pytest.raises(DcwmError, match="config file not found"):
+        load_spec(tmp_path / "missing.yaml", {})
 
 
 def test_task_sets_are_metaworlds_own():
