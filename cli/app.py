@@ -28,7 +28,10 @@ app.add_typer(sweep.app, name="sweep")
 
 
 def main() -> None:
-    app()
+    """The `dcwm` entry point: nothing escapes as a traceback (exit codes: README "Exit codes")."""
+    from .common import guarded
+
+    guarded(app)
 
 
 if __name__ == "__main__":

@@ -18,10 +18,11 @@ from rich.progress import (
 from rich.table import Table
 
 from dcwm_pipeline.collect import CollectConfig, collect
-from dcwm_pipeline.config import parse_overrides
+from dcwm_pipeline.config import SEED_MAX, check_values, parse_overrides
+from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.data.summary import dataset_size
 
-from .common import console, human_bytes, split_list, user_errors
+from .common import check_out_folder, console, human_bytes, note_output, split_list, user_errors
 
 
 @user_errors
@@ -49,6 +50,11 @@ def collect_command(
         out=str(out), name=name, cameras=split_list(cameras), image_size=image_size, overwrite=overwrite,
         env=parse_overrides(env_set),
     )
+    check_values(config)
+    if seed + episodes - 1 > SEED_MAX:
+        raise DcwmError(f"--seed {seed} + --episodes {episodes} passes the last seed {SEED_MAX} (episode i uses SEED+i)")
+    check_out_folder(out)
+    note_output(out)
     progress = Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]:>6.0f} steps/s"),
         TextColumn("success {task.fields[success]:>5.1%}"), TimeElapsedColumn(), TimeRemainingColumn(),

@@ -1,39 +1,125 @@
-"""What every command shares: consoles, the one-line error convention, small formatting helpers."""
+"""What every command shares: consoles, the one-line error convention and exit codes, small formatting helpers.
+
+Exit codes (README "Exit codes"): 0 success; 1 `validate` found problems in the data (`doctor`: a check
+failed); 2 a user error — a bad flag value, a bad file, a full disk, a read-only folder; 3 an internal error (a
+bug), reported in one line that names a log file holding the traceback; 130 interrupted.
+"""
 
 from __future__ import annotations
 
 import functools
+import os
+import sys
+import tempfile
+import traceback
 from collections.abc import Callable
+from datetime import datetime
+from pathlib import Path
 from typing import Any, TypeVar
 
+import click
 import typer
 from rich.console import Console
+from rich.text import Text
 
-from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.errors import (
+    EXIT_INTERNAL_ERROR,
+    EXIT_INTERRUPTED,
+    EXIT_USER_ERROR,
+    DcwmError,
+    environment_problem,
+    short,
+)
 
 console = Console()
 err_console = Console(stderr=True)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-EXIT_BAD_INPUT = 2
+EXIT_BAD_INPUT = EXIT_USER_ERROR
+_output: dict[str, Any] = {"path": None}  # the output a command writes, named by a disk-full message without a path
+
+
+def note_output(path: object) -> None:
+    """Name the output a command is about to write, for messages about a full or read-only disk."""
+    _output["path"] = path
+
+
+def one_line(text: str) -> str:
+    return " ".join(part.strip() for part in str(text).splitlines() if part.strip())
+
+
+def print_error(message: str, label: str = "error:") -> None:
+    err_console.print(Text.assemble((label, "bold red"), " ", one_line(message)), highlight=False, soft_wrap=True)
+
+
+def traceback_log(exc: BaseException) -> str:
+    """Write `exc`'s traceback to <cache>/errors/<time>-<pid>.log (else the temp folder); returns its path."""
+    text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    header = f"dcwm {' '.join(sys.argv[1:])}\n{datetime.now().isoformat()}\n\n"
+    name = f"{datetime.now():%Y%m%d-%H%M%S}-{os.getpid()}.log"
+    roots = [Path(os.environ.get("DCWM_CACHE") or Path.home() / ".cache" / "dcwm") / "errors",
+             Path(tempfile.gettempdir()) / "dcwm-errors"]
+    for root in roots:
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            (root / name).write_text(header + text)
+            return str(root / name)
+        except OSError:
+            continue
+    return "none written (no writable folder); set DCWM_TRACEBACK=1 to see it"
+
+
+def report_error(exc: BaseException) -> int:
+    """Print `exc` as one line on stderr and return the exit code it means (see the module's doc)."""
+    if isinstance(exc, KeyboardInterrupt):
+        err_console.print("interrupted: every finished episode/checkpoint is kept", highlight=False)
+        return EXIT_INTERRUPTED
+    if isinstance(exc, DcwmError):
+        print_error(str(exc))
+        return EXIT_USER_ERROR
+    problem = environment_problem(exc, _output["path"])
+    if problem is not None:
+        print_error(problem)
+        return EXIT_USER_ERROR
+    if isinstance(exc, MemoryError):
+        print_error("out of memory: the data or the sizes asked for do not fit in this machine's memory")
+        return EXIT_USER_ERROR
+    if os.environ.get("DCWM_TRACEBACK"):
+        traceback.print_exception(type(exc), exc, exc.__traceback__, file=sys.stderr)
+    print_error(f"{type(exc).__name__}: {short(exc)} (details: {traceback_log(exc)})", label="internal error:")
+    return EXIT_INTERNAL_ERROR
 
 
 def user_errors(func: F) -> F:
-    """Turn a DcwmError into `error: <message>` on stderr and exit code 2; bugs keep their traceback."""
+    """Every failure of a command as one line on stderr with its exit code; click's own exits pass through."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
-        except DcwmError as exc:
-            err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-            raise typer.Exit(EXIT_BAD_INPUT) from None
-        except KeyboardInterrupt:
-            err_console.print("interrupted: every finished episode/checkpoint is kept", highlight=False)
-            raise typer.Exit(130) from None
+        except (typer.Exit, typer.Abort, click.exceptions.Exit, click.exceptions.Abort, click.ClickException, SystemExit):
+            raise
+        except BaseException as exc:  # noqa: BLE001 - the one place every other failure becomes one line
+            raise typer.Exit(report_error(exc)) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+def guarded(app: Callable[[], Any]) -> None:
+    """Run the CLI; whatever escapes a command (or happens outside one) is one line and an exit code."""
+    try:
+        app()
+    except SystemExit:
+        raise
+    except BaseException as exc:  # noqa: BLE001
+        sys.exit(report_error(exc))
+
+
+def check_out_folder(path: Path | str | None, flag: str = "--out") -> None:
+    """An output folder may exist, but not as a file."""
+    if path is not None and Path(path).exists() and not Path(path).is_dir():
+        raise DcwmError(f"{flag} {path} is a file, not a folder; give a folder")
 
 
 def given(**options: Any) -> dict[str, Any]:

@@ -12,7 +12,7 @@ from rich.table import Table
 from dcwm_pipeline.data import FORMATS, open_dataset
 from dcwm_pipeline.data.summary import dataset_size, summarize, validate
 
-from .common import console, err_console, human_bytes, split_list, user_errors
+from .common import check_out_folder, console, err_console, human_bytes, note_output, split_list, user_errors
 
 app = typer.Typer(help="Inspect, validate, convert, merge and share datasets (HDF5, MCAP, LeRobot v3, hf://USER/NAME).",
                   no_args_is_help=True)
@@ -96,6 +96,7 @@ def convert_command(
     """
     from dcwm_pipeline.data.convert import convert_dataset
 
+    note_output(out)
     result = convert_dataset(src, to, out, overwrite=overwrite)
     console.print(f"converted {result.episodes} episodes ({result.steps} steps) to {result.format} in {result.seconds:.1f} s: "
                   f"{result.path} ({human_bytes(dataset_size(result.path))})", highlight=False)
@@ -136,6 +137,8 @@ def stats_command(
         else:
             local = Path(path)
             out = local.with_name(f"{local.stem}_stats")
+    check_out_folder(out)
+    note_output(out)
     existing = [p for p in (out / "episode_lengths.png", out / "success.png") if p.exists()]
     if existing and not overwrite:
         raise DcwmError(f"{existing[0]} already exists; pass --overwrite to replace it")

@@ -7,9 +7,9 @@ from pathlib import Path
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from dcwm_pipeline.config import parse_overrides
+from dcwm_pipeline.config import check_values, parse_overrides
 
-from .common import console, given, user_errors
+from .common import check_out_folder, console, given, note_output, user_errors
 
 
 @user_errors
@@ -42,6 +42,9 @@ def evaluate_command(
                                  episodes=episodes, seed=seed, baselines=baselines, videos=videos, camera=camera,
                                  video_size=video_size, out=str(out) if out else None, device=device, overwrite=overwrite,
                                  env=parse_overrides(env_set), planner=parse_overrides(plan_set)))
+    check_values(cfg)
+    check_out_folder(out)
+    note_output(out)
     progress = Progress(TextColumn("[bold]evaluate"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                         TimeElapsedColumn(), console=console, disable=not console.is_terminal)
     wins = {"n": 0}

@@ -9,7 +9,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from dcwm_pipeline.config import parse_overrides
 
-from .common import console, given, user_errors
+from .common import check_out_folder, console, given, note_output, user_errors
 
 
 @user_errors
@@ -41,7 +41,11 @@ def finetune_command(
 
     Example: dcwm finetune --checkpoint runs/reach --task mw/reach-v3 --steps 20000 --out runs/reach-ft
     """
+    from dcwm_pipeline.training.checkpoint import check_resumable
     from dcwm_pipeline.training.online import finetune, finetune_config
+
+    check_out_folder(out)
+    note_output(out)
 
     cfg = finetune_config(**given(task=task, checkpoint=str(checkpoint) if checkpoint else None, from_scratch=from_scratch,
                                   recipe=recipe, preset=preset, steps=steps, out=str(out) if out else None, seed=seed, device=device,
@@ -49,6 +53,8 @@ def finetune_command(
                                   eval_every=eval_every, eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
                                   record=str(record) if record else None, resume=resume, overwrite=overwrite,
                                   overrides=parse_overrides(agent_set)))
+    if cfg.resume and cfg.out and Path(cfg.out).is_dir():
+        check_resumable(cfg.out, cfg.steps)  # a finished run has nothing left to do: say so, before building anything
     progress = Progress(TextColumn("[bold]finetune"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f} env steps"),
                         TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn(),
                         console=console, disable=not console.is_terminal)

@@ -16,7 +16,7 @@ from rich.progress import (
 
 from dcwm_pipeline.config import parse_overrides
 
-from .common import console, given, user_errors
+from .common import check_out_folder, console, given, note_output, user_errors
 
 
 @user_errors
@@ -43,6 +43,9 @@ def pretrain_command(
     Example: dcwm pretrain --dataset datasets/reach/reach-v3_scripted.hdf5 --out runs/reach
     """
     from dcwm_pipeline.training.offline import pretrain, pretrain_config
+
+    check_out_folder(out)
+    note_output(out)
 
     cfg = pretrain_config(**given(datasets=tuple(dataset), recipe=recipe, preset=preset, steps=steps, out=str(out) if out else None,
                                   seed=seed, device=device, checkpoint_every=checkpoint_every, log_every=log_every,

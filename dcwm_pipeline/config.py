@@ -17,14 +17,23 @@ T = TypeVar("T")
 CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 
+def yaml_error(exc: yaml.YAMLError) -> str:
+    """A YAML error in a few words (PyYAML's message spans several lines and quotes the input)."""
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    mark = getattr(exc, "problem_mark", None)
+    return f"{problem} (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else str(problem)
+
+
 def read_yaml(path: Path) -> dict[str, Any]:
-    """Read a YAML mapping; a missing or malformed file is a user error."""
+    """Read a YAML mapping (safe_load: no tag runs code); a missing or malformed file is a user error."""
     try:
         data = yaml.safe_load(Path(path).read_text())
     except FileNotFoundError:
         raise DcwmError(f"config file not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DcwmError(f"cannot read config file {path}: {getattr(exc, 'strerror', None) or 'not UTF-8 text'}") from None
     except yaml.YAMLError as exc:
-        raise DcwmError(f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+        raise DcwmError(f"config file {path} is not valid YAML: {yaml_error(exc)}") from None
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -44,6 +53,8 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
         (inner, *_rest) = typing.get_args(annotation) or (Any,)
         if isinstance(value, str):
             value = [v for v in value.split(",") if v]
+        if not isinstance(value, list | tuple):
+            raise DcwmError(f"config key {key!r} expects a list, e.g. [5, 3], got {value!r}")
         return tuple(_coerce(v, inner, key) for v in value)
     if annotation is bool:
         if isinstance(value, str):
@@ -71,7 +82,64 @@ def build(cls: type[T], values: dict[str, Any]) -> T:
     if unknown:
         raise DcwmError(f"unknown config key(s) {', '.join(unknown)} for {cls.__name__}; known: {', '.join(sorted(names))}")
     kwargs = {k: _coerce(v, hints[k], k) for k, v in values.items()}
-    return cls(**kwargs)
+    return check_values(cls(**kwargs))
+
+
+# Ranges of every numeric setting (a user's flag or --set value, a recipe's, a checkpoint's): (low, high, low
+# excluded). Far outside them a value is a typo or hostile: `--seed -1`, a batch of 10¹⁰, a 10¹² latent.
+SEED_MAX = 2**32 - 1
+BIG = 10**9
+RANGES: dict[str, dict[str, tuple[float, float, bool]]] = {
+    "PretrainConfig": {"steps": (1, BIG, False), "epochs": (0, 10**6, True), "min_steps": (1, BIG, False),
+                       "max_steps": (1, BIG, False), "seed": (0, SEED_MAX, False), "checkpoint_every": (1, BIG, False),
+                       "log_every": (1, BIG, False), "eval_every": (1, BIG, False), "heldout_fraction": (0, 0.9, False)},
+    "FinetuneConfig": {"steps": (1, BIG, False), "seed": (0, SEED_MAX, False), "offline_ratio": (0, 1, False),
+                       "updates_per_step": (1, 1000, False), "seed_episodes": (0, 10**6, False),
+                       "eval_every": (1, BIG, False), "eval_episodes": (1, 10**5, False),
+                       "checkpoint_every": (1, BIG, False)},
+    "CollectConfig": {"episodes": (1, 10**7, False), "seed": (0, SEED_MAX, False), "noise": (0, 100, False),
+                      "epsilon": (0, 1, False), "image_size": (16, 1024, False)},
+    "EvaluateConfig": {"episodes": (1, 10**5, False), "seed": (0, SEED_MAX, False), "videos": (0, 10**5, False),
+                       "video_size": (16, 1024, False)},
+    "EnvConfig": {"action_repeat": (1, 1000, False), "max_env_steps": (1, 1_000_000, False)},
+    "AgentConfig": {
+        "latent_dim": (1, 16384, False), "enc_dim": (1, 16384, False), "mlp_dim": (1, 16384, False), "num_q": (2, 64, False),
+        "horizon": (1, 1000, False), "rho": (0, 1, True), "consistency_coef": (0, 1e6, False), "reward_coef": (0, 1e6, False),
+        "gumbel_tau": (0, 1e3, True), "reward_scale": (0, 1e6, True), "gamma": (0, 1, True), "n_step": (1, 1000, False),
+        "tau": (0, 1, True), "policy_noise": (0, 100, False), "noise_clip": (0, 100, False),
+        "actor_update_freq": (1, 10**6, False), "bc_alpha": (0, 1e6, False), "lr_wm": (0, 1, True), "lr_ac": (0, 1, True),
+        "grad_clip": (0, 1e9, True), "batch_size": (1, 65536, False), "mppi_horizon": (1, 1000, False),
+        "iterations": (1, 1000, False), "num_samples": (1, 65536, False), "num_pi_trajs": (0, 65536, False),
+        "num_elites": (1, 65536 * 2, False), "min_std": (0, 100, False), "max_std": (0, 100, False),
+        "temperature": (0, 1e6, True), "plan_discount": (0, 1, True), "mppi_init_std": (0, 100, True),
+        "mppi_trust_radius": (0, 100, True), "trust_radius_end": (0, 100, True), "explore_start": (0, 100, False),
+        "explore_end": (0, 100, False), "explore_episodes": (0, BIG, False)},
+}
+FLAG_CONFIGS = ("PretrainConfig", "FinetuneConfig", "CollectConfig", "EvaluateConfig")  # fields named by --flags
+
+
+def setting_label(cls_name: str, key: str) -> str:
+    return f"--{key.replace('_', '-')}" if cls_name in FLAG_CONFIGS else f"{key} (--set {key}=…)"
+
+
+def check_values(config: T) -> T:
+    """Every numeric field of `config` in its range (RANGES), finite, and an int where an int is meant."""
+    import math
+
+    name = type(config).__name__
+    for key, (lo, hi, lo_open) in RANGES.get(name, {}).items():
+        value = getattr(config, key, None)
+        if value is None:
+            continue
+        label = setting_label(name, key)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise DcwmError(f"{label} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise DcwmError(f"{label} must be a finite number, got {value}")
+        if value < lo or value > hi or (lo_open and value == lo):
+            rule = (f"> {lo:g}" if lo_open else f"≥ {lo:g}") if hi >= BIG else f"in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+            raise DcwmError(f"{label} must be {rule}, got {value if isinstance(value, int) else format(value, 'g')}")
+    return config
 
 
 def parse_overrides(pairs: list[str] | None) -> dict[str, Any]:
@@ -81,7 +149,10 @@ def parse_overrides(pairs: list[str] | None) -> dict[str, Any]:
         key, sep, raw = pair.partition("=")
         if not sep or not key.strip():
             raise DcwmError(f"override {pair!r} must look like key=value")
-        out[key.strip()] = yaml.safe_load(raw) if raw else ""
+        try:
+            out[key.strip()] = yaml.safe_load(raw) if raw else ""
+        except yaml.YAMLError as exc:  # a syntax error, or a tag such as !!python/… (safe_load runs none)
+            raise DcwmError(f"--set {pair!r}: the value is not a plain YAML value ({yaml_error(exc)})") from None
     return out
 
 

@@ -73,6 +73,10 @@ def open_dataset(path: str | Path, recover: bool = False, allow_damaged: bool = 
     path = Path(path)
     if not path.exists():
         raise DcwmError(f"dataset not found: {path}")
+    if not path.is_dir():
+        from dcwm_pipeline.data.schema import regular_file
+
+        regular_file(path, "a dataset")  # a FIFO named x.hdf5 would block the read below forever
     if path.is_dir():
         if is_lerobot_folder(path):
             return LeRobotReader(path)

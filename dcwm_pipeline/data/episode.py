@@ -38,7 +38,7 @@ class Episode:
 
     @property
     def success_final(self) -> bool:
-        return bool(self.success[-1]) if self.length else False
+        return bool(self.success[-1]) if self.length and len(self.success) else False
 
     @property
     def total_return(self) -> float:
@@ -142,6 +142,13 @@ class DatasetMetadata:
             data = json.loads(text)
         except (TypeError, ValueError):
             raise DcwmError(f"{where}: dataset metadata is not valid JSON") from None
+        return cls.from_dict(data, where)
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str = "dataset") -> DatasetMetadata:
+        """From a JSON record, each field checked against the writer's schema (`data.schema.metadata_fields`)."""
+        from dcwm_pipeline.data.schema import metadata_fields
+
         if not isinstance(data, dict):
             raise DcwmError(f"{where}: dataset metadata must be a JSON object")
         names = {f.name for f in dataclasses.fields(cls)}
@@ -149,10 +156,8 @@ class DatasetMetadata:
         missing = sorted(required - set(data))
         if missing:
             raise DcwmError(f"{where}: dataset metadata lacks {', '.join(missing)}")
-        data = {k: v for k, v in data.items() if k in names}  # newer writers may add keys
-        data["cameras"] = tuple(data.get("cameras") or ())
-        data["image_size"] = tuple(data["image_size"]) if data.get("image_size") else None
-        return cls(**data)
+        data = metadata_fields(data, where)
+        return cls(**{k: v for k, v in data.items() if k in names})  # newer writers may add keys
 
     def episode_problems(self, episode: Episode) -> list[str]:
         """Episode problems, including a mismatch with this dataset's sizes and cameras."""

@@ -28,9 +28,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from dcwm_pipeline.data import schema
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode, episode_from_arrays
 from dcwm_pipeline.data.files import prepare_output
-from dcwm_pipeline.errors import DamagedDataError, DcwmError
+from dcwm_pipeline.errors import DamagedDataError, DcwmError, short
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 _FLOAT_FILTERS = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
@@ -38,6 +39,7 @@ _IMAGE_FILTERS = {"compression": "gzip", "compression_opts": 1}
 _STEP_DATASETS = {"observations": "observations", "actions": "actions", "rewards": "rewards",
                   "terminations": "terminations", "truncations": "truncations", "infos/success": "success"}
 _FLOAT_DATASETS = ("observations", "actions", "rewards")
+_SPECS = {path: schema.EPISODE_ARRAYS[field] for path, field in _STEP_DATASETS.items()}
 
 
 def _datasets(episode: Episode) -> dict[str, np.ndarray]:
@@ -136,37 +138,48 @@ class HDF5Reader:
     """
 
     def __init__(self, path: Path, allow_damaged: bool = False) -> None:
-        self.path = Path(path)
+        self.path = schema.regular_file(Path(path), "an HDF5 dataset")
         with open(self.path, "rb") as fh:
             if fh.read(8) != HDF5_MAGIC:
                 raise DcwmError(f"{self.path} is not an HDF5 file")
         try:
             self._file = h5py.File(self.path, "r")
-        except OSError as exc:
+        except (OSError, RuntimeError, ValueError) as exc:
             raise DcwmError(f"{self.path} is a corrupt or truncated HDF5 file ({_short(exc)})") from None
-        attrs = self._file.attrs
-        if "metadata" not in attrs:
+        try:
+            self._read_root()
+        except DcwmError:
             self._file.close()
-            raise DcwmError(f"{self.path} is HDF5 but not a dcwm dataset (no 'metadata' attribute)")
-        self.metadata = DatasetMetadata.from_json(_text(attrs["metadata"]), where=str(self.path))
-        self.config_text = _text(attrs.get("config", ""))
-        self.complete = bool(attrs.get("complete", False))
-        self._names: list[str] = []
-        self.incomplete_groups: list[str] = []  # the one a writer was busy with when it stopped
-        self.damaged: list[str] = []  # what no longer reads back as written, as sentences
-        self.undigested: list[str] = []  # finished episodes from before digests: their arrays cannot be checked
-        self._sort_groups()
+            raise
+        except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:  # h5py on a damaged root
+            self._file.close()
+            raise DcwmError(f"{self.path} is a corrupt HDF5 file ({_short(exc)})") from None
         if self.damaged and not allow_damaged:
             self._file.close()
             more = f" (and {len(self.damaged) - 1} more)" if len(self.damaged) > 1 else ""
             raise DamagedDataError(self.path, self.damaged[0] + more)
 
+    def _read_root(self) -> None:
+        """The root attributes (metadata, config, complete), each checked against the schema, and the groups."""
+        attrs = self._file.attrs
+        if "metadata" not in attrs:
+            raise DcwmError(f"{self.path} is HDF5 but not a dcwm dataset (no 'metadata' attribute)")
+        where = str(self.path)
+        self.metadata = DatasetMetadata.from_json(schema.text(attrs["metadata"], f"{where}: the metadata attribute"), where=where)
+        self.config_text = schema.text(attrs.get("config", ""), f"{where}: the config attribute")
+        self.complete = schema.boolean(attrs.get("complete", False), f"{where}: the complete attribute")
+        self._names: list[str] = []
+        self.incomplete_groups: list[str] = []  # the one a writer was busy with when it stopped
+        self.damaged: list[str] = []  # what no longer reads back as written, as sentences
+        self.undigested: list[str] = []  # finished episodes from before digests: their arrays cannot be checked
+        self._sort_groups()
+
     def _sort_groups(self) -> None:
         """Finished, unfinished or damaged: a group the recorded count covers was finished, so if it cannot
         be read now it was damaged after writing; past the count it is the one the writer was busy with."""
         try:
-            recorded = int(self._file.attrs.get("total_episodes", 0))
-        except (TypeError, ValueError):
+            recorded = schema.integer(self._file.attrs.get("total_episodes", 0), "total_episodes", 0, schema.LIMITS["episodes"])
+        except DcwmError:
             recorded = 0
             self.damaged.append("its total_episodes attribute is not a count")
         numbers = {name: _episode_number(name) for name in self._file.keys() if name.startswith("episode_")}
@@ -206,21 +219,33 @@ class HDF5Reader:
         return len(self._names)
 
     def episode(self, index: int) -> Episode:
-        """Episode `index`, checked against the digests written with it; a damaged one raises DamagedDataError."""
+        """Episode `index`, checked against the schema before it is read and against the digests written with it
+        after; a damaged one raises DamagedDataError."""
         name = self._names[index]
+        where = f"{self.path} {name}"
         try:
             group = _member(self._file, name)
-            arrays = {path: _member(group, path)[()] for path in _STEP_DATASETS}
-            if group.get("images", getlink=True) is not None:
-                images = _member(group, "images")
-                arrays |= {f"images/{cam}": _member(images, cam)[()] for cam in images.keys()}
-            info = _text(group.attrs.get("info", "{}"))
-            written = json.loads(_text(group.attrs["sha256"])) if "sha256" in group.attrs else None
+            digested = "sha256" in group.attrs
+            try:  # what is read is first checked: datasets of the rank, dtype and a size the file holds
+                arrays = {path: self._read(group, path, spec, where) for path, spec in _SPECS.items()}
+                if group.get("images", getlink=True) is not None:
+                    images = _member(group, "images")
+                    if not isinstance(images, h5py.Group):
+                        raise DcwmError(f"{where}: images must be a group of one dataset per camera, not a dataset")
+                    arrays |= {f"images/{cam}": self._read(images, cam, schema.IMAGES, where, f"images/{cam}")
+                               for cam in images.keys()}
+                info = schema.text(group.attrs.get("info", "{}"), f"{where}: the info attribute")
+            except DcwmError as exc:
+                if digested:  # it was finished, and written as the schema says: so it was changed since
+                    raise DamagedDataError(self.path, str(exc).removeprefix(f"{self.path} ")) from None
+                raise
+            written = json.loads(schema.text(group.attrs["sha256"], "sha256")) if digested else None
             if not isinstance(written, dict | None):
                 raise ValueError("its sha256 attribute is not a mapping")
-            info_dict = json.loads(info)
         except _LinkFound as exc:
             raise DamagedDataError(self.path, str(exc)) from None
+        except DcwmError:
+            raise
         except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
             raise DamagedDataError(self.path, f"{name} cannot be read ({_short(exc)})") from None
         if written is not None:
@@ -229,8 +254,20 @@ class HDF5Reader:
             if changed:
                 raise DamagedDataError(self.path, f"{name}: the sha256 of {', '.join(changed)} differs from the one "
                                                   "recorded when it was written")
+        info_dict = schema.json_object(info, f"{where}: the info attribute")
         images = {path.removeprefix("images/"): a for path, a in arrays.items() if path.startswith("images/")}
         return episode_from_arrays({field: arrays[path] for path, field in _STEP_DATASETS.items()}, images, info_dict)
+
+    @staticmethod
+    def _read(group: h5py.Group, path: str, spec: schema.ArraySpec, where: str, label: str | None = None) -> np.ndarray:
+        """One dataset, read only once its rank, dtype and declared size pass the schema."""
+        obj = _member(group, path)
+        label = label or path
+        if not isinstance(obj, h5py.Dataset):
+            raise DcwmError(f"{where}: {label} must be a dataset, not a group")
+        stored = obj.id.get_storage_size() if obj.chunks is not None or obj.compression else None
+        schema.check_array(label, obj.shape or (), obj.dtype, spec, where, stored_bytes=stored)
+        return obj[()]
 
     def __iter__(self) -> Iterator[Episode]:
         for i in range(len(self)):
@@ -255,6 +292,8 @@ def _member(group: h5py.Group, path: str) -> h5py.Group | h5py.Dataset:
     read another object or another file (an external link reaches anywhere on disk)."""
     obj = group
     for part in path.split("/"):
+        if not isinstance(obj, h5py.Group):
+            raise DcwmError(f"{obj.name.lstrip('/')} must be a group, not a dataset (reading {path})")
         link = obj.get(part, getlink=True)
         if isinstance(link, h5py.ExternalLink | h5py.SoftLink):
             where = f"{obj.name.rstrip('/')}/{part}".lstrip("/")
@@ -267,11 +306,7 @@ def _member(group: h5py.Group, path: str) -> h5py.Group | h5py.Dataset:
 
 def _short(exc: BaseException) -> str:
     """h5py's message without its quotes (KeyError) and details after ';'."""
-    return str(exc.args[0] if isinstance(exc, KeyError) and exc.args else exc).split(";")[0]
-
-
-def _text(value) -> str:
-    return value.decode() if isinstance(value, bytes) else str(value)
+    return short(exc).split(";")[0]
 
 
 def _episode_number(name: str) -> int:

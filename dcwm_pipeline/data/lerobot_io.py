@@ -31,9 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dcwm_pipeline.data import schema
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode, episode_from_arrays
 from dcwm_pipeline.data.files import prepare_output, replace_path
-from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.errors import DcwmError, short
 
 CODEBASE_VERSION = "v3.0"
 DCWM_META = "meta/dcwm.json"
@@ -177,12 +178,12 @@ def check_lerobot_folder(path: Path) -> dict:
     import pyarrow.parquet as pq
 
     info_path = path / INFO
-    if not info_path.is_file():
+    if not (info_path.exists() or info_path.is_symlink()):
         raise DcwmError(f"{path} is not a LeRobot dataset: {INFO} is missing")
     try:
-        info = json.loads(info_path.read_text())
-    except (OSError, ValueError) as exc:
-        raise DcwmError(f"{path}: {INFO} is not valid JSON ({exc})") from None
+        info = json.loads(schema.read_text(info_path, INFO))
+    except ValueError as exc:
+        raise DcwmError(f"{path}: {INFO} is not valid JSON ({short(exc)})") from None
     version = info.get("codebase_version") if isinstance(info, dict) else None
     if version != CODEBASE_VERSION:
         raise DcwmError(f"{path} is LeRobot {version or '(no version)'}; dcwm reads LeRobot {CODEBASE_VERSION}")
@@ -191,6 +192,7 @@ def check_lerobot_folder(path: Path) -> dict:
         if not files:
             raise DcwmError(f"{path} is an incomplete LeRobot dataset: no parquet files in {folder}/")
         for file in files:
+            schema.regular_file(file, "a parquet file")
             try:
                 pq.read_metadata(file)
             except Exception:  # pyarrow raises ArrowInvalid / OSError for a missing footer or a cut file
@@ -204,30 +206,42 @@ class LeRobotReader:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
+        where = str(self.path)
         self.info = check_lerobot_folder(self.path)
         dcwm_path = self.path / DCWM_META
-        if not dcwm_path.is_file():
+        if not (dcwm_path.exists() or dcwm_path.is_symlink()):
             raise DcwmError(f"{self.path} is a LeRobot dataset but not one dcwm wrote ({DCWM_META} is missing)")
         try:
-            record = json.loads(dcwm_path.read_text())
-            self.metadata = DatasetMetadata.from_json(json.dumps(record["metadata"]), where=str(self.path))
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise DcwmError(f"{self.path}: {DCWM_META} is unreadable ({exc})") from None
-        self.config_text = str(record.get("config", ""))
+            record = json.loads(schema.read_text(dcwm_path, DCWM_META))
+        except ValueError as exc:
+            raise DcwmError(f"{self.path}: {DCWM_META} is not valid JSON ({short(exc)})") from None
+        record = schema.lerobot_record(record, where)
+        self.metadata = DatasetMetadata.from_dict(record["metadata"], where=where)
+        schema.lerobot_info(self.info, where, self.metadata, lerobot_features(self.metadata))
+        self.config_text = record.get("config", "")
         self._infos = list(record.get("episodes", []))
         self.complete = True  # a folder only gets its final name (and dcwm.json) after finalize()
-        self.repo_id = str(record.get("repo_id", f"local/{self.path.name}"))
+        self.repo_id = record.get("repo_id") or "local/dataset"
         try:
             with _quiet():
                 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
                 self.dataset = LeRobotDataset(self.repo_id, root=self.path, video_backend="pyav")
                 self._frames = self.dataset.hf_dataset.with_format("numpy")
-                self._bounds = [(int(e["dataset_from_index"]), int(e["dataset_to_index"])) for e in self.dataset.meta.episodes]
+                self._bounds = [(e["dataset_from_index"], e["dataset_to_index"]) for e in self.dataset.meta.episodes]
+                columns = set(self._frames.column_names)
         except DcwmError:
             raise
-        except Exception as exc:  # anything LeRobot trips on in a damaged folder
-            raise DcwmError(f"{self.path}: LeRobot cannot load it ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+        except Exception as exc:  # anything LeRobot trips on in a damaged folder: its message, short, never its traceback
+            raise DcwmError(f"{self.path}: LeRobot cannot load it ({type(exc).__name__}: {short(exc)})") from None
+        missing = sorted(set(lerobot_features(self.metadata)) - columns)
+        if missing:
+            raise DcwmError(f"{self.path}: the parquet data lacks the column(s) {', '.join(missing)}")
+        frames = len(self._frames)
+        for i, (a, b) in enumerate(self._bounds):
+            a = schema.integer(a, f"{where}: episode {i}'s dataset_from_index", 0, frames)
+            b = schema.integer(b, f"{where}: episode {i}'s dataset_to_index", a + 1, frames)
+            self._bounds[i] = (a, b)
         if len(self._infos) != len(self._bounds):
             raise DcwmError(f"{self.path}: {DCWM_META} lists {len(self._infos)} episodes, LeRobot has {len(self._bounds)}")
 
@@ -238,6 +252,11 @@ class LeRobotReader:
         start, stop = self._bounds[index]
         with _quiet():
             rows = self._frames[start:stop]
+        for column in lerobot_features(self.metadata):
+            kind = np.asarray(rows[column]).dtype.kind
+            if kind not in ("u" if column.startswith(IMAGE_PREFIX) else "fiub"):
+                raise DcwmError(f"{self.path}: episode {index}'s column {column} holds {np.asarray(rows[column]).dtype} values, "
+                                "not numbers")
         final = np.asarray(rows[FINAL], bool).reshape(-1)
         if len(final) < 2 or not final[-1] or final[:-1].any():
             raise DcwmError(f"{self.path}: episode {index} does not end with exactly one final_observation frame")

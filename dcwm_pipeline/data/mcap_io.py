@@ -30,9 +30,10 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from dcwm_pipeline.data import schema
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode, episode_from_arrays
 from dcwm_pipeline.data.files import prepare_output
-from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.errors import DcwmError, short
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "dcwm"
@@ -190,11 +191,12 @@ class MCAPReader:
     """
 
     def __init__(self, path: Path, recover: bool = False) -> None:
-        self.path = Path(path)
+        self.path = schema.regular_file(Path(path), "an MCAP dataset")
         with open(self.path, "rb") as fh:
             if fh.read(8) != MCAP_MAGIC:
                 raise DcwmError(f"{self.path} is not an MCAP file")
         m = _Messages()
+        where = str(self.path)
         self.metadata: DatasetMetadata | None = None
         self.config_text = ""
         self.complete = False
@@ -211,9 +213,9 @@ class MCAPReader:
                     if isinstance(record, Channel):
                         topics[record.id] = record.topic
                     elif isinstance(record, Metadata) and record.name == "dcwm.dataset":
-                        self.metadata = DatasetMetadata.from_json(record.metadata.get("metadata", ""), where=str(self.path))
+                        self.metadata = DatasetMetadata.from_json(record.metadata.get("metadata", ""), where=where)
                     elif isinstance(record, Attachment) and record.name == "config.yaml":
-                        self.config_text = record.data.decode()
+                        self.config_text = schema.text(record.data, f"{where}: the config.yaml attachment")
                     elif isinstance(record, Footer):
                         self.complete = True
                     elif isinstance(record, Message):
@@ -221,9 +223,12 @@ class MCAPReader:
                         if topic == "/episode":
                             event = m.EpisodeEvent.FromString(record.data)
                             if event.event == "start":
-                                current = _EpisodeBuffer(event.episode, json.loads(event.info_json or "{}"))
+                                n = len(self._episodes)
+                                current = _EpisodeBuffer(event.episode, schema.json_object(
+                                    event.info_json or "{}", f"{where}: episode {n}'s info"))
                             elif event.event == "end" and current is not None:
-                                self._episodes.append((current, json.loads(event.info_json or "{}")))
+                                self._episodes.append((current, schema.json_object(
+                                    event.info_json or "{}", f"{where}: episode {len(self._episodes)}'s summary")))
                                 current = None
                         elif current is None:
                             continue
@@ -237,8 +242,10 @@ class MCAPReader:
                         elif topic.startswith("/observation/images/"):
                             cam = topic[len("/observation/images/"):]
                             current.images.setdefault(cam, []).append(m.CompressedImage.FromString(record.data).data)
+            except DcwmError:  # a record that reads but breaks the schema
+                raise
             except Exception as exc:  # a torn tail from a killed writer, or struct/protobuf errors in a corrupt record
-                self.truncated_reason = f"{type(exc).__name__}: {exc}"
+                self.truncated_reason = f"{type(exc).__name__}: {short(exc)}"
         if self.metadata is None:
             if self.truncated_reason and not self._episodes and not topics:
                 raise DcwmError(f"{self.path} is a corrupt or truncated MCAP file ({self.truncated_reason})")
@@ -256,11 +263,15 @@ class MCAPReader:
 
     def episode(self, index: int) -> Episode:
         buf, _summary = self._episodes[index]
+        where = f"{self.path} episode {index}"
+        md = self.metadata
+        obs_dim = schema.equal_lengths(buf.obs, "/observation/state", where)
+        act_dim = schema.equal_lengths(buf.act, "/action", where)
         rewards = np.array([r[0] for r in buf.rewards], dtype=np.float32)
         flags = np.array([r[1:] for r in buf.rewards], dtype=bool).reshape(-1, 3)
-        arrays = {
-            "observations": np.array(buf.obs, dtype=np.float32).reshape(len(buf.obs), -1),
-            "actions": np.array(buf.act, dtype=np.float32).reshape(len(buf.act), -1),
+        arrays = {  # a topic without messages is an empty array, which Episode.problems reports
+            "observations": np.array(buf.obs, dtype=np.float32).reshape(len(buf.obs), md.obs_dim if obs_dim is None else obs_dim),
+            "actions": np.array(buf.act, dtype=np.float32).reshape(len(buf.act), md.act_dim if act_dim is None else act_dim),
             "rewards": rewards,
             "terminations": flags[:, 0],
             "truncations": flags[:, 1],
@@ -269,7 +280,7 @@ class MCAPReader:
         try:
             images = {cam: np.stack([_decode_png(b) for b in frames]) for cam, frames in buf.images.items()}
         except Exception as exc:
-            raise DcwmError(f"{self.path}: episode {index} has an undecodable image ({exc})") from None
+            raise DcwmError(f"{self.path}: episode {index} has an undecodable image ({short(exc)})") from None
         return episode_from_arrays(arrays, images, buf.info)
 
     def __iter__(self) -> Iterator[Episode]:

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from dcwm_pipeline.data import DatasetReader
+from dcwm_pipeline.errors import DcwmError
 
 
 class _Moments:
@@ -63,6 +64,9 @@ def dataset_stats(reader: DatasetReader) -> DatasetStats:
     stats = DatasetStats(features={})
     for i in range(len(reader)):
         ep = reader.episode(i)
+        problems = reader.metadata.episode_problems(ep)
+        if problems:  # statistics of arrays that disagree with the metadata would not be statistics of the dataset
+            raise DcwmError(f"{reader.path}: episode {i}: {problems[0]}; `dcwm datasets validate` lists every problem")
         moments["observations"].add(ep.observations)
         moments["actions"].add(ep.actions)
         moments["rewards"].add(ep.rewards)
@@ -82,6 +86,18 @@ def _integer_bins(values: np.ndarray) -> np.ndarray | int:
     return np.arange(lo, hi + 2) - 0.5 if hi - lo < 60 else 30
 
 
+def _save(fig, path: Path) -> None:
+    """A PNG under its final name only once it is whole (a full disk leaves nothing half-written)."""
+    import os
+
+    tmp = path.with_name(f".{path.name}.partial")
+    try:
+        fig.savefig(tmp, dpi=100, format="png")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def plot_histograms(stats: DatasetStats, out: Path, title: str) -> list[Path]:
     """Write episode_lengths.png and success.png into `out`; returns their paths."""
     import matplotlib
@@ -96,7 +112,7 @@ def plot_histograms(stats: DatasetStats, out: Path, title: str) -> list[Path]:
     ax.hist(lengths, bins=_integer_bins(lengths), color="tab:blue")
     ax.set(xlabel="episode length (agent steps)", ylabel="episodes", title=f"{title}: {len(lengths)} episodes")
     fig.tight_layout()
-    fig.savefig(paths[0], dpi=100)
+    _save(fig, paths[0])
     plt.close(fig)
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
@@ -112,6 +128,6 @@ def plot_histograms(stats: DatasetStats, out: Path, title: str) -> list[Path]:
     right.set(xlabel="step of first success", ylabel="episodes", title=f"first success ({len(first)} of {n} episodes)")
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(paths[1], dpi=100)
+    _save(fig, paths[1])
     plt.close(fig)
     return paths

@@ -17,14 +17,23 @@ def write_mp4(path: Path, frames: np.ndarray, fps: float) -> Path:
         raise DcwmError(f"cannot write a video from frames of shape {frames.shape}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".partial.mp4")
-    writer = imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, pixelformat="yuv420p", macro_block_size=16)
+    tmp = path.with_name(path.stem + ".partial.mp4")  # the final name appears only once the video is whole
     try:
-        for frame in frames:
-            writer.append_data(frame)
-    finally:
-        writer.close()
-    tmp.replace(path)
+        writer = imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, pixelformat="yuv420p", macro_block_size=16)
+        try:
+            for frame in frames:
+                writer.append_data(frame)
+        finally:
+            writer.close()
+        tmp.replace(path)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)  # a full disk leaves no truncated video, under either name
+        if isinstance(exc, OSError | RuntimeError) and not isinstance(exc, NotImplementedError):
+            from dcwm_pipeline.errors import environment_problem, short
+
+            problem = environment_problem(exc, path)
+            raise DcwmError(problem or f"cannot write the video {path} ({short(exc)})") from None
+        raise
     return path
 
 

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from dcwm_pipeline.config import build, config_file, load_recipe, read_yaml
+from dcwm_pipeline.config import build, check_values, config_file, load_recipe, read_yaml
 from dcwm_pipeline.errors import DcwmError
 
 ENCODINGS = ("codebook", "onehot", "label")
@@ -113,6 +113,15 @@ class AgentConfig:
         for ok, message in checks:
             if not ok:
                 raise DcwmError(f"agent config: {message}")
+        check_values(self)  # every number in its range (config.RANGES)
+        if len(self.fsq_levels) > 16 or max(self.fsq_levels) > 1024 or self.num_codes > 65536:
+            raise DcwmError(f"agent config: fsq_levels {list(self.fsq_levels)} must be at most 16 levels of ≤ 1024, "
+                            "≤ 65536 codes in all")
+        # What the sizes cost before anything is allocated: the code layer's weights, and one batch of codes.
+        codes = self.latent_dim * self.num_codes
+        if codes * self.mlp_dim > 2**31 or self.batch_size * (self.horizon + 1) * codes > 2**32:
+            raise DcwmError(f"agent config: latent_dim {self.latent_dim} × {self.num_codes} codes with mlp_dim {self.mlp_dim} and "
+                            f"batch_size {self.batch_size} needs more than 8 GiB for one layer or 16 GiB for one batch")
 
     @property
     def code_channels(self) -> int:

@@ -26,8 +26,9 @@ from safetensors.numpy import save_file as save_numpy
 from safetensors.torch import load_file, save_file
 
 from dcwm_pipeline.agent import DCWMAgent, resolve_device
-from dcwm_pipeline.config import build, to_dict
-from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.config import build, to_dict, yaml_error
+from dcwm_pipeline.data import schema
+from dcwm_pipeline.errors import DcwmError, short
 from dcwm_pipeline.model.config import AgentConfig
 
 
@@ -109,6 +110,8 @@ def save_checkpoint(run_dir: Path, step: int, agent: DCWMAgent, env_id: str, dat
 def prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> bool:
     """Create the run folder; an existing one needs `resume` (returns True) or `overwrite` (it is replaced)."""
     resuming = False
+    if run_dir.exists() and not run_dir.is_dir():
+        raise DcwmError(f"--out {run_dir} is a file, not a run folder; give a folder")
     if run_dir.exists() and any(run_dir.iterdir()):
         if resume:
             resolve_checkpoint(run_dir)  # a folder without a checkpoint cannot be resumed
@@ -130,47 +133,94 @@ def resolve_checkpoint(path: str | Path) -> Path:
         raise DcwmError(f"checkpoint not found: {path}")
     for candidate in (path, path / "checkpoints" / "last", path / "last"):
         if (candidate / "model.safetensors").exists() and (candidate / "state.json").exists():
+            for name in ("model.safetensors", "state.json", "config.yaml", "optim.safetensors", "replay.safetensors"):
+                if (candidate / name).exists() or name != "replay.safetensors":
+                    schema.regular_file(candidate / name, "a checkpoint file")  # a FIFO would block the load
             return candidate.resolve()
     raise DcwmError(f"{path} is neither a run folder with checkpoints/last nor a checkpoint folder")
 
 
 def read_checkpoint_info(path: str | Path) -> CheckpointInfo:
+    """What a checkpoint says about itself, every field checked (data.schema.checkpoint_state, AgentConfig's
+    ranges) before anything is built from it."""
     ckpt = resolve_checkpoint(path)
     try:
-        state = json.loads((ckpt / "state.json").read_text())
-        config = yaml.safe_load((ckpt / "config.yaml").read_text())
+        state = json.loads(schema.read_text(ckpt / "state.json", "state.json"))
+    except ValueError as exc:
+        raise DcwmError(f"{ckpt} is a corrupt checkpoint: state.json is not valid JSON ({short(exc)})") from None
+    state = schema.checkpoint_state(state, str(ckpt))
+    try:
+        config = yaml.safe_load(schema.read_text(ckpt / "config.yaml", "config.yaml"))  # safe_load: no tag runs code
+    except yaml.YAMLError as exc:
+        raise DcwmError(f"{ckpt} is a corrupt checkpoint: config.yaml is not valid YAML ({yaml_error(exc)})") from None
+    if not isinstance(config, dict) or not isinstance(config.get("agent"), dict):
+        raise DcwmError(f"{ckpt} is a corrupt checkpoint: config.yaml holds no agent mapping")
+    try:
         agent_cfg = build(AgentConfig, config["agent"])
-        return CheckpointInfo(ckpt, int(state["step"]), state["env_id"], int(state["obs_dim"]), int(state["act_dim"]),
-                              agent_cfg, state.get("datasets", []), state.get("extra", {}))
-    except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError) as exc:
-        raise DcwmError(f"{ckpt} is a corrupt checkpoint ({type(exc).__name__}: {exc})") from None
+    except DcwmError as exc:
+        raise DcwmError(f"{ckpt}: config.yaml: {exc}") from None
+    return CheckpointInfo(ckpt, state["step"], state["env_id"], state["obs_dim"], state["act_dim"], agent_cfg,
+                          state.get("datasets", []), state.get("extra", {}))
+
+
+def _finite(tensors: dict[str, torch.Tensor], where: str) -> dict[str, torch.Tensor]:
+    """Refuse NaN or infinite weights: a model loaded with them plans and learns on NaN without a word."""
+    for name, t in tensors.items():
+        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            raise DcwmError(f"{where}: {name} holds NaN or infinite values; the checkpoint is damaged")
+    return tensors
 
 
 def load_checkpoint(path: str | Path, device: str = "auto", agent: DCWMAgent | None = None,
                     with_training_state: bool = True) -> tuple[DCWMAgent, CheckpointInfo]:
     """Rebuild the agent (or load into `agent`), with optimisers and RNG when `with_training_state`."""
     info = read_checkpoint_info(path)
+    where = str(info.path)
+    if with_training_state and "numpy_rng" not in info.extra:
+        raise DcwmError(f"{where}: state.json lacks the training state (extra.numpy_rng) that resuming and fine-tuning need")
     if agent is None:
         agent = DCWMAgent(info.obs_dim, info.act_dim, info.config, resolve_device(device))
     try:
-        weights = load_file(str(info.path / "model.safetensors"), device=str(agent.device))
+        weights = _finite(load_file(str(info.path / "model.safetensors"), device=str(agent.device)), f"{where}/model.safetensors")
         agent.model.load_state_dict(weights)
         if with_training_state:
-            state = json.loads((info.path / "state.json").read_text())
-            tensors = load_file(str(info.path / "optim.safetensors"))
+            state = json.loads(schema.read_text(info.path / "state.json", "state.json"))
+            tensors = _finite(load_file(str(info.path / "optim.safetensors")), f"{where}/optim.safetensors")
             for name, optim in (("wm", agent.wm_optim), ("critic", agent.critic_optim), ("actor", agent.actor_optim)):
                 _optim_from_flat(name, optim, tensors, state["optimizers"][name])
             agent.generator.set_state(tensors["rng/generator"])
             agent.updates = int(state["updates"])
-    except (SafetensorError, RuntimeError, KeyError, OSError, ValueError) as exc:
-        raise DcwmError(f"{info.path}: cannot load checkpoint ({str(exc).splitlines()[0]})") from None
+    except DcwmError:
+        raise
+    except (SafetensorError, RuntimeError, KeyError, OSError, ValueError, TypeError, IndexError, AttributeError) as exc:
+        raise DcwmError(f"{info.path}: cannot load checkpoint ({type(exc).__name__}: {short(exc)})") from None
     return agent, info
 
 
+def check_resumable(run_dir: str | Path, steps: int) -> None:
+    """A fine-tuning run that can go on to `steps` env steps: its checkpoint holds the loop's counters, short of it."""
+    info = read_checkpoint_info(run_dir)
+    missing = [k for k in ("env_steps", "episode", "next_eval", "next_checkpoint", "stats_set", "numpy_rng") if k not in info.extra]
+    if missing:
+        raise DcwmError(f"{run_dir} holds no fine-tuning run to resume (its checkpoint lacks {', '.join(missing)})")
+    done = info.extra["env_steps"]
+    if done >= steps:
+        raise DcwmError(f"{run_dir} has finished: it ran {done} of --steps {steps} env steps; give a larger --steps "
+                        "to continue it")
+
+
 def load_replay_arrays(path: str | Path) -> dict[str, np.ndarray] | None:
-    ckpt = resolve_checkpoint(path)
-    f = ckpt / "replay.safetensors"
-    return load_numpy(str(f)) if f.exists() else None
+    """The online buffer saved with a checkpoint (None when it has none), checked against the schema."""
+    info = read_checkpoint_info(path)
+    f = info.path / "replay.safetensors"
+    if not f.exists():
+        return None
+    try:
+        arrays = load_numpy(str(schema.regular_file(f, "a checkpoint file")))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise DcwmError(f"{f} is not a readable replay buffer ({type(exc).__name__}: {short(exc)})") from None
+    schema.replay_arrays(arrays, info.obs_dim, info.act_dim, str(f))
+    return arrays
 
 
 def load_agent(path: str | Path, device: str = "auto") -> DCWMAgent:
