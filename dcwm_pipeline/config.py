@@ -137,7 +137,8 @@ def check_values(config: T) -> T:
         if not math.isfinite(value):
             raise DcwmError(f"{label} must be a finite number, got {value}")
         if value < lo or value > hi or (lo_open and value == lo):
-            rule = (f"> {lo:g}" if lo_open else f"≥ {lo:g}") if hi >= BIG else f"in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+            high = hi if isinstance(hi, int) else format(hi, "g")
+            rule = (f"> {lo:g}" if lo_open else f"≥ {lo:g}") if hi == BIG else f"in {'(' if lo_open else '['}{lo:g}, {high}]"
             raise DcwmError(f"{label} must be {rule}, got {value if isinstance(value, int) else format(value, 'g')}")
     return config
 

@@ -235,6 +235,11 @@ class HDF5Reader:
                     arrays |= {f"images/{cam}": self._read(images, cam, schema.IMAGES, where, f"images/{cam}")
                                for cam in images.keys()}
                 info = schema.text(group.attrs.get("info", "{}"), f"{where}: the info attribute")
+                if "length" in group.attrs:  # the writer records T: the actions hold T rows
+                    length = schema.integer(group.attrs["length"], f"{where}: the length attribute", 0)
+                    if length != len(arrays["actions"]):
+                        raise DcwmError(f"{where}: the length attribute says {length} steps, the actions hold "
+                                        f"{len(arrays['actions'])}")
             except DcwmError as exc:
                 if digested:  # it was finished, and written as the schema says: so it was changed since
                     raise DamagedDataError(self.path, str(exc).removeprefix(f"{self.path} ")) from None

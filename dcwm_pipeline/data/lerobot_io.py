@@ -76,11 +76,15 @@ def _quiet():
     datasets.disable_progress_bars()
     level = logging.getLogger().level
     logging.getLogger().setLevel(max(level, logging.WARNING))
+    library = logging.getLogger("datasets")  # it logs a failed parquet read as ERROR: dcwm reports it, in one line
+    library_level = library.level
+    library.setLevel(logging.CRITICAL + 1)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             yield
     finally:
+        library.setLevel(library_level)
         logging.getLogger().setLevel(level)
         if was_enabled:
             datasets.enable_progress_bars()

@@ -325,8 +325,10 @@ def checkpoint_state(state: Any, where: str) -> dict[str, Any]:
                 raise DcwmError(f"{where}: state.json optimizers.{name}.param_groups must be a list of parameter groups")
             entries = mapping(meta.get("state", {}), f"{where}: state.json optimizers.{name}.state")
             for idx, values in entries.items():
-                if not str(idx).isdigit() or not isinstance(values, dict):
-                    raise DcwmError(f"{where}: state.json optimizers.{name}.state has a bad entry {describe(idx)}")
+                if not str(idx).isdigit() or not isinstance(values, dict) or not all(
+                        v == "tensor" or (isinstance(v, int | float) and not isinstance(v, bool)) for v in values.values()):
+                    raise DcwmError(f"{where}: state.json optimizers.{name}.state has a bad entry {describe(idx)}: "
+                                    "values are tensors or numbers")
     return state
 
 

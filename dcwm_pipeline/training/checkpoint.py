@@ -64,6 +64,14 @@ def _optim_from_flat(name: str, optim: torch.optim.Optimizer, tensors: dict[str,
     state = {}
     for idx, entries in meta["state"].items():
         state[int(idx)] = {k: tensors[f"{name}/{idx}/{k}"] if v == "tensor" else v for k, v in entries.items()}
+    params = [p for group in optim.param_groups for p in group["params"]]
+    for idx, entries in state.items():  # torch loads any tensor; a wrong shape would fail at the next step
+        if idx >= len(params):
+            raise DcwmError(f"optimiser {name} has state for parameter {idx}, the model has {len(params)}")
+        for key, value in entries.items():
+            if torch.is_tensor(value) and value.dim() > 0 and value.shape != params[idx].shape:
+                raise DcwmError(f"optimiser {name} state {idx}/{key} has shape {tuple(value.shape)}, its parameter "
+                                f"{tuple(params[idx].shape)}")
     optim.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
 
 
@@ -190,8 +198,10 @@ def load_checkpoint(path: str | Path, device: str = "auto", agent: DCWMAgent | N
                 _optim_from_flat(name, optim, tensors, state["optimizers"][name])
             agent.generator.set_state(tensors["rng/generator"])
             agent.updates = int(state["updates"])
-    except DcwmError:
-        raise
+    except DcwmError as exc:
+        if where in str(exc):
+            raise
+        raise DcwmError(f"{where}: cannot load checkpoint ({exc})") from None
     except (SafetensorError, RuntimeError, KeyError, OSError, ValueError, TypeError, IndexError, AttributeError) as exc:
         raise DcwmError(f"{info.path}: cannot load checkpoint ({type(exc).__name__}: {short(exc)})") from None
     return agent, info

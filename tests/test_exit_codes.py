@@ -1,0 +1,141 @@
+"""Exit codes (README "Exit codes"): 2 user errors, 1 the data has problems, 3 an internal error, 130 Ctrl-C;
+always at most one line on stderr, never a traceback; a full disk, a read-only folder or a denied permission
+is a user error naming the path."""
+
+from __future__ import annotations
+
+import errno
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dcwm_pipeline.cli import common
+from dcwm_pipeline.cli.app import app
+from dcwm_pipeline.errors import DcwmError, environment_problem, short
+
+
+@pytest.fixture
+def dataset(tmp_path):
+    from hostile_corpus import PLAIN, write_base
+
+    from dcwm_pipeline.data import HDF5Writer
+
+    return write_base(HDF5Writer, tmp_path / "d.hdf5", PLAIN)
+
+
+def stderr_lines(result):
+    return [line for line in result.stderr.splitlines() if line.strip()]
+
+
+def test_an_internal_error_is_one_line_exit_3_with_the_traceback_in_a_log(tmp_path, monkeypatch, dataset):
+    monkeypatch.setenv("DCWM_CACHE", str(tmp_path / "cache"))
+
+    def broken(reader):
+        raise RuntimeError("boom\nsecond line of a library's dump")
+
+    monkeypatch.setattr("dcwm_pipeline.cli.datasets.summarize", broken)
+    result = CliRunner().invoke(app, ["datasets", "inspect", str(dataset)])
+    assert result.exit_code == 3
+    (line,) = stderr_lines(result)
+    assert line.startswith("internal error: RuntimeError: boom (details: ") and "Traceback" not in result.stderr
+    log = next((tmp_path / "cache" / "errors").glob("*.log"))
+    assert str(log) in line and "Traceback" in log.read_text() and "broken" in log.read_text()
+
+
+@pytest.mark.parametrize("code, fragment", [
+    (errno.ENOSPC, "disk full: no space left on device writing"),
+    (errno.EROFS, "read-only file system"),
+    (errno.EACCES, "permission denied"),
+])
+def test_disk_full_read_only_and_permission_are_user_errors_naming_the_path(tmp_path, monkeypatch, dataset, code, fragment):
+    def failing(*args, **kwargs):
+        raise OSError(code, "simulated", str(tmp_path / "out.mcap"))
+
+    monkeypatch.setattr("dcwm_pipeline.data.convert.convert_dataset", failing)
+    result = CliRunner().invoke(app, ["datasets", "convert", str(dataset), "--to", "mcap", "--out", str(tmp_path / "out.mcap")])
+    assert result.exit_code == 2
+    (line,) = stderr_lines(result)
+    assert line.startswith("error: ") and fragment in line and str(tmp_path / "out.mcap") in line
+
+
+def test_library_errors_without_an_errno_are_recognised_by_their_text(tmp_path):
+    h5py_style = RuntimeError("Can't write data (file write failed: time = Wed, errno = 28, error message = "
+                              "'No space left on device')")
+    assert "disk full" in environment_problem(h5py_style, tmp_path)
+    wrapped = ValueError("writer failed")
+    wrapped.__cause__ = OSError(errno.EROFS, "Read-only file system", "/ro/x")
+    assert environment_problem(wrapped) == "read-only file system (/ro/x): give an --out on a writable disk"
+    assert environment_problem(ValueError("other")) is None
+
+
+def test_a_user_error_is_one_line_even_when_its_message_is_not(monkeypatch, dataset):
+    def many_lines(reader):
+        raise DcwmError("first\nsecond\n  third")
+
+    monkeypatch.setattr("dcwm_pipeline.cli.datasets.summarize", many_lines)
+    result = CliRunner().invoke(app, ["datasets", "inspect", str(dataset)])
+    assert result.exit_code == 2 and stderr_lines(result) == ["error: first second third"]
+
+
+def test_ctrl_c_is_exit_130(monkeypatch, dataset):
+    def interrupted(reader):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("dcwm_pipeline.cli.datasets.summarize", interrupted)
+    assert CliRunner().invoke(app, ["datasets", "inspect", str(dataset)]).exit_code == 130
+
+
+def test_the_guard_catches_what_escapes_every_command(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("DCWM_CACHE", str(tmp_path))
+
+    def app_outside_commands():
+        raise KeyError("registration")
+
+    with pytest.raises(SystemExit) as exit_info:
+        common.guarded(app_outside_commands)
+    assert exit_info.value.code == 3
+    assert capsys.readouterr().err.startswith("internal error: KeyError: registration (details: ")
+
+
+def test_short_keeps_a_library_message_to_its_first_line():
+    assert short(ValueError("first line\n  Traceback (most recent call last):\n  File x")) == "first line"
+    assert short(KeyError("key")) == "key"
+    assert len(short(ValueError("x" * 1000))) == 160
+
+
+def test_finetune_resume_of_a_finished_run_says_so(tmp_path):
+    from hostile_corpus import make_checkpoint
+
+    from dcwm_pipeline.training.checkpoint import check_resumable
+
+    make_checkpoint(tmp_path / "run")  # a fine-tuning checkpoint at 12 env steps
+    check_resumable(tmp_path / "run", 100)
+    with pytest.raises(DcwmError, match=r"has finished: it ran 12 of --steps 12 env steps; give a larger --steps"):
+        check_resumable(tmp_path / "run", 12)
+    result = CliRunner().invoke(app, ["finetune", "--from-scratch", "--task", "mw/reach-v3", "--steps", "10", "--resume",
+                                      "--out", str(tmp_path / "run")])
+    assert result.exit_code == 2 and "has finished" in result.stderr and len(stderr_lines(result)) == 1
+
+
+def test_a_video_appears_only_whole_and_a_failed_one_leaves_nothing(tmp_path, monkeypatch):
+    import imageio.v2 as imageio
+
+    from dcwm_pipeline.evaluation.video import read_frame_count, write_mp4
+
+    frames = np.zeros((4, 32, 32, 3), np.uint8)
+    assert read_frame_count(write_mp4(tmp_path / "ok.mp4", frames, 10)) == 4
+    real = imageio.get_writer
+
+    def full_disk(*args, **kwargs):
+        writer = real(*args, **kwargs)
+
+        def append(frame):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        writer.append_data = append
+        return writer
+
+    monkeypatch.setattr(imageio, "get_writer", full_disk)
+    with pytest.raises(DcwmError, match="disk full"):
+        write_mp4(tmp_path / "v.mp4", frames, 10)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ok.mp4"]
