@@ -3,7 +3,7 @@
 A 2-task × 2-seed grid of collect → pretrain → finetune (tiny preset, small budgets), each side in a fresh
 process (imports, and Ray's start-up and shutdown, included), then the speed-up and Ray's overhead:
 
-    python benchmarks/sweep_speedup.py                     # ≈ 3 min on 2 cores
+    python benchmarks/sweep_speedup.py                     # ≈ 6 min on 2 quiet cores
     python benchmarks/sweep_speedup.py --json benchmarks/results/sweep_speedup.json
 
 - speed-up = wall clock sequential / wall clock on Ray (2 workers, one job per CPU, one torch thread each)
@@ -25,8 +25,8 @@ import time
 from pathlib import Path
 
 GRID = {"tasks": ["mw/reach-v3", "mw/push-v3"], "seeds": [0, 1], "stages": ["collect", "pretrain", "finetune"],
-        "preset": "tiny", "collect": {"episodes": 10}, "pretrain": {"steps": 400},
-        "finetune": {"steps": 800, "eval_every": 800, "eval_episodes": 2, "checkpoint_every": 800}}
+        "preset": "tiny", "collect": {"episodes": 20}, "pretrain": {"steps": 1000},
+        "finetune": {"steps": 2000, "eval_every": 2000, "eval_episodes": 2, "checkpoint_every": 2000}}
 
 
 def side(mode: str, out: Path) -> dict:
@@ -42,7 +42,9 @@ def side(mode: str, out: Path) -> dict:
 
         ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
         result["ray_init_s"] = time.perf_counter() - t0
+        t = time.perf_counter()
         run = run_sweep(spec, out, workers=2)
+        result["grid_s"] = time.perf_counter() - t
 
         @ray.remote
         def empty(x):
@@ -56,7 +58,9 @@ def side(mode: str, out: Path) -> dict:
         result["empty_task_ms"] = (time.perf_counter() - t) / 50 * 1000
         ray.shutdown()
     else:
+        t = time.perf_counter()
         run = run_sequential(spec, out)
+        result["grid_s"] = time.perf_counter() - t
     bad = [(j.job.key, j.state, j.error) for j in run.jobs if j.state != "done"]
     if bad:
         raise SystemExit(f"jobs did not finish: {bad}")
@@ -98,8 +102,9 @@ def main() -> None:
           f"preset tiny; 1-min load average before: {load:.2f} on {os.cpu_count()} CPUs")
     print(f"{'':34}{'sequential, 1 process':>24}{'Ray, 2 workers':>18}")
     print(f"{'wall clock (process, s)':34}{seq['process_s']:>24.1f}{ray_['process_s']:>18.1f}")
+    print(f"{'the grid alone (s)':34}{seq['grid_s']:>24.1f}{ray_['grid_s']:>18.1f}")
     print(f"{'jobs own seconds (sum)':34}{sum(seq['job_s'].values()):>24.1f}{busy:>18.1f}")
-    print(f"speed-up: {speedup:.2f}×   Ray start-up {ray_['ray_init_s']:.1f} s; overhead per job {overhead_ms:.0f} ms "
+    print(f"speed-up: {speedup:.2f}× (the grid alone, Ray started: {seq['grid_s'] / ray_['grid_s']:.2f}×)   Ray start-up {ray_['ray_init_s']:.1f} s; overhead per job {overhead_ms:.0f} ms "
           f"(Ray's wall − sequential/2, over {jobs} jobs); an empty Ray task's round trip {ray_['empty_task_ms']:.1f} ms")
     if args.json:
         Path(args.json).write_text(json.dumps({"grid": GRID, "load_before": load, "speedup": speedup,
