@@ -13,7 +13,7 @@ from cli_helpers import assert_user_error, run
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.sweep.jobs import TEST_KILL_ENV
 from dcwm_pipeline.sweep.report import build_report, iqm, write_report
-from dcwm_pipeline.sweep.runner import run_sequential, run_sweep
+from dcwm_pipeline.sweep.runner import check_shared_storage, run_sequential, run_sweep
 from dcwm_pipeline.sweep.spec import STAGES, build_spec, load_spec, resolve_tasks
 
 TINY = {"tasks": ["mw/reach-v3", "mw/push-v3"], "seeds": [0, 1], "preset": "tiny", "retries": 2,
@@ -88,6 +88,11 @@ def test_a_rerun_skips_done_jobs_and_redoes_only_unfinished_ones(grid):
     third = run_sweep(build_spec(TINY), out, workers=2)
     assert [j.job.key for j in third.jobs if j.state == "done"] == ["mw/push-v3/1/evaluate"]
     assert third.count("skipped") == 15
+
+
+def test_every_node_of_the_cluster_sees_the_sweep_folder(ray_session, tmp_path):
+    check_shared_storage(tmp_path)  # one node here; a node that cannot see it would be one line naming it
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_report_has_a_row_per_task_the_mean_with_ci_and_iqm_a_csv_and_a_plot(grid):

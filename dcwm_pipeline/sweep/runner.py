@@ -116,6 +116,28 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
                         "`ray start --head` there, or leave out --address for a local Ray") from None
 
 
+def check_shared_storage(out: Path) -> None:
+    """Every live node of the cluster sees the sweep folder (the jobs hand each other files), or one line says which do not."""
+    import uuid
+
+    import ray
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    probe = Path(out) / f".probe-{uuid.uuid4().hex}"
+    probe.write_text("")
+    try:
+        sees = ray.remote(num_cpus=0)(os.path.exists)
+        nodes = [n for n in ray.nodes() if n.get("Alive")]
+        refs = [sees.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)).remote(str(probe))
+                for n in nodes]
+        blind = [n["NodeManagerAddress"] for n, ok in zip(nodes, ray.get(refs, timeout=120)) if not ok]
+    finally:
+        probe.unlink(missing_ok=True)
+    if blind:
+        raise DcwmError(f"{len(blind)} of {len(nodes)} Ray node(s) cannot see {out} (first: {blind[0]}); put --out on "
+                        "storage every node mounts at the same path")
+
+
 def _one_line(exc: BaseException) -> str:
     """The original error of a Ray task failure, on one line."""
     cause = getattr(exc, "cause", None) or exc
@@ -146,6 +168,7 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: s
                 first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
                 raise DcwmError(f"cannot join the Ray cluster at {address}: {first}") from None
             started_here = True
+            check_shared_storage(run.out)
         elif not ray.is_initialized():
             # "local": a new Ray of our own, even where `ray start` left a cluster running. The jobs log to their
             # folders, so Ray's own start-up lines stay out of the console.
