@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.live import Live
@@ -13,6 +14,10 @@ from rich.table import Table
 from dcwm_pipeline.config import parse_overrides
 
 from .common import console, split_list, user_errors
+
+if TYPE_CHECKING:
+    from dcwm_pipeline.sweep.report import SweepReport
+    from dcwm_pipeline.sweep.runner import SweepRun
 
 app = typer.Typer(
     help="Run tasks × seeds × stages as a grid of Ray tasks (local cores, or a cluster with --address); resumable.\n\n"
@@ -25,13 +30,14 @@ app = typer.Typer(
 )
 
 
-def _fmt(x: float, pct: bool = True) -> str:
+def _fmt(x: float | None, pct: bool = True) -> str:
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return "–"
     return f"{x:.0%}" if pct else f"{x:.0f}"
 
 
-def _progress_table(run) -> Table:
+def _progress_table(run: SweepRun) -> Table:
+    """Jobs per stage and state, and the ETA: the live view."""
     from dcwm_pipeline.sweep.runner import STATES
     from dcwm_pipeline.sweep.spec import STAGES
 
@@ -48,7 +54,8 @@ def _progress_table(run) -> Table:
     return table
 
 
-def print_report(report) -> None:
+def print_report(report: SweepReport) -> None:
+    """The report as a table on the console, then the mean over tasks, what is missing, and the files."""
     steps = report.eval_steps
     table = Table(title=f"sweep report: {report.out}", title_justify="left")
     table.add_column("task", overflow="fold")
@@ -115,7 +122,7 @@ def sweep_command(
     seen: dict[str, str] = {}
     live = Live(console=console, refresh_per_second=2, transient=False) if console.is_terminal else None
 
-    def on_update(run) -> None:
+    def on_update(run: SweepRun) -> None:
         if live is not None:
             live.update(_progress_table(run))
             return
