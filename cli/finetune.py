@@ -9,7 +9,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from dcwm_pipeline.config import parse_overrides
 
-from .common import check_out_folder, console, given, note_output, user_errors
+from .common import check_out_folder, console, err_console, given, note_output, user_errors
 
 
 @user_errors
@@ -41,7 +41,8 @@ def finetune_command(
 
     Example: dcwm finetune --checkpoint runs/reach --task mw/reach-v3 --steps 20000 --out runs/reach-ft
     """
-    from dcwm_pipeline.training.checkpoint import check_resumable
+    from dcwm_pipeline.envs import parse_env_id
+    from dcwm_pipeline.training.checkpoint import check_resumable, read_checkpoint_info
     from dcwm_pipeline.training.online import finetune, finetune_config
 
     check_out_folder(out)
@@ -55,6 +56,12 @@ def finetune_command(
                                   overrides=parse_overrides(agent_set)))
     if cfg.resume and cfg.out and Path(cfg.out).is_dir():
         check_resumable(cfg.out, cfg.steps)  # a finished run has nothing left to do: say so, before building anything
+    if cfg.checkpoint:
+        trained_on = read_checkpoint_info(cfg.checkpoint).env_id
+        task, trained = parse_env_id(cfg.task), parse_env_id(trained_on)
+        if task != trained and task[0] == trained[0] == "mw":  # MetaWorld tasks share sizes: nothing else would say it
+            err_console.print(f"[yellow]warning:[/] {cfg.checkpoint} was pretrained on {trained_on}; fine-tuning it on "
+                              f"{cfg.task} starts from another task's model", highlight=False, soft_wrap=True)
     progress = Progress(TextColumn("[bold]finetune"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f} env steps"),
                         TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn(),
                         console=console, disable=not console.is_terminal)

@@ -139,3 +139,42 @@ def test_a_video_appears_only_whole_and_a_failed_one_leaves_nothing(tmp_path, mo
     with pytest.raises(DcwmError, match="disk full"):
         write_mp4(tmp_path / "v.mp4", frames, 10)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ok.mp4"]
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 2.5 MB tmpfs (needs the right to mount; skipped where there is none)."""
+    import subprocess
+
+    disk = tmp_path / "small"
+    disk.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2500k", "tmpfs", str(disk)], capture_output=True).returncode:
+        pytest.skip("cannot mount a small tmpfs here")
+    yield disk
+    subprocess.run(["umount", str(disk)], capture_output=True)
+
+
+def test_a_disk_full_collect_with_images_leaves_every_format_readable(small_disk):
+    """HDF5 + MCAP + LeRobot at once on a disk that fills up: one line, exit 2, and what was finished opens with
+    plain h5py and mcap readers (no --recover), with nothing half-written or temporary left."""
+    import h5py
+    from cli_helpers import run
+    from mcap.reader import make_reader
+
+    from dcwm_pipeline.data import open_dataset
+
+    out = small_disk / "d"
+    result = run("collect", "--episodes", "20", "--cameras", "corner2", "--image-size", "64", "--format", "hdf5,mcap,lerobot",
+                 "--out", out)
+    assert result.returncode == 2 and "Traceback" not in result.stderr + result.stdout
+    errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and errors[0].startswith("error: disk full: no space left on device writing"), result.stderr
+    assert not [p for p in out.iterdir() if "partial" in p.name]
+    with h5py.File(out / "reach-v3_scripted.hdf5") as f:
+        finished = int(f.attrs["total_episodes"])
+        assert not f.attrs["complete"] and finished >= 1 and f["episode_0/images/corner2"].shape == (101, 64, 64, 3)
+    with open(out / "reach-v3_scripted.mcap", "rb") as fh:
+        assert sum(1 for _ in make_reader(fh).iter_messages(topics=["/action"])) == 100 * finished
+    for path in out.iterdir():  # the LeRobot folder is there only when LeRobot could finish it
+        with open_dataset(path) as reader:
+            assert len(reader) == finished and reader.episode(0).images["corner2"].shape == (101, 64, 64, 3)

@@ -86,6 +86,7 @@ class HDF5Writer:
 
     def write(self, episode: Episode) -> None:
         episode.check(self.metadata.obs_dim, self.metadata.act_dim, where=f"episode {self._episodes}")
+        self._check_space(episode)
         self._failed = True  # until this episode is on disk: a write that fails leaves the file unfinished
         group = self._file.create_group(f"episode_{self._episodes}")
         T = episode.length
@@ -105,11 +106,35 @@ class HDF5Writer:
         group.attrs["complete"] = True
         self._file.flush()
         self._episodes += 1  # counted only once it is on disk, so the count never covers an unfinished episode
+        try:
+            grown = self.path.stat().st_size - getattr(self, "_size_before", 0)
+            self._bytes_per_step = max(grown, 1) / (T + 1)
+        except OSError:
+            pass
         self._steps += T
         self._file.attrs["total_episodes"] = self._episodes
         self._file.attrs["total_steps"] = self._steps
         self._file.flush()
         self._failed = False
+
+    def _check_space(self, episode: Episode) -> None:
+        """Refuse an episode the disk may not hold, before HDF5 writes any of it: the HDF5 library does not recover
+        from a full disk mid-write (its metadata cache cannot be flushed, and the process may crash at exit), while
+        a file refused here stays whole, with every episode before this one."""
+        import errno
+        import shutil
+
+        raw = sum(a.nbytes for a in _datasets(episode).values())  # uncompressed; compressed, it is what the last one took
+        per_step = getattr(self, "_bytes_per_step", None)
+        need = int(min(raw, 2 * per_step * (episode.length + 1)) if per_step else raw) + (1 << 20)  # + metadata
+        try:
+            free = shutil.disk_usage(self.path.parent).free
+            self._size_before = self.path.stat().st_size
+        except OSError:
+            return
+        if free < need:
+            raise OSError(errno.ENOSPC, f"No space left on device: episode {self._episodes} needs up to "
+                                        f"{need / 2**20:.1f} MB, {free / 2**20:.1f} MB are free", str(self.path))
 
     def close(self, complete: bool = True) -> None:
         """Close the file, marking it complete only when every write succeeded, the caller finished
@@ -121,7 +146,11 @@ class HDF5Writer:
                 self._file.flush()
                 self._file.attrs["complete"] = True
         finally:
-            self._file.close()
+            try:
+                self._file.close()
+            except (OSError, RuntimeError):
+                if complete and not self._failed:
+                    raise  # otherwise the caller's own error (a full disk, an interrupt) is the one to tell
 
     def __enter__(self) -> HDF5Writer:
         return self

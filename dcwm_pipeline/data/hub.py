@@ -43,7 +43,12 @@ MAX_REPO_ID, MAX_REVISION = 96, 200
 
 
 def endpoint() -> str:
-    return (os.environ.get("HF_ENDPOINT") or DEFAULT_ENDPOINT).rstrip("/")
+    """$HF_ENDPOINT (else the Hub), which must be an http(s) URL: anything else is refused before it is used."""
+    url = (os.environ.get("HF_ENDPOINT") or DEFAULT_ENDPOINT).rstrip("/")
+    if not re.fullmatch(r"https?://[A-Za-z0-9.\-\[\]:]+(/[^\s]*)?", url):
+        shown = url if len(url) <= 60 else url[:60] + "…"
+        raise DcwmError(f"HF_ENDPOINT {shown!r} is not an http(s) URL (e.g. https://huggingface.co)")
+    return url
 
 
 def cache_dir() -> Path:
@@ -142,6 +147,8 @@ def _hub_message(exc: BaseException, action: str, repo_id: str, revision: str | 
             return (f"the Hub refused to {action} {repo_id} (HTTP {status}): log in with `hf auth login` "
                     "or set HF_TOKEN to a token with write access")
         return f"the Hub answered HTTP {status} to {action} {repo_id}: {(str(exc).splitlines() or [''])[0]}"
+    if isinstance(exc, (requests.exceptions.InvalidURL, requests.exceptions.MissingSchema, requests.exceptions.InvalidSchema)):
+        return f"{unreachable}: the address is not a valid URL ({(str(exc).splitlines() or [''])[0][:120]})"
     if isinstance(exc, (requests.ConnectionError, requests.Timeout)):
         return f"{unreachable} ({_reason(exc)}); {offline_hint}"
     return None

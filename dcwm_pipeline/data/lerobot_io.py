@@ -21,6 +21,8 @@ folder, and every finished episode is still in the HDF5/MCAP files written next 
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import logging
 import shutil
@@ -119,6 +121,15 @@ class LeRobotWriter:
         self._closed = False
 
     def write(self, episode: Episode) -> None:
+        try:
+            self._write(episode)
+        except DcwmError:
+            raise
+        except BaseException:
+            self.abort()  # a full disk: give the space back at once, so the other formats can close whole
+            raise
+
+    def _write(self, episode: Episode) -> None:
         md = self.metadata
         where = f"episode {len(self._infos)}"
         episode.check(md.obs_dim, md.act_dim, where=where)
@@ -126,7 +137,8 @@ class LeRobotWriter:
             raise DcwmError(f"{where} has cameras {sorted(episode.images)}, dataset has {sorted(md.cameras)}")
         T = episode.length
         zero_action = np.zeros(md.act_dim, np.float32)
-        with _quiet():
+        printed = io.StringIO()  # LeRobot prints a failed frame write (a full disk) and goes on; dcwm stops at the first
+        with _quiet(), contextlib.redirect_stdout(printed):
             for t in range(T + 1):
                 last = t == T
                 frame = {
@@ -142,6 +154,8 @@ class LeRobotWriter:
                 for cam, frames in episode.images.items():
                     frame[IMAGE_PREFIX + cam] = frames[t]
                 self._ds.add_frame(frame)
+                if "Error writing image" in printed.getvalue():
+                    raise OSError(printed.getvalue().splitlines()[0])
             self._ds.save_episode()
         self._infos.append(dict(episode.info))
 
@@ -149,23 +163,34 @@ class LeRobotWriter:
         """Finalize and move into place, also after a producer stopped early: the finished episodes are kept."""
         if self._closed:
             return
-        self._closed = True
-        with _quiet():
-            self._ds.finalize()
-        record = {"format": "dcwm-lerobot", "repo_id": self.repo_id, "metadata": json.loads(self.metadata.to_json()),
-                  "config": self._config_text, "episodes": self._infos}
-        (self._partial / DCWM_META).write_text(json.dumps(record, indent=1, sort_keys=True))
-        images = self._partial / "images"  # LeRobot's per-frame PNG scratch space, already embedded in the parquet
-        if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
-            shutil.rmtree(images)
-        replace_path(self._partial, self.path, self._overwrite)
+        try:
+            with _quiet():
+                self._ds.finalize()
+            record = {"format": "dcwm-lerobot", "repo_id": self.repo_id, "metadata": json.loads(self.metadata.to_json()),
+                      "config": self._config_text, "episodes": self._infos}
+            (self._partial / DCWM_META).write_text(json.dumps(record, indent=1, sort_keys=True))
+            images = self._partial / "images"  # LeRobot's per-frame PNG scratch space, already embedded in the parquet
+            if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
+                shutil.rmtree(images)
+            replace_path(self._partial, self.path, self._overwrite)
+            self._closed = True
+        except BaseException:
+            self.abort()  # LeRobot cannot finish (a full disk): nothing half-written is left, under either name
+            if complete:
+                raise
 
     def abort(self) -> None:
         """Drop everything written: nothing appears under the final name."""
         if not self._closed:
             self._closed = True
-            with _quiet():
-                self._ds.finalize()  # closes LeRobot's parquet writers before their folder goes
+            try:
+                with _quiet():
+                    self._ds.finalize()  # closes LeRobot's parquet writers before their folder goes
+            except BaseException:  # a full disk: drop the writers unclosed, so no destructor tries again at exit
+                for owner in (self._ds, getattr(self._ds, "meta", None)):
+                    if owner is not None:
+                        owner.writer = None
+                        getattr(owner, "metadata_buffer", []).clear()
             shutil.rmtree(self._partial, ignore_errors=True)
 
     def __enter__(self) -> LeRobotWriter:

@@ -19,13 +19,14 @@ from __future__ import annotations
 
 import io
 import json
+import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-from mcap.records import Attachment, Channel, Footer, Message, Metadata
+from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
@@ -123,10 +124,22 @@ class MCAPWriter:
         self._dt_ns = int(round(1e9 / metadata.control_freq))
         self._clock_ns = 0
         self._episodes = 0
+        self._failed = False
         self._writer.flush()
         self._stream.flush()
+        self._durable = self._stream.tell()  # where the last whole episode (or the header) ends
 
     def write(self, episode: Episode) -> None:
+        try:
+            self._write(episode)
+        except DcwmError:
+            raise
+        except BaseException:
+            self._failed = True  # a full disk mid-episode: close() cuts the file back to the last whole episode
+            raise
+        self._durable = self._stream.tell()
+
+    def _write(self, episode: Episode) -> None:
         md, m, w = self.metadata, self._m, self._writer
         episode.check(md.obs_dim, md.act_dim, where=f"episode {self._episodes}")
         if set(episode.images) != set(self._ch_images):
@@ -158,10 +171,45 @@ class MCAPWriter:
         self._episodes += 1
 
     def close(self, complete: bool = True) -> None:
-        """Write the summary and footer, also after a producer stopped early, so plain readers open the file."""
-        if not self._stream.closed:
+        """Write the summary and footer, also after a producer stopped early, so plain readers open the file.
+
+        When that cannot be done (a write failed, or the disk is full), the file is cut back to the end of its last
+        whole episode: it then ends on a record boundary, as a killed writer's does, and reads without --recover.
+        A failure is raised only when the caller finished (`complete`); otherwise its own error is the one to tell.
+        """
+        if self._stream.closed:
+            return
+        try:
+            if self._failed:
+                raise OSError("an episode write failed")
             self._writer.finish()
             self._stream.close()
+        except BaseException:
+            self._cut_back()
+            if complete and not self._failed:
+                raise
+
+    def _cut_back(self) -> None:
+        """Cut the file back to its last whole episode and end it with a footer that names no summary (what the
+        MCAP spec allows), so seeking readers open it too; if even that does not fit, end it at the episode."""
+        from mcap.data_stream import RecordBuilder
+
+        try:
+            self._stream.close()  # its buffer may fail to flush on a full disk; the cut below removes what it left
+        except OSError:
+            pass
+        try:
+            os.truncate(self.path, self._durable)
+            builder = RecordBuilder()
+            DataEnd(data_section_crc=0).write(builder)
+            Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(builder)
+            with open(self.path, "ab") as fh:
+                fh.write(builder.end() + MCAP_MAGIC)
+        except OSError:
+            try:
+                os.truncate(self.path, self._durable)
+            except OSError:
+                pass
 
     def __enter__(self) -> MCAPWriter:
         return self
@@ -195,6 +243,8 @@ class MCAPReader:
         with open(self.path, "rb") as fh:
             if fh.read(8) != MCAP_MAGIC:
                 raise DcwmError(f"{self.path} is not an MCAP file")
+            if fh.read(1) not in (b"\x01", b""):  # a Header record follows the magic; zeros would stream for minutes
+                raise DcwmError(f"{self.path} is a corrupt MCAP file (no header record after the magic bytes)")
         m = _Messages()
         where = str(self.path)
         self.metadata: DatasetMetadata | None = None
@@ -217,7 +267,7 @@ class MCAPReader:
                     elif isinstance(record, Attachment) and record.name == "config.yaml":
                         self.config_text = schema.text(record.data, f"{where}: the config.yaml attachment")
                     elif isinstance(record, Footer):
-                        self.complete = True
+                        self.complete = record.summary_start > 0  # a footer without a summary: a writer cut back
                     elif isinstance(record, Message):
                         topic = topics.get(record.channel_id, "")
                         if topic == "/episode":
@@ -256,7 +306,7 @@ class MCAPReader:
                 "episodes before it are intact (inspect --recover shows them)"
             )
         if not self.complete and self.truncated_reason is None:
-            self.truncated_reason = "no footer (the writer did not finish)"
+            self.truncated_reason = "no footer or no summary (the writer did not finish)"
 
     def __len__(self) -> int:
         return len(self._episodes)

@@ -84,6 +84,15 @@ def save_checkpoint(run_dir: Path, step: int, agent: DCWMAgent, env_id: str, dat
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir()
+    try:
+        return _write_checkpoint(tmp, root, step, agent, env_id, datasets, extra, replay)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)  # a full disk or a kill leaves no temporary folder behind
+        raise
+
+
+def _write_checkpoint(tmp: Path, root: Path, step: int, agent: DCWMAgent, env_id: str, datasets: list[dict[str, Any]],
+                      extra: dict[str, Any] | None, replay: dict[str, np.ndarray] | None) -> Path:
     state_dict = {k: v.detach().cpu().contiguous() for k, v in agent.model.state_dict().items()}
     save_file(state_dict, str(tmp / "model.safetensors"))
     tensors: dict[str, torch.Tensor] = {"rng/generator": agent.generator.get_state()}
