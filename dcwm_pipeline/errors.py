@@ -58,6 +58,8 @@ def environment_problem(exc: BaseException, path: object = None) -> str | None:
         code = exc.errno if isinstance(exc, OSError) else None
         text = str(exc)
         where = getattr(exc, "filename", None) or path
+        if path and ".partial" in str(where):  # a temporary name: name the output the user asked for
+            where = path
         at = f" ({where})" if where else ""
         if code in (E.ENOSPC, E.EDQUOT) or any(s in text for s in _DISK_FULL):
             return f"disk full: no space left on device{' writing ' + str(where) if where else ''}; free some space and " \

@@ -19,12 +19,14 @@ def write_mp4(path: Path, frames: np.ndarray, fps: float) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".partial.mp4")  # the final name appears only once the video is whole
     try:
-        writer = imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, pixelformat="yuv420p", macro_block_size=16)
+        writer = imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, pixelformat="yuv420p", macro_block_size=16,
+                                    ffmpeg_log_level="quiet")  # its errors become one line here, not ffmpeg's log
         try:
             for frame in frames:
                 writer.append_data(frame)
         finally:
             writer.close()
+        _check_whole(tmp)
         tmp.replace(path)
     except BaseException as exc:
         tmp.unlink(missing_ok=True)  # a full disk leaves no truncated video, under either name
@@ -35,6 +37,19 @@ def write_mp4(path: Path, frames: np.ndarray, fps: float) -> Path:
             raise DcwmError(problem or f"cannot write the video {path} ({short(exc)})") from None
         raise
     return path
+
+
+def _check_whole(path: Path) -> None:
+    """ffmpeg can exit without an error when it could not write the index (a full disk): an mp4 without its `moov`
+    atom plays nowhere, so it must not get the final name."""
+    import errno
+    import shutil
+
+    if path.is_file() and b"moov" in path.read_bytes():
+        return
+    if shutil.disk_usage(path.parent).free < (1 << 20):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+    raise OSError(errno.EIO, "ffmpeg did not finish the video (no moov atom)", str(path))
 
 
 def read_frame_count(path: Path) -> int:
