@@ -19,8 +19,8 @@ from rich.table import Table
 
 from dcwm_pipeline.collect import CollectConfig, collect
 from dcwm_pipeline.config import SEED_MAX, check_values, parse_overrides
-from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.data.summary import dataset_size
+from dcwm_pipeline.errors import DcwmError
 
 from .common import check_out_folder, console, human_bytes, note_output, split_list, user_errors
 

@@ -8,10 +8,10 @@ import errno
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
-
 from dcwm_pipeline.cli import common
 from dcwm_pipeline.cli.app import app
+from typer.testing import CliRunner
+
 from dcwm_pipeline.errors import DcwmError, environment_problem, short
 
 

@@ -12,10 +12,10 @@ import dataclasses
 
 import pytest
 from cli_helpers import run
-from hostile_corpus import Case, build_corpus, run_case, snapshot
-from typer.testing import CliRunner
-
 from dcwm_pipeline.cli.app import app
+from hostile_corpus import Case, build_corpus
+from hostile_readers import run_case, snapshot
+from typer.testing import CliRunner
 
 
 @pytest.fixture(scope="module")
