@@ -141,6 +141,14 @@ def _hdf5_cases(base: Path, root: Path, rng: np.random.Generator) -> list[Case]:
         return edit
 
     case("huge_declared_observations", huge("observations", (2_000_000_000, OBS)))
+
+    def huge_contiguous(f: h5py.File) -> None:  # no chunks: space is allocated only when written, so none is
+        g = f["episode_0"]
+        del g["observations"]
+        g.create_dataset("observations", shape=(2_000_000_000, OBS), dtype="f4")
+        undigest(f)
+
+    case("huge_declared_contiguous", huge_contiguous)
     case("huge_declared_actions", huge("actions", (2_000_000_000, ACT)))
     case("huge_declared_rewards", huge("rewards", (2_000_000_000,)))
 

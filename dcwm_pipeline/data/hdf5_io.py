@@ -299,8 +299,8 @@ class HDF5Reader:
         label = label or path
         if not isinstance(obj, h5py.Dataset):
             raise DcwmError(f"{where}: {label} must be a dataset, not a group")
-        stored = obj.id.get_storage_size() if obj.chunks is not None or obj.compression else None
-        schema.check_array(label, obj.shape or (), obj.dtype, spec, where, stored_bytes=stored)
+        # what the file holds for it: unallocated chunks (or contiguous space) would read as fill values, any size
+        schema.check_array(label, obj.shape or (), obj.dtype, spec, where, stored_bytes=obj.id.get_storage_size())
         return obj[()]
 
     def __iter__(self) -> Iterator[Episode]:
