@@ -98,12 +98,19 @@ def user_errors(func: F) -> F:
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
-        except (typer.Exit, typer.Abort, click.exceptions.Exit, click.exceptions.Abort, click.ClickException, SystemExit):
-            raise
         except BaseException as exc:  # noqa: BLE001 - the one place every other failure becomes one line
+            if _is_cli_exit(exc):
+                raise
             raise typer.Exit(report_error(exc)) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+def _is_cli_exit(exc: BaseException) -> bool:
+    """typer/click's own ways out (an exit code, a usage error they print themselves): Typer vendors click, so its
+    classes are not click's."""
+    return isinstance(exc, typer.Exit | typer.Abort | SystemExit | click.exceptions.Exit | click.exceptions.Abort
+                      | click.ClickException) or type(exc).__module__.startswith(("typer.", "click."))
 
 
 def guarded(app: Callable[[], Any]) -> None:
