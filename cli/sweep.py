@@ -93,7 +93,7 @@ def sweep_command(
     out: Path = typer.Option(None, "--out", "-o", help="Sweep folder: <out>/<task>/<seed>/<stage>/; a re-run skips finished jobs."),
     workers: int = typer.Option(None, "--workers", "-w", help="CPUs of the local Ray, one job each (default: all cores)."),
     address: str = typer.Option(None, "--address", help="Join a running Ray cluster instead of starting one: HOST:6379 "
-                                "(`ray start --head`), auto, or ray://HOST:10001 (Ray Client); its nodes must see --out."),
+                                "(`ray start --head`), auto, or ray://HOST:10001 (Ray Client)."),
     recipe: str = typer.Option(None, "--recipe", help="Recipe of pretrain (and of a from-scratch finetune)."),
     preset: str = typer.Option(None, "--preset", help="Size preset of pretrain (and of a from-scratch finetune)."),
     retries: int = typer.Option(None, "--retries", help="Runs again a failed or killed job this many times (default: 2)."),
@@ -141,6 +141,9 @@ def sweep_command(
         run = run_sweep(spec, out, workers, address, on_update)
     console.print(f"{len(run.jobs)} jobs in {time.perf_counter() - t0:.0f} s: {run.count('done')} run, {run.count('skipped')} "
                   f"already done, {run.count('failed')} failed, {run.count('blocked')} not started (upstream failed)", highlight=False)
+    if run.blind_nodes:
+        console.print(f"{len(run.blind_nodes)} node(s) do not see {out} (first: {run.blind_nodes[0]}): their results came back "
+                      "inside the jobs' records and were written here", highlight=False)
     for j in run.failed if live is not None else []:  # without a terminal each was printed when it failed
         console.print(f"[red]failed[/] {j.job.key}: {j.error} (log: {j.log})", highlight=False, soft_wrap=True)
     if run.count("done") + run.count("skipped"):

@@ -4,6 +4,7 @@ re-runs, failures, the report, and the one-line errors of bad input."""
 import json
 import os
 import re
+import shutil
 from pathlib import Path
 
 import pytest
@@ -11,10 +12,11 @@ import ray
 from cli_helpers import assert_user_error, run
 
 from dcwm_pipeline.errors import DcwmError
-from dcwm_pipeline.sweep.jobs import TEST_KILL_ENV
+from dcwm_pipeline.sweep.jobs import TEST_KILL_ENV, run_job
 from dcwm_pipeline.sweep.report import build_report, iqm, write_report
-from dcwm_pipeline.sweep.runner import check_shared_storage, run_sequential, run_sweep
-from dcwm_pipeline.sweep.spec import STAGES, build_spec, load_spec, resolve_tasks
+from dcwm_pipeline.sweep.runner import blind_nodes, run_sequential, run_sweep
+from dcwm_pipeline.sweep.spec import STAGES, build_spec, job_options, load_spec, plan, resolve_tasks
+from dcwm_pipeline.sweep.transfer import FILES_KEY, unpack
 
 TINY = {"tasks": ["mw/reach-v3", "mw/push-v3"], "seeds": [0, 1], "preset": "tiny", "retries": 2,
         "collect": {"episodes": 2}, "pretrain": {"steps": 10},
@@ -91,8 +93,23 @@ def test_a_rerun_skips_done_jobs_and_redoes_only_unfinished_ones(grid):
 
 
 def test_every_node_of_the_cluster_sees_the_sweep_folder(ray_session, tmp_path):
-    check_shared_storage(tmp_path)  # one node here; a node that cannot see it would be one line naming it
+    assert blind_nodes(tmp_path) == []  # one node here; the probe file is gone again
     assert list(tmp_path.iterdir()) == []
+
+
+def test_without_shared_storage_each_job_gets_its_upstream_folders_from_the_record(tmp_path):
+    """Each job runs where none of the earlier jobs' files are (the folder deleted), from the records alone."""
+    spec = build_spec({**TINY, "tasks": ["mw/reach-v3"], "seeds": [0], "stages": ["collect", "pretrain", "finetune"]})
+    out = tmp_path / "node"
+    record = None
+    for job, up in plan(spec, out):
+        record = run_job(str(out), job, job_options(spec, job, up), record, ship=True)
+        shutil.rmtree(out)  # the next job's node has nothing
+    assert record["result"]["env_steps"] == 200
+    written = unpack(record[FILES_KEY])  # the driver writes the whole chain into the sweep folder
+    assert sorted(p.name for p in written) == ["collect", "finetune", "pretrain"]
+    assert all((p / "done").is_file() for p in written)
+    assert (out / "mw/reach-v3/0/finetune/checkpoints/last/model.safetensors").is_file()
 
 
 def test_report_has_a_row_per_task_the_mean_with_ci_and_iqm_a_csv_and_a_plot(grid):

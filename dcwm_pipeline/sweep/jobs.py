@@ -115,12 +115,39 @@ def _test_kill_once(job: Job) -> None:
         os._exit(137)
 
 
-def run_job(out: str, job: Job, options: dict[str, Any], upstream: dict[str, Any] | None) -> dict[str, Any]:
-    """Run one stage (or return its record if it is already done with these options); its record, also in `done`."""
+def run_job(out: str, job: Job, options: dict[str, Any], upstream: dict[str, Any] | None,
+            ship: bool = False) -> dict[str, Any]:
+    """Run one stage (or return its record if it is already done with these options); its record, also in `done`.
+
+    `ship` (a cluster without shared storage): the record also carries this job's folder and its upstream's
+    (see transfer.py), and the upstream folders this node lacks are written from the upstream's record first."""
+    from dcwm_pipeline.sweep.transfer import FILES_KEY, pack, unpack
+
     job_dir = job.dir(Path(out))
-    done = read_done(job_dir)
-    if done is not None and done.get("options") == plain(options):
-        return done
+    if upstream is not None and FILES_KEY in upstream:
+        unpack(upstream[FILES_KEY])
+        upstream = {k: v for k, v in upstream.items() if k != FILES_KEY}
+    record = read_done(job_dir)
+    if record is None or record.get("options") != plain(options):
+        record = _run(job, job_dir, options, upstream)
+    if ship:
+        return {**record, FILES_KEY: {**chain_files(upstream), **pack([job_dir])}}
+    return record
+
+
+def chain_files(upstream: dict[str, Any] | None) -> dict[str, bytes]:
+    """The upstream's folder and those it started from, packed from this node (they are here: this job ran on them)."""
+    from dcwm_pipeline.sweep.transfer import pack
+
+    dirs = []
+    while upstream is not None:
+        dirs.append(Path(upstream["dir"]))
+        upstream = read_done(Path(upstream["upstream"])) if upstream.get("upstream") else None
+    return pack([d for d in dirs if (d / "done").is_file()])
+
+
+def _run(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None) -> dict[str, Any]:
+    """The stage itself, its log around it, and `done` written last."""
     import torch
 
     torch.set_num_threads(1)  # one core per job: several torch processes on the same cores must not spin

@@ -1,7 +1,8 @@
 """The grid on Ray: one task per (task, seed, stage) at one CPU and one torch thread, chained by ObjectRefs.
 
 With no address a local Ray on `workers` CPUs starts and stops with the sweep; with one, the sweep joins that
-cluster (its workers must see the sweep folder: results are files). Jobs done in an earlier run (their `done`
+cluster. Results are files in the sweep folder; where some node cannot see it, they travel inside the jobs'
+records instead (transfer.py). Jobs done in an earlier run (their `done`
 file, with the same options) are not submitted again; a failed or killed job is retried `spec.retries` times by
 Ray and then reported, and only the jobs that start from it are held back.
 """
@@ -18,8 +19,17 @@ from typing import Any
 import yaml
 
 from dcwm_pipeline.errors import DcwmError
-from dcwm_pipeline.sweep.jobs import TEST_KILL_ENV, log_path, plain, read_done, run_job, staging_log
+from dcwm_pipeline.sweep.jobs import (
+    TEST_KILL_ENV,
+    chain_files,
+    log_path,
+    plain,
+    read_done,
+    run_job,
+    staging_log,
+)
 from dcwm_pipeline.sweep.spec import Job, SweepSpec, job_options, plan
+from dcwm_pipeline.sweep.transfer import FILES_KEY, unpack
 
 STATES = ("queued", "running", "done", "skipped", "failed", "blocked")
 
@@ -46,6 +56,7 @@ class SweepRun:
     seconds: float = 0.0
     workers: int = 0
     overhead: dict[str, float] = field(default_factory=dict)
+    blind_nodes: list[str] = field(default_factory=list)  # nodes that do not see `out`: results are shipped
 
     def count(self, state: str) -> int:
         return sum(j.state == state for j in self.jobs)
@@ -116,8 +127,8 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
                         "`ray start --head` there, or leave out --address for a local Ray") from None
 
 
-def check_shared_storage(out: Path) -> None:
-    """Every live node of the cluster sees the sweep folder (the jobs hand each other files), or one line says which do not."""
+def blind_nodes(out: Path) -> list[str]:
+    """The live nodes of the cluster that do not see the sweep folder (a probe file written here, looked for there)."""
     import uuid
 
     import ray
@@ -130,12 +141,9 @@ def check_shared_storage(out: Path) -> None:
         nodes = [n for n in ray.nodes() if n.get("Alive")]
         refs = [sees.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)).remote(str(probe))
                 for n in nodes]
-        blind = [n["NodeManagerAddress"] for n, ok in zip(nodes, ray.get(refs, timeout=120)) if not ok]
+        return [n["NodeManagerAddress"] for n, ok in zip(nodes, ray.get(refs, timeout=120)) if not ok]
     finally:
         probe.unlink(missing_ok=True)
-    if blind:
-        raise DcwmError(f"{len(blind)} of {len(nodes)} Ray node(s) cannot see {out} (first: {blind[0]}); put --out on "
-                        "storage every node mounts at the same path")
 
 
 def _one_line(exc: BaseException) -> str:
@@ -168,7 +176,7 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: s
                 first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
                 raise DcwmError(f"cannot join the Ray cluster at {address}: {first}") from None
             started_here = True
-            check_shared_storage(run.out)
+            run.blind_nodes = blind_nodes(run.out)  # then results travel in the records (transfer.py)
         elif not ray.is_initialized():
             # "local": a new Ray of our own, even where `ray start` left a cluster running. The jobs log to their
             # folders, so Ray's own start-up lines stay out of the console.
@@ -184,14 +192,17 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: s
         refs: dict[Any, JobState] = {}
         for st in todo:
             up = by_key.get(st.upstream.key) if st.upstream else None
-            if st.upstream is not None and up is None:  # done by an earlier sweep, not in this one's stages
+            ship = bool(run.blind_nodes)
+            if st.upstream is not None and (up is None or up.state == "skipped"):  # done before (maybe not in these stages)
                 upstream: Any = read_done(st.upstream.dir(run.out))
+                if ship:
+                    upstream = {**upstream, FILES_KEY: chain_files(upstream)}
             else:
-                upstream = up.record if up is not None and up.state == "skipped" else (up.ref if up is not None else None)
+                upstream = up.ref if up is not None else None
             num_gpus = min(1.0, gpus / max(run.workers, 1)) if gpus and st.job.stage != "collect" else 0.0
             st.ref = task.options(num_cpus=1, num_gpus=num_gpus, max_retries=spec.retries, retry_exceptions=True,
                                   runtime_env={"env_vars": _env_vars()}, name=st.job.key).remote(
-                str(run.out), st.job, st.options, upstream)
+                str(run.out), st.job, st.options, upstream, ship)
             st.submitted = time.time()
             refs[st.ref] = st
         if on_update:
@@ -203,6 +214,8 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: s
                 st = refs[ref]
                 try:
                     st.record = ray.get(ref)
+                    if FILES_KEY in st.record:  # from a node without the sweep folder: write it here
+                        unpack(st.record.pop(FILES_KEY))
                     st.state = "done"
                 except Exception as exc:  # noqa: BLE001  a job's failure is reported, the grid goes on
                     up = by_key.get(st.upstream.key) if st.upstream else None
