@@ -113,7 +113,7 @@ RANGES: dict[str, dict[str, tuple[float, float, bool]]] = {
         "num_elites": (1, 65536 * 2, False), "min_std": (0, 100, False), "max_std": (0, 100, False),
         "temperature": (0, 1e6, True), "plan_discount": (0, 1, True), "mppi_init_std": (0, 100, True),
         "mppi_trust_radius": (0, 100, True), "trust_radius_end": (0, 100, True), "explore_start": (0, 100, False),
-        "explore_end": (0, 100, False), "explore_episodes": (0, BIG, False)},
+        "explore_end": (0, 100, False), "explore_episodes": (0, BIG, False), "bc_encoder_coef": (0, 1e6, False)},
 }
 FLAG_CONFIGS = ("PretrainConfig", "FinetuneConfig", "CollectConfig", "EvaluateConfig")  # fields named by --flags
 
