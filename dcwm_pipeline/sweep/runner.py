@@ -176,7 +176,6 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: s
                 first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
                 raise DcwmError(f"cannot join the Ray cluster at {address}: {first}") from None
             started_here = True
-            run.blind_nodes = blind_nodes(run.out)  # then results travel in the records (transfer.py)
         elif not ray.is_initialized():
             # "local": a new Ray of our own, even where `ray start` left a cluster running. The jobs log to their
             # folders, so Ray's own start-up lines stay out of the console.
@@ -184,6 +183,8 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: s
                      log_to_driver=False, logging_level="ERROR")
             started_here = True
     try:
+        if address and todo:
+            run.blind_nodes = blind_nodes(run.out)  # then results travel in the records (transfer.py)
         run.workers = int(ray.cluster_resources().get("CPU", 1)) if todo else (workers or 1)
         run.overhead["ray_start_s"] = time.perf_counter() - t0
         gpus = ray.cluster_resources().get("GPU", 0.0) if todo else 0.0
