@@ -149,7 +149,7 @@ def sweep_command(
     if run.count("done") + run.count("skipped"):
         print_report(write_report(build_report(run.out)))
     if run.failed or run.count("blocked"):
-        raise SystemExit(1)  # some jobs failed: exit 1, like `datasets validate` with problems
+        raise typer.Exit(1)  # some jobs failed: exit 1, like `datasets validate` with problems
 
 
 @app.command("report")
