@@ -103,10 +103,12 @@ def run_job(task: str, seed: int, out: str, results: str, online_steps: int, eva
     t = time.perf_counter()
     ft = job / "finetune"
     resume = (ft / "checkpoints" / "last").exists()
+    finished = resume and read_checkpoint_info(ft).extra.get("env_steps", 0) >= online_steps
     cfg = finetune_config(checkpoint=str(run), steps=online_steps, eval_every=eval_every, eval_episodes=eval_episodes,
                           checkpoint_every=eval_every, out=str(ft), seed=seed, resume=resume, overwrite=not resume,
                           overrides=dict(finetune_set or {}))
-    finetune(cfg)
+    if not finished:  # killed after its last checkpoint, before its result was written
+        finetune(cfg)
     timings["finetune_s"] = time.perf_counter() - t
     with open(ft / "metrics.csv", newline="") as fh:
         evals = [{"env_step": int(float(r["env_step"])), "success_any": float(r["eval_success_any"]),

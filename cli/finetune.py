@@ -42,7 +42,7 @@ def finetune_command(
     Example: dcwm finetune --checkpoint runs/reach --task mw/reach-v3 --steps 20000 --out runs/reach-ft
     """
     from dcwm_pipeline.envs import parse_env_id
-    from dcwm_pipeline.training.checkpoint import check_resumable, read_checkpoint_info
+    from dcwm_pipeline.training.checkpoint import read_checkpoint_info
     from dcwm_pipeline.training.online import finetune, finetune_config
 
     check_out_folder(out)
@@ -54,8 +54,6 @@ def finetune_command(
                                   eval_every=eval_every, eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
                                   record=str(record) if record else None, resume=resume, overwrite=overwrite,
                                   overrides=parse_overrides(agent_set)))
-    if cfg.resume and cfg.out and Path(cfg.out).is_dir():
-        check_resumable(cfg.out, cfg.steps)  # a finished run has nothing left to do: say so, before building anything
     if cfg.checkpoint:
         trained_on = read_checkpoint_info(cfg.checkpoint).env_id
         task, trained = parse_env_id(cfg.task), parse_env_id(trained_on)

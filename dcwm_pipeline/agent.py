@@ -92,6 +92,13 @@ class DCWMAgent:
         feat = m.features(m.encode(b["obs"][:, 0]))
         total = cons_sum = rew_sum = acc_sum = 0.0
         weight_sum = 0.0
+        metrics: dict[str, float] = {}
+        encoder_bc = 0.0
+        if cfg.bc_encoder_coef > 0:  # the actor's weights are held fixed here: only the encoder learns from it
+            frozen = {k: v.detach() for k, v in m.actor.named_parameters()}
+            bc = F.mse_loss(torch.tanh(torch.func.functional_call(m.actor, frozen, (feat,))), b["act"][:, 0])
+            encoder_bc = cfg.bc_encoder_coef * bc
+            metrics["encoder_bc_loss"] = float(bc.detach())
         for t in range(H):
             a = b["act"][:, t]
             logits = m.dynamics_logits(feat, a)
@@ -113,9 +120,9 @@ class DCWMAgent:
             acc_sum += (logits.detach().argmax(-1) == target_idx[:, t]).float().mean()
             feat = next_feat
         usage = (F.one_hot(target_idx[:, 0], cfg.num_codes).sum(0) > 0).float().sum(-1).mean() / cfg.num_codes
-        metrics = {"consistency_loss": float(cons_sum) / H, "reward_loss": float(rew_sum) / H,
-                   "next_code_acc": float(acc_sum) / H, "codebook_usage": float(usage)}
-        return total / weight_sum, metrics
+        metrics.update(consistency_loss=float(cons_sum) / H, reward_loss=float(rew_sum) / H,
+                       next_code_acc=float(acc_sum) / H, codebook_usage=float(usage))
+        return total / weight_sum + encoder_bc, metrics
 
     def update(self, batch: Batch) -> dict[str, float]:
         """One gradient step of world model and critic; the actor and targets every `actor_update_freq`."""

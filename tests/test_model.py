@@ -139,3 +139,28 @@ def test_agent_is_reproducible_for_a_seed():
         runs.append((metrics, agent.act(np.zeros(6, np.float32))))
     assert runs[0][0] == runs[1][0]
     np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+def test_encoder_bc_term_trains_the_encoder_towards_the_data_actions_and_leaves_the_actor_alone():
+    """bc_encoder_coef > 0: the world-model loss gains a BC term whose gradient reaches the encoder, not the actor."""
+    buf = _toy_buffer(AgentConfig(**TINY))
+    batch = buf.sample(64, np.random.default_rng(0))
+    plain = DCWMAgent(6, 2, AgentConfig(**TINY), seed=0)
+    _, metrics = plain.world_model_loss(plain._tensors(batch))
+    assert "encoder_bc_loss" not in metrics
+    agent = DCWMAgent(6, 2, AgentConfig(**{**TINY, "bc_encoder_coef": 1.0, "lr_wm": 1e-3}), seed=0)
+    loss, metrics = agent.world_model_loss(agent._tensors(batch))
+    loss.backward()
+    assert all(p.grad is None for p in agent.model.actor.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in agent.model.encoder.parameters())
+    first = metrics["encoder_bc_loss"]
+    actor_before = [p.detach().clone() for p in agent.model.actor.parameters()]
+    for _ in range(100):
+        agent.wm_optim.zero_grad(set_to_none=True)
+        loss, metrics = agent.world_model_loss(agent._tensors(batch))
+        loss.backward()
+        agent.wm_optim.step()
+    assert metrics["encoder_bc_loss"] < 0.8 * first, (first, metrics["encoder_bc_loss"])
+    assert all(torch.equal(a, b) for a, b in zip(actor_before, agent.model.actor.parameters()))
+    with pytest.raises(DcwmError):
+        AgentConfig(bc_encoder_coef=-1.0)

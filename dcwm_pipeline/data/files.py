@@ -1,10 +1,11 @@
-"""Output-path rules shared by every dataset writer: refuse to clobber, fail early and in one line."""
+"""Output-path rules shared by every writer: refuse to clobber, fail early and in one line, appear only whole."""
 
 from __future__ import annotations
 
 import os
 import shutil
 from pathlib import Path
+from typing import Any
 
 from dcwm_pipeline.errors import DcwmError
 
@@ -57,3 +58,13 @@ def _remove(path: Path) -> None:
         shutil.rmtree(path)
     elif path.exists() or path.is_symlink():
         path.unlink()
+
+
+def save_figure(fig: Any, path: Path, **savefig_kwargs: Any) -> None:
+    """A matplotlib figure as a PNG under its final name only once whole (a full disk leaves nothing half-written)."""
+    tmp = path.with_name(f".{path.name}.partial")
+    try:
+        fig.savefig(tmp, dpi=100, format="png", **savefig_kwargs)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)

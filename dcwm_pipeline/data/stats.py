@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from dcwm_pipeline.data import DatasetReader
+from dcwm_pipeline.data.files import save_figure
 from dcwm_pipeline.errors import DcwmError
 
 
@@ -86,18 +87,6 @@ def _integer_bins(values: np.ndarray) -> np.ndarray | int:
     return np.arange(lo, hi + 2) - 0.5 if hi - lo < 60 else 30
 
 
-def _save(fig, path: Path) -> None:
-    """A PNG under its final name only once it is whole (a full disk leaves nothing half-written)."""
-    import os
-
-    tmp = path.with_name(f".{path.name}.partial")
-    try:
-        fig.savefig(tmp, dpi=100, format="png")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def plot_histograms(stats: DatasetStats, out: Path, title: str) -> list[Path]:
     """Write episode_lengths.png and success.png into `out`; returns their paths."""
     import matplotlib
@@ -112,7 +101,7 @@ def plot_histograms(stats: DatasetStats, out: Path, title: str) -> list[Path]:
     ax.hist(lengths, bins=_integer_bins(lengths), color="tab:blue")
     ax.set(xlabel="episode length (agent steps)", ylabel="episodes", title=f"{title}: {len(lengths)} episodes")
     fig.tight_layout()
-    _save(fig, paths[0])
+    save_figure(fig, paths[0])
     plt.close(fig)
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
@@ -128,6 +117,6 @@ def plot_histograms(stats: DatasetStats, out: Path, title: str) -> list[Path]:
     right.set(xlabel="step of first success", ylabel="episodes", title=f"first success ({len(first)} of {n} episodes)")
     fig.suptitle(title)
     fig.tight_layout()
-    _save(fig, paths[1])
+    save_figure(fig, paths[1])
     plt.close(fig)
     return paths

@@ -12,6 +12,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from dcwm_pipeline.data.files import save_figure  # noqa: E402
+
 REFERENCE_TABLE = "reference_mw_success.csv"
 
 
@@ -61,7 +63,7 @@ def plot_learning_curve(metrics_csv: Path, out: Path) -> Path | None:
     ax.legend(loc="best")
     ax.set_title(f"learning curve: {metrics_csv.parent.name}")
     fig.tight_layout()
-    fig.savefig(out, dpi=100)
+    save_figure(fig, out)
     plt.close(fig)
     return out
 
@@ -82,7 +84,7 @@ def plot_success_per_task(results: dict[str, dict[str, Any]], out: Path) -> Path
     ax.set_ylabel("success rate")
     ax.legend(loc="best")
     fig.tight_layout()
-    fig.savefig(out, dpi=100)
+    save_figure(fig, out)
     plt.close(fig)
     return out
 
@@ -105,7 +107,7 @@ def plot_reference_comparison(task: str, ours: dict[str, Any], env_steps: int, l
     ax.set_title(task)
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
-    fig.savefig(out, dpi=100)
+    save_figure(fig, out)
     plt.close(fig)
     return out
 
@@ -152,6 +154,6 @@ def plot_finetune_vs_scratch(task: str, results: dict[str, dict[str, Any]], out:
     ax.set_ylim(-0.05, 1.05)
     ax.set_title(f"{task}: fine-tuned vs from scratch")
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.15), fontsize=8)  # below the axes: recipe names are long
-    fig.savefig(out, dpi=100, bbox_inches="tight")
+    save_figure(fig, out, bbox_inches="tight")
     plt.close(fig)
     return out

@@ -52,6 +52,9 @@ class AgentConfig:
     noise_clip: float = 0.3
     actor_update_freq: int = 2
     bc_alpha: float = 0.0  # TD3+BC: 0 turns the behaviour-cloning term off
+    # Weight of a behaviour-cloning loss through the encoder, in the world-model loss: the codes then keep what
+    # the data's actions depend on (gripper-object geometry), which dynamics and reward alone leave coarse.
+    bc_encoder_coef: float = 0.0
     # optimisation
     lr_wm: float = 1e-4
     lr_ac: float = 3e-4

@@ -31,6 +31,7 @@ from dcwm_pipeline.policies import RandomPolicy
 from dcwm_pipeline.policies.agent_policy import AgentPolicy
 from dcwm_pipeline.rollout import rollout
 from dcwm_pipeline.training.checkpoint import (
+    check_resumable,
     load_checkpoint,
     load_replay_arrays,
     prepare_run_dir,
@@ -132,6 +133,8 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     device = resolve_device(cfg.device)
     run_dir = _run_dir(cfg, task)
     resuming = prepare_run_dir(run_dir, cfg.resume, cfg.overwrite)
+    if resuming:
+        check_resumable(run_dir, cfg.steps)  # a finished run has nothing left to do: say so before building anything
 
     # ---- agent and offline data
     offline: ReplayBuffer | None = None
