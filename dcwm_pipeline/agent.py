@@ -40,7 +40,8 @@ class DCWMAgent:
         m = self.model
         self.wm_optim = torch.optim.AdamW([*m.encoder.parameters(), *m.dynamics.parameters(), *m.reward.parameters()], lr=cfg.lr_wm)
         self.critic_optim = torch.optim.Adam(m.critic.parameters(), lr=cfg.lr_ac)
-        self.actor_optim = torch.optim.Adam(m.actor.parameters(), lr=cfg.lr_ac)
+        actors = [*m.actor.parameters(), *(m.obs_actor.parameters() if m.obs_actor is not None else [])]
+        self.actor_optim = torch.optim.Adam(actors, lr=cfg.lr_ac)
         self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)
         self.planner = MPPIPlanner(m, cfg, act_dim, self.generator)
         self.updates = 0
@@ -67,7 +68,7 @@ class DCWMAgent:
         if mode == "mppi":
             a = self.planner.plan(o, explore_std)
         elif mode == "policy":
-            a = self.model.pi(self.model.features(self.model.encode(o)))
+            a = self.model.prior_action(o, self.model.features(self.model.encode(o)))
             if explore_std > 0:
                 a = (a + explore_std * torch.randn(a.shape, generator=self.generator, device=self.device)).clamp(-1, 1)
         else:
@@ -154,18 +155,14 @@ class DCWMAgent:
 
         if self.updates % cfg.actor_update_freq == 0:
             m.critic.requires_grad_(False)
-            a = m.pi(feat0)
             heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.device)[:2]
-            qa = m.q(feat0, a, heads).mean(0)  # the mean of 2 random heads, as the reference's actor
-            actor_loss = -qa.mean()
-            if cfg.bc_alpha > 0:  # TD3+BC: keep the actor near the data where Q is untrustworthy
-                lam = cfg.bc_alpha / qa.abs().mean().detach().clamp_min(1e-6)
-                bc = F.mse_loss(a, b["act"][:, 0])
-                actor_loss = lam * actor_loss + bc
-                self._actor_metrics["bc_loss"] = float(bc.detach())
+            actor_loss = self._actor_loss(m.pi(feat0), feat0, heads, b["act"][:, 0], "bc_loss")
+            if m.obs_actor is not None:  # the observation's actor head: the same loss, the same critic heads
+                a_obs = m.prior_action(b["obs"][:, 0], feat0)
+                actor_loss = actor_loss + self._actor_loss(a_obs, feat0, heads, b["act"][:, 0], "obs_bc_loss")
             self.actor_optim.zero_grad(set_to_none=True)
             actor_loss.backward()
-            torch.nn.utils.clip_grad_norm_(m.actor.parameters(), cfg.grad_clip)
+            torch.nn.utils.clip_grad_norm_([p for g in self.actor_optim.param_groups for p in g["params"]], cfg.grad_clip)
             self.actor_optim.step()
             m.critic.requires_grad_(True)
             m.soft_update(m.actor, m.actor_target, cfg.tau)  # the policy target follows actor steps only
@@ -173,6 +170,17 @@ class DCWMAgent:
         metrics.update(self._actor_metrics)
         self.updates += 1
         return metrics
+
+    def _actor_loss(self, a: torch.Tensor, feat: torch.Tensor, heads: torch.Tensor, data_act: torch.Tensor, bc_key: str) -> torch.Tensor:
+        """TD3(+BC): −Q of the mean of 2 random heads, as the reference's actor, plus the BC term when bc_alpha > 0."""
+        qa = self.model.q(feat, a, heads).mean(0)
+        loss = -qa.mean()
+        if self.cfg.bc_alpha > 0:  # TD3+BC: keep the actor near the data where Q is untrustworthy
+            lam = self.cfg.bc_alpha / qa.abs().mean().detach().clamp_min(1e-6)
+            bc = F.mse_loss(a, data_act)
+            loss = lam * loss + bc
+            self._actor_metrics[bc_key] = float(bc.detach())
+        return loss
 
     @torch.no_grad()
     def evaluate_model(self, batch: Batch) -> dict[str, float]:

@@ -164,3 +164,28 @@ def test_encoder_bc_term_trains_the_encoder_towards_the_data_actions_and_leaves_
     assert all(torch.equal(a, b) for a, b in zip(actor_before, agent.model.actor.parameters()))
     with pytest.raises(DcwmError):
         AgentConfig(bc_encoder_coef=-1.0)
+
+
+def test_obs_prior_policy_acts_from_the_observation_learns_by_td3_bc_and_proposes_the_first_plan_action():
+    """prior_input=obs: a second actor head reads the observation; `act(mode=policy)` and the planner's first
+    prior action use it, the TD3+BC loss trains it, and a checkpoint-shaped state round-trips."""
+    cfg = AgentConfig(**{**TINY, "prior_input": "obs", "bc_alpha": 2.5, "lr_ac": 1e-3, "actor_update_freq": 1})
+    buf = _toy_buffer(cfg)
+    agent = DCWMAgent(6, 2, cfg, seed=0)
+    m = agent.model
+    obs = torch.randn(3, 6)
+    feat = m.features(m.encode(obs))
+    torch.testing.assert_close(m.prior_action(obs, feat), torch.tanh(m.obs_actor(obs)))
+    assert not torch.allclose(m.prior_action(obs, feat), m.pi(feat))
+    np.testing.assert_allclose(agent.act(obs.numpy(), mode="policy"), torch.tanh(m.obs_actor(obs)).detach().numpy(), atol=1e-6)
+    batch = buf.sample(64, np.random.default_rng(0))
+    first = agent.update(batch)["obs_bc_loss"]
+    for _ in range(150):
+        last = agent.update(batch)["obs_bc_loss"]
+    assert last < 0.8 * first, (first, last)  # one fixed batch of random actions: it can only memorise them
+    other = DCWMAgent(6, 2, cfg, seed=1)
+    other.model.load_state_dict(agent.model.state_dict())
+    other.actor_optim.load_state_dict(agent.actor_optim.state_dict())
+    np.testing.assert_allclose(other.act(obs.numpy(), mode="policy"), agent.act(obs.numpy(), mode="policy"))
+    with pytest.raises(DcwmError, match="prior_input"):
+        AgentConfig(prior_input="pixels")

@@ -30,6 +30,9 @@ class StepTargets:
     def pi(self, feat):
         return torch.zeros(feat.shape[0], 3)
 
+    def prior_action(self, obs, feat):
+        return self.pi(feat)
+
 
 CFG = AgentConfig(mppi_horizon=3, iterations=6, num_samples=256, num_pi_trajs=8, num_elites=32, plan_discount=1.0,
                   temperature=0.5, mppi_action="mean")
@@ -116,3 +119,16 @@ def test_sample_mode_acts_with_an_elite_and_mean_mode_with_the_weighted_mean():
     torch.testing.assert_close(first, GOAL, atol=0.15, rtol=0)
     mean_planner = MPPIPlanner(StepTargets(), CFG, act_dim=3, generator=torch.Generator().manual_seed(0))
     torch.testing.assert_close(mean_planner.plan(torch.zeros(1, 3))[0], mean_planner._mean[0, 0].clamp(-1, 1))
+
+
+def test_the_first_prior_action_comes_from_prior_action_at_the_real_observation():
+    """Within a tiny trust radius, the plan's first action is the model's `prior_action`, not π of the codes."""
+
+    class ObsPrior(StepTargets):
+        def prior_action(self, obs, feat):
+            return torch.full((obs.shape[0], 3), 0.5)
+
+    cfg = AgentConfig(**{**CFG.__dict__, "mppi_mean_init": "policy", "mppi_trust_radius": 1e-4})
+    planner = MPPIPlanner(ObsPrior(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
+    a = planner.plan(torch.zeros(2, 3))
+    torch.testing.assert_close(a, torch.full((2, 3), 0.5), atol=2e-4, rtol=0)

@@ -17,7 +17,7 @@ PUBLISHED = {
     "latent_dim": 512, "fsq_levels": (5, 3), "enc_dim": 256, "mlp_dim": 512, "num_q": 5, "horizon": 5, "rho": 0.9,
     "consistency_coef": 1.0, "reward_coef": 1.0, "reward_input": "code_action", "obs_norm": False, "encoding": "codebook",
     "dynamics": "stochastic", "consistency": "ce", "gamma": 0.99, "n_step": 3, "tau": 0.005, "policy_noise": 0.2,
-    "noise_clip": 0.3, "actor_update_freq": 2, "bc_alpha": 0.0, "lr_wm": 1e-4, "lr_ac": 3e-4, "grad_clip": 20.0,
+    "noise_clip": 0.3, "actor_update_freq": 2, "bc_alpha": 0.0, "bc_encoder_coef": 0.0, "prior_input": "latent", "lr_wm": 1e-4, "lr_ac": 3e-4, "grad_clip": 20.0,
     "batch_size": 512, "mppi_horizon": 3, "iterations": 6, "num_samples": 512, "num_pi_trajs": 24, "num_elites": 64,
     "min_std": 0.05, "max_std": 2.0, "temperature": 0.5, "plan_discount": 0.9, "mppi_action": "sample",
     "mppi_mean_init": "shift", "mppi_trust_radius": None, "explore_start": 1.0, "explore_end": 0.05, "explore_episodes": 250,

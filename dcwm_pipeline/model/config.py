@@ -52,6 +52,10 @@ class AgentConfig:
     noise_clip: float = 0.3
     actor_update_freq: int = 2
     bc_alpha: float = 0.0  # TD3+BC: 0 turns the behaviour-cloning term off
+    # What the prior policy reads when it acts and proposes the planner's first action: `latent` (published) its
+    # codes; `obs` the observation itself, through a second actor head trained by the same TD3+BC loss (the codes
+    # still drive the later plan steps). Offline, the codes lose the gripper-object geometry precise actions need.
+    prior_input: str = "latent"
     # Weight of a behaviour-cloning loss through the encoder, in the world-model loss: the codes then keep what
     # the data's actions depend on (gripper-object geometry), which dynamics and reward alone leave coarse.
     bc_encoder_coef: float = 0.0
@@ -101,6 +105,7 @@ class AgentConfig:
             (self.reward_input in ("code_action", "next_code"), "reward_input must be code_action or next_code"),
             (self.mppi_mean_init in ("shift", "policy"), "mppi_mean_init must be shift or policy"),
             (self.mppi_action in ("sample", "mean"), "mppi_action must be sample or mean"),
+            (self.prior_input in ("latent", "obs"), "prior_input must be latent or obs"),
             (0.0 < self.plan_discount <= 1.0 and 0.0 < self.gamma <= 1.0, "gamma and plan_discount must be in (0, 1]"),
             (self.num_pi_trajs >= 1 or (self.mppi_mean_init == "shift" and self.mppi_trust_radius is None),
              "mppi_mean_init=policy and mppi_trust_radius need num_pi_trajs ≥ 1"),

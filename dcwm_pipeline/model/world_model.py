@@ -53,6 +53,7 @@ class WorldModel(nn.Module):
         self.reward = mlp(self.feature_dim + (act_dim if cfg.reward_input == "code_action" else 0), hidden, 1)
         self.critic = EnsembleMLP(cfg.num_q, self.feature_dim + act_dim, hidden, 1)
         self.actor = mlp(self.feature_dim, hidden, act_dim)
+        self.obs_actor = mlp(obs_dim, hidden, act_dim) if cfg.prior_input == "obs" else None
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.register_buffer("obs_mean", torch.zeros(obs_dim))
@@ -126,6 +127,12 @@ class WorldModel(nn.Module):
 
     def pi(self, feat: torch.Tensor, target: bool = False) -> torch.Tensor:
         return torch.tanh((self.actor_target if target else self.actor)(feat))
+
+    def prior_action(self, obs: torch.Tensor, feat: torch.Tensor) -> torch.Tensor:
+        """The prior policy's action at a real observation (`prior_input`): from obs itself, or from its features."""
+        if self.obs_actor is None:
+            return self.pi(feat)
+        return torch.tanh(self.obs_actor((obs - self.obs_mean) / self.obs_std))
 
     @staticmethod
     @torch.no_grad()

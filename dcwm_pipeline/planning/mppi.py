@@ -1,7 +1,8 @@
 """MPPI on expected codes (DC-MPC), batched over samples and over environments.
 
 Each call: encode the observation, roll the prior policy out for `num_pi_trajs` trajectories (the first
-noiseless, the rest with `policy_noise` so the deterministic actor contributes distinct candidates), then
+noiseless, the rest with `policy_noise` so the deterministic actor contributes distinct candidates; the first
+action from the model's `prior_action` at the real observation, the later ones from its codes), then
 `iterations` rounds of: sample `num_samples` action sequences around the mean, score them with
 J = Σₕ ρʰ R(ĉₕ, aₕ) + ρᴴ Q(ĉ_H, π(ĉ_H)) on expected codes (Q: mean of 2 random heads of the ensemble),
 keep `num_elites`, and refit mean/std with weights exp(temperature·(J − max J)). The mean is warm-started
@@ -28,6 +29,7 @@ class LatentModel(Protocol):
     def predict_reward(self, feat: torch.Tensor, action: torch.Tensor, next_feat: torch.Tensor) -> torch.Tensor: ...
     def q(self, feat: torch.Tensor, action: torch.Tensor, heads: torch.Tensor | None = None) -> torch.Tensor: ...
     def pi(self, feat: torch.Tensor) -> torch.Tensor: ...
+    def prior_action(self, obs: torch.Tensor, feat: torch.Tensor) -> torch.Tensor: ...
 
 
 class MPPIPlanner:
@@ -66,8 +68,8 @@ class MPPIPlanner:
             f = feat0.repeat_interleave(P, 0)
             noise_scale = torch.full((E, P, 1), cfg.policy_noise, device=device)
             noise_scale[:, 0] = 0.0
-            for h in range(H):
-                a = self.model.pi(f).view(E, P, A)
+            for h in range(H):  # the first action from the prior policy at the real observation, then on codes
+                a = (self.model.prior_action(obs, feat0).repeat_interleave(P, 0) if h == 0 else self.model.pi(f)).view(E, P, A)
                 a = (a + noise_scale * self._randn(E, P, A, device=device)).clamp(-1, 1)
                 actions[:, N:, h] = a
                 if h < H - 1:

@@ -32,7 +32,7 @@ from dcwm_pipeline.training.checkpoint import (
 from dcwm_pipeline.training.logger import MetricsLogger
 
 METRICS = ["wm_loss", "consistency_loss", "reward_loss", "next_code_acc", "codebook_usage", "critic_loss", "q_mean",
-           "q_target", "actor_loss", "bc_loss", "encoder_bc_loss", "wm_grad_norm", "heldout_next_code_acc", "heldout_horizon_code_acc",
+           "q_target", "actor_loss", "bc_loss", "obs_bc_loss", "encoder_bc_loss", "wm_grad_norm", "heldout_next_code_acc", "heldout_horizon_code_acc",
            "heldout_reward_mae", "heldout_horizon_reward_mae", "updates_per_s", "elapsed_s"]
 
 
