@@ -74,6 +74,8 @@ def main() -> None:
     parser.add_argument("--side", choices=["ray", "seq"], help=argparse.SUPPRESS)  # one side, in a child process
     parser.add_argument("--out", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--json", default=None, help="also write the numbers to this JSON file")
+    parser.add_argument("--ray-niceness", dest="niceness_0", action="store_false",
+                        help="keep Ray's own worker niceness (15) instead of 0, the sequential side's")
     args = parser.parse_args()
     os.environ["OMP_NUM_THREADS"] = "1"
     if args.side:
@@ -85,8 +87,11 @@ def main() -> None:
     try:
         for name in ("seq", "ray"):
             t = time.perf_counter()
+            # Ray starts its workers at nice 15 (its `worker_niceness`); at 0 here, so that both sides compete for
+            # the cores at the same priority as everything else on the machine.
+            env = {**os.environ, "OMP_NUM_THREADS": "1", **({"RAY_worker_niceness": "0"} if args.niceness_0 else {})}
             proc = subprocess.run([sys.executable, __file__, "--side", name, "--out", str(root / name)], capture_output=True,
-                                  text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+                                  text=True, env=env)
             if proc.returncode != 0:
                 raise SystemExit(f"{name} failed:\n{proc.stderr[-2000:]}")
             sides[name] = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -99,7 +104,8 @@ def main() -> None:
     overhead_ms = (ray_["process_s"] - seq["process_s"] / 2) / jobs * 1000
     speedup = seq["process_s"] / ray_["process_s"]
     print(f"grid: {len(GRID['tasks'])} tasks × {len(GRID['seeds'])} seeds × {'+'.join(GRID['stages'])} = {jobs} jobs, "
-          f"preset tiny; 1-min load average before: {load:.2f} on {os.cpu_count()} CPUs")
+          f"preset tiny; 1-min load average before: {load:.2f} on {os.cpu_count()} CPUs; Ray workers at nice "
+          f"{0 if args.niceness_0 else 15}")
     print(f"{'':34}{'sequential, 1 process':>24}{'Ray, 2 workers':>18}")
     print(f"{'wall clock (process, s)':34}{seq['process_s']:>24.1f}{ray_['process_s']:>18.1f}")
     print(f"{'the grid alone (s)':34}{seq['grid_s']:>24.1f}{ray_['grid_s']:>18.1f}")
@@ -108,6 +114,7 @@ def main() -> None:
           f"(Ray's wall − sequential/2, over {jobs} jobs); an empty Ray task's round trip {ray_['empty_task_ms']:.1f} ms")
     if args.json:
         Path(args.json).write_text(json.dumps({"grid": GRID, "load_before": load, "speedup": speedup,
+                                               "ray_worker_niceness": 0 if args.niceness_0 else 15,
                                                "overhead_per_job_ms": overhead_ms, **{f"{k}_side": v for k, v in sides.items()}},
                                               indent=1))
 
