@@ -102,22 +102,27 @@ def run_job(task: str, seed: int, out: str, results: str, online_steps: int, eva
 
     t = time.perf_counter()
     ft = job / "finetune"
-    resume = (ft / "checkpoints" / "last").exists()
-    finished = resume and read_checkpoint_info(ft).extra.get("env_steps", 0) >= online_steps
-    cfg = finetune_config(checkpoint=str(run), steps=online_steps, eval_every=eval_every, eval_episodes=eval_episodes,
-                          checkpoint_every=eval_every, out=str(ft), seed=seed, resume=resume, overwrite=not resume,
-                          overrides=dict(finetune_set or {}))
-    if not finished:  # killed after its last checkpoint, before its result was written
-        finetune(cfg)
+    evals: list[dict[str, Any]] = []
+    agent_cfg = read_checkpoint_info(run).config
+    recipe = agent_cfg.recipe
+    if online_steps > 0:  # 0: the offline stages only
+        resume = (ft / "checkpoints" / "last").exists()
+        finished = resume and read_checkpoint_info(ft).extra.get("env_steps", 0) >= online_steps
+        cfg = finetune_config(checkpoint=str(run), steps=online_steps, eval_every=eval_every, eval_episodes=eval_episodes,
+                              checkpoint_every=eval_every, out=str(ft), seed=seed, resume=resume, overwrite=not resume,
+                              overrides=dict(finetune_set or {}))
+        if not finished:  # killed after its last checkpoint, before its result was written
+            finetune(cfg)
+        with open(ft / "metrics.csv", newline="") as fh:
+            evals = [{"env_step": int(float(r["env_step"])), "success_any": float(r["eval_success_any"]),
+                      "success_final": float(r["eval_success_final"]), "return": float(r["eval_return"])}
+                     for r in csv.DictReader(fh) if r.get("eval_success_any")]
+        recipe, agent_cfg = cfg.recipe, read_checkpoint_info(ft).config
     timings["finetune_s"] = time.perf_counter() - t
-    with open(ft / "metrics.csv", newline="") as fh:
-        evals = [{"env_step": int(float(r["env_step"])), "success_any": float(r["eval_success_any"]),
-                  "success_final": float(r["eval_success_final"]), "return": float(r["eval_return"])}
-                 for r in csv.DictReader(fh) if r.get("eval_success_any")]
     result = {"task": task, "seed": seed, "online_steps": online_steps, "eval_episodes": eval_episodes,
-              "recipe": cfg.recipe, "finetune_set": dict(finetune_set or {}), "offline": offline, "finetune": evals, "timings": timings,
+              "recipe": recipe, "finetune_set": dict(finetune_set or {}), "offline": offline, "finetune": evals, "timings": timings,
               "pretrain_steps": _pretrain_steps(run), "seconds": time.perf_counter() - t0,
-              "agent": to_dict(read_checkpoint_info(ft).config)}
+              "agent": to_dict(agent_cfg)}
     result_path.parent.mkdir(parents=True, exist_ok=True)
     result_path.write_text(json.dumps(result, indent=2))
     return result
@@ -228,7 +233,7 @@ def main() -> None:
     parser.add_argument("--tasks", default="drawer-close-v3,button-press-v3,push-v3,hammer-v3,sweep-into-v3,pick-place-v3,"
                         "coffee-pull-v3,assembly-v3")
     parser.add_argument("--seeds", default="0")
-    parser.add_argument("--online-steps", type=int, default=10_000)
+    parser.add_argument("--online-steps", type=int, default=10_000, help="0: the offline stages only")
     parser.add_argument("--eval-every", type=int, default=5_000)
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--workers", type=int, default=2)

@@ -154,22 +154,35 @@ class DCWMAgent:
                        q_target=float(y.mean()))
 
         if self.updates % cfg.actor_update_freq == 0:
-            m.critic.requires_grad_(False)
-            heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.device)[:2]
-            actor_loss = self._actor_loss(m.pi(feat0), feat0, heads, b["act"][:, 0], "bc_loss")
-            if m.obs_actor is not None:  # the observation's actor head: the same loss, the same critic heads
-                a_obs = m.prior_action(b["obs"][:, 0], feat0)
-                actor_loss = actor_loss + self._actor_loss(a_obs, feat0, heads, b["act"][:, 0], "obs_bc_loss")
-            self.actor_optim.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            torch.nn.utils.clip_grad_norm_([p for g in self.actor_optim.param_groups for p in g["params"]], cfg.grad_clip)
-            self.actor_optim.step()
-            m.critic.requires_grad_(True)
-            m.soft_update(m.actor, m.actor_target, cfg.tau)  # the policy target follows actor steps only
-            self._actor_metrics["actor_loss"] = float(actor_loss.detach())
+            self._actor_step(b, feat0)
         metrics.update(self._actor_metrics)
         self.updates += 1
         return metrics
+
+    def update_prior(self, batch: Batch) -> dict[str, float]:
+        """One step of the prior policy alone (TD3+BC against the current critic), world model and critic held fixed:
+        cheap, so pretraining can give the policy the many more steps behaviour cloning needs."""
+        b = self._tensors(batch)
+        with torch.no_grad():
+            feat0 = self.model.features(self.model.encode(b["obs"][:, 0]))
+        self._actor_step(b, feat0)
+        return dict(self._actor_metrics)
+
+    def _actor_step(self, b: dict[str, torch.Tensor], feat0: torch.Tensor) -> None:
+        cfg, m = self.cfg, self.model
+        m.critic.requires_grad_(False)
+        heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.device)[:2]
+        actor_loss = self._actor_loss(m.pi(feat0), feat0, heads, b["act"][:, 0], "bc_loss")
+        if m.obs_actor is not None:  # the observation's actor head: the same loss, the same critic heads
+            a_obs = m.prior_action(b["obs"][:, 0], feat0)
+            actor_loss = actor_loss + self._actor_loss(a_obs, feat0, heads, b["act"][:, 0], "obs_bc_loss")
+        self.actor_optim.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        torch.nn.utils.clip_grad_norm_([p for g in self.actor_optim.param_groups for p in g["params"]], cfg.grad_clip)
+        self.actor_optim.step()
+        m.critic.requires_grad_(True)
+        m.soft_update(m.actor, m.actor_target, cfg.tau)  # the policy target follows actor steps only
+        self._actor_metrics["actor_loss"] = float(actor_loss.detach())
 
     def _actor_loss(self, a: torch.Tensor, feat: torch.Tensor, heads: torch.Tensor, data_act: torch.Tensor, bc_key: str) -> torch.Tensor:
         """TD3(+BC): −Q of the mean of 2 random heads, as the reference's actor, plus the BC term when bc_alpha > 0."""

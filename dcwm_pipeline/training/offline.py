@@ -45,6 +45,9 @@ class PretrainConfig:
     epochs: float = 40.0  # with steps None: updates = epochs × transitions / batch size, within [min_steps, max_steps]
     min_steps: int = 1000
     max_steps: int = 10_000
+    # Then this many prior-policy-only updates on the trained model (`DCWMAgent.update_prior`, ~8× cheaper than a
+    # full update): behaviour cloning needs thousands of policy steps, far more than the actor gets alongside the model.
+    prior_steps: int = 0
     out: str | None = None  # default runs/pretrain/<timestamp>_<task>_<seed>
     seed: int = 0
     device: str = "auto"
@@ -159,9 +162,13 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
                 on_step(step, total_steps, metrics)
             if step % cfg.checkpoint_every == 0 and step != total_steps:
                 checkpoint(step)
+        if cfg.prior_steps and not (start_step == total_steps and info.extra.get("prior_steps_done")):
+            for _ in range(cfg.prior_steps):
+                metrics.update(agent.update_prior(train.sample(agent_cfg.batch_size, rng)))
         if heldout_batch is not None:
             metrics.update(agent.evaluate_model(heldout_batch))
-        checkpoint(step)
+        save_checkpoint(run_dir, step, agent, md.env_id, data.records,
+                        extra={"numpy_rng": rng.bit_generator.state, "prior_steps_done": bool(cfg.prior_steps)})
     finally:
         logger.close()
     return PretrainResult(run_dir, step, metrics, time.perf_counter() - t0)
