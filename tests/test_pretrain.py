@@ -135,21 +135,21 @@ def test_corrupt_checkpoint_is_a_user_error(tmp_path, small_datasets):
         load_agent(tmp_path / "missing")
 
 
-def test_prior_steps_train_only_the_prior_policy_after_the_model_and_run_once(tmp_path, small_datasets):
-    """prior_steps: policy-only updates after the model's; world model and critic unchanged by them; a finished
+def test_prior_epochs_train_only_the_prior_policy_after_the_model_and_run_once(tmp_path, small_datasets):
+    """prior_epochs: policy-only updates after the model's; world model and critic unchanged by them; a finished
     run resumed does not repeat them; an obs prior policy saves and loads."""
     import torch
 
     ds = (str(small_datasets["hdf5"]),)
     kw = dict(datasets=ds, preset="tiny", steps=6, seed=3, overrides={"prior_input": "obs", "bc_alpha": 2.5})
     plain = pretrain(PretrainConfig(**kw, out=str(tmp_path / "plain")))
-    more = pretrain(PretrainConfig(**kw, prior_steps=40, out=str(tmp_path / "more")))
+    more = pretrain(PretrainConfig(**kw, prior_epochs=40.0, out=str(tmp_path / "more")))
     a, b = load_agent(plain.run_dir), load_agent(more.run_dir)
     for name in ("encoder", "dynamics", "reward", "critic"):
         for p, q in zip(getattr(a.model, name).parameters(), getattr(b.model, name).parameters()):
             assert torch.equal(p, q), name
     assert not all(torch.equal(p, q) for p, q in zip(a.model.obs_actor.parameters(), b.model.obs_actor.parameters()))
     assert np.isfinite(more.metrics["obs_bc_loss"]) and read_checkpoint_info(more.run_dir).extra["prior_steps_done"]
-    again = pretrain(PretrainConfig(**kw, prior_steps=40, out=str(tmp_path / "more"), resume=True))
+    again = pretrain(PretrainConfig(**kw, prior_epochs=40.0, out=str(tmp_path / "more"), resume=True))
     c = load_agent(again.run_dir)
     assert all(torch.equal(p, q) for p, q in zip(b.model.obs_actor.parameters(), c.model.obs_actor.parameters()))

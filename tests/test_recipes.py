@@ -50,7 +50,7 @@ def test_precedence_preset_then_recipe_then_overrides():
     assert small.gamma == 0.99 and o2o.gamma == 0.95  # the recipe wins over the preset
     assert o2o.latent_dim == small.latent_dim  # sizes stay the preset's
     assert load_agent_config("small", {"gamma": 0.9}, recipe="offline-to-online").gamma == 0.9  # --set wins over both
-    assert o2o.mppi_trust_radius == 0.05 and o2o.trust_radius_end is None and o2o.bc_alpha == 2.5
+    assert o2o.mppi_trust_radius == 0.05 and o2o.trust_radius_end is None and o2o.bc_alpha == 0.1 and o2o.prior_input == "obs"
     cfg = pretrain_config(datasets=("x.hdf5",))
     assert cfg.recipe == "offline-to-online" and cfg.steps is None
     assert pretrain_config(datasets=("x.hdf5",), steps=7).steps == 7

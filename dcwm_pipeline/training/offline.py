@@ -45,9 +45,10 @@ class PretrainConfig:
     epochs: float = 40.0  # with steps None: updates = epochs × transitions / batch size, within [min_steps, max_steps]
     min_steps: int = 1000
     max_steps: int = 10_000
-    # Then this many prior-policy-only updates on the trained model (`DCWMAgent.update_prior`, ~8× cheaper than a
-    # full update): behaviour cloning needs thousands of policy steps, far more than the actor gets alongside the model.
-    prior_steps: int = 0
+    # Then prior_epochs × transitions / batch size (at most max_steps) prior-policy-only updates on the trained model
+    # (`DCWMAgent.update_prior`, ~8× cheaper than a full update): behaviour cloning needs thousands of policy steps,
+    # far more than the actor gets alongside the model.
+    prior_epochs: float = 0.0
     out: str | None = None  # default runs/pretrain/<timestamp>_<task>_<seed>
     seed: int = 0
     device: str = "auto"
@@ -80,6 +81,11 @@ def _split(n: int, fraction: float, rng: np.random.Generator) -> tuple[np.ndarra
     order = rng.permutation(n)
     k = min(n - 1, max(1, int(round(n * fraction)))) if n >= 2 and fraction > 0 else 0
     return np.sort(order[k:]), np.sort(order[:k])
+
+
+def prior_steps(cfg: PretrainConfig, transitions: int, batch_size: int) -> int:
+    """The number of policy-only updates after the model's."""
+    return int(min(cfg.max_steps, round(cfg.prior_epochs * transitions / batch_size)))
 
 
 def auto_steps(cfg: PretrainConfig, transitions: int, batch_size: int) -> int:
@@ -123,6 +129,7 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
     if train.num_slices == 0:
         raise DcwmError(f"no training episode has the {agent_cfg.horizon} steps a horizon slice needs")
     total_steps = cfg.steps or auto_steps(cfg, len(train), agent_cfg.batch_size)
+    n_prior = prior_steps(cfg, len(train), agent_cfg.batch_size)
 
     device = resolve_device(cfg.device)
     agent = DCWMAgent(md.obs_dim, md.act_dim, agent_cfg, device, seed=cfg.seed)
@@ -135,7 +142,7 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
     heldout_batch = heldout.sample(512, np.random.default_rng(cfg.seed + 1)) if heldout.num_slices else None
 
     (run_dir / "config.yaml").write_text(yaml.safe_dump(
-        {"command": "pretrain", "pretrain": {**to_dict(cfg), "steps": total_steps}, "agent": to_dict(agent_cfg), "env_id": md.env_id,
+        {"command": "pretrain", "pretrain": {**to_dict(cfg), "steps": total_steps, "prior_steps": n_prior}, "agent": to_dict(agent_cfg), "env_id": md.env_id,
          "datasets": data.records, "heldout_episodes": heldout_idx.tolist(), "device": str(device)}, sort_keys=False))
     logger = MetricsLogger(run_dir, METRICS, resume_step=start_step if start_step else None)
 
@@ -162,13 +169,13 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
                 on_step(step, total_steps, metrics)
             if step % cfg.checkpoint_every == 0 and step != total_steps:
                 checkpoint(step)
-        if cfg.prior_steps and not (start_step == total_steps and info.extra.get("prior_steps_done")):
-            for _ in range(cfg.prior_steps):
+        if n_prior and not (start_step == total_steps and info.extra.get("prior_steps_done")):
+            for _ in range(n_prior):
                 metrics.update(agent.update_prior(train.sample(agent_cfg.batch_size, rng)))
         if heldout_batch is not None:
             metrics.update(agent.evaluate_model(heldout_batch))
         save_checkpoint(run_dir, step, agent, md.env_id, data.records,
-                        extra={"numpy_rng": rng.bit_generator.state, "prior_steps_done": bool(cfg.prior_steps)})
+                        extra={"numpy_rng": rng.bit_generator.state, "prior_steps_done": n_prior > 0})
     finally:
         logger.close()
     return PretrainResult(run_dir, step, metrics, time.perf_counter() - t0)
