@@ -63,8 +63,9 @@ def pretrain_command(
 
         result = pretrain(cfg, on_step)
     m = result.metrics
+    prior = f" + {result.prior_steps} policy-only updates" if result.prior_steps else ""
     console.print(
-        f"pretrained {result.step} updates ({cfg.recipe} recipe) in {result.seconds:.0f} s → {result.run_dir}/checkpoints/last\n"
+        f"pretrained {result.step} updates{prior} ({cfg.recipe} recipe) in {result.seconds:.0f} s → {result.run_dir}/checkpoints/last\n"
         f"held-out next-code accuracy {m.get('heldout_next_code_acc', float('nan')):.3f}, "
         f"reward MAE {m.get('heldout_reward_mae', float('nan')):.3f}, Q {m.get('q_mean', float('nan')):.1f}; "
         f"metrics in {result.run_dir}/metrics.csv",

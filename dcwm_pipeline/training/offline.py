@@ -67,6 +67,7 @@ class PretrainResult:
     step: int
     metrics: dict[str, float]
     seconds: float
+    prior_steps: int = 0  # policy-only updates after the model's
 
 
 def _run_dir(cfg: PretrainConfig, task: str) -> Path:
@@ -178,4 +179,4 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
                         extra={"numpy_rng": rng.bit_generator.state, "prior_steps_done": n_prior > 0})
     finally:
         logger.close()
-    return PretrainResult(run_dir, step, metrics, time.perf_counter() - t0)
+    return PretrainResult(run_dir, step, metrics, time.perf_counter() - t0, n_prior)
