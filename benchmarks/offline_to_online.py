@@ -266,8 +266,8 @@ def main() -> None:
                 last = r["finetune"][-1] if r["finetune"] else {}
                 print(f"done {t} seed {s}: offline policy {r['offline']['offline_policy']['success_any']:.0%}, "
                       f"offline MPPI {r['offline']['offline_mppi']['success_any']:.0%}, fine-tuned "
-                      f"{last.get('success_any', float('nan')):.0%} / {last.get('success_final', float('nan')):.0%} "
-                      f"in {r['seconds'] / 60:.0f} min", flush=True)
+                      + (f"{last['success_any']:.0%} / {last['success_final']:.0%}" if last else "(not run)")
+                      + f" in {r['seconds'] / 60:.0f} min", flush=True)
             except Exception:  # one failed job does not stop the others; its traceback is kept
                 failed.append((t, s))
                 (out / t / str(s)).mkdir(parents=True, exist_ok=True)
