@@ -40,8 +40,8 @@ class DCWMAgent:
         m = self.model
         self.wm_optim = torch.optim.AdamW([*m.encoder.parameters(), *m.dynamics.parameters(), *m.reward.parameters()], lr=cfg.lr_wm)
         self.critic_optim = torch.optim.Adam(m.critic.parameters(), lr=cfg.lr_ac)
-        actors = [*m.actor.parameters(), *(m.obs_actor.parameters() if m.obs_actor is not None else [])]
-        self.actor_optim = torch.optim.Adam(actors, lr=cfg.lr_ac)
+        self._actor_params = [*m.actor.parameters(), *(m.obs_actor.parameters() if m.obs_actor is not None else [])]
+        self.actor_optim = torch.optim.Adam(self._actor_params, lr=cfg.lr_ac)
         self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)
         self.planner = MPPIPlanner(m, cfg, act_dim, self.generator)
         self.updates = 0
@@ -178,7 +178,7 @@ class DCWMAgent:
             actor_loss = actor_loss + self._actor_loss(a_obs, feat0, heads, b["act"][:, 0], "obs_bc_loss")
         self.actor_optim.zero_grad(set_to_none=True)
         actor_loss.backward()
-        torch.nn.utils.clip_grad_norm_([p for g in self.actor_optim.param_groups for p in g["params"]], cfg.grad_clip)
+        torch.nn.utils.clip_grad_norm_(self._actor_params, cfg.grad_clip)
         self.actor_optim.step()
         m.critic.requires_grad_(True)
         m.soft_update(m.actor, m.actor_target, cfg.tau)  # the policy target follows actor steps only
