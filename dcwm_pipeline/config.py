@@ -90,7 +90,7 @@ def build(cls: type[T], values: dict[str, Any]) -> T:
 SEED_MAX = 2**32 - 1
 BIG = 10**9
 RANGES: dict[str, dict[str, tuple[float, float, bool]]] = {
-    "PretrainConfig": {"steps": (1, BIG, False), "epochs": (0, 10**6, True), "prior_epochs": (0, 10**6, False), "min_steps": (1, BIG, False),
+    "PretrainConfig": {"steps": (1, BIG, False), "epochs": (0, 10**6, True), "prior_epochs": (0, 10**6, False), "prior_min_steps": (0, BIG, False), "min_steps": (1, BIG, False),
                        "max_steps": (1, BIG, False), "seed": (0, SEED_MAX, False), "checkpoint_every": (1, BIG, False),
                        "log_every": (1, BIG, False), "eval_every": (1, BIG, False), "heldout_fraction": (0, 0.9, False)},
     "FinetuneConfig": {"steps": (1, BIG, False), "seed": (0, SEED_MAX, False), "offline_ratio": (0, 1, False),

@@ -153,3 +153,14 @@ def test_prior_epochs_train_only_the_prior_policy_after_the_model_and_run_once(t
     again = pretrain(PretrainConfig(**kw, prior_epochs=40.0, out=str(tmp_path / "more"), resume=True))
     c = load_agent(again.run_dir)
     assert all(torch.equal(p, q) for p, q in zip(b.model.obs_actor.parameters(), c.model.obs_actor.parameters()))
+
+
+def test_prior_steps_scale_with_the_data_within_a_floor_and_the_cap():
+    """Policy-only updates: prior_epochs passes over the data, at least prior_min_steps, at most max_steps; none unless asked."""
+    from dcwm_pipeline.training.offline import prior_steps
+
+    cfg = PretrainConfig(datasets=("x",), prior_epochs=150.0, prior_min_steps=5000, max_steps=10_000)
+    assert prior_steps(cfg, 3_600, 256) == 5000  # the quickstart's 36 reach episodes: the floor
+    assert prior_steps(cfg, 12_000, 256) == 7031  # more data: more passes' worth
+    assert prior_steps(cfg, 100_000, 256) == 10_000  # the cap
+    assert prior_steps(PretrainConfig(datasets=("x",)), 100_000, 256) == 0

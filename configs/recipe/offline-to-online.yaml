@@ -16,5 +16,6 @@ agent:
   explore_episodes: 25
 pretrain:
   prior_epochs: 150           # then ~5,000 policy-only updates on 100 episodes: the policy needs far more than the model
+  prior_min_steps: 5000       # and as many on small data: 2,100 on the quickstart's 40 reach episodes left its prior at 45 %
 finetune:
   offline_ratio: 0.5

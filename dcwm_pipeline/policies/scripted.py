@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -26,7 +27,9 @@ class ScriptedPolicy:
         """Experts are deterministic functions of the observation."""
 
     def act(self, observation: np.ndarray) -> np.ndarray:
-        action = self._expert.get_action(np.asarray(observation, dtype=np.float64))
+        with warnings.catch_warnings():  # "Constant(s) may be too high": the clip below is the answer to it
+            warnings.filterwarnings("ignore", message="Constant", category=UserWarning)
+            action = self._expert.get_action(np.asarray(observation, dtype=np.float64))
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
     def describe(self) -> dict[str, Any]:

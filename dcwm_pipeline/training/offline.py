@@ -45,10 +45,11 @@ class PretrainConfig:
     epochs: float = 40.0  # with steps None: updates = epochs × transitions / batch size, within [min_steps, max_steps]
     min_steps: int = 1000
     max_steps: int = 10_000
-    # Then prior_epochs × transitions / batch size (at most max_steps) prior-policy-only updates on the trained model
-    # (`DCWMAgent.update_prior`, ~8× cheaper than a full update): behaviour cloning needs thousands of policy steps,
-    # far more than the actor gets alongside the model.
+    # Then prior_epochs × transitions / batch size (within [prior_min_steps, max_steps]) prior-policy-only updates on
+    # the trained model (`DCWMAgent.update_prior`, ~8× cheaper than a full update): behaviour cloning needs thousands
+    # of policy steps, far more than the actor gets alongside the model, and small datasets need them too.
     prior_epochs: float = 0.0
+    prior_min_steps: int = 0
     out: str | None = None  # default runs/pretrain/<timestamp>_<task>_<seed>
     seed: int = 0
     device: str = "auto"
@@ -86,7 +87,7 @@ def _split(n: int, fraction: float, rng: np.random.Generator) -> tuple[np.ndarra
 
 def prior_steps(cfg: PretrainConfig, transitions: int, batch_size: int) -> int:
     """The number of policy-only updates after the model's."""
-    return int(min(cfg.max_steps, round(cfg.prior_epochs * transitions / batch_size)))
+    return int(min(cfg.max_steps, max(cfg.prior_min_steps, round(cfg.prior_epochs * transitions / batch_size))))
 
 
 def auto_steps(cfg: PretrainConfig, transitions: int, batch_size: int) -> int:
@@ -109,7 +110,7 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
     md = data.metadata
     run_dir = _run_dir(cfg, md.env_id)
 
-    start_step = 0
+    start_step, prior_done = 0, False
     if prepare_run_dir(run_dir, cfg.resume, cfg.overwrite):
         info = read_checkpoint_info(run_dir)
         if info.config != agent_cfg:
@@ -118,6 +119,7 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
         if info.env_id != md.env_id:
             raise DcwmError(f"{run_dir} holds a checkpoint of {info.env_id}, the datasets are {md.env_id}")
         start_step = info.step
+        prior_done = bool(info.extra.get("prior_steps_done"))  # the last save came after the policy-only updates
 
     rng = np.random.default_rng(cfg.seed)
     train_idx, heldout_idx = _split(len(data.episodes), cfg.heldout_fraction, rng)
@@ -170,7 +172,7 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
                 on_step(step, total_steps, metrics)
             if step % cfg.checkpoint_every == 0 and step != total_steps:
                 checkpoint(step)
-        if n_prior and not (start_step == total_steps and info.extra.get("prior_steps_done")):
+        if n_prior and not (start_step == total_steps and prior_done):
             for _ in range(n_prior):
                 metrics.update(agent.update_prior(train.sample(agent_cfg.batch_size, rng)))
         if heldout_batch is not None:
