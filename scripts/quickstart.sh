@@ -17,7 +17,7 @@ $DCWM collect --task "$TASK" --episodes 20 --seed 1000 --noise 0.3 --out "$OUT/d
 $DCWM datasets validate "$OUT/data/${NAME}_scripted.mcap"
 $DCWM pretrain --dataset "$OUT/data/${NAME}_scripted.hdf5" --dataset "$OUT/data/${NAME}_scripted-n0.3.hdf5" \
   --out "$OUT/pretrain" --overwrite
-$DCWM finetune --checkpoint "$OUT/pretrain" --steps 2000 --eval-every 1000 --eval-episodes 3 --out "$OUT/finetune" --overwrite
+$DCWM finetune --checkpoint "$OUT/pretrain" --steps 2000 --eval-every 2000 --eval-episodes 3 --out "$OUT/finetune" --overwrite
 $DCWM evaluate --checkpoint "$OUT/finetune" --episodes 20 --videos 2 --out "$OUT/evaluate" --overwrite
 echo "pipeline: $(( ($(date +%s) - START) / 60 )) min $(( ($(date +%s) - START) % 60 )) s after setup"
 echo "videos:  $OUT/evaluate/videos/"
