@@ -14,7 +14,10 @@ from dcwm_pipeline.errors import DcwmError
 
 T = TypeVar("T")
 
-CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
+_PACKAGE = Path(__file__).resolve().parent
+# An installed package carries configs/ inside it (pyproject maps the top-level folder there); a source tree
+# or editable install reads the top-level folder itself, the one source.
+CONFIGS_DIR = _PACKAGE / "configs" if (_PACKAGE / "configs").is_dir() else _PACKAGE.parent / "configs"
 
 
 def yaml_error(exc: yaml.YAMLError) -> str:
