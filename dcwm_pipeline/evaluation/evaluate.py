@@ -7,11 +7,14 @@ import csv
 import json
 import os
 import shutil
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from dcwm_pipeline.config import to_dict
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
@@ -61,6 +64,28 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
 def _row(ep: Any, seed: int) -> dict[str, Any]:
     return {"seed": seed, "success_any": ep.success_any, "success_final": ep.success_final, "return": ep.total_return,
             "length": ep.length}
+
+
+def lerobot_summary(env_id: str, rows: list[dict[str, Any]], max_rewards: list[float], seconds: float,
+                    video_paths: list[str]) -> dict[str, Any]:
+    """The keys `lerobot-eval` writes to its eval_info.json, with its meanings, so LeRobot readers read ours:
+    one task is lerobot's single-task layout (task_group = the task, task_id 0), success = success at any step."""
+    n = len(rows)
+    sums = [r["return"] for r in rows]
+    successes = [bool(r["success_any"]) for r in rows]
+    means = {"avg_sum_reward": float(np.mean(sums)), "avg_max_reward": float(np.mean(max_rewards)),
+             "pc_success": float(np.mean(successes) * 100)}
+    timing = {"eval_s": seconds, "eval_ep_s": seconds / n}
+    return {
+        "per_episode": [{"episode_ix": i, "sum_reward": r["return"], "max_reward": m, "success": s, "seed": r["seed"]}
+                        for i, (r, m, s) in enumerate(zip(rows, max_rewards, successes))],
+        "aggregated": {**means, **timing},
+        "per_task": [{"task_group": env_id, "task_id": 0, "metrics": {"sum_rewards": sums, "max_rewards": max_rewards,
+                                                                      "successes": successes, "video_paths": video_paths}}],
+        "per_group": {env_id: {**means, "n_episodes": n, "video_paths": video_paths}},
+        "overall": {**means, "n_episodes": n, **timing, "video_paths": video_paths},
+        "video_paths": video_paths,
+    }
 
 
 def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
@@ -114,7 +139,8 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
             shutil.rmtree(out)
         (out / "plots").mkdir(parents=True, exist_ok=True)
 
-        rows = []
+        rows, max_rewards, video_paths = [], [], []
+        start = time.perf_counter()
         for i in range(cfg.episodes):
             seed = cfg.seed + i
             cams = (cfg.camera,) if i < cfg.videos else ()
@@ -122,11 +148,14 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
             video = None
             if cams:
                 video = write_mp4(out / "videos" / f"episode_{i:03d}_seed{seed}.mp4", ep.images[cfg.camera], env.spec.control_freq)
+                video_paths.append(str(video))
                 video = str(video.relative_to(out))
             row = {**_row(ep, seed), "video": video}
             rows.append(row)
+            max_rewards.append(float(ep.rewards.max()))
             if on_episode is not None:
                 on_episode(i, row)
+        seconds = time.perf_counter() - start
         with open(out / "metrics.csv", "w", newline="") as fh:
             writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
             writer.writeheader()
@@ -153,6 +182,7 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
             "episodes": rows,
             "aggregate": agg,
             "baselines": baselines,
+            **lerobot_summary(env.spec.env_id, rows, max_rewards, seconds, video_paths),
         }
         _write_json(out / "eval_info.json", eval_info)
         plots = [plot_success_per_task({task: agg}, out / "plots" / "success_per_task.png")]
