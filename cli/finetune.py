@@ -74,6 +74,10 @@ def finetune_command(
                             f"{row['episode_return']:.0f}, success {wins['n'] / wins['episodes']:.0%}")
 
         result = finetune(cfg, on_episode)
+    if result["complete"]:
+        console.print(f"{result['run_dir']} is complete: it ran {result['env_steps']} of --steps {cfg.steps} env steps; "
+                      "give a larger --steps to continue it", highlight=False, soft_wrap=True)
+        return
     last = result["last"]
     console.print(
         f"{result['env_steps']} env steps, {result['episodes']} episodes in {result['seconds']:.0f} s → {result['run_dir']}/checkpoints/last\n"

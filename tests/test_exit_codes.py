@@ -104,18 +104,21 @@ def test_short_keeps_a_library_message_to_its_first_line():
     assert len(short(ValueError("x" * 1000))) == 160
 
 
-def test_finetune_resume_of_a_finished_run_says_so(tmp_path):
+def test_finetune_resume_of_a_finished_run_says_it_is_complete_and_touches_nothing(tmp_path):
     from hostile_corpus import make_checkpoint
 
     from dcwm_pipeline.training.checkpoint import check_resumable
 
     make_checkpoint(tmp_path / "run")  # a fine-tuning checkpoint at 12 env steps
-    check_resumable(tmp_path / "run", 100)
-    with pytest.raises(DcwmError, match=r"has finished: it ran 12 of --steps 12 env steps; give a larger --steps"):
-        check_resumable(tmp_path / "run", 12)
-    result = CliRunner().invoke(app, ["finetune", "--from-scratch", "--task", "mw/reach-v3", "--steps", "10", "--resume",
-                                      "--out", str(tmp_path / "run")])
-    assert result.exit_code == 2 and "has finished" in result.stderr and len(stderr_lines(result)) == 1
+    assert check_resumable(tmp_path / "run").extra["env_steps"] == 12
+    before = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in (tmp_path / "run").rglob("*") if p.is_file()}
+    for steps in ("12", "10"):
+        result = CliRunner().invoke(app, ["finetune", "--from-scratch", "--task", "mw/reach-v3", "--steps", steps, "--resume",
+                                          "--out", str(tmp_path / "run")])
+        assert result.exit_code == 0 and result.stderr == "", result.output
+        assert result.stdout.splitlines() == [f"{tmp_path / 'run'} is complete: it ran 12 of --steps {steps} env steps; "
+                                              "give a larger --steps to continue it"]
+    assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in (tmp_path / "run").rglob("*") if p.is_file()} == before
 
 
 def test_a_video_appears_only_whole_and_a_failed_one_leaves_nothing(tmp_path, monkeypatch):

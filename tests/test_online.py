@@ -189,3 +189,15 @@ def test_finetune_vs_scratch_pools_seeds_into_means_and_a_plot(tmp_path):
     (tmp_path / "r3.json").write_text('{"task": "mw/push-v3"')  # truncated
     res = subprocess.run([sys.executable, bench, "--summarize", tmp_path / "r3.json"], capture_output=True, text=True)
     assert res.returncode == 1 and "not a results.json of this benchmark" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_finetune_resume_of_a_complete_run_says_so_and_touches_nothing(pretrained, tmp_path):
+    args = ["finetune", "--checkpoint", pretrained / "pre", "--task", "mw/reach-v3", "--steps", 200, "--eval-every", 200,
+            "--eval-episodes", 1, "--out", tmp_path / "ft"]
+    assert run(*args).returncode == 0
+    before = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in (tmp_path / "ft").rglob("*") if p.is_file()}
+    again = run(*args, "--resume")
+    assert again.returncode == 0 and again.stderr == "", again.stderr
+    assert again.stdout.splitlines() == [f"{tmp_path / 'ft'} is complete: it ran 200 of --steps 200 env steps; "
+                                         "give a larger --steps to continue it"]
+    assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in (tmp_path / "ft").rglob("*") if p.is_file()} == before

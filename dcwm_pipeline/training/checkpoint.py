@@ -216,16 +216,13 @@ def load_checkpoint(path: str | Path, device: str = "auto", agent: DCWMAgent | N
     return agent, info
 
 
-def check_resumable(run_dir: str | Path, steps: int) -> None:
-    """A fine-tuning run that can go on to `steps` env steps: its checkpoint holds the loop's counters, short of it."""
+def check_resumable(run_dir: str | Path) -> CheckpointInfo:
+    """The last checkpoint of a fine-tuning run, which holds the loop's counters (env_steps, episode, …)."""
     info = read_checkpoint_info(run_dir)
     missing = [k for k in ("env_steps", "episode", "next_eval", "next_checkpoint", "stats_set", "numpy_rng") if k not in info.extra]
     if missing:
         raise DcwmError(f"{run_dir} holds no fine-tuning run to resume (its checkpoint lacks {', '.join(missing)})")
-    done = info.extra["env_steps"]
-    if done >= steps:
-        raise DcwmError(f"{run_dir} has finished: it ran {done} of --steps {steps} env steps; give a larger --steps "
-                        "to continue it")
+    return info
 
 
 def load_replay_arrays(path: str | Path) -> dict[str, np.ndarray] | None:

@@ -134,7 +134,11 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     run_dir = _run_dir(cfg, task)
     resuming = prepare_run_dir(run_dir, cfg.resume, cfg.overwrite)
     if resuming:
-        check_resumable(run_dir, cfg.steps)  # a finished run has nothing left to do: say so before building anything
+        done = check_resumable(run_dir).extra
+        if done["env_steps"] >= cfg.steps:  # a complete run: nothing to do and nothing written, so re-running is safe
+            env.close()
+            return {"run_dir": run_dir, "env_steps": done["env_steps"], "episodes": done["episode"], "last": {},
+                    "seconds": 0.0, "complete": True}
 
     # ---- agent and offline data
     offline: ReplayBuffer | None = None
@@ -253,7 +257,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
             recorder.close()
         env.close()
     return {"run_dir": run_dir, "env_steps": state["env_steps"], "episodes": state["episode"], "last": row,
-            "seconds": time.perf_counter() - t0}
+            "seconds": time.perf_counter() - t0, "complete": False}
 
 
 def _learning_episode(env, agent: DCWMAgent, offline, online, cfg: FinetuneConfig, seed: int, std: float,
