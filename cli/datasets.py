@@ -26,7 +26,10 @@ def inspect_command(
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     recover: bool = typer.Option(False, "--recover", help="Show the intact episodes of a file cut inside a record."),
 ) -> None:
-    """Episodes, steps, success rate, returns, shapes and metadata of a dataset."""
+    """Episodes, steps, success rate, returns, shapes and metadata of a dataset.
+
+    Example: dcwm datasets inspect datasets/reach/reach-v3_scripted.mcap --json
+    """
     with open_dataset(path, recover=recover) as reader:
         s = summarize(reader)
     if as_json:
@@ -63,6 +66,8 @@ def validate_command(path: str = typer.Argument(..., help=DATASET_HELP)) -> None
     Exit 0: valid (an interrupted dataset whose finished episodes are valid is reported, and valid).
     Exit 1: episodes with problems, or damaged since they were written. Exit 2: the file cannot be read
     (corrupt, truncated or foreign).
+
+    Example: dcwm datasets validate datasets/reach/reach-v3_scripted.hdf5
     """
     with open_dataset(path, allow_damaged=True) as reader:
         report = validate(reader)
@@ -110,7 +115,10 @@ def merge_command(
     to: str = typer.Option(None, "--to", help=f"Output format: {_formats_help()} (default: named by --out's suffix, else the first source's)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
 ) -> None:
-    """Merge datasets into one: every episode of every source, in order (policies may differ)."""
+    """Merge datasets into one: every episode of every source, in order (policies may differ).
+
+    Example: dcwm datasets merge datasets/reach/reach-v3_scripted.hdf5 datasets/reach/reach-v3_random.hdf5 --out datasets/reach/mixed.hdf5
+    """
     from dcwm_pipeline.data.merge import merge_datasets
 
     result = merge_datasets(sources, out, to, overwrite=overwrite)
@@ -126,7 +134,10 @@ def stats_command(
     as_json: bool = typer.Option(False, "--json", help="Print the statistics as JSON."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing histogram files."),
 ) -> None:
-    """Per-feature mean/std/min/max, and episode-length and success histograms as PNG."""
+    """Per-feature mean/std/min/max, and episode-length and success histograms as PNG.
+
+    Example: dcwm datasets stats datasets/reach/reach.lerobot --out datasets/reach/reach_stats
+    """
     from dcwm_pipeline.data.hub import is_hub_path, parse_hub_path
     from dcwm_pipeline.data.stats import dataset_stats, plot_histograms
     from dcwm_pipeline.errors import DcwmError
@@ -180,6 +191,8 @@ def push_command(
     """Upload a dataset to the Hugging Face Hub: LeRobot v3.0 layout + dataset card, tagged v3.0.
 
     Uses huggingface_hub's login (`hf auth login` or HF_TOKEN) and endpoint (HF_ENDPOINT).
+
+    Example: dcwm datasets push datasets/reach/reach-v3_scripted.hdf5 --repo-id USER/reach-scripted --include hdf5
     """
     from dcwm_pipeline.data.hub import push
 
@@ -196,7 +209,10 @@ def pull_command(
     revision: str = typer.Option(None, "--revision", help="Branch, tag (e.g. v3.0) or commit; default main."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing folder (only once the download is complete)."),
 ) -> None:
-    """Download a dataset from the Hugging Face Hub and check that it is a LeRobot v3.0 dataset."""
+    """Download a dataset from the Hugging Face Hub and check that it is a LeRobot v3.0 dataset.
+
+    Example: dcwm datasets pull USER/reach-scripted --revision v3.0 --out datasets/reach-scripted
+    """
     from dcwm_pipeline.data.hub import is_hub_path, parse_hub_path, pull
 
     if is_hub_path(repo_id):

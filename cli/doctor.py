@@ -16,7 +16,10 @@ PACKAGES = ("dcwm", "torch", "lerobot", "mujoco", "metaworld", "dm-control", "gy
 
 @user_errors
 def doctor_command(tasks: bool = typer.Option(False, "--tasks", help="Also list every available task id.")) -> None:
-    """Check versions, headless rendering and that an environment steps; exit 1 if a check fails."""
+    """Check versions, headless rendering and that an environment steps; exit 1 if a check fails.
+
+    Example: dcwm doctor --tasks
+    """
     from dcwm_pipeline.envs import list_tasks, make_env
     from dcwm_pipeline.errors import DcwmError
 

@@ -1,8 +1,13 @@
 """The `dcwm` command line as a user meets it: real subprocesses, exit codes, one-line errors."""
 
+import re
+import shlex
 
 import pytest
+import typer
 from cli_helpers import assert_user_error, run
+
+from dcwm_pipeline.cli.app import app
 
 
 def test_collect_inspect_validate_end_to_end(tmp_path):
@@ -62,10 +67,35 @@ def test_bad_files_given_to_inspect_and_validate(tmp_path, small_datasets):
     assert recovered.returncode == 0 and "interrupted" in recovered.stdout
 
 
-def test_every_command_has_help():
-    for args in ([], ["collect"], ["datasets"], ["datasets", "inspect"], ["datasets", "validate"], ["doctor"]):
-        result = run(*args, "--help")
-        assert result.returncode == 0 and "Usage" in result.stdout and len(result.stdout.splitlines()) < 80
+def _commands(command, path=()):
+    """Every command of the app, groups and subcommands included, as (words after `dcwm`, click command)."""
+    yield path, command
+    for name, sub in getattr(command, "commands", {}).items():
+        yield from _commands(sub, (*path, name))
+
+
+def test_every_command_and_subcommand_has_help_with_its_options_and_an_example_that_parses():
+    commands = list(_commands(typer.main.get_command(app)))
+    assert {" ".join(p) for p, _ in commands} >= {"collect", "pretrain", "finetune", "evaluate", "doctor", "datasets convert",
+                                                  "datasets push", "sweep", "sweep report"}
+    for path, command in commands:
+        result = run(*path, "--help")
+        out = result.stdout
+        assert result.returncode == 0, result.stderr
+        assert re.search(r"Usage: \S+(?: -m \S+)? " + re.escape(" ".join((*path, "[OPTIONS]"))), out), out
+        assert len(out.splitlines()) < 80, path
+        options = {o for p in command.params for o in (*p.opts, *p.secondary_opts) if o.startswith("-")}
+        assert {o for o in options if o.startswith("--")} <= set(re.findall(r"--[a-z][a-z-]*", out)), path
+        for name in getattr(command, "commands", {}):
+            assert re.search(rf"│ {name} ", out), (path, name)
+        if hasattr(command, "commands") and not command.invoke_without_command:
+            continue  # a group without a command of its own lists its subcommands
+        examples = re.findall(r"Example: (dcwm .+)", out)
+        assert examples, f"dcwm {' '.join(path)} --help shows no example"
+        for example in examples:
+            words = shlex.split(example)
+            assert words[1:1 + len(path)] == list(path), example
+            command.make_context(path[-1], words[1 + len(path):])  # the example's options and arguments parse
 
 
 def test_doctor_checks_rendering_and_stepping():
