@@ -33,7 +33,8 @@ def collect_command(
     seed: int = typer.Option(0, "--seed", help="Seed of the first episode."),
     noise: float = typer.Option(0.0, "--noise", help="Gaussian action noise σ added to the policy (then clipped)."),
     epsilon: float = typer.Option(0.0, "--epsilon", help="Probability of a uniformly random action at each step."),
-    fmt: str = typer.Option("hdf5", "--format", "-f", help="Comma-separated output formats: hdf5, mcap, lerobot (a LeRobot v3.0 folder <name>.lerobot)."),
+    fmt: str = typer.Option("hdf5", "--format", "-f", help="Comma-separated output formats: hdf5, mcap, lerobot (a LeRobot v3.0 folder <name>.lerobot), "
+                             "minari (a Minari dataset folder <name>-v0)."),
     out: Path = typer.Option(Path("datasets"), "--out", "-o", help="Output folder; one file per format."),
     name: str = typer.Option(None, "--name", help="File stem (default <task>_<policy>[-n<σ>][-e<ε>])."),
     cameras: str = typer.Option("", "--cameras", help="Comma-separated cameras to record, e.g. corner2 (default: none)."),

@@ -16,7 +16,7 @@ from .common import check_out_folder, console, err_console, human_bytes, note_ou
 
 app = typer.Typer(help="Inspect, validate, convert, merge and share datasets (HDF5, MCAP, LeRobot v3, hf://USER/NAME).",
                   no_args_is_help=True)
-DATASET_HELP = "A dataset: an .hdf5 or .mcap file, a LeRobot v3.0 folder, or hf://USER/NAME[@REVISION] on the Hub."
+DATASET_HELP = "A dataset: an .hdf5 or .mcap file, a LeRobot v3.0 or Minari folder, or hf://USER/NAME[@REVISION] on the Hub."
 
 
 @app.command("inspect")
@@ -92,7 +92,7 @@ def _formats_help() -> str:
 def convert_command(
     src: str = typer.Argument(..., help=DATASET_HELP),
     to: str = typer.Option(..., "--to", help=f"Output format: {_formats_help()}."),
-    out: Path = typer.Option(..., "--out", "-o", help="Output file (.hdf5/.mcap) or folder (lerobot)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output file (.hdf5/.mcap) or folder (lerobot; minari: <name>-v<version>)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output (only once the new one is complete)."),
 ) -> None:
     """Convert a dataset to another format, losslessly (arrays, images, metadata, config, per-episode info).
@@ -111,7 +111,7 @@ def convert_command(
 @user_errors
 def merge_command(
     sources: list[str] = typer.Argument(..., help="Two or more datasets of the same environment and protocol."),
-    out: Path = typer.Option(..., "--out", "-o", help="Output file (.hdf5/.mcap) or folder (lerobot)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output file (.hdf5/.mcap) or folder (lerobot; minari: <name>-v<version>)."),
     to: str = typer.Option(None, "--to", help=f"Output format: {_formats_help()} (default: named by --out's suffix, else the first source's)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
 ) -> None:

@@ -21,7 +21,7 @@ from .common import check_out_folder, console, given, note_output, user_errors
 
 @user_errors
 def pretrain_command(
-    dataset: list[str] = typer.Option(..., "--dataset", "-d", help="A dataset (.hdf5, .mcap, LeRobot folder); repeat for more."),
+    dataset: list[str] = typer.Option(..., "--dataset", "-d", help="A dataset (.hdf5, .mcap, LeRobot or Minari folder); repeat for more."),
     recipe: str = typer.Option(None, "--recipe", help="Algorithm recipe from configs/recipe/ (default: offline-to-online; "
                                "paper = the published settings)."),
     preset: str = typer.Option(None, "--preset", help="Size preset from configs/agent/: small (CPU, default), paper (published), tiny."),

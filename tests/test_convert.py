@@ -18,16 +18,17 @@ from dcwm_pipeline.data.merge import merge_datasets
 from dcwm_pipeline.data.stats import dataset_stats
 from dcwm_pipeline.errors import DcwmError
 
-FORMATS = ["hdf5", "mcap", "lerobot"]
-OUT_NAME = {"hdf5": "out.hdf5", "mcap": "out.mcap", "lerobot": "out.lerobot"}
+FORMATS = ["hdf5", "mcap", "lerobot", "minari"]
+OUT_NAME = {"hdf5": "out.hdf5", "mcap": "out.mcap", "lerobot": "out.lerobot", "minari": "out-v0"}
 
 
 @pytest.fixture(scope="module")
 def sources(small_datasets, tmp_path_factory):
-    """The fixture dataset in all three formats."""
+    """The fixture dataset in all four formats."""
     folder = tmp_path_factory.mktemp("sources")
     lerobot = convert_dataset(small_datasets["hdf5"], "lerobot", folder / "reach.lerobot").path
-    return {**small_datasets, "lerobot": lerobot}
+    minari = convert_dataset(small_datasets["hdf5"], "minari", folder / "reach-v0").path
+    return {**small_datasets, "lerobot": lerobot, "minari": minari}
 
 
 @pytest.mark.parametrize("src", FORMATS)

@@ -1,4 +1,4 @@
-"""Datasets: the canonical Episode, and readers/writers for HDF5, MCAP and LeRobot v3 chosen by file type."""
+"""Datasets: the canonical Episode, and readers/writers for HDF5, MCAP, LeRobot v3 and Minari chosen by file type."""
 
 from __future__ import annotations
 
@@ -9,13 +9,14 @@ from dcwm_pipeline.data.episode import DatasetMetadata, Episode
 from dcwm_pipeline.data.hdf5_io import HDF5_MAGIC, HDF5Reader, HDF5Writer
 from dcwm_pipeline.data.lerobot_io import LeRobotReader, LeRobotWriter, is_lerobot_folder
 from dcwm_pipeline.data.mcap_io import MCAP_MAGIC, MCAPReader, MCAPWriter
+from dcwm_pipeline.data.minari_io import MinariReader, MinariWriter, is_minari_folder
 from dcwm_pipeline.errors import DcwmError
 
-FORMATS = {"hdf5": HDF5Writer, "mcap": MCAPWriter, "lerobot": LeRobotWriter}
+FORMATS = {"hdf5": HDF5Writer, "mcap": MCAPWriter, "lerobot": LeRobotWriter, "minari": MinariWriter}
 
 __all__ = ["Episode", "DatasetMetadata", "DatasetReader", "EpisodeWriter", "FORMATS", "open_dataset",
            "create_writer", "parse_formats", "dataset_format", "HDF5Reader", "HDF5Writer", "MCAPReader", "MCAPWriter",
-           "LeRobotReader", "LeRobotWriter"]
+           "LeRobotReader", "LeRobotWriter", "MinariReader", "MinariWriter"]
 
 
 class EpisodeWriter(Protocol):
@@ -54,13 +55,13 @@ def create_writer(fmt: str, path: Path, metadata: DatasetMetadata, config_text: 
 
 
 def dataset_format(reader: DatasetReader) -> str:
-    """'hdf5', 'mcap' or 'lerobot' for an open reader."""
-    return {HDF5Reader: "hdf5", MCAPReader: "mcap", LeRobotReader: "lerobot"}.get(type(reader), "unknown")
+    """'hdf5', 'mcap', 'lerobot' or 'minari' for an open reader."""
+    return {HDF5Reader: "hdf5", MCAPReader: "mcap", LeRobotReader: "lerobot", MinariReader: "minari"}.get(type(reader), "unknown")
 
 
 def open_dataset(path: str | Path, recover: bool = False, allow_damaged: bool = False) -> DatasetReader:
     """Open a dataset of any supported format: a file by its magic bytes (not its extension), a LeRobot
-    v3.0 folder by its layout, `hf://USER/NAME[@REVISION]` by pulling it from the Hub once into the cache.
+    v3.0 or Minari folder by its layout, `hf://USER/NAME[@REVISION]` by pulling it from the Hub once into the cache.
 
     `recover=True` keeps the intact episodes of a file cut inside a record (MCAP); HDF5 files either open
     or are refused, since HDF5 keeps its index at the end. A damaged HDF5 (finished episodes that no longer
@@ -78,9 +79,12 @@ def open_dataset(path: str | Path, recover: bool = False, allow_damaged: bool = 
 
         regular_file(path, "a dataset")  # a FIFO named x.hdf5 would block the read below forever
     if path.is_dir():
+        if is_minari_folder(path):  # before LeRobot's test: a Minari folder has a data/ too
+            return MinariReader(path)
         if is_lerobot_folder(path):
             return LeRobotReader(path)
-        raise DcwmError(f"{path} is a folder but not a LeRobot dataset (no meta/ or data/); give an .hdf5 or .mcap file")
+        raise DcwmError(f"{path} is a folder but not a LeRobot dataset (no meta/ or data/) nor a Minari one "
+                        "(no data/metadata.json); give an .hdf5 or .mcap file")
     try:
         with open(path, "rb") as fh:
             head = fh.read(8)

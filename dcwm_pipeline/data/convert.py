@@ -1,6 +1,6 @@
-"""Convert a dataset between HDF5, MCAP and LeRobot v3: episode by episode through the canonical Episode.
+"""Convert a dataset between HDF5, MCAP, LeRobot v3 and Minari: episode by episode through the canonical Episode.
 
-Lossless for every field both formats hold (all three hold all of them): arrays keep their dtype and
+Lossless for every field both formats hold (all four hold all of them): arrays keep their dtype and
 bits, images their pixels, and the dataset metadata, resolved config and per-episode info carry over.
 The output is built under a temporary name and renamed into place when complete, so a failed or
 interrupted conversion never leaves a half-written dataset under the requested name, and an existing
@@ -53,10 +53,11 @@ def write_dataset(episodes: Iterable[Episode], fmt: str, out: Path, metadata: Da
     check_output(out, overwrite)
     start = time.perf_counter()
     tmp = out.with_name(f".{out.name}.partial")
-    target = out if fmt == "lerobot" else tmp  # the LeRobot writer builds in its own .partial folder and renames
+    staged = fmt in ("lerobot", "minari")  # these writers build in their own .partial folder and rename
+    target = out if staged else tmp
     n = steps = 0
     try:
-        with create_writer(fmt, target, metadata, config_text, overwrite=True if fmt != "lerobot" else overwrite) as writer:
+        with create_writer(fmt, target, metadata, config_text, overwrite=overwrite if staged else True) as writer:
             for episode in episodes:
                 writer.write(episode)
                 n += 1
