@@ -11,7 +11,7 @@ from rich.table import Table
 
 from .common import console, user_errors
 
-PACKAGES = ("dcwm", "torch", "lerobot", "mujoco", "metaworld", "dm-control", "gymnasium", "numpy", "h5py", "mcap", "typer")
+PACKAGES = ("dcwm", "torch", "lerobot", "mujoco", "metaworld", "dm-control", "gymnasium", "numpy", "h5py", "mcap", "minari", "typer")
 
 
 @user_errors

@@ -3,6 +3,7 @@ one it wrote, and pretrain trains on ours. Round trips with the other formats ar
 
 from __future__ import annotations
 
+import minari  # a dependency (pyproject): an install without it fails here rather than skipping
 import numpy as np
 import pytest
 from cli_helpers import run
@@ -10,8 +11,6 @@ from cli_helpers import run
 from dcwm_pipeline.collect import CollectConfig, collect
 from dcwm_pipeline.data import open_dataset
 from dcwm_pipeline.errors import DcwmError
-
-minari = pytest.importorskip("minari", reason="the minari format needs the minari package (pyproject dependency)")
 
 
 def same_bits(a, b) -> bool:

@@ -41,10 +41,8 @@ def _require_minari() -> None:
 
 
 def is_minari_folder(path: Path) -> bool:
-    """A Minari dataset folder: data/metadata.json beside data/main_data.hdf5 (or the data/ folder itself)."""
-    path = Path(path)
-    return path.is_dir() and ((path / "data" / "metadata.json").is_file() or (path / "metadata.json").is_file()
-                              and path.name == "data")
+    """A Minari dataset folder (`<root>/<dataset id>`): it holds data/metadata.json."""
+    return (Path(path) / "data" / "metadata.json").is_file()
 
 
 def check_dataset_id(name: str) -> str:
@@ -177,10 +175,9 @@ class MinariReader:
         from minari import MinariDataset
 
         self.path = Path(path)
-        data = self.path if self.path.name == "data" and (self.path / "metadata.json").is_file() else self.path / "data"
         where = str(self.path)
         try:
-            self.dataset = MinariDataset(data)
+            self.dataset = MinariDataset(self.path / "data")
         except Exception as exc:  # what Minari trips on in a damaged folder: its message, short
             raise DcwmError(f"{self.path}: Minari cannot load it ({type(exc).__name__}: {short(exc)})") from None
         record = self.dataset.storage.metadata.get(DCWM_KEY)
