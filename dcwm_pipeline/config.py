@@ -77,13 +77,39 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
     return value
 
 
+# Every settings dataclass and what its keys are, so an unknown key can be named where it belongs. The classes
+# live in modules above this one: they are imported only when an error needs them.
+SETTINGS = {
+    "AgentConfig": ("dcwm_pipeline.model.config", "an agent setting (--set on pretrain and finetune, a preset or recipe)"),
+    "EnvConfig": ("dcwm_pipeline.envs.base", "an environment protocol setting (--set on collect and evaluate, configs/env/)"),
+    "PretrainConfig": ("dcwm_pipeline.training.offline", "a pretrain option (a `dcwm pretrain` flag, a recipe's pretrain:)"),
+    "FinetuneConfig": ("dcwm_pipeline.training.online", "a finetune option (a `dcwm finetune` flag, a recipe's finetune:)"),
+}
+
+
+def belongs_elsewhere(cls: type, keys: list[str]) -> str:
+    """'; x is an environment protocol setting (…)' for the unknown keys another settings dataclass has."""
+    import importlib
+
+    notes = []
+    for name, (module, what) in SETTINGS.items():
+        if name != cls.__name__:
+            other = {f.name for f in dataclasses.fields(getattr(importlib.import_module(module), name))}
+            hits = [k for k in keys if k in other]
+            if hits:
+                notes.append(f"{', '.join(hits)} {'is' if len(hits) == 1 else 'are'} {what}")
+    return "".join(f"; {note}" for note in notes)
+
+
 def build(cls: type[T], values: dict[str, Any]) -> T:
-    """Build a dataclass from a mapping, rejecting unknown keys with the list of known ones."""
+    """Build a dataclass from a mapping, rejecting unknown keys with the list of known ones (and, for a key of
+    another settings dataclass, where it belongs)."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(values) - names)
     if unknown:
-        raise DcwmError(f"unknown config key(s) {', '.join(unknown)} for {cls.__name__}; known: {', '.join(sorted(names))}")
+        raise DcwmError(f"unknown config key(s) {', '.join(unknown)} for {cls.__name__}{belongs_elsewhere(cls, unknown)}; "
+                        f"known: {', '.join(sorted(names))}")
     kwargs = {k: _coerce(v, hints[k], k) for k, v in values.items()}
     return check_values(cls(**kwargs))
 

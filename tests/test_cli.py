@@ -41,6 +41,7 @@ def test_collect_inspect_validate_end_to_end(tmp_path):
     (["collect", "--episodes", "0"], "--episodes must be"),
     (["collect", "--set", "action_repeat"], "key=value"),
     (["collect", "--set", "frame_skip=3"], "unknown config key(s) frame_skip"),
+    (["collect", "--set", "latent_dim=3"], "latent_dim is an agent setting (--set on pretrain and finetune"),
 ])
 def test_bad_collect_input_is_one_line_and_exit_2(tmp_path, args, fragment):
     assert_user_error(run(*args, "--episodes" if "--episodes" not in args else "--seed", "1", "--out", str(tmp_path)), fragment)
@@ -111,4 +112,5 @@ def test_pyproject_lists_every_package_so_a_wheel_install_is_complete():
     root = Path(__file__).resolve().parents[1]
     listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
     found = {".".join(p.parent.relative_to(root).parts) for p in (root / "dcwm_pipeline").rglob("__init__.py")}
-    assert found | {"dcwm_pipeline.cli"} == listed
+    configs = {"dcwm_pipeline.configs"} | {f"dcwm_pipeline.configs.{d.name}" for d in (root / "configs").iterdir() if d.is_dir()}
+    assert found | {"dcwm_pipeline.cli"} | configs == listed  # configs/ and each folder in it ship as package data
