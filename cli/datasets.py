@@ -26,11 +26,13 @@ def inspect_command(
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     recover: bool = typer.Option(False, "--recover", help="Show the intact episodes of a file cut inside a record."),
 ) -> None:
-    """Episodes, steps, success rate, returns, shapes and metadata of a dataset."""
+    """Episodes, steps, success rate, returns, shapes and metadata of a dataset; of a model log (`evaluate --log-model`),
+    also what the model predicted against what happened (surprise, next-code accuracy, reward error)."""
     with open_dataset(path, recover=recover) as reader:
         s = summarize(reader)
+    model = _model_summary(s.path) if s.format == "mcap" else None
     if as_json:
-        print(json.dumps(s.to_dict(), indent=2))
+        print(json.dumps({**s.to_dict(), **({"model": model} if model else {})}, indent=2))
         return
     table = Table(title=str(path), show_header=False)
     table.add_column("field", style="bold")
@@ -50,9 +52,34 @@ def inspect_command(
     ]
     rows += [(f"images/{cam}", f"uint8 {['T+1', *shape]}") for cam, shape in s.image_shapes.items()]
     rows += [("seed", str(md.get("seed"))), ("dcwm", f"{md['dcwm_version']} (schema {md['schema_version']})")]
+    if model:
+        rows += [("model: surprise", f"{model['surprise_mean']:.3f} nats per code position (mean)"),
+                 ("model: next code", f"accuracy {model['next_code_acc']:.1%} one step, {_num(model['horizon_code_acc'], '.1%')} "
+                                      f"{model['horizon']} steps ahead; codebook usage {model['codebook_usage']:.1%}"),
+                 ("model: reward", f"MAE {model['reward_mae']:.3f}, corr(predicted, real) {_num(model['reward_corr'])}, "
+                                   f"moves against the real one at {_num(model['reward_opposite_moves'], '.0%')} of its changes"),
+                 ("model: value", f"corr(Q of the action, real return-to-go) {_num(model['value_corr'])}")]
+        if "elite_std_mean" in model:
+            rows.append(("model: planner", f"elite spread {model['elite_std_mean']:.3f}"
+                         + (f", |chosen − prior| {model['chosen_minus_prior']:.3f}" if "chosen_minus_prior" in model else "")))
     for field, value in rows:
         table.add_row(field, value)
     console.print(table)
+
+
+def _num(value: float | None, fmt: str = "+.2f") -> str:
+    return "n/a" if value is None else format(value, fmt)
+
+
+def _model_summary(path: Path) -> dict | None:
+    """The summary of a model log's /model/* topics, or None for a plain dataset."""
+    from dcwm_pipeline.model_log import has_model_topics, read_model_log
+
+    if not has_model_topics(path):
+        return None
+    log = read_model_log(path)
+    summary = {k: (None if isinstance(v, float) and v != v else v) for k, v in log.summary().items()}  # NaN is not JSON
+    return {**summary, "horizon": log.info.get("horizon")}
 
 
 @app.command("validate")

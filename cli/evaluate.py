@@ -31,6 +31,9 @@ def evaluate_command(
     env_set: list[str] = typer.Option(None, "--set", help="Override the environment protocol, e.g. --set max_env_steps=500."),
     plan_set: list[str] = typer.Option(None, "--plan", help="Plan with other MPPI settings than the checkpoint's, "
                                        "e.g. --plan mppi_trust_radius=0.2 (the offline recipe; see README)."),
+    log_model: bool = typer.Option(False, "--log-model", help="Per episode, write videos/*.mcap: the real episode with the "
+                                   "camera image beside what the model predicted (reward, value, codes, plan); Foxglove/Rerun "
+                                   "open it, `dcwm datasets inspect` summarises it."),
 ) -> None:
     """Run seeded evaluation episodes; write eval_info.json, metrics.csv, videos/*.mp4 and plots/*.png.
 
@@ -41,7 +44,8 @@ def evaluate_command(
     cfg = EvaluateConfig(**given(task=task, checkpoint=str(checkpoint) if checkpoint else None, policy=policy, mode=mode,
                                  episodes=episodes, seed=seed, baselines=baselines, videos=videos, camera=camera,
                                  video_size=video_size, out=str(out) if out else None, device=device, overwrite=overwrite,
-                                 env=parse_overrides(env_set), planner=parse_overrides(plan_set)))
+                                 env=parse_overrides(env_set), planner=parse_overrides(plan_set),
+                                 log_model=log_model))
     check_values(cfg)
     check_out_folder(out)
     note_output(out)
@@ -61,7 +65,8 @@ def evaluate_command(
         f"{info['task']} ({info['mode']}), {a['episodes']} episodes: success_any {a['success_any']:.0%} "
         f"(95% CI {a['success_any_ci95'][0]:.0%}–{a['success_any_ci95'][1]:.0%}), success_final {a['success_final']:.0%}, "
         f"return {a['return_mean']:.1f} ± {a['return_std']:.1f}\nresults: {info['out']}/eval_info.json, metrics.csv"
-        + (f", videos/ ({videos})" if videos else "") + f"; plots: {', '.join(Path(p).name for p in info['plots'])}",
+        + (f", videos/ ({videos})" if videos else "") + (f", videos/*.mcap ({episodes}, model log)" if log_model else "")
+        + f"; plots: {', '.join(Path(p).name for p in info['plots'])}",
         highlight=False,
     )
     for name, b in info["baselines"].items():

@@ -85,6 +85,14 @@ def _encode_png(image: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+def _encode_jpeg(image: np.ndarray) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(image).save(buf, format="JPEG", quality=90)
+    return buf.getvalue()
+
+
 def _decode_png(data: bytes) -> np.ndarray:
     from PIL import Image
 
@@ -96,10 +104,13 @@ class MCAPWriter:
 
     extension = ".mcap"
 
-    def __init__(self, path: Path, metadata: DatasetMetadata, config_text: str = "", overwrite: bool = False) -> None:
+    def __init__(self, path: Path, metadata: DatasetMetadata, config_text: str = "", overwrite: bool = False,
+                 image_format: str = "png") -> None:
         self.path = prepare_output(Path(path), overwrite)
         self.metadata = metadata
         self._m = _Messages()
+        # png for datasets (lossless, so conversions round-trip); jpeg for inspection logs, ~10x smaller
+        self._image_format, self._encode_image = {"png": ("png", _encode_png), "jpeg": ("jpeg", _encode_jpeg)}[image_format]
         try:
             self._stream = open(self.path, "wb")
         except OSError as exc:
@@ -155,7 +166,7 @@ class MCAPWriter:
                                                            terminated=bool(term[k - 1]), truncated=bool(trunc[k - 1])).SerializeToString(), t, k - 1)
             w.add_message(self._ch_state, t, m.Vector(episode=e, step=k, data=obs[k]).SerializeToString(), t, k)
             for cam, channel in self._ch_images.items():
-                image = m.CompressedImage(frame_id=cam, format="png", data=_encode_png(episode.images[cam][k]))
+                image = m.CompressedImage(frame_id=cam, format=self._image_format, data=self._encode_image(episode.images[cam][k]))
                 image.timestamp.FromNanoseconds(t)
                 w.add_message(channel, t, image.SerializeToString(), t, k)
             if k < T:
@@ -169,6 +180,16 @@ class MCAPWriter:
         self._stream.flush()
         self._clock_ns = t_end + dt
         self._episodes += 1
+
+    def add_topic(self, topic: str, schema_name: str, schema_data: bytes) -> int:
+        """A channel for messages beyond the dataset's own (protobuf, `schema_data` a FileDescriptorSet)."""
+        return self._writer.register_channel(topic, "protobuf", self._writer.register_schema(schema_name, "protobuf", schema_data))
+
+    def add_message(self, channel: int, log_time_ns: int, data: bytes, sequence: int = 0) -> None:
+        self._writer.add_message(channel, log_time_ns, data, log_time_ns, sequence)
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.add_metadata(name, data)
 
     def close(self, complete: bool = True) -> None:
         """Write the summary and footer, also after a producer stopped early, so plain readers open the file.

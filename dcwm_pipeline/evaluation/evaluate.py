@@ -44,6 +44,7 @@ class EvaluateConfig:
     overwrite: bool = False
     env: dict[str, Any] = field(default_factory=dict)
     planner: dict[str, Any] = field(default_factory=dict)  # MPPI settings other than the checkpoint's
+    log_model: bool = False  # with a checkpoint: per episode, an MCAP of the real episode beside the model's predictions
 
 
 def _out_dir(cfg: EvaluateConfig, task: str) -> Path:
@@ -74,6 +75,8 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
         raise DcwmError(f"--videos {cfg.videos} must be between 0 and --episodes {cfg.episodes}")
     if cfg.mode not in ("mppi", "policy"):
         raise DcwmError(f"unknown --mode {cfg.mode!r}; use mppi or policy")
+    if cfg.log_model and cfg.checkpoint is None:
+        raise DcwmError("--log-model logs a world model's predictions; it needs --checkpoint")
     env_id = cfg.task
     if env_id is None:
         if cfg.checkpoint is None:
@@ -85,7 +88,7 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
     env_cfg = load_env_config(prefix, cfg.env)
     env = make_env(f"{prefix}/{task}", env_cfg)
     try:
-        if cfg.videos and cfg.camera not in env.spec.cameras:
+        if (cfg.videos or cfg.log_model) and cfg.camera not in env.spec.cameras:
             raise DcwmError(f"unknown camera {cfg.camera!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}")
         run_dir, env_steps, label = None, 0, cfg.policy or ""
         if cfg.checkpoint is not None:
@@ -113,17 +116,26 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
                 raise DcwmError(f"{out} already exists; pass --overwrite to replace it")
             shutil.rmtree(out)
         (out / "plots").mkdir(parents=True, exist_ok=True)
+        if cfg.log_model:
+            from dcwm_pipeline.model_log import PlanRecorder, log_episode
+
+            recorder = PlanRecorder(policy)
 
         rows = []
         for i in range(cfg.episodes):
             seed = cfg.seed + i
-            cams = (cfg.camera,) if i < cfg.videos else ()
-            ep = rollout(env, policy, seed, cams, cfg.video_size)
+            cams = (cfg.camera,) if i < cfg.videos or cfg.log_model else ()
+            ep = rollout(env, recorder if cfg.log_model else policy, seed, cams, cfg.video_size)
             video = None
-            if cams:
+            if cams and i < cfg.videos:
                 video = write_mp4(out / "videos" / f"episode_{i:03d}_seed{seed}.mp4", ep.images[cfg.camera], env.spec.control_freq)
                 video = str(video.relative_to(out))
             row = {**_row(ep, seed), "video": video}
+            if cfg.log_model:
+                info = {"checkpoint": cfg.checkpoint, "mode": cfg.mode, "planner": dict(cfg.planner)}
+                path = log_episode(out / "videos" / f"episode_{i:03d}_seed{seed}.mcap", agent, ep, recorder.plans, env.spec,
+                                   cfg.camera, info)
+                row["model_log"] = str(path.relative_to(out))
             rows.append(row)
             if on_episode is not None:
                 on_episode(i, row)

@@ -13,6 +13,7 @@ around the prior policy's trajectory: a model learned offline can rank only acti
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol
 
 import torch
@@ -32,11 +33,26 @@ class LatentModel(Protocol):
     def prior_action(self, obs: torch.Tensor, feat: torch.Tensor) -> torch.Tensor: ...
 
 
+@dataclass(frozen=True)
+class PlanRecord:
+    """What one plan saw, for inspection (`MPPIPlanner.keep_last`): first-step actions and the last iteration's elites."""
+
+    chosen: torch.Tensor  # [E, A] the action returned (after exploration noise)
+    prior: torch.Tensor | None  # [E, A] the prior policy's first action (None without prior trajectories)
+    elite_mean: torch.Tensor  # [E, A] the elites' score-weighted mean first action
+    elite_std: torch.Tensor  # [E, A] the elites' score-weighted spread of the first action
+    elite_returns: torch.Tensor  # [E, K] J of each elite, best first
+    trust_low: torch.Tensor | None  # [E, A] the trust region's box on the first action (None: unconstrained)
+    trust_high: torch.Tensor | None
+
+
 class MPPIPlanner:
     def __init__(self, model: LatentModel, cfg: AgentConfig, act_dim: int, generator: torch.Generator) -> None:
         self.model, self.cfg, self.act_dim = model, cfg, act_dim
         self.generator = generator
         self._mean: torch.Tensor | None = None
+        self.keep_last = False  # True: each plan leaves its PlanRecord in `last` (inspection; off on the normal path)
+        self.last: PlanRecord | None = None
 
     def reset(self) -> None:
         """Forget the warm start (call at every episode start)."""
@@ -110,4 +126,11 @@ class MPPIPlanner:
             chosen = elite_actions[torch.arange(E, device=device), pick, 0]
         if explore_std > 0:
             chosen = chosen + explore_std * self._randn(E, A, device=device)
-        return chosen.clamp(-1, 1)
+        chosen = chosen.clamp(-1, 1)
+        if self.keep_last:
+            trust = cfg.mppi_trust_radius is not None
+            self.last = PlanRecord(chosen=chosen, prior=actions[:, N, 0] if P else None, elite_mean=mean[:, 0],
+                                   elite_std=((w * (elite_actions - mean.unsqueeze(1)) ** 2).sum(1)).sqrt()[:, 0],
+                                   elite_returns=elite_value, trust_low=lo[:, 0, 0] if trust else None,
+                                   trust_high=hi[:, 0, 0] if trust else None)
+        return chosen
