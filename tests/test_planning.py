@@ -132,3 +132,19 @@ def test_the_first_prior_action_comes_from_prior_action_at_the_real_observation(
     planner = MPPIPlanner(ObsPrior(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
     a = planner.plan(torch.zeros(2, 3))
     torch.testing.assert_close(a, torch.full((2, 3), 0.5), atol=2e-4, rtol=0)
+
+
+def test_keeping_the_last_plan_records_it_without_changing_the_action():
+    cfg = AgentConfig(**{**CFG.__dict__, "mppi_trust_radius": 0.1, "mppi_mean_init": "policy"})
+    plain = MPPIPlanner(StepTargets(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
+    kept = MPPIPlanner(StepTargets(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
+    kept.keep_last = True
+    obs = torch.zeros(2, 3)
+    a_plain, a_kept = plain.plan(obs), kept.plan(obs)
+    torch.testing.assert_close(a_plain, a_kept, atol=0, rtol=0)
+    assert plain.last is None  # off on the normal path
+    rec = kept.last
+    torch.testing.assert_close(rec.chosen, a_kept)
+    assert rec.elite_returns.shape == (2, cfg.num_elites) and (rec.elite_returns.diff(dim=1) <= 0).all()  # best first
+    torch.testing.assert_close(rec.trust_high - rec.trust_low, torch.full((2, 3), 0.2))  # the prior is 0: a box of ±0.1
+    assert (rec.elite_std >= 0).all() and ((rec.trust_low <= rec.chosen) & (rec.chosen <= rec.trust_high)).all()
