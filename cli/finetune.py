@@ -31,6 +31,9 @@ def finetune_command(
     eval_every: int = typer.Option(None, "--eval-every", help="Evaluate every K env steps, and at the end (default: 5000)."),
     eval_episodes: int = typer.Option(None, "--eval-episodes", help="Episodes per evaluation (default: 5)."),
     checkpoint_every: int = typer.Option(None, "--checkpoint-every", help="Checkpoint (with the online buffer) every K env steps (default: 5000)."),
+    log_model_every: int = typer.Option(None, "--log-model-every", help="At the first evaluation after every K env steps, "
+                                        "also write each episode's model log (<out>/model_logs/<env_step>/*.mcap; see "
+                                        "`evaluate --log-model`). Default 0: off."),
     record: Path = typer.Option(None, "--record", help="Also write the online episodes as a dataset (.hdf5 or .mcap)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out (and --record file)."),
@@ -52,7 +55,7 @@ def finetune_command(
                                   recipe=recipe, preset=preset, steps=steps, out=str(out) if out else None, seed=seed, device=device,
                                   offline_ratio=offline_ratio, updates_per_step=updates_per_step, seed_episodes=seed_episodes,
                                   eval_every=eval_every, eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
-                                  record=str(record) if record else None, resume=resume, overwrite=overwrite,
+                                  log_model_every=log_model_every, record=str(record) if record else None, resume=resume, overwrite=overwrite,
                                   overrides=parse_overrides(agent_set)))
     if cfg.checkpoint:
         trained_on = read_checkpoint_info(cfg.checkpoint).env_id

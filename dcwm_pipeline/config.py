@@ -96,7 +96,7 @@ RANGES: dict[str, dict[str, tuple[float, float, bool]]] = {
     "FinetuneConfig": {"steps": (1, BIG, False), "seed": (0, SEED_MAX, False), "offline_ratio": (0, 1, False),
                        "updates_per_step": (1, 1000, False), "seed_episodes": (0, 10**6, False),
                        "eval_every": (1, BIG, False), "eval_episodes": (1, 10**5, False),
-                       "checkpoint_every": (1, BIG, False)},
+                       "checkpoint_every": (1, BIG, False), "log_model_every": (0, BIG, False)},
     "CollectConfig": {"episodes": (1, 10**7, False), "seed": (0, SEED_MAX, False), "noise": (0, 100, False),
                       "epsilon": (0, 1, False), "image_size": (16, 1024, False)},
     "EvaluateConfig": {"episodes": (1, 10**5, False), "seed": (0, SEED_MAX, False), "videos": (0, 10**5, False),

@@ -148,3 +148,30 @@ def test_rerun_reads_the_model_log(logged, tmp_path):
     images = rec.view(index="log_time", contents="/observation/images/corner2").select().read_all()
     frames = [row[0] for row in images.column("/observation/images/corner2:foxglove.CompressedImage:message").to_pylist() if row]
     assert len(frames) == 101 and frames[0]["format"] == "jpeg"
+
+
+def test_the_foxglove_layout_plots_only_logged_fields_and_places_every_panel():
+    import re
+
+    from dcwm_pipeline.model_log import PREFIX
+
+    layout = json.loads((Path(__file__).parents[1] / "configs" / "foxglove" / "dcwm-inspect.json").read_text())
+    fields = {f"{topic}.{f}" for topic, (_, names, _, _) in TOPICS.items() for f in names}
+    assert PREFIX and fields
+    plotted = [p["value"] for k, panel in layout["configById"].items() if k.startswith("Plot!") for p in panel["paths"]]
+    assert plotted and all(re.sub(r"\[-?\d+\]$", "", v) in fields for v in plotted), plotted
+    assert layout["configById"]["Image!camera"]["imageMode"]["imageTopic"] == "/observation/images/corner2"
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    assert sorted(leaves(layout["layout"])) == sorted(layout["configById"])
+
+
+def test_finetune_logs_its_evaluation_episodes_every_k_env_steps(logged, tmp_path):
+    res = run("finetune", "--checkpoint", logged / "pre", "--steps", 400, "--eval-every", 200, "--eval-episodes", 1,
+              "--log-model-every", 400, "--out", tmp_path / "ft")
+    assert res.returncode == 0, res.stderr
+    assert sorted(p.name for p in (tmp_path / "ft" / "model_logs").iterdir()) == ["400"]  # not at 200: K is 400
+    log = read_model_log(tmp_path / "ft" / "model_logs" / "400" / "episode_000_seed10000000.mcap")
+    assert log.info["env_steps"] == 400 and log.episode.length == 100 and np.isfinite(log["value.planner_return"]).all()

@@ -64,6 +64,7 @@ class FinetuneConfig:
     eval_episodes: int = 5
     checkpoint_every: int = 5_000  # env steps (taken at the next episode end)
     record: str | None = None  # also write the online episodes as a dataset (.hdf5 / .mcap)
+    log_model_every: int = 0  # env steps: model logs of the next evaluation's episodes (dcwm_pipeline.model_log); 0 off
     resume: bool = False
     overwrite: bool = False
     overrides: dict[str, Any] = field(default_factory=dict)
@@ -196,15 +197,27 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
         save_checkpoint(run_dir, state["env_steps"], agent, spec.env_id, datasets, replay=online.state_arrays() if online.episodes else None,
                         extra={**state, "numpy_rng": rng.bit_generator.state})
 
-    def evaluate_now() -> dict[str, float]:
+    def evaluate_now(log_dir: Path | None = None) -> dict[str, float]:
         policy = AgentPolicy(agent, "mppi")
-        eps = [rollout(env, policy, EVAL_SEED_BASE + cfg.seed * 1000 + k) for k in range(cfg.eval_episodes)]
+        if log_dir is not None:  # the same episodes, with the camera and the planner's picture kept
+            from dcwm_pipeline.model_log import PlanRecorder, log_episode
+
+            recorder, camera = PlanRecorder(policy), "corner2" if "corner2" in spec.cameras else spec.cameras[0]
+            eps = []
+            for k in range(cfg.eval_episodes):
+                seed = EVAL_SEED_BASE + cfg.seed * 1000 + k
+                eps.append(rollout(env, recorder, seed, (camera,), 128))
+                log_episode(log_dir / f"episode_{k:03d}_seed{seed}.mcap", agent, eps[-1], recorder.plans, spec, camera,
+                            {"checkpoint": str(run_dir), "mode": "mppi", "env_steps": state["env_steps"]})
+        else:
+            eps = [rollout(env, policy, EVAL_SEED_BASE + cfg.seed * 1000 + k) for k in range(cfg.eval_episodes)]
         return {"eval_success_any": float(np.mean([e.success_any for e in eps])),
                 "eval_success_final": float(np.mean([e.success_final for e in eps])),
                 "eval_return": float(np.mean([e.total_return for e in eps]))}
 
     t0 = time.perf_counter()
     last: dict[str, float] = {}
+    log_block = state["env_steps"] // cfg.log_model_every if cfg.log_model_every else 0  # log when a multiple of K is passed
     try:
         while state["env_steps"] < cfg.steps:
             ep_index = state["episode"]
@@ -238,7 +251,11 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
                    "explore_std": 1.0 if random_phase else std, "env_steps_per_s": state["env_steps"] / (time.perf_counter() - t0),
                    "elapsed_s": time.perf_counter() - t0, **{k: v for k, v in last.items() if k in METRICS}}
             if state["env_steps"] >= state["next_eval"] or state["env_steps"] >= cfg.steps:
-                row.update(evaluate_now())
+                log_dir = None
+                if cfg.log_model_every and state["env_steps"] // cfg.log_model_every > log_block:
+                    log_block = state["env_steps"] // cfg.log_model_every
+                    log_dir = run_dir / "model_logs" / str(state["env_steps"])
+                row.update(evaluate_now(log_dir))
                 state["next_eval"] += cfg.eval_every
             logger.log(state["env_steps"], row)
             if on_episode is not None:
