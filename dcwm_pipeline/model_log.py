@@ -190,7 +190,7 @@ def write_model_log(path: Path, episode: Episode, cols: dict[str, np.ndarray], m
 
 
 def log_episode(path: Path, agent: Any, episode: Episode, plans: list[PlanRecord], spec: Any, camera: str,
-                info: dict[str, Any]) -> Path:
+                info: dict[str, Any], overwrite: bool = False) -> Path:
     """Predictions for an episode rolled out with one camera (a PlanRecorder's plans), written next to its video."""
     image_size = tuple(episode.images[camera].shape[1:3])
     md = DatasetMetadata(env_id=spec.env_id, suite=spec.suite, task=spec.task, obs_dim=spec.obs_dim, act_dim=spec.act_dim,
@@ -201,7 +201,7 @@ def log_episode(path: Path, agent: Any, episode: Episode, plans: list[PlanRecord
     info = {**info, "seed": episode.info.get("seed"), "horizon": c.mppi_horizon, "gamma": c.gamma, "recipe": c.recipe,
             "mppi_trust_radius": c.mppi_trust_radius, "mppi_action": c.mppi_action, "reward_input": c.reward_input}
     path.parent.mkdir(parents=True, exist_ok=True)
-    return write_model_log(path, episode, episode_predictions(agent, episode, plans), md, info)
+    return write_model_log(path, episode, episode_predictions(agent, episode, plans), md, info, overwrite)
 
 
 @dataclass

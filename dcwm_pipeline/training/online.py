@@ -208,7 +208,8 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
                 seed = EVAL_SEED_BASE + cfg.seed * 1000 + k
                 eps.append(rollout(env, recorder, seed, (camera,), 128))
                 log_episode(log_dir / f"episode_{k:03d}_seed{seed}.mcap", agent, eps[-1], recorder.plans, spec, camera,
-                            {"checkpoint": str(run_dir), "mode": "mppi", "env_steps": state["env_steps"]})
+                            {"checkpoint": str(run_dir), "mode": "mppi", "env_steps": state["env_steps"]},
+                            overwrite=True)  # a resumed run redoes an evaluation its kill cut short
         else:
             eps = [rollout(env, policy, EVAL_SEED_BASE + cfg.seed * 1000 + k) for k in range(cfg.eval_episodes)]
         return {"eval_success_any": float(np.mean([e.success_any for e in eps])),
