@@ -49,6 +49,18 @@ def main() -> None:
     print(f"evaluate {plain:.1f} s, with --log-model {logged:.1f} s: ratio {logged / plain:.2f}x "
           f"(all: plain {[round(t, 1) for t in times[False]]}, logged {[round(t, 1) for t in times[True]]}); same results: {same}")
     print(f"model log: {np.mean(sizes) / 1e6:.2f} MB per episode ({min(sizes)}–{max(sizes)} bytes)")
+    # the post-episode work alone (predictions in one pass + writing the file), redone on the logged episodes
+    from dcwm_pipeline.envs import make_env
+    from dcwm_pipeline.model_log import log_episode
+    from dcwm_pipeline.training.checkpoint import load_agent
+
+    agent, spec = load_agent(args.checkpoint, device="cpu"), make_env(results[True]["task"]).spec
+    t0 = time.perf_counter()
+    for p in paths:
+        log_episode(Path(args.out) / "again" / p.name, agent, read_model_log(p).episode, [], spec, "corner2", {}, overwrite=True)
+    per_episode = logged / args.episodes
+    print(f"post-episode logging (predictions + write, no plan): {(time.perf_counter() - t0) / len(paths):.2f} s per episode, "
+          f"of {per_episode:.1f} s per logged episode")
     for p in paths:
         s = read_model_log(p).summary()
         print(json.dumps({"file": p.name, **{k: round(v, 3) for k, v in s.items()}}))
