@@ -32,7 +32,7 @@ def main() -> None:
 
     times: dict[bool, list[float]] = {False: [], True: []}
     results = {}
-    for r in range(args.repeats):
+    for _ in range(args.repeats):
         for log_model in (False, True):
             cfg = EvaluateConfig(checkpoint=args.checkpoint, episodes=args.episodes, baselines=False, log_model=log_model,
                                  video_size=args.video_size, out=f"{args.out}/{'logged' if log_model else 'plain'}", overwrite=True,

@@ -9,9 +9,8 @@ Give evaluation folders written by `dcwm evaluate --log-model` (e.g. the same ch
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
-
 import warnings
+from pathlib import Path
 
 import numpy as np
 
