@@ -6,7 +6,6 @@ import shlex
 import pytest
 import typer
 from cli_helpers import assert_user_error, run
-
 from dcwm_pipeline.cli.app import app
 
 
