@@ -91,3 +91,19 @@ def test_a_minari_folder_is_named_by_a_dataset_id(collected, tmp_path):
     with pytest.raises(DcwmError, match=r"named by its dataset id, <name>-v<version>"):
         convert_dataset(hdf5, "minari", tmp_path / "reach.minari")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_truncated_minari_file_is_one_line_not_a_traceback(collected, tmp_path):
+    """Minari opens main_data.hdf5 only when an episode is read: a cut file is a one-line error there too."""
+    import shutil
+
+    from cli_helpers import assert_user_error
+
+    _hdf5, folder = collected
+    damaged = tmp_path / folder.name
+    shutil.copytree(folder, damaged)
+    data = damaged / "data" / "main_data.hdf5"
+    data.write_bytes(data.read_bytes()[: data.stat().st_size // 3])
+    assert_user_error(run("datasets", "validate", damaged), "corrupt or truncated Minari file")
+    assert_user_error(run("pretrain", "--dataset", damaged, "--preset", "tiny", "--steps", 2, "--out", tmp_path / "run"),
+                      "corrupt or truncated Minari file")

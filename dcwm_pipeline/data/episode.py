@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -88,10 +89,14 @@ class Episode:
                 out.append(f"images/{cam} has {frames.shape[0]} frames, expected T+1 = {T + 1}")
         return out
 
-    def check(self, obs_dim: int | None = None, act_dim: int | None = None, where: str = "episode") -> None:
+    def check(self, obs_dim: int | None = None, act_dim: int | None = None, where: str = "episode",
+              cameras: Sequence[str] | None = None) -> None:
+        """Raise the first problem; with `cameras`, also when the episode's cameras are not the dataset's."""
         problems = self.problems(obs_dim, act_dim)
         if problems:
             raise DcwmError(f"{where}: {problems[0]}" + (f" (+{len(problems) - 1} more)" if len(problems) > 1 else ""))
+        if cameras is not None and set(self.images) != set(cameras):
+            raise DcwmError(f"{where} has cameras {sorted(self.images)}, dataset has {sorted(cameras)}")
 
 
 def episode_from_arrays(arrays: dict[str, np.ndarray], images: dict[str, np.ndarray] | None = None,

@@ -132,9 +132,7 @@ class LeRobotWriter:
     def _write(self, episode: Episode) -> None:
         md = self.metadata
         where = f"episode {len(self._infos)}"
-        episode.check(md.obs_dim, md.act_dim, where=where)
-        if set(episode.images) != set(md.cameras):
-            raise DcwmError(f"{where} has cameras {sorted(episode.images)}, dataset has {sorted(md.cameras)}")
+        episode.check(md.obs_dim, md.act_dim, where=where, cameras=md.cameras)
         T = episode.length
         zero_action = np.zeros(md.act_dim, np.float32)
         printed = io.StringIO()  # LeRobot prints a failed frame write (a full disk) and goes on; dcwm stops at the first

@@ -99,9 +99,7 @@ class MinariWriter:
 
         md = self.metadata
         where = f"episode {len(self._infos)}"
-        episode.check(md.obs_dim, md.act_dim, where=where)
-        if set(episode.images) != set(md.cameras):
-            raise DcwmError(f"{where} has cameras {sorted(episode.images)}, dataset has {sorted(md.cameras)}")
+        episode.check(md.obs_dim, md.act_dim, where=where, cameras=md.cameras)
         observations: Any = episode.observations
         if md.cameras:
             observations = {"state": episode.observations, "images": {cam: episode.images[cam] for cam in md.cameras}}
@@ -197,7 +195,11 @@ class MinariReader:
         return int(self.dataset.total_episodes)
 
     def episode(self, index: int) -> Episode:
-        data = self.dataset[index]
+        try:  # Minari opens main_data.hdf5 only now: a damaged one is the data's problem, as for dcwm's HDF5
+            data = self.dataset[index]
+        except (OSError, RuntimeError, ValueError, KeyError) as exc:
+            raise DcwmError(f"{self.path}: episode {index} cannot be read, a corrupt or truncated Minari file "
+                            f"({type(exc).__name__}: {short(exc)})") from None
         obs = data.observations
         images = {}
         if isinstance(obs, dict):
