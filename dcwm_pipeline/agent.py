@@ -12,7 +12,7 @@ import torch.nn.functional as F
 from dcwm_pipeline.data.replay import Batch
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.model.config import PLANNER_KEYS, AgentConfig
-from dcwm_pipeline.model.world_model import WorldModel, code_cross_entropy, fast_softmax
+from dcwm_pipeline.model.world_model import WorldModel, code_accuracy, code_cross_entropy
 from dcwm_pipeline.planning.mppi import MPPIPlanner
 
 ActMode = Literal["mppi", "policy"]
@@ -45,7 +45,7 @@ class DCWMAgent:
         self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)
         self.planner = MPPIPlanner(m, cfg, act_dim, self.generator)
         self.updates = 0
-        self._actor_metrics: dict[str, float] = {}  # the actor steps every other update; report its latest values
+        self._actor_metrics: dict[str, torch.Tensor] = {}  # the actor steps every other update; report its latest values
 
     # ---- acting ------------------------------------------------------------------------------------
     def set_planner(self, **overrides: Any) -> None:
@@ -83,57 +83,70 @@ class DCWMAgent:
         return {"obs": t(batch.obs), "act": t(batch.actions), "rew": t(batch.rewards) * s, "ret": t(batch.nstep_return) * s,
                 "disc": t(batch.nstep_discount), "next": t(batch.nstep_obs)}
 
-    def world_model_loss(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
-        """Horizon rollout in latent space: consistency (CE on next-code indices, or MSE) + reward MSE, weighted ρᵗ."""
+    def world_model_loss(self, b: dict[str, torch.Tensor], log: bool = True) -> tuple[torch.Tensor, dict[str, float]]:
+        """Horizon rollout in latent space: consistency (CE on next-code indices, or MSE) + reward MSE, weighted ρᵗ.
+
+        `log` False skips the metrics (accuracy, codebook usage, host syncs): the loss and its gradients are the same.
+        """
         cfg, m = self.cfg, self.model
         H = b["act"].shape[1]
         with torch.no_grad():
             target_codes = m.encode(b["obs"][:, 1:])
             target_idx = m.fsq.codes_to_indices(target_codes)
         feat = m.features(m.encode(b["obs"][:, 0]))
-        total = cons_sum = rew_sum = acc_sum = 0.0
+        total = 0.0
         weight_sum = 0.0
+        cons_sum, rew_sum, acc_sum = [], [], []
         metrics: dict[str, float] = {}
         encoder_bc = 0.0
         if cfg.bc_encoder_coef > 0:  # the actor's weights are held fixed here: only the encoder learns from it
             frozen = {k: v.detach() for k, v in m.actor.named_parameters()}
             bc = F.mse_loss(torch.tanh(torch.func.functional_call(m.actor, frozen, (feat,))), b["act"][:, 0])
             encoder_bc = cfg.bc_encoder_coef * bc
-            metrics["encoder_bc_loss"] = float(bc.detach())
+            if log:
+                metrics["encoder_bc_loss"] = float(bc.detach())
         for t in range(H):
             a = b["act"][:, t]
             logits = m.dynamics_logits(feat, a)
             if cfg.consistency == "ce":
                 cons = code_cross_entropy(logits, target_idx[:, t])
             else:
-                cons = F.mse_loss(fast_softmax(logits) @ m.fsq.codebook, target_codes[:, t])
+                cons = F.mse_loss(m.expected_codes(logits), target_codes[:, t])
             if cfg.dynamics == "stochastic":
                 next_codes = m.sample_codes(logits, self.generator)
             else:
-                next_codes = fast_softmax(logits) @ m.fsq.codebook
+                next_codes = m.expected_codes(logits)
             next_feat = m.features(next_codes)
             rew = F.mse_loss(m.predict_reward(feat, a, next_feat), b["rew"][:, t])
             w = cfg.rho ** t
             total = total + w * (cfg.consistency_coef * cons + cfg.reward_coef * rew)
             weight_sum += w
-            cons_sum += cons.detach()
-            rew_sum += rew.detach()
-            acc_sum += (logits.detach().argmax(-1) == target_idx[:, t]).float().mean()
+            if log:
+                cons_sum.append(cons.detach())
+                rew_sum.append(rew.detach())
+                acc_sum.append(code_accuracy(logits.detach(), target_idx[:, t]))
             feat = next_feat
-        usage = (F.one_hot(target_idx[:, 0], cfg.num_codes).sum(0) > 0).float().sum(-1).mean() / cfg.num_codes
-        metrics.update(consistency_loss=float(cons_sum) / H, reward_loss=float(rew_sum) / H,
-                       next_code_acc=float(acc_sum) / H, codebook_usage=float(usage))
+        if log:
+            d, C = cfg.latent_dim, cfg.num_codes  # codes used at each position, from one bincount over (position, code)
+            flat = (target_idx[:, 0] + torch.arange(d, device=target_idx.device) * C).flatten()
+            used = (torch.bincount(flat, minlength=d * C).view(d, C) > 0).float().sum(-1).mean() / C
+            means = torch.stack([torch.stack(cons_sum).mean(), torch.stack(rew_sum).mean(), torch.stack(acc_sum).mean(), used]).tolist()
+            metrics.update(zip(("consistency_loss", "reward_loss", "next_code_acc", "codebook_usage"), means))
         return total / weight_sum + encoder_bc, metrics
 
-    def update(self, batch: Batch) -> dict[str, float]:
-        """One gradient step of world model and critic; the actor and targets every `actor_update_freq`."""
+    def update(self, batch: Batch, log: bool = True) -> dict[str, float]:
+        """One gradient step of world model and critic; the actor and targets every `actor_update_freq`.
+
+        Returns the metrics when `log` (else {}): the learning is the same either way, but metrics cost reductions
+        and host syncs that the steps between logged ones need not pay.
+        """
         cfg, m = self.cfg, self.model
         b = self._tensors(batch)
-        wm_loss, metrics = self.world_model_loss(b)
+        wm_loss, metrics = self.world_model_loss(b, log)
         self.wm_optim.zero_grad(set_to_none=True)
         wm_loss.backward()
         wm_params = [p for g in self.wm_optim.param_groups for p in g["params"]]
-        metrics["wm_grad_norm"] = float(torch.nn.utils.clip_grad_norm_(wm_params, cfg.grad_clip))
+        grad_norm = torch.nn.utils.clip_grad_norm_(wm_params, cfg.grad_clip)
         self.wm_optim.step()
 
         with torch.no_grad():  # critic and actor learn on detached codes: no value gradient reaches the encoder
@@ -150,13 +163,15 @@ class DCWMAgent:
         torch.nn.utils.clip_grad_norm_(m.critic.parameters(), cfg.grad_clip)
         self.critic_optim.step()
         m.soft_update(m.critic, m.critic_target, cfg.tau)  # the Q target follows every critic step
-        metrics.update(wm_loss=float(wm_loss.detach()), critic_loss=float(critic_loss.detach()), q_mean=float(q.detach().mean()),
-                       q_target=float(y.mean()))
 
         if self.updates % cfg.actor_update_freq == 0:
             self._actor_step(b, feat0)
-        metrics.update(self._actor_metrics)
         self.updates += 1
+        if not log:
+            return {}
+        values = torch.stack([grad_norm, wm_loss.detach(), critic_loss.detach(), q.detach().mean(), y.mean()]).tolist()
+        metrics.update(zip(("wm_grad_norm", "wm_loss", "critic_loss", "q_mean", "q_target"), values))
+        metrics.update({k: float(v) for k, v in self._actor_metrics.items()})
         return metrics
 
     def update_prior(self, batch: Batch) -> dict[str, float]:
@@ -166,7 +181,7 @@ class DCWMAgent:
         with torch.no_grad():
             feat0 = self.model.features(self.model.encode(b["obs"][:, 0]))
         self._actor_step(b, feat0)
-        return dict(self._actor_metrics)
+        return {k: float(v) for k, v in self._actor_metrics.items()}
 
     def _actor_step(self, b: dict[str, torch.Tensor], feat0: torch.Tensor) -> None:
         cfg, m = self.cfg, self.model
@@ -182,7 +197,7 @@ class DCWMAgent:
         self.actor_optim.step()
         m.critic.requires_grad_(True)
         m.soft_update(m.actor, m.actor_target, cfg.tau)  # the policy target follows actor steps only
-        self._actor_metrics["actor_loss"] = float(actor_loss.detach())
+        self._actor_metrics["actor_loss"] = actor_loss.detach()  # a tensor: read only when a step logs
 
     def _actor_loss(self, a: torch.Tensor, feat: torch.Tensor, heads: torch.Tensor, data_act: torch.Tensor, bc_key: str) -> torch.Tensor:
         """TD3(+BC): −Q of the mean of 2 random heads, as the reference's actor, plus the BC term when bc_alpha > 0."""
@@ -192,7 +207,7 @@ class DCWMAgent:
             lam = self.cfg.bc_alpha / qa.abs().mean().detach().clamp_min(1e-6)
             bc = F.mse_loss(a, data_act)
             loss = lam * loss + bc
-            self._actor_metrics[bc_key] = float(bc.detach())
+            self._actor_metrics[bc_key] = bc.detach()
         return loss
 
     @torch.no_grad()
@@ -205,8 +220,8 @@ class DCWMAgent:
         for t in range(b["act"].shape[1]):
             a = b["act"][:, t]
             logits = m.dynamics_logits(feat, a)
-            accs.append(float((logits.argmax(-1) == target_idx[:, t]).float().mean()))
-            next_feat = m.expected_features(fast_softmax(logits))
+            accs.append(float(code_accuracy(logits, target_idx[:, t])))
+            next_feat = m.expected_features_of(logits)
             errs.append(float((m.predict_reward(feat, a, next_feat) - b["rew"][:, t]).abs().mean()) / self.cfg.reward_scale)
             feat = next_feat
         return {"heldout_next_code_acc": accs[0], "heldout_horizon_code_acc": float(np.mean(accs)),

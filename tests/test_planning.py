@@ -20,6 +20,9 @@ class StepTargets:
     def next_features(self, feat, action):
         return feat + 1.0
 
+    def planning_step(self, precision):
+        return self.next_features
+
     def predict_reward(self, feat, action, next_feat):
         h = feat[:, 0].long().clamp(0, len(TARGETS) - 1)
         return -((action - TARGETS[h]) ** 2).sum(-1)
@@ -82,7 +85,7 @@ def test_trust_radius_keeps_every_candidate_near_the_prior_policy():
     planner = MPPIPlanner(StepTargets(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
     seen = []
     value = planner.value
-    planner.value = lambda feat, actions, heads: (seen.append(actions.clone()), value(feat, actions, heads))[1]
+    planner.value = lambda feat, actions, heads, step=None: (seen.append(actions.clone()), value(feat, actions, heads, step))[1]
     first = planner.plan(torch.zeros(1, 3))
     assert max(float(a.abs().max()) for a in seen) <= 0.2 + 1e-6
     torch.testing.assert_close(planner._mean[0], TARGETS.clamp(-0.2, 0.2), atol=0.08, rtol=0)
@@ -113,9 +116,10 @@ def test_sample_mode_acts_with_an_elite_and_mean_mode_with_the_weighted_mean():
     planner = MPPIPlanner(StepTargets(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
     seen = []
     value = planner.value
-    planner.value = lambda feat, actions, heads: (seen.append(actions[:, 0].clone()), value(feat, actions, heads))[1]
+    planner.value = lambda feat, actions, heads, step=None: (seen.append(actions[:, 0].clone()), value(feat, actions, heads, step))[1]
     first = planner.plan(torch.zeros(1, 3))[0]
-    assert (seen[-1] - first).abs().sum(-1).min() < 1e-6  # one of the last round's candidates, exactly
+    candidates = torch.cat([seen[0], seen[-1]])  # the prior trajectories (scored once) and the last round's samples
+    assert (candidates - first).abs().sum(-1).min() < 1e-6  # one of them, exactly
     torch.testing.assert_close(first, GOAL, atol=0.15, rtol=0)
     mean_planner = MPPIPlanner(StepTargets(), CFG, act_dim=3, generator=torch.Generator().manual_seed(0))
     torch.testing.assert_close(mean_planner.plan(torch.zeros(1, 3))[0], mean_planner._mean[0, 0].clamp(-1, 1))

@@ -14,7 +14,8 @@ DYNAMICS = ("stochastic", "deterministic")
 CONSISTENCY = ("ce", "mse")
 # Settings that only change how the agent plans, so they may differ from the ones it was trained with.
 PLANNER_KEYS = ("mppi_horizon", "iterations", "num_samples", "num_pi_trajs", "num_elites", "min_std", "max_std",
-                "temperature", "plan_discount", "mppi_action", "mppi_mean_init", "mppi_init_std", "mppi_trust_radius")
+                "temperature", "plan_discount", "mppi_action", "mppi_mean_init", "mppi_init_std", "mppi_trust_radius",
+                "plan_precision")
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,9 @@ class AgentConfig:
     # trajectory, so the planner only ranks actions the data supports (offline, cf. MBOP and LOOP's ARC).
     # None: unconstrained, as published. Refits are convex combinations of samples, so they stay inside too.
     mppi_trust_radius: float | None = None
+    # The dynamics' matmuls while planning: "bfloat16" (3–4x faster on a CPU with AMX, and on recent GPUs), "float32",
+    # or "auto": bfloat16 where the device multiplies it natively. Training is always float32. See benchmarks/README.md.
+    plan_precision: str = "auto"
     # Online, the trust region widens linearly from mppi_trust_radius to this over `explore_episodes` planned
     # episodes, as the model learns the states the agent itself visits. None: the radius stays fixed.
     trust_radius_end: float | None = None
@@ -105,6 +109,7 @@ class AgentConfig:
             (self.reward_input in ("code_action", "next_code"), "reward_input must be code_action or next_code"),
             (self.mppi_mean_init in ("shift", "policy"), "mppi_mean_init must be shift or policy"),
             (self.mppi_action in ("sample", "mean"), "mppi_action must be sample or mean"),
+            (self.plan_precision in ("auto", "float32", "bfloat16"), "plan_precision must be auto, float32 or bfloat16"),
             (self.prior_input in ("latent", "obs"), "prior_input must be latent or obs"),
             (0.0 < self.plan_discount <= 1.0 and 0.0 < self.gamma <= 1.0, "gamma and plan_discount must be in (0, 1]"),
             (self.num_pi_trajs >= 1 or (self.mppi_mean_init == "shift" and self.mppi_trust_radius is None),

@@ -3,17 +3,53 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 
+def _tanh_softplus(x: torch.Tensor) -> torch.Tensor:
+    """tanh(softplus(x)) = n / (n + 2) with n = eˣ(eˣ + 2), in place on fresh tensors (x clamped at 20, where it is 1)."""
+    e = x.clamp(max=20.0).exp_()
+    n = (e + 2).mul_(e)
+    return n.div_(n + 2)
+
+
+class _MishFunction(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
+        t = _tanh_softplus(x)
+        ctx.save_for_backward(x, t)
+        return x * t
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+        x, t = ctx.saved_tensors  # d/dx x·t(x) = t + x·(1 − t²)·σ(x)
+        return t.square().neg_().add_(1).mul_(torch.sigmoid(x)).mul_(x).add_(t).mul_(grad)
+
+
+def mish(x: torch.Tensor) -> torch.Tensor:
+    """Mish, x·tanh(softplus(x)). On the CPU torch's own kernel is 2–3.5× slower than this arithmetic (it was 37 % of
+    a `small` plan); elsewhere torch's."""
+    if x.device.type != "cpu":
+        return F.mish(x)
+    if torch.is_grad_enabled() and x.requires_grad:
+        return _MishFunction.apply(x)
+    return _tanh_softplus(x).mul_(x)
+
+
+class Mish(nn.Module):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return mish(x)
+
+
 def mlp(in_dim: int, hidden: list[int], out_dim: int) -> nn.Sequential:
     """Linear→LayerNorm→Mish for each hidden layer, then a plain Linear."""
     layers: list[nn.Module] = []
     for width in hidden:
-        layers += [nn.Linear(in_dim, width), nn.LayerNorm(width), nn.Mish()]
+        layers += [nn.Linear(in_dim, width), nn.LayerNorm(width), Mish()]
         in_dim = width
     layers.append(nn.Linear(in_dim, out_dim))
     return nn.Sequential(*layers)
@@ -54,5 +90,5 @@ class EnsembleMLP(nn.Module):
             if heads is not None:
                 w, b = w[heads], b[heads]
             h = linear(h, heads)
-            h = F.mish(F.layer_norm(h, h.shape[-1:]) * w + b)
+            h = mish(F.layer_norm(h, h.shape[-1:]) * w + b)
         return self.out(h, heads)

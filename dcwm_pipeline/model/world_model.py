@@ -8,6 +8,7 @@ scalar). Planning feeds *expected* features, E[c'] = Σᵢ pᵢ c⁽ⁱ⁾ under
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 
 import torch
 import torch.nn.functional as F
@@ -17,26 +18,81 @@ from dcwm_pipeline.model.config import AgentConfig
 from dcwm_pipeline.model.fsq import FSQ
 from dcwm_pipeline.model.layers import EnsembleMLP, mlp
 
+# A row's sum of exp(logit − shift) below this means its own max lies > 69 below the shift: redo it with per-row maxima.
+_UNDERFLOW = 1e-30
+
+
+def _shift(logits: torch.Tensor, per_row: bool = False) -> torch.Tensor:
+    """The constant subtracted before exp, detached (a softmax is shift-invariant, so it changes only rounding).
+
+    On the CPU the max over each short row of 15 codes is ~7x slower than the max over all of a sample's positions
+    (a long contiguous reduction), so the CPU takes the per-sample max and its callers fall back to per-row maxima in
+    the rare call where a row's sum underflows; on a GPU the per-row max is cheap and needs no host sync to check.
+    """
+    if per_row or logits.device.type != "cpu" or logits.dim() < 2:
+        return logits.detach().amax(-1, keepdim=True)
+    return logits.detach().flatten(-2).amax(-1, keepdim=True).unsqueeze(-1)
+
+
+def _exp_times(logits: torch.Tensor, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(exp(logits − m) @ values, exp(logits − m), m) for values [C, k] whose last column is ones (so the last output
+    column holds each row's sum): per-sample m first, per-row m where some row's sum underflows (CPU only)."""
+    m = _shift(logits)
+    e = torch.exp(logits - m)
+    out = e @ values
+    if logits.device.type == "cpu" and bool(out[..., -1].detach().amin() < _UNDERFLOW):
+        m = _shift(logits, per_row=True)
+        e = torch.exp(logits - m)
+        out = e @ values
+    return out, e, m
+
+
+def softmax_expectation(logits: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """Σᵢ softmax(logits)ᵢ · values[i, :-1] over the last axis, for logits [..., C] and values [C, k+1] = [v | 1].
+
+    The softmax is never materialised: one exp, one matmul that gives numerators and normaliser together, one
+    division of the small result (a sum over 15 codes is slow on the CPU; a matmul with them is not).
+    """
+    out, _, _ = _exp_times(logits, values)
+    return out[..., :-1] / out[..., -1:]
+
 
 def fast_softmax(logits: torch.Tensor) -> torch.Tensor:
-    """Softmax over a short last axis (15 codes), built from elementwise ops and one reduction.
+    """Softmax over a short last axis (15 codes): torch.softmax over rows of 15 runs ~3x slower on the CPU (its
+    kernel is tuned for long rows)."""
+    sums, e, _ = _exp_times(logits, logits.new_ones(logits.shape[-1], 1))
+    return e / sums
 
-    On the CPU, torch.softmax over rows of 15 runs ~3x slower than this (its kernel is tuned for long
-    rows); subtracting the row max (amax, cheap) keeps it exact and stable.
-    """
-    e = torch.exp(logits - logits.amax(-1, keepdim=True))
-    return e / e.sum(-1, keepdim=True)
+
+def _log_sum_exp(logits: torch.Tensor) -> torch.Tensor:
+    """log Σ exp over the last axis, [..., 1]."""
+    sums, _, m = _exp_times(logits, logits.new_ones(logits.shape[-1], 1))
+    return torch.log(sums) + m
 
 
 def fast_log_softmax(logits: torch.Tensor) -> torch.Tensor:
-    """log_softmax over a short last axis; same reason as `fast_softmax`."""
-    shifted = logits - logits.amax(-1, keepdim=True)
-    return shifted - torch.log(torch.exp(shifted).sum(-1, keepdim=True))
+    """log_softmax over a short last axis; same reasons as `fast_softmax`."""
+    return logits - _log_sum_exp(logits)
 
 
 def code_cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Mean cross-entropy of logits [..., C] against integer targets [...]."""
-    return -fast_log_softmax(logits).gather(-1, target.unsqueeze(-1)).mean()
+    """Mean cross-entropy of logits [..., C] against integer targets [...] (log Σ exp − the target's logit: the
+    log-probabilities of the other codes are never formed)."""
+    return (_log_sum_exp(logits).squeeze(-1) - logits.gather(-1, target.unsqueeze(-1)).squeeze(-1)).mean()
+
+
+def code_accuracy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Share of positions whose target code has the highest logit (argmax over 15 codes is ~3x slower than this)."""
+    picked = logits.gather(-1, target.unsqueeze(-1)).squeeze(-1)
+    return (picked >= logits.amax(-1)).float().mean()
+
+
+def bf16_is_fast(device: torch.device) -> bool:
+    """Whether bf16 matmuls run natively here: a CPU with AMX or AVX-512 BF16, a CUDA GPU that supports bf16."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    cpu = getattr(torch._C, "_cpu", None)
+    return device.type == "cpu" and cpu is not None and bool(cpu._is_amx_tile_supported() or cpu._is_avx512_bf16_supported())
 
 
 class WorldModel(nn.Module):
@@ -60,6 +116,9 @@ class WorldModel(nn.Module):
         self.register_buffer("obs_std", torch.ones(obs_dim))
         labels = (self.fsq.codes_to_indices(self.fsq.codebook).float() / (C - 1)) * 2 - 1
         self.register_buffer("code_labels", labels, persistent=False)
+        ones = torch.ones(C, 1)  # [values | 1]: expectations and the softmax normaliser in one matmul
+        self.register_buffer("codebook_and_one", torch.cat([self.fsq.codebook, ones], 1), persistent=False)
+        self.register_buffer("labels_and_one", torch.cat([labels.unsqueeze(1), ones], 1), persistent=False)
 
     # ---- codes and features -------------------------------------------------------------------------
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
@@ -90,6 +149,19 @@ class WorldModel(nn.Module):
             return probs @ self.code_labels
         return probs.flatten(-2)
 
+    def expected_codes(self, logits: torch.Tensor) -> torch.Tensor:
+        """E[c] [..., d, b] under softmax(logits [..., d, C]), the softmax never formed (`softmax_expectation`)."""
+        return softmax_expectation(logits, self.codebook_and_one)
+
+    def expected_features_of(self, logits: torch.Tensor) -> torch.Tensor:
+        """`expected_features(softmax(logits))`, fused where the encoding allows (codebook, label)."""
+        enc = self.cfg.encoding
+        if enc == "codebook":
+            return self.expected_codes(logits).flatten(-2)
+        if enc == "label":
+            return softmax_expectation(logits, self.labels_and_one).squeeze(-1)
+        return fast_softmax(logits).flatten(-2)
+
     # ---- heads ------------------------------------------------------------------------------------
     def dynamics_logits(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         out = self.dynamics(torch.cat([feat, action], -1))
@@ -97,17 +169,45 @@ class WorldModel(nn.Module):
 
     def next_features(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Expected next features: the planner's one-step model."""
-        return self.expected_features(fast_softmax(self.dynamics_logits(feat, action)))
+        return self.expected_features_of(self.dynamics_logits(feat, action))
+
+    def planning_step(self, precision: str = "float32") -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        """`next_features` for a plan, with the dynamics' matmuls in `precision` (`plan_precision`; "auto" →
+        `bf16_is_fast`).
+
+        bfloat16 copies the dynamics' weights now (a plan does not train them; the copy costs ~1 ms at `paper`) and
+        multiplies in bf16, LayerNorm, Mish and the softmax staying fp32: on this CPU's AMX a planner-sized bf16 GEMM
+        runs 3–4x the fp32 one. The planner only ranks candidates, and the expected codes move by ~1e-2.
+        """
+        if precision == "auto":
+            precision = "bfloat16" if bf16_is_fast(self.codebook_and_one.device) else "float32"
+        if precision == "float32":
+            return self.next_features
+        layers = [(m.weight.to(torch.bfloat16), m.bias.to(torch.bfloat16)) if isinstance(m, nn.Linear) else m for m in self.dynamics]
+        shape = (self.cfg.latent_dim, self.cfg.num_codes)
+
+        def step(feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+            h = torch.cat([feat, action], -1)
+            for layer in layers:
+                h = F.linear(h.to(torch.bfloat16), *layer).float() if isinstance(layer, tuple) else layer(h)
+            return self.expected_features_of(h.unflatten(-1, shape))
+
+        return step
 
     def sample_codes(self, logits: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Straight-through Gumbel-softmax sample of next codes (training rollouts).
+        """Straight-through Gumbel-softmax sample of next codes (training rollouts): the forward value is the
+        sampled code, the gradient that of the relaxed sample's expected code, softmax((logits + g) / τ) @ codebook.
 
-        Gumbel noise from uniforms (-log(-log u)) rather than torch's exponential_ sampler, ~5x faster on CPU.
+        Gumbel noise from uniforms (-log(-log u)) rather than torch's exponential_ sampler, ~5x faster on CPU. The
+        per-row max of the perturbed logits both marks the sample and stabilises the exp.
         """
         u = torch.rand(logits.shape, generator=generator, device=logits.device).clamp_(1e-10, 1.0 - 1e-7)
-        soft = fast_softmax((logits - torch.log(-torch.log(u))) / self.cfg.gumbel_tau)
-        hard = (soft == soft.amax(-1, keepdim=True)).to(soft.dtype)
-        return (hard - soft.detach() + soft) @ self.fsq.codebook
+        y = (logits - u.log_().neg_().log_()) / self.cfg.gumbel_tau
+        m = y.detach().amax(-1, keepdim=True)
+        hard = (y.detach() == m).to(logits.dtype) @ self.fsq.codebook
+        out = torch.exp(y - m) @ self.codebook_and_one
+        soft = out[..., :-1] / out[..., -1:]
+        return hard + (soft - soft.detach())
 
     def predict_reward(self, feat: torch.Tensor, action: torch.Tensor, next_feat: torch.Tensor) -> torch.Tensor:
         """Reward of the step feat --action--> next_feat.

@@ -13,6 +13,7 @@ around the prior policy's trajectory: a model learned offline can rank only acti
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -27,6 +28,7 @@ class LatentModel(Protocol):
     def encode(self, obs: torch.Tensor) -> torch.Tensor: ...
     def features(self, codes: torch.Tensor) -> torch.Tensor: ...
     def next_features(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor: ...
+    def planning_step(self, precision: str) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]: ...
     def predict_reward(self, feat: torch.Tensor, action: torch.Tensor, next_feat: torch.Tensor) -> torch.Tensor: ...
     def q(self, feat: torch.Tensor, action: torch.Tensor, heads: torch.Tensor | None = None) -> torch.Tensor: ...
     def pi(self, feat: torch.Tensor) -> torch.Tensor: ...
@@ -61,13 +63,15 @@ class MPPIPlanner:
     def _randn(self, *shape: int, device: torch.device) -> torch.Tensor:
         return torch.randn(*shape, generator=self.generator, device=self.generator.device).to(device)
 
-    def value(self, feat: torch.Tensor, actions: torch.Tensor, heads: torch.Tensor | None) -> torch.Tensor:
-        """J of action sequences actions [B, H, A] from features feat [B, F]."""
+    def value(self, feat: torch.Tensor, actions: torch.Tensor, heads: torch.Tensor | None,
+              step: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
+        """J of action sequences actions [B, H, A] from features feat [B, F] (`step`: the one-step model to use)."""
+        step = step or self.model.next_features
         G = torch.zeros(feat.shape[0], device=feat.device)
         discount = 1.0
         for h in range(actions.shape[1]):
             a = actions[:, h]
-            next_feat = self.model.next_features(feat, a)
+            next_feat = step(feat, a)
             G = G + discount * self.model.predict_reward(feat, a, next_feat)
             feat = next_feat
             discount *= self.cfg.plan_discount
@@ -79,6 +83,7 @@ class MPPIPlanner:
         cfg, device = self.cfg, obs.device
         E, H, A, N, P, K = obs.shape[0], cfg.mppi_horizon, self.act_dim, cfg.num_samples, cfg.num_pi_trajs, cfg.num_elites
         feat0 = self.model.features(self.model.encode(obs))
+        step = self.model.planning_step(cfg.plan_precision)
         actions = torch.empty(E, N + P, H, A, device=device)
         if P:
             f = feat0.repeat_interleave(P, 0)
@@ -89,7 +94,7 @@ class MPPIPlanner:
                 a = (a + noise_scale * self._randn(E, P, A, device=device)).clamp(-1, 1)
                 actions[:, N:, h] = a
                 if h < H - 1:
-                    f = self.model.next_features(f, a.view(E * P, A))
+                    f = step(f, a.view(E * P, A))
         mean = torch.zeros(E, H, A, device=device)
         if cfg.mppi_mean_init == "policy":
             mean = actions[:, N].clone()  # the noiseless prior-policy trajectory
@@ -97,20 +102,23 @@ class MPPIPlanner:
             mean[:, :-1] = self._mean[:, 1:]
         init_std = cfg.max_std if cfg.mppi_init_std is None else cfg.mppi_init_std
         std = torch.full((E, H, A), init_std, device=device)
-        feat = feat0.repeat_interleave(N + P, 0)
+        feat = feat0.repeat_interleave(N, 0)
         heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.generator.device)[:2].to(device)
         if cfg.mppi_trust_radius is not None:  # the box around the prior policy's trajectory, within [-1, 1]
             prior = actions[:, N].unsqueeze(1)
             lo, hi = (prior - cfg.mppi_trust_radius).clamp(min=-1), (prior + cfg.mppi_trust_radius).clamp(max=1)
             mean = mean.clamp(lo[:, 0], hi[:, 0])
             actions[:, N:] = actions[:, N:].clamp(lo, hi)  # the noisy prior trajectories too
+        # The prior trajectories stay fixed through the iterations, and so do their values: score them once.
+        prior_value = (self.value(feat0.repeat_interleave(P, 0), actions[:, N:].reshape(E * P, H, A), heads, step).view(E, P)
+                       if P else feat0.new_zeros(E, 0))
         for _ in range(cfg.iterations):
             sample = mean.unsqueeze(1) + std.unsqueeze(1) * self._randn(E, N, H, A, device=device)
             if cfg.mppi_trust_radius is not None:
                 sample = sample.clamp(lo, hi)
             actions[:, :N] = sample.clamp(-1, 1)
-            value = self.value(feat, actions.view(E * (N + P), H, A), heads).view(E, N + P)
-            value = torch.nan_to_num(value, nan=-1e9)
+            value = self.value(feat, actions[:, :N].reshape(E * N, H, A), heads, step).view(E, N)
+            value = torch.nan_to_num(torch.cat([value, prior_value], 1), nan=-1e9)
             elite_value, elite_idx = value.topk(K, dim=1)
             elite_actions = actions.gather(1, elite_idx[:, :, None, None].expand(E, K, H, A))
             score = torch.exp(cfg.temperature * (elite_value - elite_value.max(1, keepdim=True).values))

@@ -158,11 +158,13 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
     step = start_step
     try:
         for step in range(start_step + 1, total_steps + 1):
-            metrics = agent.update(train.sample(agent_cfg.batch_size, rng))
+            logs = step % cfg.log_every == 0 or step == total_steps  # metrics cost syncs: only the rows written pay
+            new = agent.update(train.sample(agent_cfg.batch_size, rng), log=logs)
+            metrics = new or metrics
             window_steps += 1
             if step % cfg.eval_every == 0 and heldout_batch is not None:
                 metrics.update(agent.evaluate_model(heldout_batch))
-            if step % cfg.log_every == 0 or step == total_steps:
+            if logs:
                 now = time.perf_counter()
                 metrics["updates_per_s"] = window_steps / max(now - window_start, 1e-9)
                 metrics["elapsed_s"] = now - t0

@@ -241,8 +241,10 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
                         mean, sd = online.obs_stats()
                         agent.model.set_obs_stats(torch.as_tensor(mean, device=device), torch.as_tensor(sd, device=device))
                     # The reference's start-up: one update per random seed step before the first planned episode.
-                    for _ in range(len(online) * cfg.updates_per_step):
-                        last.update(agent.update(mixed_batch(offline, online, agent.cfg.batch_size, cfg.offline_ratio, rng)))
+                    burst = len(online) * cfg.updates_per_step
+                    for i in range(burst):
+                        last.update(agent.update(mixed_batch(offline, online, agent.cfg.batch_size, cfg.offline_ratio, rng),
+                                                 log=i == burst - 1))
                     state["stats_set"] = True
                 episode, metrics = _learning_episode(env, agent, offline, online, cfg, seed, std, rng, learning)
                 last.update(metrics)
@@ -295,10 +297,12 @@ def _learning_episode(env, agent: DCWMAgent, offline, online, cfg: FinetuneConfi
         act[t] = policy.act(obs[t])
         step = env.step(act[t])
         obs[t + 1], rew[t], term[t], trunc[t], succ[t] = step.observation, step.reward, step.terminated, step.truncated, step.success
-        if learning:
-            for _ in range(cfg.updates_per_step):
-                metrics = agent.update(mixed_batch(offline, online, agent.cfg.batch_size, cfg.offline_ratio, rng))
-        if step.terminated or step.truncated:
+        ends = step.terminated or step.truncated or t == T - 1
+        if learning:  # the episode's row reports its last update's metrics: only that one computes them
+            for i in range(cfg.updates_per_step):
+                logs = ends and i == cfg.updates_per_step - 1
+                metrics = agent.update(mixed_batch(offline, online, agent.cfg.batch_size, cfg.offline_ratio, rng), log=logs) or metrics
+        if ends:
             break
     n = t + 1
     trunc[t] = trunc[t] or not term[t]
