@@ -1,122 +1,223 @@
-"""Planning and update speed of the `small` and `paper` presets on this CPU, and how close the planner gets
-to the machine's matmul throughput.
+"""The online loop's speed on this CPU: ms per update, ms per MPPI plan, env steps/s of the two, and how close each
+comes to the machine's plain matmul throughput on the same shapes, for the `small` and `paper` presets.
 
-For each preset: ms per MPPI action (one environment), updates/s (batch of the preset's size), the
-planner's matmul FLOPs per action (counted with forward hooks on every linear layer), its achieved
-GFLOP/s, and the GFLOP/s of plain `torch.mm` calls with exactly the same shapes in the same order,
-measured in the same run. Also the plan time with torch.softmax in place of dcwm's short-axis softmax.
+Each measurement runs in a fresh worker process: it counts the matmul FLOPs of one plan and one update with forward
+hooks on every linear layer (an update's gradient-tracked layers also do their two backward matmuls), times them, and
+times plain `torch.mm`/`torch.bmm` calls of exactly those shapes in the same process, so the "% of GEMM" columns are
+ratios measured side by side. The planner is timed in float32 and with the default `plan_precision` (bf16 matmuls
+where the CPU has them). env steps/s = action repeat 2 ÷ (update + plan): one update per agent step, as `finetune`.
 
-    python benchmarks/planning_speed.py [--presets small,paper] [--plans 20] [--updates 10]
+`--baseline REF` measures a git revision (a temporary worktree) in the same run, alternating with the working tree,
+and prints the speed-ups. The reference implementation's numbers come from issue 15 (aidanscannell/dcmpc, torch 2.4.1,
+2 threads, another run): they are printed for orientation, not measured here.
+
+    python benchmarks/planning_speed.py [--presets small,paper] [--plans 10] [--updates 10] [--baseline REF]
+        [--rounds 2] [--json benchmarks/results/loop_speed.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
+import json
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 import warnings
-
-import numpy as np
-import torch
+from pathlib import Path
 
 warnings.filterwarnings("ignore")
 
+ROOT = Path(__file__).resolve().parent.parent
+# aidanscannell/dcmpc unmodified, torch 2.4.1, 2 threads, same settings and parameter counts (issue 15's table).
+REFERENCE_MS = {"paper": {"update": 2368.0, "plan": 1982.0}, "small": {"update": 319.0, "plan": 221.0}}
 
-def record_matmul_shapes(agent, obs) -> list[tuple[int, int, int, int]]:
-    """(batch, M, K, N) of every linear layer call in one plan."""
+
+# ---- the worker: one preset, one code tree (the one on PYTHONPATH) -------------------------------------------------
+def _record_shapes(agent, run) -> list[tuple[int, int, int, int, bool, bool]]:
+    """(batch, M, K, N, input grad, weight grad) of every linear layer call while `run()` runs."""
+    import numpy as np
+    import torch
     from dcwm_pipeline.model.layers import EnsembleLinear
 
-    shapes: list[tuple[int, int, int, int]] = []
+    shapes: list[tuple[int, int, int, int, bool, bool]] = []
 
     def hook(module, inputs, output):
-        x = inputs[0]
+        x, on = inputs[0], torch.is_grad_enabled()
+        grads = (on and x.requires_grad, on and module.weight.requires_grad)
         if isinstance(module, torch.nn.Linear):
-            shapes.append((1, int(np.prod(x.shape[:-1])), module.in_features, module.out_features))
+            shapes.append((1, int(np.prod(x.shape[:-1])), module.in_features, module.out_features, *grads))
         else:
-            shapes.append((output.shape[0], x.shape[-2], module.weight.shape[1], module.weight.shape[2]))
+            shapes.append((output.shape[0], x.shape[-2], module.weight.shape[1], module.weight.shape[2], *grads))
 
     handles = [m.register_forward_hook(hook) for m in agent.model.modules() if isinstance(m, torch.nn.Linear | EnsembleLinear)]
-    agent.reset()
-    agent.act(obs)
+    run()
     for h in handles:
         h.remove()
     return shapes
 
 
-def time_plain_matmuls(shapes, repeats: int) -> float:
-    """Seconds for one pass of torch.mm/bmm over the recorded shapes (inputs preallocated)."""
-    operands = [(torch.randn(b, m, k), torch.randn(b, k, n)) if b > 1 else (torch.randn(m, k), torch.randn(k, n))
-                for b, m, k, n in shapes]
-    outs = [torch.empty(a.shape[:-1] + (w.shape[-1],)) for a, w in operands]
+def _gemms(shapes) -> list[tuple[int, int, int, int]]:
+    """The plain matmuls those calls amount to: forward, and the input's and the weight's gradient where tracked."""
+    out = []
+    for b, m, k, n, input_grad, weight_grad in shapes:
+        out += [(b, m, k, n)] + [(b, m, n, k)] * input_grad + [(b, k, m, n)] * weight_grad
+    return out
+
+
+def _time_gemms(gemms, repeats: int) -> float:
+    """Median seconds of one pass of torch.mm/bmm over `gemms` (inputs and outputs preallocated)."""
+    import torch
+
+    ops = [(torch.randn(b, m, k), torch.randn(b, k, n), torch.empty(b, m, n)) if b > 1
+           else (torch.randn(m, k), torch.randn(k, n), torch.empty(m, n)) for b, m, k, n in gemms]
 
     def one_pass():
-        for (a, w), o in zip(operands, outs):
+        for a, w, o in ops:
             torch.bmm(a, w, out=o) if a.ndim == 3 else torch.mm(a, w, out=o)
 
     one_pass()
+    return _median_s(one_pass, repeats)
+
+
+def _median_s(fn, repeats: int) -> float:
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
-        one_pass()
+        fn()
         times.append(time.perf_counter() - t)
     return statistics.median(times)
 
 
-def time_plans(agent, obs, plans: int) -> float:
-    agent.reset()
-    agent.act(obs)
-    times = []
-    for _ in range(plans):
-        t = time.perf_counter()
-        agent.act(obs)
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
-
-
-def main() -> None:
+def worker(preset: str, plans: int, updates: int) -> dict:
+    import numpy as np
+    import torch
     from dcwm_pipeline.agent import DCWMAgent
     from dcwm_pipeline.data.episode import Episode
     from dcwm_pipeline.data.replay import ReplayBuffer
-    from dcwm_pipeline.model import load_agent_config, world_model
+    from dcwm_pipeline.model import load_agent_config
+    from dcwm_pipeline.model.config import PLANNER_KEYS
 
+    rng = np.random.default_rng(0)
+    cfg = load_agent_config(preset)
+    agent = DCWMAgent(39, 4, cfg, "cpu", seed=0)
+    obs = rng.normal(size=39).astype(np.float32)
+    buf = ReplayBuffer(39, 4, cfg.horizon, cfg.n_step, cfg.gamma)
+    for _ in range(20):
+        trunc = np.zeros(100, bool)
+        trunc[-1] = True
+        buf.add(Episode(rng.normal(size=(101, 39)).astype(np.float32), rng.uniform(-1, 1, (100, 4)).astype(np.float32),
+                        rng.uniform(0, 10, 100).astype(np.float32), np.zeros(100, bool), trunc, np.zeros(100, bool)))
+    # The loop's updates between logged ones skip the metrics, where this tree can.
+    quiet = {"log": False} if "log" in inspect.signature(agent.update).parameters else {}
+    batches = [buf.sample(cfg.batch_size, rng) for _ in range(4)]
+
+    def update(i=[0]):  # noqa: B006 - a counter across calls
+        agent.update(batches[i[0] % len(batches)], **quiet)
+        i[0] += 1
+
+    precisions = ["float32", "auto"] if "plan_precision" in PLANNER_KEYS else [None]
+    if precisions[0]:
+        agent.set_planner(plan_precision="float32")
+    plan_shapes = _record_shapes(agent, lambda: (agent.reset(), agent.act(obs)))
+    update_shapes = _record_shapes(agent, update)
+    result = {"preset": preset, "params": sum(p.numel() for n, p in agent.model.named_parameters() if "target" not in n),
+              "threads": torch.get_num_threads(), "torch": torch.__version__}
+    plan_gemms, update_gemms = _gemms(plan_shapes), _gemms(update_shapes)
+    result["plan_gflop"] = sum(2 * b * m * k * n for b, m, k, n in plan_gemms) / 1e9
+    result["update_gflop"] = sum(2 * b * m * k * n for b, m, k, n in update_gemms) / 1e9
+    for precision in precisions:
+        if precision:
+            agent.set_planner(plan_precision=precision)
+        agent.reset()
+        agent.act(obs)
+        result[f"plan_ms_{precision or 'float32'}"] = _median_s(lambda: agent.act(obs), plans) * 1e3
+    result.setdefault("plan_ms_auto", result["plan_ms_float32"])
+    update()
+    result["update_ms"] = _median_s(update, updates) * 1e3
+    result["plan_gemm_ms"] = _time_gemms(plan_gemms, max(5, plans)) * 1e3
+    result["update_gemm_ms"] = _time_gemms(update_gemms, max(5, updates)) * 1e3
+    return result
+
+
+# ---- the driver ------------------------------------------------------------------------------------------------
+def run_worker(tree: Path, preset: str, args) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    cmd = [sys.executable, __file__, "--worker", preset, "--plans", str(args.plans), "--updates", str(args.updates)]
+    out = subprocess.run(cmd, env=env, cwd=tree, capture_output=True, text=True, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def summarise(runs: list[dict]) -> dict:
+    """Medians over rounds of every timing; the rest from the first run."""
+    keys = [k for k in runs[0] if k.endswith("_ms")]
+    merged = {**runs[0], **{k: statistics.median(r[k] for r in runs) for k in keys}}
+    merged["plan_pct_gemm"] = 100 * merged["plan_gemm_ms"] / merged["plan_ms_float32"]
+    merged["update_pct_gemm"] = 100 * merged["update_gemm_ms"] / merged["update_ms"]
+    merged["env_steps_per_s"] = 2000 / (merged["update_ms"] + merged["plan_ms_auto"])
+    merged["env_steps_per_s_float32"] = 2000 / (merged["update_ms"] + merged["plan_ms_float32"])
+    ref = REFERENCE_MS.get(merged["preset"])
+    if ref:
+        merged["vs_reference_issue15"] = merged["env_steps_per_s"] / (2000 / (ref["update"] + ref["plan"]))
+    return merged
+
+
+def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", default="small,paper")
-    parser.add_argument("--plans", type=int, default=20)
+    parser.add_argument("--plans", type=int, default=10)
     parser.add_argument("--updates", type=int, default=10)
+    parser.add_argument("--rounds", type=int, default=1, help="Alternate the trees this many times; medians are reported.")
+    parser.add_argument("--baseline", default=None, help="A git revision to measure beside the working tree (e.g. HEAD~3).")
+    parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, MetaWorld sizes (obs 39, action 4)")
-    rng = np.random.default_rng(0)
-    header = f"{'preset':<8}{'params':>9}{'ms/action':>11}{'torch-softmax ms':>18}{'GFLOP/plan':>12}{'GFLOP/s':>9}{'mm GFLOP/s':>12}{'ratio':>7}{'updates/s':>11}"
-    rows = []
-    for preset in args.presets.split(","):
-        cfg = load_agent_config(preset)
-        agent = DCWMAgent(39, 4, cfg, "cpu", seed=0)
-        obs = rng.normal(size=39).astype(np.float32)
-        shapes = record_matmul_shapes(agent, obs)
-        flops = sum(2 * b * m * k * n for b, m, k, n in shapes)
-        plan_s = time_plans(agent, obs, args.plans)
-        original = world_model.fast_softmax
-        world_model.fast_softmax = lambda x: torch.softmax(x, -1)
-        torch_softmax_s = time_plans(agent, obs, max(3, args.plans // 4))
-        world_model.fast_softmax = original
-        mm_s = time_plain_matmuls(shapes, max(5, args.plans))
-        buf = ReplayBuffer(39, 4, cfg.horizon, cfg.n_step, cfg.gamma)
-        for _ in range(20):
-            trunc = np.zeros(100, bool)
-            trunc[-1] = True
-            buf.add(Episode(rng.normal(size=(101, 39)).astype(np.float32), rng.uniform(-1, 1, (100, 4)).astype(np.float32),
-                            rng.uniform(0, 10, 100).astype(np.float32), np.zeros(100, bool), trunc, np.zeros(100, bool)))
-        agent.update(buf.sample(cfg.batch_size, rng))
-        t = time.perf_counter()
-        for _ in range(args.updates):
-            agent.update(buf.sample(cfg.batch_size, rng))
-        ups = args.updates / (time.perf_counter() - t)
-        params = sum(p.numel() for n, p in agent.model.named_parameters() if "target" not in n)
-        rows.append(f"{preset:<8}{params / 1e6:>8.2f}M{plan_s * 1e3:>11.1f}{torch_softmax_s * 1e3:>18.1f}{flops / 1e9:>12.2f}"
-                    f"{flops / plan_s / 1e9:>9.1f}{flops / mm_s / 1e9:>12.1f}{mm_s / plan_s:>7.2f}{ups:>11.2f}")
-    print(header)
-    print("\n".join(rows))
-    print("ratio = planner GFLOP/s ÷ plain matmul GFLOP/s of the same shapes (1.0 = the planner costs only its matmuls)")
+    if args.worker:
+        print(json.dumps(worker(args.worker, args.plans, args.updates)))
+        return
+
+    trees = {"working tree": ROOT}
+    tmp = None
+    if args.baseline:
+        tmp = Path(tempfile.mkdtemp(prefix="dcwm-baseline-"))
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tmp), args.baseline], check=True, capture_output=True)
+        trees = {f"baseline {args.baseline}": tmp, **trees}
+    runs: dict[tuple[str, str], list[dict]] = {}
+    try:
+        for r in range(args.rounds):
+            for preset in args.presets.split(","):
+                for name, tree in trees.items():
+                    runs.setdefault((name, preset), []).append(run_worker(tree, preset, args))
+                    print(f"round {r + 1}: {name}, {preset} done", file=sys.stderr)
+    finally:
+        if tmp is not None:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tmp)], capture_output=True)
+    rows = {key: summarise(v) for key, v in runs.items()}
+    first = next(iter(rows.values()))
+    print(f"torch {first['torch']}, {first['threads']} thread(s), MetaWorld sizes (obs 39, action 4), medians of {args.rounds} round(s)")
+    head = (f"{'tree':<22}{'preset':<7}{'params':>7}{'ms/update':>10}{'upd %GEMM':>10}{'ms/plan fp32':>13}{'plan %GEMM':>11}"
+            f"{'ms/plan auto':>13}{'env steps/s':>12}{'vs ref*':>8}")
+    print(head)
+    for (name, preset), m in rows.items():
+        print(f"{name:<22}{preset:<7}{m['params'] / 1e6:>6.2f}M{m['update_ms']:>10.1f}{m['update_pct_gemm']:>9.0f}%"
+              f"{m['plan_ms_float32']:>13.1f}{m['plan_pct_gemm']:>10.0f}%{m['plan_ms_auto']:>13.1f}{m['env_steps_per_s']:>12.2f}"
+              f"{m.get('vs_reference_issue15', float('nan')):>7.1f}×")
+    if args.baseline:
+        base_name = next(iter(trees))
+        for preset in args.presets.split(","):
+            b, w = rows[(base_name, preset)], rows[("working tree", preset)]
+            print(f"speed-up at {preset}, working tree ÷ {args.baseline}: update {b['update_ms'] / w['update_ms']:.2f}×, "
+                  f"plan fp32 {b['plan_ms_float32'] / w['plan_ms_float32']:.2f}×, plan {b['plan_ms_auto'] / w['plan_ms_auto']:.2f}×, "
+                  f"env steps/s {w['env_steps_per_s'] / b['env_steps_per_s']:.2f}×")
+    print("% GEMM: plain torch.mm/bmm time of the same matmul shapes ÷ the measured time (100 % = the step costs only its "
+          "matmuls at this machine's fp32 rate). ms/plan auto: the default plan_precision. *vs ref: env steps/s ÷ the "
+          "reference implementation's, from issue 15's numbers (2 threads, another run), not measured here.")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({f"{n} | {p}": m for (n, p), m in rows.items()}, indent=2))
 
 
 if __name__ == "__main__":

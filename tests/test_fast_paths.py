@@ -1,0 +1,149 @@
+"""The speed paths compute what the plain formulas do: fused softmax expectations, the cross-entropy, the
+straight-through Gumbel sample, Mish, metrics-free updates and the bf16 planner (issue 15's "learning unchanged")."""
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from dcwm_pipeline.agent import DCWMAgent
+from dcwm_pipeline.data.episode import Episode
+from dcwm_pipeline.data.replay import ReplayBuffer
+from dcwm_pipeline.model import load_agent_config
+from dcwm_pipeline.model.layers import mish
+from dcwm_pipeline.model.world_model import bf16_is_fast, code_accuracy, code_cross_entropy, fast_softmax
+
+
+def _agent(preset="tiny", seed=0, **overrides):
+    return DCWMAgent(39, 4, load_agent_config(preset, overrides), "cpu", seed=seed)
+
+
+def _buffer(cfg, seed=0):
+    rng = np.random.default_rng(seed)
+    buf = ReplayBuffer(39, 4, cfg.horizon, cfg.n_step, cfg.gamma)
+    for _ in range(4):
+        trunc = np.zeros(60, bool)
+        trunc[-1] = True
+        buf.add(Episode(rng.normal(size=(61, 39)).astype(np.float32), rng.uniform(-1, 1, (60, 4)).astype(np.float32),
+                        rng.uniform(0, 10, 60).astype(np.float32), np.zeros(60, bool), trunc, np.zeros(60, bool)))
+    return buf
+
+
+@pytest.mark.parametrize("scale", [1.0, 30.0, 200.0])
+def test_fused_expectations_equal_softmax_then_matmul_even_where_rows_underflow(scale):
+    """At scale 200 some positions' logits lie far below the sample's max: the per-row fallback keeps them exact."""
+    m = _agent().model
+    logits = torch.randn(6, 8, 15) * scale
+    logits[0, 3] -= 500.0  # one row entirely > 69 below every other: exp(x − sample max) would underflow to 0
+    probs = torch.softmax(logits, -1)
+    torch.testing.assert_close(m.expected_codes(logits), probs @ m.fsq.codebook)
+    torch.testing.assert_close(fast_softmax(logits), probs)
+    target = torch.randint(0, 15, (6, 8))
+    torch.testing.assert_close(code_cross_entropy(logits, target), F.cross_entropy(logits.reshape(-1, 15), target.reshape(-1)))
+    assert float(code_accuracy(logits, target)) == pytest.approx(float((logits.argmax(-1) == target).float().mean()))
+    for encoding in ("label", "onehot"):
+        e = _agent(encoding=encoding).model
+        torch.testing.assert_close(e.expected_features_of(logits), e.expected_features(probs))
+
+
+def test_cross_entropy_gradient_is_softmax_minus_onehot():
+    logits = (torch.randn(5, 8, 15) * 10).requires_grad_()
+    target = torch.randint(0, 15, (5, 8))
+    code_cross_entropy(logits, target).backward()
+    expected = (torch.softmax(logits.detach(), -1) - F.one_hot(target, 15)) / target.numel()
+    torch.testing.assert_close(logits.grad, expected)
+
+
+def test_gumbel_sample_is_the_hard_code_with_the_relaxed_samples_gradient():
+    m = _agent().model
+    logits = torch.randn(4, 8, 15, requires_grad=True)
+    codes = m.sample_codes(logits, torch.Generator().manual_seed(3))
+    u = torch.rand(logits.shape, generator=torch.Generator().manual_seed(3)).clamp_(1e-10, 1 - 1e-7)
+    soft = torch.softmax((logits - torch.log(-torch.log(u))) / m.cfg.gumbel_tau, -1)
+    hard = F.one_hot(soft.argmax(-1), 15).float()
+    reference = (hard - soft.detach() + soft) @ m.fsq.codebook  # the textbook straight-through estimator
+    torch.testing.assert_close(codes, reference)
+    w = torch.randn_like(codes)
+    (grad,) = torch.autograd.grad((codes * w).sum(), logits)
+    (expected,) = torch.autograd.grad((reference * w).sum(), logits)
+    torch.testing.assert_close(grad, expected)
+
+
+def test_mish_matches_torch_in_value_and_gradient():
+    x = torch.cat([torch.randn(1000) * 3, torch.tensor([-100.0, -20.0, 0.0, 20.0, 25.0, 100.0])]).requires_grad_()
+    g = torch.randn_like(x)
+    (ours,) = torch.autograd.grad((mish(x) * g).sum(), x)
+    (theirs,) = torch.autograd.grad((F.mish(x) * g).sum(), x)
+    torch.testing.assert_close(mish(x), F.mish(x))
+    torch.testing.assert_close(ours, theirs)
+    with torch.no_grad():
+        torch.testing.assert_close(mish(x), F.mish(x))
+    assert torch.autograd.gradcheck(mish, (torch.randn(16, dtype=torch.float64, requires_grad=True),))
+
+
+def test_updates_without_metrics_learn_exactly_the_same():
+    """`log=False` skips metrics only: the same seed leaves bit-identical weights, and the logged step still reports."""
+    a, b = _agent(seed=4), _agent(seed=4)
+    cfg = a.cfg
+    buf = _buffer(cfg)
+    batches = [buf.sample(cfg.batch_size, np.random.default_rng(i)) for i in range(6)]
+    for batch in batches[:-1]:
+        a.update(batch)
+        assert b.update(batch, log=False) == {}
+    metrics_a, metrics_b = a.update(batches[-1]), b.update(batches[-1])
+    assert metrics_a == metrics_b and {"consistency_loss", "next_code_acc", "codebook_usage", "actor_loss"} <= set(metrics_a)
+    for (name, pa), pb in zip(a.model.named_parameters(), b.model.parameters()):
+        assert torch.equal(pa, pb), name
+
+
+def test_codebook_usage_counts_codes_seen_at_each_position():
+    agent = _agent(latent_dim=2)
+    batch = _buffer(agent.cfg).sample(agent.cfg.batch_size, np.random.default_rng(0))
+    _, metrics = agent.world_model_loss(agent._tensors(batch))
+    with torch.no_grad():
+        idx = agent.model.fsq.codes_to_indices(agent.model.encode(torch.as_tensor(batch.obs[:, 1])))  # the first target
+    expected = np.mean([len(set(idx[:, j].tolist())) for j in range(2)]) / agent.cfg.num_codes
+    assert metrics["codebook_usage"] == pytest.approx(expected)
+
+
+def test_the_bf16_planner_ranks_like_the_fp32_one():
+    """bf16 dynamics move the expected codes by ~1e-2: the plans' values agree closely and the best candidates
+    mostly coincide."""
+    agent = _agent("small", seed=1)
+    buf = _buffer(agent.cfg)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        agent.update(buf.sample(agent.cfg.batch_size, rng), log=False)
+    planner = agent.planner
+    obs = torch.as_tensor(rng.normal(size=(2, 39)), dtype=torch.float32)
+    with torch.no_grad():
+        feat = agent.model.features(agent.model.encode(obs)).repeat_interleave(256, 0)
+        actions = torch.rand(512, agent.cfg.mppi_horizon, 4, generator=torch.Generator().manual_seed(0)) * 2 - 1
+        heads = torch.tensor([0, 1])
+        exact = planner.value(feat, actions, heads, agent.model.planning_step("float32"))
+        low = planner.value(feat, actions, heads, agent.model.planning_step("bfloat16"))
+    assert torch.corrcoef(torch.stack([exact, low]))[0, 1] > 0.999
+    top_exact, top_low = set(exact.topk(32).indices.tolist()), set(low.topk(32).indices.tolist())
+    assert len(top_exact & top_low) >= 24
+    assert agent.model.planning_step("float32") == agent.model.next_features
+    assert (agent.model.planning_step("auto") == agent.model.next_features) != bf16_is_fast(torch.device("cpu"))
+
+
+def test_plans_are_deterministic_for_a_seed():
+    obs = np.random.default_rng(0).normal(size=(3, 39)).astype(np.float32)
+    np.testing.assert_array_equal(_agent("tiny", seed=2).act(obs), _agent("tiny", seed=2).act(obs))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device here")
+def test_cuda_updates_and_plans_are_finite_and_deterministic():
+    cfg = load_agent_config("tiny")
+    batch = _buffer(cfg).sample(cfg.batch_size, np.random.default_rng(0))
+    obs = np.random.default_rng(1).normal(size=(2, 39)).astype(np.float32)
+    runs = []
+    for _ in range(2):
+        agent = DCWMAgent(39, 4, cfg, "cuda", seed=5)
+        metrics = agent.update(batch)
+        assert all(np.isfinite(v) for v in metrics.values())
+        runs.append((metrics, agent.act(obs)))
+    assert runs[0][0] == pytest.approx(runs[1][0], rel=1e-4)
+    np.testing.assert_allclose(runs[0][1], runs[1][1], atol=1e-4)
