@@ -41,6 +41,7 @@ def _record_shapes(agent, run) -> list[tuple[int, int, int, int, bool, bool]]:
     """(batch, M, K, N, input grad, weight grad) of every linear layer call while `run()` runs."""
     import numpy as np
     import torch
+
     from dcwm_pipeline.model.layers import EnsembleLinear
 
     shapes: list[tuple[int, int, int, int, bool, bool]] = []
@@ -95,6 +96,7 @@ def _median_s(fn, repeats: int) -> float:
 def worker(preset: str, plans: int, updates: int) -> dict:
     import numpy as np
     import torch
+
     from dcwm_pipeline.agent import DCWMAgent
     from dcwm_pipeline.data.episode import Episode
     from dcwm_pipeline.data.replay import ReplayBuffer
