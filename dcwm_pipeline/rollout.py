@@ -13,39 +13,62 @@ from dcwm_pipeline.policies.base import Policy
 
 def rollout(env: Env, policy: Policy, seed: int, cameras: Sequence[str] = (), image_size: int = 128) -> Episode:
     """One seeded episode; arrays are preallocated so the loop costs little beyond env and policy."""
-    spec = env.spec
-    T = spec.episode_length
-    obs = np.empty((T + 1, spec.obs_dim), dtype=np.float32)
-    actions = np.empty((T, spec.act_dim), dtype=np.float32)
-    rewards = np.empty(T, dtype=np.float32)
-    terminations = np.zeros(T, dtype=bool)
-    truncations = np.zeros(T, dtype=bool)
-    success = np.zeros(T, dtype=bool)
-    frames = {cam: np.empty((T + 1, image_size, image_size, 3), dtype=np.uint8) for cam in cameras}
+    return rollout_batch([env], policy, [seed], cameras, image_size)[0]
 
-    policy.reset(seed)
-    obs[0] = env.reset(seed)
-    for cam in cameras:
-        frames[cam][0] = env.render(cam, image_size)
-    t = 0
-    for t in range(T):
-        action = policy.act(obs[t])
-        actions[t] = action
-        step = env.step(action)
-        obs[t + 1] = step.observation
-        rewards[t] = step.reward
-        terminations[t] = step.terminated
-        truncations[t] = step.truncated
-        success[t] = step.success
+
+def batchable(policy: Policy) -> bool:
+    """Whether a policy acts on many observations at once (`reset_batch`; a trained agent's batched plan)."""
+    return hasattr(policy, "reset_batch")
+
+
+def rollout_batch(envs: Sequence[Env], policy: Policy, seeds: Sequence[int], cameras: Sequence[str] = (),
+                  image_size: int = 128) -> list[Episode]:
+    """Seeded episodes of several environments in lockstep, the policy acting on all their observations at once
+    (one batched plan a step instead of one per environment). A policy with `reset_batch` gives each episode its own
+    random stream, so each is the episode `rollout` gives alone; an environment that ends early waits, its rows
+    ignored. One environment: the plain per-episode loop, for any policy."""
+    E, spec = len(envs), envs[0].spec
+    if E > 1 and not batchable(policy):
+        raise ValueError(f"{policy.name} does not act on a batch; roll its episodes out one at a time")
+    T = spec.episode_length
+    obs = np.empty((E, T + 1, spec.obs_dim), dtype=np.float32)
+    actions = np.empty((E, T, spec.act_dim), dtype=np.float32)
+    rewards = np.empty((E, T), dtype=np.float32)
+    terminations, truncations, success = np.zeros((E, T), bool), np.zeros((E, T), bool), np.zeros((E, T), bool)
+    frames = [{cam: np.empty((T + 1, image_size, image_size, 3), dtype=np.uint8) for cam in cameras} for _ in envs]
+    policy.reset_batch(list(seeds)) if E > 1 else policy.reset(seeds[0])  # type: ignore[attr-defined]
+    for e, env in enumerate(envs):
+        obs[e, 0] = env.reset(seeds[e])
         for cam in cameras:
-            frames[cam][t + 1] = env.render(cam, image_size)
-        if step.terminated or step.truncated:
+            frames[e][cam][0] = env.render(cam, image_size)
+    length = np.full(E, T)  # steps each episode took
+    running = list(range(E))
+    for t in range(T):
+        act = policy.act(obs[:, t]) if E > 1 else policy.act(obs[0, t])[None]
+        for e in running:
+            env = envs[e]
+            actions[e, t] = act[e]
+            step = env.step(act[e])
+            obs[e, t + 1] = step.observation
+            rewards[e, t], terminations[e, t], truncations[e, t], success[e, t] = (
+                step.reward, step.terminated, step.truncated, step.success)
+            for cam in cameras:
+                frames[e][cam][t + 1] = env.render(cam, image_size)
+            if step.terminated or step.truncated:
+                length[e] = t + 1
+        running = [e for e in running if length[e] == T or length[e] > t + 1]
+        for e in range(E):  # a finished episode's observation stays put while the others run
+            if e not in running:
+                obs[e, t + 1] = obs[e, length[e]]
+        if not running:
             break
-    n = t + 1
-    if not (terminations[t] or truncations[t]):  # env length shorter than the spec said: mark the cut
-        truncations[t] = True
-    return Episode(
-        observations=obs[: n + 1], actions=actions[:n], rewards=rewards[:n], terminations=terminations[:n],
-        truncations=truncations[:n], success=success[:n], images={c: f[: n + 1] for c, f in frames.items()},
-        info={"seed": int(seed), **policy.describe()},
-    )
+    episodes = []
+    for e in range(E):
+        n = int(length[e])
+        if not (terminations[e, n - 1] or truncations[e, n - 1]):  # env length shorter than the spec said: mark the cut
+            truncations[e, n - 1] = True
+        episodes.append(Episode(
+            observations=obs[e, : n + 1].copy(), actions=actions[e, :n].copy(), rewards=rewards[e, :n].copy(),
+            terminations=terminations[e, :n].copy(), truncations=truncations[e, :n].copy(), success=success[e, :n].copy(),
+            images={c: f[: n + 1] for c, f in frames[e].items()}, info={"seed": int(seeds[e]), **policy.describe()}))
+    return episodes

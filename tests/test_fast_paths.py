@@ -147,3 +147,32 @@ def test_cuda_updates_and_plans_are_finite_and_deterministic():
         runs.append((metrics, agent.act(obs)))
     assert runs[0][0] == pytest.approx(runs[1][0], rel=1e-4)
     np.testing.assert_allclose(runs[0][1], runs[1][1], atol=1e-4)
+
+
+@pytest.mark.parametrize("mode", ["mppi", "policy"])
+def test_episodes_planned_together_are_the_episodes_planned_alone(mode):
+    """`rollout_batch` plans all environments in one batch; each episode is still the one `rollout` gives alone
+    (same seeds, same actions), including an environment that ends before the others."""
+    from dcwm_pipeline.envs import load_env_config, make_env
+    from dcwm_pipeline.policies.agent_policy import AgentPolicy
+    from dcwm_pipeline.rollout import rollout, rollout_batch
+
+    protocol = load_env_config("mw", {"max_env_steps": 40})
+    envs = [make_env("mw/reach-v3", protocol) for _ in range(3)]
+    short = make_env("mw/reach-v3", load_env_config("mw", {"max_env_steps": 20}))
+    try:
+        agent = _agent("tiny", seed=3, mppi_action="sample")
+        policy = AgentPolicy(agent, mode)
+        seeds = [11, 12, 13]
+        alone = [rollout(env, policy, s) for env, s in zip(envs, seeds)]
+        together = rollout_batch(envs, policy, seeds)
+        for a, b in zip(alone, together):
+            np.testing.assert_allclose(a.actions, b.actions, atol=1e-5)
+            np.testing.assert_allclose(a.observations, b.observations, atol=1e-4)
+            assert a.info == b.info and a.length == b.length == 20
+        mixed = rollout_batch([envs[0], short, envs[2]], policy, seeds)
+        assert [ep.length for ep in mixed] == [20, 10, 20] and mixed[1].truncations[-1]
+        np.testing.assert_allclose(mixed[2].actions, alone[2].actions, atol=1e-5)
+    finally:
+        for env in [*envs, short]:
+            env.close()

@@ -82,9 +82,20 @@ class EnsembleMLP(nn.Module):
         self.out = EnsembleLinear(num, dims[-1], out_dim)
 
     def forward(self, x: torch.Tensor, heads: torch.Tensor | None = None) -> torch.Tensor:
-        """x [B, in] → [E, B, out] (E = len(heads) when given)."""
+        """x [B, in] → [E, B, out] (E = len(heads) when given).
+
+        heads [G, k]: the rows of x are G equal groups (a batched plan's environments), group g through its own k
+        heads → [k, B, out].
+        """
+        if heads is not None and heads.dim() == 2:
+            G, k = heads.shape
+            grouped = x.view(G, -1, x.shape[-1]).repeat_interleave(k, 0)  # [G·k, B/G, in]: each group once per head
+            out = self._layers(grouped, heads.flatten())
+            return out.view(G, k, -1, out.shape[-1]).transpose(0, 1).reshape(k, x.shape[0], out.shape[-1])
         n = self.num if heads is None else len(heads)
-        h = x.unsqueeze(0).expand(n, *x.shape)
+        return self._layers(x.unsqueeze(0).expand(n, *x.shape), heads)
+
+    def _layers(self, h: torch.Tensor, heads: torch.Tensor | None) -> torch.Tensor:
         for i, linear in enumerate(self.linears):
             w, b = self.norm_weight[i], self.norm_bias[i]
             if heads is not None:

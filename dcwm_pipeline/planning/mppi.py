@@ -53,6 +53,8 @@ class MPPIPlanner:
         self.model, self.cfg, self.act_dim = model, cfg, act_dim
         self.generator = generator
         self._mean: torch.Tensor | None = None
+        # One random stream per environment of a batched plan (`seed_environments`); None: `generator` for all.
+        self.env_generators: list[torch.Generator] | None = None
         self.keep_last = False  # True: each plan leaves its PlanRecord in `last` (inspection; off on the normal path)
         self.last: PlanRecord | None = None
 
@@ -60,8 +62,23 @@ class MPPIPlanner:
         """Forget the warm start (call at every episode start)."""
         self._mean = None
 
-    def _randn(self, *shape: int, device: torch.device) -> torch.Tensor:
-        return torch.randn(*shape, generator=self.generator, device=self.generator.device).to(device)
+    def seed_environments(self, seeds: list[int] | None) -> None:
+        """Give each environment of the coming batched plans its own random stream, seeded as `generator` would be
+        for that episode alone, so an episode planned beside others draws (and does) exactly what it would alone."""
+        self.env_generators = None if seeds is None else [
+            torch.Generator(device=self.generator.device).manual_seed(int(s)) for s in seeds]
+
+    def _randn(self, E: int, *shape: int, device: torch.device) -> torch.Tensor:
+        """Normal noise [E, *shape]: environment e's rows from its own stream when there are streams per environment."""
+        gens = self._streams(E)
+        if gens is None:
+            return torch.randn(E, *shape, generator=self.generator, device=self.generator.device).to(device)
+        return torch.stack([torch.randn(*shape, generator=g, device=g.device) for g in gens]).to(device)
+
+    def _streams(self, E: int) -> list[torch.Generator] | None:
+        if self.env_generators is not None and len(self.env_generators) != E:
+            raise ValueError(f"{len(self.env_generators)} environment streams for a batch of {E} observations")
+        return self.env_generators
 
     def value(self, feat: torch.Tensor, actions: torch.Tensor, heads: torch.Tensor | None,
               step: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
@@ -103,7 +120,9 @@ class MPPIPlanner:
         init_std = cfg.max_std if cfg.mppi_init_std is None else cfg.mppi_init_std
         std = torch.full((E, H, A), init_std, device=device)
         feat = feat0.repeat_interleave(N, 0)
-        heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.generator.device)[:2].to(device)
+        gens = self._streams(E)  # the critic heads of J: 2 random ones per plan, per environment with their own streams
+        heads = (torch.randperm(cfg.num_q, generator=self.generator, device=self.generator.device)[:2].to(device) if gens is None
+                 else torch.stack([torch.randperm(cfg.num_q, generator=g, device=g.device)[:2] for g in gens]).to(device))
         if cfg.mppi_trust_radius is not None:  # the box around the prior policy's trajectory, within [-1, 1]
             prior = actions[:, N].unsqueeze(1)
             lo, hi = (prior - cfg.mppi_trust_radius).clamp(min=-1), (prior + cfg.mppi_trust_radius).clamp(max=1)
@@ -130,7 +149,10 @@ class MPPIPlanner:
         if cfg.mppi_action == "mean":
             chosen = mean[:, 0]
         else:
-            pick = torch.multinomial(score.to(self.generator.device), 1, generator=self.generator).squeeze(1).to(device)
+            if gens is None:
+                pick = torch.multinomial(score.to(self.generator.device), 1, generator=self.generator).squeeze(1).to(device)
+            else:
+                pick = torch.cat([torch.multinomial(score[e].to(g.device), 1, generator=g) for e, g in enumerate(gens)]).to(device)
             chosen = elite_actions[torch.arange(E, device=device), pick, 0]
         if explore_std > 0:
             chosen = chosen + explore_std * self._randn(E, A, device=device)
