@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import yaml
 
@@ -15,28 +14,9 @@ from dcwm_pipeline.data import FORMATS, DatasetMetadata, Episode, create_writer,
 from dcwm_pipeline.data.files import check_file_name
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
 from dcwm_pipeline.errors import DcwmError
-from dcwm_pipeline.policies import make_policy, policy_label
+from dcwm_pipeline.policies import make_policy
 from dcwm_pipeline.rollout import rollout
-
-
-@dataclass(frozen=True)
-class CollectConfig:
-    task: str = "mw/reach-v3"
-    policy: str = "scripted"
-    episodes: int = 10
-    seed: int = 0
-    noise: float = 0.0
-    epsilon: float = 0.0
-    formats: tuple[str, ...] = ("hdf5",)
-    out: str = "datasets"
-    name: str | None = None  # file stem; default "<task>_<policy label>"
-    cameras: tuple[str, ...] = ()
-    image_size: int = 128
-    overwrite: bool = False
-    env: dict[str, Any] = field(default_factory=dict)  # overrides of configs/env/<suite>.yaml
-
-    def stem(self, task: str) -> str:
-        return self.name or f"{task}_{policy_label(self.policy, self.noise, self.epsilon)}"
+from dcwm_pipeline.settings import CollectConfig
 
 
 @dataclass

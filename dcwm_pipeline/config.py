@@ -82,8 +82,8 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
 SETTINGS = {
     "AgentConfig": ("dcwm_pipeline.model.config", "an agent setting (--set on pretrain and finetune, a preset or recipe)"),
     "EnvConfig": ("dcwm_pipeline.envs.base", "an environment protocol setting (--set on collect and evaluate, configs/env/)"),
-    "PretrainConfig": ("dcwm_pipeline.training.offline", "a pretrain option (a `dcwm pretrain` flag, a recipe's pretrain:)"),
-    "FinetuneConfig": ("dcwm_pipeline.training.online", "a finetune option (a `dcwm finetune` flag, a recipe's finetune:)"),
+    "PretrainConfig": ("dcwm_pipeline.settings", "a pretrain option (a `dcwm pretrain` flag, a recipe's pretrain:)"),
+    "FinetuneConfig": ("dcwm_pipeline.settings", "a finetune option (a `dcwm finetune` flag, a recipe's finetune:)"),
 }
 
 

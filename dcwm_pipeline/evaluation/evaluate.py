@@ -9,7 +9,6 @@ import os
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -27,27 +26,7 @@ from dcwm_pipeline.evaluation.plots import (
 )
 from dcwm_pipeline.evaluation.video import write_mp4
 from dcwm_pipeline.rollout import rollout
-from dcwm_pipeline.training.online import EVAL_SEED_BASE
-
-
-@dataclass(frozen=True)
-class EvaluateConfig:
-    task: str | None = None  # None: the checkpoint's task (a reference --policy needs one)
-    checkpoint: str | None = None
-    policy: str | None = None  # 'scripted' | 'random' instead of a checkpoint: reference rows
-    mode: str = "mppi"  # mppi | policy (for checkpoints)
-    episodes: int = 20
-    seed: int = EVAL_SEED_BASE  # episode i uses seed + i: never a seed `collect` gave the data, the same as finetune's evaluations
-    baselines: bool = True  # with a checkpoint: also the prior policy and (MetaWorld) the scripted expert, same seeds
-    videos: int = 0
-    camera: str = "corner2"
-    video_size: int = 256
-    out: str | None = None
-    device: str = "auto"
-    overwrite: bool = False
-    env: dict[str, Any] = field(default_factory=dict)
-    planner: dict[str, Any] = field(default_factory=dict)  # MPPI settings other than the checkpoint's
-    log_model: bool = False  # with a checkpoint: per episode, an MCAP of the real episode beside the model's predictions
+from dcwm_pipeline.settings import EvaluateConfig
 
 
 def _out_dir(cfg: EvaluateConfig, task: str) -> Path:

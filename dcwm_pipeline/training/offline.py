@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -23,6 +23,7 @@ from dcwm_pipeline.data.replay import ReplayBuffer
 from dcwm_pipeline.data.sources import load_datasets
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.model.config import load_agent_config
+from dcwm_pipeline.settings import PretrainConfig
 from dcwm_pipeline.training.checkpoint import (
     load_checkpoint,
     prepare_run_dir,
@@ -34,32 +35,6 @@ from dcwm_pipeline.training.logger import MetricsLogger
 METRICS = ["wm_loss", "consistency_loss", "reward_loss", "next_code_acc", "codebook_usage", "critic_loss", "q_mean",
            "q_target", "actor_loss", "bc_loss", "obs_bc_loss", "encoder_bc_loss", "wm_grad_norm", "heldout_next_code_acc", "heldout_horizon_code_acc",
            "heldout_reward_mae", "heldout_horizon_reward_mae", "updates_per_s", "elapsed_s"]
-
-
-@dataclass(frozen=True)
-class PretrainConfig:
-    datasets: tuple[str, ...]
-    recipe: str = "offline-to-online"  # configs/recipe/: algorithm settings and this schedule
-    preset: str = "small"  # configs/agent/: sizes
-    steps: int | None = None  # gradient updates; None: `epochs` passes over the training transitions
-    epochs: float = 40.0  # with steps None: updates = epochs × transitions / batch size, within [min_steps, max_steps]
-    min_steps: int = 1000
-    max_steps: int = 10_000
-    # Then prior_epochs × transitions / batch size (within [prior_min_steps, max_steps]) prior-policy-only updates on
-    # the trained model (`DCWMAgent.update_prior`, ~8× cheaper than a full update): behaviour cloning needs thousands
-    # of policy steps, far more than the actor gets alongside the model, and small datasets need them too.
-    prior_epochs: float = 0.0
-    prior_min_steps: int = 0
-    out: str | None = None  # default runs/pretrain/<timestamp>_<task>_<seed>
-    seed: int = 0
-    device: str = "auto"
-    checkpoint_every: int = 1000
-    log_every: int = 50
-    eval_every: int = 250
-    heldout_fraction: float = 0.1
-    resume: bool = False
-    overwrite: bool = False
-    overrides: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -30,6 +30,7 @@ from dcwm_pipeline.model.config import AgentConfig, load_agent_config
 from dcwm_pipeline.policies import RandomPolicy
 from dcwm_pipeline.policies.agent_policy import AgentPolicy
 from dcwm_pipeline.rollout import rollout
+from dcwm_pipeline.settings import EVAL_SEED_BASE, FinetuneConfig
 from dcwm_pipeline.training.checkpoint import (
     check_resumable,
     load_checkpoint,
@@ -43,32 +44,6 @@ from dcwm_pipeline.training.logger import MetricsLogger
 METRICS = ["env_step", "episode", "episode_return", "episode_success_any", "episode_success_final", "explore_std",
            "env_steps_per_s", "wm_loss", "consistency_loss", "reward_loss", "next_code_acc", "critic_loss", "q_mean",
            "actor_loss", "eval_success_any", "eval_success_final", "eval_return", "elapsed_s"]
-EVAL_SEED_BASE = 10_000_000  # evaluation seeds never collide with training episodes' seeds
-
-
-@dataclass(frozen=True)
-class FinetuneConfig:
-    task: str
-    checkpoint: str | None = None
-    from_scratch: bool = False
-    recipe: str | None = None  # configs/recipe/; None: the checkpoint's recipe, or `paper` from scratch
-    preset: str = "small"  # from scratch only; a checkpoint brings its own
-    steps: int = 20_000  # online budget in env steps
-    out: str | None = None
-    seed: int = 0
-    device: str = "auto"
-    offline_ratio: float = 0.5  # least share of each batch drawn from the offline datasets (see mixed_batch)
-    updates_per_step: int = 1
-    seed_episodes: int = 5  # from scratch: random-action episodes, then a burst of one update per seed step
-    eval_every: int = 5_000  # env steps
-    eval_episodes: int = 5
-    checkpoint_every: int = 5_000  # env steps (taken at the next episode end)
-    record: str | None = None  # also write the online episodes as a dataset (.hdf5 / .mcap)
-    log_model_every: int = 0  # env steps: model logs of the next evaluation's episodes (dcwm_pipeline.model_log); 0 off
-    resume: bool = False
-    overwrite: bool = False
-    overrides: dict[str, Any] = field(default_factory=dict)
-    env: dict[str, Any] = field(default_factory=dict)
 
 
 def explore_std(cfg: AgentConfig, episode: int) -> float:
