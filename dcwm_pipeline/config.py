@@ -80,8 +80,10 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
 # Every settings dataclass and what its keys are, so an unknown key can be named where it belongs. The classes
 # live in modules above this one: they are imported only when an error needs them.
 SETTINGS = {
-    "AgentConfig": ("dcwm_pipeline.model.config", "an agent setting (--set on pretrain and finetune, a preset or recipe)"),
-    "EnvConfig": ("dcwm_pipeline.envs.base", "an environment protocol setting (--set on collect and evaluate, configs/env/)"),
+    "AgentConfig": ("dcwm_pipeline.model.config", "an agent setting (--set on pretrain and finetune, a preset or recipe; "
+                    "a planner key also --plan on collect and evaluate)"),
+    "EnvConfig": ("dcwm_pipeline.envs.base", "an environment protocol setting (--env on collect, finetune and evaluate, "
+                  "configs/env/)"),
     "PretrainConfig": ("dcwm_pipeline.settings", "a pretrain option (a `dcwm pretrain` flag, a recipe's pretrain:)"),
     "FinetuneConfig": ("dcwm_pipeline.settings", "a finetune option (a `dcwm finetune` flag, a recipe's finetune:)"),
 }
@@ -148,7 +150,9 @@ FLAG_CONFIGS = ("PretrainConfig", "FinetuneConfig", "CollectConfig", "EvaluateCo
 
 
 def setting_label(cls_name: str, key: str) -> str:
-    return f"--{key.replace('_', '-')}" if cls_name in FLAG_CONFIGS else f"{key} (--set {key}=…)"
+    if cls_name in FLAG_CONFIGS:
+        return f"--{key.replace('_', '-')}"
+    return f"{key} ({'--env' if cls_name == 'EnvConfig' else '--set'} {key}=…)"
 
 
 def check_values(config: T) -> T:
@@ -172,18 +176,67 @@ def check_values(config: T) -> T:
     return config
 
 
-def parse_overrides(pairs: list[str] | None) -> dict[str, Any]:
-    """Turn `key=value` strings from `--set` into a mapping; values are parsed as YAML scalars."""
+def parse_overrides(pairs: list[str] | None, flag: str = "--set") -> dict[str, Any]:
+    """Turn `key=value` strings from `--set`/`--env`/`--plan` into a mapping; values are parsed as YAML scalars."""
     out: dict[str, Any] = {}
     for pair in pairs or []:
         key, sep, raw = pair.partition("=")
         if not sep or not key.strip():
-            raise DcwmError(f"override {pair!r} must look like key=value")
+            raise DcwmError(f"{flag} {pair!r} must look like key=value")
         try:
             out[key.strip()] = yaml.safe_load(raw) if raw else ""
         except yaml.YAMLError as exc:  # a syntax error, or a tag such as !!python/… (safe_load runs none)
-            raise DcwmError(f"--set {pair!r}: the value is not a plain YAML value ({yaml_error(exc)})") from None
+            raise DcwmError(f"{flag} {pair!r}: the value is not a plain YAML value ({yaml_error(exc)})") from None
     return out
+
+
+# The one flag of each kind of setting, with the same meaning on every command that takes it (README "Recipes and
+# presets"): flag → (what it sets, the commands that take it). While training, planner keys are part of the agent
+# (--set): they are what the run acts with; --plan changes how a trained agent plans.
+CHANNELS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "--set": ("the agent (AgentConfig)", ("pretrain", "finetune")),
+    "--env": ("the environment protocol (EnvConfig)", ("collect", "finetune", "evaluate")),  # pretrain: its datasets'
+    "--plan": ("the planner (PLANNER_KEYS)", ("collect", "evaluate")),
+}
+
+
+def channel_of(key: str, command: str) -> tuple[str, str] | None:
+    """(the flag that sets `key` on `command`, what kind of setting it is), or None for a key of no kind."""
+    from dcwm_pipeline.envs.base import EnvConfig
+    from dcwm_pipeline.model.config import PLANNER_KEYS, AgentConfig
+
+    if key in {f.name for f in dataclasses.fields(EnvConfig)}:
+        return "--env", "an environment protocol setting"
+    if key in PLANNER_KEYS:
+        return ("--plan" if command in CHANNELS["--plan"][1] else "--set"), "a planner setting"
+    if key in {f.name for f in dataclasses.fields(AgentConfig)}:
+        return "--set", "an agent setting"
+    return None
+
+
+def parse_channel(flag: str, pairs: list[str] | None, command: str) -> dict[str, Any]:
+    """`key=value` pairs given with `flag` on `dcwm <command>`; a key another flag sets is one line naming that flag.
+
+    A key of no kind passes on to the settings it is built into, whose error lists the known keys."""
+    values = parse_overrides(pairs, flag)
+    offered = command in CHANNELS[flag][1]
+    for pair in pairs or []:
+        key, _, raw = (part.strip() for part in pair.partition("="))
+        hit = channel_of(key, command)
+        if hit is None and offered or hit is not None and hit[0] == flag and offered:
+            continue
+        if hit is None:
+            here = "; ".join(f"{f} KEY=VALUE sets {what}" for f, (what, cmds) in CHANNELS.items() if command in cmds)
+            raise DcwmError(f"{flag} is not an option of `dcwm {command}` and {key!r} is no setting; here {here}")
+        right, kind = hit
+        commands = CHANNELS[right][1]
+        where = "" if command in commands else f" on {', '.join(commands[:-1])} or {commands[-1]}"
+        why = {"--set": " (a trained agent keeps the settings it was trained with; --plan changes how it plans)",
+               "--env": " (pretrain learns the protocol its datasets were collected with)"}.get(right, "") if where else ""
+        if kind == "a planner setting" and right == "--set":
+            why = " (while training, the planner is part of the agent)"
+        raise DcwmError(f"{key} is {kind}: use {right} {key}={raw}{where}{why}")
+    return values
 
 
 def to_dict(config: Any) -> dict[str, Any]:
