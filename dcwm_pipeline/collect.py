@@ -43,13 +43,18 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
         check_file_name(config.name, "--name")
     formats = parse_formats(",".join(config.formats))
     prefix, task = parse_env_id(config.task)
-    env_config = load_env_config(prefix, config.env)
+    trained = None
+    if config.policy.startswith("agent:"):  # a fine-tuned agent acts in the protocol it was trained in, unless --env
+        from dcwm_pipeline.training.checkpoint import read_checkpoint_info
+
+        trained = read_checkpoint_info(config.policy[len("agent:"):]).env
+    env_config = load_env_config(prefix, config.env, trained=trained)
     env = make_env(f"{prefix}/{task}", env_config)
     try:
         unknown = [c for c in config.cameras if c not in env.spec.cameras]
         if unknown:
             raise DcwmError(f"unknown camera {unknown[0]!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}")
-        policy = make_policy(config.policy, env.spec, config.noise, config.epsilon, config.seed)
+        policy = make_policy(config.policy, env.spec, config.noise, config.epsilon, config.seed, config.planner)
         spec = env.spec
         metadata = DatasetMetadata(
             env_id=spec.env_id, suite=spec.suite, task=spec.task, obs_dim=spec.obs_dim, act_dim=spec.act_dim,

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 EVAL_SEED_BASE = 10_000_000  # evaluation seeds never collide with training episodes' seeds
+SCRATCH_RECIPE = "paper"  # the recipe of a from-scratch finetune that names none (a checkpoint keeps its own)
 
 
 @dataclass(frozen=True)
@@ -72,7 +73,7 @@ class FinetuneConfig:
     task: str
     checkpoint: str | None = None
     from_scratch: bool = False
-    recipe: str | None = None  # configs/recipe/; None: the checkpoint's recipe, or `paper` from scratch
+    recipe: str | None = None  # configs/recipe/; None: the checkpoint's recipe, or SCRATCH_RECIPE from scratch
     preset: str = "small"  # from scratch only; a checkpoint brings its own
     steps: int = 20_000  # online budget in env steps
     out: str | None = None

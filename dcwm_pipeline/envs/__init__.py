@@ -41,9 +41,11 @@ def parse_env_id(env_id: str) -> tuple[str, str]:
     return prefix, task
 
 
-def load_env_config(prefix: str, overrides: dict[str, Any] | None = None) -> EnvConfig:
-    """The suite's default protocol from configs/env/<suite>.yaml, with overrides applied."""
+def load_env_config(prefix: str, overrides: dict[str, Any] | None = None, trained: dict[str, Any] | None = None) -> EnvConfig:
+    """The protocol, lowest first: the suite's default (configs/env/<suite>.yaml) < the one a checkpoint was
+    fine-tuned in (`trained`) < `overrides` (--env)."""
     values = read_yaml(CONFIGS_DIR / "env" / f"{SUITES[prefix]}.yaml")
+    values.update(trained or {})
     values.update(overrides or {})
     return build(EnvConfig, values)
 

@@ -81,15 +81,16 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
         raise DcwmError(f"unknown --mode {cfg.mode!r}; use mppi or policy")
     if cfg.log_model and cfg.checkpoint is None:
         raise DcwmError("--log-model logs a world model's predictions; it needs --checkpoint")
-    env_id = cfg.task
-    if env_id is None:
-        if cfg.checkpoint is None:
-            raise DcwmError("--policy needs --task (mw/<task> or dmc/<domain>-<task>)")
+    trained = None
+    if cfg.checkpoint is not None:
         from dcwm_pipeline.training.checkpoint import read_checkpoint_info
 
-        env_id = read_checkpoint_info(cfg.checkpoint).env_id
+        trained = read_checkpoint_info(cfg.checkpoint)
+    env_id = cfg.task or (trained.env_id if trained else None)
+    if env_id is None:
+        raise DcwmError("--policy needs --task (mw/<task> or dmc/<domain>-<task>)")
     prefix, task = parse_env_id(env_id)
-    env_cfg = load_env_config(prefix, cfg.env)
+    env_cfg = load_env_config(prefix, cfg.env, trained=trained.env if trained else None)  # configs/env/ < checkpoint < --env
     env = make_env(f"{prefix}/{task}", env_cfg)
     try:
         if (cfg.videos or cfg.log_model) and cfg.camera not in env.spec.cameras:
@@ -97,9 +98,9 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
         run_dir, env_steps, label = None, 0, cfg.policy or ""
         if cfg.checkpoint is not None:
             from dcwm_pipeline.policies.agent_policy import AgentPolicy
-            from dcwm_pipeline.training.checkpoint import load_agent, read_checkpoint_info
+            from dcwm_pipeline.training.checkpoint import load_agent
 
-            info = read_checkpoint_info(cfg.checkpoint)
+            info = trained
             if (info.obs_dim, info.act_dim) != (env.spec.obs_dim, env.spec.act_dim):
                 raise DcwmError(f"checkpoint {cfg.checkpoint} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit "
                                 f"{env.spec.env_id} (obs {env.spec.obs_dim}, action {env.spec.act_dim})")

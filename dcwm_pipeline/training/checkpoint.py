@@ -44,6 +44,9 @@ class CheckpointInfo:
     config: AgentConfig
     datasets: list[dict[str, Any]] = field(default_factory=list)
     extra: dict[str, Any] = field(default_factory=dict)  # loop state: RNG, counters, …
+    # The environment protocol (EnvConfig) the agent was fine-tuned in; {} for a pretrained one (the suite's
+    # configs/env/ default). Later stages start from it: finetune, collect --policy agent:…, evaluate (README).
+    env: dict[str, Any] = field(default_factory=dict)
 
 
 def _optim_to_flat(name: str, optim: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
@@ -76,7 +79,8 @@ def _optim_from_flat(name: str, optim: torch.optim.Optimizer, tensors: dict[str,
 
 
 def save_checkpoint(run_dir: Path, step: int, agent: DCWMAgent, env_id: str, datasets: list[dict[str, Any]],
-                    extra: dict[str, Any] | None = None, replay: dict[str, np.ndarray] | None = None) -> Path:
+                    extra: dict[str, Any] | None = None, replay: dict[str, np.ndarray] | None = None,
+                    env: dict[str, Any] | None = None) -> Path:
     """Write checkpoints/<step>/ via a temporary folder and rename, then point `last` at it."""
     root = Path(run_dir) / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
@@ -85,14 +89,14 @@ def save_checkpoint(run_dir: Path, step: int, agent: DCWMAgent, env_id: str, dat
         shutil.rmtree(tmp)
     tmp.mkdir()
     try:
-        return _write_checkpoint(tmp, root, step, agent, env_id, datasets, extra, replay)
+        return _write_checkpoint(tmp, root, step, agent, env_id, datasets, extra, replay, env or {})
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)  # a full disk or a kill leaves no temporary folder behind
         raise
 
 
 def _write_checkpoint(tmp: Path, root: Path, step: int, agent: DCWMAgent, env_id: str, datasets: list[dict[str, Any]],
-                      extra: dict[str, Any] | None, replay: dict[str, np.ndarray] | None) -> Path:
+                      extra: dict[str, Any] | None, replay: dict[str, np.ndarray] | None, env: dict[str, Any]) -> Path:
     state_dict = {k: v.detach().cpu().contiguous() for k, v in agent.model.state_dict().items()}
     save_file(state_dict, str(tmp / "model.safetensors"))
     tensors: dict[str, torch.Tensor] = {"rng/generator": agent.generator.get_state()}
@@ -103,10 +107,10 @@ def _write_checkpoint(tmp: Path, root: Path, step: int, agent: DCWMAgent, env_id
         optim_meta[name] = meta
     save_file(tensors, str(tmp / "optim.safetensors"))
     state = {"step": step, "updates": agent.updates, "env_id": env_id, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
-             "datasets": datasets, "optimizers": optim_meta, "extra": extra or {}}
+             "datasets": datasets, "optimizers": optim_meta, "extra": extra or {}, **({"env": env} if env else {})}
     (tmp / "state.json").write_text(json.dumps(state, indent=1))
     (tmp / "config.yaml").write_text(yaml.safe_dump({"env_id": env_id, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
-                                                     "agent": to_dict(agent.cfg)}, sort_keys=False))
+                                                     "agent": to_dict(agent.cfg), **({"env": env} if env else {})}, sort_keys=False))
     if replay:
         save_numpy({k: np.ascontiguousarray(v) for k, v in replay.items()}, str(tmp / "replay.safetensors"))
     for f in tmp.iterdir():  # make the files durable before they become visible
@@ -177,7 +181,7 @@ def read_checkpoint_info(path: str | Path) -> CheckpointInfo:
     except DcwmError as exc:
         raise DcwmError(f"{ckpt}: config.yaml: {exc}") from None
     return CheckpointInfo(ckpt, state["step"], state["env_id"], state["obs_dim"], state["act_dim"], agent_cfg,
-                          state.get("datasets", []), state.get("extra", {}))
+                          state.get("datasets", []), state.get("extra", {}), state.get("env", {}))
 
 
 def _finite(tensors: dict[str, torch.Tensor], where: str) -> dict[str, torch.Tensor]:

@@ -30,7 +30,7 @@ from dcwm_pipeline.model.config import AgentConfig, load_agent_config
 from dcwm_pipeline.policies import RandomPolicy
 from dcwm_pipeline.policies.agent_policy import AgentPolicy
 from dcwm_pipeline.rollout import rollout
-from dcwm_pipeline.settings import EVAL_SEED_BASE, FinetuneConfig
+from dcwm_pipeline.settings import EVAL_SEED_BASE, SCRATCH_RECIPE, FinetuneConfig
 from dcwm_pipeline.training.checkpoint import (
     check_resumable,
     load_checkpoint,
@@ -67,7 +67,7 @@ def finetune_config(**given: Any) -> FinetuneConfig:
 
     The recipe is the one named, else the checkpoint's (it is recorded in its agent config), else `paper`."""
     info = read_checkpoint_info(given["checkpoint"]) if given.get("checkpoint") else None
-    recipe = given.get("recipe") or (info.config.recipe if info else "paper")
+    recipe = given.get("recipe") or (info.config.recipe if info else SCRATCH_RECIPE)
     task = given.get("task") or (info.env_id if info else None)
     if task is None:
         raise DcwmError("--from-scratch needs --task (mw/<task> or dmc/<domain>-<task>)")
@@ -104,23 +104,30 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     if cfg.steps < 1 or not 0.0 <= cfg.offline_ratio <= 1.0:
         raise DcwmError("--steps must be ≥ 1 and --offline-ratio in [0, 1]")
     prefix, task = parse_env_id(cfg.task)
-    env = make_env(f"{prefix}/{task}", load_env_config(prefix, cfg.env))
-    spec = env.spec
-    device = resolve_device(cfg.device)
+    info = read_checkpoint_info(cfg.checkpoint) if cfg.checkpoint is not None else None
+    # The protocol: configs/env/ < the checkpoint's (a fine-tuned one's) < --env; checked before a folder is made.
+    protocol = load_env_config(prefix, cfg.env, trained=info.env if info else None)
     run_dir = _run_dir(cfg, task)
     resuming = prepare_run_dir(run_dir, cfg.resume, cfg.overwrite)
     if resuming:
-        done = check_resumable(run_dir).extra
-        if done["env_steps"] >= cfg.steps:  # a complete run: nothing to do and nothing written, so re-running is safe
-            env.close()
-            return {"run_dir": run_dir, "env_steps": done["env_steps"], "episodes": done["episode"], "last": {},
+        done = check_resumable(run_dir)
+        if done.extra["env_steps"] >= cfg.steps:  # a complete run: nothing to do and nothing written, so re-running is safe
+            return {"run_dir": run_dir, "env_steps": done.extra["env_steps"], "episodes": done.extra["episode"], "last": {},
                     "seconds": 0.0, "complete": True}
+        if done.env:  # a resumed run keeps the protocol it ran in (runs from before it was recorded: as given)
+            protocol = load_env_config(prefix, cfg.env, trained=done.env)
+            changed = [k for k, v in to_dict(load_env_config(prefix, trained=done.env)).items() if getattr(protocol, k) != v]
+            if changed:
+                raise DcwmError(f"{run_dir} ran with {', '.join(f'{k}={done.env.get(k)}' for k in changed)}; resume it with the "
+                                "same --env values, or none")
+    env = make_env(f"{prefix}/{task}", protocol)
+    spec = env.spec
+    device = resolve_device(cfg.device)
 
     # ---- agent and offline data
     offline: ReplayBuffer | None = None
     datasets: list[dict[str, Any]] = []
-    if cfg.checkpoint is not None:
-        info = read_checkpoint_info(cfg.checkpoint)
+    if info is not None:
         if (info.obs_dim, info.act_dim) != (spec.obs_dim, spec.act_dim):
             raise DcwmError(f"checkpoint {cfg.checkpoint} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit "
                             f"{spec.env_id} (obs {spec.obs_dim}, action {spec.act_dim})")
@@ -139,7 +146,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
             for ep in data.episodes:
                 offline.add(ep)
     else:
-        agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe or "paper")
+        agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe or SCRATCH_RECIPE)
         agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
     online = ReplayBuffer(spec.obs_dim, spec.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma)
     rng = np.random.default_rng(cfg.seed)
@@ -156,7 +163,8 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
         rng.bit_generator.state = rinfo.extra["numpy_rng"]
 
     (run_dir / "config.yaml").write_text(yaml.safe_dump({"command": "finetune", "finetune": to_dict(cfg), "agent": to_dict(agent_cfg),
-                                                         "env_id": spec.env_id, "offline_datasets": datasets}, sort_keys=False))
+                                                         "env_id": spec.env_id, "env": to_dict(protocol), "offline_datasets": datasets},
+                                                        sort_keys=False))
     logger = MetricsLogger(run_dir, METRICS, resume_step=state["env_steps"] if resuming else None)
     recorder = None
     if cfg.record:
@@ -174,7 +182,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
 
     def checkpoint() -> None:
         save_checkpoint(run_dir, state["env_steps"], agent, spec.env_id, datasets, replay=online.state_arrays() if online.episodes else None,
-                        extra={**state, "numpy_rng": rng.bit_generator.state})
+                        extra={**state, "numpy_rng": rng.bit_generator.state}, env=to_dict(protocol))
 
     def evaluate_now(log_dir: Path | None = None) -> dict[str, float]:
         policy = AgentPolicy(agent, "mppi")
