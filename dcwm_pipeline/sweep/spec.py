@@ -224,12 +224,32 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
     load_agent_config(pre.preset, ft.overrides)  # its agent keys exist and parse (a checkpoint brings the rest)
     _refuse("evaluate", spec.evaluate, EvaluateConfig)
     build(EvaluateConfig, {**spec.evaluate, "task": task})
+    for stage, opts in [*(("collect", s) for s in spec.collect.sources), ("finetune", spec.finetune), ("evaluate", spec.evaluate)]:
+        _check_env_and_planner(stage, opts, task)
     for t in spec.tasks:
         for s in spec.seeds:
             for stage in spec.stages:
                 if stage in ("pretrain", "evaluate") and upstream_stage(spec, t, s, stage, out) is None:
                     need = "collect" if stage == "pretrain" else "pretrain or finetune"
                     raise DcwmError(f"stage {stage} needs {need} in the stages (or already done in the sweep folder)")
+
+
+def _check_env_and_planner(stage: str, options: dict[str, Any], task: str) -> None:
+    """A stage's `env` (what --env sets) builds the protocol and its `planner` (what --plan sets) holds planner keys."""
+    from dcwm_pipeline.envs import load_env_config, parse_env_id
+    from dcwm_pipeline.model.config import PLANNER_KEYS
+
+    for key in ("env", "planner"):
+        if not isinstance(options.get(key, {}), dict):
+            raise DcwmError(f"{stage} option {key} must be a mapping of settings, got {options[key]!r}")
+    try:
+        load_env_config(parse_env_id(task)[0], options.get("env"))
+    except DcwmError as exc:
+        raise DcwmError(f"{stage} env: {exc}") from None
+    bad = sorted(set(options.get("planner", {})) - set(PLANNER_KEYS))
+    if bad:
+        raise DcwmError(f"{stage} planner: {', '.join(bad)} {'is not a planner setting' if len(bad) == 1 else 'are not planner settings'} "
+                        f"(agent settings are a pretrain or finetune stage's `overrides`); choose from {', '.join(PLANNER_KEYS)}")
 
 
 def pretrain_options(spec: SweepSpec) -> dict[str, Any]:
