@@ -135,6 +135,15 @@ def given(**options: Any) -> dict[str, Any]:
     return {k: v for k, v in options.items() if v is not None}
 
 
+def default_of(cls: type, name: str) -> str:
+    """A dataclass field's default as `--help` shows it, read from the class so the default is written once."""
+    import dataclasses
+
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    value = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+    return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
+
 def split_list(text: str | None) -> tuple[str, ...]:
     """'a,b , c' → ('a', 'b', 'c')."""
     return tuple(s.strip() for s in (text or "").split(",") if s.strip())

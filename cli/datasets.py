@@ -10,6 +10,7 @@ import typer
 from rich.table import Table
 
 from dcwm_pipeline.data import FORMATS, open_dataset
+from dcwm_pipeline.data.cards import LICENSE
 from dcwm_pipeline.data.summary import dataset_size, summarize, validate
 
 from .common import check_out_folder, console, err_console, human_bytes, note_output, split_list, user_errors
@@ -212,8 +213,8 @@ def push_command(
     path: str = typer.Argument(..., help="A local dataset (HDF5/MCAP is converted to LeRobot v3.0 for the upload)."),
     repo_id: str = typer.Option(..., "--repo-id", help="USER/NAME of the Hub dataset repository (created if missing)."),
     private: bool = typer.Option(False, "--private", help="Create the repository as private."),
-    include: str = typer.Option("", "--include", help="Also upload these formats under dcwm/: hdf5, mcap (comma-separated)."),
-    license: str = typer.Option("apache-2.0", "--license", help="License named in the dataset card."),
+    include: str = typer.Option(None, "--include", help="Also upload these formats under dcwm/: hdf5, mcap (comma-separated)."),
+    license: str = typer.Option(None, "--license", help=f"License named in the dataset card (default: {LICENSE})."),
 ) -> None:
     """Upload a dataset to the Hugging Face Hub: LeRobot v3.0 layout + dataset card, tagged v3.0.
 

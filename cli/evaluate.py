@@ -7,9 +7,14 @@ from pathlib import Path
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from dcwm_pipeline.config import check_values, parse_overrides
+from dcwm_pipeline.config import check_values, parse_channel
+from dcwm_pipeline.settings import EvaluateConfig
 
-from .common import check_out_folder, console, given, note_output, user_errors
+from .common import check_out_folder, console, default_of, given, note_output, user_errors
+
+
+def _d(name: str) -> str:
+    return default_of(EvaluateConfig, name)
 
 
 @user_errors
@@ -17,34 +22,37 @@ def evaluate_command(
     checkpoint: Path = typer.Option(None, "--checkpoint", "-c", help="A run folder (its last checkpoint) or a checkpoint folder."),
     policy: str = typer.Option(None, "--policy", help="Evaluate a reference policy instead: scripted | random."),
     task: str = typer.Option(None, "--task", "-t", help="mw/<task> or dmc/<domain>-<task> (default: the checkpoint's task)."),
-    episodes: int = typer.Option(20, "--episodes", "-n", help="Episodes; episode i uses seed SEED+i."),
-    seed: int = typer.Option(None, "--seed", help="First episode seed (default: 10000000, never a seed of collected data)."),
-    baselines: bool = typer.Option(True, "--baselines/--no-baselines", help="Also run the prior policy and (MetaWorld) the "
-                                   "scripted expert on the same seeds, for comparison."),
-    mode: str = typer.Option("mppi", "--mode", help="mppi (plan with the world model) | policy (the prior policy)."),
-    videos: int = typer.Option(0, "--videos", help="Record mp4 videos of the first K episodes."),
-    camera: str = typer.Option("corner2", "--camera", help="Camera for the videos."),
-    video_size: int = typer.Option(256, "--video-size", help="Video frame size in pixels."),
+    episodes: int = typer.Option(None, "--episodes", "-n", help=f"Episodes; episode i uses seed SEED+i (default: {_d('episodes')})."),
+    seed: int = typer.Option(None, "--seed", help=f"First episode seed (default: {_d('seed')}, never a seed of collected data)."),
+    baselines: bool = typer.Option(None, "--baselines/--no-baselines", help="Also run the prior policy and (MetaWorld) the "
+                                   f"scripted expert on the same seeds, for comparison (default: {_d('baselines')})."),
+    mode: str = typer.Option(None, "--mode", help=f"mppi (plan with the world model) | policy (the prior policy) (default: {_d('mode')})."),
+    videos: int = typer.Option(None, "--videos", help=f"Record mp4 videos of the first K episodes (default: {_d('videos')})."),
+    camera: str = typer.Option(None, "--camera", help=f"Camera for the videos (default: {_d('camera')})."),
+    video_size: int = typer.Option(None, "--video-size", help=f"Video frame size in pixels (default: {_d('video_size')})."),
     out: Path = typer.Option(None, "--out", "-o", help="Output folder (default runs/evaluate/<timestamp>_<task>_<seed>)."),
-    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
-    env_set: list[str] = typer.Option(None, "--set", help="Override the environment protocol, e.g. --set max_env_steps=500."),
+    device: str = typer.Option(None, "--device", help=f"auto | cpu | cuda (default: {_d('device')})."),
+    overwrite: bool = typer.Option(None, "--overwrite", help="Replace an existing --out."),
+    env_set: list[str] = typer.Option(None, "--env", help="An environment protocol setting, over configs/env/ and the "
+                                      "checkpoint's (a fine-tuned one's), e.g. --env max_env_steps=500."),
     plan_set: list[str] = typer.Option(None, "--plan", help="Plan with other MPPI settings than the checkpoint's, "
                                        "e.g. --plan mppi_trust_radius=0.2 (the offline recipe; see README)."),
-    log_model: bool = typer.Option(False, "--log-model", help="Per episode, write videos/*.mcap: the real episode with the "
+    log_model: bool = typer.Option(None, "--log-model", help="Per episode, write videos/*.mcap: the real episode with the "
                                    "camera image beside what the model predicted (reward, value, codes, plan); Foxglove/Rerun "
                                    "open it, `dcwm datasets inspect` summarises it."),
+    agent_set: list[str] = typer.Option(None, "--set", hidden=True, help="Not an option here: names the right one."),
 ) -> None:
     """Run seeded evaluation episodes; write eval_info.json, metrics.csv, videos/*.mp4 and plots/*.png.
 
     Example: dcwm evaluate --checkpoint runs/reach --task mw/reach-v3 --episodes 20 --videos 2 --out runs/reach-eval
     """
-    from dcwm_pipeline.evaluation.evaluate import EvaluateConfig, evaluate
+    from dcwm_pipeline.evaluation.evaluate import evaluate
 
+    parse_channel("--set", agent_set, "evaluate")  # --set sets the agent on pretrain/finetune: one line naming the right flag
     cfg = EvaluateConfig(**given(task=task, checkpoint=str(checkpoint) if checkpoint else None, policy=policy, mode=mode,
                                  episodes=episodes, seed=seed, baselines=baselines, videos=videos, camera=camera,
                                  video_size=video_size, out=str(out) if out else None, device=device, overwrite=overwrite,
-                                 env=parse_overrides(env_set), planner=parse_overrides(plan_set),
+                                 env=parse_channel("--env", env_set, "evaluate"), planner=parse_channel("--plan", plan_set, "evaluate"),
                                  log_model=log_model))
     check_values(cfg)
     check_out_folder(out)
@@ -53,7 +61,7 @@ def evaluate_command(
                         TimeElapsedColumn(), console=console, disable=not console.is_terminal)
     wins = {"n": 0}
     with progress:
-        bar = progress.add_task("evaluate", total=episodes, info="")
+        bar = progress.add_task("evaluate", total=cfg.episodes, info="")
 
         def on_episode(i: int, row: dict) -> None:
             wins["n"] += row["success_any"]
@@ -65,7 +73,7 @@ def evaluate_command(
         f"{info['task']} ({info['mode']}), {a['episodes']} episodes: success_any {a['success_any']:.0%} "
         f"(95% CI {a['success_any_ci95'][0]:.0%}–{a['success_any_ci95'][1]:.0%}), success_final {a['success_final']:.0%}, "
         f"return {a['return_mean']:.1f} ± {a['return_std']:.1f}\nresults: {info['out']}/eval_info.json, metrics.csv"
-        + (f", videos/ ({videos})" if videos else "") + (f", videos/*.mcap ({episodes}, model log)" if log_model else "")
+        + (f", videos/ ({cfg.videos})" if cfg.videos else "") + (f", videos/*.mcap ({cfg.episodes}, model log)" if cfg.log_model else "")
         + f"; plots: {', '.join(Path(p).name for p in info['plots'])}",
         highlight=False,
     )

@@ -7,38 +7,47 @@ from pathlib import Path
 import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from dcwm_pipeline.config import parse_overrides
+from dcwm_pipeline.config import parse_channel
+from dcwm_pipeline.settings import SCRATCH_RECIPE, FinetuneConfig
 
-from .common import check_out_folder, console, err_console, given, note_output, user_errors
+from .common import check_out_folder, console, default_of, err_console, given, note_output, user_errors
+
+
+def _d(name: str) -> str:
+    return default_of(FinetuneConfig, name)
 
 
 @user_errors
 def finetune_command(
     checkpoint: Path = typer.Option(None, "--checkpoint", "-c", help="Pretrained run folder or checkpoint folder."),
-    from_scratch: bool = typer.Option(False, "--from-scratch", help="Train the same agent with no checkpoint (random seed episodes)."),
+    from_scratch: bool = typer.Option(None, "--from-scratch", help="Train the same agent with no checkpoint (random seed episodes)."),
     task: str = typer.Option(None, "--task", "-t", help="mw/<task> or dmc/<domain>-<task> (default: the checkpoint's task)."),
-    recipe: str = typer.Option(None, "--recipe", help="Algorithm recipe (configs/recipe/) for --from-scratch (default: paper); "
+    recipe: str = typer.Option(None, "--recipe", help=f"Algorithm recipe (configs/recipe/) for --from-scratch (default: {SCRATCH_RECIPE}); "
                                "a checkpoint keeps the one it was pretrained with."),
-    steps: int = typer.Option(None, "--steps", help="Online budget in env steps, action repeat included (default: 20000)."),
-    preset: str = typer.Option(None, "--preset", help="Size preset for --from-scratch (default: small); a checkpoint brings its own."),
+    steps: int = typer.Option(None, "--steps", help=f"Online budget in env steps, action repeat included (default: {_d('steps')})."),
+    preset: str = typer.Option(None, "--preset", help=f"Size preset for --from-scratch (default: {_d('preset')}); a checkpoint brings its own."),
     out: Path = typer.Option(None, "--out", "-o", help="Run folder (default runs/finetune/<timestamp>_<task>_<kind>_<seed>)."),
-    seed: int = typer.Option(None, "--seed", help="Seed of the agent and of its data sampling (default: 0)."),
-    device: str = typer.Option(None, "--device", help="auto | cpu | cuda (default: auto)."),
-    offline_ratio: float = typer.Option(None, "--offline-ratio", help="Share of each batch from the checkpoint's offline datasets (default: 0.5)."),
-    updates_per_step: int = typer.Option(None, "--updates-per-step", help="Gradient updates per agent step (default: 1)."),
+    seed: int = typer.Option(None, "--seed", help=f"Seed of the agent and of its data sampling (default: {_d('seed')})."),
+    device: str = typer.Option(None, "--device", help=f"auto | cpu | cuda (default: {_d('device')})."),
+    offline_ratio: float = typer.Option(None, "--offline-ratio", help=f"Share of each batch from the checkpoint's offline datasets (default: {_d('offline_ratio')})."),
+    updates_per_step: int = typer.Option(None, "--updates-per-step", help=f"Gradient updates per agent step (default: {_d('updates_per_step')})."),
     seed_episodes: int = typer.Option(None, "--seed-episodes", help="Random episodes before learning, --from-scratch "
-                                      "(default: the recipe's; paper 10)."),
-    eval_every: int = typer.Option(None, "--eval-every", help="Evaluate every K env steps, and at the end (default: 5000)."),
-    eval_episodes: int = typer.Option(None, "--eval-episodes", help="Episodes per evaluation (default: 5)."),
-    checkpoint_every: int = typer.Option(None, "--checkpoint-every", help="Checkpoint (with the online buffer) every K env steps (default: 5000)."),
+                                      f"(default: the recipe's, else {_d('seed_episodes')})."),
+    eval_every: int = typer.Option(None, "--eval-every", help=f"Evaluate every K env steps, and at the end (default: {_d('eval_every')})."),
+    eval_episodes: int = typer.Option(None, "--eval-episodes", help=f"Episodes per evaluation (default: {_d('eval_episodes')})."),
+    checkpoint_every: int = typer.Option(None, "--checkpoint-every", help=f"Checkpoint (with the online buffer) every K env steps (default: {_d('checkpoint_every')})."),
     log_model_every: int = typer.Option(None, "--log-model-every", help="At the first evaluation after every K env steps, "
                                         "also write each episode's model log (<out>/model_logs/<env_step>/*.mcap; see "
-                                        "`evaluate --log-model`). Default 0: off."),
+                                        f"`evaluate --log-model`); 0: off (default: {_d('log_model_every')})."),
     record: Path = typer.Option(None, "--record", help="Also write the online episodes as a dataset (.hdf5 or .mcap)."),
-    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out (and --record file)."),
-    agent_set: list[str] = typer.Option(None, "--set", help="Override an agent setting (wins over checkpoint and recipe), "
-                                        "e.g. --set explore_episodes=50."),
+    resume: bool = typer.Option(None, "--resume", help="Continue the run in --out from its last checkpoint."),
+    overwrite: bool = typer.Option(None, "--overwrite", help="Replace an existing --out (and --record file)."),
+    agent_set: list[str] = typer.Option(None, "--set", help="An agent setting, over the checkpoint's (or preset and recipe; "
+                                        "planner keys included), e.g. --set explore_episodes=50."),
+    env_set: list[str] = typer.Option(None, "--env", help="An environment protocol setting, over configs/env/ and the "
+                                      "checkpoint's; recorded in the run's checkpoints, so evaluate and --resume use it. "
+                                      "E.g. --env max_env_steps=500."),
+    plan_set: list[str] = typer.Option(None, "--plan", hidden=True, help="Not an option here: names the right one."),
 ) -> None:
     """Fine-tune a pretrained agent online (or train one from scratch for comparison).
 
@@ -48,6 +57,7 @@ def finetune_command(
     from dcwm_pipeline.training.checkpoint import read_checkpoint_info
     from dcwm_pipeline.training.online import finetune, finetune_config
 
+    parse_channel("--plan", plan_set, "finetune")  # while training the planner is part of the agent: use --set
     check_out_folder(out)
     note_output(out)
 
@@ -56,7 +66,8 @@ def finetune_command(
                                   offline_ratio=offline_ratio, updates_per_step=updates_per_step, seed_episodes=seed_episodes,
                                   eval_every=eval_every, eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
                                   log_model_every=log_model_every, record=str(record) if record else None, resume=resume, overwrite=overwrite,
-                                  overrides=parse_overrides(agent_set)))
+                                  overrides=parse_channel("--set", agent_set, "finetune"),
+                                  env=parse_channel("--env", env_set, "finetune")))
     if cfg.checkpoint:
         trained_on = read_checkpoint_info(cfg.checkpoint).env_id
         task, trained = parse_env_id(cfg.task), parse_env_id(trained_on)

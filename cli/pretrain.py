@@ -14,29 +14,37 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from dcwm_pipeline.config import parse_overrides
+from dcwm_pipeline.config import parse_channel
+from dcwm_pipeline.settings import PretrainConfig
 
-from .common import check_out_folder, console, given, note_output, user_errors
+from .common import check_out_folder, console, default_of, given, note_output, user_errors
+
+
+def _d(name: str) -> str:
+    return default_of(PretrainConfig, name)
 
 
 @user_errors
 def pretrain_command(
     dataset: list[str] = typer.Option(..., "--dataset", "-d", help="A dataset (.hdf5, .mcap, LeRobot or Minari folder); repeat for more."),
-    recipe: str = typer.Option(None, "--recipe", help="Algorithm recipe from configs/recipe/ (default: offline-to-online; "
+    recipe: str = typer.Option(None, "--recipe", help=f"Algorithm recipe from configs/recipe/ (default: {_d('recipe')}; "
                                "paper = the published settings)."),
-    preset: str = typer.Option(None, "--preset", help="Size preset from configs/agent/: small (CPU, default), paper (published), tiny."),
+    preset: str = typer.Option(None, "--preset", help="Size preset from configs/agent/: small (for CPUs), paper (published), "
+                               f"tiny (default: {_d('preset')})."),
     steps: int = typer.Option(None, "--steps", help="Total gradient updates (a resumed run continues up to this) "
-                              "(default: 40 passes over the training data, 1,000–10,000)."),
+                              f"(default: {_d('epochs')} passes over the training data, within {_d('min_steps')}–{_d('max_steps')})."),
     out: Path = typer.Option(None, "--out", "-o", help="Run folder (default runs/pretrain/<timestamp>_<task>_<seed>)."),
-    seed: int = typer.Option(None, "--seed", help="Seed of the agent and of its data sampling (default: 0)."),
-    device: str = typer.Option(None, "--device", help="auto | cpu | cuda (default: auto)."),
-    checkpoint_every: int = typer.Option(None, "--checkpoint-every", help="Checkpoint every K updates, and at the end (default: 1000)."),
-    eval_every: int = typer.Option(None, "--eval-every", help="Held-out world-model evaluation every K updates (default: 250)."),
-    log_every: int = typer.Option(None, "--log-every", help="Write a metrics.csv row every K updates (default: 50)."),
-    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
-    agent_set: list[str] = typer.Option(None, "--set", help="Override an agent setting (it wins over preset and recipe), "
-                                        "e.g. --set bc_alpha=0 or --set latent_dim=128."),
+    seed: int = typer.Option(None, "--seed", help=f"Seed of the agent and of its data sampling (default: {_d('seed')})."),
+    device: str = typer.Option(None, "--device", help=f"auto | cpu | cuda (default: {_d('device')})."),
+    checkpoint_every: int = typer.Option(None, "--checkpoint-every", help=f"Checkpoint every K updates, and at the end (default: {_d('checkpoint_every')})."),
+    eval_every: int = typer.Option(None, "--eval-every", help=f"Held-out world-model evaluation every K updates (default: {_d('eval_every')})."),
+    log_every: int = typer.Option(None, "--log-every", help=f"Write a metrics.csv row every K updates (default: {_d('log_every')})."),
+    resume: bool = typer.Option(None, "--resume", help="Continue the run in --out from its last checkpoint."),
+    overwrite: bool = typer.Option(None, "--overwrite", help="Replace an existing --out."),
+    agent_set: list[str] = typer.Option(None, "--set", help="An agent setting, over the preset and the recipe (planner keys "
+                                        "included: what the run trains and acts with), e.g. --set bc_alpha=0 --set latent_dim=128."),
+    env_set: list[str] = typer.Option(None, "--env", hidden=True, help="Not an option here: names the right one."),
+    plan_set: list[str] = typer.Option(None, "--plan", hidden=True, help="Not an option here: names the right one."),
 ) -> None:
     """Pretrain encoder, FSQ codebook, dynamics, reward, critic ensemble and prior policy offline.
 
@@ -44,12 +52,14 @@ def pretrain_command(
     """
     from dcwm_pipeline.training.offline import pretrain, pretrain_config
 
+    parse_channel("--env", env_set, "pretrain")  # the datasets set the protocol: one line saying so
+    parse_channel("--plan", plan_set, "pretrain")  # while training the planner is part of the agent: use --set
     check_out_folder(out)
     note_output(out)
 
     cfg = pretrain_config(**given(datasets=tuple(dataset), recipe=recipe, preset=preset, steps=steps, out=str(out) if out else None,
                                   seed=seed, device=device, checkpoint_every=checkpoint_every, log_every=log_every,
-                                  eval_every=eval_every, resume=resume, overwrite=overwrite, overrides=parse_overrides(agent_set)))
+                                  eval_every=eval_every, resume=resume, overwrite=overwrite, overrides=parse_channel("--set", agent_set, "pretrain")))
     progress = Progress(
         TextColumn("[bold]pretrain"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
         TimeElapsedColumn(), TimeRemainingColumn(), console=console, disable=not console.is_terminal,

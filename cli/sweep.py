@@ -12,8 +12,9 @@ from rich.live import Live
 from rich.table import Table
 
 from dcwm_pipeline.config import parse_overrides
+from dcwm_pipeline.sweep.spec import SweepSpec
 
-from .common import console, split_list, user_errors
+from .common import console, default_of, split_list, user_errors
 
 if TYPE_CHECKING:
     from dcwm_pipeline.sweep.report import SweepReport
@@ -87,16 +88,16 @@ def sweep_command(
                               "and per-stage options; see configs/sweep/). Flags win over it."),
     tasks: str = typer.Option(None, "--tasks", "-t", help="Comma-separated task ids and task sets: mw/reach-v3, dmc/walker-walk, "
                               "mt10, mt50 (= all), ml10-train, ml10-test, ml45-train, ml45-test."),
-    seeds: str = typer.Option(None, "--seeds", help="Comma-separated seeds (default: 0)."),
+    seeds: str = typer.Option(None, "--seeds", help=f"Comma-separated seeds (default: {default_of(SweepSpec, 'seeds')})."),
     stages: str = typer.Option(None, "--stages", help="Comma-separated stages, run in chain order "
-                               "(default: collect,pretrain,finetune,evaluate)."),
+                               f"(default: {default_of(SweepSpec, 'stages')})."),
     out: Path = typer.Option(None, "--out", "-o", help="Sweep folder: <out>/<task>/<seed>/<stage>/; a re-run skips finished jobs."),
     workers: int = typer.Option(None, "--workers", "-w", help="CPUs of the local Ray, one job each (default: all cores)."),
     address: str = typer.Option(None, "--address", help="Join a running Ray cluster instead of starting one: HOST:6379 "
                                 "(`ray start --head`), auto, or ray://HOST:10001 (Ray Client)."),
     recipe: str = typer.Option(None, "--recipe", help="Recipe of pretrain (and of a from-scratch finetune)."),
     preset: str = typer.Option(None, "--preset", help="Size preset of pretrain (and of a from-scratch finetune)."),
-    retries: int = typer.Option(None, "--retries", help="Runs again a failed or killed job this many times (default: 2)."),
+    retries: int = typer.Option(None, "--retries", help=f"Runs again a failed or killed job this many times (default: {default_of(SweepSpec, 'retries')})."),
     sweep_set: list[str] = typer.Option(None, "--set", help="A stage option, STAGE.KEY=VALUE: e.g. --set finetune.steps=5000 "
                                         "--set collect.episodes=20 --set pretrain.overrides.bc_alpha=0."),
 ) -> None:
