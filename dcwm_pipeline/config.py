@@ -203,10 +203,12 @@ CHANNELS: dict[str, tuple[str, tuple[str, ...]]] = {
 def channel_of(key: str, command: str) -> tuple[str, str] | None:
     """(the flag that sets `key` on `command`, what kind of setting it is), or None for a key of no kind."""
     from dcwm_pipeline.envs.base import EnvConfig
-    from dcwm_pipeline.model.config import PLANNER_KEYS, AgentConfig
 
     if key in {f.name for f in dataclasses.fields(EnvConfig)}:
         return "--env", "an environment protocol setting"
+    # Only now: the model package imports torch, which a protocol key need not wait for.
+    from dcwm_pipeline.model.config import PLANNER_KEYS, AgentConfig
+
     if key in PLANNER_KEYS:
         return ("--plan" if command in CHANNELS["--plan"][1] else "--set"), "a planner setting"
     if key in {f.name for f in dataclasses.fields(AgentConfig)}:
