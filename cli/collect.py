@@ -52,7 +52,7 @@ def collect_command(
                             f"<name>.lerobot), minari (a Minari dataset folder <name>-v0) (default: {_d('formats')})."),
     out: Path = typer.Option(None, "--out", "-o", help=f"Output folder; one file per format (default: {_d('out')})."),
     name: str = typer.Option(None, "--name", help="File stem (default <task>_<policy>[-n<σ>][-e<ε>])."),
-    cameras: str = typer.Option(None, "--cameras", help="Comma-separated cameras to record, e.g. corner2 (default: none)."),
+    cameras: str = typer.Option(None, "--cameras", help=f"Comma-separated cameras to record, e.g. corner2 (default: {_d('cameras')})."),
     image_size: int = typer.Option(None, "--image-size", help=f"Square image size in pixels (default: {_d('image_size')})."),
     overwrite: bool = typer.Option(None, "--overwrite", help="Replace existing output files."),
     env_set: list[str] = typer.Option(None, "--env", help="An environment protocol setting, over configs/env/ (and an agent "

@@ -141,7 +141,9 @@ def default_of(cls: type, name: str) -> str:
 
     f = next(f for f in dataclasses.fields(cls) if f.name == name)
     value = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
-    return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+    if isinstance(value, tuple):
+        return ",".join(map(str, value)) or "none"
+    return "none" if value is None else str(value)
 
 
 def split_list(text: str | None) -> tuple[str, ...]:

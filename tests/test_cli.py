@@ -38,9 +38,9 @@ def test_collect_inspect_validate_end_to_end(tmp_path):
     (["collect", "--cameras", "nope"], "unknown camera 'nope'"),
     (["collect", "--format", "parquet"], "unknown format parquet"),
     (["collect", "--episodes", "0"], "--episodes must be"),
-    (["collect", "--set", "action_repeat"], "key=value"),
-    (["collect", "--set", "frame_skip=3"], "unknown config key(s) frame_skip"),
-    (["collect", "--set", "latent_dim=3"], "latent_dim is an agent setting (--set on pretrain and finetune"),
+    (["collect", "--env", "action_repeat"], "--env 'action_repeat' must look like key=value"),
+    (["collect", "--env", "frame_skip=3"], "unknown config key(s) frame_skip for EnvConfig"),
+    (["collect", "--env", "max_env_steps=0"], "max_env_steps (--env max_env_steps=…) must be in [1, 1000000]"),
 ])
 def test_bad_collect_input_is_one_line_and_exit_2(tmp_path, args, fragment):
     assert_user_error(run(*args, "--episodes" if "--episodes" not in args else "--seed", "1", "--out", str(tmp_path)), fragment)
@@ -84,7 +84,8 @@ def test_every_command_and_subcommand_has_help_with_its_options_and_an_example_t
         assert result.returncode == 0, result.stderr
         assert re.search(r"Usage: \S+(?: -m \S+)? " + re.escape(" ".join((*path, "[OPTIONS]"))), out), out
         assert len(out.splitlines()) < 80, path
-        options = {o for p in command.params for o in (*p.opts, *p.secondary_opts) if o.startswith("-")}
+        options = {o for p in command.params if not getattr(p, "hidden", False)  # hidden: a flag of other commands, named
+                   for o in (*p.opts, *p.secondary_opts) if o.startswith("-")}  # in its one-line error
         assert {o for o in options if o.startswith("--")} <= set(re.findall(r"--[a-z][a-z-]*", out)), path
         for name in getattr(command, "commands", {}):
             assert re.search(rf"│ {name} ", out), (path, name)
@@ -113,3 +114,65 @@ def test_pyproject_lists_every_package_so_a_wheel_install_is_complete():
     found = {".".join(p.parent.relative_to(root).parts) for p in (root / "dcwm_pipeline").rglob("__init__.py")}
     configs = {"dcwm_pipeline.configs"} | {f"dcwm_pipeline.configs.{d.name}" for d in (root / "configs").iterdir() if d.is_dir()}
     assert found | {"dcwm_pipeline.cli"} | configs == listed  # configs/ and each folder in it ship as package data
+
+
+# Each kind of setting has one flag, the same on every command: --set the agent (pretrain, finetune; planner keys
+# included while training), --env the protocol (collect, finetune, evaluate), --plan a trained agent's planner
+# (collect, evaluate). A key given to another flag is one line naming the right one.
+@pytest.mark.parametrize("args, fragment", [
+    (["collect", "--set", "action_repeat=1"], "action_repeat is an environment protocol setting: use --env action_repeat=1"),
+    (["evaluate", "--policy", "scripted", "--set", "max_env_steps=500"],
+     "max_env_steps is an environment protocol setting: use --env max_env_steps=500"),
+    (["evaluate", "--policy", "scripted", "--set", "mppi_trust_radius=0.2"],
+     "mppi_trust_radius is a planner setting: use --plan mppi_trust_radius=0.2"),
+    (["evaluate", "--policy", "scripted", "--set", "latent_dim=3"], "latent_dim is an agent setting: use --set latent_dim=3 on pretrain or finetune"),
+    (["collect", "--set", "frame_skip=3"], "--set is not an option of `dcwm collect` and 'frame_skip' is no setting; here --env"),
+    (["collect", "--env", "latent_dim=3"], "latent_dim is an agent setting: use --set latent_dim=3 on pretrain or finetune"),
+    (["evaluate", "--policy", "scripted", "--env", "iterations=2"], "iterations is a planner setting: use --plan iterations=2"),
+    (["finetune", "--from-scratch", "--task", "mw/reach-v3", "--env", "gamma=0.9"], "gamma is an agent setting: use --set gamma=0.9"),
+    (["finetune", "--from-scratch", "--task", "mw/reach-v3", "--set", "action_repeat=1"],
+     "action_repeat is an environment protocol setting: use --env action_repeat=1"),
+    (["finetune", "--from-scratch", "--task", "mw/reach-v3", "--plan", "iterations=2"],
+     "iterations is a planner setting: use --set iterations=2 (while training, the planner is part of the agent)"),
+    (["pretrain", "--dataset", "x.hdf5", "--env", "action_repeat=1"],
+     "use --env action_repeat=1 on collect, finetune or evaluate (pretrain learns the protocol its datasets were collected with)"),
+    (["pretrain", "--dataset", "x.hdf5", "--set", "max_env_steps=40"], "max_env_steps is an environment protocol setting"),
+    (["evaluate", "--policy", "scripted", "--plan", "num_q=3"], "num_q is an agent setting: use --set num_q=3 on pretrain or finetune"),
+    (["evaluate", "--policy", "scripted", "--plan", "action_repeat=1"], "action_repeat is an environment protocol setting: use --env"),
+    (["collect", "--plan", "iterations=2"], "--plan sets how a trained agent plans; it needs --policy agent:"),
+])
+def test_a_setting_given_to_the_wrong_flag_is_one_line_naming_the_right_one(tmp_path, args, fragment):
+    assert_user_error(run(*args, "--out", str(tmp_path / "out")), fragment)
+    assert not (tmp_path / "out").exists()
+
+
+FIELD_OF = {"format": "formats", "dataset": "datasets", "set": "overrides", "env": "env", "plan": "planner"}
+SWEEP_ONLY = {"file", "out", "workers", "address", "set"}  # how a sweep runs, and --set STAGE.KEY=VALUE: a sweep file's keys
+
+
+def test_no_option_writes_a_default_its_dataclass_holds():
+    """Every option of a command with a settings dataclass defaults to None, "not given" (`given()`), so the
+    dataclass holds each default once and a recipe or checkpoint can supply it; the other commands' options are
+    switches (False) or required. A flag named like a field is that field."""
+    import dataclasses
+
+    from dcwm_pipeline.settings import CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig
+    from dcwm_pipeline.sweep.spec import SweepSpec
+
+    classes = {"collect": CollectConfig, "pretrain": PretrainConfig, "finetune": FinetuneConfig, "evaluate": EvaluateConfig,
+               "sweep": SweepSpec}
+    checked = 0
+    for path, command in _commands(typer.main.get_command(app)):
+        for param in command.params:
+            if param.name == "help":
+                continue
+            where = (" ".join(path), param.name, param.default)
+            if len(path) == 1 and path[0] in classes:
+                assert param.default is None, where
+                long = max(param.opts, key=len).lstrip("-").replace("-", "_")
+                fields = {f.name for f in dataclasses.fields(classes[path[0]])}
+                assert FIELD_OF.get(long, long) in fields or param.hidden or path == ("sweep",) and long in SWEEP_ONLY, where
+                checked += 1
+            else:
+                assert param.required or param.default in (None, False), where
+    assert checked > 60

@@ -90,7 +90,7 @@ def test_installed_cli_collects_and_pretrains_with_a_preset_and_recipe(installed
     assert "--preset" in _sh(*dcwm, "pretrain", "--help", cwd=tmp_path)
     assert "Usage" in _sh(python.parent / "dcwm", "--help", cwd=tmp_path)  # the console script
     _sh(*dcwm, "collect", "--task", "mw/reach-v3", "--episodes", "1", "--out", "data", "--name", "reach",
-        "--set", "max_env_steps=40", cwd=tmp_path)
+        "--env", "max_env_steps=40", cwd=tmp_path)
     _sh(*dcwm, "pretrain", "--dataset", "data/reach.hdf5", "--preset", "tiny", "--recipe", "paper",
         "--steps", "4", "--eval-every", "2", "--log-every", "2", "--checkpoint-every", "4", "--device", "cpu",
         "--out", "run", cwd=tmp_path)

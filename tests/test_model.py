@@ -69,8 +69,8 @@ def test_presets_load_and_bad_settings_are_user_errors():
     with pytest.raises(DcwmError, match="unknown config key") as typo:
         load_agent_config("small", {"latentdim": 3})
     assert " is an " not in str(typo.value)  # a typo belongs nowhere
-    with pytest.raises(DcwmError, match=r"max_env_steps is an environment protocol setting \(--set on collect and evaluate, "
-                                        r"configs/env/\); known: actor_update_freq"):
+    with pytest.raises(DcwmError, match=r"max_env_steps is an environment protocol setting \(--env on collect, finetune and "
+                                        r"evaluate, configs/env/\); known: actor_update_freq"):
         load_agent_config("small", {"max_env_steps": 40})  # the unknown key named where it belongs, in the one line
 
 

@@ -111,7 +111,8 @@ def test_bad_evaluate_and_finetune_input(pretrained, tmp_path):
     assert_user_error(run("evaluate", "--checkpoint", ckpt, "--videos", 3, "--episodes", 2, "--out", tmp_path / "d"),
                       "--videos 3 must be between 0 and --episodes 2")
     assert_user_error(run("evaluate", "--out", tmp_path / "e"), "either --checkpoint or --policy")
-    assert_user_error(run("evaluate", "--checkpoint", ckpt, "--plan", "num_q=3", "--out", tmp_path / "h"), "num_q: not a planner setting")
+    assert_user_error(run("evaluate", "--checkpoint", ckpt, "--plan", "num_q=3", "--out", tmp_path / "h"),
+                      "num_q is an agent setting: use --set num_q=3 on pretrain or finetune")
     assert_user_error(run("evaluate", "--checkpoint", ckpt, "--plan", "mppi_trust_radius=-1", "--out", tmp_path / "i"),
                       "mppi_trust_radius must be > 0")
     assert_user_error(run("evaluate", "--policy", "scripted", "--plan", "iterations=2", "--out", tmp_path / "j"), "needs --checkpoint")

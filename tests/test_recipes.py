@@ -95,23 +95,140 @@ def test_q_target_follows_every_update_and_the_policy_target_only_actor_steps():
     torch.testing.assert_close(next(m.critic_target.parameters()), expected)
 
 
-@pytest.mark.parametrize("command, config", [("pretrain", PretrainConfig), ("finetune", "FinetuneConfig"), ("evaluate", "EvaluateConfig")])
-def test_help_states_the_dataclass_defaults(command, config):
-    """Flags default to "not given" so the dataclass holds each default once; `--help` names them: keep both in step."""
+@pytest.mark.parametrize("command", ["collect", "pretrain", "finetune", "evaluate", "sweep"])
+def test_help_states_the_dataclass_defaults(command):
+    """Flags default to "not given" so the dataclass holds each default once; `--help` reads it from there
+    (cli.common.default_of): every "(default: X)" of a flag named like a field is that field's default."""
+    import dataclasses
     import re
 
     import typer
     from dcwm_pipeline.cli.app import app
+    from dcwm_pipeline.cli.common import default_of
 
-    from dcwm_pipeline.evaluation.evaluate import EvaluateConfig
-    from dcwm_pipeline.training.online import FinetuneConfig
+    from dcwm_pipeline import settings
+    from dcwm_pipeline.sweep.spec import SweepSpec
 
-    cls = {"FinetuneConfig": FinetuneConfig, "EvaluateConfig": EvaluateConfig}.get(config, config)
-    fields = {f.name: f.default for f in __import__("dataclasses").fields(cls)}
+    cls = {"collect": settings.CollectConfig, "pretrain": settings.PretrainConfig, "finetune": settings.FinetuneConfig,
+           "evaluate": settings.EvaluateConfig, "sweep": SweepSpec}[command]
+    fields = {f.name for f in dataclasses.fields(cls) if f.default is not None}  # None: it depends (on the checkpoint, the data)
     checked = 0
     for param in typer.main.get_command(app).commands[command].params:
-        m = re.search(r"\(default: ([-\w.]+)[,;).]", param.help or "")
-        if m and fields.get(param.name) is not None:  # None: a default that depends (on the checkpoint, the data)
-            assert str(fields[param.name]) == m.group(1), (command, param.name)
+        name = {"fmt": "formats"}.get(param.name, param.name)
+        m = re.search(r"\(default: ([-\w./,]+)[,;)]", param.help or "")
+        if m and name in fields:
+            assert default_of(cls, name) == m.group(1), (command, param.name)
             checked += 1
-    assert checked >= 1
+    assert checked >= 3
+
+
+# ---- where each setting comes from, read back from what the commands write: one order on every command,
+# dataclass default < preset < recipe < checkpoint < flags (--set agent, --env protocol, --plan planner).
+
+def _dcwm(*args):
+    """`dcwm ARGS` in this process (typer's CliRunner), so the configs/ a test patches in is the one read."""
+    from dcwm_pipeline.cli.app import app
+    from typer.testing import CliRunner
+
+    result = CliRunner().invoke(app, [str(a) for a in args])
+    assert result.exit_code == 0, result.output + str(result.exception)
+    return result
+
+
+@pytest.fixture(scope="module")
+def layers(tmp_path_factory):
+    """configs/ plus a preset and a recipe that set the same keys, so each layer's win shows; then a dataset of
+    20-env-step episodes, a tiny pretrain on it and a fine-tuning of that, with flags on top."""
+    import shutil
+
+    import yaml
+
+    from dcwm_pipeline import config
+    from dcwm_pipeline.config import read_yaml
+
+    root = tmp_path_factory.mktemp("layers")
+    shutil.copytree(CONFIGS_DIR, root / "configs")
+    preset = {**read_yaml(CONFIGS_DIR / "agent" / "tiny.yaml"), "gamma": 0.5, "explore_episodes": 3, "num_samples": 16}
+    (root / "configs" / "agent" / "layers.yaml").write_text(yaml.safe_dump(preset))
+    recipe = {"agent": {"gamma": 0.95, "explore_episodes": 25, "mppi_mean_init": "policy", "mppi_trust_radius": 0.05},
+              "pretrain": {"log_every": 1}, "finetune": {"offline_ratio": 0.25}}
+    (root / "configs" / "recipe" / "layers.yaml").write_text(yaml.safe_dump(recipe))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(config, "CONFIGS_DIR", root / "configs")
+        _dcwm("collect", "--episodes", 2, "--env", "max_env_steps=20", "--out", root / "data")
+        _dcwm("pretrain", "--dataset", root / "data" / "reach-v3_scripted.hdf5", "--preset", "layers", "--recipe", "layers",
+              "--steps", 2, "--set", "gamma=0.9", "--device", "cpu", "--out", root / "pre")
+        ft_args = ["finetune", "--checkpoint", root / "pre", "--eval-every", 40, "--eval-episodes", 1, "--checkpoint-every", 20,
+                   "--set", "explore_episodes=9", "--set", "mppi_trust_radius=0.1", "--device", "cpu", "--out", root / "ft"]
+        _dcwm(*ft_args, "--steps", 40, "--env", "max_env_steps=20")
+        yield root, ft_args
+
+
+def test_agent_keys_preset_then_recipe_then_checkpoint_then_set(layers):
+    import yaml
+
+    from dcwm_pipeline.training.checkpoint import read_checkpoint_info
+
+    root, _ = layers
+    pre, ft = read_checkpoint_info(root / "pre").config, read_checkpoint_info(root / "ft").config
+    assert AgentConfig.num_samples == 512 and pre.num_samples == 16  # the preset over the dataclass
+    assert pre.explore_episodes == 25  # the recipe over the preset (3)
+    assert pre.gamma == 0.9  # pretrain --set over the recipe (0.95) and the preset (0.5)
+    assert ft.gamma == 0.9  # the checkpoint over the recipe and the preset: finetune applies neither again
+    assert ft.explore_episodes == 9  # finetune --set over the checkpoint (25)
+    assert ft.num_samples == 16 and ft.recipe == "layers" and ft.preset == "layers"
+    written = yaml.safe_load((root / "ft" / "config.yaml").read_text())
+    assert written["agent"]["explore_episodes"] == 9 and written["finetune"]["offline_ratio"] == 0.25  # recipe over 0.5
+    assert yaml.safe_load((root / "pre" / "config.yaml").read_text())["pretrain"]["log_every"] == 1  # recipe over 50
+
+
+def test_planner_keys_trained_with_set_then_the_checkpoints_then_plan(layers, tmp_path):
+    import json
+
+    from dcwm_pipeline.data import open_dataset
+    from dcwm_pipeline.training.checkpoint import read_checkpoint_info
+
+    root, _ = layers
+    assert read_checkpoint_info(root / "pre").config.mppi_trust_radius == 0.05  # the recipe's
+    assert read_checkpoint_info(root / "ft").config.mppi_trust_radius == 0.1  # finetune --set: the planner it trained with
+    _dcwm("evaluate", "--checkpoint", root / "ft", "--episodes", 1, "--no-baselines", "--device", "cpu", "--out", tmp_path / "a")
+    _dcwm("evaluate", "--checkpoint", root / "ft", "--episodes", 1, "--no-baselines", "--device", "cpu",
+          "--plan", "mppi_trust_radius=0.3", "--out", tmp_path / "b")
+    a, b = (json.loads((tmp_path / k / "eval_info.json").read_text()) for k in "ab")
+    assert a["agent"]["mppi_trust_radius"] == 0.1 and a["planner"] == {}  # the checkpoint's
+    assert b["agent"]["mppi_trust_radius"] == 0.3 and b["planner"] == {"mppi_trust_radius": 0.3}  # --plan over it
+    _dcwm("collect", "--policy", f"agent:{root / 'ft'}", "--episodes", 1, "--plan", "mppi_trust_radius=0.3", "--out", tmp_path)
+    with open_dataset(tmp_path / "reach-v3_agent.hdf5") as ds:
+        assert ds.metadata.env_config["max_env_steps"] == 20  # a fine-tuned agent acts in its protocol
+        assert "mppi_trust_radius: 0.3" in ds.config_text
+
+
+def test_env_keys_configs_env_then_finetune_env_then_evaluate_env(layers, tmp_path, monkeypatch):
+    import json
+
+    import yaml
+    from dcwm_pipeline.cli.app import app
+    from typer.testing import CliRunner
+
+    from dcwm_pipeline import config
+    from dcwm_pipeline.envs import load_env_config
+    from dcwm_pipeline.training.checkpoint import read_checkpoint_info
+
+    root, ft_args = layers
+    assert load_env_config("mw").max_env_steps == 200 and read_checkpoint_info(root / "pre").env == {}  # configs/env/
+    assert read_checkpoint_info(root / "ft").env["max_env_steps"] == 20  # finetune --env, recorded with the checkpoint
+    assert yaml.safe_load((root / "ft" / "config.yaml").read_text())["env"]["max_env_steps"] == 20
+    _dcwm("evaluate", "--checkpoint", root / "ft", "--episodes", 1, "--no-baselines", "--device", "cpu", "--out", tmp_path / "a")
+    _dcwm("evaluate", "--checkpoint", root / "ft", "--episodes", 1, "--no-baselines", "--device", "cpu",
+          "--env", "max_env_steps=10", "--out", tmp_path / "b")
+    a, b = (json.loads((tmp_path / k / "eval_info.json").read_text()) for k in "ab")
+    assert a["protocol"]["max_env_steps"] == 20 and a["episodes"][0]["length"] == 10  # the checkpoint's protocol
+    assert b["protocol"]["max_env_steps"] == 10 and b["episodes"][0]["length"] == 5  # evaluate --env over it
+
+    monkeypatch.setattr(config, "CONFIGS_DIR", root / "configs")
+    _dcwm(*ft_args, "--steps", 60, "--resume")  # --resume keeps the run's protocol without --env
+    info = read_checkpoint_info(root / "ft")
+    assert info.extra["env_steps"] == 60 and info.extra["episode"] == 3 and info.env["max_env_steps"] == 20
+    other = CliRunner().invoke(app, [str(a) for a in (*ft_args, "--steps", 80, "--resume", "--env", "max_env_steps=30")])
+    assert other.exit_code == 2 and "ran with max_env_steps=20; resume it with the same --env values" in other.stderr
+    assert read_checkpoint_info(root / "ft").extra["env_steps"] == 60
