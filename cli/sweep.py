@@ -98,8 +98,9 @@ def sweep_command(
     recipe: str = typer.Option(None, "--recipe", help="Recipe of pretrain (and of a from-scratch finetune)."),
     preset: str = typer.Option(None, "--preset", help="Size preset of pretrain (and of a from-scratch finetune)."),
     retries: int = typer.Option(None, "--retries", help=f"Runs again a failed or killed job this many times (default: {default_of(SweepSpec, 'retries')})."),
-    sweep_set: list[str] = typer.Option(None, "--set", help="A stage option, STAGE.KEY=VALUE: e.g. --set finetune.steps=5000 "
-                                        "--set collect.episodes=20 --set pretrain.overrides.bc_alpha=0."),
+    sweep_set: list[str] = typer.Option(None, "--set", help="A key of the sweep file, STAGE.KEY=VALUE (a stage's `overrides`, "
+                                        "`env` and `planner` are what --set, --env and --plan set): e.g. --set finetune.steps=5000 "
+                                        "--set pretrain.overrides.bc_alpha=0 --set finetune.env.max_env_steps=500."),
 ) -> None:
     """Run a sweep: every (task, seed, stage) is one Ray task at one CPU and one torch thread."""
     if ctx.invoked_subcommand is not None:
