@@ -232,3 +232,23 @@ def test_env_keys_configs_env_then_finetune_env_then_evaluate_env(layers, tmp_pa
     other = CliRunner().invoke(app, [str(a) for a in (*ft_args, "--steps", 80, "--resume", "--env", "max_env_steps=30")])
     assert other.exit_code == 2 and "ran with max_env_steps=20; resume it with the same --env values" in other.stderr
     assert read_checkpoint_info(root / "ft").extra["env_steps"] == 60
+
+
+def test_a_checkpoints_protocol_is_checked_when_it_is_read(layers, tmp_path):
+    import json
+    import re
+    import shutil
+
+    from dcwm_pipeline.training.checkpoint import read_checkpoint_info
+
+    root, _ = layers
+    ckpt = tmp_path / "ckpt"
+    shutil.copytree(read_checkpoint_info(root / "ft").path, ckpt)
+    for env, fragment in (({"frame_skip": 2}, "unknown config key(s) frame_skip for EnvConfig"),
+                          ({"max_env_steps": 0}, "max_env_steps (--env max_env_steps=…) must be in [1, 1000000]"),
+                          ({"max_env_steps": [20]}, "env holds a value that is not a plain number")):
+        state = json.loads((ckpt / "state.json").read_text())
+        (ckpt / "state.json").write_text(json.dumps({**state, "env": env}))
+        with pytest.raises(DcwmError, match=f"^{re.escape(str(ckpt.resolve()))}: state.json env") as err:
+            read_checkpoint_info(ckpt)
+        assert fragment in str(err.value)

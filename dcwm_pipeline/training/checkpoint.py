@@ -28,6 +28,7 @@ from safetensors.torch import load_file, save_file
 from dcwm_pipeline.agent import DCWMAgent, resolve_device
 from dcwm_pipeline.config import build, to_dict, yaml_error
 from dcwm_pipeline.data import schema
+from dcwm_pipeline.envs.base import EnvConfig
 from dcwm_pipeline.errors import DcwmError, short
 from dcwm_pipeline.model.config import AgentConfig
 
@@ -180,6 +181,10 @@ def read_checkpoint_info(path: str | Path) -> CheckpointInfo:
         agent_cfg = build(AgentConfig, config["agent"])
     except DcwmError as exc:
         raise DcwmError(f"{ckpt}: config.yaml: {exc}") from None
+    try:
+        build(EnvConfig, state.get("env", {}))  # the protocol it was fine-tuned in: known keys, values in range
+    except DcwmError as exc:
+        raise DcwmError(f"{ckpt}: state.json env: {exc}") from None
     return CheckpointInfo(ckpt, state["step"], state["env_id"], state["obs_dim"], state["act_dim"], agent_cfg,
                           state.get("datasets", []), state.get("extra", {}), state.get("env", {}))
 
