@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import yaml
 
@@ -15,28 +14,9 @@ from dcwm_pipeline.data import FORMATS, DatasetMetadata, Episode, create_writer,
 from dcwm_pipeline.data.files import check_file_name
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
 from dcwm_pipeline.errors import DcwmError
-from dcwm_pipeline.policies import make_policy, policy_label
+from dcwm_pipeline.policies import make_policy
 from dcwm_pipeline.rollout import rollout
-
-
-@dataclass(frozen=True)
-class CollectConfig:
-    task: str = "mw/reach-v3"
-    policy: str = "scripted"
-    episodes: int = 10
-    seed: int = 0
-    noise: float = 0.0
-    epsilon: float = 0.0
-    formats: tuple[str, ...] = ("hdf5",)
-    out: str = "datasets"
-    name: str | None = None  # file stem; default "<task>_<policy label>"
-    cameras: tuple[str, ...] = ()
-    image_size: int = 128
-    overwrite: bool = False
-    env: dict[str, Any] = field(default_factory=dict)  # overrides of configs/env/<suite>.yaml
-
-    def stem(self, task: str) -> str:
-        return self.name or f"{task}_{policy_label(self.policy, self.noise, self.epsilon)}"
+from dcwm_pipeline.settings import CollectConfig
 
 
 @dataclass
@@ -63,13 +43,18 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
         check_file_name(config.name, "--name")
     formats = parse_formats(",".join(config.formats))
     prefix, task = parse_env_id(config.task)
-    env_config = load_env_config(prefix, config.env)
+    trained = None
+    if config.policy.startswith("agent:"):  # a fine-tuned agent acts in the protocol it was trained in, unless --env
+        from dcwm_pipeline.training.checkpoint import read_checkpoint_info
+
+        trained = read_checkpoint_info(config.policy[len("agent:"):]).env
+    env_config = load_env_config(prefix, config.env, trained=trained)
     env = make_env(f"{prefix}/{task}", env_config)
     try:
         unknown = [c for c in config.cameras if c not in env.spec.cameras]
         if unknown:
             raise DcwmError(f"unknown camera {unknown[0]!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}")
-        policy = make_policy(config.policy, env.spec, config.noise, config.epsilon, config.seed)
+        policy = make_policy(config.policy, env.spec, config.noise, config.epsilon, config.seed, config.planner)
         spec = env.spec
         metadata = DatasetMetadata(
             env_id=spec.env_id, suite=spec.suite, task=spec.task, obs_dim=spec.obs_dim, act_dim=spec.act_dim,
