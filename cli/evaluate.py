@@ -40,6 +40,9 @@ def evaluate_command(
     log_model: bool = typer.Option(None, "--log-model", help="Per episode, write videos/*.mcap: the real episode with the "
                                    "camera image beside what the model predicted (reward, value, codes, plan); Foxglove/Rerun "
                                    "open it, `dcwm datasets inspect` summarises it."),
+    batch_envs: int = typer.Option(None, "--batch-envs", help="A checkpoint's episodes run this many at a time, one batched "
+                                   "plan a step; the results do not depend on it, only the speed "
+                                   f"(default: {_d('batch_envs')})."),
     agent_set: list[str] = typer.Option(None, "--set", hidden=True, help="Not an option here: names the right one."),
 ) -> None:
     """Run seeded evaluation episodes; write eval_info.json, metrics.csv, videos/*.mp4 and plots/*.png.
@@ -53,7 +56,7 @@ def evaluate_command(
                                  episodes=episodes, seed=seed, baselines=baselines, videos=videos, camera=camera,
                                  video_size=video_size, out=str(out) if out else None, device=device, overwrite=overwrite,
                                  env=parse_channel("--env", env_set, "evaluate"), planner=parse_channel("--plan", plan_set, "evaluate"),
-                                 log_model=log_model))
+                                 log_model=log_model, batch_envs=batch_envs))
     check_values(cfg)
     check_out_folder(out)
     note_output(out)

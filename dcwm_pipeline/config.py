@@ -131,6 +131,7 @@ RANGES: dict[str, dict[str, tuple[float, float, bool]]] = {
     "CollectConfig": {"episodes": (1, 10**7, False), "seed": (0, SEED_MAX, False), "noise": (0, 100, False),
                       "epsilon": (0, 1, False), "image_size": (16, 1024, False)},
     "EvaluateConfig": {"episodes": (1, 10**5, False), "seed": (0, SEED_MAX, False), "videos": (0, 10**5, False),
+                       "batch_envs": (1, 1000, False),
                        "video_size": (16, 1024, False)},
     "EnvConfig": {"action_repeat": (1, 1000, False), "max_env_steps": (1, 1_000_000, False)},
     "AgentConfig": {

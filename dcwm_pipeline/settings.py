@@ -111,3 +111,7 @@ class EvaluateConfig:
     env: dict[str, Any] = field(default_factory=dict)  # --env: the protocol, over the checkpoint's (else configs/env/)
     planner: dict[str, Any] = field(default_factory=dict)  # --plan: MPPI settings other than the checkpoint's
     log_model: bool = False  # with a checkpoint: per episode, an MCAP of the real episode beside the model's predictions
+    # A checkpoint's episodes run this many at a time, one batched plan a step: each episode is the one it is alone
+    # (rollout_batch) to float rounding (bf16 plans: returns within ~1e-4), so this changes only the speed
+    # (`--log-model` runs them one at a time).
+    batch_envs: int = 10

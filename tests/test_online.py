@@ -72,6 +72,25 @@ def test_evaluate_with_other_planner_settings_records_them(pretrained, tmp_path)
     assert data["episodes"][0]["seed"] == 10_000_000  # never a seed `collect` gives data by default
 
 
+def test_batched_evaluation_gives_the_episodes_of_one_at_a_time(pretrained, tmp_path):
+    """--batch-envs plans several episodes in one batch; the episodes (and the prior-policy baseline) are the same, to
+    float rounding (fp32 here; bf16 matmul kernels differ with the batch's size, and returns by ~1e-4)."""
+    results = []
+    for k in (1, 3):
+        ev = run("evaluate", "--checkpoint", pretrained / "pre", "--episodes", 4, "--videos", 1, "--video-size", 32,
+                 "--batch-envs", k, "--env", "max_env_steps=40", "--plan", "plan_precision=float32", "--out", tmp_path / f"b{k}")
+        assert ev.returncode == 0, ev.stderr
+        data = json.loads((tmp_path / f"b{k}" / "eval_info.json").read_text())
+        results.append(([{key: e[key] for key in ("seed", "return", "length", "success_any")} for e in data["episodes"]],
+                        data["baselines"]["prior policy"]))
+    (one, prior_one), (three, prior_three) = results
+    assert [e["seed"] for e in one] == [10_000_000 + i for i in range(4)]
+    for a, b in zip(one, three):
+        assert a["seed"] == b["seed"] and a["length"] == b["length"] == 20
+        assert a["return"] == pytest.approx(b["return"], rel=1e-5)
+    assert prior_one["return_mean"] == pytest.approx(prior_three["return_mean"], rel=1e-4)
+
+
 def test_reference_policies_evaluate_and_scripted_succeeds(tmp_path):
     ev = run("evaluate", "--policy", "scripted", "--task", "mw/reach-v3", "--episodes", 3, "--out", tmp_path / "ref")
     assert ev.returncode == 0, ev.stderr

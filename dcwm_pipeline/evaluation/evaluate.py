@@ -4,11 +4,12 @@ eval_info.json, metrics.csv, mp4 videos and PNG plots in one folder."""
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import os
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,7 @@ from dcwm_pipeline.evaluation.plots import (
     plot_success_per_task,
 )
 from dcwm_pipeline.evaluation.video import write_mp4
-from dcwm_pipeline.rollout import rollout
+from dcwm_pipeline.rollout import batchable, rollout_batch
 from dcwm_pipeline.settings import EvaluateConfig
 
 
@@ -92,6 +93,7 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
     prefix, task = parse_env_id(env_id)
     env_cfg = load_env_config(prefix, cfg.env, trained=trained.env if trained else None)  # configs/env/ < checkpoint < --env
     env = make_env(f"{prefix}/{task}", env_cfg)
+    pool = [env]  # and the environments of batched episodes, made when first needed
     try:
         if (cfg.videos or cfg.log_model) and cfg.camera not in env.spec.cameras:
             raise DcwmError(f"unknown camera {cfg.camera!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}")
@@ -126,12 +128,24 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
 
             recorder = PlanRecorder(policy)
 
+        def episodes(actor: Any, first: int, count: int, cams: tuple[str, ...] = ()) -> Iterator[Any]:
+            """Episodes of seeds first … first+count−1 in order, `batch_envs` at a time where the actor plans a batch."""
+            k = max(1, min(cfg.batch_envs, count)) if batchable(actor) else 1
+            while len(pool) < k:
+                pool.append(make_env(f"{prefix}/{task}", env_cfg))
+            for s in range(first, first + count, k):
+                n = min(k, first + count - s)
+                yield from rollout_batch(pool[:n], actor, list(range(s, s + n)), cams, cfg.video_size)
+
+        actor = recorder if cfg.log_model else policy
+        filmed = (cfg.camera,)
+        stream = itertools.chain(episodes(actor, cfg.seed, cfg.videos, filmed),  # the filmed episodes apart: only they render
+                                 episodes(actor, cfg.seed + cfg.videos, cfg.episodes - cfg.videos, filmed if cfg.log_model else ()))
         rows, max_rewards, video_paths = [], [], []
         start = time.perf_counter()
-        for i in range(cfg.episodes):
+        for i, ep in enumerate(stream):
             seed = cfg.seed + i
             cams = (cfg.camera,) if i < cfg.videos or cfg.log_model else ()
-            ep = rollout(env, recorder if cfg.log_model else policy, seed, cams, cfg.video_size)
             video = None
             if cams and i < cfg.videos:
                 video = write_mp4(out / "videos" / f"episode_{i:03d}_seed{seed}.mp4", ep.images[cfg.camera], env.spec.control_freq)
@@ -161,7 +175,7 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
             if env.spec.suite == "metaworld":
                 others["scripted expert"] = make_policy("scripted", env.spec, seed=cfg.seed)
             for name, other in others.items():
-                baselines[name] = aggregate([_row(rollout(env, other, cfg.seed + i), cfg.seed + i) for i in range(cfg.episodes)],
+                baselines[name] = aggregate([_row(ep, cfg.seed + i) for i, ep in enumerate(episodes(other, cfg.seed, cfg.episodes))],
                                             cfg.seed)
         eval_info = {
             "task": env.spec.env_id,
@@ -186,4 +200,5 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
         eval_info["plots"] = [str(p) for p in plots if p]
         return eval_info
     finally:
-        env.close()
+        for made in pool:
+            made.close()
