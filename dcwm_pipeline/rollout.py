@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -72,3 +72,21 @@ def rollout_batch(envs: Sequence[Env], policy: Policy, seeds: Sequence[int], cam
             terminations=terminations[e, :n].copy(), truncations=truncations[e, :n].copy(), success=success[e, :n].copy(),
             images={c: f[: n + 1] for c, f in frames[e].items()}, info={"seed": int(seeds[e]), **policy.describe()}))
     return episodes
+
+
+def batch_size_for(device: object) -> int:
+    """Environments to plan together by default: 10 on a GPU, where a plan's cost is mostly fixed; 1 on the CPU, where
+    a batch of 10 plans costs what 10 single plans do (measured: 572 vs 53 ms at `small`, bf16)."""
+    return 10 if str(device).startswith("cuda") else 1
+
+
+def rollout_seeds(pool: list[Env], make_env: Callable[[], Env], policy: Policy, seeds: Sequence[int], batch: int,
+                  cameras: Sequence[str] = (), image_size: int = 128) -> Iterator[Episode]:
+    """The episodes of `seeds`, in order, `batch` at a time where the policy plans a batch. `pool` holds the
+    environments (at least one), grown with `make_env()` when a batch needs more; the caller closes them."""
+    k = max(1, min(batch, len(seeds))) if batchable(policy) else 1
+    while len(pool) < k:
+        pool.append(make_env())
+    for i in range(0, len(seeds), k):
+        chunk = list(seeds[i: i + k])
+        yield from rollout_batch(pool[: len(chunk)], policy, chunk, cameras, image_size)

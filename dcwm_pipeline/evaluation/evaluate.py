@@ -26,7 +26,7 @@ from dcwm_pipeline.evaluation.plots import (
     plot_success_per_task,
 )
 from dcwm_pipeline.evaluation.video import write_mp4
-from dcwm_pipeline.rollout import batchable, rollout_batch
+from dcwm_pipeline.rollout import batch_size_for, rollout_seeds
 from dcwm_pipeline.settings import EvaluateConfig
 
 
@@ -128,14 +128,11 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
 
             recorder = PlanRecorder(policy)
 
+        batch = cfg.batch_envs or batch_size_for(agent.device if cfg.checkpoint is not None else "cpu")
+
         def episodes(actor: Any, first: int, count: int, cams: tuple[str, ...] = ()) -> Iterator[Any]:
-            """Episodes of seeds first … first+count−1 in order, `batch_envs` at a time where the actor plans a batch."""
-            k = max(1, min(cfg.batch_envs, count)) if batchable(actor) else 1
-            while len(pool) < k:
-                pool.append(make_env(f"{prefix}/{task}", env_cfg))
-            for s in range(first, first + count, k):
-                n = min(k, first + count - s)
-                yield from rollout_batch(pool[:n], actor, list(range(s, s + n)), cams, cfg.video_size)
+            return rollout_seeds(pool, lambda: make_env(f"{prefix}/{task}", env_cfg), actor, range(first, first + count), batch,
+                                 cams, cfg.video_size)
 
         actor = recorder if cfg.log_model else policy
         filmed = (cfg.camera,)

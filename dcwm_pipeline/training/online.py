@@ -29,7 +29,7 @@ from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.model.config import AgentConfig, load_agent_config
 from dcwm_pipeline.policies import RandomPolicy
 from dcwm_pipeline.policies.agent_policy import AgentPolicy
-from dcwm_pipeline.rollout import rollout
+from dcwm_pipeline.rollout import batch_size_for, rollout, rollout_seeds
 from dcwm_pipeline.settings import EVAL_SEED_BASE, SCRATCH_RECIPE, FinetuneConfig
 from dcwm_pipeline.training.checkpoint import (
     check_resumable,
@@ -121,6 +121,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
                 raise DcwmError(f"{run_dir} ran with {', '.join(f'{k}={done.env.get(k)}' for k in changed)}; resume it with the "
                                 "same --env values, or none")
     env = make_env(f"{prefix}/{task}", protocol)
+    eval_envs = [env]
     spec = env.spec
     device = resolve_device(cfg.device)
 
@@ -198,7 +199,9 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
                             {"checkpoint": str(run_dir), "mode": "mppi", "env_steps": state["env_steps"]},
                             overwrite=True)  # a resumed run redoes an evaluation its kill cut short
         else:
-            eps = [rollout(env, policy, EVAL_SEED_BASE + cfg.seed * 1000 + k) for k in range(cfg.eval_episodes)]
+            seeds = [EVAL_SEED_BASE + cfg.seed * 1000 + k for k in range(cfg.eval_episodes)]
+            eps = list(rollout_seeds(eval_envs, lambda: make_env(f"{prefix}/{task}", protocol), policy, seeds,
+                                     batch_size_for(device)))  # planned together on a GPU, one by one on the CPU
         return {"eval_success_any": float(np.mean([e.success_any for e in eps])),
                 "eval_success_final": float(np.mean([e.success_final for e in eps])),
                 "eval_return": float(np.mean([e.total_return for e in eps]))}
@@ -258,7 +261,8 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
         logger.close()
         if recorder is not None:
             recorder.close()
-        env.close()
+        for made in eval_envs:
+            made.close()
     return {"run_dir": run_dir, "env_steps": state["env_steps"], "episodes": state["episode"], "last": row,
             "seconds": time.perf_counter() - t0, "complete": False}
 
