@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import itertools
 import json
 import os
 import statistics
@@ -115,11 +116,10 @@ def worker(preset: str, plans: int, updates: int) -> dict:
                         rng.uniform(0, 10, 100).astype(np.float32), np.zeros(100, bool), trunc, np.zeros(100, bool)))
     # The loop's updates between logged ones skip the metrics, where this tree can.
     quiet = {"log": False} if "log" in inspect.signature(agent.update).parameters else {}
-    batches = [buf.sample(cfg.batch_size, rng) for _ in range(4)]
+    batches = itertools.cycle([buf.sample(cfg.batch_size, rng) for _ in range(4)])
 
-    def update(i=[0]):  # noqa: B006 - a counter across calls
-        agent.update(batches[i[0] % len(batches)], **quiet)
-        i[0] += 1
+    def update():
+        agent.update(next(batches), **quiet)
 
     precisions = ["float32", "auto"] if "plan_precision" in PLANNER_KEYS else [None]
     if precisions[0]:

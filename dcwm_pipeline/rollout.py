@@ -42,10 +42,10 @@ def rollout_batch(envs: Sequence[Env], policy: Policy, seeds: Sequence[int], cam
         for cam in cameras:
             frames[e][cam][0] = env.render(cam, image_size)
     length = np.full(E, T)  # steps each episode took
-    running = list(range(E))
+    done = np.zeros(E, bool)
     for t in range(T):
         act = policy.act(obs[:, t]) if E > 1 else policy.act(obs[0, t])[None]
-        for e in running:
+        for e in np.flatnonzero(~done):
             env = envs[e]
             actions[e, t] = act[e]
             step = env.step(act[e])
@@ -55,13 +55,10 @@ def rollout_batch(envs: Sequence[Env], policy: Policy, seeds: Sequence[int], cam
             for cam in cameras:
                 frames[e][cam][t + 1] = env.render(cam, image_size)
             if step.terminated or step.truncated:
-                length[e] = t + 1
-        running = [e for e in running if length[e] == T or length[e] > t + 1]
-        for e in range(E):  # a finished episode's observation stays put while the others run
-            if e not in running:
-                obs[e, t + 1] = obs[e, length[e]]
-        if not running:
+                done[e], length[e] = True, t + 1
+        if done.all():
             break
+        obs[done, t + 1] = obs[done, length[done]]  # a finished episode's observation stays put while the others run
     episodes = []
     for e in range(E):
         n = int(length[e])
