@@ -22,6 +22,7 @@ import inspect
 import itertools
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -104,6 +105,11 @@ def worker(preset: str, plans: int, updates: int) -> dict:
     from dcwm_pipeline.model import load_agent_config
     from dcwm_pipeline.model.config import PLANNER_KEYS
 
+    try:  # the process settings the tree's `dcwm` CLI applies (absent from older trees)
+        from dcwm_pipeline.runtime import keep_freed_memory
+        keep_freed_memory()
+    except ImportError:
+        pass
     rng = np.random.default_rng(0)
     cfg = load_agent_config(preset)
     agent = DCWMAgent(39, 4, cfg, "cpu", seed=0)
@@ -142,6 +148,7 @@ def worker(preset: str, plans: int, updates: int) -> dict:
     result["update_ms"] = _median_s(update, updates) * 1e3
     result["plan_gemm_ms"] = _time_gemms(plan_gemms, max(5, plans)) * 1e3
     result["update_gemm_ms"] = _time_gemms(update_gemms, max(5, updates)) * 1e3
+    result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
     return result
 
 
@@ -201,12 +208,12 @@ def main() -> None:
     first = next(iter(rows.values()))
     print(f"torch {first['torch']}, {first['threads']} thread(s), MetaWorld sizes (obs 39, action 4), medians of {args.rounds} round(s)")
     head = (f"{'tree':<22}{'preset':<7}{'params':>7}{'ms/update':>10}{'upd %GEMM':>10}{'ms/plan fp32':>13}{'plan %GEMM':>11}"
-            f"{'ms/plan auto':>13}{'env steps/s':>12}{'vs ref*':>8}")
+            f"{'ms/plan auto':>13}{'env steps/s':>12}{'vs ref*':>8}{'peak RSS':>10}")
     print(head)
     for (name, preset), m in rows.items():
         print(f"{name:<22}{preset:<7}{m['params'] / 1e6:>6.2f}M{m['update_ms']:>10.1f}{m['update_pct_gemm']:>9.0f}%"
               f"{m['plan_ms_float32']:>13.1f}{m['plan_pct_gemm']:>10.0f}%{m['plan_ms_auto']:>13.1f}{m['env_steps_per_s']:>12.2f}"
-              f"{m.get('vs_reference_issue15', float('nan')):>7.1f}×")
+              f"{m.get('vs_reference_issue15', float('nan')):>7.1f}×{m.get('peak_rss_mb', float('nan')):>7.0f} MB")
     if args.baseline:
         base_name = next(iter(trees))
         for preset in args.presets.split(","):

@@ -29,8 +29,11 @@ app.add_typer(sweep.app, name="sweep")
 
 def main() -> None:
     """The `dcwm` entry point: nothing escapes as a traceback (exit codes: README "Exit codes")."""
+    from dcwm_pipeline.runtime import keep_freed_memory
+
     from .common import guarded
 
+    keep_freed_memory()  # the CPU loops reuse their large tensors' memory (dcwm_pipeline/runtime.py)
     guarded(app)
 
 

@@ -11,7 +11,13 @@ from dcwm_pipeline.data.episode import Episode
 from dcwm_pipeline.data.replay import ReplayBuffer
 from dcwm_pipeline.model import load_agent_config
 from dcwm_pipeline.model.layers import mish
-from dcwm_pipeline.model.world_model import bf16_is_fast, code_accuracy, code_cross_entropy, fast_softmax
+from dcwm_pipeline.model.world_model import (
+    WorldModel,
+    bf16_is_fast,
+    code_accuracy,
+    code_cross_entropy,
+    fast_softmax,
+)
 
 
 def _agent(preset="tiny", seed=0, **overrides):
@@ -107,8 +113,8 @@ def test_codebook_usage_counts_codes_seen_at_each_position():
 
 
 def test_the_bf16_planner_ranks_like_the_fp32_one():
-    """bf16 dynamics move the expected codes by ~1e-2: the plans' values agree closely and the best candidates
-    mostly coincide."""
+    """bf16 matmuls in every head a plan runs (dynamics, reward, critic, actor) move the expected codes by ~1e-2:
+    the plans' values agree closely and the best candidates mostly coincide."""
     agent = _agent("small", seed=1)
     buf = _buffer(agent.cfg)
     rng = np.random.default_rng(0)
@@ -120,13 +126,22 @@ def test_the_bf16_planner_ranks_like_the_fp32_one():
         feat = agent.model.features(agent.model.encode(obs)).repeat_interleave(256, 0)
         actions = torch.rand(512, agent.cfg.mppi_horizon, 4, generator=torch.Generator().manual_seed(0)) * 2 - 1
         heads = torch.tensor([0, 1])
-        exact = planner.value(feat, actions, heads, agent.model.planning_step("float32"))
-        low = planner.value(feat, actions, heads, agent.model.planning_step("bfloat16"))
+        exact = planner.value(feat, actions, heads, agent.model.planning_model("float32"))
+        twin = agent.model.planning_model("bfloat16")
+        low = planner.value(feat, actions, heads, twin)
     assert torch.corrcoef(torch.stack([exact, low]))[0, 1] > 0.999
     top_exact, top_low = set(exact.topk(32).indices.tolist()), set(low.topk(32).indices.tolist())
     assert len(top_exact & top_low) >= 24
-    assert agent.model.planning_step("float32") == agent.model.next_features
-    assert (agent.model.planning_step("auto") == agent.model.next_features) != bf16_is_fast(torch.device("cpu"))
+    assert twin.dynamics[0].weight.dtype == twin.critic.out.weight.dtype == torch.bfloat16
+    assert agent.model.planning_model("float32") is agent.model
+    assert agent.model.planning_model("auto") is agent.model  # `small`: too small for bf16 to pay, fp32 everywhere
+    paper = WorldModel(39, 4, load_agent_config("paper"))
+    assert paper.bf16_plans_faster() == bf16_is_fast(torch.device("cpu"))
+    # the twin follows the model's weights (a plan after an update scores with the updated model), outside its state
+    agent.update(buf.sample(agent.cfg.batch_size, rng), log=False)
+    assert agent.model.planning_model("bfloat16") is twin
+    torch.testing.assert_close(twin.reward[0].weight.float(), agent.model.reward[0].weight, atol=1e-2, rtol=1e-2)
+    assert not any("twin" in k for k in agent.model.state_dict())
 
 
 def test_plans_are_deterministic_for_a_seed():

@@ -20,8 +20,8 @@ class StepTargets:
     def next_features(self, feat, action):
         return feat + 1.0
 
-    def planning_step(self, precision):
-        return self.next_features
+    def planning_model(self, precision):
+        return self
 
     def predict_reward(self, feat, action, next_feat):
         h = feat[:, 0].long().clamp(0, len(TARGETS) - 1)

@@ -45,18 +45,29 @@ class Mish(nn.Module):
         return mish(x)
 
 
+class Linear(nn.Linear):
+    """nn.Linear that also runs with lower-precision weights (the planner's bf16 twin, `WorldModel.planning_model`):
+    the input is cast to the weights' dtype and the output back to the input's."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dtype == self.weight.dtype:
+            return F.linear(x, self.weight, self.bias)
+        return F.linear(x.to(self.weight.dtype), self.weight, self.bias).to(x.dtype)
+
+
 def mlp(in_dim: int, hidden: list[int], out_dim: int) -> nn.Sequential:
     """Linear→LayerNorm→Mish for each hidden layer, then a plain Linear."""
     layers: list[nn.Module] = []
     for width in hidden:
-        layers += [nn.Linear(in_dim, width), nn.LayerNorm(width), Mish()]
+        layers += [Linear(in_dim, width), nn.LayerNorm(width), Mish()]
         in_dim = width
-    layers.append(nn.Linear(in_dim, out_dim))
+    layers.append(Linear(in_dim, out_dim))
     return nn.Sequential(*layers)
 
 
 class EnsembleLinear(nn.Module):
-    """E independent linear layers applied in one batched matmul: x [E, B, in] → [E, B, out]."""
+    """E independent linear layers applied in one batched matmul: x [E, B, in] → [E, B, out] (weights may be bf16, as
+    `Linear`'s)."""
 
     def __init__(self, num: int, in_dim: int, out_dim: int) -> None:
         super().__init__()
@@ -66,7 +77,9 @@ class EnsembleLinear(nn.Module):
 
     def forward(self, x: torch.Tensor, heads: torch.Tensor | None = None) -> torch.Tensor:
         w, b = (self.weight, self.bias) if heads is None else (self.weight[heads], self.bias[heads])
-        return torch.baddbmm(b, x, w)
+        if x.dtype == w.dtype:
+            return torch.baddbmm(b, x, w)
+        return torch.baddbmm(b, x.to(w.dtype), w).to(x.dtype)  # lower-precision weights: as `Linear`
 
 
 class EnsembleMLP(nn.Module):

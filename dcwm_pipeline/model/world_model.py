@@ -8,7 +8,6 @@ scalar). Planning feeds *expected* features, E[c'] = Σᵢ pᵢ c⁽ⁱ⁾ under
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
 
 import torch
 import torch.nn.functional as F
@@ -16,8 +15,12 @@ from torch import nn
 
 from dcwm_pipeline.model.config import AgentConfig
 from dcwm_pipeline.model.fsq import FSQ
-from dcwm_pipeline.model.layers import EnsembleMLP, mlp
+from dcwm_pipeline.model.layers import EnsembleLinear, EnsembleMLP, mlp
 
+# The heads a plan runs, which `planning_model` multiplies in bf16.
+_PLANNED = ("dynamics", "reward", "critic", "actor")
+# `plan_precision: auto` multiplies in bf16 when the dynamics' largest layer has at least this many weights.
+_BF16_MIN_WEIGHTS = 1 << 20
 # A row's sum of exp(logit − shift) below this means its own max lies > 69 below the shift: redo it with per-row maxima.
 _UNDERFLOW = 1e-30
 
@@ -162,6 +165,11 @@ class WorldModel(nn.Module):
             return softmax_expectation(logits, self.labels_and_one).squeeze(-1)
         return fast_softmax(logits).flatten(-2)
 
+    def bf16_plans_faster(self) -> bool:
+        """`plan_precision: auto`'s rule: native bf16 here and planner matmuls big enough to gain from it."""
+        largest = max(m.weight.numel() for m in self.dynamics if isinstance(m, nn.Linear))
+        return largest >= _BF16_MIN_WEIGHTS and bf16_is_fast(self.codebook_and_one.device)
+
     # ---- heads ------------------------------------------------------------------------------------
     def dynamics_logits(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         out = self.dynamics(torch.cat([feat, action], -1))
@@ -171,28 +179,36 @@ class WorldModel(nn.Module):
         """Expected next features: the planner's one-step model."""
         return self.expected_features_of(self.dynamics_logits(feat, action))
 
-    def planning_step(self, precision: str = "float32") -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
-        """`next_features` for a plan, with the dynamics' matmuls in `precision` (`plan_precision`; "auto" →
-        `bf16_is_fast`).
+    def planning_model(self, precision: str = "float32") -> WorldModel:
+        """The model a plan scores candidates with: itself in float32, or a twin whose dynamics, reward, critic and
+        actor multiply in bf16 (`plan_precision`; "auto" → bfloat16 where `bf16_is_fast`).
 
-        bfloat16 copies the dynamics' weights now (a plan does not train them; the copy costs ~1 ms at `paper`) and
-        multiplies in bf16, LayerNorm, Mish and the softmax staying fp32: on this CPU's AMX a planner-sized bf16 GEMM
-        runs 3–4x the fp32 one. The planner only ranks candidates, and the expected codes move by ~1e-2.
+        "auto" is bf16 only where it pays: native bf16 and a dynamics output layer of ≥ 1M weights (`paper`: 3.9M).
+        Below that (`small`: 0.25M) a plan is bound by its ~5,000 small ops, not its matmuls, and bf16's casts cost
+        what its faster GEMMs save (benchmarks/README.md), so those presets plan, and learn to act, in fp32.
+
+        The twin is built once and its weights refreshed from this model's at every call (a plan does not train them;
+        ~3 ms at `paper`): LayerNorm, Mish, the softmax and the sums stay fp32, only the matmuls are bf16, where this
+        CPU's AMX runs a planner-sized GEMM 3–4x the fp32 one. The planner only ranks candidates: the values of a
+        plan's candidates correlate > 0.999 with fp32's (tests/test_fast_paths.py).
         """
         if precision == "auto":
-            precision = "bfloat16" if bf16_is_fast(self.codebook_and_one.device) else "float32"
+            precision = "bfloat16" if self.bf16_plans_faster() else "float32"
         if precision == "float32":
-            return self.next_features
-        layers = [(m.weight.to(torch.bfloat16), m.bias.to(torch.bfloat16)) if isinstance(m, nn.Linear) else m for m in self.dynamics]
-        shape = (self.cfg.latent_dim, self.cfg.num_codes)
-
-        def step(feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-            h = torch.cat([feat, action], -1)
-            for layer in layers:
-                h = F.linear(h.to(torch.bfloat16), *layer).float() if isinstance(layer, tuple) else layer(h)
-            return self.expected_features_of(h.unflatten(-1, shape))
-
-        return step
+            return self
+        twin = self.__dict__.get("_planning_twin")  # kept outside the module tree: not a parameter, not in checkpoints
+        if twin is None or twin.codebook_and_one.device != self.codebook_and_one.device:
+            twin = WorldModel(self.obs_dim, self.act_dim, self.cfg).to(self.codebook_and_one.device).requires_grad_(False)
+            for name in _PLANNED:
+                for m in getattr(twin, name).modules():
+                    if isinstance(m, nn.Linear | EnsembleLinear):
+                        m.to(torch.bfloat16)
+            self.__dict__["_planning_twin"] = twin
+        with torch.no_grad():
+            for name in _PLANNED:
+                for dst, src in zip(getattr(twin, name).parameters(), getattr(self, name).parameters(), strict=True):
+                    dst.copy_(src)
+        return twin
 
     def sample_codes(self, logits: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """Straight-through Gumbel-softmax sample of next codes (training rollouts): the forward value is the

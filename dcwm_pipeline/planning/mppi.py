@@ -13,7 +13,6 @@ around the prior policy's trajectory: a model learned offline can rank only acti
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -28,7 +27,7 @@ class LatentModel(Protocol):
     def encode(self, obs: torch.Tensor) -> torch.Tensor: ...
     def features(self, codes: torch.Tensor) -> torch.Tensor: ...
     def next_features(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor: ...
-    def planning_step(self, precision: str) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]: ...
+    def planning_model(self, precision: str) -> LatentModel: ...
     def predict_reward(self, feat: torch.Tensor, action: torch.Tensor, next_feat: torch.Tensor) -> torch.Tensor: ...
     def q(self, feat: torch.Tensor, action: torch.Tensor, heads: torch.Tensor | None = None) -> torch.Tensor: ...
     def pi(self, feat: torch.Tensor) -> torch.Tensor: ...
@@ -81,18 +80,19 @@ class MPPIPlanner:
         return self.env_generators
 
     def value(self, feat: torch.Tensor, actions: torch.Tensor, heads: torch.Tensor | None,
-              step: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
-        """J of action sequences actions [B, H, A] from features feat [B, F] (`step`: the one-step model to use)."""
-        step = step or self.model.next_features
+              model: LatentModel | None = None) -> torch.Tensor:
+        """J of action sequences actions [B, H, A] from features feat [B, F] (`model`: the one to score with, e.g.
+        the bf16 `planning_model`; default the planner's own)."""
+        model = model or self.model
         G = torch.zeros(feat.shape[0], device=feat.device)
         discount = 1.0
         for h in range(actions.shape[1]):
             a = actions[:, h]
-            next_feat = step(feat, a)
-            G = G + discount * self.model.predict_reward(feat, a, next_feat)
+            next_feat = model.next_features(feat, a)
+            G = G + discount * model.predict_reward(feat, a, next_feat)
             feat = next_feat
             discount *= self.cfg.plan_discount
-        return G + discount * self.model.q(feat, self.model.pi(feat), heads).mean(0)
+        return G + discount * model.q(feat, model.pi(feat), heads).mean(0)
 
     @torch.no_grad()
     def plan(self, obs: torch.Tensor, explore_std: float = 0.0) -> torch.Tensor:
@@ -100,18 +100,18 @@ class MPPIPlanner:
         cfg, device = self.cfg, obs.device
         E, H, A, N, P, K = obs.shape[0], cfg.mppi_horizon, self.act_dim, cfg.num_samples, cfg.num_pi_trajs, cfg.num_elites
         feat0 = self.model.features(self.model.encode(obs))
-        step = self.model.planning_step(cfg.plan_precision)
+        scorer = self.model.planning_model(cfg.plan_precision)
         actions = torch.empty(E, N + P, H, A, device=device)
         if P:
             f = feat0.repeat_interleave(P, 0)
             noise_scale = torch.full((E, P, 1), cfg.policy_noise, device=device)
             noise_scale[:, 0] = 0.0
             for h in range(H):  # the first action from the prior policy at the real observation, then on codes
-                a = (self.model.prior_action(obs, feat0).repeat_interleave(P, 0) if h == 0 else self.model.pi(f)).view(E, P, A)
+                a = (self.model.prior_action(obs, feat0).repeat_interleave(P, 0) if h == 0 else scorer.pi(f)).view(E, P, A)
                 a = (a + noise_scale * self._randn(E, P, A, device=device)).clamp(-1, 1)
                 actions[:, N:, h] = a
                 if h < H - 1:
-                    f = step(f, a.view(E * P, A))
+                    f = scorer.next_features(f, a.view(E * P, A))
         mean = torch.zeros(E, H, A, device=device)
         if cfg.mppi_mean_init == "policy":
             mean = actions[:, N].clone()  # the noiseless prior-policy trajectory
@@ -129,14 +129,14 @@ class MPPIPlanner:
             mean = mean.clamp(lo[:, 0], hi[:, 0])
             actions[:, N:] = actions[:, N:].clamp(lo, hi)  # the noisy prior trajectories too
         # The prior trajectories stay fixed through the iterations, and so do their values: score them once.
-        prior_value = (self.value(feat0.repeat_interleave(P, 0), actions[:, N:].reshape(E * P, H, A), heads, step).view(E, P)
+        prior_value = (self.value(feat0.repeat_interleave(P, 0), actions[:, N:].reshape(E * P, H, A), heads, scorer).view(E, P)
                        if P else feat0.new_zeros(E, 0))
         for _ in range(cfg.iterations):
             sample = mean.unsqueeze(1) + std.unsqueeze(1) * self._randn(E, N, H, A, device=device)
             if cfg.mppi_trust_radius is not None:
                 sample = sample.clamp(lo, hi)
             actions[:, :N] = sample.clamp(-1, 1)
-            value = self.value(feat, actions[:, :N].reshape(E * N, H, A), heads, step).view(E, N)
+            value = self.value(feat, actions[:, :N].reshape(E * N, H, A), heads, scorer).view(E, N)
             value = torch.nan_to_num(torch.cat([value, prior_value], 1), nan=-1e9)
             elite_value, elite_idx = value.topk(K, dim=1)
             elite_actions = actions.gather(1, elite_idx[:, :, None, None].expand(E, K, H, A))

@@ -150,7 +150,10 @@ def _run(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, A
     """The stage itself, its log around it, and `done` written last."""
     import torch
 
+    from dcwm_pipeline.runtime import keep_freed_memory
+
     torch.set_num_threads(1)  # one core per job: several torch processes on the same cores must not spin
+    keep_freed_memory()  # as the `dcwm` CLI: large tensors' memory reused, not mapped afresh
     t0 = time.perf_counter()
     with _job_log(job_dir) as place:
         print(f"{job.key}: {json.dumps(plain(options))}", flush=True)

@@ -76,7 +76,10 @@ def _optim_from_flat(name: str, optim: torch.optim.Optimizer, tensors: dict[str,
             if torch.is_tensor(value) and value.dim() > 0 and value.shape != params[idx].shape:
                 raise DcwmError(f"optimiser {name} state {idx}/{key} has shape {tuple(value.shape)}, its parameter "
                                 f"{tuple(params[idx].shape)}")
+    how = [{k: g[k] for k in ("fused", "foreach") if k in g} for g in optim.param_groups]
     optim.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    for group, kept in zip(optim.param_groups, how, strict=True):  # hyperparameters from the file, the kernels from here
+        group.update(kept)
 
 
 def save_checkpoint(run_dir: Path, step: int, agent: DCWMAgent, env_id: str, datasets: list[dict[str, Any]],
