@@ -191,3 +191,57 @@ def test_episodes_planned_together_are_the_episodes_planned_alone(mode):
     finally:
         for env in [*envs, short]:
             env.close()
+
+
+_RSS_AFTER_FREE = """
+import sys, torch
+if sys.argv[1] == "keep":
+    from dcwm_pipeline.runtime import keep_freed_memory
+    assert keep_freed_memory()
+def rss_mb():
+    return int(open("/proc/self/statm").read().split()[1]) * 4096 / 2**20
+x = torch.ones(256 * 2**20 // 4)  # 256 MB, touched
+held = rss_mb()
+del x
+print(held - rss_mb())  # MB handed back to the OS at free
+"""
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="glibc malloc settings (Linux)")
+def test_freed_tensor_memory_is_kept_for_reuse_where_the_cli_asks():
+    """torch has no CPU caching allocator: by default glibc unmaps a large tensor at free (its pages fault in again,
+    zeroed, at the next); after `keep_freed_memory` the block stays in the heap for the next tensor."""
+    import subprocess
+    import sys
+
+    def returned(mode: str) -> float:
+        out = subprocess.run([sys.executable, "-c", _RSS_AFTER_FREE, mode], capture_output=True, text=True, check=True)
+        return float(out.stdout.split()[-1])
+
+    assert returned("default") > 200  # handed back
+    assert returned("keep") < 10  # kept
+
+
+def test_optimizers_are_fused_and_an_older_checkpoint_resumes_fused_with_its_own_state(tmp_path):
+    """The kernels (fused Adam) are the code's choice; hyperparameters and moments come from the checkpoint, also
+    from one written before the optimisers were fused."""
+    import json
+
+    from dcwm_pipeline.training.checkpoint import load_checkpoint, save_checkpoint
+
+    agent = _agent("tiny")
+    assert all(g["fused"] for o in (agent.wm_optim, agent.critic_optim, agent.actor_optim) for g in o.param_groups)
+    buf = _buffer(agent.cfg)
+    agent.update(buf.sample(agent.cfg.batch_size, np.random.default_rng(0)), log=False)
+    rng_state = np.random.default_rng(0).bit_generator.state
+    ckpt = save_checkpoint(tmp_path, 1, agent, "mw/reach-v3", [], extra={"numpy_rng": rng_state})
+    state = json.loads((ckpt / "state.json").read_text())
+    for meta in state["optimizers"].values():  # as an older run wrote it: no fused kernels
+        for group in meta["param_groups"]:
+            group["fused"] = None
+    (ckpt / "state.json").write_text(json.dumps(state))
+    loaded, _ = load_checkpoint(ckpt, device="cpu")
+    assert all(g["fused"] for g in loaded.wm_optim.param_groups)
+    moments = [s["exp_avg"] for s in agent.wm_optim.state.values()]
+    for mine, theirs in zip(moments, [s["exp_avg"] for s in loaded.wm_optim.state.values()], strict=True):
+        torch.testing.assert_close(mine, theirs, rtol=0, atol=0)

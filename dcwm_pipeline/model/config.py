@@ -90,8 +90,9 @@ class AgentConfig:
     # trajectory, so the planner only ranks actions the data supports (offline, cf. MBOP and LOOP's ARC).
     # None: unconstrained, as published. Refits are convex combinations of samples, so they stay inside too.
     mppi_trust_radius: float | None = None
-    # The dynamics' matmuls while planning: "bfloat16" (3–4x faster on a CPU with AMX, and on recent GPUs), "float32",
-    # or "auto": bfloat16 where the device multiplies it natively. Training is always float32. See benchmarks/README.md.
+    # The matmuls of every head a plan runs: "bfloat16" (3–4x the fp32 GEMM rate on a CPU with AMX, and on recent
+    # GPUs), "float32", or "auto": bfloat16 where the device multiplies it natively and the model is large enough for
+    # it to pay (`WorldModel.bf16_plans_faster`: `paper`, not `small`). Training is always float32. benchmarks/README.md.
     plan_precision: str = "auto"
     # Online, the trust region widens linearly from mppi_trust_radius to this over `explore_episodes` planned
     # episodes, as the model learns the states the agent itself visits. None: the radius stays fixed.
