@@ -43,7 +43,8 @@ def _exp_times(logits: torch.Tensor, values: torch.Tensor) -> tuple[torch.Tensor
     m = _shift(logits)
     e = torch.exp(logits - m)
     out = e @ values
-    if logits.device.type == "cpu" and bool(out[..., -1].detach().amin() < _UNDERFLOW):
+    # (the sums' column copied out first: amin over a strided column is ~4x slower than the copy and a contiguous one)
+    if logits.device.type == "cpu" and bool(out[..., -1].detach().contiguous().amin() < _UNDERFLOW):
         m = _shift(logits, per_row=True)
         e = torch.exp(logits - m)
         out = e @ values
