@@ -2,10 +2,11 @@
 
 torch has no caching allocator on the CPU: every tensor is a malloc, and glibc serves each large one (a `paper` plan's
 logits are 16 MB, an update's 79 MB) as a fresh mmap whose pages fault in, zeroed, on first touch and go back to the
-OS at free. In a plan or an update that repeats the same shapes thousands of times, that page traffic cost as much as
-the arithmetic: at `paper` 30 % of a plan (e.g. exp of a fresh [536, 512, 15] tensor 2.4 ms vs 0.7 ms into a reused
-one). Keeping freed blocks in the heap makes the loop reuse them, as a caching allocator would; the process keeps
-its peak heap until it exits (peak RSS unchanged: `benchmarks/planning_speed.py` reports it).
+OS at free. In a loop that repeats the same shapes thousands of times that page traffic costs as much as arithmetic:
+a `paper` plan took 790 ms in fp32 and 475 ms in bf16 without this, 620 and 290 ms with it (an exp into a fresh
+[536, 512, 15] tensor 2.4 ms, into a reused one 0.7 ms). Keeping freed blocks in the heap makes the loop reuse them,
+as a caching allocator would; the process keeps its peak heap until it exits (peak RSS unchanged:
+`benchmarks/planning_speed.py` reports it).
 """
 
 from __future__ import annotations

@@ -181,8 +181,8 @@ class WorldModel(nn.Module):
         return self.expected_features_of(self.dynamics_logits(feat, action))
 
     def planning_model(self, precision: str = "float32") -> WorldModel:
-        """The model a plan scores candidates with: itself in float32, or a twin whose dynamics, reward, critic and
-        actor multiply in bf16 (`plan_precision`; "auto" → bfloat16 where `bf16_is_fast`).
+        """The model a plan scores candidates with (`plan_precision`): itself in float32, or a twin whose dynamics,
+        reward, critic and actor multiply in bf16.
 
         "auto" is bf16 only where it pays: native bf16 and a dynamics output layer of ≥ 1M weights (`paper`: 3.9M).
         Below that (`small`: 0.25M) a plan is bound by its ~5,000 small ops, not its matmuls, and bf16's casts cost
@@ -199,7 +199,9 @@ class WorldModel(nn.Module):
             return self
         twin = self.__dict__.get("_planning_twin")  # kept outside the module tree: not a parameter, not in checkpoints
         if twin is None or twin.codebook_and_one.device != self.codebook_and_one.device:
-            twin = WorldModel(self.obs_dim, self.act_dim, self.cfg).to(self.codebook_and_one.device).requires_grad_(False)
+            with torch.random.fork_rng(devices=[]):  # its random init is overwritten below; leave the global stream be
+                twin = WorldModel(self.obs_dim, self.act_dim, self.cfg)
+            twin = twin.to(self.codebook_and_one.device).requires_grad_(False)
             for name in _PLANNED:
                 for m in getattr(twin, name).modules():
                     if isinstance(m, nn.Linear | EnsembleLinear):
