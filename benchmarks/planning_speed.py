@@ -4,8 +4,8 @@ comes to the machine's plain matmul throughput on the same shapes, for the `smal
 Each measurement runs in a fresh worker process: it counts the matmul FLOPs of one plan and one update with forward
 hooks on every linear layer (an update's gradient-tracked layers also do their two backward matmuls), times them, and
 times plain `torch.mm`/`torch.bmm` calls of exactly those shapes in the same process, so the "% of GEMM" columns are
-ratios measured side by side. The planner is timed in float32 and with the default `plan_precision` (bf16 matmuls
-where the CPU has them). env steps/s = action repeat 2 ÷ (update + plan): one update per agent step, as `finetune`.
+ratios measured side by side. The planner is timed in float32 and with `plan_precision: auto` (bf16 matmuls where
+the CPU has them and the model is large enough). env steps/s = action repeat 2 ÷ (update + plan): one update per agent step, as `finetune`.
 
 `--baseline REF` measures a git revision (a temporary worktree) in the same run, alternating with the working tree,
 and prints the speed-ups. The reference implementation's numbers come from issue 15 (aidanscannell/dcmpc, torch 2.4.1,
@@ -144,6 +144,8 @@ def worker(preset: str, plans: int, updates: int) -> dict:
         agent.act(obs)
         result[f"plan_ms_{precision or 'float32'}"] = _median_s(lambda: agent.act(obs), plans) * 1e3
     result.setdefault("plan_ms_auto", result["plan_ms_float32"])
+    default = getattr(cfg, "plan_precision", "float32")  # what the tree's agents plan with unless told otherwise
+    result["plan_default"] = default if f"plan_ms_{default}" in result else "float32"
     update()
     result["update_ms"] = _median_s(update, updates) * 1e3
     result["plan_gemm_ms"] = _time_gemms(plan_gemms, max(5, plans)) * 1e3
@@ -166,8 +168,9 @@ def summarise(runs: list[dict]) -> dict:
     merged = {**runs[0], **{k: statistics.median(r[k] for r in runs) for k in keys}}
     merged["plan_pct_gemm"] = 100 * merged["plan_gemm_ms"] / merged["plan_ms_float32"]
     merged["update_pct_gemm"] = 100 * merged["update_gemm_ms"] / merged["update_ms"]
-    merged["env_steps_per_s"] = 2000 / (merged["update_ms"] + merged["plan_ms_auto"])
+    merged["env_steps_per_s"] = 2000 / (merged["update_ms"] + merged[f"plan_ms_{merged.get('plan_default', 'auto')}"])
     merged["env_steps_per_s_float32"] = 2000 / (merged["update_ms"] + merged["plan_ms_float32"])
+    merged["env_steps_per_s_auto"] = 2000 / (merged["update_ms"] + merged["plan_ms_auto"])
     ref = REFERENCE_MS.get(merged["preset"])
     if ref:
         merged["vs_reference_issue15"] = merged["env_steps_per_s"] / (2000 / (ref["update"] + ref["plan"]))
@@ -208,11 +211,12 @@ def main() -> None:
     first = next(iter(rows.values()))
     print(f"torch {first['torch']}, {first['threads']} thread(s), MetaWorld sizes (obs 39, action 4), medians of {args.rounds} round(s)")
     head = (f"{'tree':<22}{'preset':<7}{'params':>7}{'ms/update':>10}{'upd %GEMM':>10}{'ms/plan fp32':>13}{'plan %GEMM':>11}"
-            f"{'ms/plan auto':>13}{'env steps/s':>12}{'vs ref*':>8}{'peak RSS':>10}")
+            f"{'ms/plan auto':>13}{'env steps/s':>12}{'(auto)':>7}{'vs ref*':>8}{'peak RSS':>10}")
     print(head)
     for (name, preset), m in rows.items():
         print(f"{name:<22}{preset:<7}{m['params'] / 1e6:>6.2f}M{m['update_ms']:>10.1f}{m['update_pct_gemm']:>9.0f}%"
               f"{m['plan_ms_float32']:>13.1f}{m['plan_pct_gemm']:>10.0f}%{m['plan_ms_auto']:>13.1f}{m['env_steps_per_s']:>12.2f}"
+              f"{m.get('env_steps_per_s_auto', float('nan')):>7.2f}"
               f"{m.get('vs_reference_issue15', float('nan')):>7.1f}×{m.get('peak_rss_mb', float('nan')):>7.0f} MB")
     if args.baseline:
         base_name = next(iter(trees))
@@ -222,7 +226,8 @@ def main() -> None:
                   f"plan fp32 {b['plan_ms_float32'] / w['plan_ms_float32']:.2f}×, plan {b['plan_ms_auto'] / w['plan_ms_auto']:.2f}×, "
                   f"env steps/s {w['env_steps_per_s'] / b['env_steps_per_s']:.2f}×")
     print("% GEMM: plain torch.mm/bmm time of the same matmul shapes ÷ the measured time (100 % = the step costs only its "
-          "matmuls at this machine's fp32 rate). ms/plan auto: the default plan_precision. *vs ref: env steps/s ÷ the "
+          "matmuls at this machine's fp32 rate). ms/plan auto: plan_precision auto (bf16 where it pays). env steps/s: with "
+          "the tree's default plan_precision (auto at stop 13, float32 since); (auto): with auto. *vs ref: env steps/s ÷ the "
           "reference implementation's, from issue 15's numbers (2 threads, another run), not measured here.")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -135,8 +135,11 @@ def test_the_bf16_planner_ranks_like_the_fp32_one():
     assert twin.dynamics[0].weight.dtype == twin.critic.out.weight.dtype == torch.bfloat16
     assert agent.model.planning_model("float32") is agent.model
     assert agent.model.planning_model("auto") is agent.model  # `small`: too small for bf16 to pay, fp32 everywhere
-    paper = WorldModel(39, 4, load_agent_config("paper"))
+    paper_cfg = load_agent_config("paper")
+    paper = WorldModel(39, 4, paper_cfg)
     assert paper.bf16_plans_faster() == bf16_is_fast(torch.device("cpu"))
+    # bf16 is opt-in: by default even `paper` plans in fp32 (bf16 lost held goals on reach; benchmarks/README.md)
+    assert paper.planning_model(paper_cfg.plan_precision) is paper
     # the twin follows the model's weights (a plan after an update scores with the updated model), outside its state
     agent.update(buf.sample(agent.cfg.batch_size, rng), log=False)
     assert agent.model.planning_model("bfloat16") is twin

@@ -90,10 +90,12 @@ class AgentConfig:
     # trajectory, so the planner only ranks actions the data supports (offline, cf. MBOP and LOOP's ARC).
     # None: unconstrained, as published. Refits are convex combinations of samples, so they stay inside too.
     mppi_trust_radius: float | None = None
-    # The matmuls of every head a plan runs: "bfloat16" (3–4x the fp32 GEMM rate on a CPU with AMX, and on recent
-    # GPUs), "float32", or "auto": bfloat16 where the device multiplies it natively and the model is large enough for
-    # it to pay (`WorldModel.bf16_plans_faster`: `paper`, not `small`). Training is always float32. benchmarks/README.md.
-    plan_precision: str = "auto"
+    # The matmuls of every head a plan runs: "float32"; "bfloat16" (3–4x the fp32 GEMM rate on a CPU with AMX, and on
+    # recent GPUs; a `paper` plan in half the time), or "auto": bfloat16 where the device multiplies it natively and the
+    # model is large enough for it to pay (`WorldModel.bf16_plans_faster`: `paper`, not `small`). float32 by default:
+    # bf16 ranks candidates almost alike but not alike enough to hold a reached goal (reach, one checkpoint, 20 unseen
+    # seeds: success_final 100 % in fp32, 40 % in bf16; benchmarks/README.md). Training is always float32.
+    plan_precision: str = "float32"
     # Online, the trust region widens linearly from mppi_trust_radius to this over `explore_episodes` planned
     # episodes, as the model learns the states the agent itself visits. None: the radius stays fixed.
     trust_radius_end: float | None = None
