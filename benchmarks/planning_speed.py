@@ -5,7 +5,8 @@ Each measurement runs in a fresh worker process: it counts the matmul FLOPs of o
 hooks on every linear layer (an update's gradient-tracked layers also do their two backward matmuls), times them, and
 times plain `torch.mm`/`torch.bmm` calls of exactly those shapes in the same process, so the "% of GEMM" columns are
 ratios measured side by side. The planner is timed in float32 and with `plan_precision: auto` (bf16 matmuls where
-the CPU has them and the model is large enough). env steps/s = action repeat 2 ÷ (update + plan): one update per agent step, as `finetune`.
+the CPU has them and the model is large enough). env steps/s = action repeat 2 ÷ (update + plan): one update per
+agent step, as `finetune`; with the tree's default `plan_precision`, and with `auto`.
 
 `--baseline REF` measures a git revision (a temporary worktree) in the same run, alternating with the working tree,
 and prints the speed-ups. The reference implementation's numbers come from issue 15 (aidanscannell/dcmpc, torch 2.4.1,
