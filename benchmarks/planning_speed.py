@@ -6,7 +6,10 @@ hooks on every linear layer (an update's gradient-tracked layers also do their t
 times plain `torch.mm`/`torch.bmm` calls of exactly those shapes in the same process, so the "% of GEMM" columns are
 ratios measured side by side. The planner is timed in float32 and with `plan_precision: auto` (bf16 matmuls where
 the CPU has them and the model is large enough). env steps/s = action repeat 2 ÷ (update + plan): one update per
-agent step, as `finetune`; with the tree's default `plan_precision`, and with `auto`.
+agent step, as `finetune`; with the tree's default `plan_precision`, and with `auto`. Also timed: a float32 plan of 4
+environments at once, per environment (how `evaluate` plans on the CPU), and the "GEMM floor", the env steps/s the
+loop would reach if its update and fp32 plan cost only their matmuls at the plain GEMM rate: no fp32 implementation of
+the same FLOPs goes faster on this machine.
 
 `--baseline REF` measures a git revision (a temporary worktree) in the same run, alternating with the working tree,
 and prints the speed-ups. The reference implementation's numbers come from issue 15 (aidanscannell/dcmpc, torch 2.4.1,
@@ -145,6 +148,12 @@ def worker(preset: str, plans: int, updates: int) -> dict:
         agent.act(obs)
         result[f"plan_ms_{precision or 'float32'}"] = _median_s(lambda: agent.act(obs), plans) * 1e3
     result.setdefault("plan_ms_auto", result["plan_ms_float32"])
+    if precisions[0]:  # evaluation's CPU default: 4 episodes in one plan (`rollout.batch_size_for`), fp32, per episode
+        agent.set_planner(plan_precision="float32")
+    four = rng.normal(size=(4, 39)).astype(np.float32)
+    agent.reset()
+    agent.act(four)
+    result["plan_ms_per_env_of_4"] = _median_s(lambda: agent.act(four), max(3, plans // 2)) * 1e3 / 4
     default = getattr(cfg, "plan_precision", "float32")  # what the tree's agents plan with unless told otherwise
     result["plan_default"] = default if f"plan_ms_{default}" in result else "float32"
     update()
@@ -172,9 +181,13 @@ def summarise(runs: list[dict]) -> dict:
     merged["env_steps_per_s"] = 2000 / (merged["update_ms"] + merged[f"plan_ms_{merged.get('plan_default', 'auto')}"])
     merged["env_steps_per_s_float32"] = 2000 / (merged["update_ms"] + merged["plan_ms_float32"])
     merged["env_steps_per_s_auto"] = 2000 / (merged["update_ms"] + merged["plan_ms_auto"])
+    # The most any fp32 implementation of these FLOPs reaches here: plan and update at the plain GEMM rate, nothing else.
+    merged["env_steps_per_s_gemm_floor"] = 2000 / (merged["update_gemm_ms"] + merged["plan_gemm_ms"])
     ref = REFERENCE_MS.get(merged["preset"])
     if ref:
-        merged["vs_reference_issue15"] = merged["env_steps_per_s"] / (2000 / (ref["update"] + ref["plan"]))
+        ref_rate = 2000 / (ref["update"] + ref["plan"])
+        merged["vs_reference_issue15"] = merged["env_steps_per_s"] / ref_rate
+        merged["gemm_floor_vs_reference_issue15"] = merged["env_steps_per_s_gemm_floor"] / ref_rate
     return merged
 
 
@@ -212,13 +225,16 @@ def main() -> None:
     first = next(iter(rows.values()))
     print(f"torch {first['torch']}, {first['threads']} thread(s), MetaWorld sizes (obs 39, action 4), medians of {args.rounds} round(s)")
     head = (f"{'tree':<22}{'preset':<7}{'params':>7}{'ms/update':>10}{'upd %GEMM':>10}{'ms/plan fp32':>13}{'plan %GEMM':>11}"
-            f"{'ms/plan auto':>13}{'env steps/s':>12}{'(auto)':>7}{'vs ref*':>8}{'peak RSS':>10}")
+            f"{'ms/plan auto':>13}{'per env of 4':>13}{'env steps/s':>12}{'(auto)':>7}{'vs ref*':>8}{'floor':>7}{'(vs ref)':>9}"
+            f"{'peak RSS':>10}")
     print(head)
     for (name, preset), m in rows.items():
         print(f"{name:<22}{preset:<7}{m['params'] / 1e6:>6.2f}M{m['update_ms']:>10.1f}{m['update_pct_gemm']:>9.0f}%"
-              f"{m['plan_ms_float32']:>13.1f}{m['plan_pct_gemm']:>10.0f}%{m['plan_ms_auto']:>13.1f}{m['env_steps_per_s']:>12.2f}"
-              f"{m.get('env_steps_per_s_auto', float('nan')):>7.2f}"
-              f"{m.get('vs_reference_issue15', float('nan')):>7.1f}×{m.get('peak_rss_mb', float('nan')):>7.0f} MB")
+              f"{m['plan_ms_float32']:>13.1f}{m['plan_pct_gemm']:>10.0f}%{m['plan_ms_auto']:>13.1f}"
+              f"{m.get('plan_ms_per_env_of_4', float('nan')):>13.1f}{m['env_steps_per_s']:>12.2f}"
+              f"{m.get('env_steps_per_s_auto', float('nan')):>7.2f}{m.get('vs_reference_issue15', float('nan')):>7.1f}×"
+              f"{m['env_steps_per_s_gemm_floor']:>7.2f}{m.get('gemm_floor_vs_reference_issue15', float('nan')):>8.1f}×"
+              f"{m.get('peak_rss_mb', float('nan')):>7.0f} MB")
     if args.baseline:
         base_name = next(iter(trees))
         for preset in args.presets.split(","):
@@ -229,7 +245,10 @@ def main() -> None:
     print("% GEMM: plain torch.mm/bmm time of the same matmul shapes ÷ the measured time (100 % = the step costs only its "
           "matmuls at this machine's fp32 rate). ms/plan auto: plan_precision auto (bf16 where it pays). env steps/s: with "
           "the tree's default plan_precision (auto at stop 13, float32 since); (auto): with auto. *vs ref: env steps/s ÷ the "
-          "reference implementation's, from issue 15's numbers (2 threads, another run), not measured here.")
+          "reference implementation's, from issue 15's numbers (2 threads, another run), not measured here. per env of 4: "
+          "ms of a float32 plan of 4 environments at once, per environment (evaluation's CPU default). floor: env steps/s "
+          "if the update and the fp32 plan cost only their matmuls at the plain GEMM rate, the most any fp32 implementation "
+          "of these FLOPs reaches on this machine; (vs ref): that ÷ the reference's.")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({f"{n} | {p}": m for (n, p), m in rows.items()}, indent=2))

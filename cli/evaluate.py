@@ -42,7 +42,7 @@ def evaluate_command(
                                    "open it, `dcwm datasets inspect` summarises it."),
     batch_envs: int = typer.Option(None, "--batch-envs", help="A checkpoint's episodes run this many at a time, one batched "
                                    "plan a step; the results do not depend on it, only the speed "
-                                   "(default: 10 on a GPU, 1 on the CPU, where a batch costs what its plans do one by one)."),
+                                   "(default: 10 on a GPU, 4 on the CPU)."),
     agent_set: list[str] = typer.Option(None, "--set", hidden=True, help="Not an option here: names the right one."),
 ) -> None:
     """Run seeded evaluation episodes; write eval_info.json, metrics.csv, videos/*.mp4 and plots/*.png.

@@ -113,5 +113,5 @@ class EvaluateConfig:
     log_model: bool = False  # with a checkpoint: per episode, an MCAP of the real episode beside the model's predictions
     # A checkpoint's episodes run this many at a time, one batched plan a step: each episode is the one it is alone
     # (rollout_batch) to float rounding (bf16 plans: returns within ~1e-4), so this changes only the speed
-    # (`--log-model` runs them one at a time). None: 10 on a GPU, 1 on the CPU (where it gains nothing).
+    # (`--log-model` runs them one at a time). None: 10 on a GPU, 4 on the CPU (`rollout.batch_size_for`).
     batch_envs: int | None = None

@@ -201,7 +201,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
         else:
             seeds = [EVAL_SEED_BASE + cfg.seed * 1000 + k for k in range(cfg.eval_episodes)]
             eps = list(rollout_seeds(eval_envs, lambda: make_env(f"{prefix}/{task}", protocol), policy, seeds,
-                                     batch_size_for(device)))  # planned together on a GPU, one by one on the CPU
+                                     batch_size_for(device)))  # planned together (`rollout.batch_size_for`)
         return {"eval_success_any": float(np.mean([e.success_any for e in eps])),
                 "eval_success_final": float(np.mean([e.success_final for e in eps])),
                 "eval_return": float(np.mean([e.total_return for e in eps]))}
