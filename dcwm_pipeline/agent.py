@@ -12,7 +12,7 @@ import torch.nn.functional as F
 from dcwm_pipeline.data.replay import Batch
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.model.config import PLANNER_KEYS, AgentConfig
-from dcwm_pipeline.model.world_model import WorldModel, code_accuracy, cross_entropy_and_exp
+from dcwm_pipeline.model.world_model import WorldModel, code_accuracy, code_cross_entropy
 from dcwm_pipeline.planning.mppi import MPPIPlanner
 
 ActMode = Literal["mppi", "policy"]
@@ -110,13 +110,12 @@ class DCWMAgent:
         for t in range(H):
             a = b["act"][:, t]
             logits = m.dynamics_logits(feat, a)
-            exp_logits = None
             if cfg.consistency == "ce":
-                cons, exp_logits = cross_entropy_and_exp(logits, target_idx[:, t])
+                cons = code_cross_entropy(logits, target_idx[:, t])
             else:
                 cons = F.mse_loss(m.expected_codes(logits), target_codes[:, t])
             if cfg.dynamics == "stochastic":
-                next_codes = m.sample_codes(logits, self.generator, exp_logits)
+                next_codes = m.sample_codes(logits, self.generator)
             else:
                 next_codes = m.expected_codes(logits)
             next_feat = m.features(next_codes)

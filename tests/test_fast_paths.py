@@ -16,8 +16,6 @@ from dcwm_pipeline.model.world_model import (
     bf16_is_fast,
     code_accuracy,
     code_cross_entropy,
-    cross_entropy_and_exp,
-    exponential_noise,
     fast_softmax,
 )
 
@@ -62,19 +60,20 @@ def test_cross_entropy_gradient_is_softmax_minus_onehot():
     torch.testing.assert_close(logits.grad, expected)
 
 
+def _textbook_sample(model, logits, generator=None):
+    """The straight-through Gumbel-softmax of the paper's formula: g = −ln(−ln u), one_hot(argmax) − soft + soft."""
+    u = torch.rand(logits.shape, generator=generator, device=logits.device).clamp_(1e-10, 1 - 1e-7)
+    soft = torch.softmax((logits - torch.log(-torch.log(u))) / model.cfg.gumbel_tau, -1)
+    hard = F.one_hot(soft.argmax(-1), logits.shape[-1]).to(logits.dtype)
+    return (hard - soft.detach() + soft) @ model.fsq.codebook
+
+
 @pytest.mark.parametrize("tau", [1.0, 0.5])
-@pytest.mark.parametrize("scale", [1.0, 200.0])
-def test_gumbel_sample_is_the_hard_code_with_the_relaxed_samples_gradient(tau, scale):
-    """τ = 1 samples from e^(logits − m) / Exp(1), with the exp the cross-entropy took; the textbook estimator on the
-    same noise, g = −ln X, gives the same code and gradient (at scale 200 rows underflow the per-sample shift)."""
+def test_gumbel_sample_is_the_hard_code_with_the_relaxed_samples_gradient(tau):
     m = _agent(gumbel_tau=tau).model
-    logits = (torch.randn(4, 8, 15) * scale).requires_grad_()
-    _, e = cross_entropy_and_exp(logits, torch.zeros(4, 8, dtype=torch.long))
-    codes = m.sample_codes(logits, torch.Generator().manual_seed(3), e if tau == 1.0 else None)
-    g = -torch.log(exponential_noise(logits.shape, torch.Generator().manual_seed(3), torch.device("cpu")))
-    soft = torch.softmax((logits + g) / tau, -1)
-    hard = F.one_hot(soft.argmax(-1), 15).float()
-    reference = (hard - soft.detach() + soft) @ m.fsq.codebook  # the textbook straight-through estimator
+    logits = torch.randn(4, 8, 15, requires_grad=True)
+    codes = m.sample_codes(logits, torch.Generator().manual_seed(3))
+    reference = _textbook_sample(m, logits, torch.Generator().manual_seed(3))  # the same uniforms
     torch.testing.assert_close(codes, reference)
     w = torch.randn_like(codes)
     (grad,) = torch.autograd.grad((codes * w).sum(), logits)
@@ -82,19 +81,14 @@ def test_gumbel_sample_is_the_hard_code_with_the_relaxed_samples_gradient(tau, s
     torch.testing.assert_close(grad, expected)
 
 
-def test_gumbel_samples_follow_the_softmax_and_the_noise_is_exponential():
-    """100,000 draws at each of two positions: each code's frequency is its softmax probability (Gumbel-max), and the
-    noise has Exp(1)'s mean and variance; the same generator state gives the same noise."""
+def test_gumbel_samples_follow_the_softmax():
+    """100,000 draws at each of two positions: each code's frequency is its softmax probability (Gumbel-max)."""
     m = _agent().model
     logits = torch.tensor([[0.0, 1.0, 2.0, -1.0] + [-30.0] * 11, [3.0] * 15]).expand(100_000, 2, 15)
-    codes = m.sample_codes(logits, torch.Generator().manual_seed(0))  # [N, 2, b]
-    index = m.fsq.codes_to_indices(codes)
+    index = m.fsq.codes_to_indices(m.sample_codes(logits, torch.Generator().manual_seed(0)))
     freq = torch.bincount(index[:, 0], minlength=15).float() / len(index)
     torch.testing.assert_close(freq, torch.softmax(logits[0, 0], -1), atol=4e-3, rtol=0)
     torch.testing.assert_close(torch.bincount(index[:, 1], minlength=15).float() / len(index), torch.full((15,), 1 / 15), atol=4e-3, rtol=0)
-    x = exponential_noise((1_000_000,), torch.Generator().manual_seed(1), torch.device("cpu"))
-    assert abs(float(x.mean()) - 1) < 5e-3 and abs(float(x.var()) - 1) < 1e-2 and float(x.min()) > 0
-    assert torch.equal(x, exponential_noise((1_000_000,), torch.Generator().manual_seed(1), torch.device("cpu")))
 
 
 def test_mish_matches_torch_in_value_and_gradient():
@@ -124,25 +118,18 @@ def test_updates_without_metrics_learn_exactly_the_same():
         assert torch.equal(pa, pb), name
 
 
-def _textbook_sample(model, logits, generator=None, exp_logits=None):
-    """The straight-through Gumbel-softmax of the paper's formula: g = −ln(−ln u), one_hot(argmax) − soft + soft."""
-    u = torch.rand(logits.shape, generator=generator, device=logits.device).clamp_(1e-10, 1 - 1e-7)
-    soft = torch.softmax((logits - torch.log(-torch.log(u))) / model.cfg.gumbel_tau, -1)
-    hard = F.one_hot(soft.argmax(-1), logits.shape[-1]).to(logits.dtype)
-    return (hard - soft.detach() + soft) @ model.fsq.codebook
-
-
 def test_fast_world_model_loss_learns_what_the_textbook_formulas_do(monkeypatch):
     """Issue 15's "the same seed gives the same metrics": 8 updates on `tiny` with the fused cross-entropy and Gumbel
-    sample against the same agent with F.cross_entropy and the textbook sampler, drawing the same random stream."""
+    sample against the same agent with F.cross_entropy and the textbook sampler (the same random stream): the
+    metrics and weights agree to float rounding."""
     import dcwm_pipeline.agent as agent_module
 
     fast, slow = _agent(seed=5), _agent(seed=5)
     cfg = fast.cfg
     batches = [_buffer(cfg).sample(cfg.batch_size, np.random.default_rng(i)) for i in range(8)]
     fast_metrics = [fast.update(batch) for batch in batches]
-    monkeypatch.setattr(agent_module, "cross_entropy_and_exp", lambda logits, target: (
-        F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1)), None))
+    monkeypatch.setattr(agent_module, "code_cross_entropy", lambda logits, target: F.cross_entropy(
+        logits.reshape(-1, logits.shape[-1]), target.reshape(-1)))
     monkeypatch.setattr(WorldModel, "sample_codes", _textbook_sample)
     slow_metrics = [slow.update(batch) for batch in batches]
     for got, expected in zip(fast_metrics, slow_metrics):

@@ -8,7 +8,6 @@ scalar). Planning feeds *expected* features, E[c'] = Σᵢ pᵢ c⁽ⁱ⁾ under
 from __future__ import annotations
 
 import copy
-import math
 
 import torch
 import torch.nn.functional as F
@@ -83,23 +82,7 @@ def fast_log_softmax(logits: torch.Tensor) -> torch.Tensor:
 def code_cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Mean cross-entropy of logits [..., C] against integer targets [...] (log Σ exp − the target's logit: the
     log-probabilities of the other codes are never formed)."""
-    return cross_entropy_and_exp(logits, target)[0]
-
-
-def cross_entropy_and_exp(logits: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """`code_cross_entropy` and the exp(logits − m) it is computed from (m constant along each row), so a Gumbel
-    sample of the same logits can reuse it (`WorldModel.sample_codes(exp_logits=…)`)."""
-    sums, e, m = _exp_times(logits, logits.new_ones(logits.shape[-1], 1))
-    lse = (torch.log(sums) + m).squeeze(-1)
-    return (lse - logits.gather(-1, target.unsqueeze(-1)).squeeze(-1)).mean(), e
-
-
-def exponential_noise(shape: torch.Size | tuple[int, ...], generator: torch.Generator | None, device: torch.device) -> torch.Tensor:
-    """Exp(1) samples, −ln u, for Gumbel-max sampling (a Gumbel variable is −ln of one), from the uniforms torch.rand
-    draws, clamped to [1e-10, 1 − 1e-7] as the textbook −ln(−ln u) form had them: the same random stream as before.
-    log2 then a scale: ~4x faster than log on the CPU."""
-    u = torch.rand(shape, generator=generator, device=device).clamp_(1e-10, 1.0 - 1e-7)
-    return u.log2_().mul_(-math.log(2.0))
+    return (_log_sum_exp(logits).squeeze(-1) - logits.gather(-1, target.unsqueeze(-1)).squeeze(-1)).mean()
 
 
 def code_accuracy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -230,26 +213,18 @@ class WorldModel(nn.Module):
                     dst.copy_(src)
         return twin
 
-    def sample_codes(self, logits: torch.Tensor, generator: torch.Generator | None = None,
-                     exp_logits: torch.Tensor | None = None) -> torch.Tensor:
+    def sample_codes(self, logits: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """Straight-through Gumbel-softmax sample of next codes (training rollouts): the forward value is the
         sampled code, the gradient that of the relaxed sample's expected code, softmax((logits + g) / τ) @ codebook.
 
-        With g = −ln X, X ~ Exp(1) (`exponential_noise`), e^(logits + g) = e^logits / X: at τ = 1 (published) the sample
-        is the argmax of e^(logits − m) / X and its relaxation that row normalised, so the exp is the one the code
-        cross-entropy of the same logits already took (`exp_logits`, from `cross_entropy_and_exp`; computed here
-        otherwise) and no log of a log is formed. Other τ take the textbook (logits + g) / τ.
+        Gumbel noise from uniforms (-log(-log u)) rather than torch's exponential_ sampler, ~5x faster on CPU. The
+        per-row max of the perturbed logits both marks the sample and stabilises the exp.
         """
-        noise = exponential_noise(logits.shape, generator, logits.device)
-        if self.cfg.gumbel_tau == 1.0:
-            e = _exp_times(logits, self.codebook_and_one[:, -1:])[1] if exp_logits is None else exp_logits
-            y = e / noise
-        else:
-            y = (logits - noise.log_()) / self.cfg.gumbel_tau
-            y = torch.exp(y - y.detach().amax(-1, keepdim=True))
-        picked = y.detach()
-        hard = (picked == picked.amax(-1, keepdim=True)).to(logits.dtype) @ self.fsq.codebook
-        out = y @ self.codebook_and_one
+        u = torch.rand(logits.shape, generator=generator, device=logits.device).clamp_(1e-10, 1.0 - 1e-7)
+        y = (logits - u.log_().neg_().log_()) / self.cfg.gumbel_tau
+        m = y.detach().amax(-1, keepdim=True)
+        hard = (y.detach() == m).to(logits.dtype) @ self.fsq.codebook
+        out = torch.exp(y - m) @ self.codebook_and_one
         soft = out[..., :-1] / out[..., -1:]
         return hard + (soft - soft.detach())
 
