@@ -41,7 +41,7 @@ def evaluate_command(
                                    "camera image beside what the model predicted (reward, value, codes, plan); Foxglove/Rerun "
                                    "open it, `dcwm datasets inspect` summarises it."),
     batch_envs: int = typer.Option(None, "--batch-envs", help="A checkpoint's episodes run this many at a time, one batched "
-                                   "plan a step; the results do not depend on it, only the speed "
+                                   "plan a step; it changes the speed, and the results only by float rounding "
                                    "(default: 10 on a GPU, 4 on the CPU)."),
     agent_set: list[str] = typer.Option(None, "--set", hidden=True, help="Not an option here: names the right one."),
 ) -> None:

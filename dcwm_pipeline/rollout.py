@@ -74,7 +74,7 @@ def rollout_batch(envs: Sequence[Env], policy: Policy, seeds: Sequence[int], cam
 def batch_size_for(device: object) -> int:
     """Environments to plan together by default: 10 on a GPU, where a plan's cost is mostly fixed; 4 on the CPU, where a
     `small` plan is bound by its many small ops and a batch shares them (the quickstart's checkpoint, 12 episodes:
-    57.5 → 38.7 s on 2 threads, 79 → 75.5 s on one; 10 at once was slower than 4). `paper`'s plans, bound by their
+    57.5 → 38.7 s on 2 threads, 79.2 → 75.6 s on one; 10 at once was slower than 4). `paper`'s plans, bound by their
     matmuls, neither gain nor lose (benchmarks/README.md)."""
     return 10 if str(device).startswith("cuda") else 4
 

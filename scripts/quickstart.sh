@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The main job on a small built-in default, end to end on one MetaWorld task (≈ 8 minutes on 2 CPU cores
+# The main job on a small built-in default, end to end on one MetaWorld task (5–9 minutes on 2 CPU cores
 # after setup), with every default as it ships: collect scripted + noisy-scripted data → pretrain the agent
 # offline (recipe offline-to-online, preset small) → fine-tune it online with MPPI → evaluate it on 20 unseen
 # seeds beside its prior policy and the scripted expert, with videos, metrics and plots.

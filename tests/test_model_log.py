@@ -28,7 +28,7 @@ def logged(tmp_path_factory):
     common = ("evaluate", "--checkpoint", root / "pre", "--episodes", 2, "--no-baselines", "--video-size", 32)
     res = run(*common, "--log-model", "--videos", 1, "--out", root / "logged")
     assert res.returncode == 0, res.stderr
-    plain = run(*common, "--out", root / "plain")
+    plain = run(*common, "--batch-envs", 1, "--out", root / "plain")  # --log-model plans them one at a time too
     assert plain.returncode == 0, plain.stderr
     return root
 
