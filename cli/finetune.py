@@ -31,6 +31,8 @@ def finetune_command(
     device: str = typer.Option(None, "--device", help=f"auto | cpu | cuda (default: {_d('device')})."),
     offline_ratio: float = typer.Option(None, "--offline-ratio", help=f"Share of each batch from the checkpoint's offline datasets (default: {_d('offline_ratio')})."),
     updates_per_step: int = typer.Option(None, "--updates-per-step", help=f"Gradient updates per agent step (default: {_d('updates_per_step')})."),
+    act: str = typer.Option(None, "--act", help="What the agent acts with online and in its evaluations: mppi (plan with the "
+                            f"world model) or policy (the prior policy alone: no planning, to see what planning adds) (default: {_d('act')})."),
     seed_episodes: int = typer.Option(None, "--seed-episodes", help="Random episodes before learning, --from-scratch "
                                       f"(default: the recipe's, else {_d('seed_episodes')})."),
     eval_every: int = typer.Option(None, "--eval-every", help=f"Evaluate every K env steps, and at the end (default: {_d('eval_every')})."),
@@ -63,7 +65,7 @@ def finetune_command(
 
     cfg = finetune_config(**given(task=task, checkpoint=str(checkpoint) if checkpoint else None, from_scratch=from_scratch,
                                   recipe=recipe, preset=preset, steps=steps, out=str(out) if out else None, seed=seed, device=device,
-                                  offline_ratio=offline_ratio, updates_per_step=updates_per_step, seed_episodes=seed_episodes,
+                                  offline_ratio=offline_ratio, updates_per_step=updates_per_step, act=act, seed_episodes=seed_episodes,
                                   eval_every=eval_every, eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
                                   log_model_every=log_model_every, record=str(record) if record else None, resume=resume, overwrite=overwrite,
                                   overrides=parse_channel("--set", agent_set, "finetune"),

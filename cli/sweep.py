@@ -74,10 +74,32 @@ def print_report(report: SweepReport) -> None:
         console.print(f"mean over {len(report.rows)} tasks: success_any {_fmt(report.mean['success_any'])} (95% CI {_fmt(lo)}–{_fmt(hi)}), "
                       f"IQM {_fmt(report.iqm['success_any'])}; success_final {_fmt(report.mean['success_final'])}, "
                       f"IQM {_fmt(report.iqm['success_final'])}", highlight=False)
+    if report.arms is not None:
+        print_arms(report)
     if report.missing:
         console.print(f"{len(report.missing)} job(s) not finished, e.g. {report.missing[0]}", highlight=False)
     if report.files:
         console.print("report: " + ", ".join(str(p) for p in report.files), highlight=False)
+
+
+def print_arms(report: SweepReport) -> None:
+    """Each arm's success_any / success_final per task, then the mean, rliable's IQM and P(default arm > this arm)."""
+    a = report.arms
+    table = Table(title="arms: success_any / success_final (bc: the offline prior policy; offline: MPPI before any online "
+                  "step)", title_justify="left")
+    table.add_column("task", overflow="fold")
+    for name in a.names:
+        table.add_column(name, justify="right")
+
+    def pair(values: dict, name: str) -> str:
+        return f"{_fmt(values.get(f'{name}.success_any'))} / {_fmt(values.get(f'{name}.success_final'))}"
+
+    for r in a.rows:
+        table.add_row(r["task"], *[pair(r, n) for n in a.names], end_section=r is a.rows[-1])
+    table.add_row("mean", *[pair(a.mean, n) for n in a.names])
+    table.add_row("IQM", *[pair(a.iqm, n) for n in a.names])
+    table.add_row("P(default > arm)", *[pair(a.improvement, n) if f"{n}.success_any" in a.improvement else "" for n in a.names])
+    console.print(table)
 
 
 @app.callback()
@@ -97,6 +119,12 @@ def sweep_command(
                                 "(`ray start --head`), auto, or ray://HOST:10001 (Ray Client)."),
     recipe: str = typer.Option(None, "--recipe", help="Recipe of pretrain (and of a from-scratch finetune)."),
     preset: str = typer.Option(None, "--preset", help="Size preset of pretrain (and of a from-scratch finetune)."),
+    arms: str = typer.Option(None, "--arms", help="Ways from the same data and seeds to an evaluated agent, compared in the "
+                             "report: ablation (= default,offline,prior-only,scratch) or a comma-separated list of them. default: "
+                             "fine-tune the pretrained agent as the defaults do; offline: evaluate it before any online step (MPPI; "
+                             "its prior-policy row is behaviour cloning); prior-only: fine-tune and act with the prior policy, no "
+                             "planning; scratch: train from scratch (recipe paper) for the same online budget. A sweep file's "
+                             "`arms:` may define others."),
     retries: int = typer.Option(None, "--retries", help=f"Runs again a failed or killed job this many times (default: {default_of(SweepSpec, 'retries')})."),
     sweep_set: list[str] = typer.Option(None, "--set", help="A key of the sweep file, STAGE.KEY=VALUE (a stage's `overrides`, "
                                         "`env` and `planner` are what --set, --env and --plan set): e.g. --set finetune.steps=5000 "
@@ -116,7 +144,7 @@ def sweep_command(
         raise DcwmError(f"--workers must be ≥ 1, got {workers}")
     flags = {k: v for k, v in {"tasks": split_list(tasks) if tasks else None, "seeds": split_list(seeds) if seeds else None,
                                "stages": split_list(stages) if stages else None, "recipe": recipe, "preset": preset,
-                               "retries": retries}.items() if v is not None}
+                               "retries": retries, "arms": arms}.items() if v is not None}
     if file is None and "tasks" not in flags:
         raise DcwmError("give --tasks (e.g. mw/reach-v3,mw/push-v3 or mt10) or --file SWEEP.yaml")
     spec = load_spec(file, {**parse_overrides(sweep_set), **flags}, out)

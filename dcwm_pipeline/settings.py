@@ -81,6 +81,7 @@ class FinetuneConfig:
     device: str = "auto"
     offline_ratio: float = 0.5  # least share of each batch drawn from the offline datasets (see mixed_batch)
     updates_per_step: int = 1
+    act: str = "mppi"  # mppi | policy: what the agent acts with online and in its evaluations (policy: the prior, no planning)
     seed_episodes: int = 5  # from scratch: random-action episodes, then a burst of one update per seed step
     eval_every: int = 5_000  # env steps
     eval_episodes: int = 5

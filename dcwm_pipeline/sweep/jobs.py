@@ -167,7 +167,7 @@ def _run(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, A
 
         result = STAGES[job.stage](job, job_dir, options, upstream, tick)
         print(f"{job.key}: done in {time.perf_counter() - t0:.1f} s", flush=True)
-    record = {"task": job.task, "seed": job.seed, "stage": job.stage, "options": plain(options),
+    record = {"task": job.task, "seed": job.seed, "stage": job.stage, "arm": job.arm, "options": plain(options),
               "upstream": upstream["dir"] if upstream else None, "dir": str(job_dir), "seconds": time.perf_counter() - t0,
               "finished": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}", "host": socket.gethostname(),
               "result": plain(result)}

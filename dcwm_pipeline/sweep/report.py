@@ -3,6 +3,11 @@
 It reads only the `done` records (the jobs' summaries), so it runs at any time, on a sweep still going or killed:
 what is finished is reported, what is not is counted as missing. Writes report/summary.csv, summary.json and
 report.png (mean success against online env steps beside the published DCWM / TD-MPC2 curves of the same tasks).
+
+With arms (spec.Arm), every arm is a column set of its own: success_any / success_final / return per task, the mean
+over tasks with its bootstrap 95 % CI, rliable's IQM over runs and its probability that the default arm improves on
+each other arm; the prior-policy baseline of the offline arm's evaluation is the behaviour-cloning arm (`bc`), the
+scripted expert's the `expert` arm. report/arms.csv holds them.
 """
 
 from __future__ import annotations
@@ -17,6 +22,11 @@ import numpy as np
 
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.evaluation.metrics import bootstrap_ci
+from dcwm_pipeline.sweep.spec import DEFAULT_ARM, SweepSpec, parse_arms, plan
+
+BC_ARM, EXPERT_ARM = "bc", "expert"  # the arms read from an evaluation's baselines (see seed_results)
+ARM_ORDER = (BC_ARM, "offline", "prior-only", DEFAULT_ARM, "scratch", EXPERT_ARM)  # columns; other arms after these
+METRICS = ("success_any", "success_final", "final_return")
 
 
 def iqm(values: np.ndarray) -> float:
@@ -34,6 +44,7 @@ class SeedResult:
 
     task: str
     seed: int
+    arm: str = DEFAULT_ARM
     success_any: float | None = None
     success_final: float | None = None
     final_return: float | None = None
@@ -41,6 +52,19 @@ class SeedResult:
     evaluations: list[dict[str, float]] = field(default_factory=list)  # finetune's: env_step, success_any, success_final, return
     seconds: dict[str, float] = field(default_factory=dict)  # stage → s
     online_env_steps: int = 0
+    start: str | None = None  # a fine-tuned arm: the arm that evaluated its starting agent (offline, or bc acting with it)
+
+
+@dataclass
+class ArmTable:
+    """Every arm side by side: per task, the mean over tasks with its 95 % CI, IQM, and P(default arm > arm)."""
+
+    names: list[str]
+    rows: list[dict[str, Any]]  # per task: "<arm>.<metric>" → mean over seeds
+    mean: dict[str, float]  # "<arm>.<metric>" → mean over tasks
+    ci95: dict[str, tuple[float, float]]
+    iqm: dict[str, float]  # "<arm>.<metric>": rliable's IQM over every (task, seed) run
+    improvement: dict[str, float]  # "<arm>.<metric>": rliable's probability that the default arm improves on it (common tasks)
 
 
 @dataclass
@@ -53,6 +77,8 @@ class SweepReport:
     iqm: dict[str, float]
     eval_steps: list[int]
     missing: list[str]  # jobs of sweep.yaml without `done`
+    arm: str = DEFAULT_ARM  # the arm of `rows`
+    arms: ArmTable | None = None  # with more than one arm
     files: list[Path] = field(default_factory=list)
 
 
@@ -67,23 +93,36 @@ def _records(out: Path) -> list[dict[str, Any]]:
 
 
 def _expected(out: Path) -> list[str]:
+    """The job keys of the grid in <out>/sweep.yaml (written by the sweep, so already checked)."""
     path = out / "sweep.yaml"
     if not path.exists():
         return []
     import yaml
 
-    spec = yaml.safe_load(path.read_text()) or {}
-    return [f"{t}/{s}/{st}" for s in spec.get("seeds", []) for t in spec.get("tasks", []) for st in spec.get("stages", [])]
+    raw = yaml.safe_load(path.read_text()) or {}
+    spec = SweepSpec(tasks=tuple(raw.get("tasks", [])), seeds=tuple(raw.get("seeds", [])), stages=tuple(raw.get("stages", [])),
+                     arms=parse_arms(raw.get("arms")))
+    return [job.key for job, _ in plan(spec, None)]
 
 
 def seed_results(records: list[dict[str, Any]]) -> list[SeedResult]:
-    by: dict[tuple[str, int], SeedResult] = {}
+    """One result per (task, seed, arm): the arm's evaluate stage, else its fine-tuning's last evaluation.
+
+    An evaluation of the pretrained agent (0 online steps) with baselines also gives the behaviour-cloning arm (its
+    prior policy, `bc`); any evaluation's scripted-expert baseline gives the `expert` arm (the same seeds)."""
+    by: dict[tuple[str, int, str], SeedResult] = {}
+
+    def result(task: str, seed: int, arm: str) -> SeedResult:
+        return by.setdefault((task, seed, arm), SeedResult(task, seed, arm))
+
     for r in records:
-        sr = by.setdefault((r["task"], r["seed"]), SeedResult(r["task"], r["seed"]))
+        sr = result(r["task"], r["seed"], r.get("arm", DEFAULT_ARM))
         sr.seconds[r["stage"]] = float(r["seconds"])
         res = r["result"]
         if r["stage"] == "finetune":
             sr.evaluations = res["evaluations"]
+            if r.get("upstream"):  # from the pretrained agent, evaluated as the offline arm (MPPI) or as bc (its prior)
+                sr.start = BC_ARM if r["options"].get("act") == "policy" else "offline"
             sr.online_env_steps = max(sr.online_env_steps, int(res["env_steps"]))
             if sr.source != "evaluate" and sr.evaluations:
                 last = sr.evaluations[-1]
@@ -94,7 +133,22 @@ def seed_results(records: list[dict[str, Any]]) -> list[SeedResult]:
             sr.success_any, sr.success_final, sr.final_return = a["success_any"], a["success_final"], a["return_mean"]
             sr.source = "evaluate"
             sr.online_env_steps = max(sr.online_env_steps, int(res.get("online_env_steps", 0)))
-    return sorted(by.values(), key=lambda s: (s.task, s.seed))
+            for name, arm in (("prior policy", BC_ARM), ("scripted expert", EXPERT_ARM)):
+                b = res.get("baselines", {}).get(name)
+                if b is None or (arm == BC_ARM and sr.online_env_steps):
+                    continue
+                base = result(r["task"], r["seed"], arm)
+                if base.source is None:
+                    base.success_any, base.success_final, base.final_return = b["success_any"], b["success_final"], b["return_mean"]
+                    base.source = "evaluate"
+    order = {a: i for i, a in enumerate(ARM_ORDER)}
+    return sorted(by.values(), key=lambda s: (s.task, s.seed, order.get(s.arm, len(order)), s.arm))
+
+
+def _main_arm(seeds: list[SeedResult]) -> str:
+    """The arm of the per-task table: the default one, else the first that ran."""
+    arms = [s.arm for s in seeds if s.arm not in (BC_ARM, EXPERT_ARM)]
+    return DEFAULT_ARM if DEFAULT_ARM in arms or not arms else arms[0]
 
 
 def build_report(out: Path) -> SweepReport:
@@ -105,10 +159,12 @@ def build_report(out: Path) -> SweepReport:
     records = _records(out)
     if not records:
         raise DcwmError(f"{out} holds no finished sweep job (no <task>/<seed>/<stage>/done)")
-    done = {f"{r['task']}/{r['seed']}/{r['stage']}" for r in records}
-    seeds = seed_results(records)
+    done = {f"{r['task']}/{r['seed']}/{Path(r['dir']).name}" for r in records}
+    every = seed_results(records)
+    main = _main_arm(every)
+    seeds = [s for s in every if s.arm == main]
     steps = sorted({e["env_step"] for s in seeds for e in s.evaluations})
-    tasks = sorted({s.task for s in seeds})
+    tasks = sorted({s.task for s in every})
     rows = []
     for task in tasks:
         rs = [s for s in seeds if s.task == task]
@@ -121,7 +177,8 @@ def build_report(out: Path) -> SweepReport:
             row[f"return@{step}"] = float(np.mean(vals)) if vals else float("nan")
             vals = [e["success_any"] for s in rs for e in s.evaluations if e["env_step"] == step]
             row[f"success_any@{step}"] = float(np.mean(vals)) if vals else float("nan")
-        row["minutes"] = float(np.mean([sum(s.seconds.values()) for s in rs])) / 60
+        runs = {s.seed for s in every if s.task == task}  # every arm's jobs of the task, per seed
+        row["minutes"] = sum(sum(s.seconds.values()) for s in every if s.task == task) / max(len(runs), 1) / 60
         rows.append(row)
     keys = [k for k in rows[0] if k not in ("task", "seeds", "scored_seeds")]
     mean: dict[str, Any] = {"task": "mean", "seeds": sum(r["seeds"] for r in rows), "scored_seeds": sum(r["scored_seeds"] for r in rows)}
@@ -134,68 +191,150 @@ def build_report(out: Path) -> SweepReport:
     iqms = {k: iqm(np.array([getattr(s, k) for s in seeds if s.success_any is not None]))
             for k in ("success_any", "success_final")}  # over every (task, seed) run, as rliable pools them
     missing = [k for k in _expected(out) if k not in done]
-    return SweepReport(out, seeds, rows, mean, ci, iqms, steps, missing)
+    arms = arm_table(every, tasks) if len({s.arm for s in every}) > 1 else None
+    return SweepReport(out, every, rows, mean, ci, iqms, steps, missing, main, arms)
+
+
+def arm_table(seeds: list[SeedResult], tasks: list[str]) -> ArmTable:
+    """Each arm's success and return per task and over tasks; IQM and probability of improvement from rliable."""
+    from rliable import metrics as rl  # rliable.metrics needs only numpy and scipy
+
+    order = {a: i for i, a in enumerate(ARM_ORDER)}
+    names = sorted({s.arm for s in seeds if s.success_any is not None}, key=lambda a: (order.get(a, len(order)), a))
+    rows, mean, ci, iqms, better = [], {}, {}, {}, {}
+    for task in tasks:
+        row: dict[str, Any] = {"task": task}
+        for arm in names:
+            scored = [s for s in seeds if s.task == task and s.arm == arm and s.success_any is not None]
+            for m in METRICS:
+                row[f"{arm}.{m}"] = float(np.mean([getattr(s, m) for s in scored])) if scored else float("nan")
+        rows.append(row)
+    for arm in names:
+        for m in METRICS:
+            key = f"{arm}.{m}"
+            vals = np.array([r[key] for r in rows], dtype=float)
+            vals = vals[np.isfinite(vals)]
+            mean[key] = float(vals.mean()) if len(vals) else float("nan")
+            ci[key] = bootstrap_ci(vals) if len(vals) else (float("nan"), float("nan"))
+            runs = np.array([getattr(s, m) for s in seeds if s.arm == arm and s.success_any is not None], dtype=float)
+            iqms[key] = float(rl.aggregate_iqm(runs)) if len(runs) else float("nan")
+            if arm != DEFAULT_ARM and DEFAULT_ARM in names:
+                x, y = _run_matrix(seeds, DEFAULT_ARM, arm, m)
+                better[key] = float(rl.probability_of_improvement(x, y)) if x.size and y.size else float("nan")
+    return ArmTable(names, rows, mean, ci, iqms, better)
+
+
+def _run_matrix(seeds: list[SeedResult], a: str, b: str, metric: str) -> tuple[np.ndarray, np.ndarray]:
+    """rliable's score matrices [runs, tasks] of two arms over the tasks both scored, with the seeds each scored on all of them."""
+    def scores(arm: str) -> dict[tuple[str, int], float]:
+        return {(s.task, s.seed): float(getattr(s, metric)) for s in seeds if s.arm == arm and s.success_any is not None}
+
+    sa, sb = scores(a), scores(b)
+    tasks = sorted({t for t, _ in sa} & {t for t, _ in sb})
+
+    def matrix(sc: dict[tuple[str, int], float]) -> np.ndarray:
+        runs = sorted(seed for seed in {s for _, s in sc} if all((t, seed) in sc for t in tasks))
+        return np.array([[sc[(t, seed)] for t in tasks] for seed in runs], dtype=float).reshape(len(runs), len(tasks))
+
+    return (matrix(sa), matrix(sb)) if tasks else (np.zeros((0, 0)), np.zeros((0, 0)))
 
 
 def write_report(report: SweepReport) -> SweepReport:
-    """summary.csv (a row per task and the mean), summary.json (also every seed, the CIs and IQMs), report.png."""
+    """summary.csv (a row per task and the mean), summary.json (also every seed, the CIs and IQMs), report.png; with
+    arms also arms.csv (a row per task and the mean, each arm's columns)."""
     folder = report.out / "report"
     folder.mkdir(exist_ok=True)
     with open(folder / "summary.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(report.rows[0]))
         w.writeheader()
         w.writerows([*report.rows, report.mean])
-    (folder / "summary.json").write_text(json.dumps(
-        {"rows": report.rows, "mean": report.mean, "ci95": report.ci95, "iqm": report.iqm, "missing": report.missing,
-         "seeds": [vars(s) for s in report.seeds]}, indent=1, default=float))
     report.files = [folder / "summary.csv", folder / "summary.json"]
+    arms = None
+    if report.arms is not None:
+        a = report.arms
+        with open(folder / "arms.csv", "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(a.rows[0]))
+            w.writeheader()
+            w.writerows([*a.rows, {"task": "mean", **a.mean}, {"task": "iqm", **a.iqm},
+                         {"task": "P(default > arm)", **a.improvement}])
+        report.files.insert(1, folder / "arms.csv")
+        arms = {"names": a.names, "rows": a.rows, "mean": a.mean, "ci95": a.ci95, "iqm": a.iqm, "improvement": a.improvement}
+    (folder / "summary.json").write_text(json.dumps(
+        {"arm": report.arm, "rows": report.rows, "mean": report.mean, "ci95": report.ci95, "iqm": report.iqm,
+         "missing": report.missing, "arms": arms, "seeds": [vars(s) for s in report.seeds]}, indent=1, default=float))
     png = plot_report(report, folder / "report.png")
     if png is not None:
         report.files.append(png)
     return report
 
 
+def arm_curve(seeds: list[SeedResult], arm: str, metric: str) -> dict[int, dict[str, float]]:
+    """online env step → task → the arm's mean `metric` over seeds: its fine-tuning evaluations, then its final
+    evaluation at its step (an offline arm's is at 0); a fine-tuned arm starts from its starting agent's evaluation."""
+    points: dict[int, dict[str, list[float]]] = {}
+    for s in seeds:
+        if s.arm != arm or s.success_any is None:
+            continue
+        vals = {e["env_step"]: e[metric] for e in s.evaluations}
+        if s.source == "evaluate":
+            vals[s.online_env_steps] = getattr(s, metric)
+        if s.start is not None:
+            start = next((b for b in seeds if (b.task, b.seed, b.arm) == (s.task, s.seed, s.start) and b.success_any is not None), None)
+            if start is not None:
+                vals[0] = getattr(start, metric)
+        for step, v in vals.items():
+            points.setdefault(step, {}).setdefault(s.task, []).append(float(v))
+    return {step: {t: float(np.mean(v)) for t, v in by.items()} for step, by in sorted(points.items())}
+
+
 def plot_report(report: SweepReport, path: Path) -> Path | None:
-    """Mean success over tasks against online env steps (fine-tuning's evaluations, then the final evaluation),
-    beside the published from-scratch DCWM / TD-MPC2 mean over the same MetaWorld tasks."""
+    """Mean success over tasks against online env steps, one line per arm with its bootstrap 95 % CI band over tasks
+    (offline arms a point at 0, the scripted expert a level), beside the published from-scratch DCWM / TD-MPC2 mean
+    over the same MetaWorld tasks; success_any left, success_final right."""
     from dcwm_pipeline.evaluation.plots import plt, reference_curves
 
     scored = [s for s in report.seeds if s.success_any is not None]
     if not scored:
         return None
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    names = report.arms.names if report.arms is not None else [report.arm]
     tasks = sorted({s.task for s in scored})
-    for metric, style in (("success_any", "-o"), ("success_final", "--s")):
-        xs, ys = [], []
-        for step in report.eval_steps:
-            per_task = [np.mean([e[metric] for s in scored if s.task == t for e in s.evaluations if e["env_step"] == step])
-                        for t in tasks if any(e["env_step"] == step for s in scored if s.task == t for e in s.evaluations)]
-            if per_task:
-                xs.append(step)
-                ys.append(100 * float(np.mean(per_task)))
-        if xs:
-            ax.plot(xs, ys, style, label=f"dcwm sweep, fine-tuning evaluations ({metric})")
-    final_x = max(1, int(np.mean([s.online_env_steps for s in scored])))
-    key = "success_any"
-    lo, hi = report.ci95[key]
-    m = report.mean[key]
-    ax.errorbar([final_x], [100 * m], yerr=[[100 * (m - lo)], [100 * (hi - m)]], fmt="*", markersize=14, color="black",
-                capsize=4, label=f"dcwm sweep, final {key} (mean of {len(tasks)} tasks, 95 % CI)")
-    mw = [t.split("/", 1)[1] for t in tasks if t.startswith("mw/")]
-    for method, color in (("DCWM", "tab:green"), ("TD-MPC2", "tab:red")):
-        curves = [dict(reference_curves(t).get(method, [])) for t in mw]
-        curves = [c for c in curves if c]
-        if not curves:
-            continue
-        common = sorted(set.intersection(*(set(c) for c in curves)))
-        if common:
-            ax.plot(common, [100 * float(np.mean([c[x] for c in curves])) for x in common], ":", color=color,
-                    label=f"published {method}, online from scratch ({len(curves)} of these tasks)")
-    ax.set_xscale("symlog", linthresh=1e4)
-    ax.set_xlabel("online env steps")
-    ax.set_ylabel(f"mean success over {len(tasks)} tasks (%)")
-    ax.set_ylim(-2, 102)
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=1)
+    last = max([s.online_env_steps for s in scored] + [1000])  # linear up to the sweep's budget, log beyond
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, metric in zip(axes, ("success_any", "success_final")):
+        for i, arm in enumerate(names):
+            color = colors[i % len(colors)]
+            curve = arm_curve(report.seeds, arm, metric)
+            if not curve:
+                continue
+            xs = list(curve)
+            ys = [100 * float(np.mean(list(by.values()))) for by in curve.values()]
+            cis = [bootstrap_ci(np.array(list(by.values()))) for by in curve.values()]
+            n = max(len(by) for by in curve.values())
+            label = f"{arm} ({n} task{'s' if n > 1 else ''})"
+            if arm == EXPERT_ARM:
+                ax.axhline(ys[-1], color=color, linestyle="--", linewidth=1, label=f"scripted expert ({n} tasks)")
+            elif len(xs) == 1:
+                ax.errorbar(xs, ys, yerr=[[ys[0] - 100 * cis[0][0]], [100 * cis[0][1] - ys[0]]], fmt="o", color=color,
+                            capsize=4, label=label)
+            else:
+                ax.plot(xs, ys, "-o", color=color, label=label, markersize=4)
+                ax.fill_between(xs, [100 * c[0] for c in cis], [100 * c[1] for c in cis], color=color, alpha=0.15, linewidth=0)
+        mw = [t.split("/", 1)[1] for t in tasks if t.startswith("mw/")]
+        for method, style in (("DCWM", "g:"), ("TD-MPC2", "r:")):
+            curves = [c for c in (dict(reference_curves(t).get(method, [])) for t in mw) if c]
+            common = sorted(set.intersection(*(set(c) for c in curves))) if curves else []
+            if common:
+                ax.plot(common, [100 * float(np.mean([c[x] for c in curves])) for x in common], style,
+                        label=f"published {method}, from scratch ({len(curves)} tasks)")
+        ax.set_xscale("symlog", linthresh=last, linscale=2)
+        ax.set_xlabel("online env steps (linear to the sweep's budget, then log)")
+        ax.set_title(metric)
+        ax.set_ylim(-2, 102)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel(f"mean success over {len(tasks)} tasks (%), 95 % CI over tasks")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3)
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path

@@ -4,6 +4,10 @@ A sweep file is YAML with the keys of `SweepSpec`; stage options are the keyword
 config (`CollectConfig`, `pretrain_config`, `finetune_config`, `EvaluateConfig`), so every default stays where
 it is written. The keys a sweep sets itself per job (task, seed, out, upstream checkpoint or datasets, resume)
 are refused in a stage's options.
+
+Arms compare ways to go from the same data to an evaluated agent, on the same collect and pretrain jobs and the
+same seeds ("does planning help on my data?"): each arm has its own finetune and evaluate jobs, in the stage's
+folder for the arm named `default` and in `<stage>-<arm>/` for the others.
 """
 
 from __future__ import annotations
@@ -25,6 +29,15 @@ MANAGED = {
     "evaluate": {"task", "checkpoint", "policy", "out", "overwrite"},
 }
 COLLECT_KEYS = {"sources", "seed_stride"}  # the collect stage's own keys; the rest are shared by its sources
+DEFAULT_ARM = "default"  # the arm a sweep without `arms` runs: the stages' own folders
+# Built-in arms (a sweep file's `arms:` names them, or defines its own with the same keys):
+ARMS: dict[str, dict[str, Any]] = {
+    DEFAULT_ARM: {},  # fine-tune the pretrained agent with the defaults (MPPI in the trust region), evaluate it
+    "offline": {"finetune": False},  # evaluate the pretrained agent: MPPI offline; its prior-policy row is behaviour cloning
+    "prior-only": {"finetune": {"act": "policy"}, "evaluate": {"mode": "policy", "baselines": False}},  # no planning at all
+    "scratch": {"from_scratch": True, "finetune": {"recipe": "paper"}, "evaluate": {"baselines": False}},  # no offline data
+}
+ARM_SETS = {"ablation": (DEFAULT_ARM, "offline", "prior-only", "scratch")}  # what each part adds, on the same data and seeds
 
 
 def task_sets() -> dict[str, list[str]]:
@@ -81,6 +94,61 @@ class CollectStage:
 
 
 @dataclass(frozen=True)
+class Arm:
+    """One way from the sweep's data to an evaluated agent: fine-tune the pretrained agent (or not, or from scratch)
+    with these finetune options over the sweep's, then evaluate with these evaluate options over the sweep's."""
+
+    name: str = DEFAULT_ARM
+    finetune: bool = True  # False: the pretrained agent is evaluated as it is
+    from_scratch: bool = False  # True: no pretrained start and no offline data, the same online budget
+    finetune_options: dict[str, Any] = field(default_factory=dict)
+    evaluate_options: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"finetune": dict(self.finetune_options) if self.finetune else False, "from_scratch": self.from_scratch,
+                "evaluate": dict(self.evaluate_options)}
+
+
+def parse_arms(value: Any) -> tuple[Arm, ...]:
+    """A sweep file's `arms`: an arm set's name (ablation), a list of built-in arm names, or a mapping name → settings
+    (`finetune`: false or options, `from_scratch`, `evaluate`: options; none: the built-in arm of that name)."""
+    if value is None:
+        return (Arm(),)
+    if isinstance(value, str) and value.strip() in ARM_SETS:
+        value = list(ARM_SETS[value.strip()])
+    if isinstance(value, str | list | tuple):
+        names = [str(v).strip() for v in _as_list(value, "arms")]
+        unknown = [n for n in names if n not in ARMS]
+        if unknown:
+            raise DcwmError(f"unknown arm {unknown[0]!r}: give an arm set ({', '.join(ARM_SETS)}), built-in arms "
+                            f"({', '.join(ARMS)}), or a mapping of arm names to their settings")
+        value = {n: None for n in names}
+    if not isinstance(value, dict) or not value:
+        raise DcwmError(f"arms must be an arm set ({', '.join(ARM_SETS)}), a list of arm names or a mapping, got {value!r}")
+    arms = []
+    for name, settings in value.items():
+        name = str(name)
+        if not name.replace("-", "").replace("_", "").isalnum() or not name[0].isalnum():
+            raise DcwmError(f"arm name {name!r}: letters, digits, - and _ only (it names the arm's job folders)")
+        if settings is None:
+            if name not in ARMS:
+                raise DcwmError(f"arm {name!r} is not built in ({', '.join(ARMS)}): give its settings")
+            settings = ARMS[name]
+        settings = _mapping(settings, f"arms.{name}")
+        bad = sorted(set(settings) - {"finetune", "from_scratch", "evaluate"})
+        if bad:
+            raise DcwmError(f"arms.{name}: unknown key(s) {', '.join(bad)}; known: evaluate, finetune, from_scratch")
+        ft = settings.get("finetune", {})
+        scratch = settings.get("from_scratch", False)
+        if not isinstance(scratch, bool) or not (ft is False or ft is None or isinstance(ft, dict)):
+            raise DcwmError(f"arms.{name}: finetune must be false or a mapping of finetune options, from_scratch true or false")
+        if scratch and ft is False:
+            raise DcwmError(f"arms.{name}: from_scratch needs a finetune (finetune: false evaluates the pretrained agent)")
+        arms.append(Arm(name, ft is not False, scratch, dict(ft or {}), _mapping(settings.get("evaluate"), f"arms.{name}.evaluate")))
+    return tuple(arms)
+
+
+@dataclass(frozen=True)
 class SweepSpec:
     """Tasks × seeds × stages, and the options of each stage (the keyword arguments of its config)."""
 
@@ -94,12 +162,17 @@ class SweepSpec:
     pretrain: dict[str, Any] = field(default_factory=dict)
     finetune: dict[str, Any] = field(default_factory=dict)
     evaluate: dict[str, Any] = field(default_factory=dict)
+    arms: tuple[Arm, ...] = (Arm(),)  # the ways from pretrain to evaluate compared on the same data and seeds
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["tasks"], d["seeds"], d["stages"] = list(self.tasks), list(self.seeds), list(self.stages)
         d["collect"] = {"seed_stride": self.collect.seed_stride, "sources": [dict(s) for s in self.collect.sources]}
+        d["arms"] = {a.name: a.to_dict() for a in self.arms}
         return d
+
+    def arm(self, name: str) -> Arm:
+        return next(a for a in self.arms if a.name == name)
 
 
 def merge_dotted(values: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
@@ -171,7 +244,8 @@ def build_spec(values: dict[str, Any], out: Path | None = None) -> SweepSpec:
 
     spec = SweepSpec(tasks=tasks, seeds=seeds, stages=stages, recipe=values.get("recipe"), preset=values.get("preset"),
                      retries=retries, collect=CollectStage(sources, stride),
-                     **{s: _mapping(values.get(s), s) for s in ("pretrain", "finetune", "evaluate")})
+                     **{s: _mapping(values.get(s), s) for s in ("pretrain", "finetune", "evaluate")},
+                     arms=parse_arms(values.get("arms")))
     check_options(spec, out)
     return spec
 
@@ -197,10 +271,8 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
     from dcwm_pipeline.collect import CollectConfig
     from dcwm_pipeline.config import build
     from dcwm_pipeline.data.files import check_file_name
-    from dcwm_pipeline.evaluation.evaluate import EvaluateConfig
     from dcwm_pipeline.model.config import load_agent_config
     from dcwm_pipeline.training.offline import PretrainConfig, pretrain_config
-    from dcwm_pipeline.training.online import FinetuneConfig
 
     task = spec.tasks[0]
     stems = set()
@@ -219,19 +291,38 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
     _refuse("pretrain", spec.pretrain, PretrainConfig)
     pre = pretrain_config(**pretrain_options(spec), datasets=("x.hdf5",))
     load_agent_config(pre.preset, pre.overrides, recipe=pre.recipe)
-    _refuse("finetune", spec.finetune, FinetuneConfig)
-    ft = build(FinetuneConfig, {**spec.finetune, "task": task})
-    load_agent_config(pre.preset, ft.overrides)  # its agent keys exist and parse (a checkpoint brings the rest)
-    _refuse("evaluate", spec.evaluate, EvaluateConfig)
-    build(EvaluateConfig, {**spec.evaluate, "task": task})
-    for stage, opts in [*(("collect", s) for s in spec.collect.sources), ("finetune", spec.finetune), ("evaluate", spec.evaluate)]:
-        _check_env_and_planner(stage, opts, task)
+    for arm in spec.arms:
+        try:
+            _check_arm(spec, arm, task, pre.preset)
+        except DcwmError as exc:
+            raise DcwmError(f"arm {arm.name}: {exc}" if len(spec.arms) > 1 else str(exc)) from None
+    for src in spec.collect.sources:
+        _check_env_and_planner("collect", src, task)
     for t in spec.tasks:
         for s in spec.seeds:
-            for stage in spec.stages:
-                if stage in ("pretrain", "evaluate") and upstream_stage(spec, t, s, stage, out) is None:
-                    need = "collect" if stage == "pretrain" else "pretrain or finetune"
-                    raise DcwmError(f"stage {stage} needs {need} in the stages (or already done in the sweep folder)")
+            for job, up in _jobs(spec, t, s, out):
+                if job.stage in ("pretrain", "evaluate") and up is None:
+                    need = "collect" if job.stage == "pretrain" else "pretrain or finetune"
+                    raise DcwmError(f"stage {job.stage} needs {need} in the stages (or already done in the sweep folder)")
+
+
+def _check_arm(spec: SweepSpec, arm: Arm, task: str, preset: str) -> None:
+    """An arm's finetune and evaluate options (the sweep's with the arm's on top) build their configs."""
+    from dcwm_pipeline.config import build
+    from dcwm_pipeline.evaluation.evaluate import EvaluateConfig
+    from dcwm_pipeline.model.config import load_agent_config
+    from dcwm_pipeline.training.online import FinetuneConfig
+
+    if arm.finetune:
+        opts = {**spec.finetune, **arm.finetune_options}
+        _refuse("finetune", opts, FinetuneConfig)
+        ft = build(FinetuneConfig, {**opts, "task": task})
+        load_agent_config(preset, ft.overrides)  # its agent keys exist and parse (a checkpoint brings the rest)
+        _check_env_and_planner("finetune", opts, task)
+    opts = {**spec.evaluate, **arm.evaluate_options}
+    _refuse("evaluate", opts, EvaluateConfig)
+    build(EvaluateConfig, {**opts, "task": task})
+    _check_env_and_planner("evaluate", opts, task)
 
 
 def _check_env_and_planner(stage: str, options: dict[str, Any], task: str) -> None:
@@ -266,45 +357,57 @@ def finetune_options(spec: SweepSpec, from_scratch: bool) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Job:
-    """One (task, seed, stage) of the grid; its folder is <out>/<task>/<seed>/<stage>/."""
+    """One (task, seed, stage) of the grid, for one arm: its folder is <out>/<task>/<seed>/<stage>/ (the default arm's,
+    and collect's and pretrain's, which every arm shares) or <out>/<task>/<seed>/<stage>-<arm>/."""
 
     task: str
     seed: int
     stage: str
+    arm: str = DEFAULT_ARM
+
+    @property
+    def folder(self) -> str:
+        return self.stage if self.arm == DEFAULT_ARM or self.stage in ("collect", "pretrain") else f"{self.stage}-{self.arm}"
 
     @property
     def key(self) -> str:
-        return f"{self.task}/{self.seed}/{self.stage}"
+        return f"{self.task}/{self.seed}/{self.folder}"
 
     def dir(self, out: Path) -> Path:
-        return Path(out) / self.task / str(self.seed) / self.stage
+        return Path(out) / self.task / str(self.seed) / self.folder
 
 
 def is_done(job_dir: Path) -> bool:
     return (job_dir / "done").is_file()
 
 
-def upstream_stage(spec: SweepSpec, task: str, seed: int, stage: str, out: Path | None) -> str | None:
-    """The stage a job starts from: the nearest earlier stage of the chain that this sweep runs or that is done in `out`.
+def upstream_job(spec: SweepSpec, job: Job, out: Path | None) -> Job | None:
+    """The job a job starts from: the nearest earlier stage of its chain that this sweep runs or that is done in `out`.
 
-    collect has none; pretrain needs collect; finetune without a pretrain stage trains from scratch; evaluate takes
-    the fine-tuned agent, else the pretrained one."""
-    chain = {"collect": (), "pretrain": ("collect",), "finetune": ("pretrain",), "evaluate": ("finetune", "pretrain")}[stage]
-    for up in chain:
-        if up in spec.stages or (out is not None and is_done(Job(task, seed, up).dir(out))):
+    collect has none; pretrain needs collect; finetune starts from pretrain (without one, or in a from-scratch arm, it
+    trains from scratch); evaluate takes the arm's fine-tuned agent, else (or in an arm without finetune) the pretrained one."""
+    arm = spec.arm(job.arm)
+    chain = {"collect": (), "pretrain": ("collect",), "finetune": () if arm.from_scratch else ("pretrain",),
+             "evaluate": ("finetune",) if arm.from_scratch else ("finetune", "pretrain") if arm.finetune else ("pretrain",)}
+    for stage in chain[job.stage]:
+        up = Job(job.task, job.seed, stage, job.arm)
+        if stage in spec.stages or (out is not None and is_done(up.dir(out))):
             return up
     return None
 
 
-def plan(spec: SweepSpec, out: Path) -> list[tuple[Job, Job | None]]:
+def _jobs(spec: SweepSpec, task: str, seed: int, out: Path | None) -> list[tuple[Job, Job | None]]:
+    """One (task, seed)'s jobs with their upstream: collect and pretrain once, then each arm's finetune and evaluate."""
+    jobs = [Job(task, seed, s) for s in ("collect", "pretrain") if s in spec.stages]
+    for arm in spec.arms:
+        jobs += [Job(task, seed, s, arm.name) for s in ("finetune", "evaluate")
+                 if s in spec.stages and (s != "finetune" or arm.finetune)]
+    return [(job, upstream_job(spec, job, out)) for job in jobs]
+
+
+def plan(spec: SweepSpec, out: Path | None) -> list[tuple[Job, Job | None]]:
     """Every job with the job it starts from (None: none), upstream jobs first."""
-    jobs = []
-    for seed in spec.seeds:
-        for task in spec.tasks:
-            for stage in spec.stages:
-                up = upstream_stage(spec, task, seed, stage, out)
-                jobs.append((Job(task, seed, stage), Job(task, seed, up) if up else None))
-    return jobs
+    return [pair for seed in spec.seeds for task in spec.tasks for pair in _jobs(spec, task, seed, out)]
 
 
 def job_options(spec: SweepSpec, job: Job, upstream: Job | None) -> dict[str, Any]:
@@ -313,6 +416,7 @@ def job_options(spec: SweepSpec, job: Job, upstream: Job | None) -> dict[str, An
         return {"sources": spec.collect.source_configs(job.task, job.seed)}
     if job.stage == "pretrain":
         return pretrain_options(spec)
+    arm = spec.arm(job.arm)
     if job.stage == "finetune":
-        return finetune_options(spec, from_scratch=upstream is None)
-    return dict(spec.evaluate)
+        return {**finetune_options(spec, from_scratch=upstream is None), **arm.finetune_options}
+    return {**spec.evaluate, **arm.evaluate_options}

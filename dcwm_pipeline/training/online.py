@@ -44,6 +44,7 @@ from dcwm_pipeline.training.logger import MetricsLogger
 METRICS = ["env_step", "episode", "episode_return", "episode_success_any", "episode_success_final", "explore_std",
            "env_steps_per_s", "wm_loss", "consistency_loss", "reward_loss", "next_code_acc", "critic_loss", "q_mean",
            "actor_loss", "eval_success_any", "eval_success_final", "eval_return", "elapsed_s"]
+ACT_MODES = ("mppi", "policy")  # FinetuneConfig.act: plan with MPPI, or act with the prior policy alone
 
 
 def explore_std(cfg: AgentConfig, episode: int) -> float:
@@ -103,6 +104,8 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
         raise DcwmError("give either --checkpoint RUN_OR_CKPT or --from-scratch")
     if cfg.steps < 1 or not 0.0 <= cfg.offline_ratio <= 1.0:
         raise DcwmError("--steps must be ≥ 1 and --offline-ratio in [0, 1]")
+    if cfg.act not in ACT_MODES:
+        raise DcwmError(f"--act must be one of {', '.join(ACT_MODES)}, got {cfg.act!r}")
     prefix, task = parse_env_id(cfg.task)
     info = read_checkpoint_info(cfg.checkpoint) if cfg.checkpoint is not None else None
     # The protocol: configs/env/ < the checkpoint's (a fine-tuned one's) < --env; checked before a folder is made.
@@ -186,7 +189,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
                         extra={**state, "numpy_rng": rng.bit_generator.state}, env=to_dict(protocol))
 
     def evaluate_now(log_dir: Path | None = None) -> dict[str, float]:
-        policy = AgentPolicy(agent, "mppi")
+        policy = AgentPolicy(agent, cfg.act)
         if log_dir is not None:  # the same episodes, with the camera and the planner's picture kept
             from dcwm_pipeline.model_log import PlanRecorder, log_episode
 
@@ -196,7 +199,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
                 seed = EVAL_SEED_BASE + cfg.seed * 1000 + k
                 eps.append(rollout(env, recorder, seed, (camera,), 128))
                 log_episode(log_dir / f"episode_{k:03d}_seed{seed}.mcap", agent, eps[-1], recorder.plans, spec, camera,
-                            {"checkpoint": str(run_dir), "mode": "mppi", "env_steps": state["env_steps"]},
+                            {"checkpoint": str(run_dir), "mode": cfg.act, "env_steps": state["env_steps"]},
                             overwrite=True)  # a resumed run redoes an evaluation its kill cut short
         else:
             seeds = [EVAL_SEED_BASE + cfg.seed * 1000 + k for k in range(cfg.eval_episodes)]
@@ -269,8 +272,9 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
 
 def _learning_episode(env, agent: DCWMAgent, offline, online, cfg: FinetuneConfig, seed: int, std: float,
                       rng: np.random.Generator, learning: bool) -> tuple[Episode, dict[str, float]]:
-    """One episode acting with MPPI + exploration noise, `updates_per_step` updates after each agent step."""
-    policy = AgentPolicy(agent, "mppi", explore_std=std)
+    """One episode acting with MPPI (or the prior policy, `act`) + exploration noise, `updates_per_step` updates after
+    each agent step."""
+    policy = AgentPolicy(agent, cfg.act, explore_std=std)
     spec = env.spec
     T = spec.episode_length
     obs = np.empty((T + 1, spec.obs_dim), np.float32)
