@@ -221,3 +221,20 @@ def test_finetune_resume_of_a_complete_run_says_so_and_touches_nothing(pretraine
     assert again.stdout.splitlines() == [f"{tmp_path / 'ft'} is complete: it ran 200 of --steps 200 env steps; "
                                          "give a larger --steps to continue it"]
     assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in (tmp_path / "ft").rglob("*") if p.is_file()} == before
+
+
+def test_finetune_acting_with_the_prior_policy_never_plans(pretrained, tmp_path, monkeypatch):
+    from dcwm_pipeline.planning.mppi import MPPIPlanner
+    from dcwm_pipeline.training.online import finetune, finetune_config
+
+    def no_planning(*args, **kwargs):
+        raise AssertionError("planned")
+
+    monkeypatch.setattr(MPPIPlanner, "plan", no_planning)
+    opts = {"checkpoint": str(pretrained / "pre"), "steps": 200, "eval_every": 200, "eval_episodes": 1}
+    res = finetune(finetune_config(**opts, act="policy", out=str(tmp_path / "policy")))
+    assert res["env_steps"] == 200 and res["last"]["eval_success_any"] in (0.0, 1.0)  # acted, learned and evaluated
+    with pytest.raises(AssertionError, match="planned"):  # the default plans
+        finetune(finetune_config(**opts, out=str(tmp_path / "mppi")))
+    assert_user_error(run("finetune", "--checkpoint", pretrained / "pre", "--act", "plan", "--steps", 200,
+                          "--out", tmp_path / "bad"), "--act must be one of mppi, policy")

@@ -172,3 +172,70 @@ def test_the_offline_to_online_sweep_file_is_the_benchmarks_protocol():
     sources = spec.collect.source_configs("mw/push-v3", 2)
     assert [(s["episodes"], s["seed"], s.get("noise", 0.0), s["policy"]) for s in sources] == [
         (50, 200_000, 0.0, "scripted"), (50, 201_000, 0.3, "scripted")]
+
+
+ARMS_TINY = {**TINY, "tasks": ["mw/reach-v3"], "seeds": [0], "arms": "ablation",
+             "finetune": {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200},
+             "evaluate": {"episodes": 1}}
+
+
+def test_arms_share_collect_and_pretrain_and_start_where_they_say(tmp_path):
+    spec = build_spec(ARMS_TINY)
+    jobs = {job.key: (up.key if up else None, job_options(spec, job, up)) for job, up in plan(spec, tmp_path)}
+    k = "mw/reach-v3/0/"
+    assert list(jobs) == [k + s for s in ("collect", "pretrain", "finetune", "evaluate", "evaluate-offline",
+                                          "finetune-prior-only", "evaluate-prior-only", "finetune-scratch", "evaluate-scratch")]
+    assert jobs[k + "evaluate-offline"][0] == k + "pretrain"  # the pretrained agent, before any online step
+    assert jobs[k + "finetune-prior-only"] == (k + "pretrain", {**ARMS_TINY["finetune"], "act": "policy"})
+    assert jobs[k + "evaluate-prior-only"] == (k + "finetune-prior-only", {"episodes": 1, "mode": "policy", "baselines": False})
+    assert jobs[k + "finetune-scratch"] == (None, {"preset": "tiny", **ARMS_TINY["finetune"], "recipe": "paper"})
+    assert jobs[k + "evaluate-scratch"][0] == k + "finetune-scratch"
+    # the default arm's jobs are those of a sweep without arms: a grid run before keeps its results
+    plain_spec = build_spec({**ARMS_TINY, "arms": None})
+    assert [(j.key, job_options(plain_spec, j, u)) for j, u in plan(plain_spec, tmp_path)] == \
+        [(key, jobs[key][1]) for key in (k + "collect", k + "pretrain", k + "finetune", k + "evaluate")]
+    own = build_spec({**ARMS_TINY, "arms": {"default": None, "wide": {"finetune": {"overrides": {"mppi_trust_radius": 0.2}}}}})
+    assert [a.name for a in own.arms] == ["default", "wide"] and own.arm("wide").finetune_options["overrides"] == {"mppi_trust_radius": 0.2}
+
+
+@pytest.mark.parametrize("arms, message", [
+    ("nope", "unknown arm 'nope'"),
+    ({"x": {"finetune": False, "from_scratch": True}}, "from_scratch needs a finetune"),
+    ({"x": {"evalute": {}}}, "unknown key(s) evalute"),
+    ({"x": None}, "arm 'x' is not built in"),
+    ({"bad/name": {}}, "letters, digits"),
+    ({"default": None, "x": {"finetune": {"act": "plan"}}}, "arm x: --act must be"),
+    ({"default": None, "x": {"evaluate": {"mode": "mppi", "bogus": 1}}}, "arm x: unknown evaluate option(s) bogus"),
+])
+def test_bad_arms_are_one_line_errors_before_anything_runs(arms, message):
+    with pytest.raises(DcwmError, match=re.escape(message)):
+        build_spec({**ARMS_TINY, "arms": arms})
+
+
+def test_an_ablation_sweep_reports_every_arm_with_rliable_aggregates(tmp_path):
+    out = tmp_path / "arms"
+    res = run("sweep", "--file", _yaml(tmp_path, {**ARMS_TINY, "arms": None}), "--arms", "ablation", "--workers", 2, "--out", out)
+    assert res.returncode == 0, res.stderr
+    assert "P(default > arm)" in res.stdout and "bc" in res.stdout
+    ev = json.loads((out / "mw/reach-v3/0/evaluate-prior-only/eval_info.json").read_text())
+    assert ev["mode"] == "policy" and ev["protocol"]["online_env_steps"] == 200
+    offline = json.loads((out / "mw/reach-v3/0/evaluate-offline/eval_info.json").read_text())
+    assert offline["protocol"]["online_env_steps"] == 0 and "prior policy" in offline["baselines"]
+    report = build_report(out)
+    a = report.arms
+    assert a.names == ["bc", "offline", "prior-only", "default", "scratch", "expert"] and not report.missing
+    prior = offline["baselines"]["prior policy"]
+    assert a.rows[0]["bc.success_any"] == prior["success_any"] and a.rows[0]["bc.final_return"] == prior["return_mean"]
+    assert a.rows[0]["expert.success_any"] == 1.0  # the scripted expert reaches on reach
+    assert set(a.improvement) == {f"{n}.{m}" for n in a.names if n != "default" for m in ("success_any", "success_final", "final_return")}
+    assert all(0 <= v <= 1 for v in a.improvement.values())
+    rows = (out / "report" / "arms.csv").read_text().splitlines()
+    assert rows[0].startswith("task,bc.success_any") and [r.split(",")[0] for r in rows[1:]] == ["mw/reach-v3", "mean", "iqm", "P(default > arm)"]
+
+
+def _yaml(tmp_path: Path, values: dict) -> Path:
+    import yaml
+
+    path = tmp_path / "sweep.yaml"
+    path.write_text(yaml.safe_dump({k: v for k, v in values.items() if v is not None}))
+    return path

@@ -311,12 +311,13 @@ def _check_arm(spec: SweepSpec, arm: Arm, task: str, preset: str) -> None:
     from dcwm_pipeline.config import build
     from dcwm_pipeline.evaluation.evaluate import EvaluateConfig
     from dcwm_pipeline.model.config import load_agent_config
-    from dcwm_pipeline.training.online import FinetuneConfig
+    from dcwm_pipeline.training.online import FinetuneConfig, check_act
 
     if arm.finetune:
         opts = {**spec.finetune, **arm.finetune_options}
         _refuse("finetune", opts, FinetuneConfig)
         ft = build(FinetuneConfig, {**opts, "task": task})
+        check_act(ft.act)
         load_agent_config(preset, ft.overrides)  # its agent keys exist and parse (a checkpoint brings the rest)
         _check_env_and_planner("finetune", opts, task)
     opts = {**spec.evaluate, **arm.evaluate_options}

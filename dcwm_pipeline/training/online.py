@@ -63,6 +63,12 @@ def trust_radius(cfg: AgentConfig, episode: int) -> float | None:
     return cfg.mppi_trust_radius + frac * (cfg.trust_radius_end - cfg.mppi_trust_radius)
 
 
+def check_act(act: str) -> None:
+    """FinetuneConfig.act names a way to act (checked before a sweep's first job, as before a finetune's folder is made)."""
+    if act not in ACT_MODES:
+        raise DcwmError(f"--act must be one of {', '.join(ACT_MODES)}, got {act!r}")
+
+
 def finetune_config(**given: Any) -> FinetuneConfig:
     """A FinetuneConfig from the values a user gave; the rest from the recipe's `finetune` section, then the defaults.
 
@@ -104,8 +110,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
         raise DcwmError("give either --checkpoint RUN_OR_CKPT or --from-scratch")
     if cfg.steps < 1 or not 0.0 <= cfg.offline_ratio <= 1.0:
         raise DcwmError("--steps must be ≥ 1 and --offline-ratio in [0, 1]")
-    if cfg.act not in ACT_MODES:
-        raise DcwmError(f"--act must be one of {', '.join(ACT_MODES)}, got {cfg.act!r}")
+    check_act(cfg.act)
     prefix, task = parse_env_id(cfg.task)
     info = read_checkpoint_info(cfg.checkpoint) if cfg.checkpoint is not None else None
     # The protocol: configs/env/ < the checkpoint's (a fine-tuned one's) < --env; checked before a folder is made.
