@@ -174,6 +174,21 @@ def test_the_offline_to_online_sweep_file_is_the_benchmarks_protocol():
         (50, 200_000, 0.0, "scripted"), (50, 201_000, 0.3, "scripted")]
 
 
+@pytest.mark.parametrize("regime, sources", [
+    ("expert", [(50, 0.0, 0.0), (50, 0.3, 0.0)]),  # (episodes, σ, ε)
+    ("weak", [(10, 0.0, 0.0), (90, 1.0, 0.3)]),
+    ("demos", [(5, 0.0, 0.0)]),
+])
+def test_the_data_regimes_differ_only_in_what_they_collect(regime, sources):
+    root = Path(__file__).resolve().parent.parent / "configs" / "sweep"
+    spec, ref = load_spec(root / f"{regime}.yaml", {"arms": "ablation"}), load_spec(root / "expert.yaml", {"arms": "ablation"})
+    got = spec.collect.source_configs("mw/push-v3", 1)
+    assert [(s["episodes"], s.get("noise", 0.0), s.get("epsilon", 0.0)) for s in got] == sources
+    assert all(s["policy"] == "scripted" and s["seed"] >= 100_000 for s in got)
+    assert (spec.tasks, spec.stages, spec.pretrain, spec.finetune, spec.evaluate, spec.arms) == \
+        (ref.tasks, ref.stages, ref.pretrain, ref.finetune, ref.evaluate, ref.arms)
+
+
 ARMS_TINY = {**TINY, "tasks": ["mw/reach-v3"], "seeds": [0], "arms": "ablation",
              "finetune": {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200},
              "evaluate": {"episodes": 1}}
