@@ -36,7 +36,9 @@ class DatasetReader(Protocol):
 
     def __len__(self) -> int: ...
 
-    def episode(self, index: int) -> Episode: ...
+    def episode(self, index: int, images: bool = True) -> Episode: ...  # images=False: no frame is read or decoded
+
+    def frame_shapes(self, index: int) -> dict[str, tuple[int, ...]]: ...  # camera → [n, H, W, 3], no pixel decoded
 
     def close(self) -> None: ...
 

@@ -45,8 +45,12 @@ class Episode:
     def total_return(self) -> float:
         return float(self.rewards.sum(dtype=np.float64))
 
-    def problems(self, obs_dim: int | None = None, act_dim: int | None = None) -> list[str]:
-        """Everything wrong with this episode as short sentences (empty when it is valid)."""
+    def problems(self, obs_dim: int | None = None, act_dim: int | None = None,
+                 frame_shapes: dict[str, tuple[int, ...]] | None = None) -> list[str]:
+        """Everything wrong with this episode as short sentences (empty when it is valid).
+
+        `frame_shapes` (camera → [n, H, W, C]) stands for frames a reader did not decode (`episode(images=False)`),
+        so that their count is checked all the same."""
         out: list[str] = []
         obs, act = self.observations, self.actions
         T = act.shape[0] if act.ndim >= 1 else -1
@@ -82,12 +86,22 @@ class Episode:
             out.append(f"episode ends early: step {int(np.argmax(done[:-1]))} is terminal but is not the last")
         if T >= 1 and (self.terminations.astype(bool) & self.truncations.astype(bool)).any():
             out.append("a step is both terminated and truncated")
-        for cam, frames in self.images.items():
-            if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3:
-                out.append(f"images/{cam} must be uint8 [T+1, H, W, 3], got {frames.dtype} {frames.shape}")
-            elif frames.shape[0] != T + 1:
-                out.append(f"images/{cam} has {frames.shape[0]} frames, expected T+1 = {T + 1}")
+        shapes = frame_shapes
+        if shapes is None:
+            shapes = {}
+            for cam, frames in self.images.items():
+                if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3:
+                    out.append(f"images/{cam} must be uint8 [T+1, H, W, 3], got {frames.dtype} {frames.shape}")
+                else:
+                    shapes[cam] = frames.shape
+        for cam, shape in shapes.items():
+            if shape[0] != T + 1:
+                out.append(f"images/{cam} has {shape[0]} frames, expected T+1 = {T + 1}")
         return out
+
+    def frame_shapes(self) -> dict[str, tuple[int, ...]]:
+        """camera → the shape of its frames array."""
+        return {cam: tuple(frames.shape) for cam, frames in self.images.items()}
 
     def check(self, obs_dim: int | None = None, act_dim: int | None = None, where: str = "episode",
               cameras: Sequence[str] | None = None) -> None:
@@ -164,11 +178,27 @@ class DatasetMetadata:
         data = metadata_fields(data, where)
         return cls(**{k: v for k, v in data.items() if k in names})  # newer writers may add keys
 
-    def episode_problems(self, episode: Episode) -> list[str]:
-        """Episode problems, including a mismatch with this dataset's sizes and cameras."""
-        out = episode.problems(self.obs_dim, self.act_dim)
-        if set(episode.images) != set(self.cameras):
-            out.append(f"episode cameras {sorted(episode.images)} != dataset cameras {sorted(self.cameras)}")
+    def frame_problems(self, frame_shapes: dict[str, tuple[int, ...]], unlisted: bool = True) -> list[str]:
+        """Frames no reader should decode: of another size than `image_size` (a PNG of a few kilobytes can hold
+        a 3000×3000 frame), or, with `unlisted`, of a camera the metadata does not list (no size to hold it to)."""
+        out = []
+        for cam, shape in frame_shapes.items():
+            if cam not in self.cameras:
+                if unlisted:
+                    out.append(f"images/{cam} is a camera the metadata does not list ({', '.join(self.cameras) or 'none'})")
+            elif shape[0] and tuple(shape[1:3]) != tuple(self.image_size or ()):
+                h, w = self.image_size or (0, 0)
+                out.append(f"images/{cam} frames are {shape[1]}×{shape[2]} px, the metadata's image_size is {h}×{w}")
+        return out
+
+    def episode_problems(self, episode: Episode, frame_shapes: dict[str, tuple[int, ...]] | None = None) -> list[str]:
+        """Episode problems, including a mismatch with this dataset's sizes and cameras; `frame_shapes` stands for
+        frames the reader did not decode (see `Episode.problems`)."""
+        out = episode.problems(self.obs_dim, self.act_dim, frame_shapes)
+        shapes = episode.frame_shapes() if frame_shapes is None else frame_shapes
+        if set(shapes) != set(self.cameras):
+            out.append(f"episode cameras {sorted(shapes)} != dataset cameras {sorted(self.cameras)}")
+        out += self.frame_problems({cam: shape for cam, shape in shapes.items() if len(shape) == 4}, unlisted=False)
         if episode.length > self.max_episode_steps:
             out.append(f"episode has {episode.length} steps, more than max_episode_steps {self.max_episode_steps}")
         return out

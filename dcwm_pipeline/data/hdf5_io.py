@@ -247,9 +247,46 @@ class HDF5Reader:
     def __len__(self) -> int:
         return len(self._names)
 
-    def episode(self, index: int) -> Episode:
+    def frame_shapes(self, index: int) -> dict[str, tuple[int, ...]]:
+        """camera → [T+1, H, W, 3] of episode `index`'s frames as their datasets declare them: nothing is read."""
+        name = self._names[index]
+        where = f"{self.path} {name}"
+        try:
+            group = _member(self._file, name)
+            try:
+                return {cam: tuple(dataset.shape) for cam, dataset in self._image_datasets(group, where).items()}
+            except DcwmError as exc:
+                if "sha256" in group.attrs:  # finished and written as the schema says, as in `episode`
+                    raise DamagedDataError(self.path, str(exc).removeprefix(f"{self.path} ")) from None
+                raise
+        except _LinkFound as exc:
+            raise DamagedDataError(self.path, str(exc)) from None
+        except DcwmError:
+            raise
+        except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
+            raise DamagedDataError(self.path, f"{name} cannot be read ({_short(exc)})") from None
+
+    def _image_datasets(self, group: h5py.Group, where: str) -> dict[str, h5py.Dataset]:
+        """The episode's image datasets, each of the rank, dtype and a declared size the file and memory hold."""
+        if group.get("images", getlink=True) is None:
+            return {}
+        images = _member(group, "images")
+        if not isinstance(images, h5py.Group):
+            raise DcwmError(f"{where}: images must be a group of one dataset per camera, not a dataset")
+        out = {}
+        for cam in images.keys():
+            obj = _member(images, cam)
+            if not isinstance(obj, h5py.Dataset):
+                raise DcwmError(f"{where}: images/{cam} must be a dataset, not a group")
+            schema.check_array(f"images/{cam}", obj.shape or (), obj.dtype, schema.IMAGES, where,
+                               stored_bytes=obj.id.get_storage_size())
+            out[cam] = obj
+        return out
+
+    def episode(self, index: int, images: bool = True) -> Episode:
         """Episode `index`, checked against the schema before it is read and against the digests written with it
-        after; a damaged one raises DamagedDataError."""
+        after; a damaged one raises DamagedDataError. Its frames are read only with `images`, and only when their
+        declared size is the metadata's (without them, their digests are not checked either)."""
         name = self._names[index]
         where = f"{self.path} {name}"
         try:
@@ -257,12 +294,7 @@ class HDF5Reader:
             digested = "sha256" in group.attrs
             try:  # what is read is first checked: datasets of the rank, dtype and a size the file holds
                 arrays = {path: self._read(group, path, spec, where) for path, spec in _SPECS.items()}
-                if group.get("images", getlink=True) is not None:
-                    images = _member(group, "images")
-                    if not isinstance(images, h5py.Group):
-                        raise DcwmError(f"{where}: images must be a group of one dataset per camera, not a dataset")
-                    arrays |= {f"images/{cam}": self._read(images, cam, schema.IMAGES, where, f"images/{cam}")
-                               for cam in images.keys()}
+                frames = self._image_datasets(group, where)
                 info = schema.text(group.attrs.get("info", "{}"), f"{where}: the info attribute")
                 if "length" in group.attrs:  # the writer records T: the actions hold T rows
                     length = schema.integer(group.attrs["length"], f"{where}: the length attribute", 0)
@@ -273,6 +305,11 @@ class HDF5Reader:
                 if digested:  # it was finished, and written as the schema says: so it was changed since
                     raise DamagedDataError(self.path, str(exc).removeprefix(f"{self.path} ")) from None
                 raise
+            if images:  # a frame of another size than the metadata's is not data to read (nor damage: writers allow it)
+                refused = self.metadata.frame_problems({cam: tuple(d.shape) for cam, d in frames.items()})
+                if refused:
+                    raise DcwmError(f"{where}: {refused[0]}; refused before reading")
+                arrays |= {f"images/{cam}": dataset[()] for cam, dataset in frames.items()}
             written = json.loads(schema.text(group.attrs["sha256"], "sha256")) if digested else None
             if not isinstance(written, dict | None):
                 raise ValueError("its sha256 attribute is not a mapping")
@@ -284,6 +321,8 @@ class HDF5Reader:
             raise DamagedDataError(self.path, f"{name} cannot be read ({_short(exc)})") from None
         if written is not None:
             actual = _digests(arrays, info)
+            if not images:  # frames not read: their digests cannot be compared
+                written = {k: v for k, v in written.items() if not str(k).startswith("images/")}
             changed = sorted(k for k in written.keys() | actual.keys() if written.get(k) != actual.get(k))
             if changed:
                 raise DamagedDataError(self.path, f"{name}: the sha256 of {', '.join(changed)} differs from the one "

@@ -255,6 +255,9 @@ class LeRobotReader:
 
                 self.dataset = LeRobotDataset(self.repo_id, root=self.path, video_backend="pyav")
                 self._frames = self.dataset.hf_dataset.with_format("numpy")
+                self._encoded = self.dataset.hf_dataset.with_format("arrow")  # image columns as stored: PNG bytes
+                self._states = self._frames.select_columns(
+                    [c for c in self._frames.column_names if not c.startswith(IMAGE_PREFIX)])
                 self._bounds = [(e["dataset_from_index"], e["dataset_to_index"]) for e in self.dataset.meta.episodes]
                 columns = set(self._frames.column_names)
         except DcwmError:
@@ -275,11 +278,40 @@ class LeRobotReader:
     def __len__(self) -> int:
         return len(self._bounds)
 
-    def episode(self, index: int) -> Episode:
+    def frame_shapes(self, index: int) -> dict[str, tuple[int, ...]]:
+        """camera → [n, H, W, 3] of episode `index`'s frames, from the headers of the PNGs in the parquet: no pixel
+        is decoded. A frame that is a path instead of embedded bytes is refused (it would be read from anywhere)."""
+        import pyarrow as pa
+
         start, stop = self._bounds[index]
+        where = f"{self.path}: episode {index}'s"
         with _quiet():
-            rows = self._frames[start:stop]
+            table = self._encoded[start:stop]
+        out = {}
+        for cam in self.metadata.cameras:
+            column = table.column(IMAGE_PREFIX + cam).combine_chunks()
+            if not pa.types.is_struct(column.type) or column.type.get_field_index("bytes") < 0:
+                raise DcwmError(f"{where} column {IMAGE_PREFIX + cam} holds {column.type}, not embedded images")
+            frames = column.field("bytes").to_pylist()
+            if any(frame is None for frame in frames):
+                raise DcwmError(f"{where} column {IMAGE_PREFIX + cam} names an image file instead of embedding it; "
+                                "dcwm embeds every frame and does not follow paths")
+            out[cam] = schema.encoded_frames_shape(frames, f"{where} {IMAGE_PREFIX + cam}")
+        return out
+
+    def episode(self, index: int, images: bool = True) -> Episode:
+        """Episode `index`; its frames are decoded only with `images`, and only once their headers show the size the
+        metadata gives (a frame of another size is refused in one line before any pixel is decoded)."""
+        start, stop = self._bounds[index]
+        if images:
+            refused = self.metadata.frame_problems(self.frame_shapes(index))
+            if refused:
+                raise DcwmError(f"{self.path}: episode {index}: {refused[0]}; refused before decoding")
+        with _quiet():
+            rows = (self._frames if images else self._states)[start:stop]
         for column in lerobot_features(self.metadata):
+            if column.startswith(IMAGE_PREFIX) and not images:
+                continue
             kind = np.asarray(rows[column]).dtype.kind
             if kind not in ("u" if column.startswith(IMAGE_PREFIX) else "fiub"):
                 raise DcwmError(f"{self.path}: episode {index}'s column {column} holds {np.asarray(rows[column]).dtype} values, "
@@ -298,8 +330,8 @@ class LeRobotReader:
             "truncations": truncated,
             "success": np.asarray(rows[SUCCESS], bool).reshape(-1)[steps],
         }
-        images = {cam: np.asarray(rows[IMAGE_PREFIX + cam], np.uint8) for cam in self.metadata.cameras}
-        return episode_from_arrays(arrays, images, self._infos[index])
+        frames = {cam: np.asarray(rows[IMAGE_PREFIX + cam], np.uint8) for cam in self.metadata.cameras} if images else {}
+        return episode_from_arrays(arrays, frames, self._infos[index])
 
     def __iter__(self) -> Iterator[Episode]:
         for i in range(len(self)):

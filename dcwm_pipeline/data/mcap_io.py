@@ -94,6 +94,7 @@ def _encode_jpeg(image: np.ndarray) -> bytes:
 
 
 def _decode_png(data: bytes) -> np.ndarray:
+    """A PNG or JPEG frame as RGB; its size is checked from its header first (`MCAPReader.frame_shapes`)."""
     from PIL import Image
 
     return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
@@ -256,7 +257,7 @@ class MCAPReader:
     A writer killed between episodes leaves a file that ends on a record boundary: it opens, with
     `complete = False`. A file cut inside a record (a broken copy or download) is refused unless
     `recover=True`, which keeps the episodes before the cut. Vectors are decoded at open; PNG frames
-    stay encoded until an episode is asked for.
+    stay encoded until an episode is asked for with its images, and their size is read from their headers first.
     """
 
     def __init__(self, path: Path, recover: bool = False) -> None:
@@ -332,10 +333,22 @@ class MCAPReader:
     def __len__(self) -> int:
         return len(self._episodes)
 
-    def episode(self, index: int) -> Episode:
+    def frame_shapes(self, index: int) -> dict[str, tuple[int, ...]]:
+        """camera → [n, H, W, 3] of episode `index`'s frames, from their PNG/JPEG headers: no pixel is decoded."""
+        buf, _summary = self._episodes[index]
+        return {cam: schema.encoded_frames_shape(frames, f"{self.path}: episode {index}'s images/{cam}")
+                for cam, frames in buf.images.items()}
+
+    def episode(self, index: int, images: bool = True) -> Episode:
+        """Episode `index`; its frames are decoded only with `images`, and only once their headers show the size the
+        metadata gives (a frame of another size is refused in one line before any pixel is decoded)."""
         buf, _summary = self._episodes[index]
         where = f"{self.path} episode {index}"
         md = self.metadata
+        if images:
+            refused = md.frame_problems(self.frame_shapes(index))
+            if refused:
+                raise DcwmError(f"{self.path}: episode {index}: {refused[0]}; refused before decoding")
         obs_dim = schema.equal_lengths(buf.obs, "/observation/state", where)
         act_dim = schema.equal_lengths(buf.act, "/action", where)
         rewards = np.array([r[0] for r in buf.rewards], dtype=np.float32)
@@ -349,10 +362,10 @@ class MCAPReader:
             "success": flags[:, 2],
         }
         try:
-            images = {cam: np.stack([_decode_png(b) for b in frames]) for cam, frames in buf.images.items()}
+            frames = {cam: np.stack([_decode_png(b) for b in data]) for cam, data in buf.images.items()} if images else {}
         except Exception as exc:
             raise DcwmError(f"{self.path}: episode {index} has an undecodable image ({short(exc)})") from None
-        return episode_from_arrays(arrays, images, buf.info)
+        return episode_from_arrays(arrays, frames, buf.info)
 
     def __iter__(self) -> Iterator[Episode]:
         for i in range(len(self)):

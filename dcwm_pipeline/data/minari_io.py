@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from dcwm_pipeline.data import schema
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode, episode_from_arrays
 from dcwm_pipeline.data.files import prepare_output, replace_path
 from dcwm_pipeline.errors import DcwmError, short
@@ -194,23 +195,56 @@ class MinariReader:
     def __len__(self) -> int:
         return int(self.dataset.total_episodes)
 
-    def episode(self, index: int) -> Episode:
+    def frame_shapes(self, index: int) -> dict[str, tuple[int, ...]]:
+        """camera → [T+1, H, W, 3] of episode `index`'s frames as main_data.hdf5 declares them: nothing is read."""
+        import h5py
+
+        from dcwm_pipeline.data.hdf5_io import _member
+
+        if not self.metadata.cameras:
+            return {}
+        name = f"episode_{int(self.dataset.episode_indices[index])}"
+        where = f"{self.path}: {name}"
+        try:
+            with h5py.File(self.path / "data" / "main_data.hdf5", "r") as f:
+                out = {}
+                for cam in self.metadata.cameras:
+                    obj = _member(f, f"{name}/observations/images/{cam}")
+                    if not isinstance(obj, h5py.Dataset):
+                        raise DcwmError(f"{where}: observations/images/{cam} must be a dataset, not a group")
+                    schema.check_array(f"images/{cam}", obj.shape or (), obj.dtype, schema.IMAGES, where,
+                                       stored_bytes=obj.id.get_storage_size())
+                    out[cam] = tuple(obj.shape)
+                return out
+        except DcwmError:
+            raise
+        except Exception as exc:  # a missing group, a link, a damaged file: the data's problem, in one line
+            raise DcwmError(f"{self.path}: episode {index} cannot be read, a corrupt or truncated Minari file "
+                            f"({type(exc).__name__}: {short(exc)})") from None
+
+    def episode(self, index: int, images: bool = True) -> Episode:
+        """Episode `index`; Minari reads its frames in any case (raw arrays, not encoded ones), so their declared
+        size is checked first; `images=False` drops them."""
+        refused = self.metadata.frame_problems(self.frame_shapes(index))
+        if refused:
+            raise DcwmError(f"{self.path}: episode {index}: {refused[0]}; refused before reading")
         try:  # Minari opens main_data.hdf5 only now: a damaged one is the data's problem, as for dcwm's HDF5
             data = self.dataset[index]
         except (OSError, RuntimeError, ValueError, KeyError) as exc:
             raise DcwmError(f"{self.path}: episode {index} cannot be read, a corrupt or truncated Minari file "
                             f"({type(exc).__name__}: {short(exc)})") from None
         obs = data.observations
-        images = {}
+        frames = {}
         if isinstance(obs, dict):
-            images = {cam: np.asarray(obs["images"][cam]) for cam in self.metadata.cameras}
+            if images:
+                frames = {cam: np.asarray(obs["images"][cam]) for cam in self.metadata.cameras}
             obs = obs["state"]
         infos = data.infos or {}
         T = len(data.rewards)
         success = np.asarray(infos["success"], bool)[1:] if "success" in infos else np.zeros(T, bool)
         arrays = {"observations": obs, "actions": data.actions, "rewards": data.rewards, "terminations": data.terminations,
                   "truncations": data.truncations, "success": success}
-        return episode_from_arrays(arrays, images, self._infos[index])
+        return episode_from_arrays(arrays, frames, self._infos[index])
 
     def __iter__(self) -> Iterator[Episode]:
         for i in range(len(self)):

@@ -222,6 +222,54 @@ def equal_lengths(vectors: list, name: str, where: str) -> int | None:
     return sizes.pop() if sizes else None
 
 
+# ------------------------------------------------------------------------------------------------ encoded images
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}  # SOFn, not DHT/JPG/DAC
+
+
+def encoded_image_size(data: bytes, what: str) -> tuple[int, int]:
+    """(height, width) of a PNG or JPEG from its header, so a frame's size is known before any pixel is decoded:
+    a few kilobytes of PNG can hold a 3000×3000 frame (27 MB decoded), a decompression bomb."""
+    if data[:8] == PNG_SIGNATURE:
+        if len(data) < 24 or data[12:16] != b"IHDR":
+            raise DcwmError(f"{what} is a PNG without an IHDR header")
+        width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+        return height, width
+    if data[:2] == b"\xff\xd8":
+        at = 2
+        while at + 4 <= len(data):
+            if data[at] != 0xFF:
+                break
+            marker = data[at + 1]
+            if marker == 0xFF:  # fill byte before a marker
+                at += 1
+                continue
+            if marker in (0x01, *range(0xD0, 0xD8)):  # markers without a length
+                at += 2
+                continue
+            length = int.from_bytes(data[at + 2:at + 4], "big")
+            if marker in _JPEG_SOF:
+                if length < 7 or at + 9 > len(data):
+                    break
+                return int.from_bytes(data[at + 5:at + 7], "big"), int.from_bytes(data[at + 7:at + 9], "big")
+            if marker == 0xDA or length < 2:  # scan data before any frame header
+                break
+            at += 2 + length
+        raise DcwmError(f"{what} is a JPEG without a readable frame header (SOF)")
+    raise DcwmError(f"{what} is neither PNG nor JPEG")
+
+
+def encoded_frames_shape(frames: list[bytes], what: str) -> tuple[int, int, int, int]:
+    """[n, H, W, 3]: the array a camera's encoded frames decode to (as RGB), read from their headers only."""
+    sizes = {encoded_image_size(data, f"{what} frame {k}") for k, data in enumerate(frames)}
+    if len(sizes) > 1:
+        listed = ", ".join(f"{h}×{w}" for h, w in sorted(sizes)[:4])
+        raise DcwmError(f"{what} frames have different sizes ({listed}): they are not one array")
+    height, width = sizes.pop() if sizes else (0, 0)
+    return len(frames), height, width, 3
+
+
 # ------------------------------------------------------------------------------------------------ files
 
 def regular_file(path: Path, what: str = "") -> Path:

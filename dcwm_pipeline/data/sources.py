@@ -59,11 +59,12 @@ def load_datasets(paths: list[str | Path], expect_env: str | None = None, expect
                 raise DcwmError(f"{raw} holds no episodes")
             steps = 0
             for i in range(len(reader)):
-                ep = reader.episode(i)
-                problems = md.episode_problems(ep)
+                # state-based training never looks at a frame: none is decoded, their sizes come from headers
+                frame_shapes = reader.frame_shapes(i)
+                ep = reader.episode(i, images=False)
+                problems = md.episode_problems(ep, frame_shapes)
                 if problems:
                     raise DcwmError(f"{raw}: episode {i}: {problems[0]}")
-                ep.images = {}  # state-based training: drop frames early to save memory
                 episodes.append(ep)
                 steps += ep.length
             records.append({"path": str(path.resolve()), "env_id": md.env_id, "episodes": len(reader), "steps": steps,
