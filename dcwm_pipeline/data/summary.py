@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dcwm_pipeline.data import DatasetReader, dataset_format
+from dcwm_pipeline.data import DatasetReader, Episode, dataset_format
 from dcwm_pipeline.errors import DamagedDataError
 
 
@@ -47,28 +48,38 @@ class DatasetSummary:
     image_shapes: dict[str, list[int]]
     metadata: dict[str, Any]
     note: str | None = None
+    problems: list[str] = field(default_factory=list)  # what `validate` would report, its pixel checks aside
+
+    @property
+    def valid(self) -> bool:
+        return not self.problems
 
     def to_dict(self) -> dict[str, Any]:
         d = dict(self.__dict__)
         d["path"] = str(self.path)
+        d["valid"] = self.valid
         return d
 
 
 def summarize(reader: DatasetReader) -> DatasetSummary:
+    """What a dataset holds, checked as `validate` checks it (so a summary never vouches for data that validate
+    rejects) but without decoding a frame: frame sizes come from their headers or declared shapes."""
+    import json
+
     lengths, returns, s_any, s_final = [], [], [], []
     image_shapes: dict[str, list[int]] = {}
-    for i in range(len(reader)):
-        ep = reader.episode(i)
+
+    def visit(ep: Episode, frame_shapes: dict[str, tuple[int, ...]]) -> None:
         lengths.append(ep.length)
         returns.append(ep.total_return)
         s_any.append(ep.success_any)
         s_final.append(ep.success_final)
         if not image_shapes:
-            image_shapes = {cam: list(frames.shape[1:]) for cam, frames in ep.images.items()}
+            image_shapes.update({cam: list(shape[1:]) for cam, shape in frame_shapes.items()})
+
+    report = validate(reader, decode_images=False, visit=visit)
     md = reader.metadata
     n = len(lengths)
-    import json
-
     return DatasetSummary(
         path=reader.path, format=dataset_format(reader), size_bytes=dataset_size(reader.path),
         complete=reader.complete, episodes=n, steps=int(sum(lengths)),
@@ -76,7 +87,7 @@ def summarize(reader: DatasetReader) -> DatasetSummary:
         return_mean=float(np.mean(returns)) if n else 0.0, return_std=float(np.std(returns)) if n else 0.0,
         length_min=min(lengths, default=0), length_max=max(lengths, default=0),
         observation_shape=[md.obs_dim], action_shape=[md.act_dim], image_shapes=image_shapes,
-        metadata=json.loads(md.to_json()), note=interrupted_note(reader),
+        metadata=json.loads(md.to_json()), note=interrupted_note(reader), problems=report.problems,
     )
 
 
@@ -92,10 +103,14 @@ class ValidationReport:
         return not self.problems
 
 
-def validate(reader: DatasetReader) -> ValidationReport:
+def validate(reader: DatasetReader, decode_images: bool = True,
+             visit: Callable[[Episode, dict[str, tuple[int, ...]]], None] | None = None) -> ValidationReport:
     """Check every field of every episode against the dataset metadata, plus episode boundaries.
 
-    Open the reader with `allow_damaged=True` so that a damaged file is reported here, as problems.
+    Frame sizes are checked from headers (or declared shapes) before any frame is decoded, and frames of the wrong
+    size are never decoded; `decode_images=False` decodes none (what `inspect` checks). `visit(episode, frame_shapes)`
+    sees each readable episode. Open the reader with `allow_damaged=True` so that a damaged file is reported here,
+    as problems.
     """
     report = ValidationReport()
     md = reader.metadata
@@ -116,16 +131,16 @@ def validate(reader: DatasetReader) -> ValidationReport:
         report.problems.append("dataset holds no episodes")
     for i in range(len(reader)):
         try:
-            ep = reader.episode(i)
+            frame_shapes = reader.frame_shapes(i)
+            decode = decode_images and not md.frame_problems(frame_shapes)
+            ep = reader.episode(i, images=decode)
         except DamagedDataError as exc:
             report.problems.append(f"damaged: {exc.problem}")
             continue
         report.episodes += 1
         report.steps += ep.length
-        for problem in md.episode_problems(ep):
+        for problem in md.episode_problems(ep, None if decode else frame_shapes):
             report.problems.append(f"episode {i}: {problem}")
-        if md.image_size:
-            for cam, frames in ep.images.items():
-                if tuple(frames.shape[1:3]) != tuple(md.image_size):
-                    report.problems.append(f"episode {i}: images/{cam} are {frames.shape[1:3]}, metadata says {md.image_size}")
+        if visit is not None:
+            visit(ep, frame_shapes)
     return report
