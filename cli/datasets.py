@@ -30,13 +30,17 @@ def inspect_command(
     """Episodes, steps, success rate, returns, shapes and metadata of a dataset; of a model log (`evaluate --log-model`),
     also what the model predicted against what happened (surprise, next-code accuracy, reward error).
 
+    It runs validate's checks, except decoding the image frames (their sizes are read from their headers): data that
+    validate would reject is still summarised, with a last line `invalid: N problems …` on stderr, and exit 1.
+
     Example: dcwm datasets inspect datasets/reach/reach-v3_scripted.mcap --json
     """
     with open_dataset(path, recover=recover) as reader:
         s = summarize(reader)
-    model = _model_summary(s.path) if s.format == "mcap" else None
+    model = _model_summary(s.path) if s.format == "mcap" and s.valid else None
     if as_json:
         print(json.dumps({**s.to_dict(), **({"model": model} if model else {})}, indent=2))
+        _invalid_exit(s.problems, path)
         return
     table = Table(title=str(path), show_header=False)
     table.add_column("field", style="bold")
@@ -44,7 +48,8 @@ def inspect_command(
     md = s.metadata
     rows = [
         ("format", f"{s.format} ({human_bytes(s.size_bytes)})"),
-        ("status", "complete" if s.complete else f"[yellow]interrupted[/]: {s.note}"),
+        ("status", ("complete" if s.complete else f"[yellow]interrupted[/]: {s.note}")
+         + ("" if s.valid else f"; [red]invalid[/]: {len(s.problems)} problems")),
         ("environment", f"{md['env_id']} (action repeat {md['action_repeat']}, {md['control_freq']:g} Hz, ≤ {md['max_episode_steps']} steps)"),
         ("policy", ", ".join(f"{k}={v}" for k, v in md["policy"].items())),
         ("episodes", str(s.episodes)),
@@ -69,6 +74,17 @@ def inspect_command(
     for field, value in rows:
         table.add_row(field, value)
     console.print(table)
+    _invalid_exit(s.problems, path)
+
+
+def _invalid_exit(problems: list[str], path: str) -> None:
+    """inspect's verdict on data validate would reject: one line naming the count and the first, then exit 1."""
+    if not problems:
+        return
+    more = f" (first: {problems[0]})" if len(problems) > 1 else f": {problems[0]}"
+    err_console.print(f"[red]invalid:[/] {len(problems)} problem{'s' if len(problems) > 1 else ''}{more}; "
+                      f"dcwm datasets validate {path} lists them", highlight=False, soft_wrap=True)
+    raise typer.Exit(1)
 
 
 def _num(value: float | None, fmt: str = "+.2f") -> str:
@@ -122,15 +138,20 @@ def convert_command(
     to: str = typer.Option(..., "--to", help=f"Output format: {_formats_help()}."),
     out: Path = typer.Option(..., "--out", "-o", help="Output file (.hdf5/.mcap) or folder (lerobot; minari: <name>-v<version>)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output (only once the new one is complete)."),
+    force: bool = typer.Option(False, "--force", help="Convert episodes that validate calls invalid (e.g. longer than "
+                               "max_episode_steps) as far as the output format holds them; the output is as invalid."),
 ) -> None:
     """Convert a dataset to another format, losslessly (arrays, images, metadata, config, per-episode info).
+
+    Each episode is checked as validate checks it: one with problems stops the conversion (exit 2, no output is
+    left) unless --force. Frames of another size than the metadata's are refused even then, before decoding.
 
     Example: dcwm datasets convert datasets/reach/reach-v3_scripted.hdf5 --to lerobot --out datasets/reach/reach-v3.lerobot
     """
     from dcwm_pipeline.data.convert import convert_dataset
 
     note_output(out)
-    result = convert_dataset(src, to, out, overwrite=overwrite)
+    result = convert_dataset(src, to, out, overwrite=overwrite, force=force)
     console.print(f"converted {result.episodes} episodes ({result.steps} steps) to {result.format} in {result.seconds:.1f} s: "
                   f"{result.path} ({human_bytes(dataset_size(result.path))})", highlight=False)
 

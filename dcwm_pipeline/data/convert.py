@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import shutil
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from dcwm_pipeline.data import FORMATS, DatasetMetadata, Episode, create_writer, open_dataset
+from dcwm_pipeline.data import FORMATS, DatasetMetadata, DatasetReader, Episode, create_writer, open_dataset
 from dcwm_pipeline.data.files import replace_path
 from dcwm_pipeline.errors import DcwmError
 
@@ -76,9 +76,24 @@ def write_dataset(episodes: Iterable[Episode], fmt: str, out: Path, metadata: Da
     return ConvertResult(out, fmt, n, steps, time.perf_counter() - start)
 
 
+def checked_episodes(reader: DatasetReader, name: str) -> Iterator[Episode]:
+    """The reader's episodes, each refused in one line when `validate` would report it, so that a conversion does
+    not pass invalid data on as a new, clean-looking file."""
+    md = reader.metadata
+    for i in range(len(reader)):
+        episode = reader.episode(i)
+        problems = md.episode_problems(episode)
+        if problems:
+            more = f" (+{len(problems) - 1} more)" if len(problems) > 1 else ""
+            raise DcwmError(f"{name}: episode {i}: {problems[0]}{more}; `dcwm datasets validate` lists every problem, "
+                            "--force converts anyway")
+        yield episode
+
+
 def convert_dataset(src: str | Path, fmt: str, out: Path, overwrite: bool = False,
-                    on_episode: Callable[[int, Episode], None] | None = None) -> ConvertResult:
-    """Read every episode of `src` (any format, or hf://USER/NAME) and write them as `fmt` at `out`."""
+                    on_episode: Callable[[int, Episode], None] | None = None, force: bool = False) -> ConvertResult:
+    """Read every episode of `src` (any format, or hf://USER/NAME) and write them as `fmt` at `out`; an episode
+    with problems stops it (no output is left) unless `force`."""
     fmt = fmt.lower()
     if fmt not in FORMATS:
         raise DcwmError(f"unknown format {fmt!r}; choose from {', '.join(FORMATS)}")
@@ -89,4 +104,5 @@ def convert_dataset(src: str | Path, fmt: str, out: Path, overwrite: bool = Fals
             raise DcwmError(f"{src} holds no episodes; nothing to convert")
         if out.exists() and out.resolve() == Path(reader.path).resolve():
             raise DcwmError(f"--out {out} is the source dataset; write to another path")
-        return write_dataset(iter(reader), fmt, out, reader.metadata, reader.config_text, overwrite, on_episode)
+        episodes = iter(reader) if force else checked_episodes(reader, str(src))
+        return write_dataset(episodes, fmt, out, reader.metadata, reader.config_text, overwrite, on_episode)
