@@ -58,7 +58,7 @@ class Case:
         "": none need to (the good bases, and random damage that may miss everything that matters)."""
         if self.kind in ("agent_set", "flags"):
             return "all"
-        if self.name in TOLERATED or self.name.endswith(("/base", "/handmade_good")) or "/truncated_at_" in self.name or "_overwritten" in self.name:
+        if self.name in TOLERATED or self.name.endswith(("/base", "/base_with_camera", "/handmade_good")) or "/truncated_at_" in self.name or "_overwritten" in self.name:
             return ""
         return "any"
 
@@ -78,6 +78,33 @@ def write_base(writer_cls, path: Path, metadata: DatasetMetadata = METADATA, epi
         for s in range(episodes):
             writer.write(episode(s, images=bool(metadata.cameras)))
     return path
+
+
+BOMB_SIDE = 3000
+
+
+def png(size: tuple[int, int], value: int | None = None) -> bytes:
+    """A PNG of `size` (H, W): one colour when `value` is given (it compresses to almost nothing), else noise."""
+    import io
+
+    from PIL import Image
+
+    h, w = size
+    pixels = np.full((h, w, 3), value, np.uint8) if value is not None else \
+        np.random.default_rng(h * w).integers(0, 255, (h, w, 3), dtype=np.uint8)
+    buf = io.BytesIO()
+    Image.fromarray(pixels).save(buf, format="PNG", compress_level=9)
+    return buf.getvalue()
+
+
+_BOMB: list[bytes] = []
+
+
+def bomb_png() -> bytes:
+    """A BOMB_SIDE² PNG of one colour, made once per process (encoding it takes a second)."""
+    if not _BOMB:
+        _BOMB.append(png((BOMB_SIDE, BOMB_SIDE), value=77))
+    return _BOMB[0]
 
 
 WRONG_VALUES: list[Any] = ["text", ["a", 1], {"k": 1}, 2_000_000_000_000, -7, 1.5, None, float("nan"), True, "\udcff"]
@@ -235,14 +262,23 @@ def _hdf5_cases(base: Path, root: Path, rng: np.random.Generator) -> list[Case]:
         undigest(f)
 
     case("nan_observation_undigested", nan_values)
+
+    def past_max_episode_steps(f: h5py.File) -> None:  # readable, digests intact, but invalid: T = 6 > 3
+        f.attrs["metadata"] = dataclasses.replace(METADATA, max_episode_steps=3).to_json()
+
+    case("episodes_past_max_episode_steps", past_max_episode_steps)
+    # raw frames of one colour, 512² where the metadata says 8 px: gzip stores 38 MB in a few kilobytes
+    case("images_larger_than_metadata", replace("episode_0/images", CAMERA, np.full((T + 1, 512, 512, 3), 77, np.uint8),
+                                                chunks=(1, 512, 512, 3), compression="gzip", compression_opts=9))
     return cases
 
 
 # ------------------------------------------------------------------------------------------------ MCAP
 
 def _write_mcap(path: Path, metadata_json: str | None, episodes: list[dict[str, list]], topics: tuple[str, ...] = (
-        "/observation/state", "/action", "/reward", "/episode")) -> Path:
-    """An MCAP written with the mcap library directly: `episodes` as lists of raw message dicts per topic."""
+        "/observation/state", "/action", "/reward", "/episode"), frame: bytes | None = None) -> Path:
+    """An MCAP written with the mcap library directly: `episodes` as lists of raw message dicts per topic, and
+    `frame` (encoded image bytes) as camera CAMERA's frame at every observation."""
     from mcap.writer import Writer
 
     from dcwm_pipeline.data.mcap_io import _Messages
@@ -253,6 +289,9 @@ def _write_mcap(path: Path, metadata_json: str | None, episodes: list[dict[str, 
         w.start(profile="dcwm", library="hostile")
         sid = w.register_schema("dcwm.Vector", "protobuf", m.dcwm_schema)
         channels = {t: w.register_channel(t, "protobuf", sid) for t in topics}
+        if frame is not None:
+            image_schema = w.register_schema("foxglove.CompressedImage", "protobuf", m.image_schema)
+            channels[f"/observation/images/{CAMERA}"] = w.register_channel(f"/observation/images/{CAMERA}", "protobuf", image_schema)
         if metadata_json is not None:
             w.add_metadata("dcwm.dataset", {"metadata": metadata_json})
         t = 0
@@ -265,6 +304,8 @@ def _write_mcap(path: Path, metadata_json: str | None, episodes: list[dict[str, 
             put("/episode", m.EpisodeEvent(episode=e, event="start", info_json=ep.get("info", "{}")).SerializeToString())
             for k, obs in enumerate(ep["obs"]):
                 put("/observation/state", m.Vector(episode=e, step=k, data=obs).SerializeToString())
+                if frame is not None:
+                    put(f"/observation/images/{CAMERA}", m.CompressedImage(frame_id=CAMERA, format="png", data=frame).SerializeToString())
                 if k < len(ep["act"]):
                     put("/action", m.Vector(episode=e, step=k, data=ep["act"][k]).SerializeToString())
                 if k < len(ep["rew"]):
@@ -314,6 +355,11 @@ def _mcap_cases(base: Path, root: Path, rng: np.random.Generator) -> list[Case]:
     # images listed in the metadata but not in the file, and PNG garbage
     with_cams = json.dumps(_swap(_swap(mdd, "cameras", [CAMERA]), "image_size", [8, 8]))
     case("camera_listed_absent", _write_mcap(root / "cam_absent.mcap", with_cams, good))
+    # a decompression bomb: 3000×3000 PNGs of one colour (~33 KB each, 27 MB decoded) where the metadata says 8 px
+    case("decompression_bomb", _write_mcap(root / "bomb.mcap", with_cams, good, frame=bomb_png()))
+    case("frames_other_size", _write_mcap(root / "frames_16px.mcap", with_cams, good, frame=png((16, 16))))
+    case("frames_not_an_image", _write_mcap(root / "frames_garbage.mcap", with_cams, good, frame=b"GIF89a" + bytes(40)))
+    case("camera_unlisted", _write_mcap(root / "cam_unlisted.mcap", md, good, frame=png((8, 8))))
     data = base.read_bytes()
     return cases + _byte_cases("mcap", data, root, rng)
 
@@ -427,6 +473,27 @@ def _lerobot_cases(base: Path, root: Path, rng: np.random.Generator) -> list[Cas
 
     case("dcwm_json_a_fifo", fifo_info)
     case("no_dcwm_json", lambda p: (p / "meta" / "dcwm.json").unlink())
+
+    from dcwm_pipeline.data import LeRobotWriter
+
+    with_cams = write_base(LeRobotWriter, root / "base_with_camera.lerobot", METADATA)
+    cases.append(Case("lerobot/base_with_camera", "lerobot", with_cams))
+
+    def frames(value: dict[str, Any]) -> Callable[[Path], None]:
+        def edit(path: Path) -> None:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            for file in (path / "data").glob("*/*.parquet"):
+                table = pq.read_table(file)
+                i = table.schema.get_field_index(f"observation.images.{CAMERA}")
+                column = pa.array([value] * table.num_rows, type=table.schema.field(i).type)
+                pq.write_table(table.set_column(i, table.schema.field(i), column), file)
+        return edit
+
+    base = with_cams  # `case` copies `base`: the frame cases below start from the dataset with a camera
+    case("decompression_bomb", frames({"bytes": bomb_png(), "path": None}))
+    case("frames_named_by_path", frames({"bytes": None, "path": "/etc/hostname"}))
     return cases
 
 

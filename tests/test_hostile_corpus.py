@@ -30,7 +30,8 @@ def test_the_corpus_covers_every_reader_and_the_issues_examples(corpus):
     kinds = {case.kind for case in cases.values()}
     assert kinds == {"hdf5", "mcap", "lerobot", "path", "checkpoint", "agent_set", "flags"}
     assert len(cases) >= 300
-    for name in ("hdf5/images_a_dataset", "hdf5/string_observations", "hdf5/scalar_actions", "hdf5/huge_declared_observations",
+    for name in ("hdf5/images_a_dataset", "hdf5/episodes_past_max_episode_steps", "hdf5/images_larger_than_metadata",
+                 "mcap/decompression_bomb", "mcap/frames_other_size", "mcap/wrong_obs_dim", "lerobot/decompression_bomb", "hdf5/string_observations", "hdf5/scalar_actions", "hdf5/huge_declared_observations",
                  "hdf5/metadata_not_utf8", "hdf5/metadata_obs_dim_str_3", "mcap/no_action_topic", "mcap/no_state_topic",
                  "mcap/no_reward_topic", "mcap/ragged_observations", "lerobot/episodes_a_string",
                  "lerobot/camera_listed_absent", "lerobot/parquet_other_columns", "path/fifo_named_hdf5",
@@ -41,7 +42,7 @@ def test_the_corpus_covers_every_reader_and_the_issues_examples(corpus):
 
 def test_the_unharmed_bases_read_cleanly(corpus):
     root, cases = corpus
-    for name in ("hdf5/base", "mcap/base", "mcap/handmade_good", "lerobot/base", "checkpoint/base"):
+    for name in ("hdf5/base", "mcap/base", "mcap/handmade_good", "lerobot/base", "lerobot/base_with_camera", "checkpoint/base"):
         assert run_case(cases[name], root) == [], name
 
 
@@ -83,8 +84,11 @@ def test_cli_datasets_commands_refuse_a_hostile_file_in_one_line(corpus, name, t
     for args in (["inspect", path], ["stats", path, "--out", tmp_path / "stats"],
                  ["convert", path, "--to", "hdf5", "--out", tmp_path / "c.hdf5"]):
         result = runner.invoke(app, ["datasets", *map(str, args)])
-        if args[0] == "inspect" and verdict.exit_code == 1 and result.exit_code == 0:
-            continue  # a readable file whose episodes have problems: inspect summarises it, validate lists them
+        if args[0] == "inspect" and verdict.exit_code == 1 and result.exit_code == 1:
+            # a readable file whose episodes have problems: inspect summarises it and says, in one line, it is invalid
+            assert_one_line(result.exit_code, result.stderr, result.stdout, codes=(1,))
+            assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+            continue
         assert_one_line(result.exit_code, result.stderr, result.stdout)
     assert not (tmp_path / "c.hdf5").exists() and not list(tmp_path.glob("*partial*"))
     assert snapshot(root, root / "out") == before
@@ -168,3 +172,179 @@ def test_case_names_are_unique_and_paths_stay_in_the_corpus(corpus):
     assert all(root in p.parents for p in paths)
     assert len({dataclasses.astuple(c)[0] for c in cases.values()}) == len(cases)
     assert isinstance(next(iter(cases.values())), Case)
+
+
+# ------------------------------------------------------------------------------- checked before acted on
+
+@pytest.fixture
+def decoded(monkeypatch):
+    """The image frames PIL decodes (their sizes): every PNG or JPEG decoding, dcwm's or `datasets`', ends in
+    `ImageFile.load` (opening an image reads only its header)."""
+    from PIL import ImageFile
+
+    calls: list[tuple[int, int]] = []
+    load = ImageFile.ImageFile.load
+
+    def counting_load(self):
+        calls.append(self.size)
+        return load(self)
+
+    monkeypatch.setattr(ImageFile.ImageFile, "load", counting_load)
+    return calls
+
+
+def test_image_headers_give_the_size_that_decoding_would(decoded):
+    import io
+
+    from PIL import Image
+
+    from dcwm_pipeline.data.schema import encoded_image_size
+    from dcwm_pipeline.errors import DcwmError
+
+    for h, w in ((1, 1), (8, 13), (480, 640), (64, 3000)):
+        for mode, fmt, options in (("RGB", "PNG", {}), ("L", "PNG", {}), ("RGBA", "PNG", {}), ("RGB", "JPEG", {}),
+                                   ("RGB", "JPEG", {"progressive": True}), ("L", "JPEG", {})):
+            buf = io.BytesIO()
+            Image.new(mode, (w, h), 9).save(buf, format=fmt, **options)
+            assert encoded_image_size(buf.getvalue(), "frame") == (h, w), (mode, fmt, options)
+    assert decoded == []
+    for data, fragment in ((b"GIF89a" + bytes(20), "neither PNG nor JPEG"), (b"\x89PNG\r\n\x1a\n" + bytes(4), "IHDR"),
+                           (b"\xff\xd8\xff\xda\x00\x08" + bytes(20), "SOF"), (b"", "neither PNG nor JPEG")):
+        with pytest.raises(DcwmError, match=fragment):
+            encoded_image_size(data, "frame")
+
+
+@pytest.mark.parametrize("name, size", [("mcap/decompression_bomb", "3000×3000"), ("lerobot/decompression_bomb", "3000×3000"),
+                                        ("mcap/frames_other_size", "16×16")])
+def test_frames_larger_than_the_metadata_are_refused_before_a_pixel_is_decoded(corpus, decoded, tmp_path, name, size):
+    from dcwm_pipeline.data import open_dataset
+    from dcwm_pipeline.data.convert import convert_dataset
+    from dcwm_pipeline.data.sources import load_datasets
+    from dcwm_pipeline.data.stats import dataset_stats
+    from dcwm_pipeline.data.summary import summarize, validate
+    from dcwm_pipeline.errors import DcwmError
+
+    _, cases = corpus
+    path = cases[name].path
+    message = f"images/cam frames are {size} px, the metadata's image_size is 8×8"
+    with open_dataset(path) as reader:
+        assert reader.frame_shapes(0)["cam"][1:] == (*map(int, size.split("×")), 3)
+        with pytest.raises(DcwmError, match=message):
+            reader.episode(0)
+        with pytest.raises(DcwmError, match=message):
+            dataset_stats(reader)
+        assert message in summarize(reader).problems[0]
+    with open_dataset(path, allow_damaged=True) as reader:
+        report = validate(reader)
+    assert not report.ok and message in report.problems[0] and report.episodes == 2
+    with pytest.raises(DcwmError, match=message):
+        load_datasets([path])
+    with pytest.raises(DcwmError, match=message):
+        convert_dataset(path, "hdf5", tmp_path / "c.hdf5", force=True)
+    assert not list(tmp_path.iterdir())
+    runner = CliRunner()
+    result = runner.invoke(app, ["datasets", "convert", str(path), "--to", "hdf5", "--out", str(tmp_path / "c.hdf5")])
+    assert_one_line(result.exit_code, result.stderr, result.stdout)
+    assert "refused before decoding" in result.stderr and not list(tmp_path.iterdir())
+    assert decoded == []
+
+
+def test_hdf5_frames_larger_than_the_metadata_are_refused_before_they_are_read(corpus, monkeypatch):
+    import h5py
+
+    from dcwm_pipeline.data import HDF5Reader
+    from dcwm_pipeline.data.sources import load_datasets
+    from dcwm_pipeline.data.summary import summarize, validate
+    from dcwm_pipeline.errors import DcwmError
+
+    _, cases = corpus
+    path = cases["hdf5/images_larger_than_metadata"].path
+    reads: list[str] = []
+    getitem = h5py.Dataset.__getitem__
+
+    def counting_getitem(self, key):
+        reads.append(self.name)
+        return getitem(self, key)
+
+    monkeypatch.setattr(h5py.Dataset, "__getitem__", counting_getitem)
+    message = "images/cam frames are 512×512 px, the metadata's image_size is 8×8"
+    with HDF5Reader(path, allow_damaged=True) as reader:
+        with pytest.raises(DcwmError, match=message):
+            reader.episode(0)
+        report = validate(reader)
+        assert any(message in p for p in report.problems) and not any("damaged" in p for p in report.problems)
+        assert any(message in p for p in summarize(reader).problems)
+    with pytest.raises(DcwmError, match=message):
+        load_datasets([path])
+    assert "/episode_0/images/cam" not in reads and "/episode_1/images/cam" in reads  # episode 1's frames are fine
+
+
+INVALID_BUT_READABLE = ["mcap/no_action_topic", "mcap/no_reward_topic", "mcap/wrong_obs_dim",
+                        "hdf5/episodes_past_max_episode_steps", "mcap/decompression_bomb"]
+
+
+@pytest.mark.parametrize("name", INVALID_BUT_READABLE)
+def test_inspect_of_invalid_data_summarises_it_and_says_it_is_invalid(corpus, decoded, name):
+    import json
+
+    _, cases = corpus
+    path = str(cases[name].path)
+    runner = CliRunner()
+    verdict = runner.invoke(app, ["datasets", "validate", path])
+    problems = [line for line in verdict.stderr.splitlines() if line.startswith("invalid:")]
+    assert verdict.exit_code == 1 and problems
+    result = runner.invoke(app, ["datasets", "inspect", path])
+    assert result.exit_code == 1 and "episodes" in result.stdout and "invalid: " in result.stdout
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"invalid: {len(problems)} problem"), result.stderr
+    assert f"dcwm datasets validate {path} lists them" in lines[0]
+    as_json = runner.invoke(app, ["datasets", "inspect", "--json", path])
+    summary = json.loads(as_json.stdout)
+    assert as_json.exit_code == 1 and summary["valid"] is False and len(summary["problems"]) == len(problems)
+    if name == "mcap/decompression_bomb":
+        assert decoded == [] and summary["image_shapes"] == {"cam": [3000, 3000, 3]}
+
+
+def test_inspect_of_valid_data_exits_0_without_decoding_a_frame(corpus, decoded):
+    import json
+
+    _, cases = corpus
+    for name in ("hdf5/base", "lerobot/base_with_camera"):
+        result = CliRunner().invoke(app, ["datasets", "inspect", "--json", str(cases[name].path)])
+        summary = json.loads(result.stdout)
+        assert result.exit_code == 0 and result.stderr == "" and summary["valid"] and summary["problems"] == []
+        assert summary["image_shapes"] == {"cam": [8, 8, 3]}
+    assert decoded == []
+
+
+def test_convert_refuses_invalid_input_unless_forced(corpus, tmp_path):
+    from dcwm_pipeline.data import open_dataset
+
+    _, cases = corpus
+    path = str(cases["hdf5/episodes_past_max_episode_steps"].path)
+    out = tmp_path / "c.mcap"
+    runner = CliRunner()
+    refused = runner.invoke(app, ["datasets", "convert", path, "--to", "mcap", "--out", str(out)])
+    assert_one_line(refused.exit_code, refused.stderr, refused.stdout)
+    assert "episode 0: episode has 6 steps, more than max_episode_steps 3" in refused.stderr and "--force" in refused.stderr
+    assert not list(tmp_path.iterdir())
+    forced = runner.invoke(app, ["datasets", "convert", path, "--to", "mcap", "--out", str(out), "--force"])
+    assert forced.exit_code == 0, forced.stderr
+    with open_dataset(out) as reader:
+        assert len(reader) == 2 and reader.metadata.max_episode_steps == 3 and reader.episode(0).images["cam"].shape == (7, 8, 8, 3)
+    verdict = runner.invoke(app, ["datasets", "validate", str(out)])
+    assert verdict.exit_code == 1 and "more than max_episode_steps 3" in verdict.stderr  # as invalid as its source
+
+
+def test_state_based_training_decodes_no_frame(corpus, small_datasets, decoded, tmp_path):
+    """pretrain (and finetune's replay, through load_datasets) never looks at a frame, so none is decoded."""
+    from dcwm_pipeline.data.sources import load_datasets
+    from dcwm_pipeline.training.offline import PretrainConfig, pretrain
+
+    _, cases = corpus
+    loaded = load_datasets([cases["lerobot/base_with_camera"].path, cases["hdf5/base"].path])
+    assert len(loaded.episodes) == 4 and all(ep.images == {} for ep in loaded.episodes)
+    res = pretrain(PretrainConfig(datasets=(str(small_datasets["mcap"]),), preset="tiny", steps=2, out=str(tmp_path / "run"),
+                                  eval_every=1000))
+    assert (res.run_dir / "checkpoints" / "last").exists()
+    assert decoded == []
