@@ -30,8 +30,9 @@ def inspect_command(
     """Episodes, steps, success rate, returns, shapes and metadata of a dataset; of a model log (`evaluate --log-model`),
     also what the model predicted against what happened (surprise, next-code accuracy, reward error).
 
-    It runs validate's checks, except decoding the image frames (their sizes are read from their headers): data that
-    validate would reject is still summarised, with a last line `invalid: N problems …` on stderr, and exit 1.
+    It runs validate's checks but reads no image frame (sizes come from headers;
+    pixels are left to validate). Data it finds invalid is still summarised,
+    then one line `invalid: N problems …` follows on stderr; it exits 1.
 
     Example: dcwm datasets inspect datasets/reach/reach-v3_scripted.mcap --json
     """
@@ -143,8 +144,9 @@ def convert_command(
 ) -> None:
     """Convert a dataset to another format, losslessly (arrays, images, metadata, config, per-episode info).
 
-    Each episode is checked as validate checks it: one with problems stops the conversion (exit 2, no output is
-    left) unless --force. Frames of another size than the metadata's are refused even then, before decoding.
+    Each episode is checked as validate checks it: one with problems stops the
+    conversion (exit 2, no output is left) unless --force. Frames of another
+    size than the metadata's are refused even then, before decoding.
 
     Example: dcwm datasets convert datasets/reach/reach-v3_scripted.hdf5 --to lerobot --out datasets/reach/reach-v3.lerobot
     """

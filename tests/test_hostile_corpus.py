@@ -178,8 +178,8 @@ def test_case_names_are_unique_and_paths_stay_in_the_corpus(corpus):
 
 @pytest.fixture
 def decoded(monkeypatch):
-    """The image frames PIL decodes (their sizes): every PNG or JPEG decoding, dcwm's or `datasets`', ends in
-    `ImageFile.load` (opening an image reads only its header)."""
+    """The sizes of the images PIL decodes, one entry per `ImageFile.load` call: every PNG or JPEG decoding, dcwm's
+    or `datasets`', goes through it (opening an image reads only its header)."""
     from PIL import ImageFile
 
     calls: list[tuple[int, int]] = []

@@ -62,8 +62,8 @@ class DatasetSummary:
 
 
 def summarize(reader: DatasetReader) -> DatasetSummary:
-    """What a dataset holds, checked as `validate` checks it (so a summary never vouches for data that validate
-    rejects) but without decoding a frame: frame sizes come from their headers or declared shapes."""
+    """What a dataset holds, checked as `validate` checks it (so a summary does not pass off invalid episodes as
+    fine) but reading no frame: frame sizes come from their headers or declared shapes, pixels are left to validate."""
     import json
 
     lengths, returns, s_any, s_final = [], [], [], []
