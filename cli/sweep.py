@@ -85,14 +85,16 @@ def print_report(report: SweepReport) -> None:
 def print_arms(report: SweepReport) -> None:
     """Each arm's success_any / success_final per task, then the mean, rliable's IQM and P(default arm > this arm)."""
     a = report.arms
-    table = Table(title="arms: success_any / success_final (bc: the offline prior policy; offline: MPPI before any online "
-                  "step)", title_justify="left")
+    table = Table(title="arms: success_any / success_final (return) (bc: the offline prior policy; offline: MPPI before any "
+                  "online step)", title_justify="left")
     table.add_column("task", overflow="fold")
     for name in a.names:
         table.add_column(name, justify="right")
 
     def pair(values: dict, name: str) -> str:
-        return f"{_fmt(values.get(f'{name}.success_any'))} / {_fmt(values.get(f'{name}.success_final'))}"
+        ret = values.get(f"{name}.final_return")
+        ret = "" if ret is None or (isinstance(ret, float) and math.isnan(ret)) else f" ({ret:.0f})"
+        return f"{_fmt(values.get(f'{name}.success_any'))} / {_fmt(values.get(f'{name}.success_final'))}{ret}"
 
     for r in a.rows:
         table.add_row(r["task"], *[pair(r, n) for n in a.names], end_section=r is a.rows[-1])

@@ -201,6 +201,7 @@ def arm_table(seeds: list[SeedResult], tasks: list[str]) -> ArmTable:
 
     order = {a: i for i, a in enumerate(ARM_ORDER)}
     names = sorted({s.arm for s in seeds if s.success_any is not None}, key=lambda a: (order.get(a, len(order)), a))
+    tasks = [t for t in tasks if any(s.task == t and s.success_any is not None for s in seeds)]  # scored by some arm
     rows, mean, ci, iqms, better = [], {}, {}, {}, {}
     for task in tasks:
         row: dict[str, Any] = {"task": task}
