@@ -91,16 +91,17 @@ def print_arms(report: SweepReport) -> None:
     for name in a.names:
         table.add_column(name, justify="right")
 
-    def pair(values: dict, name: str) -> str:
+    def pair(values: dict, name: str, chance: bool = False) -> str:
         ret = values.get(f"{name}.final_return")
-        ret = "" if ret is None or (isinstance(ret, float) and math.isnan(ret)) else f" ({ret:.0f})"
+        ret = "" if ret is None or (isinstance(ret, float) and math.isnan(ret)) else f" ({_fmt(ret, pct=chance)})"
         return f"{_fmt(values.get(f'{name}.success_any'))} / {_fmt(values.get(f'{name}.success_final'))}{ret}"
 
     for r in a.rows:
         table.add_row(r["task"], *[pair(r, n) for n in a.names], end_section=r is a.rows[-1])
     table.add_row("mean", *[pair(a.mean, n) for n in a.names])
     table.add_row("IQM", *[pair(a.iqm, n) for n in a.names])
-    table.add_row("P(default > arm)", *[pair(a.improvement, n) if f"{n}.success_any" in a.improvement else "" for n in a.names])
+    table.add_row("P(default > arm)", *[pair(a.improvement, n, chance=True) if f"{n}.success_any" in a.improvement else ""
+                                        for n in a.names])
     console.print(table)
 
 
