@@ -20,6 +20,7 @@ soft or external link is never followed. The file is marked complete only when e
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 from collections.abc import Iterator
@@ -251,7 +252,7 @@ class HDF5Reader:
         """camera → [T+1, H, W, 3] of episode `index`'s frames as their datasets declare them: nothing is read."""
         name = self._names[index]
         where = f"{self.path} {name}"
-        try:
+        with self._reading(name):
             group = _member(self._file, name)
             try:
                 return {cam: tuple(dataset.shape) for cam, dataset in self._image_datasets(group, where).items()}
@@ -259,6 +260,12 @@ class HDF5Reader:
                 if "sha256" in group.attrs:  # finished and written as the schema says, as in `episode`
                     raise DamagedDataError(self.path, str(exc).removeprefix(f"{self.path} ")) from None
                 raise
+
+    @contextlib.contextmanager
+    def _reading(self, name: str) -> Iterator[None]:
+        """Reading episode `name`: a link out of the file or an h5py failure is damage, a DcwmError stays what it is."""
+        try:
+            yield
         except _LinkFound as exc:
             raise DamagedDataError(self.path, str(exc)) from None
         except DcwmError:
@@ -289,7 +296,7 @@ class HDF5Reader:
         declared size is the metadata's (without them, their digests are not checked either)."""
         name = self._names[index]
         where = f"{self.path} {name}"
-        try:
+        with self._reading(name):
             group = _member(self._file, name)
             digested = "sha256" in group.attrs
             try:  # what is read is first checked: datasets of the rank, dtype and a size the file holds
@@ -313,12 +320,6 @@ class HDF5Reader:
             written = json.loads(schema.text(group.attrs["sha256"], "sha256")) if digested else None
             if not isinstance(written, dict | None):
                 raise ValueError("its sha256 attribute is not a mapping")
-        except _LinkFound as exc:
-            raise DamagedDataError(self.path, str(exc)) from None
-        except DcwmError:
-            raise
-        except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
-            raise DamagedDataError(self.path, f"{name} cannot be read ({_short(exc)})") from None
         if written is not None:
             actual = _digests(arrays, info)
             if not images:  # frames not read: their digests cannot be compared
