@@ -71,7 +71,8 @@ def print_report(report: SweepReport) -> None:
     if math.isnan(report.mean["success_any"]):
         console.print("no success rates yet: they come from the finetune and evaluate stages", highlight=False)
     else:
-        console.print(f"mean over {len(report.rows)} tasks: success_any {_fmt(report.mean['success_any'])} (95% CI {_fmt(lo)}–{_fmt(hi)}), "
+        scored = sum(1 for r in report.rows if r["scored_seeds"])
+        console.print(f"mean over {scored} scored task{'s' * (scored != 1)}: success_any {_fmt(report.mean['success_any'])} (95% CI {_fmt(lo)}–{_fmt(hi)}), "
                       f"IQM {_fmt(report.iqm['success_any'])}; success_final {_fmt(report.mean['success_final'])}, "
                       f"IQM {_fmt(report.iqm['success_final'])}", highlight=False)
     if report.arms is not None:
