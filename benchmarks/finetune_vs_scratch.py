@@ -52,9 +52,9 @@ def main() -> None:
         return
     if not args.checkpoint:
         parser.error("--checkpoint is required unless --summarize is given")
+    from dcwm_pipeline.agent import load_agent_config
+    from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
     from dcwm_pipeline.config import to_dict
-    from dcwm_pipeline.model import load_agent_config
-    from dcwm_pipeline.training.checkpoint import read_checkpoint_info
 
     ckpt_cfg = to_dict(read_checkpoint_info(args.checkpoint).config)
     preset, recipe = ckpt_cfg["preset"], ckpt_cfg["recipe"]

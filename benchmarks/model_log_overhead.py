@@ -19,8 +19,8 @@ warnings.filterwarnings("ignore")
 
 
 def main() -> None:
+    from dcwm_pipeline.agent.model_log import read_model_log
     from dcwm_pipeline.evaluation.evaluate import EvaluateConfig, evaluate
-    from dcwm_pipeline.model_log import read_model_log
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", required=True)
@@ -50,9 +50,9 @@ def main() -> None:
           f"(all: plain {[round(t, 1) for t in times[False]]}, logged {[round(t, 1) for t in times[True]]}); same results: {same}")
     print(f"model log: {np.mean(sizes) / 1e6:.2f} MB per episode ({min(sizes)}–{max(sizes)} bytes)")
     # the post-episode work alone (predictions in one pass + writing the file), redone on the logged episodes
+    from dcwm_pipeline.agent.checkpoint import load_agent
+    from dcwm_pipeline.agent.model_log import log_episode
     from dcwm_pipeline.envs import make_env
-    from dcwm_pipeline.model_log import log_episode
-    from dcwm_pipeline.training.checkpoint import load_agent
 
     agent, spec = load_agent(args.checkpoint, device="cpu"), make_env(results[True]["task"]).spec
     t0 = time.perf_counter()

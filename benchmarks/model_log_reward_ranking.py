@@ -18,7 +18,7 @@ warnings.filterwarnings("ignore", category=RuntimeWarning)  # the prior policy h
 
 
 def main() -> None:
-    from dcwm_pipeline.model_log import read_model_log
+    from dcwm_pipeline.agent.model_log import read_model_log
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folders", nargs="+")

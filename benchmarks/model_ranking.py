@@ -28,9 +28,9 @@ warnings.filterwarnings("ignore")
 def main() -> None:
     import torch
 
+    from dcwm_pipeline.agent.checkpoint import load_agent
     from dcwm_pipeline.envs import make_env
     from dcwm_pipeline.policies import make_policy
-    from dcwm_pipeline.training.checkpoint import load_agent
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", required=True)

@@ -44,14 +44,14 @@ def run_job(task: str, seed: int, out: str, results: str, online_steps: int, eva
 
     torch.set_num_threads(1)
 
+    from dcwm_pipeline.agent.checkpoint import load_agent, read_checkpoint_info
+    from dcwm_pipeline.agent.policy import AgentPolicy
     from dcwm_pipeline.collect import CollectConfig, collect
     from dcwm_pipeline.config import to_dict
     from dcwm_pipeline.envs import make_env
     from dcwm_pipeline.evaluation.metrics import aggregate
     from dcwm_pipeline.policies import make_policy
-    from dcwm_pipeline.policies.agent_policy import AgentPolicy
     from dcwm_pipeline.rollout import rollout
-    from dcwm_pipeline.training.checkpoint import load_agent, read_checkpoint_info
     from dcwm_pipeline.training.offline import pretrain, pretrain_config
     from dcwm_pipeline.training.online import EVAL_SEED_BASE, finetune, finetune_config
 

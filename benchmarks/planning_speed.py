@@ -48,7 +48,7 @@ def _record_shapes(agent, run) -> list[tuple[int, int, int, int, bool, bool]]:
     import numpy as np
     import torch
 
-    from dcwm_pipeline.model.layers import EnsembleLinear
+    from dcwm_pipeline.agent.model.layers import EnsembleLinear
 
     shapes: list[tuple[int, int, int, int, bool, bool]] = []
 
@@ -103,11 +103,19 @@ def worker(preset: str, plans: int, updates: int) -> dict:
     import numpy as np
     import torch
 
-    from dcwm_pipeline.agent import DCWMAgent
     from dcwm_pipeline.data.episode import Episode
     from dcwm_pipeline.data.replay import ReplayBuffer
-    from dcwm_pipeline.model import load_agent_config
-    from dcwm_pipeline.model.config import PLANNER_KEYS
+
+    try:  # the agent package
+        from dcwm_pipeline.agent import DCWMAgent, load_agent_config
+        from dcwm_pipeline.agent.planners import planner_keys
+
+        PLANNER_KEYS = planner_keys()
+    except ImportError:  # trees before it: dcwm_pipeline.agent a module, the config in dcwm_pipeline.model
+        from dcwm_pipeline.model import load_agent_config
+        from dcwm_pipeline.model.config import PLANNER_KEYS
+
+        from dcwm_pipeline.agent import DCWMAgent
 
     try:  # the process settings the tree's `dcwm` CLI applies (absent from older trees)
         from dcwm_pipeline.runtime import keep_freed_memory

@@ -14,7 +14,7 @@ def main() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from dcwm_pipeline.model_log import read_model_log
+    from dcwm_pipeline.agent.model_log import read_model_log
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("path")

@@ -27,10 +27,10 @@ warnings.filterwarnings("ignore")
 
 
 def main() -> None:
+    from dcwm_pipeline.agent.checkpoint import load_agent
+    from dcwm_pipeline.agent.policy import AgentPolicy
     from dcwm_pipeline.envs import make_env
-    from dcwm_pipeline.policies.agent_policy import AgentPolicy
     from dcwm_pipeline.rollout import rollout
-    from dcwm_pipeline.training.checkpoint import load_agent
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", default="reach-v3,push-v3")

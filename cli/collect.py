@@ -17,8 +17,9 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from dcwm_pipeline.channels import parse_channel
 from dcwm_pipeline.collect import collect
-from dcwm_pipeline.config import SEED_MAX, check_values, parse_channel
+from dcwm_pipeline.config import SEED_MAX
 from dcwm_pipeline.data.summary import dataset_size
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.settings import CollectConfig
@@ -71,7 +72,6 @@ def collect_command(
         formats=split_list(fmt) if fmt is not None else None, out=str(out) if out is not None else None, name=name,
         cameras=split_list(cameras) if cameras is not None else None, image_size=image_size, overwrite=overwrite,
         env=parse_channel("--env", env_set, "collect"), planner=parse_channel("--plan", plan_set, "collect")))
-    check_values(config)
     if config.seed + config.episodes - 1 > SEED_MAX:
         raise DcwmError(f"--seed {config.seed} + --episodes {config.episodes} passes the last seed {SEED_MAX} (episode i uses SEED+i)")
     out = Path(config.out)

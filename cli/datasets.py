@@ -94,7 +94,7 @@ def _num(value: float | None, fmt: str = "+.2f") -> str:
 
 def _model_summary(path: Path) -> dict | None:
     """The summary of a model log's /model/* topics, or None for a plain dataset."""
-    from dcwm_pipeline.model_log import has_model_topics, read_model_log
+    from dcwm_pipeline.agent.model_log import has_model_topics, read_model_log
 
     if not has_model_topics(path):
         return None

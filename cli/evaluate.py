@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from dcwm_pipeline.config import check_values, parse_channel
+from dcwm_pipeline.channels import parse_channel
 from dcwm_pipeline.settings import EvaluateConfig
 
 from .common import check_out_folder, console, default_of, given, note_output, user_errors
@@ -57,7 +57,6 @@ def evaluate_command(
                                  video_size=video_size, out=str(out) if out else None, device=device, overwrite=overwrite,
                                  env=parse_channel("--env", env_set, "evaluate"), planner=parse_channel("--plan", plan_set, "evaluate"),
                                  log_model=log_model, batch_envs=batch_envs))
-    check_values(cfg)
     check_out_folder(out)
     note_output(out)
     progress = Progress(TextColumn("[bold]evaluate"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),

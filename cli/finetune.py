@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from dcwm_pipeline.config import parse_channel
+from dcwm_pipeline.channels import parse_channel
 from dcwm_pipeline.settings import SCRATCH_RECIPE, FinetuneConfig
 
 from .common import check_out_folder, console, default_of, err_console, given, note_output, user_errors
@@ -55,8 +55,8 @@ def finetune_command(
 
     Example: dcwm finetune --checkpoint runs/reach --task mw/reach-v3 --steps 20000 --out runs/reach-ft
     """
+    from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
     from dcwm_pipeline.envs import parse_env_id
-    from dcwm_pipeline.training.checkpoint import read_checkpoint_info
     from dcwm_pipeline.training.online import finetune, finetune_config
 
     parse_channel("--plan", plan_set, "finetune")  # while training the planner is part of the agent: use --set

@@ -14,7 +14,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from dcwm_pipeline.config import parse_channel
+from dcwm_pipeline.channels import parse_channel
 from dcwm_pipeline.settings import PretrainConfig
 
 from .common import check_out_folder, console, default_of, given, note_output, user_errors

@@ -13,8 +13,9 @@ from dcwm_pipeline.config import to_dict
 from dcwm_pipeline.data import FORMATS, DatasetMetadata, Episode, create_writer, parse_formats
 from dcwm_pipeline.data.files import check_file_name
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
+from dcwm_pipeline.envs.base import EnvSpec
 from dcwm_pipeline.errors import DcwmError
-from dcwm_pipeline.policies import make_policy
+from dcwm_pipeline.policies import Policy, make_policy, with_noise
 from dcwm_pipeline.rollout import rollout
 from dcwm_pipeline.settings import CollectConfig
 
@@ -33,6 +34,18 @@ class CollectResult:
         return self.successes / self.episodes if self.episodes else 0.0
 
 
+def _policy(config: CollectConfig, spec: EnvSpec) -> Policy:
+    """The policy `config` names: random, scripted, or a trained agent (`agent:<run>`), with its noise."""
+    if not config.policy.startswith("agent:"):
+        if config.planner:
+            raise DcwmError("--plan sets how a trained agent plans; it needs --policy agent:<run or checkpoint>")
+        return make_policy(config.policy, spec, config.noise, config.epsilon, config.seed)
+    from dcwm_pipeline.agent.policy import agent_policy
+
+    agent = agent_policy(config.policy[len("agent:"):], spec, config.planner)
+    return with_noise(agent, spec, config.noise, config.epsilon, config.seed)
+
+
 def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | None = None) -> CollectResult:
     """Collect `config.episodes` episodes with seeds seed, seed+1, …; every finished episode is durable."""
     if config.episodes < 1:
@@ -45,7 +58,7 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
     prefix, task = parse_env_id(config.task)
     trained = None
     if config.policy.startswith("agent:"):  # a fine-tuned agent acts in the protocol it was trained in, unless --env
-        from dcwm_pipeline.training.checkpoint import read_checkpoint_info
+        from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
 
         trained = read_checkpoint_info(config.policy[len("agent:"):]).env
     env_config = load_env_config(prefix, config.env, trained=trained)
@@ -54,7 +67,7 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
         unknown = [c for c in config.cameras if c not in env.spec.cameras]
         if unknown:
             raise DcwmError(f"unknown camera {unknown[0]!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}")
-        policy = make_policy(config.policy, env.spec, config.noise, config.epsilon, config.seed, config.planner)
+        policy = _policy(config, env.spec)
         spec = env.spec
         metadata = DatasetMetadata(
             env_id=spec.env_id, suite=spec.suite, task=spec.task, obs_dim=spec.obs_dim, act_dim=spec.act_dim,

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import yaml
 
@@ -77,95 +79,80 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
     return value
 
 
-# Every settings dataclass and what its keys are, so an unknown key can be named where it belongs. The classes
-# live in modules above this one: they are imported only when an error needs them.
-SETTINGS = {
-    "AgentConfig": ("dcwm_pipeline.model.config", "an agent setting (--set on pretrain and finetune, a preset or recipe; "
-                    "a planner key also --plan on collect and evaluate)"),
-    "EnvConfig": ("dcwm_pipeline.envs.base", "an environment protocol setting (--env on collect, finetune and evaluate, "
-                  "configs/env/)"),
-    "PretrainConfig": ("dcwm_pipeline.settings", "a pretrain option (a `dcwm pretrain` flag, a recipe's pretrain:)"),
-    "FinetuneConfig": ("dcwm_pipeline.settings", "a finetune option (a `dcwm finetune` flag, a recipe's finetune:)"),
-}
+class Settings:
+    """The base of every settings dataclass: its values are checked against its fields' metadata (`setting`) when
+    it is built, in one place (`check_values`). `KIND` says what its keys are and where a user sets them, for the
+    error that names the right place of a key given in the wrong one; `CHANNEL` how a key is named to a user."""
+
+    KIND: ClassVar[str] = "a setting"
+    CHANNEL: ClassVar[str] = "flag"  # "flag": --key-name; "--set" / "--env": key (--set key=…)
+
+    def __post_init__(self) -> None:
+        check_values(self)
 
 
-def belongs_elsewhere(cls: type, keys: list[str]) -> str:
-    """'; x is an environment protocol setting (…)' for the unknown keys another settings dataclass has."""
-    import importlib
+SEED_MAX = 2**32 - 1
+BIG = 10**9
 
+
+def setting(default: Any = dataclasses.MISSING, *, low: float | None = None, high: float = BIG, low_open: bool = False,
+            choices: tuple[str, ...] | None = None, factory: Callable[[], Any] | None = None) -> Any:
+    """A dataclass field with the values it may take: a number in [low, high] (low excluded with `low_open`) or one
+    of `choices`. Far outside its range a value is a typo or hostile (`--seed -1`, a batch of 10¹⁰, a 10¹² latent)."""
+    metadata: dict[str, Any] = {}
+    if low is not None:
+        metadata["range"] = (low, high, low_open)
+    if choices is not None:
+        metadata["choices"] = tuple(choices)
+    if factory is not None:
+        return dataclasses.field(default_factory=factory, metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def belongs_elsewhere(keys: list[str], others: Sequence[type]) -> str:
+    """'; x is an environment protocol setting (…)' for the unknown keys one of the `others` settings classes has."""
     notes = []
-    for name, (module, what) in SETTINGS.items():
-        if name != cls.__name__:
-            other = {f.name for f in dataclasses.fields(getattr(importlib.import_module(module), name))}
-            hits = [k for k in keys if k in other]
-            if hits:
-                notes.append(f"{', '.join(hits)} {'is' if len(hits) == 1 else 'are'} {what}")
+    for other in others:
+        names = {f.name for f in dataclasses.fields(other)}
+        hits = [k for k in keys if k in names]
+        if hits:
+            notes.append(f"{', '.join(hits)} {'is' if len(hits) == 1 else 'are'} {other.KIND}")
     return "".join(f"; {note}" for note in notes)
 
 
-def build(cls: type[T], values: dict[str, Any]) -> T:
-    """Build a dataclass from a mapping, rejecting unknown keys with the list of known ones (and, for a key of
-    another settings dataclass, where it belongs)."""
+def build(cls: type[T], values: dict[str, Any], others: Sequence[type] = ()) -> T:
+    """Build a dataclass from a mapping, rejecting unknown keys with the list of known ones (and, for a key of one
+    of the `others` settings classes, where it belongs)."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(values) - names)
     if unknown:
-        raise DcwmError(f"unknown config key(s) {', '.join(unknown)} for {cls.__name__}{belongs_elsewhere(cls, unknown)}; "
+        raise DcwmError(f"unknown config key(s) {', '.join(unknown)} for {cls.__name__}{belongs_elsewhere(unknown, others)}; "
                         f"known: {', '.join(sorted(names))}")
     kwargs = {k: _coerce(v, hints[k], k) for k, v in values.items()}
     return check_values(cls(**kwargs))
 
 
-# Ranges of every numeric setting (a user's flag or --set value, a recipe's, a checkpoint's): (low, high, low
-# excluded). Far outside them a value is a typo or hostile: `--seed -1`, a batch of 10¹⁰, a 10¹² latent.
-SEED_MAX = 2**32 - 1
-BIG = 10**9
-RANGES: dict[str, dict[str, tuple[float, float, bool]]] = {
-    "PretrainConfig": {"steps": (1, BIG, False), "epochs": (0, 10**6, True), "prior_epochs": (0, 10**6, False), "prior_min_steps": (0, BIG, False), "min_steps": (1, BIG, False),
-                       "max_steps": (1, BIG, False), "seed": (0, SEED_MAX, False), "checkpoint_every": (1, BIG, False),
-                       "log_every": (1, BIG, False), "eval_every": (1, BIG, False), "heldout_fraction": (0, 0.9, False)},
-    "FinetuneConfig": {"steps": (1, BIG, False), "seed": (0, SEED_MAX, False), "offline_ratio": (0, 1, False),
-                       "updates_per_step": (1, 1000, False), "seed_episodes": (0, 10**6, False),
-                       "eval_every": (1, BIG, False), "eval_episodes": (1, 10**5, False),
-                       "checkpoint_every": (1, BIG, False), "log_model_every": (0, BIG, False)},
-    "CollectConfig": {"episodes": (1, 10**7, False), "seed": (0, SEED_MAX, False), "noise": (0, 100, False),
-                      "epsilon": (0, 1, False), "image_size": (16, 1024, False)},
-    "EvaluateConfig": {"episodes": (1, 10**5, False), "seed": (0, SEED_MAX, False), "videos": (0, 10**5, False),
-                       "batch_envs": (1, 1000, False),
-                       "video_size": (16, 1024, False)},
-    "EnvConfig": {"action_repeat": (1, 1000, False), "max_env_steps": (1, 1_000_000, False)},
-    "AgentConfig": {
-        "latent_dim": (1, 16384, False), "enc_dim": (1, 16384, False), "mlp_dim": (1, 16384, False), "num_q": (2, 64, False),
-        "horizon": (1, 1000, False), "rho": (0, 1, True), "consistency_coef": (0, 1e6, False), "reward_coef": (0, 1e6, False),
-        "gumbel_tau": (0, 1e3, True), "reward_scale": (0, 1e6, True), "gamma": (0, 1, True), "n_step": (1, 1000, False),
-        "tau": (0, 1, True), "policy_noise": (0, 100, False), "noise_clip": (0, 100, False),
-        "actor_update_freq": (1, 10**6, False), "bc_alpha": (0, 1e6, False), "lr_wm": (0, 1, True), "lr_ac": (0, 1, True),
-        "grad_clip": (0, 1e9, True), "batch_size": (1, 65536, False), "mppi_horizon": (1, 1000, False),
-        "iterations": (1, 1000, False), "num_samples": (1, 65536, False), "num_pi_trajs": (0, 65536, False),
-        "num_elites": (1, 65536 * 2, False), "min_std": (0, 100, False), "max_std": (0, 100, False),
-        "temperature": (0, 1e6, True), "plan_discount": (0, 1, True), "mppi_init_std": (0, 100, True),
-        "mppi_trust_radius": (0, 100, True), "trust_radius_end": (0, 100, True), "explore_start": (0, 100, False),
-        "explore_end": (0, 100, False), "explore_episodes": (0, BIG, False), "bc_encoder_coef": (0, 1e6, False)},
-}
-FLAG_CONFIGS = ("PretrainConfig", "FinetuneConfig", "CollectConfig", "EvaluateConfig")  # fields named by --flags
-
-
-def setting_label(cls_name: str, key: str) -> str:
-    if cls_name in FLAG_CONFIGS:
+def setting_label(cls: type, key: str) -> str:
+    channel = getattr(cls, "CHANNEL", "flag")
+    if channel == "flag":
         return f"--{key.replace('_', '-')}"
-    return f"{key} ({'--env' if cls_name == 'EnvConfig' else '--set'} {key}=…)"
+    return f"{key} ({channel} {key}=…)"
 
 
 def check_values(config: T) -> T:
-    """Every numeric field of `config` in its range (RANGES), finite, and an int where an int is meant."""
-    import math
-
-    name = type(config).__name__
-    for key, (lo, hi, lo_open) in RANGES.get(name, {}).items():
-        value = getattr(config, key, None)
+    """Every field of `config` with a range (`setting`) in it, finite, and an int where an int is meant; every field
+    with choices one of them."""
+    for f in dataclasses.fields(config):  # type: ignore[arg-type]
+        value = getattr(config, f.name)
         if value is None:
             continue
-        label = setting_label(name, key)
+        label = setting_label(type(config), f.name)
+        if "choices" in f.metadata and value not in f.metadata["choices"]:
+            raise DcwmError(f"{label} must be one of {', '.join(f.metadata['choices'])}, got {value!r}")
+        if "range" not in f.metadata:
+            continue
+        lo, hi, lo_open = f.metadata["range"]
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise DcwmError(f"{label} must be a number, got {value!r}")
         if not math.isfinite(value):
@@ -189,57 +176,6 @@ def parse_overrides(pairs: list[str] | None, flag: str = "--set") -> dict[str, A
         except yaml.YAMLError as exc:  # a syntax error, or a tag such as !!python/… (safe_load runs none)
             raise DcwmError(f"{flag} {pair!r}: the value is not a plain YAML value ({yaml_error(exc)})") from None
     return out
-
-
-# The one flag of each kind of setting, with the same meaning on every command that takes it (README "Recipes and
-# presets"): flag → (what it sets, the commands that take it). While training, planner keys are part of the agent
-# (--set): they are what the run acts with; --plan changes how a trained agent plans.
-CHANNELS: dict[str, tuple[str, tuple[str, ...]]] = {
-    "--set": ("the agent (AgentConfig)", ("pretrain", "finetune")),
-    "--env": ("the environment protocol (EnvConfig)", ("collect", "finetune", "evaluate")),  # pretrain: its datasets'
-    "--plan": ("the planner (PLANNER_KEYS)", ("collect", "evaluate")),
-}
-
-
-def channel_of(key: str, command: str) -> tuple[str, str] | None:
-    """(the flag that sets `key` on `command`, what kind of setting it is), or None for a key of no kind."""
-    from dcwm_pipeline.envs.base import EnvConfig
-
-    if key in {f.name for f in dataclasses.fields(EnvConfig)}:
-        return "--env", "an environment protocol setting"
-    # Only now: the model package imports torch, which a protocol key need not wait for.
-    from dcwm_pipeline.model.config import PLANNER_KEYS, AgentConfig
-
-    if key in PLANNER_KEYS:
-        return ("--plan" if command in CHANNELS["--plan"][1] else "--set"), "a planner setting"
-    if key in {f.name for f in dataclasses.fields(AgentConfig)}:
-        return "--set", "an agent setting"
-    return None
-
-
-def parse_channel(flag: str, pairs: list[str] | None, command: str) -> dict[str, Any]:
-    """`key=value` pairs given with `flag` on `dcwm <command>`; a key another flag sets is one line naming that flag.
-
-    A key of no kind passes on to the settings it is built into, whose error lists the known keys."""
-    values = parse_overrides(pairs, flag)
-    offered = command in CHANNELS[flag][1]
-    for pair in pairs or []:
-        key, _, raw = (part.strip() for part in pair.partition("="))
-        hit = channel_of(key, command)
-        if hit is None and offered or hit is not None and hit[0] == flag and offered:
-            continue
-        if hit is None:
-            here = "; ".join(f"{f} KEY=VALUE sets {what}" for f, (what, cmds) in CHANNELS.items() if command in cmds)
-            raise DcwmError(f"{flag} is not an option of `dcwm {command}` and {key!r} is no setting; here {here}")
-        right, kind = hit
-        commands = CHANNELS[right][1]
-        where = "" if command in commands else f" on {', '.join(commands[:-1])} or {commands[-1]}"
-        why = {"--set": " (a trained agent keeps the settings it was trained with; --plan changes how it plans)",
-               "--env": " (pretrain learns the protocol its datasets were collected with)"}.get(right, "") if where else ""
-        if kind == "a planner setting" and right == "--set":
-            why = " (while training, the planner is part of the agent)"
-        raise DcwmError(f"{key} is {kind}: use {right} {key}={raw}{where}{why}")
-    return values
 
 
 def to_dict(config: Any) -> dict[str, Any]:
@@ -291,6 +227,6 @@ def load_recipe(name: str) -> Recipe:
     return Recipe(name, **sections)
 
 
-def build_with_recipe(cls: type[T], given: dict[str, Any], recipe: str, section: str) -> T:
+def build_with_recipe(cls: type[T], given: dict[str, Any], recipe: str, section: str, others: Sequence[type] = ()) -> T:
     """A command's config in precedence order: the dataclass defaults < the recipe's `section` < `given` (flags)."""
-    return build(cls, {**getattr(load_recipe(recipe), section), **given})
+    return build(cls, {**getattr(load_recipe(recipe), section), **given}, others)

@@ -13,25 +13,29 @@ Where a setting comes from, lowest first (README "Recipes and presets"): the dat
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
+
+from dcwm_pipeline.config import SEED_MAX, Settings, setting
 
 EVAL_SEED_BASE = 10_000_000  # evaluation seeds never collide with training episodes' seeds
 SCRATCH_RECIPE = "paper"  # the recipe of a from-scratch finetune that names none (a checkpoint keeps its own)
 
 
 @dataclass(frozen=True)
-class CollectConfig:
+class CollectConfig(Settings):
+    KIND: ClassVar[str] = "a collect option (a `dcwm collect` flag)"
+
     task: str = "mw/reach-v3"
     policy: str = "scripted"
-    episodes: int = 10
-    seed: int = 0
-    noise: float = 0.0
-    epsilon: float = 0.0
+    episodes: int = setting(10, low=1, high=10**7)
+    seed: int = setting(0, low=0, high=SEED_MAX)
+    noise: float = setting(0.0, low=0, high=100)
+    epsilon: float = setting(0.0, low=0, high=1)
     formats: tuple[str, ...] = ("hdf5",)
     out: str = "datasets"
     name: str | None = None  # file stem; default "<task>_<policy label>"
     cameras: tuple[str, ...] = ()
-    image_size: int = 128
+    image_size: int = setting(128, low=16, high=1024)
     overwrite: bool = False
     env: dict[str, Any] = field(default_factory=dict)  # --env: over configs/env/<suite>.yaml (and an agent policy's checkpoint)
     planner: dict[str, Any] = field(default_factory=dict)  # --plan: an agent policy's MPPI settings other than its checkpoint's
@@ -43,51 +47,55 @@ class CollectConfig:
 
 
 @dataclass(frozen=True)
-class PretrainConfig:
+class PretrainConfig(Settings):
+    KIND: ClassVar[str] = "a pretrain option (a `dcwm pretrain` flag, a recipe's pretrain:)"
+
     datasets: tuple[str, ...]
     recipe: str = "offline-to-online"  # configs/recipe/: algorithm settings and this schedule
     preset: str = "small"  # configs/agent/: sizes
-    steps: int | None = None  # gradient updates; None: `epochs` passes over the training transitions
-    epochs: float = 40.0  # with steps None: updates = epochs × transitions / batch size, within [min_steps, max_steps]
-    min_steps: int = 1000
-    max_steps: int = 10_000
+    steps: int | None = setting(None, low=1)  # gradient updates; None: `epochs` passes over the training transitions
+    epochs: float = setting(40.0, low=0, high=10**6, low_open=True)  # with steps None: updates = epochs × transitions / batch size, within [min_steps, max_steps]
+    min_steps: int = setting(1000, low=1)
+    max_steps: int = setting(10_000, low=1)
     # Then prior_epochs × transitions / batch size (within [prior_min_steps, max_steps]) prior-policy-only updates on
     # the trained model (`DCWMAgent.update_prior`, ~8× cheaper than a full update): behaviour cloning needs thousands
     # of policy steps, far more than the actor gets alongside the model, and small datasets need them too.
-    prior_epochs: float = 0.0
-    prior_min_steps: int = 0
+    prior_epochs: float = setting(0.0, low=0, high=10**6)
+    prior_min_steps: int = setting(0, low=0)
     out: str | None = None  # default runs/pretrain/<timestamp>_<task>_<seed>
-    seed: int = 0
+    seed: int = setting(0, low=0, high=SEED_MAX)
     device: str = "auto"
-    checkpoint_every: int = 1000
-    log_every: int = 50
-    eval_every: int = 250
-    heldout_fraction: float = 0.1
+    checkpoint_every: int = setting(1000, low=1)
+    log_every: int = setting(50, low=1)
+    eval_every: int = setting(250, low=1)
+    heldout_fraction: float = setting(0.1, low=0, high=0.9)
     resume: bool = False
     overwrite: bool = False
     overrides: dict[str, Any] = field(default_factory=dict)  # --set: agent settings
 
 
 @dataclass(frozen=True)
-class FinetuneConfig:
+class FinetuneConfig(Settings):
+    KIND: ClassVar[str] = "a finetune option (a `dcwm finetune` flag, a recipe's finetune:)"
+
     task: str
     checkpoint: str | None = None
     from_scratch: bool = False
     recipe: str | None = None  # configs/recipe/; None: the checkpoint's recipe, or SCRATCH_RECIPE from scratch
     preset: str = "small"  # from scratch only; a checkpoint brings its own
-    steps: int = 20_000  # online budget in env steps
+    steps: int = setting(20_000, low=1)  # online budget in env steps
     out: str | None = None
-    seed: int = 0
+    seed: int = setting(0, low=0, high=SEED_MAX)
     device: str = "auto"
-    offline_ratio: float = 0.5  # least share of each batch drawn from the offline datasets (see mixed_batch)
-    updates_per_step: int = 1
+    offline_ratio: float = setting(0.5, low=0, high=1)  # least share of each batch drawn from the offline datasets (see mixed_batch)
+    updates_per_step: int = setting(1, low=1, high=1000)
     act: str = "mppi"  # mppi | policy: what the agent acts with online and in its evaluations (policy: the prior, no planning)
-    seed_episodes: int = 5  # from scratch: random-action episodes, then a burst of one update per seed step
-    eval_every: int = 5_000  # env steps
-    eval_episodes: int = 5
-    checkpoint_every: int = 5_000  # env steps (taken at the next episode end)
+    seed_episodes: int = setting(5, low=0, high=10**6)  # from scratch: random-action episodes, then a burst of one update per seed step
+    eval_every: int = setting(5_000, low=1)  # env steps
+    eval_episodes: int = setting(5, low=1, high=10**5)
+    checkpoint_every: int = setting(5_000, low=1)  # env steps (taken at the next episode end)
     record: str | None = None  # also write the online episodes as a dataset (.hdf5 / .mcap)
-    log_model_every: int = 0  # env steps: model logs of the next evaluation's episodes (dcwm_pipeline.model_log); 0 off
+    log_model_every: int = setting(0, low=0)  # env steps: model logs of the next evaluation's episodes (dcwm_pipeline.agent.model_log); 0 off
     resume: bool = False
     overwrite: bool = False
     overrides: dict[str, Any] = field(default_factory=dict)  # --set: agent settings, over the checkpoint's
@@ -95,17 +103,19 @@ class FinetuneConfig:
 
 
 @dataclass(frozen=True)
-class EvaluateConfig:
+class EvaluateConfig(Settings):
+    KIND: ClassVar[str] = "an evaluate option (a `dcwm evaluate` flag)"
+
     task: str | None = None  # None: the checkpoint's task (a reference --policy needs one)
     checkpoint: str | None = None
     policy: str | None = None  # 'scripted' | 'random' instead of a checkpoint: reference rows
     mode: str = "mppi"  # mppi | policy (for checkpoints)
-    episodes: int = 20
-    seed: int = EVAL_SEED_BASE  # episode i uses seed + i: never a seed `collect` gave the data, the same as finetune's evaluations
+    episodes: int = setting(20, low=1, high=10**5)
+    seed: int = setting(EVAL_SEED_BASE, low=0, high=SEED_MAX)  # episode i uses seed + i: never a seed `collect` gave the data, the same as finetune's evaluations
     baselines: bool = True  # with a checkpoint: also the prior policy and (MetaWorld) the scripted expert, same seeds
-    videos: int = 0
+    videos: int = setting(0, low=0, high=10**5)
     camera: str = "corner2"
-    video_size: int = 256
+    video_size: int = setting(256, low=16, high=1024)
     out: str | None = None
     device: str = "auto"
     overwrite: bool = False
@@ -115,4 +125,4 @@ class EvaluateConfig:
     # A checkpoint's episodes run this many at a time, one batched plan a step: each episode is the one it is alone
     # (rollout_batch) to float rounding (bf16 plans: returns within ~1e-4), so this changes only the speed
     # (`--log-model` runs them one at a time). None: 10 on a GPU, 4 on the CPU (`rollout.batch_size_for`).
-    batch_envs: int | None = None
+    batch_envs: int | None = setting(None, low=1, high=1000)

@@ -530,9 +530,9 @@ def _path_cases(root: Path, hdf5: Path) -> list[Case]:
 def make_checkpoint(run: Path) -> Path:
     """A real, small checkpoint (tiny preset, with a replay buffer) from the real writer."""
     from dcwm_pipeline.agent import DCWMAgent
+    from dcwm_pipeline.agent.checkpoint import save_checkpoint
+    from dcwm_pipeline.agent.config import load_agent_config
     from dcwm_pipeline.data.replay import ReplayBuffer
-    from dcwm_pipeline.model.config import load_agent_config
-    from dcwm_pipeline.training.checkpoint import save_checkpoint
 
     cfg = load_agent_config("tiny", {}, recipe="paper")
     agent = DCWMAgent(OBS, ACT, cfg, "cpu", seed=0)

@@ -57,7 +57,7 @@ def dataset_readers(path: Path, out: Path) -> list[tuple[str, Callable[[], Any]]
 
 
 def checkpoint_readers(path: Path, out: Path) -> list[tuple[str, Callable[[], Any]]]:
-    from dcwm_pipeline.training import checkpoint as ck
+    from dcwm_pipeline.agent import checkpoint as ck
 
     def replay():
         arrays = ck.load_replay_arrays(path)
@@ -72,8 +72,8 @@ def checkpoint_readers(path: Path, out: Path) -> list[tuple[str, Callable[[], An
 
 
 def config_readers(case: Case, out: Path) -> list[tuple[str, Callable[[], Any]]]:
+    from dcwm_pipeline.agent.config import load_agent_config
     from dcwm_pipeline.config import build, parse_overrides
-    from dcwm_pipeline.model.config import load_agent_config
 
     if case.kind == "agent_set":
         return [("agent --set", lambda: load_agent_config("tiny", parse_overrides([case.values["set"]]), recipe="paper"))]

@@ -107,7 +107,7 @@ def test_short_keeps_a_library_message_to_its_first_line():
 def test_finetune_resume_of_a_finished_run_says_it_is_complete_and_touches_nothing(tmp_path):
     from hostile_corpus import make_checkpoint
 
-    from dcwm_pipeline.training.checkpoint import check_resumable
+    from dcwm_pipeline.agent.checkpoint import check_resumable
 
     make_checkpoint(tmp_path / "run")  # a fine-tuning checkpoint at 12 env steps
     assert check_resumable(tmp_path / "run").extra["env_steps"] == 12

@@ -6,18 +6,17 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from dcwm_pipeline.agent import DCWMAgent
-from dcwm_pipeline.data.episode import Episode
-from dcwm_pipeline.data.replay import ReplayBuffer
-from dcwm_pipeline.model import load_agent_config
-from dcwm_pipeline.model.layers import mish
-from dcwm_pipeline.model.world_model import (
+from dcwm_pipeline.agent import DCWMAgent, load_agent_config
+from dcwm_pipeline.agent.model.layers import mish
+from dcwm_pipeline.agent.model.world_model import (
     WorldModel,
     bf16_is_fast,
     code_accuracy,
     code_cross_entropy,
     fast_softmax,
 )
+from dcwm_pipeline.data.episode import Episode
+from dcwm_pipeline.data.replay import ReplayBuffer
 
 
 def _agent(preset="tiny", seed=0, **overrides):
@@ -162,7 +161,7 @@ def test_the_bf16_planner_ranks_like_the_fp32_one():
     obs = torch.as_tensor(rng.normal(size=(2, 39)), dtype=torch.float32)
     with torch.no_grad():
         feat = agent.model.features(agent.model.encode(obs)).repeat_interleave(256, 0)
-        actions = torch.rand(512, agent.cfg.mppi_horizon, 4, generator=torch.Generator().manual_seed(0)) * 2 - 1
+        actions = torch.rand(512, agent.cfg.planner.mppi_horizon, 4, generator=torch.Generator().manual_seed(0)) * 2 - 1
         heads = torch.tensor([0, 1])
         exact = planner.value(feat, actions, heads, agent.model.planning_model("float32"))
         twin = agent.model.planning_model("bfloat16")
@@ -177,7 +176,7 @@ def test_the_bf16_planner_ranks_like_the_fp32_one():
     paper = WorldModel(39, 4, paper_cfg)
     assert paper.bf16_plans_faster() == bf16_is_fast(torch.device("cpu"))
     # bf16 is opt-in: by default even `paper` plans in fp32 (bf16 lost held goals on reach; benchmarks/README.md)
-    assert paper.planning_model(paper_cfg.plan_precision) is paper
+    assert paper.planning_model(paper_cfg.planner.plan_precision) is paper
     # the twin follows the model's weights (a plan after an update scores with the updated model), outside its state
     agent.update(buf.sample(agent.cfg.batch_size, rng), log=False)
     assert agent.model.planning_model("bfloat16") is twin
@@ -209,8 +208,8 @@ def test_cuda_updates_and_plans_are_finite_and_deterministic():
 def test_episodes_planned_together_are_the_episodes_planned_alone(mode):
     """`rollout_batch` plans all environments in one batch; each episode is still the one `rollout` gives alone
     (same seeds, same actions), including an environment that ends before the others."""
+    from dcwm_pipeline.agent.policy import AgentPolicy
     from dcwm_pipeline.envs import load_env_config, make_env
-    from dcwm_pipeline.policies.agent_policy import AgentPolicy
     from dcwm_pipeline.rollout import rollout, rollout_batch
 
     protocol = load_env_config("mw", {"max_env_steps": 40})
@@ -268,7 +267,7 @@ def test_optimizers_are_fused_and_an_older_checkpoint_resumes_fused_with_its_own
     from one written before the optimisers were fused."""
     import json
 
-    from dcwm_pipeline.training.checkpoint import load_checkpoint, save_checkpoint
+    from dcwm_pipeline.agent.checkpoint import load_checkpoint, save_checkpoint
 
     agent = _agent("tiny")
     assert all(g["fused"] for o in (agent.wm_optim, agent.critic_optim, agent.actor_optim) for g in o.param_groups)

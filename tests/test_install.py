@@ -72,7 +72,7 @@ def test_installed_package_loads_presets_recipes_and_protocols_outside_the_sourc
         "from dcwm_pipeline.config import load_recipe",
         "from dcwm_pipeline.envs import load_env_config",
         "from dcwm_pipeline.evaluation.plots import reference_curves",
-        "from dcwm_pipeline.model.config import load_agent_config",
+        "from dcwm_pipeline.agent.config import load_agent_config",
         "print(dcwm_pipeline.__file__); print(c.CONFIGS_DIR)",
         "for preset in ('tiny', 'small', 'paper'): assert load_agent_config(preset, recipe='offline-to-online').preset == preset",
         "assert load_recipe('paper').name == 'paper'",

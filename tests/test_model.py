@@ -2,11 +2,11 @@ import numpy as np
 import pytest
 import torch
 
-from dcwm_pipeline.agent import DCWMAgent
+from dcwm_pipeline.agent import AgentConfig, DCWMAgent, agent_config, load_agent_config
+from dcwm_pipeline.agent.model import FSQ
+from dcwm_pipeline.agent.model.world_model import code_cross_entropy, fast_log_softmax, fast_softmax
 from dcwm_pipeline.data.replay import ReplayBuffer
 from dcwm_pipeline.errors import DcwmError
-from dcwm_pipeline.model import FSQ, AgentConfig, load_agent_config
-from dcwm_pipeline.model.world_model import code_cross_entropy, fast_log_softmax, fast_softmax
 
 TINY = dict(latent_dim=8, mlp_dim=32, enc_dim=32, batch_size=32, num_samples=32, num_pi_trajs=4, num_elites=8, iterations=2)
 
@@ -59,7 +59,7 @@ def test_fast_softmax_and_cross_entropy_match_torch():
 
 def test_presets_load_and_bad_settings_are_user_errors():
     paper = load_agent_config("paper")
-    assert paper.latent_dim == 512 and paper.num_codes == 15 and paper.num_samples == 512 and paper.num_q == 5
+    assert paper.latent_dim == 512 and paper.num_codes == 15 and paper.planner.num_samples == 512 and paper.num_q == 5
     small = load_agent_config("small", {"latent_dim": 32})
     assert small.preset == "small" and small.latent_dim == 32
     with pytest.raises(DcwmError, match="unknown preset"):
@@ -97,7 +97,7 @@ def _toy_buffer(cfg: AgentConfig, episodes: int = 8, T: int = 30) -> ReplayBuffe
 @pytest.mark.parametrize("overrides", [{}, {"encoding": "onehot"}, {"encoding": "label"}, {"dynamics": "deterministic"}, {"consistency": "mse"},
                                        {"reward_input": "next_code"}])
 def test_dynamics_cross_entropy_falls_on_a_fixed_small_dataset(overrides):
-    cfg = AgentConfig(**{**TINY, **overrides, "lr_wm": 1e-3})
+    cfg = agent_config({**TINY, **overrides, "lr_wm": 1e-3})
     buf = _toy_buffer(cfg)
     agent = DCWMAgent(6, 2, cfg, seed=0)
     rng = np.random.default_rng(0)
@@ -112,7 +112,7 @@ def test_dynamics_cross_entropy_falls_on_a_fixed_small_dataset(overrides):
 
 def test_next_code_reward_values_actions_only_through_their_predicted_consequence():
     """reward_input=next_code: R reads ĉ' alone, and still learns a reward that is a function of s'."""
-    cfg = AgentConfig(**{**TINY, "reward_input": "next_code", "lr_wm": 1e-3})
+    cfg = agent_config({**TINY, "reward_input": "next_code", "lr_wm": 1e-3})
     buf = _toy_buffer(cfg)
     agent = DCWMAgent(6, 2, cfg, seed=0)
     m = agent.model
@@ -132,7 +132,7 @@ def test_next_code_reward_values_actions_only_through_their_predicted_consequenc
 
 
 def test_agent_is_reproducible_for_a_seed():
-    cfg = AgentConfig(**TINY)
+    cfg = agent_config(TINY)
     buf = _toy_buffer(cfg)
     runs = []
     for _ in range(2):
@@ -147,12 +147,12 @@ def test_agent_is_reproducible_for_a_seed():
 
 def test_encoder_bc_term_trains_the_encoder_towards_the_data_actions_and_leaves_the_actor_alone():
     """bc_encoder_coef > 0: the world-model loss gains a BC term whose gradient reaches the encoder, not the actor."""
-    buf = _toy_buffer(AgentConfig(**TINY))
+    buf = _toy_buffer(agent_config(TINY))
     batch = buf.sample(64, np.random.default_rng(0))
-    plain = DCWMAgent(6, 2, AgentConfig(**TINY), seed=0)
+    plain = DCWMAgent(6, 2, agent_config(TINY), seed=0)
     _, metrics = plain.world_model_loss(plain._tensors(batch))
     assert "encoder_bc_loss" not in metrics
-    agent = DCWMAgent(6, 2, AgentConfig(**{**TINY, "bc_encoder_coef": 1.0, "lr_wm": 1e-3}), seed=0)
+    agent = DCWMAgent(6, 2, agent_config({**TINY, "bc_encoder_coef": 1.0, "lr_wm": 1e-3}), seed=0)
     loss, metrics = agent.world_model_loss(agent._tensors(batch))
     loss.backward()
     assert all(p.grad is None for p in agent.model.actor.parameters())
@@ -173,7 +173,7 @@ def test_encoder_bc_term_trains_the_encoder_towards_the_data_actions_and_leaves_
 def test_obs_prior_policy_acts_from_the_observation_learns_by_td3_bc_and_proposes_the_first_plan_action():
     """prior_input=obs: a second actor head reads the observation; `act(mode=policy)` and the planner's first
     prior action use it, the TD3+BC loss trains it, and a checkpoint-shaped state round-trips."""
-    cfg = AgentConfig(**{**TINY, "prior_input": "obs", "bc_alpha": 2.5, "lr_ac": 1e-3, "actor_update_freq": 1})
+    cfg = agent_config({**TINY, "prior_input": "obs", "bc_alpha": 2.5, "lr_ac": 1e-3, "actor_update_freq": 1})
     buf = _toy_buffer(cfg)
     agent = DCWMAgent(6, 2, cfg, seed=0)
     m = agent.model

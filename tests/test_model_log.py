@@ -12,10 +12,10 @@ import torch
 from cli_helpers import assert_user_error, run
 from mcap.reader import make_reader
 
+from dcwm_pipeline.agent.checkpoint import load_agent
+from dcwm_pipeline.agent.model.world_model import code_cross_entropy, fast_softmax
+from dcwm_pipeline.agent.model_log import TOPICS, read_model_log
 from dcwm_pipeline.data import open_dataset
-from dcwm_pipeline.model.world_model import code_cross_entropy, fast_softmax
-from dcwm_pipeline.model_log import TOPICS, read_model_log
-from dcwm_pipeline.training.checkpoint import load_agent
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +85,7 @@ def test_the_logged_predictions_are_the_models_own_step_by_step(logged):
     """The batched pass after the episode gives what the model says at each step when asked one step at a time."""
     log = read_model_log(logged / "logged" / "videos" / "episode_001_seed10000001.mcap")
     agent = load_agent(logged / "pre", device="cpu")
-    m, H = agent.model, agent.cfg.mppi_horizon
+    m, H = agent.model, agent.cfg.planner.mppi_horizon
     obs, act = torch.as_tensor(log.episode.observations), torch.as_tensor(log.episode.actions)
     with torch.no_grad():
         for t in (0, 37, 99):
@@ -153,7 +153,7 @@ def test_rerun_reads_the_model_log(logged, tmp_path):
 def test_the_foxglove_layout_plots_only_logged_fields_and_places_every_panel():
     import re
 
-    from dcwm_pipeline.model_log import PREFIX
+    from dcwm_pipeline.agent.model_log import PREFIX
 
     layout = json.loads((Path(__file__).parents[1] / "configs" / "foxglove" / "dcwm-inspect.json").read_text())
     fields = {f"{topic}.{f}" for topic, (_, names, _, _) in TOPICS.items() for f in names}

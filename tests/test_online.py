@@ -11,9 +11,9 @@ import time
 import pytest
 from cli_helpers import DCWM, assert_user_error, run
 
+from dcwm_pipeline.agent.checkpoint import load_replay_arrays, read_checkpoint_info
 from dcwm_pipeline.data import open_dataset
 from dcwm_pipeline.evaluation.video import read_frame_count
-from dcwm_pipeline.training.checkpoint import load_replay_arrays, read_checkpoint_info
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +34,7 @@ def test_tiny_pipeline_collect_pretrain_finetune_evaluate(pretrained, tmp_path):
     info = read_checkpoint_info(tmp_path / "ft")
     assert info.step == 400 and info.extra["episode"] == 2 and info.datasets[0]["episodes"] == 2
     cfg = info.config
-    assert cfg.recipe == "offline-to-online" and cfg.mppi_trust_radius == 0.05  # the checkpoint keeps its recipe
+    assert cfg.recipe == "offline-to-online" and cfg.planner.mppi_trust_radius == 0.05  # the checkpoint keeps its recipe
     with open_dataset(tmp_path / "online.mcap") as rec:
         assert len(rec) == 2 and rec.metadata.policy["policy"] == "dcwm-finetune"
 
@@ -43,7 +43,7 @@ def test_tiny_pipeline_collect_pretrain_finetune_evaluate(pretrained, tmp_path):
     assert ev.returncode == 0, ev.stderr
     data = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
     assert set(data) >= {"task", "mode", "protocol", "episodes", "aggregate", "agent", "baselines"}
-    assert data["agent"]["recipe"] == "offline-to-online" and data["agent"]["mppi_trust_radius"] == cfg.mppi_trust_radius
+    assert data["agent"]["recipe"] == "offline-to-online" and data["agent"]["planner"]["mppi_trust_radius"] == cfg.planner.mppi_trust_radius
     assert set(data["baselines"]) == {"prior policy", "scripted expert"}  # on the same seeds
     assert data["baselines"]["scripted expert"]["episodes"] == 2 and data["baselines"]["scripted expert"]["success_any"] == 1.0
     assert "same seeds, scripted expert: success_any 100%" in ev.stdout
@@ -148,10 +148,10 @@ def test_a_widening_trust_region_is_kept_in_checkpoints_and_resumes(pretrained, 
     args = ["finetune", "--checkpoint", pretrained / "pre", "--eval-every", 600, "--eval-episodes", 1, "--checkpoint-every", 200,
             "--set", "trust_radius_end=0.2", "--set", "explore_episodes=4", "--out", tmp_path / "ft"]
     assert run(*args, "--steps", 400).returncode == 0
-    assert read_checkpoint_info(tmp_path / "ft").config.mppi_trust_radius == pytest.approx(0.05 + 0.15 * 1 / 4)
+    assert read_checkpoint_info(tmp_path / "ft").config.planner.mppi_trust_radius == pytest.approx(0.05 + 0.15 * 1 / 4)
     resumed = run(*args, "--steps", 600, "--resume")
     assert resumed.returncode == 0, resumed.stderr
-    assert read_checkpoint_info(tmp_path / "ft").config.mppi_trust_radius == pytest.approx(0.05 + 0.15 * 2 / 4)
+    assert read_checkpoint_info(tmp_path / "ft").config.planner.mppi_trust_radius == pytest.approx(0.05 + 0.15 * 2 / 4)
 
 
 def test_from_scratch_starts_with_random_seed_episodes_then_learns(tmp_path):
@@ -224,7 +224,7 @@ def test_finetune_resume_of_a_complete_run_says_so_and_touches_nothing(pretraine
 
 
 def test_finetune_acting_with_the_prior_policy_never_plans(pretrained, tmp_path, monkeypatch):
-    from dcwm_pipeline.planning.mppi import MPPIPlanner
+    from dcwm_pipeline.agent.planners.mppi import MPPIPlanner
     from dcwm_pipeline.training.online import finetune, finetune_config
 
     def no_planning(*args, **kwargs):

@@ -1,7 +1,9 @@
+from dataclasses import replace
+
 import torch
 
-from dcwm_pipeline.model import AgentConfig
-from dcwm_pipeline.planning import MPPIPlanner
+from dcwm_pipeline.agent import agent_config
+from dcwm_pipeline.agent.planners import MPPIPlanner
 
 TARGETS = torch.tensor([[0.6, -0.5, 0.3], [-0.7, 0.2, 0.9], [0.1, 0.8, -0.4]])  # best action at each step
 GOAL = TARGETS[0]
@@ -37,19 +39,25 @@ class StepTargets:
         return self.pi(feat)
 
 
-CFG = AgentConfig(mppi_horizon=3, iterations=6, num_samples=256, num_pi_trajs=8, num_elites=32, plan_discount=1.0,
-                  temperature=0.5, mppi_action="mean")
+CFG = agent_config(dict(mppi_horizon=3, iterations=6, num_samples=256, num_pi_trajs=8, num_elites=32, plan_discount=1.0,
+                        temperature=0.5, mppi_action="mean"))
+
+
+def cfg_with(**changes):
+    """CFG with other settings, agent or planner keys alike."""
+    ours = {k: changes.pop(k) for k in list(changes) if k in {f for f in CFG.planner.__dataclass_fields__}}
+    return replace(CFG, planner=replace(CFG.planner, **ours), **changes)
 
 
 def test_mppi_finds_the_known_optimum_far_better_than_random_shooting():
     planner = MPPIPlanner(StepTargets(), CFG, act_dim=3, generator=torch.Generator().manual_seed(0))
     x0 = torch.zeros(1, 3)
-    first = planner.plan(x0)
+    first = planner.plan(x0)[0]
     plan = planner._mean  # the refined mean sequence [1, H, A]
     j_star = float(planner.value(x0, TARGETS[None], None))
     j_mppi = float(planner.value(x0, plan, None))
     g = torch.Generator().manual_seed(1)
-    budget = CFG.iterations * (CFG.num_samples + CFG.num_pi_trajs)
+    budget = CFG.planner.iterations * (CFG.planner.num_samples + CFG.planner.num_pi_trajs)
     random_plans = torch.rand(budget, 3, 3, generator=g) * 2 - 1
     j_random = float(planner.value(x0.expand(budget, 3), random_plans, None).max())
     assert j_star == 0.0
@@ -61,12 +69,12 @@ def test_mppi_finds_the_known_optimum_far_better_than_random_shooting():
 def test_mppi_is_batched_over_environments_and_warm_starts_by_shifting():
     planner = MPPIPlanner(StepTargets(), CFG, act_dim=3, generator=torch.Generator().manual_seed(0))
     obs = torch.tensor([[0.0, 0, 0], [1.0, 0, 0]])  # the second env is one step further along
-    actions = planner.plan(obs)
+    actions = planner.plan(obs)[0]
     assert actions.shape == (2, 3)
     torch.testing.assert_close(actions, TARGETS[:2], atol=0.1, rtol=0)
     previous = planner._mean.clone()
-    planner.cfg = AgentConfig(**{**CFG.__dict__, "iterations": 1, "max_std": 1e-3, "min_std": 1e-4, "num_pi_trajs": 0})
-    planner.plan(obs)
+    planner.cfg = cfg_with(iterations=1, max_std=1e-3, min_std=1e-4, num_pi_trajs=0).planner
+    planner.plan(obs)[0]
     torch.testing.assert_close(planner._mean[:, :-1], previous[:, 1:], atol=0.01, rtol=0)
     planner.reset()
     assert planner._mean is None
@@ -74,19 +82,19 @@ def test_mppi_is_batched_over_environments_and_warm_starts_by_shifting():
 
 def test_exploration_adds_noise_and_stays_in_bounds():
     planner = MPPIPlanner(StepTargets(), CFG, act_dim=3, generator=torch.Generator().manual_seed(0))
-    a = torch.stack([planner.plan(torch.zeros(1, 3), explore_std=0.5)[0] for _ in range(20)])
+    a = torch.stack([planner.plan(torch.zeros(1, 3), explore_std=0.5)[0][0] for _ in range(20)])
     assert a.abs().max() <= 1.0 and a.std(0).min() > 0.05
 
 
 def test_trust_radius_keeps_every_candidate_near_the_prior_policy():
     """The optimum T lies far from the prior policy (π = 0); with a radius of 0.2 the plan goes as far
     towards T as the box allows and no further, in every step and dimension."""
-    cfg = AgentConfig(**{**CFG.__dict__, "mppi_trust_radius": 0.2})
+    cfg = cfg_with(mppi_trust_radius=0.2)
     planner = MPPIPlanner(StepTargets(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
     seen = []
     value = planner.value
     planner.value = lambda feat, actions, heads, step=None: (seen.append(actions.clone()), value(feat, actions, heads, step))[1]
-    first = planner.plan(torch.zeros(1, 3))
+    first = planner.plan(torch.zeros(1, 3))[0]
     assert max(float(a.abs().max()) for a in seen) <= 0.2 + 1e-6
     torch.testing.assert_close(planner._mean[0], TARGETS.clamp(-0.2, 0.2), atol=0.08, rtol=0)
     torch.testing.assert_close(first[0], GOAL.clamp(-0.2, 0.2), atol=0.08, rtol=0)
@@ -104,7 +112,7 @@ class ConstantReward(StepTargets):
 
 def test_planner_discounts_with_plan_discount_not_gamma():
     for rho in (0.9, 0.5):
-        cfg = AgentConfig(**{**CFG.__dict__, "plan_discount": rho, "gamma": 0.99})
+        cfg = cfg_with(plan_discount=rho, gamma=0.99)
         planner = MPPIPlanner(ConstantReward(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
         j = float(planner.value(torch.zeros(1, 3), torch.zeros(1, 3, 3), None))
         assert abs(j - (1 + rho + rho**2 + 10 * rho**3)) < 1e-5, (rho, j)
@@ -112,17 +120,17 @@ def test_planner_discounts_with_plan_discount_not_gamma():
 
 def test_sample_mode_acts_with_an_elite_and_mean_mode_with_the_weighted_mean():
     """As published (mppi_action sample), the action taken is the first action of one scored candidate."""
-    cfg = AgentConfig(**{**CFG.__dict__, "mppi_action": "sample"})
+    cfg = cfg_with(mppi_action="sample")
     planner = MPPIPlanner(StepTargets(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
     seen = []
     value = planner.value
     planner.value = lambda feat, actions, heads, step=None: (seen.append(actions[:, 0].clone()), value(feat, actions, heads, step))[1]
-    first = planner.plan(torch.zeros(1, 3))[0]
+    first = planner.plan(torch.zeros(1, 3))[0][0]
     candidates = torch.cat([seen[0], seen[-1]])  # the prior trajectories (scored once) and the last round's samples
     assert (candidates - first).abs().sum(-1).min() < 1e-6  # one of them, exactly
     torch.testing.assert_close(first, GOAL, atol=0.15, rtol=0)
     mean_planner = MPPIPlanner(StepTargets(), CFG, act_dim=3, generator=torch.Generator().manual_seed(0))
-    torch.testing.assert_close(mean_planner.plan(torch.zeros(1, 3))[0], mean_planner._mean[0, 0].clamp(-1, 1))
+    torch.testing.assert_close(mean_planner.plan(torch.zeros(1, 3))[0][0], mean_planner._mean[0, 0].clamp(-1, 1))
 
 
 def test_the_first_prior_action_comes_from_prior_action_at_the_real_observation():
@@ -132,23 +140,21 @@ def test_the_first_prior_action_comes_from_prior_action_at_the_real_observation(
         def prior_action(self, obs, feat):
             return torch.full((obs.shape[0], 3), 0.5)
 
-    cfg = AgentConfig(**{**CFG.__dict__, "mppi_mean_init": "policy", "mppi_trust_radius": 1e-4})
+    cfg = cfg_with(mppi_mean_init="policy", mppi_trust_radius=1e-4)
     planner = MPPIPlanner(ObsPrior(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
-    a = planner.plan(torch.zeros(2, 3))
+    a = planner.plan(torch.zeros(2, 3))[0]
     torch.testing.assert_close(a, torch.full((2, 3), 0.5), atol=2e-4, rtol=0)
 
 
-def test_keeping_the_last_plan_records_it_without_changing_the_action():
-    cfg = AgentConfig(**{**CFG.__dict__, "mppi_trust_radius": 0.1, "mppi_mean_init": "policy"})
+def test_recording_a_plan_keeps_it_without_changing_the_action():
+    cfg = cfg_with(mppi_trust_radius=0.1, mppi_mean_init="policy")
     plain = MPPIPlanner(StepTargets(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
     kept = MPPIPlanner(StepTargets(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
-    kept.keep_last = True
     obs = torch.zeros(2, 3)
-    a_plain, a_kept = plain.plan(obs), kept.plan(obs)
+    (a_plain, none), (a_kept, rec) = plain.plan(obs), kept.plan(obs, record=True)
     torch.testing.assert_close(a_plain, a_kept, atol=0, rtol=0)
-    assert plain.last is None  # off on the normal path
-    rec = kept.last
+    assert none is None  # off on the normal path
     torch.testing.assert_close(rec.chosen, a_kept)
-    assert rec.elite_returns.shape == (2, cfg.num_elites) and (rec.elite_returns.diff(dim=1) <= 0).all()  # best first
+    assert rec.elite_returns.shape == (2, cfg.planner.num_elites) and (rec.elite_returns.diff(dim=1) <= 0).all()  # best first
     torch.testing.assert_close(rec.trust_high - rec.trust_low, torch.full((2, 3), 0.2))  # the prior is 0: a box of ±0.1
     assert (rec.elite_std >= 0).all() and ((rec.trust_low <= rec.chosen) & (rec.chosen <= rec.trust_high)).all()

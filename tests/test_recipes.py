@@ -6,10 +6,10 @@ import pytest
 import torch
 from test_model import TINY, _toy_buffer
 
-from dcwm_pipeline.agent import DCWMAgent
+from dcwm_pipeline.agent import DCWMAgent, agent_config, load_agent_config
+from dcwm_pipeline.agent.planners import MPPIConfig
 from dcwm_pipeline.config import CONFIGS_DIR, load_recipe
 from dcwm_pipeline.errors import DcwmError
-from dcwm_pipeline.model import AgentConfig, load_agent_config
 from dcwm_pipeline.training.offline import PretrainConfig, auto_steps, pretrain_config
 
 # The published DC-MPC settings (paper + aidanscannell/dcmpc), written out here independently of the code.
@@ -28,7 +28,7 @@ def test_paper_recipe_at_the_paper_preset_is_the_published_agent_key_by_key():
     cfg = load_agent_config("paper", recipe="paper")
     assert cfg.recipe == "paper" and cfg.preset == "paper"
     for key, value in PUBLISHED.items():
-        assert getattr(cfg, key) == value, key
+        assert getattr(cfg.planner if hasattr(cfg.planner, key) else cfg, key) == value, key
     assert load_recipe("paper").finetune["seed_episodes"] == 10
 
 
@@ -50,7 +50,7 @@ def test_precedence_preset_then_recipe_then_overrides():
     assert small.gamma == 0.99 and o2o.gamma == 0.95  # the recipe wins over the preset
     assert o2o.latent_dim == small.latent_dim  # sizes stay the preset's
     assert load_agent_config("small", {"gamma": 0.9}, recipe="offline-to-online").gamma == 0.9  # --set wins over both
-    assert o2o.mppi_trust_radius == 0.05 and o2o.trust_radius_end is None and o2o.bc_alpha == 0.1 and o2o.prior_input == "obs"
+    assert o2o.planner.mppi_trust_radius == 0.05 and o2o.trust_radius_end is None and o2o.bc_alpha == 0.1 and o2o.prior_input == "obs"
     cfg = pretrain_config(datasets=("x.hdf5",))
     assert cfg.recipe == "offline-to-online" and cfg.steps is None
     assert pretrain_config(datasets=("x.hdf5",), steps=7).steps == 7
@@ -77,7 +77,7 @@ def _moved(net, target, before):
 
 
 def test_q_target_follows_every_update_and_the_policy_target_only_actor_steps():
-    cfg = AgentConfig(**TINY)
+    cfg = agent_config(TINY)
     agent = DCWMAgent(6, 2, cfg, seed=0)
     buf = _toy_buffer(cfg)
     rng = np.random.default_rng(0)
@@ -167,16 +167,16 @@ def layers(tmp_path_factory):
 def test_agent_keys_preset_then_recipe_then_checkpoint_then_set(layers):
     import yaml
 
-    from dcwm_pipeline.training.checkpoint import read_checkpoint_info
+    from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
 
     root, _ = layers
     pre, ft = read_checkpoint_info(root / "pre").config, read_checkpoint_info(root / "ft").config
-    assert AgentConfig.num_samples == 512 and pre.num_samples == 16  # the preset over the dataclass
+    assert MPPIConfig.num_samples == 512 and pre.planner.num_samples == 16  # the preset over the dataclass
     assert pre.explore_episodes == 25  # the recipe over the preset (3)
     assert pre.gamma == 0.9  # pretrain --set over the recipe (0.95) and the preset (0.5)
     assert ft.gamma == 0.9  # the checkpoint over the recipe and the preset: finetune applies neither again
     assert ft.explore_episodes == 9  # finetune --set over the checkpoint (25)
-    assert ft.num_samples == 16 and ft.recipe == "layers" and ft.preset == "layers"
+    assert ft.planner.num_samples == 16 and ft.recipe == "layers" and ft.preset == "layers"
     written = yaml.safe_load((root / "ft" / "config.yaml").read_text())
     assert written["agent"]["explore_episodes"] == 9 and written["finetune"]["offline_ratio"] == 0.25  # recipe over 0.5
     assert yaml.safe_load((root / "pre" / "config.yaml").read_text())["pretrain"]["log_every"] == 1  # recipe over 50
@@ -185,18 +185,18 @@ def test_agent_keys_preset_then_recipe_then_checkpoint_then_set(layers):
 def test_planner_keys_trained_with_set_then_the_checkpoints_then_plan(layers, tmp_path):
     import json
 
+    from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
     from dcwm_pipeline.data import open_dataset
-    from dcwm_pipeline.training.checkpoint import read_checkpoint_info
 
     root, _ = layers
-    assert read_checkpoint_info(root / "pre").config.mppi_trust_radius == 0.05  # the recipe's
-    assert read_checkpoint_info(root / "ft").config.mppi_trust_radius == 0.1  # finetune --set: the planner it trained with
+    assert read_checkpoint_info(root / "pre").config.planner.mppi_trust_radius == 0.05  # the recipe's
+    assert read_checkpoint_info(root / "ft").config.planner.mppi_trust_radius == 0.1  # finetune --set: the planner it trained with
     _dcwm("evaluate", "--checkpoint", root / "ft", "--episodes", 1, "--no-baselines", "--device", "cpu", "--out", tmp_path / "a")
     _dcwm("evaluate", "--checkpoint", root / "ft", "--episodes", 1, "--no-baselines", "--device", "cpu",
           "--plan", "mppi_trust_radius=0.3", "--out", tmp_path / "b")
     a, b = (json.loads((tmp_path / k / "eval_info.json").read_text()) for k in "ab")
-    assert a["agent"]["mppi_trust_radius"] == 0.1 and a["planner"] == {}  # the checkpoint's
-    assert b["agent"]["mppi_trust_radius"] == 0.3 and b["planner"] == {"mppi_trust_radius": 0.3}  # --plan over it
+    assert a["agent"]["planner"]["mppi_trust_radius"] == 0.1 and a["planner"] == {}  # the checkpoint's
+    assert b["agent"]["planner"]["mppi_trust_radius"] == 0.3 and b["planner"] == {"mppi_trust_radius": 0.3}  # --plan over it
     _dcwm("collect", "--policy", f"agent:{root / 'ft'}", "--episodes", 1, "--plan", "mppi_trust_radius=0.3", "--out", tmp_path)
     with open_dataset(tmp_path / "reach-v3_agent.hdf5") as ds:
         assert ds.metadata.env_config["max_env_steps"] == 20  # a fine-tuned agent acts in its protocol
@@ -211,8 +211,8 @@ def test_env_keys_configs_env_then_finetune_env_then_evaluate_env(layers, tmp_pa
     from typer.testing import CliRunner
 
     from dcwm_pipeline import config
+    from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
     from dcwm_pipeline.envs import load_env_config
-    from dcwm_pipeline.training.checkpoint import read_checkpoint_info
 
     root, ft_args = layers
     assert load_env_config("mw").max_env_steps == 200 and read_checkpoint_info(root / "pre").env == {}  # configs/env/
@@ -239,7 +239,7 @@ def test_a_checkpoints_protocol_is_checked_when_it_is_read(layers, tmp_path):
     import re
     import shutil
 
-    from dcwm_pipeline.training.checkpoint import read_checkpoint_info
+    from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
 
     root, _ = layers
     ckpt = tmp_path / "ckpt"

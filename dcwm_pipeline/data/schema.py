@@ -342,59 +342,6 @@ def lerobot_info(info: Any, where: str, metadata: Any, features: dict[str, dict]
 
 # ------------------------------------------------------------------------------------------------ checkpoints
 
-def checkpoint_state(state: Any, where: str) -> dict[str, Any]:
-    """state.json of a checkpoint: counters, sizes and the optimisers' structure, each of its type."""
-    state = mapping(state, f"{where}: state.json")
-    for key in ("step", "env_id", "obs_dim", "act_dim"):
-        if key not in state:
-            raise DcwmError(f"{where}: state.json lacks {key}")
-    integer(state["step"], f"{where}: state.json step", 0)
-    if "updates" in state:
-        integer(state["updates"], f"{where}: state.json updates", 0)
-    text(state["env_id"], f"{where}: state.json env_id")
-    integer(state["obs_dim"], f"{where}: state.json obs_dim", 1, LIMITS["obs_dim"])
-    integer(state["act_dim"], f"{where}: state.json act_dim", 1, LIMITS["act_dim"])
-    datasets = state.get("datasets", [])
-    if not isinstance(datasets, list) or not all(isinstance(d, dict) for d in datasets):
-        raise DcwmError(f"{where}: state.json datasets must be a list of objects")
-    extra = mapping(state.get("extra", {}), f"{where}: state.json extra")
-    env = mapping(state.get("env", {}), f"{where}: state.json env")  # its keys and values: checked when an EnvConfig is built
-    if not all(isinstance(v, bool | int | str) or isinstance(v, float) and math.isfinite(v) for v in env.values()):
-        raise DcwmError(f"{where}: state.json env holds a value that is not a plain number, flag or name")
-    for key in ("env_steps", "episode", "next_eval", "next_checkpoint"):
-        if key in extra:
-            integer(extra[key], f"{where}: state.json extra.{key}", 0)
-    if "numpy_rng" in extra:
-        numpy_rng(extra["numpy_rng"], where)
-    optimizers = state.get("optimizers")
-    if optimizers is not None:
-        mapping(optimizers, f"{where}: state.json optimizers")
-        for name, meta in optimizers.items():
-            meta = mapping(meta, f"{where}: state.json optimizers.{name}")
-            groups = meta.get("param_groups")
-            if not isinstance(groups, list) or not all(isinstance(g, dict) and isinstance(g.get("params"), list) for g in groups):
-                raise DcwmError(f"{where}: state.json optimizers.{name}.param_groups must be a list of parameter groups")
-            entries = mapping(meta.get("state", {}), f"{where}: state.json optimizers.{name}.state")
-            for idx, values in entries.items():
-                if not str(idx).isdigit() or not isinstance(values, dict) or not all(
-                        v == "tensor" or (isinstance(v, int | float) and not isinstance(v, bool)) for v in values.values()):
-                    raise DcwmError(f"{where}: state.json optimizers.{name}.state has a bad entry {describe(idx)}: "
-                                    "values are tensors or numbers")
-    return state
-
-
-def numpy_rng(value: Any, where: str) -> dict[str, Any]:
-    """A numpy bit generator's state as `bit_generator.state` gives it (PCG64)."""
-    value = mapping(value, f"{where}: state.json extra.numpy_rng")
-    inner = value.get("state")
-    if value.get("bit_generator") != "PCG64" or not isinstance(inner, dict) or not all(
-            isinstance(inner.get(k), int) and not isinstance(inner.get(k), bool) for k in ("state", "inc")):
-        raise DcwmError(f"{where}: state.json extra.numpy_rng is not a PCG64 generator state")
-    for key in ("has_uint32", "uinteger"):
-        integer(value.get(key), f"{where}: state.json extra.numpy_rng.{key}", 0)
-    return value
-
-
 def replay_arrays(arrays: dict[str, Any], obs_dim: int, act_dim: int, where: str) -> None:
     """replay.safetensors: the online buffer, episodes of `lengths` transitions laid end to end."""
     import numpy as np

@@ -4,20 +4,25 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import ClassVar, Protocol
 
 import numpy as np
 
+from dcwm_pipeline.config import Settings, setting
+
 
 @dataclass(frozen=True)
-class EnvConfig:
+class EnvConfig(Settings):
     """Episode protocol. Defaults per suite live in `configs/env/<suite>.yaml`.
 
     `max_env_steps` counts simulator steps; the agent sees one step per `action_repeat` of them.
     """
 
-    action_repeat: int = 2
-    max_env_steps: int = 200
+    KIND: ClassVar[str] = "an environment protocol setting (--env on collect, finetune and evaluate, configs/env/)"
+    CHANNEL: ClassVar[str] = "--env"
+
+    action_repeat: int = setting(2, low=1, high=1000)
+    max_env_steps: int = setting(200, low=1, high=1_000_000)
     goal_observable: bool = True  # MetaWorld: goal position is part of the observation
     randomize_each_reset: bool = True  # MetaWorld: object/goal positions re-sampled at every reset
     terminate_on_success: bool = False

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from dcwm_pipeline.agent.agent import POLICY_MODE, act_modes
 from dcwm_pipeline.config import to_dict
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
 from dcwm_pipeline.errors import DcwmError
@@ -78,13 +79,13 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
         raise DcwmError(f"--episodes must be ≥ 1, got {cfg.episodes}")
     if not 0 <= cfg.videos <= cfg.episodes:
         raise DcwmError(f"--videos {cfg.videos} must be between 0 and --episodes {cfg.episodes}")
-    if cfg.mode not in ("mppi", "policy"):
-        raise DcwmError(f"unknown --mode {cfg.mode!r}; use mppi or policy")
+    if cfg.mode not in act_modes():
+        raise DcwmError(f"unknown --mode {cfg.mode!r}; use {' or '.join(act_modes())}")
     if cfg.log_model and cfg.checkpoint is None:
         raise DcwmError("--log-model logs a world model's predictions; it needs --checkpoint")
     trained = None
     if cfg.checkpoint is not None:
-        from dcwm_pipeline.training.checkpoint import read_checkpoint_info
+        from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
 
         trained = read_checkpoint_info(cfg.checkpoint)
     env_id = cfg.task or (trained.env_id if trained else None)
@@ -99,13 +100,11 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
             raise DcwmError(f"unknown camera {cfg.camera!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}")
         run_dir, env_steps, label = None, 0, cfg.policy or ""
         if cfg.checkpoint is not None:
-            from dcwm_pipeline.policies.agent_policy import AgentPolicy
-            from dcwm_pipeline.training.checkpoint import load_agent
+            from dcwm_pipeline.agent.checkpoint import check_fits, load_agent
+            from dcwm_pipeline.agent.policy import AgentPolicy
 
             info = trained
-            if (info.obs_dim, info.act_dim) != (env.spec.obs_dim, env.spec.act_dim):
-                raise DcwmError(f"checkpoint {cfg.checkpoint} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit "
-                                f"{env.spec.env_id} (obs {env.spec.obs_dim}, action {env.spec.act_dim})")
+            check_fits(info, env.spec, cfg.checkpoint)
             agent = load_agent(info.path, cfg.device)
             if cfg.planner:
                 agent.set_planner(**cfg.planner)
@@ -124,7 +123,7 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
             shutil.rmtree(out)
         (out / "plots").mkdir(parents=True, exist_ok=True)
         if cfg.log_model:
-            from dcwm_pipeline.model_log import PlanRecorder, log_episode
+            from dcwm_pipeline.agent.model_log import PlanRecorder, log_episode
 
             recorder = PlanRecorder(policy)
 
@@ -168,7 +167,7 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
         if cfg.checkpoint is not None and cfg.baselines:
             from dcwm_pipeline.policies import make_policy
 
-            others = {"prior policy": AgentPolicy(agent, "policy")} if cfg.mode == "mppi" else {}
+            others = {"prior policy": AgentPolicy(agent, POLICY_MODE)} if cfg.mode != POLICY_MODE else {}
             if env.spec.suite == "metaworld":
                 others["scripted expert"] = make_policy("scripted", env.spec, seed=cfg.seed)
             for name, other in others.items():
@@ -178,7 +177,7 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
             "task": env.spec.env_id,
             "mode": cfg.mode if cfg.checkpoint else cfg.policy,
             "checkpoint": str(cfg.checkpoint) if cfg.checkpoint else None,
-            "agent": to_dict(agent.cfg) if cfg.checkpoint else None,
+            "agent": to_dict(agent.effective_config()) if cfg.checkpoint else None,
             "planner": dict(cfg.planner),
             "protocol": {**to_dict(env_cfg), "episode_length": env.spec.episode_length, "control_freq": env.spec.control_freq,
                          "seeds": [cfg.seed, cfg.seed + cfg.episodes - 1], "online_env_steps": env_steps},

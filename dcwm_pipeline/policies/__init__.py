@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from dcwm_pipeline.envs.base import EnvSpec
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.policies.base import Policy
@@ -12,43 +10,28 @@ from dcwm_pipeline.policies.scripted import NoisyPolicy, ScriptedPolicy
 
 POLICY_NAMES = ("random", "scripted")
 
-__all__ = ["Policy", "RandomPolicy", "ScriptedPolicy", "NoisyPolicy", "make_policy", "policy_label", "POLICY_NAMES"]
+__all__ = ["Policy", "RandomPolicy", "ScriptedPolicy", "NoisyPolicy", "make_policy", "with_noise", "policy_label", "POLICY_NAMES"]
 
 
-def make_policy(name: str, spec: EnvSpec, noise: float = 0.0, epsilon: float = 0.0, seed: int = 0,
-                planner: dict[str, Any] | None = None) -> Policy:
-    """Build a collection policy by name for an environment; noise/epsilon wrap it when non-zero. `planner`: an
-    agent's MPPI settings other than its checkpoint's (--plan)."""
-    if planner and not name.startswith("agent:"):
-        raise DcwmError("--plan sets how a trained agent plans; it needs --policy agent:<run or checkpoint>")
-    if name.startswith("agent:"):
-        policy: Policy = _agent_policy(name[len("agent:"):], spec, planner or {})
-    elif name == "random":
-        policy = RandomPolicy(spec.act_dim, seed)
+def make_policy(name: str, spec: EnvSpec, noise: float = 0.0, epsilon: float = 0.0, seed: int = 0) -> Policy:
+    """Build a collection policy by name for an environment; noise/epsilon wrap it when non-zero. A trained agent
+    (`agent:<run>`) is the agent's own policy (agent.policy.agent_policy), wrapped the same way (`with_noise`)."""
+    if name == "random":
+        policy: Policy = RandomPolicy(spec.act_dim, seed)
     elif name == "scripted":
         if spec.suite != "metaworld":
             raise DcwmError(f"the scripted policy exists only for MetaWorld tasks, not {spec.env_id}; use --policy random")
         policy = ScriptedPolicy(spec.task)
     else:
         raise DcwmError(f"unknown policy {name!r}; choose one of: {', '.join(POLICY_NAMES)}, agent:<checkpoint>")
+    return with_noise(policy, spec, noise, epsilon, seed)
+
+
+def with_noise(policy: Policy, spec: EnvSpec, noise: float = 0.0, epsilon: float = 0.0, seed: int = 0) -> Policy:
+    """`policy` with Gaussian noise σ `noise` and a random action with probability `epsilon` (unchanged when both 0)."""
     if noise or epsilon:
-        policy = NoisyPolicy(policy, spec.act_dim, noise=noise, epsilon=epsilon, seed=seed)
+        return NoisyPolicy(policy, spec.act_dim, noise=noise, epsilon=epsilon, seed=seed)
     return policy
-
-
-def _agent_policy(path: str, spec: EnvSpec, planner: dict[str, Any]) -> Policy:
-    """A trained DCWM agent (its last checkpoint) acting with MPPI."""
-    from dcwm_pipeline.policies.agent_policy import AgentPolicy
-    from dcwm_pipeline.training.checkpoint import load_agent, read_checkpoint_info
-
-    info = read_checkpoint_info(path)
-    if (info.obs_dim, info.act_dim) != (spec.obs_dim, spec.act_dim):
-        raise DcwmError(f"checkpoint {path} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit {spec.env_id} "
-                        f"(obs {spec.obs_dim}, action {spec.act_dim})")
-    agent = load_agent(info.path, "cpu")
-    if planner:
-        agent.set_planner(**planner)
-    return AgentPolicy(agent, "mppi", source=str(info.path))
 
 
 def policy_label(name: str, noise: float = 0.0, epsilon: float = 0.0) -> str:

@@ -268,10 +268,10 @@ def _refuse(stage: str, options: dict[str, Any], cls: type) -> None:
 
 def check_options(spec: SweepSpec, out: Path | None = None) -> None:
     """Every stage's options build its config (names, types, recipe and preset names, agent keys) before any job starts."""
+    from dcwm_pipeline.agent.config import load_agent_config
     from dcwm_pipeline.collect import CollectConfig
     from dcwm_pipeline.config import build
     from dcwm_pipeline.data.files import check_file_name
-    from dcwm_pipeline.model.config import load_agent_config
     from dcwm_pipeline.training.offline import PretrainConfig, pretrain_config
 
     task = spec.tasks[0]
@@ -308,9 +308,9 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
 
 def _check_arm(spec: SweepSpec, arm: Arm, task: str, preset: str) -> None:
     """An arm's finetune and evaluate options (the sweep's with the arm's on top) build their configs."""
+    from dcwm_pipeline.agent.config import load_agent_config
     from dcwm_pipeline.config import build
     from dcwm_pipeline.evaluation.evaluate import EvaluateConfig
-    from dcwm_pipeline.model.config import load_agent_config
     from dcwm_pipeline.training.online import FinetuneConfig, check_act
 
     if arm.finetune:
@@ -328,8 +328,8 @@ def _check_arm(spec: SweepSpec, arm: Arm, task: str, preset: str) -> None:
 
 def _check_env_and_planner(stage: str, options: dict[str, Any], task: str) -> None:
     """A stage's `env` (what --env sets) builds the protocol and its `planner` (what --plan sets) holds planner keys."""
+    from dcwm_pipeline.agent.planners import planner_keys
     from dcwm_pipeline.envs import load_env_config, parse_env_id
-    from dcwm_pipeline.model.config import PLANNER_KEYS
 
     for key in ("env", "planner"):
         if not isinstance(options.get(key, {}), dict):
@@ -338,10 +338,11 @@ def _check_env_and_planner(stage: str, options: dict[str, Any], task: str) -> No
         load_env_config(parse_env_id(task)[0], options.get("env"))
     except DcwmError as exc:
         raise DcwmError(f"{stage} env: {exc}") from None
-    bad = sorted(set(options.get("planner", {})) - set(PLANNER_KEYS))
+    keys = planner_keys()
+    bad = sorted(set(options.get("planner", {})) - set(keys))
     if bad:
         raise DcwmError(f"{stage} planner: {', '.join(bad)} {'is not a planner setting' if len(bad) == 1 else 'are not planner settings'} "
-                        f"(agent settings are a pretrain or finetune stage's `overrides`); choose from {', '.join(PLANNER_KEYS)}")
+                        f"(agent settings are a pretrain or finetune stage's `overrides`); choose from {', '.join(keys)}")
 
 
 def pretrain_options(spec: SweepSpec) -> dict[str, Any]:

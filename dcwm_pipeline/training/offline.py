@@ -18,18 +18,18 @@ import torch
 import yaml
 
 from dcwm_pipeline.agent import DCWMAgent, resolve_device
-from dcwm_pipeline.config import build_with_recipe, to_dict
-from dcwm_pipeline.data.replay import ReplayBuffer
-from dcwm_pipeline.data.sources import load_datasets
-from dcwm_pipeline.errors import DcwmError
-from dcwm_pipeline.model.config import load_agent_config
-from dcwm_pipeline.settings import PretrainConfig
-from dcwm_pipeline.training.checkpoint import (
+from dcwm_pipeline.agent.checkpoint import (
     load_checkpoint,
     prepare_run_dir,
     read_checkpoint_info,
     save_checkpoint,
 )
+from dcwm_pipeline.agent.config import load_agent_config
+from dcwm_pipeline.config import build_with_recipe, to_dict
+from dcwm_pipeline.data.replay import ReplayBuffer
+from dcwm_pipeline.data.sources import load_datasets
+from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.settings import PretrainConfig
 from dcwm_pipeline.training.logger import MetricsLogger
 
 METRICS = ["wm_loss", "consistency_loss", "reward_loss", "next_code_acc", "codebook_usage", "critic_loss", "q_mean",

@@ -20,18 +20,9 @@ import numpy as np
 import torch
 import yaml
 
-from dcwm_pipeline.agent import DCWMAgent, resolve_device
-from dcwm_pipeline.config import build_with_recipe, to_dict
-from dcwm_pipeline.data.episode import DatasetMetadata, Episode
-from dcwm_pipeline.data.replay import Batch, ReplayBuffer
-from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
-from dcwm_pipeline.errors import DcwmError
-from dcwm_pipeline.model.config import AgentConfig, load_agent_config
-from dcwm_pipeline.policies import RandomPolicy
-from dcwm_pipeline.policies.agent_policy import AgentPolicy
-from dcwm_pipeline.rollout import batch_size_for, rollout, rollout_seeds
-from dcwm_pipeline.settings import EVAL_SEED_BASE, SCRATCH_RECIPE, FinetuneConfig
-from dcwm_pipeline.training.checkpoint import (
+from dcwm_pipeline.agent import DCWMAgent, act_modes, resolve_device
+from dcwm_pipeline.agent.checkpoint import (
+    check_fits,
     check_resumable,
     load_checkpoint,
     load_replay_arrays,
@@ -39,12 +30,21 @@ from dcwm_pipeline.training.checkpoint import (
     read_checkpoint_info,
     save_checkpoint,
 )
+from dcwm_pipeline.agent.config import AgentConfig, load_agent_config
+from dcwm_pipeline.agent.policy import AgentPolicy
+from dcwm_pipeline.config import build_with_recipe, to_dict
+from dcwm_pipeline.data.episode import DatasetMetadata, Episode
+from dcwm_pipeline.data.replay import Batch, ReplayBuffer
+from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
+from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.policies import RandomPolicy
+from dcwm_pipeline.rollout import batch_size_for, rollout, rollout_seeds
+from dcwm_pipeline.settings import EVAL_SEED_BASE, SCRATCH_RECIPE, FinetuneConfig
 from dcwm_pipeline.training.logger import MetricsLogger
 
 METRICS = ["env_step", "episode", "episode_return", "episode_success_any", "episode_success_final", "explore_std",
            "env_steps_per_s", "wm_loss", "consistency_loss", "reward_loss", "next_code_acc", "critic_loss", "q_mean",
            "actor_loss", "eval_success_any", "eval_success_final", "eval_return", "elapsed_s"]
-ACT_MODES = ("mppi", "policy")  # FinetuneConfig.act: plan with MPPI, or act with the prior policy alone
 
 
 def explore_std(cfg: AgentConfig, episode: int) -> float:
@@ -57,16 +57,18 @@ def explore_std(cfg: AgentConfig, episode: int) -> float:
 
 def trust_radius(cfg: AgentConfig, episode: int) -> float | None:
     """The planner's trust radius after `episode` planned episodes: widening on the exploration schedule."""
-    if cfg.trust_radius_end is None or cfg.mppi_trust_radius is None:
-        return cfg.mppi_trust_radius
+    start = getattr(cfg.planner, "mppi_trust_radius", None)
+    if cfg.trust_radius_end is None or start is None:
+        return start
     frac = min(1.0, max(episode, 0) / max(cfg.explore_episodes, 1))
-    return cfg.mppi_trust_radius + frac * (cfg.trust_radius_end - cfg.mppi_trust_radius)
+    return start + frac * (cfg.trust_radius_end - start)
 
 
 def check_act(act: str) -> None:
-    """FinetuneConfig.act names a way to act (checked before a sweep's first job, as before a finetune's folder is made)."""
-    if act not in ACT_MODES:
-        raise DcwmError(f"--act must be one of {', '.join(ACT_MODES)}, got {act!r}")
+    """FinetuneConfig.act names a way to act: a planner or the prior policy (checked before a sweep's first job, as
+    before a finetune's folder is made)."""
+    if act not in act_modes():
+        raise DcwmError(f"--act must be one of {', '.join(act_modes())}, got {act!r}")
 
 
 def finetune_config(**given: Any) -> FinetuneConfig:
@@ -137,9 +139,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     offline: ReplayBuffer | None = None
     datasets: list[dict[str, Any]] = []
     if info is not None:
-        if (info.obs_dim, info.act_dim) != (spec.obs_dim, spec.act_dim):
-            raise DcwmError(f"checkpoint {cfg.checkpoint} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit "
-                            f"{spec.env_id} (obs {spec.obs_dim}, action {spec.act_dim})")
+        check_fits(info, spec, cfg.checkpoint)
         if cfg.recipe is not None and cfg.recipe != info.config.recipe:
             raise DcwmError(f"{cfg.checkpoint} was pretrained with the {info.config.recipe!r} recipe; a checkpoint keeps its "
                             "recipe (change single settings with --set)")
@@ -163,7 +163,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
              "stats_set": cfg.checkpoint is not None}  # the start-up is done (name kept: earlier runs' checkpoints hold it)
     if resuming:
         rinfo = read_checkpoint_info(run_dir)
-        if rinfo.env_id != spec.env_id or replace(rinfo.config, mppi_trust_radius=agent_cfg.mppi_trust_radius) != agent_cfg:
+        if rinfo.env_id != spec.env_id or replace(rinfo.config, planner=agent_cfg.planner) != agent_cfg:  # the radius: scheduled
             raise DcwmError(f"{run_dir} holds a run of {rinfo.env_id} with other settings; resume with the same task and options")
         agent, _ = load_checkpoint(run_dir, agent=agent)
         online.load_state_arrays(load_replay_arrays(run_dir) or {"obs": np.zeros((0, spec.obs_dim)), "act": np.zeros((0, spec.act_dim)),
@@ -196,7 +196,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     def evaluate_now(log_dir: Path | None = None) -> dict[str, float]:
         policy = AgentPolicy(agent, cfg.act)
         if log_dir is not None:  # the same episodes, with the camera and the planner's picture kept
-            from dcwm_pipeline.model_log import PlanRecorder, log_episode
+            from dcwm_pipeline.agent.model_log import PlanRecorder, log_episode
 
             recorder, camera = PlanRecorder(policy), "corner2" if "corner2" in spec.cameras else spec.cameras[0]
             eps = []

@@ -1,4 +1,4 @@
-"""A trained DCWM agent as a collection/evaluation policy (MPPI planning or the prior policy)."""
+"""A trained DCWM agent as a collection/evaluation policy (planning, or the prior policy alone)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,22 @@ from typing import Any
 import numpy as np
 
 
+def agent_policy(path: str, spec: Any, planner: dict[str, Any] | None = None) -> AgentPolicy:
+    """A trained DCWM agent (a run folder's last checkpoint, or a checkpoint folder) planning in `spec`'s environment,
+    with `planner` settings other than its checkpoint's (--plan), on the CPU (collection runs many at once)."""
+    from dcwm_pipeline.agent.checkpoint import check_fits, load_agent, read_checkpoint_info
+
+    info = read_checkpoint_info(path)
+    check_fits(info, spec, path)
+    agent = load_agent(info.path, "cpu")
+    if planner:
+        agent.set_planner(**planner)
+    return AgentPolicy(agent, source=str(info.path))
+
+
 class AgentPolicy:
-    def __init__(self, agent: Any, mode: str = "mppi", explore_std: float = 0.0, source: str = "") -> None:
+    def __init__(self, agent: Any, mode: str | None = None, explore_std: float = 0.0, source: str = "") -> None:
+        mode = mode or agent.cfg.planner.name  # None: the agent's planner
         self.agent, self.mode, self.explore_std, self.source = agent, mode, explore_std, source
         self.name = f"agent-{mode}"
 
@@ -26,6 +40,10 @@ class AgentPolicy:
     def act(self, observation: np.ndarray) -> np.ndarray:
         """observation [obs_dim] → action, or [E, obs_dim] → [E, A] for a batch reset by `reset_batch`."""
         return self.agent.act(observation, mode=self.mode, explore_std=self.explore_std)
+
+    def act_recorded(self, observation: np.ndarray) -> tuple[np.ndarray, Any]:
+        """As `act`, with the plan's record (agent.planners.PlanRecord; None acting with the policy)."""
+        return self.agent.act_recorded(observation, mode=self.mode, explore_std=self.explore_std, record=True)
 
     def describe(self) -> dict[str, Any]:
         return {"policy": self.name, "checkpoint": self.source, "explore_std": self.explore_std}

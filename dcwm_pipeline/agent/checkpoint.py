@@ -1,4 +1,4 @@
-"""Checkpoints: safetensors weights + JSON/YAML state, written atomically; loading never unpickles.
+"""The agent's save format: safetensors weights + JSON/YAML state, written atomically; loading never unpickles.
 
     <run>/checkpoints/<step>/model.safetensors      model parameters and buffers
                             /optim.safetensors      optimiser tensors and the torch generator state
@@ -6,11 +6,15 @@
                             /config.yaml            agent config + environment sizes (human-readable)
                             /replay.safetensors     (optional) replay arrays, for online runs
     <run>/checkpoints/last -> <step>                 a symlink swapped atomically
+
+state.json carries `format_version` (FORMAT_VERSION; checkpoints without one are format 1, whose config.yaml
+gives the planner's settings flat): a checkpoint from a newer format is refused in one line, older ones load.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 from dataclasses import dataclass, field
@@ -25,12 +29,15 @@ from safetensors.numpy import load_file as load_numpy
 from safetensors.numpy import save_file as save_numpy
 from safetensors.torch import load_file, save_file
 
-from dcwm_pipeline.agent import DCWMAgent, resolve_device
+from dcwm_pipeline.agent.agent import DCWMAgent, resolve_device
+from dcwm_pipeline.agent.config import AgentConfig, agent_config
 from dcwm_pipeline.config import build, to_dict, yaml_error
 from dcwm_pipeline.data import schema
-from dcwm_pipeline.envs.base import EnvConfig
+from dcwm_pipeline.envs.base import EnvConfig, EnvSpec
 from dcwm_pipeline.errors import DcwmError, short
-from dcwm_pipeline.model.config import AgentConfig
+
+# 2: the planner's settings nested in config.yaml's agent (`planner: {name: mppi, …}`); 1: flat, and no version field.
+FORMAT_VERSION = 2
 
 
 @dataclass
@@ -110,11 +117,11 @@ def _write_checkpoint(tmp: Path, root: Path, step: int, agent: DCWMAgent, env_id
         tensors.update(t)
         optim_meta[name] = meta
     save_file(tensors, str(tmp / "optim.safetensors"))
-    state = {"step": step, "updates": agent.updates, "env_id": env_id, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
+    state = {"format_version": FORMAT_VERSION, "step": step, "updates": agent.updates, "env_id": env_id, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
              "datasets": datasets, "optimizers": optim_meta, "extra": extra or {}, **({"env": env} if env else {})}
     (tmp / "state.json").write_text(json.dumps(state, indent=1))
     (tmp / "config.yaml").write_text(yaml.safe_dump({"env_id": env_id, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
-                                                     "agent": to_dict(agent.cfg), **({"env": env} if env else {})}, sort_keys=False))
+                                                     "agent": to_dict(agent.effective_config()), **({"env": env} if env else {})}, sort_keys=False))
     if replay:
         save_numpy({k: np.ascontiguousarray(v) for k, v in replay.items()}, str(tmp / "replay.safetensors"))
     for f in tmp.iterdir():  # make the files durable before they become visible
@@ -165,15 +172,74 @@ def resolve_checkpoint(path: str | Path) -> Path:
     raise DcwmError(f"{path} is neither a run folder with checkpoints/last nor a checkpoint folder")
 
 
+def _checked_state(state: Any, where: str) -> dict[str, Any]:
+    """state.json of a checkpoint: its format, counters, sizes and the optimisers' structure, each of its type."""
+    state = schema.mapping(state, f"{where}: state.json")
+    version = state.get("format_version", 1)
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise DcwmError(f"{where}: state.json format_version must be a positive integer, got {schema.describe(version)}")
+    if version > FORMAT_VERSION:
+        raise DcwmError(f"{where} was written by a newer dcwm (checkpoint format {version}; this one reads formats up to "
+                        f"{FORMAT_VERSION}): upgrade dcwm to load it")
+    for key in ("step", "env_id", "obs_dim", "act_dim"):
+        if key not in state:
+            raise DcwmError(f"{where}: state.json lacks {key}")
+    schema.integer(state["step"], f"{where}: state.json step", 0)
+    if "updates" in state:
+        schema.integer(state["updates"], f"{where}: state.json updates", 0)
+    schema.text(state["env_id"], f"{where}: state.json env_id")
+    schema.integer(state["obs_dim"], f"{where}: state.json obs_dim", 1, schema.LIMITS["obs_dim"])
+    schema.integer(state["act_dim"], f"{where}: state.json act_dim", 1, schema.LIMITS["act_dim"])
+    datasets = state.get("datasets", [])
+    if not isinstance(datasets, list) or not all(isinstance(d, dict) for d in datasets):
+        raise DcwmError(f"{where}: state.json datasets must be a list of objects")
+    extra = schema.mapping(state.get("extra", {}), f"{where}: state.json extra")
+    env = schema.mapping(state.get("env", {}), f"{where}: state.json env")  # its keys and values: checked when an EnvConfig is built
+    if not all(isinstance(v, bool | int | str) or isinstance(v, float) and math.isfinite(v) for v in env.values()):
+        raise DcwmError(f"{where}: state.json env holds a value that is not a plain number, flag or name")
+    for key in ("env_steps", "episode", "next_eval", "next_checkpoint"):
+        if key in extra:
+            schema.integer(extra[key], f"{where}: state.json extra.{key}", 0)
+    if "numpy_rng" in extra:
+        _numpy_rng(extra["numpy_rng"], where)
+    optimizers = state.get("optimizers")
+    if optimizers is not None:
+        schema.mapping(optimizers, f"{where}: state.json optimizers")
+        for name, meta in optimizers.items():
+            meta = schema.mapping(meta, f"{where}: state.json optimizers.{name}")
+            groups = meta.get("param_groups")
+            if not isinstance(groups, list) or not all(isinstance(g, dict) and isinstance(g.get("params"), list) for g in groups):
+                raise DcwmError(f"{where}: state.json optimizers.{name}.param_groups must be a list of parameter groups")
+            entries = schema.mapping(meta.get("state", {}), f"{where}: state.json optimizers.{name}.state")
+            for idx, values in entries.items():
+                if not str(idx).isdigit() or not isinstance(values, dict) or not all(
+                        v == "tensor" or (isinstance(v, int | float) and not isinstance(v, bool)) for v in values.values()):
+                    raise DcwmError(f"{where}: state.json optimizers.{name}.state has a bad entry {schema.describe(idx)}: "
+                                    "values are tensors or numbers")
+    return state
+
+
+def _numpy_rng(value: Any, where: str) -> dict[str, Any]:
+    """A numpy bit generator's state as `bit_generator.state` gives it (PCG64)."""
+    value = schema.mapping(value, f"{where}: state.json extra.numpy_rng")
+    inner = value.get("state")
+    if value.get("bit_generator") != "PCG64" or not isinstance(inner, dict) or not all(
+            isinstance(inner.get(k), int) and not isinstance(inner.get(k), bool) for k in ("state", "inc")):
+        raise DcwmError(f"{where}: state.json extra.numpy_rng is not a PCG64 generator state")
+    for key in ("has_uint32", "uinteger"):
+        schema.integer(value.get(key), f"{where}: state.json extra.numpy_rng.{key}", 0)
+    return value
+
+
 def read_checkpoint_info(path: str | Path) -> CheckpointInfo:
-    """What a checkpoint says about itself, every field checked (data.schema.checkpoint_state, AgentConfig's
+    """What a checkpoint says about itself, every field checked (`_checked_state`, AgentConfig's
     ranges) before anything is built from it."""
     ckpt = resolve_checkpoint(path)
     try:
         state = json.loads(schema.read_text(ckpt / "state.json", "state.json"))
     except ValueError as exc:
         raise DcwmError(f"{ckpt} is a corrupt checkpoint: state.json is not valid JSON ({short(exc)})") from None
-    state = schema.checkpoint_state(state, str(ckpt))
+    state = _checked_state(state, str(ckpt))
     try:
         config = yaml.safe_load(schema.read_text(ckpt / "config.yaml", "config.yaml"))  # safe_load: no tag runs code
     except yaml.YAMLError as exc:
@@ -181,7 +247,7 @@ def read_checkpoint_info(path: str | Path) -> CheckpointInfo:
     if not isinstance(config, dict) or not isinstance(config.get("agent"), dict):
         raise DcwmError(f"{ckpt} is a corrupt checkpoint: config.yaml holds no agent mapping")
     try:
-        agent_cfg = build(AgentConfig, config["agent"])
+        agent_cfg = agent_config(config["agent"])  # format 1's flat planner keys or format 2's nested ones
     except DcwmError as exc:
         raise DcwmError(f"{ckpt}: config.yaml: {exc}") from None
     try:
@@ -190,6 +256,13 @@ def read_checkpoint_info(path: str | Path) -> CheckpointInfo:
         raise DcwmError(f"{ckpt}: state.json env: {exc}") from None
     return CheckpointInfo(ckpt, state["step"], state["env_id"], state["obs_dim"], state["act_dim"], agent_cfg,
                           state.get("datasets", []), state.get("extra", {}), state.get("env", {}))
+
+
+def check_fits(info: CheckpointInfo, spec: EnvSpec, given: str | Path | None = None) -> None:
+    """A checkpoint's agent acts in `spec`'s environment only if its observation and action sizes are the env's."""
+    if (info.obs_dim, info.act_dim) != (spec.obs_dim, spec.act_dim):
+        raise DcwmError(f"checkpoint {given or info.path} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit "
+                        f"{spec.env_id} (obs {spec.obs_dim}, action {spec.act_dim})")
 
 
 def _finite(tensors: dict[str, torch.Tensor], where: str) -> dict[str, torch.Tensor]:

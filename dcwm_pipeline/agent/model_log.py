@@ -1,7 +1,7 @@
 """What the agent predicted beside what happened: one real episode and the model's per-step picture in one MCAP file.
 
 A decoder-free world model has nothing to look at; this is what there is instead. During the episode the
-planner keeps its last plan (`MPPIPlanner.keep_last`); after it, one batched pass over the real observations
+planner returns its plan's record (`Planner.plan(…, record=True)`); after it, one batched pass over the real observations
 and actions gives the codes of the real next observations and every prediction against them. The file is a
 one-episode dcwm MCAP dataset (so `dcwm datasets inspect/validate` and Foxglove/Rerun open it) with these topics
 on the same timeline (log time = simulated time, step t at t/control_freq):
@@ -28,9 +28,9 @@ import numpy as np
 import torch
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
+from dcwm_pipeline.agent.planners import PlanRecord
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode
 from dcwm_pipeline.errors import DcwmError, short
-from dcwm_pipeline.planning.mppi import PlanRecord
 
 _F = descriptor_pb2.FieldDescriptorProto
 _FLOATS, _FLOAT = (_F.TYPE_FLOAT, _F.LABEL_REPEATED), (_F.TYPE_FLOAT, _F.LABEL_OPTIONAL)
@@ -64,7 +64,7 @@ class PlanRecorder:
     """Wraps an agent's policy so each step's PlanRecord is kept (the planner records only while this is in use)."""
 
     def __init__(self, policy: Any) -> None:
-        self.policy, self.planner = policy, policy.agent.planner
+        self.policy = policy
         self.plans: list[PlanRecord] = []
 
     def reset(self, seed: int) -> None:
@@ -72,13 +72,9 @@ class PlanRecorder:
         self.policy.reset(seed)
 
     def act(self, observation: np.ndarray) -> np.ndarray:
-        self.planner.keep_last, self.planner.last = True, None
-        try:
-            action = self.policy.act(observation)
-        finally:
-            self.planner.keep_last = False
-        if self.planner.last is not None:
-            self.plans.append(self.planner.last)
+        action, plan = self.policy.act_recorded(observation)
+        if plan is not None:
+            self.plans.append(plan)
         return action
 
     def describe(self) -> dict[str, Any]:
@@ -89,11 +85,11 @@ class PlanRecorder:
 def episode_predictions(agent: Any, episode: Episode, plans: list[PlanRecord] = ()) -> dict[str, np.ndarray]:
     """Per-step predictions for a real episode, in one batched pass: columns "<topic>.<field>", each [T] or [T, n]."""
     m, cfg = agent.model, agent.cfg
-    from dcwm_pipeline.model.world_model import fast_log_softmax, fast_softmax
+    from dcwm_pipeline.agent.model.world_model import fast_log_softmax, fast_softmax
 
     t = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float32, device=agent.device)  # noqa: E731
     obs, act = t(episode.observations), t(episode.actions)
-    T, H, scale = act.shape[0], cfg.mppi_horizon, cfg.reward_scale
+    T, H, scale = act.shape[0], agent.planner_config.mppi_horizon, cfg.reward_scale
     codes = m.encode(obs)
     idx, feat = m.fsq.codes_to_indices(codes), m.features(codes)  # the real codes of every observation
     logits = m.dynamics_logits(feat[:-1], act)
@@ -197,9 +193,9 @@ def log_episode(path: Path, agent: Any, episode: Episode, plans: list[PlanRecord
                          action_repeat=spec.action_repeat, control_freq=spec.control_freq, max_episode_steps=spec.episode_length,
                          has_success=spec.has_success, cameras=(camera,), image_size=image_size, policy=dict(episode.info),
                          seed=episode.info.get("seed"))
-    c = agent.cfg
-    info = {**info, "seed": episode.info.get("seed"), "horizon": c.mppi_horizon, "gamma": c.gamma, "recipe": c.recipe,
-            "mppi_trust_radius": c.mppi_trust_radius, "mppi_action": c.mppi_action, "reward_input": c.reward_input}
+    c, p = agent.cfg, agent.planner_config
+    info = {**info, "seed": episode.info.get("seed"), "horizon": p.mppi_horizon, "gamma": c.gamma, "recipe": c.recipe,
+            "mppi_trust_radius": p.mppi_trust_radius, "mppi_action": p.mppi_action, "reward_input": c.reward_input}
     path.parent.mkdir(parents=True, exist_ok=True)
     return write_model_log(path, episode, episode_predictions(agent, episode, plans), md, info, overwrite)
 

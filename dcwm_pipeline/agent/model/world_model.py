@@ -13,9 +13,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dcwm_pipeline.model.config import AgentConfig
-from dcwm_pipeline.model.fsq import FSQ
-from dcwm_pipeline.model.layers import EnsembleLinear, EnsembleMLP, mlp
+from dcwm_pipeline.agent.config import AgentConfig
+from dcwm_pipeline.agent.model.fsq import FSQ
+from dcwm_pipeline.agent.model.layers import EnsembleLinear, EnsembleMLP, mlp
 
 # The heads a plan runs, which `planning_model` multiplies in bf16.
 _PLANNED = ("dynamics", "reward", "critic", "actor")

@@ -1,21 +1,28 @@
-"""The DCWM agent: world model + critic + prior policy, their update, and acting with MPPI or the policy."""
+"""The DCWM agent: world model + critic + prior policy, their update, acting with its planner or the policy, and its
+save format (`save` / `load`, in agent.checkpoint)."""
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Literal
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
+from dcwm_pipeline.agent.config import AgentConfig
+from dcwm_pipeline.agent.model.world_model import WorldModel, code_accuracy, code_cross_entropy
+from dcwm_pipeline.agent.planners import PLANNERS, PlanRecord, planner_entry, planner_keys
 from dcwm_pipeline.data.replay import Batch
 from dcwm_pipeline.errors import DcwmError
-from dcwm_pipeline.model.config import PLANNER_KEYS, AgentConfig
-from dcwm_pipeline.model.world_model import WorldModel, code_accuracy, code_cross_entropy
-from dcwm_pipeline.planning.mppi import MPPIPlanner
 
-ActMode = Literal["mppi", "policy"]
+POLICY_MODE = "policy"  # act with the prior policy alone; any other mode names a planner (agent.planners.PLANNERS)
+
+
+def act_modes() -> tuple[str, ...]:
+    """The ways an agent acts: each registered planner's name, or the prior policy alone."""
+    return (*PLANNERS, POLICY_MODE)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -45,38 +52,80 @@ class DCWMAgent:
         self._actor_params = [*m.actor.parameters(), *(m.obs_actor.parameters() if m.obs_actor is not None else [])]
         self.actor_optim = torch.optim.Adam(self._actor_params, lr=cfg.lr_ac, fused=fused)
         self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)
-        self.planner = MPPIPlanner(m, cfg, act_dim, self.generator)
+        self.planner = planner_entry(cfg.planner.name).planner(m, cfg, act_dim, self.generator)
         self.updates = 0
         self._actor_metrics: dict[str, torch.Tensor] = {}  # the actor steps every other update; report its latest values
 
+    # ---- saving and loading (the format: agent.checkpoint, imported when used: it builds agents) ---------
+    def save(self, run_dir: str | Path, step: int, env_id: str, datasets: list[dict[str, Any]] | None = None,
+             loop_state: dict[str, Any] | None = None, replay: dict[str, np.ndarray] | None = None,
+             env: dict[str, Any] | None = None) -> Path:
+        """Write <run_dir>/checkpoints/<step>/ (weights, optimisers, config, `loop_state`, the online `replay`
+        buffer, the environment protocol `env`) atomically and point checkpoints/last at it."""
+        from dcwm_pipeline.agent.checkpoint import save_checkpoint
+
+        return save_checkpoint(Path(run_dir), step, self, env_id, datasets or [], loop_state, replay, env)
+
+    @classmethod
+    def load(cls, path: str | Path, device: str = "auto") -> DCWMAgent:
+        """A trained agent from a run folder (its last checkpoint) or a checkpoint folder, in evaluation mode;
+        checkpoints of every earlier format load (agent.checkpoint.FORMAT_VERSION)."""
+        from dcwm_pipeline.agent.checkpoint import load_agent
+
+        return load_agent(path, device)
+
+    def check_fits(self, spec: Any) -> None:
+        """Refuse, in one line, an environment whose observation or action size is not this agent's."""
+        if (self.obs_dim, self.act_dim) != (spec.obs_dim, spec.act_dim):
+            raise DcwmError(f"the agent has sizes (obs {self.obs_dim}, action {self.act_dim}) that do not fit {spec.env_id} "
+                            f"(obs {spec.obs_dim}, action {spec.act_dim})")
+
     # ---- acting ------------------------------------------------------------------------------------
+    @property
+    def planner_config(self) -> Any:
+        """The settings the agent plans with now: its config's, or those `set_planner` gave."""
+        return self.planner.cfg
+
     def set_planner(self, **overrides: Any) -> None:
-        """Plan with other MPPI settings than the trained ones (e.g. mppi_trust_radius=0.2 offline)."""
-        bad = sorted(set(overrides) - set(PLANNER_KEYS))
+        """Plan with other settings than the trained ones (e.g. mppi_trust_radius=0.2 offline, or an online
+        schedule's radius); the agent's config stays what it was built with."""
+        keys = planner_keys(self.cfg.planner.name)
+        bad = sorted(set(overrides) - set(keys))
         if bad:
-            raise DcwmError(f"{', '.join(bad)}: not a planner setting; choose from {', '.join(PLANNER_KEYS)}")
-        self.cfg = dataclasses.replace(self.cfg, **overrides)  # re-validates
-        self.planner.cfg = self.cfg
+            raise DcwmError(f"{', '.join(bad)}: not a planner setting; choose from {', '.join(keys)}")
+        self.planner.cfg = dataclasses.replace(self.planner.cfg, **overrides)  # re-validates
         self.planner.reset()
+
+    def effective_config(self) -> AgentConfig:
+        """The config the agent acts with now (what a checkpoint and an evaluation record): its own, with the planner
+        settings `set_planner` gave."""
+        return self.cfg if self.planner.cfg == self.cfg.planner else dataclasses.replace(self.cfg, planner=self.planner.cfg)
 
     def reset(self) -> None:
         self.planner.reset()
 
+    def act(self, obs: np.ndarray, mode: str | None = None, explore_std: float = 0.0) -> np.ndarray:
+        """obs [obs_dim] or [E, obs_dim] → action(s) in [-1, 1]; explore_std > 0 adds exploration. `mode`: the
+        agent's planner (None or its name) or "policy" (the prior policy alone)."""
+        return self.act_recorded(obs, mode, explore_std)[0]
+
     @torch.no_grad()
-    def act(self, obs: np.ndarray, mode: ActMode = "mppi", explore_std: float = 0.0) -> np.ndarray:
-        """obs [obs_dim] or [E, obs_dim] → action(s) in [-1, 1]; explore_std > 0 adds exploration."""
+    def act_recorded(self, obs: np.ndarray, mode: str | None = None, explore_std: float = 0.0,
+                     record: bool = False) -> tuple[np.ndarray, PlanRecord | None]:
+        """As `act`, with the plan's record when `record` (None when acting with the policy)."""
         single = obs.ndim == 1
         o = torch.as_tensor(np.atleast_2d(obs), dtype=torch.float32, device=self.device)
-        if mode == "mppi":
-            a = self.planner.plan(o, explore_std)
-        elif mode == "policy":
+        plan = None
+        if mode is None or mode == self.cfg.planner.name:
+            a, plan = self.planner.plan(o, explore_std, record=record)
+        elif mode == POLICY_MODE:
             a = self.model.prior_action(o, self.model.features(self.model.encode(o)))
             if explore_std > 0:
                 a = (a + explore_std * torch.randn(a.shape, generator=self.generator, device=self.device)).clamp(-1, 1)
         else:
-            raise DcwmError(f"unknown act mode {mode!r}; use mppi or policy")
+            raise DcwmError(f"unknown act mode {mode!r}; use {self.cfg.planner.name} or {POLICY_MODE}")
         out = a.cpu().numpy().astype(np.float32)
-        return out[0] if single else out
+        return (out[0] if single else out), plan
 
     # ---- learning ----------------------------------------------------------------------------------
     def _tensors(self, batch: Batch) -> dict[str, torch.Tensor]:

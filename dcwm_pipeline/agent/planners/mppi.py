@@ -14,48 +14,72 @@ around the prior policy's trajectory: a model learned offline can rank only acti
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any
 
 import torch
 
-from dcwm_pipeline.model.config import AgentConfig
-
-
-class LatentModel(Protocol):
-    """What the planner needs of a model (the WorldModel, or an analytic toy model in tests)."""
-
-    def encode(self, obs: torch.Tensor) -> torch.Tensor: ...
-    def features(self, codes: torch.Tensor) -> torch.Tensor: ...
-    def next_features(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor: ...
-    def planning_model(self, precision: str) -> LatentModel: ...
-    def predict_reward(self, feat: torch.Tensor, action: torch.Tensor, next_feat: torch.Tensor) -> torch.Tensor: ...
-    def q(self, feat: torch.Tensor, action: torch.Tensor, heads: torch.Tensor | None = None) -> torch.Tensor: ...
-    def pi(self, feat: torch.Tensor) -> torch.Tensor: ...
-    def prior_action(self, obs: torch.Tensor, feat: torch.Tensor) -> torch.Tensor: ...
+from dcwm_pipeline.agent.planners.base import LatentModel, PlannerConfig, PlanRecord
+from dcwm_pipeline.config import setting
+from dcwm_pipeline.errors import DcwmError
 
 
 @dataclass(frozen=True)
-class PlanRecord:
-    """What one plan saw, for inspection (`MPPIPlanner.keep_last`): first-step actions and the last iteration's elites."""
+class MPPIConfig(PlannerConfig):
+    """MPPI's settings. Defaults are the published (`paper`) values; a preset or recipe gives them flat."""
 
-    chosen: torch.Tensor  # [E, A] the action returned (after exploration noise)
-    prior: torch.Tensor | None  # [E, A] the prior policy's first action (None without prior trajectories)
-    elite_mean: torch.Tensor  # [E, A] the elites' score-weighted mean first action
-    elite_std: torch.Tensor  # [E, A] the elites' score-weighted spread of the first action
-    elite_returns: torch.Tensor  # [E, K] J of each elite, best first
-    trust_low: torch.Tensor | None  # [E, A] the trust region's box on the first action (None: unconstrained)
-    trust_high: torch.Tensor | None
+    name: str = "mppi"
+    mppi_horizon: int = setting(3, low=1, high=1000)
+    iterations: int = setting(6, low=1, high=1000)
+    num_samples: int = setting(512, low=1, high=65536)
+    num_pi_trajs: int = setting(24, low=0, high=65536)
+    num_elites: int = setting(64, low=1, high=65536 * 2)
+    min_std: float = setting(0.05, low=0, high=100)
+    max_std: float = setting(2.0, low=0, high=100)
+    temperature: float = setting(0.5, low=0, high=1e6, low_open=True)
+    # Rewards and the terminal value are discounted with ρ (the reference's `_single_estimate_value`), not with the
+    # critic's γ: at horizon 3 the terminal Q weighs 0.73, not 0.97.
+    plan_discount: float = setting(0.9, low=0, high=1, low_open=True)
+    # The action taken: "sample" (an elite drawn by its score, as published: use_mppi_mean False) or "mean"
+    # (the score-weighted mean of the elites, which no elite may have proposed).
+    mppi_action: str = setting("sample", choices=("sample", "mean"))
+    # Where each plan starts: "shift" (the previous plan shifted one step; zeros at an episode start, as
+    # published) or "policy" (the prior policy's trajectory, searched within mppi_init_std of it). A model
+    # learned from narrow offline data cannot rank actions far from that data, so planning from it
+    # needs the second; None for mppi_init_std means max_std.
+    mppi_mean_init: str = setting("shift", choices=("shift", "policy"))
+    mppi_init_std: float | None = setting(None, low=0, high=100, low_open=True)
+    # A trust region: every sampled action stays within this distance (per dimension) of the prior policy's
+    # trajectory, so the planner only ranks actions the data supports (offline, cf. MBOP and LOOP's ARC).
+    # None: unconstrained, as published. Refits are convex combinations of samples, so they stay inside too.
+    mppi_trust_radius: float | None = setting(None, low=0, high=100, low_open=True)
+    # The matmuls of every head a plan runs: "float32"; "bfloat16" (3–4x the fp32 GEMM rate on a CPU with AMX, and on
+    # recent GPUs; a `paper` plan in half the time), or "auto": bfloat16 where the device multiplies it natively and the
+    # model is large enough for it to pay (`WorldModel.bf16_plans_faster`: `paper`, not `small`). float32 by default:
+    # bf16 ranks candidates almost alike but not alike enough to hold a reached goal (reach, one checkpoint, 20 unseen
+    # seeds: success_final 100 % in fp32, 40 % in bf16; benchmarks/README.md). Training is always float32.
+    plan_precision: str = setting("float32", choices=("auto", "float32", "bfloat16"))
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.mppi_trust_radius is None or self.mppi_trust_radius > 0, "mppi_trust_radius must be > 0 (or null)"),
+            (self.num_pi_trajs >= 1 or (self.mppi_mean_init == "shift" and self.mppi_trust_radius is None),
+             "mppi_mean_init=policy and mppi_trust_radius need num_pi_trajs ≥ 1"),
+            (self.num_elites <= self.num_samples + self.num_pi_trajs, "num_elites exceeds the number of trajectories"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise DcwmError(f"agent config: {message}")
+        super().__post_init__()
 
 
 class MPPIPlanner:
-    def __init__(self, model: LatentModel, cfg: AgentConfig, act_dim: int, generator: torch.Generator) -> None:
-        self.model, self.cfg, self.act_dim = model, cfg, act_dim
+    def __init__(self, model: LatentModel, agent_cfg: Any, act_dim: int, generator: torch.Generator) -> None:
+        self.model, self.cfg, self.act_dim = model, agent_cfg.planner, act_dim
+        self.num_q, self.policy_noise = agent_cfg.num_q, agent_cfg.policy_noise  # the critic's heads, the actor's noise
         self.generator = generator
         self._mean: torch.Tensor | None = None
         # One random stream per environment of a batched plan (`seed_environments`); None: `generator` for all.
         self.env_generators: list[torch.Generator] | None = None
-        self.keep_last = False  # True: each plan leaves its PlanRecord in `last` (inspection; off on the normal path)
-        self.last: PlanRecord | None = None
 
     def reset(self) -> None:
         """Forget the warm start (call at every episode start)."""
@@ -95,8 +119,9 @@ class MPPIPlanner:
         return G + discount * model.q(feat, model.pi(feat), heads).mean(0)
 
     @torch.no_grad()
-    def plan(self, obs: torch.Tensor, explore_std: float = 0.0) -> torch.Tensor:
-        """obs [E, obs_dim] → first actions [E, A]; `explore_std` > 0 adds Gaussian exploration noise."""
+    def plan(self, obs: torch.Tensor, explore_std: float = 0.0, record: bool = False) -> tuple[torch.Tensor, PlanRecord | None]:
+        """obs [E, obs_dim] → first actions [E, A] (`explore_std` > 0 adds Gaussian exploration noise), and what the
+        plan saw when `record`."""
         cfg, device = self.cfg, obs.device
         E, H, A, N, P, K = obs.shape[0], cfg.mppi_horizon, self.act_dim, cfg.num_samples, cfg.num_pi_trajs, cfg.num_elites
         feat0 = self.model.features(self.model.encode(obs))
@@ -104,7 +129,7 @@ class MPPIPlanner:
         actions = torch.empty(E, N + P, H, A, device=device)
         if P:
             f = feat0.repeat_interleave(P, 0)
-            noise_scale = torch.full((E, P, 1), cfg.policy_noise, device=device)
+            noise_scale = torch.full((E, P, 1), self.policy_noise, device=device)
             noise_scale[:, 0] = 0.0
             for h in range(H):  # the first action from the prior policy at the real observation, then on codes
                 a = (self.model.prior_action(obs, feat0).repeat_interleave(P, 0) if h == 0 else scorer.pi(f)).view(E, P, A)
@@ -121,8 +146,8 @@ class MPPIPlanner:
         std = torch.full((E, H, A), init_std, device=device)
         feat = feat0.repeat_interleave(N, 0)
         gens = self._streams(E)  # the critic heads of J: 2 random ones per plan, per environment with their own streams
-        heads = (torch.randperm(cfg.num_q, generator=self.generator, device=self.generator.device)[:2].to(device) if gens is None
-                 else torch.stack([torch.randperm(cfg.num_q, generator=g, device=g.device)[:2] for g in gens]).to(device))
+        heads = (torch.randperm(self.num_q, generator=self.generator, device=self.generator.device)[:2].to(device) if gens is None
+                 else torch.stack([torch.randperm(self.num_q, generator=g, device=g.device)[:2] for g in gens]).to(device))
         if cfg.mppi_trust_radius is not None:  # the box around the prior policy's trajectory, within [-1, 1]
             prior = actions[:, N].unsqueeze(1)
             lo, hi = (prior - cfg.mppi_trust_radius).clamp(min=-1), (prior + cfg.mppi_trust_radius).clamp(max=1)
@@ -157,10 +182,10 @@ class MPPIPlanner:
         if explore_std > 0:
             chosen = chosen + explore_std * self._randn(E, A, device=device)
         chosen = chosen.clamp(-1, 1)
-        if self.keep_last:
-            trust = cfg.mppi_trust_radius is not None
-            self.last = PlanRecord(chosen=chosen, prior=actions[:, N, 0] if P else None, elite_mean=mean[:, 0],
-                                   elite_std=((w * (elite_actions - mean.unsqueeze(1)) ** 2).sum(1)).sqrt()[:, 0],
-                                   elite_returns=elite_value, trust_low=lo[:, 0, 0] if trust else None,
-                                   trust_high=hi[:, 0, 0] if trust else None)
-        return chosen
+        if not record:
+            return chosen, None
+        trust = cfg.mppi_trust_radius is not None
+        return chosen, PlanRecord(chosen=chosen, prior=actions[:, N, 0] if P else None, elite_mean=mean[:, 0],
+                                  elite_std=((w * (elite_actions - mean.unsqueeze(1)) ** 2).sum(1)).sqrt()[:, 0],
+                                  elite_returns=elite_value, trust_low=lo[:, 0, 0] if trust else None,
+                                  trust_high=hi[:, 0, 0] if trust else None)

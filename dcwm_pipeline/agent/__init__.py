@@ -1,0 +1,12 @@
+"""What an agent is: its config (with its planner's settings nested), its world model, its planners, acting,
+learning, and its save format.
+
+    from dcwm_pipeline.agent import DCWMAgent
+    agent = DCWMAgent.load("runs/quickstart/finetune")    # a run folder or a checkpoint folder
+    action = agent.act(observation)                       # plans with its planner; mode="policy": the prior alone
+"""
+
+from dcwm_pipeline.agent.agent import DCWMAgent, act_modes, resolve_device
+from dcwm_pipeline.agent.config import AgentConfig, agent_config, load_agent_config
+
+__all__ = ["DCWMAgent", "AgentConfig", "agent_config", "load_agent_config", "act_modes", "resolve_device"]
