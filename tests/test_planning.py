@@ -1,9 +1,14 @@
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
+import numpy as np
+import pytest
 import torch
 
-from dcwm_pipeline.agent import agent_config
-from dcwm_pipeline.agent.planners import MPPIPlanner
+from dcwm_pipeline.agent import DCWMAgent, act_modes, agent_config
+from dcwm_pipeline.agent.planners import PLANNERS, MPPIPlanner, PlannerConfig, PlannerEntry
+from dcwm_pipeline.config import setting
+from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.training.online import check_act
 
 TARGETS = torch.tensor([[0.6, -0.5, 0.3], [-0.7, 0.2, 0.9], [0.1, 0.8, -0.4]])  # best action at each step
 GOAL = TARGETS[0]
@@ -158,3 +163,59 @@ def test_recording_a_plan_keeps_it_without_changing_the_action():
     assert rec.elite_returns.shape == (2, cfg.planner.num_elites) and (rec.elite_returns.diff(dim=1) <= 0).all()  # best first
     torch.testing.assert_close(rec.trust_high - rec.trust_low, torch.full((2, 3), 0.2))  # the prior is 0: a box of ±0.1
     assert (rec.elite_std >= 0).all() and ((rec.trust_low <= rec.chosen) & (rec.chosen <= rec.trust_high)).all()
+
+
+# ---- a second planner, registered from outside the package: what adding one takes ------------------------------
+@dataclass(frozen=True)
+class RandomShootingConfig(PlannerConfig):
+    name: str = "random-shooting"
+    rs_horizon: int = setting(3, low=1, high=100)
+    rs_samples: int = setting(256, low=1, high=65536)
+
+
+class RandomShooting:
+    """Uniform action sequences scored by the model (rewards, then the critic's value); the best one's first action."""
+
+    def __init__(self, model, agent_cfg, act_dim, generator):
+        self.model, self.cfg, self.act_dim, self.generator = model, agent_cfg.planner, act_dim, generator
+
+    def reset(self):
+        pass
+
+    def seed_environments(self, seeds):
+        pass
+
+    @torch.no_grad()
+    def plan(self, obs, explore_std=0.0, record=False):
+        E, H, N, A = obs.shape[0], self.cfg.rs_horizon, self.cfg.rs_samples, self.act_dim
+        actions = torch.rand(E * N, H, A, generator=self.generator) * 2 - 1
+        feat = self.model.features(self.model.encode(obs)).repeat_interleave(N, 0)
+        value = torch.zeros(E * N)
+        for h in range(H):
+            nxt = self.model.next_features(feat, actions[:, h])
+            value, feat = value + self.model.predict_reward(feat, actions[:, h], nxt), nxt
+        value = (value + self.model.q(feat, self.model.pi(feat)).mean(0)).view(E, N)
+        best = actions.view(E, N, H, A)[torch.arange(E), value.argmax(1), 0]
+        return (best + explore_std * torch.randn(best.shape, generator=self.generator)).clamp(-1, 1), None
+
+
+@pytest.fixture
+def random_shooting(monkeypatch):
+    monkeypatch.setitem(PLANNERS, "random-shooting", PlannerEntry(RandomShootingConfig, RandomShooting))
+
+
+def test_a_registered_planner_is_named_by_config_acts_saves_and_loads(random_shooting, tmp_path):
+    planner = RandomShooting(StepTargets(), agent_config({"planner": "random-shooting", "rs_samples": 4096}), 3,
+                             torch.Generator().manual_seed(0))
+    torch.testing.assert_close(planner.plan(torch.zeros(1, 3))[0][0], GOAL, atol=0.35, rtol=0)  # the optimum, roughly
+    cfg = agent_config({"latent_dim": 8, "mlp_dim": 32, "enc_dim": 32, "planner": "random-shooting", "rs_samples": 16})
+    assert cfg.planner == RandomShootingConfig(rs_samples=16)
+    with pytest.raises(DcwmError, match="num_samples"):  # MPPI's keys are not this planner's
+        agent_config({"planner": "random-shooting", "num_samples": 16})
+    assert "random-shooting" in act_modes()
+    check_act("random-shooting")
+    agent = DCWMAgent(6, 3, cfg, "cpu", seed=0)
+    assert isinstance(agent.planner, RandomShooting) and agent.act(np.zeros(6, np.float32)).shape == (3,)
+    agent.set_planner(rs_horizon=2)
+    loaded = DCWMAgent.load(agent.save(tmp_path, 1, "mw/reach-v3"), "cpu")
+    assert isinstance(loaded.planner, RandomShooting) and loaded.cfg.planner == RandomShootingConfig(rs_horizon=2, rs_samples=16)
