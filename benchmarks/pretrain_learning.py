@@ -65,9 +65,10 @@ def main() -> None:
         env = make_env(f"mw/{task}")
         row = {"run_dir": str(run_dir), "pretrain_seconds": train_s,
                **{k: m[k] for k in ("heldout_next_code_acc", "heldout_horizon_code_acc", "heldout_reward_mae", "q_mean")}}
-        trust = dataclasses.replace(agent.cfg, mppi_trust_radius=args.trust_radius, mppi_init_std=args.trust_radius,
+        trained = agent.cfg.planner
+        trust = dataclasses.replace(trained, mppi_trust_radius=args.trust_radius, mppi_init_std=args.trust_radius,
                                     mppi_mean_init="policy")
-        for name, mode, planner_cfg in (("policy", "policy", agent.cfg), ("mppi", "mppi", agent.cfg), ("mppi_trust", "mppi", trust)):
+        for name, mode, planner_cfg in (("policy", "policy", trained), ("mppi", "mppi", trained), ("mppi_trust", "mppi", trust)):
             agent.planner.cfg = planner_cfg
             t1 = time.perf_counter()
             eps = [rollout(env, AgentPolicy(agent, mode), args.eval_seed + i) for i in range(args.eval_episodes)]

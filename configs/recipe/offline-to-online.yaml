@@ -15,7 +15,6 @@ agent:
   explore_end: 0.05           # threw it away in the first online episodes
   explore_episodes: 25
 pretrain:
-  prior_epochs: 150           # then ~5,000 policy-only updates on 100 episodes: the policy needs far more than the model
+  prior_epochs: 150           # then 5,273 policy-only updates on 100 episodes (90 train): the policy needs far more than the model
   prior_min_steps: 5000       # and as many on small data: 2,100 on the quickstart's 40 reach episodes left its prior at 45 %
-finetune:
-  offline_ratio: 0.5
+finetune: {}                  # FinetuneConfig's schedule: at least half of each batch offline (offline_ratio 0.5)

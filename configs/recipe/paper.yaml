@@ -5,4 +5,3 @@
 agent: {}
 finetune:
   seed_episodes: 10        # random episodes, then one update per seed step in a burst, before planning starts
-  offline_ratio: 0.5
