@@ -56,6 +56,10 @@ class DCWMAgent:
         self.updates = 0
         self._actor_metrics: dict[str, torch.Tensor] = {}  # the actor steps every other update; report its latest values
 
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        """The optimisers by the names the save format keeps their state under."""
+        return {"wm": self.wm_optim, "critic": self.critic_optim, "actor": self.actor_optim}
+
     # ---- saving and loading (the format: agent.checkpoint, imported when used: it builds agents) ---------
     def save(self, run_dir: str | Path, step: int, env_id: str, datasets: list[dict[str, Any]] | None = None,
              loop_state: dict[str, Any] | None = None, replay: dict[str, np.ndarray] | None = None,

@@ -112,7 +112,7 @@ def _write_checkpoint(tmp: Path, root: Path, step: int, agent: DCWMAgent, env_id
     save_file(state_dict, str(tmp / "model.safetensors"))
     tensors: dict[str, torch.Tensor] = {"rng/generator": agent.generator.get_state()}
     optim_meta = {}
-    for name, optim in (("wm", agent.wm_optim), ("critic", agent.critic_optim), ("actor", agent.actor_optim)):
+    for name, optim in agent.optimizers().items():
         t, meta = _optim_to_flat(name, optim)
         tensors.update(t)
         optim_meta[name] = meta
@@ -288,7 +288,7 @@ def load_checkpoint(path: str | Path, device: str = "auto", agent: DCWMAgent | N
         if with_training_state:
             state = json.loads(schema.read_text(info.path / "state.json", "state.json"))
             tensors = _finite(load_file(str(info.path / "optim.safetensors")), f"{where}/optim.safetensors")
-            for name, optim in (("wm", agent.wm_optim), ("critic", agent.critic_optim), ("actor", agent.actor_optim)):
+            for name, optim in agent.optimizers().items():
                 _optim_from_flat(name, optim, tensors, state["optimizers"][name])
             agent.generator.set_state(tensors["rng/generator"])
             agent.updates = int(state["updates"])

@@ -85,7 +85,7 @@ class PlanRecorder:
 def episode_predictions(agent: Any, episode: Episode, plans: list[PlanRecord] = ()) -> dict[str, np.ndarray]:
     """Per-step predictions for a real episode, in one batched pass: columns "<topic>.<field>", each [T] or [T, n]."""
     m, cfg = agent.model, agent.cfg
-    from dcwm_pipeline.agent.model.world_model import fast_log_softmax, fast_softmax
+    from dcwm_pipeline.agent.model.world_model import code_hits, fast_log_softmax, fast_softmax
 
     t = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float32, device=agent.device)  # noqa: E731
     obs, act = t(episode.observations), t(episode.actions)
@@ -101,7 +101,7 @@ def episode_predictions(agent: Any, episode: Episode, plans: list[PlanRecord] = 
         for h in range(H):
             lg = m.dynamics_logits(f, act[h: T - H + 1 + h])
             f = m.expected_features(fast_softmax(lg))
-        horizon_acc[H - 1:] = (lg.argmax(-1) == idx[H:]).float().mean(-1)
+        horizon_acc[H - 1:] = code_hits(lg, idx[H:]).float().mean(-1)
     seen = torch.nn.functional.one_hot(idx[1:], cfg.num_codes).cumsum(0) > 0  # [T, d, C]
     rewards = np.asarray(episode.rewards, np.float64)
     to_go, g = np.empty(T), 0.0
@@ -111,7 +111,7 @@ def episode_predictions(agent: Any, episode: Episode, plans: list[PlanRecord] = 
     cols = {
         "value.q_chosen": m.q(feat[:-1], act).mean(0) / scale, "value.return_to_go": to_go,
         "reward.predicted": pred_reward, "reward.real": rewards, "reward.error": pred_reward.cpu().numpy() - rewards,
-        "dynamics.next_code_acc": (logits.argmax(-1) == idx[1:]).float().mean(-1), "dynamics.horizon_code_acc": horizon_acc,
+        "dynamics.next_code_acc": code_hits(logits, idx[1:]).float().mean(-1), "dynamics.horizon_code_acc": horizon_acc,
         "dynamics.surprise": surprise, "dynamics.codebook_usage": seen.sum(-1).float().mean(-1) / cfg.num_codes,
     }
     nan = np.full(T, np.nan)

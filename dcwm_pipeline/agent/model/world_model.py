@@ -85,10 +85,15 @@ def code_cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tens
     return (_log_sum_exp(logits).squeeze(-1) - logits.gather(-1, target.unsqueeze(-1)).squeeze(-1)).mean()
 
 
-def code_accuracy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Share of positions whose target code has the highest logit (argmax over 15 codes is ~3x slower than this)."""
+def code_hits(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per position, whether its target code has the highest logit (argmax over 15 codes is ~3x slower than this)."""
     picked = logits.gather(-1, target.unsqueeze(-1)).squeeze(-1)
-    return (picked >= logits.amax(-1)).float().mean()
+    return picked >= logits.amax(-1)
+
+
+def code_accuracy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Share of positions whose target code has the highest logit."""
+    return code_hits(logits, target).float().mean()
 
 
 def bf16_is_fast(device: torch.device) -> bool:
