@@ -1,4 +1,5 @@
-"""Each command's own settings: one frozen dataclass per stage, the one place its defaults are written.
+"""Each command's own settings: one frozen dataclass per stage. A field's default is written here once (and
+`--help` reads it from here); a recipe may set the same key again, and then the recipe's value runs.
 
 This module imports nothing heavy, so the CLI reads its flags' defaults (and `--help`'s "(default: …)") from
 these classes without importing torch. What each stage does with them lives in its module (collect.py,
@@ -7,7 +8,8 @@ training/offline.py, training/online.py, evaluation/evaluate.py).
 Where a setting comes from, lowest first (README "Recipes and presets"): the dataclass default < the preset
 (configs/agent/) < the recipe (configs/recipe/) < the checkpoint < flags. Each kind of setting has one flag:
 `--set` the agent (AgentConfig; planner keys included while training), `--env` the environment protocol
-(EnvConfig), `--plan` how a trained agent plans (model.config.PLANNER_KEYS), named flags the command's own.
+(EnvConfig), `--plan` how a trained agent plans (its planner's settings, agent.planners), named flags the command's own.
+Each field's allowed values are its metadata (`config.setting`), checked when the dataclass is built.
 """
 
 from __future__ import annotations
