@@ -1,4 +1,8 @@
-"""Run one episode of a policy in an environment into a canonical Episode (collection and evaluation share it)."""
+"""The one episode loop: a policy in an environment into a canonical Episode (collect, evaluate and the online loop).
+
+`on_step(t, observation, action, step)` runs after each env step of a single-environment rollout, before the
+policy acts again: the online loop's agent updates go there.
+"""
 
 from __future__ import annotations
 
@@ -7,13 +11,17 @@ from collections.abc import Callable, Iterator, Sequence
 import numpy as np
 
 from dcwm_pipeline.data.episode import Episode
-from dcwm_pipeline.envs.base import Env
+from dcwm_pipeline.envs.base import Env, StepResult
 from dcwm_pipeline.policies.base import Policy
 
+OnStep = Callable[[int, np.ndarray, np.ndarray, StepResult], None]  # (t, observation acted on, action, step result)
 
-def rollout(env: Env, policy: Policy, seed: int, cameras: Sequence[str] = (), image_size: int = 128) -> Episode:
-    """One seeded episode; arrays are preallocated so the loop costs little beyond env and policy."""
-    return rollout_batch([env], policy, [seed], cameras, image_size)[0]
+
+def rollout(env: Env, policy: Policy, seed: int, cameras: Sequence[str] = (), image_size: int = 128,
+            on_step: OnStep | None = None) -> Episode:
+    """One seeded episode; arrays are preallocated so the loop costs little beyond env and policy. `on_step(t,
+    observation, action, step)` after each env step (and its frames), before the next act."""
+    return rollout_batch([env], policy, [seed], cameras, image_size, on_step)[0]
 
 
 def batchable(policy: Policy) -> bool:
@@ -22,14 +30,16 @@ def batchable(policy: Policy) -> bool:
 
 
 def rollout_batch(envs: Sequence[Env], policy: Policy, seeds: Sequence[int], cameras: Sequence[str] = (),
-                  image_size: int = 128) -> list[Episode]:
+                  image_size: int = 128, on_step: OnStep | None = None) -> list[Episode]:
     """Seeded episodes of several environments in lockstep, the policy acting on all their observations at once
     (one batched plan a step instead of one per environment). A policy with `reset_batch` gives each episode its own
     random stream, so each is the episode `rollout` gives alone; an environment that ends early waits, its rows
-    ignored. One environment: the plain per-episode loop, for any policy."""
+    ignored. One environment: the plain per-episode loop, for any policy, with `on_step` (see `rollout`)."""
     E, spec = len(envs), envs[0].spec
     if E > 1 and not batchable(policy):
         raise ValueError(f"{policy.name} does not act on a batch; roll its episodes out one at a time")
+    if E > 1 and on_step is not None:
+        raise ValueError("on_step runs after each step of one environment; roll the episodes out one at a time")
     T = spec.episode_length
     obs = np.empty((E, T + 1, spec.obs_dim), dtype=np.float32)
     actions = np.empty((E, T, spec.act_dim), dtype=np.float32)
@@ -54,6 +64,8 @@ def rollout_batch(envs: Sequence[Env], policy: Policy, seeds: Sequence[int], cam
                 step.reward, step.terminated, step.truncated, step.success)
             for cam in cameras:
                 frames[e][cam][t + 1] = env.render(cam, image_size)
+            if on_step is not None:
+                on_step(t, obs[e, t], actions[e, t], step)
             if step.terminated or step.truncated:
                 done[e], length[e] = True, t + 1
         if done.all():

@@ -132,25 +132,6 @@ def _write_checkpoint(tmp: Path, root: Path, step: int, agent: DCWMAgent, env_id
     return final
 
 
-def prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> bool:
-    """Create the run folder; an existing one needs `resume` (returns True) or `overwrite` (it is replaced)."""
-    resuming = False
-    if run_dir.exists() and not run_dir.is_dir():
-        raise DcwmError(f"--out {run_dir} is a file, not a run folder; give a folder")
-    if run_dir.exists() and any(run_dir.iterdir()):
-        if resume:
-            resolve_checkpoint(run_dir)  # a folder without a checkpoint cannot be resumed
-            resuming = True
-        elif overwrite:
-            shutil.rmtree(run_dir)
-        else:
-            raise DcwmError(f"{run_dir} already exists; pass --resume to continue it or --overwrite to replace it")
-    elif resume:
-        raise DcwmError(f"nothing to resume: {run_dir} has no checkpoint")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    return resuming
-
-
 def resolve_checkpoint(path: str | Path) -> Path:
     """A run folder (its checkpoints/last) or a checkpoint folder → the checkpoint folder."""
     path = Path(path)

@@ -9,7 +9,6 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +16,7 @@ import numpy as np
 import torch
 import yaml
 
+from dcwm_pipeline import run_folder
 from dcwm_pipeline.agent import DCWMAgent, resolve_device
 from dcwm_pipeline.config import build_with_recipe, to_dict
 from dcwm_pipeline.data.replay import ReplayBuffer
@@ -26,8 +26,8 @@ from dcwm_pipeline.model.config import load_agent_config
 from dcwm_pipeline.settings import PretrainConfig
 from dcwm_pipeline.training.checkpoint import (
     load_checkpoint,
-    prepare_run_dir,
     read_checkpoint_info,
+    resolve_checkpoint,
     save_checkpoint,
 )
 from dcwm_pipeline.training.logger import MetricsLogger
@@ -44,13 +44,6 @@ class PretrainResult:
     metrics: dict[str, float]
     seconds: float
     prior_steps: int = 0  # policy-only updates after the model's
-
-
-def _run_dir(cfg: PretrainConfig, task: str) -> Path:
-    if cfg.out:
-        return Path(cfg.out)
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / "pretrain" / f"{stamp}_{task.replace('/', '-')}_{cfg.seed}"
 
 
 def _split(n: int, fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -83,10 +76,10 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
     agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe)
     data = load_datasets(list(cfg.datasets))
     md = data.metadata
-    run_dir = _run_dir(cfg, md.env_id)
+    run_dir = run_folder.run_dir(cfg.out, "pretrain", md.env_id, cfg.preset, cfg.seed)
 
     start_step, prior_done = 0, False
-    if prepare_run_dir(run_dir, cfg.resume, cfg.overwrite):
+    if run_folder.prepare_run_dir(run_dir, cfg.resume, cfg.overwrite, resolve_checkpoint):
         info = read_checkpoint_info(run_dir)
         if info.config != agent_cfg:
             raise DcwmError(f"{run_dir} was trained with preset {info.config.preset!r} and other settings; "

@@ -11,8 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import replace
-from datetime import datetime
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -20,11 +19,13 @@ import numpy as np
 import torch
 import yaml
 
+from dcwm_pipeline import run_folder
 from dcwm_pipeline.agent import DCWMAgent, resolve_device
 from dcwm_pipeline.config import build_with_recipe, to_dict
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode
 from dcwm_pipeline.data.replay import Batch, ReplayBuffer
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
+from dcwm_pipeline.envs.base import Env, EnvConfig, EnvSpec, StepResult
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.model.config import AgentConfig, load_agent_config
 from dcwm_pipeline.policies import RandomPolicy
@@ -32,11 +33,12 @@ from dcwm_pipeline.policies.agent_policy import AgentPolicy
 from dcwm_pipeline.rollout import batch_size_for, rollout, rollout_seeds
 from dcwm_pipeline.settings import EVAL_SEED_BASE, SCRATCH_RECIPE, FinetuneConfig
 from dcwm_pipeline.training.checkpoint import (
+    CheckpointInfo,
     check_resumable,
     load_checkpoint,
     load_replay_arrays,
-    prepare_run_dir,
     read_checkpoint_info,
+    resolve_checkpoint,
     save_checkpoint,
 )
 from dcwm_pipeline.training.logger import MetricsLogger
@@ -98,209 +100,290 @@ def mixed_batch(offline: ReplayBuffer | None, online: ReplayBuffer, size: int, r
     return Batch(*(np.concatenate([getattr(p, f) for p in parts]) for f in Batch.__dataclass_fields__))
 
 
-def _run_dir(cfg: FinetuneConfig, task: str) -> Path:
-    if cfg.out:
-        return Path(cfg.out)
-    kind = "scratch" if cfg.from_scratch else "finetune"
-    return Path("runs") / "finetune" / f"{datetime.now():%Y%m%d-%H%M%S}_{task}_{kind}_{cfg.seed}"
-
-
-def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None] | None = None) -> dict[str, Any]:
+def check_finetune(cfg: FinetuneConfig) -> None:
+    """The options that need nothing read: where to start, the budget, the batch mix, how to act."""
     if cfg.from_scratch == (cfg.checkpoint is not None):
         raise DcwmError("give either --checkpoint RUN_OR_CKPT or --from-scratch")
     if cfg.steps < 1 or not 0.0 <= cfg.offline_ratio <= 1.0:
         raise DcwmError("--steps must be ≥ 1 and --offline-ratio in [0, 1]")
     check_act(cfg.act)
+
+
+def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None] | None = None) -> dict[str, Any]:
+    """Act → step → update (after each step, in `rollout`'s hook) → store → evaluate → checkpoint, episode by episode,
+    until `cfg.steps` env steps; `on_episode(row)` after each episode's row is logged."""
+    check_finetune(cfg)
     prefix, task = parse_env_id(cfg.task)
     info = read_checkpoint_info(cfg.checkpoint) if cfg.checkpoint is not None else None
     # The protocol: configs/env/ < the checkpoint's (a fine-tuned one's) < --env; checked before a folder is made.
     protocol = load_env_config(prefix, cfg.env, trained=info.env if info else None)
-    run_dir = _run_dir(cfg, task)
-    resuming = prepare_run_dir(run_dir, cfg.resume, cfg.overwrite)
+    kind = "scratch" if cfg.from_scratch else "finetune"
+    run_dir = run_folder.run_dir(cfg.out, "finetune", f"{prefix}/{task}", kind, cfg.seed)
+    resuming = run_folder.prepare_run_dir(run_dir, cfg.resume, cfg.overwrite, resolve_checkpoint)
     if resuming:
         done = check_resumable(run_dir)
         if done.extra["env_steps"] >= cfg.steps:  # a complete run: nothing to do and nothing written, so re-running is safe
             return {"run_dir": run_dir, "env_steps": done.extra["env_steps"], "episodes": done.extra["episode"], "last": {},
                     "seconds": 0.0, "complete": True}
-        if done.env:  # a resumed run keeps the protocol it ran in (runs from before it was recorded: as given)
-            protocol = load_env_config(prefix, cfg.env, trained=done.env)
-            changed = [k for k, v in to_dict(load_env_config(prefix, trained=done.env)).items() if getattr(protocol, k) != v]
-            if changed:
-                raise DcwmError(f"{run_dir} ran with {', '.join(f'{k}={done.env.get(k)}' for k in changed)}; resume it with the "
-                                "same --env values, or none")
+        protocol = _resumed_protocol(cfg, prefix, run_dir, done.env, protocol)
     env = make_env(f"{prefix}/{task}", protocol)
-    eval_envs = [env]
-    spec = env.spec
-    device = resolve_device(cfg.device)
-
-    # ---- agent and offline data
-    offline: ReplayBuffer | None = None
-    datasets: list[dict[str, Any]] = []
-    if info is not None:
-        if (info.obs_dim, info.act_dim) != (spec.obs_dim, spec.act_dim):
-            raise DcwmError(f"checkpoint {cfg.checkpoint} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit "
-                            f"{spec.env_id} (obs {spec.obs_dim}, action {spec.act_dim})")
-        if cfg.recipe is not None and cfg.recipe != info.config.recipe:
-            raise DcwmError(f"{cfg.checkpoint} was pretrained with the {info.config.recipe!r} recipe; a checkpoint keeps its "
-                            "recipe (change single settings with --set)")
-        agent_cfg = load_agent_config(info.config.preset, {**to_dict(info.config), **cfg.overrides})
-        agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
-        agent, _ = load_checkpoint(info.path, agent=agent)
-        datasets = info.datasets
-        if datasets and cfg.offline_ratio > 0:
-            from dcwm_pipeline.data.sources import load_datasets
-
-            data = load_datasets([d["path"] for d in datasets], expect_dims=(spec.obs_dim, spec.act_dim))
-            offline = ReplayBuffer(spec.obs_dim, spec.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma)
-            for ep in data.episodes:
-                offline.add(ep)
-    else:
-        agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe or SCRATCH_RECIPE)
-        agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
-    online = ReplayBuffer(spec.obs_dim, spec.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma)
-    rng = np.random.default_rng(cfg.seed)
-    state = {"env_steps": 0, "episode": 0, "next_eval": cfg.eval_every, "next_checkpoint": cfg.checkpoint_every,
-             "stats_set": cfg.checkpoint is not None}  # the start-up is done (name kept: earlier runs' checkpoints hold it)
-    if resuming:
-        rinfo = read_checkpoint_info(run_dir)
-        if rinfo.env_id != spec.env_id or replace(rinfo.config, mppi_trust_radius=agent_cfg.mppi_trust_radius) != agent_cfg:
-            raise DcwmError(f"{run_dir} holds a run of {rinfo.env_id} with other settings; resume with the same task and options")
-        agent, _ = load_checkpoint(run_dir, agent=agent)
-        online.load_state_arrays(load_replay_arrays(run_dir) or {"obs": np.zeros((0, spec.obs_dim)), "act": np.zeros((0, spec.act_dim)),
-                                                                "rew": np.zeros(0), "term": np.zeros(0, bool), "lengths": np.zeros(0, int)})
-        state.update({k: rinfo.extra[k] for k in state})
-        rng.bit_generator.state = rinfo.extra["numpy_rng"]
-
-    (run_dir / "config.yaml").write_text(yaml.safe_dump({"command": "finetune", "finetune": to_dict(cfg), "agent": to_dict(agent_cfg),
-                                                         "env_id": spec.env_id, "env": to_dict(protocol), "offline_datasets": datasets},
-                                                        sort_keys=False))
-    logger = MetricsLogger(run_dir, METRICS, resume_step=state["env_steps"] if resuming else None)
-    recorder = None
-    if cfg.record:
-        from dcwm_pipeline.data import create_writer
-
-        fmt = "mcap" if cfg.record.endswith(".mcap") else "hdf5"
-        md = DatasetMetadata(env_id=spec.env_id, suite=spec.suite, task=spec.task, obs_dim=spec.obs_dim, act_dim=spec.act_dim,
-                             action_repeat=spec.action_repeat, control_freq=spec.control_freq, max_episode_steps=spec.episode_length,
-                             has_success=spec.has_success, policy={"policy": "dcwm-finetune", "checkpoint": cfg.checkpoint},
-                             seed=cfg.seed)
-        record_path = Path(cfg.record)
-        if resuming and record_path.exists():
-            record_path = record_path.with_name(f"{record_path.stem}_from{state['env_steps']}{record_path.suffix}")
-        recorder = create_writer(fmt, record_path, md, overwrite=cfg.overwrite)
-
-    def checkpoint() -> None:
-        save_checkpoint(run_dir, state["env_steps"], agent, spec.env_id, datasets, replay=online.state_arrays() if online.episodes else None,
-                        extra={**state, "numpy_rng": rng.bit_generator.state}, env=to_dict(protocol))
-
-    def evaluate_now(log_dir: Path | None = None) -> dict[str, float]:
-        policy = AgentPolicy(agent, cfg.act)
-        if log_dir is not None:  # the same episodes, with the camera and the planner's picture kept
-            from dcwm_pipeline.model_log import PlanRecorder, log_episode
-
-            recorder, camera = PlanRecorder(policy), "corner2" if "corner2" in spec.cameras else spec.cameras[0]
-            eps = []
-            for k in range(cfg.eval_episodes):
-                seed = EVAL_SEED_BASE + cfg.seed * 1000 + k
-                eps.append(rollout(env, recorder, seed, (camera,), 128))
-                log_episode(log_dir / f"episode_{k:03d}_seed{seed}.mcap", agent, eps[-1], recorder.plans, spec, camera,
-                            {"checkpoint": str(run_dir), "mode": cfg.act, "env_steps": state["env_steps"]},
-                            overwrite=True)  # a resumed run redoes an evaluation its kill cut short
-        else:
-            seeds = [EVAL_SEED_BASE + cfg.seed * 1000 + k for k in range(cfg.eval_episodes)]
-            eps = list(rollout_seeds(eval_envs, lambda: make_env(f"{prefix}/{task}", protocol), policy, seeds,
-                                     batch_size_for(device)))  # planned together (`rollout.batch_size_for`)
-        return {"eval_success_any": float(np.mean([e.success_any for e in eps])),
-                "eval_success_final": float(np.mean([e.success_final for e in eps])),
-                "eval_return": float(np.mean([e.total_return for e in eps]))}
-
-    t0 = time.perf_counter()
-    last: dict[str, float] = {}
-    log_block = state["env_steps"] // cfg.log_model_every if cfg.log_model_every else 0  # log when a multiple of K is passed
+    pool = [env]  # and the environments of batched evaluations, made when first needed
     try:
-        while state["env_steps"] < cfg.steps:
-            ep_index = state["episode"]
-            seed = cfg.seed * 1_000_000 + ep_index
-            seed_phase = cfg.seed_episodes if cfg.from_scratch else 0
-            learning = offline is not None or online.num_slices > 0 and ep_index >= seed_phase
-            random_phase = ep_index < seed_phase
-            std = explore_std(agent_cfg, ep_index - seed_phase)
-            if agent_cfg.trust_radius_end is not None:  # checkpoints and evaluations keep the radius reached so far
-                agent.set_planner(mppi_trust_radius=trust_radius(agent_cfg, ep_index - seed_phase))
-            if random_phase:
-                episode = rollout(env, RandomPolicy(spec.act_dim), seed)
-            else:
-                if not state["stats_set"] and online.episodes:
-                    if agent_cfg.obs_norm:
-                        mean, sd = online.obs_stats()
-                        agent.model.set_obs_stats(torch.as_tensor(mean, device=device), torch.as_tensor(sd, device=device))
-                    # The reference's start-up: one update per random seed step before the first planned episode.
-                    burst = len(online) * cfg.updates_per_step
-                    for i in range(burst):
-                        last.update(agent.update(mixed_batch(offline, online, agent.cfg.batch_size, cfg.offline_ratio, rng),
-                                                 log=i == burst - 1))
-                    state["stats_set"] = True
-                episode, metrics = _learning_episode(env, agent, offline, online, cfg, seed, std, rng, learning)
-                last.update(metrics)
-            online.add(episode)
+        run = _set_up(cfg, info, env, pool, protocol, run_dir, resuming)
+        logger = MetricsLogger(run_dir, METRICS, resume_step=run.state["env_steps"] if resuming else None)
+        recorder = _recorder(run, resuming)
+        t0, last, row = time.perf_counter(), {}, {}
+        agent, agent_cfg, state = run.agent, run.agent_cfg, run.state
+        try:
+            while state["env_steps"] < cfg.steps:
+                ep_index = state["episode"]
+                seed_phase = cfg.seed_episodes if cfg.from_scratch else 0
+                std = explore_std(agent_cfg, ep_index - seed_phase)
+                if agent_cfg.trust_radius_end is not None:  # checkpoints and evaluations keep the radius reached so far
+                    agent.set_planner(mppi_trust_radius=trust_radius(agent_cfg, ep_index - seed_phase))
+                episode = _episode(run, ep_index, seed_phase, std, last)  # act → step → update
+                run.online.add(episode)  # store
+                if recorder is not None:
+                    recorder.write(episode)
+                state["env_steps"] += episode.length * run.spec.action_repeat
+                state["episode"] += 1
+                row = _row(state, episode, 1.0 if ep_index < seed_phase else std, last, t0)
+                if state["env_steps"] >= state["next_eval"] or state["env_steps"] >= cfg.steps:  # evaluate
+                    row.update(_evaluate(run, _model_log_dir(run)))
+                    state["next_eval"] += cfg.eval_every
+                logger.log(state["env_steps"], row)
+                if on_episode is not None:
+                    on_episode(row)
+                if state["env_steps"] >= state["next_checkpoint"] and state["env_steps"] < cfg.steps:  # checkpoint
+                    _checkpoint(run)
+                    state["next_checkpoint"] += cfg.checkpoint_every
+            _checkpoint(run)
+        finally:
+            logger.close()
             if recorder is not None:
-                recorder.write(episode)
-            state["env_steps"] += episode.length * spec.action_repeat
-            state["episode"] += 1
-            row = {"env_step": state["env_steps"], "episode": state["episode"], "episode_return": episode.total_return,
-                   "episode_success_any": float(episode.success_any), "episode_success_final": float(episode.success_final),
-                   "explore_std": 1.0 if random_phase else std, "env_steps_per_s": state["env_steps"] / (time.perf_counter() - t0),
-                   "elapsed_s": time.perf_counter() - t0, **{k: v for k, v in last.items() if k in METRICS}}
-            if state["env_steps"] >= state["next_eval"] or state["env_steps"] >= cfg.steps:
-                log_dir = None
-                if cfg.log_model_every and state["env_steps"] // cfg.log_model_every > log_block:
-                    log_block = state["env_steps"] // cfg.log_model_every
-                    log_dir = run_dir / "model_logs" / str(state["env_steps"])
-                row.update(evaluate_now(log_dir))
-                state["next_eval"] += cfg.eval_every
-            logger.log(state["env_steps"], row)
-            if on_episode is not None:
-                on_episode(row)
-            if state["env_steps"] >= state["next_checkpoint"] and state["env_steps"] < cfg.steps:
-                checkpoint()
-                state["next_checkpoint"] += cfg.checkpoint_every
-        checkpoint()
+                recorder.close()
     finally:
-        logger.close()
-        if recorder is not None:
-            recorder.close()
-        for made in eval_envs:
+        for made in pool:
             made.close()
     return {"run_dir": run_dir, "env_steps": state["env_steps"], "episodes": state["episode"], "last": row,
             "seconds": time.perf_counter() - t0, "complete": False}
 
 
-def _learning_episode(env, agent: DCWMAgent, offline, online, cfg: FinetuneConfig, seed: int, std: float,
-                      rng: np.random.Generator, learning: bool) -> tuple[Episode, dict[str, float]]:
-    """One episode acting with MPPI (or the prior policy, `act`) + exploration noise, `updates_per_step` updates after
-    each agent step."""
-    policy = AgentPolicy(agent, cfg.act, explore_std=std)
-    spec = env.spec
-    T = spec.episode_length
-    obs = np.empty((T + 1, spec.obs_dim), np.float32)
-    act = np.empty((T, spec.act_dim), np.float32)
-    rew = np.empty(T, np.float32)
-    term, trunc, succ = np.zeros(T, bool), np.zeros(T, bool), np.zeros(T, bool)
-    policy.reset(seed)
-    obs[0] = env.reset(seed)
+@dataclass
+class OnlineRun:
+    """What the online loop works on: its folder, environment and protocol, the agent with its offline data and
+    online buffer, the numpy stream its batches are drawn from, and the loop's counters (`state`, which every
+    checkpoint saves and `--resume` restores)."""
+
+    cfg: FinetuneConfig
+    run_dir: Path
+    env: Env
+    pool: list[Env]  # env, and those of batched evaluations (`rollout_seeds` grows it)
+    protocol: EnvConfig
+    device: torch.device
+    agent: DCWMAgent
+    agent_cfg: AgentConfig
+    offline: ReplayBuffer | None
+    online: ReplayBuffer
+    datasets: list[dict[str, Any]]
+    rng: np.random.Generator
+    state: dict[str, Any]
+    log_block: int = 0  # model logs are written when env_steps passes a multiple of log_model_every
+
+    @property
+    def spec(self) -> EnvSpec:
+        return self.env.spec
+
+
+def _resumed_protocol(cfg: FinetuneConfig, prefix: str, run_dir: Path, trained: dict[str, Any], protocol: EnvConfig) -> EnvConfig:
+    """A resumed run keeps the protocol it ran in (runs from before it was recorded: as given); other --env values are refused."""
+    if not trained:
+        return protocol
+    protocol = load_env_config(prefix, cfg.env, trained=trained)
+    changed = [k for k, v in to_dict(load_env_config(prefix, trained=trained)).items() if getattr(protocol, k) != v]
+    if changed:
+        raise DcwmError(f"{run_dir} ran with {', '.join(f'{k}={trained.get(k)}' for k in changed)}; resume it with the "
+                        "same --env values, or none")
+    return protocol
+
+
+def _set_up(cfg: FinetuneConfig, info: CheckpointInfo | None, env: Env, pool: list[Env], protocol: EnvConfig, run_dir: Path,
+            resuming: bool) -> OnlineRun:
+    """The agent (from the checkpoint, or new), its offline data, the online buffer and the loop state; a resumed
+    run's from its last checkpoint. Then the run's config.yaml."""
+    spec, device = env.spec, resolve_device(cfg.device)
+    offline, datasets = None, []
+    if info is not None:
+        agent_cfg, agent, offline, datasets = _load_pretrained(cfg, info, spec, device)
+    else:
+        agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe or SCRATCH_RECIPE)
+        agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
+    state = {"env_steps": 0, "episode": 0, "next_eval": cfg.eval_every, "next_checkpoint": cfg.checkpoint_every,
+             "stats_set": cfg.checkpoint is not None}  # the start-up is done (name kept: earlier runs' checkpoints hold it)
+    run = OnlineRun(cfg, run_dir, env, pool, protocol, device, agent, agent_cfg, offline, _buffer(spec, agent_cfg), datasets,
+                    np.random.default_rng(cfg.seed), state)
+    if resuming:
+        _resume(run)
+    run.log_block = state["env_steps"] // cfg.log_model_every if cfg.log_model_every else 0
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(
+        {"command": "finetune", "finetune": to_dict(cfg), "agent": to_dict(agent_cfg), "env_id": spec.env_id,
+         "env": to_dict(protocol), "offline_datasets": datasets}, sort_keys=False))
+    return run
+
+
+def _buffer(spec: EnvSpec, agent_cfg: AgentConfig) -> ReplayBuffer:
+    return ReplayBuffer(spec.obs_dim, spec.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma)
+
+
+def _load_pretrained(cfg: FinetuneConfig, info: CheckpointInfo, spec: EnvSpec, device: torch.device
+                     ) -> tuple[AgentConfig, DCWMAgent, ReplayBuffer | None, list[dict[str, Any]]]:
+    """The pretrained agent (its recipe kept, --set over its settings), the offline data it was trained on (a buffer
+    of it, None when --offline-ratio is 0 or it has none) and their records."""
+    if (info.obs_dim, info.act_dim) != (spec.obs_dim, spec.act_dim):
+        raise DcwmError(f"checkpoint {cfg.checkpoint} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit "
+                        f"{spec.env_id} (obs {spec.obs_dim}, action {spec.act_dim})")
+    if cfg.recipe is not None and cfg.recipe != info.config.recipe:
+        raise DcwmError(f"{cfg.checkpoint} was pretrained with the {info.config.recipe!r} recipe; a checkpoint keeps its "
+                        "recipe (change single settings with --set)")
+    agent_cfg = load_agent_config(info.config.preset, {**to_dict(info.config), **cfg.overrides})
+    agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
+    agent, _ = load_checkpoint(info.path, agent=agent)
+    offline = None
+    if info.datasets and cfg.offline_ratio > 0:
+        from dcwm_pipeline.data.sources import load_datasets
+
+        data = load_datasets([d["path"] for d in info.datasets], expect_dims=(spec.obs_dim, spec.act_dim))
+        offline = _buffer(spec, agent_cfg)
+        for ep in data.episodes:
+            offline.add(ep)
+    return agent_cfg, agent, offline, info.datasets
+
+
+def _resume(run: OnlineRun) -> None:
+    """The agent, online buffer, counters and numpy stream of the run's last checkpoint (same task and settings only)."""
+    spec = run.spec
+    rinfo = read_checkpoint_info(run.run_dir)
+    if rinfo.env_id != spec.env_id or replace(rinfo.config, mppi_trust_radius=run.agent_cfg.mppi_trust_radius) != run.agent_cfg:
+        raise DcwmError(f"{run.run_dir} holds a run of {rinfo.env_id} with other settings; resume with the same task and options")
+    run.agent, _ = load_checkpoint(run.run_dir, agent=run.agent)
+    run.online.load_state_arrays(load_replay_arrays(run.run_dir) or {
+        "obs": np.zeros((0, spec.obs_dim)), "act": np.zeros((0, spec.act_dim)), "rew": np.zeros(0), "term": np.zeros(0, bool),
+        "lengths": np.zeros(0, int)})
+    run.state.update({k: rinfo.extra[k] for k in run.state})
+    run.rng.bit_generator.state = rinfo.extra["numpy_rng"]
+
+
+def _recorder(run: OnlineRun, resuming: bool) -> Any:
+    """The `--record` dataset writer (None without it); a resumed run records into a new file beside an existing one."""
+    cfg, spec = run.cfg, run.spec
+    if not cfg.record:
+        return None
+    from dcwm_pipeline.data import create_writer
+
+    fmt = "mcap" if cfg.record.endswith(".mcap") else "hdf5"
+    md = DatasetMetadata(env_id=spec.env_id, suite=spec.suite, task=spec.task, obs_dim=spec.obs_dim, act_dim=spec.act_dim,
+                         action_repeat=spec.action_repeat, control_freq=spec.control_freq, max_episode_steps=spec.episode_length,
+                         has_success=spec.has_success, policy={"policy": "dcwm-finetune", "checkpoint": cfg.checkpoint},
+                         seed=cfg.seed)
+    record_path = Path(cfg.record)
+    if resuming and record_path.exists():
+        record_path = record_path.with_name(f"{record_path.stem}_from{run.state['env_steps']}{record_path.suffix}")
+    return create_writer(fmt, record_path, md, overwrite=cfg.overwrite)
+
+
+def _episode(run: OnlineRun, ep_index: int, seed_phase: int, std: float, last: dict[str, float]) -> Episode:
+    """Episode `ep_index`: one of the random seed episodes from scratch, else the agent's with its updates after each
+    step (after the start-up's, before the first); the updates' last metrics go into `last`."""
+    seed = run.cfg.seed * 1_000_000 + ep_index
+    if ep_index < seed_phase:
+        return rollout(run.env, RandomPolicy(run.spec.act_dim), seed)
+    if not run.state["stats_set"] and run.online.episodes:
+        last.update(_start_up(run))
+    learning = run.offline is not None or run.online.num_slices > 0 and ep_index >= seed_phase
+    episode, metrics = _learning_episode(run.env, run.agent, run.offline, run.online, run.cfg, seed, std, run.rng, learning)
+    last.update(metrics)
+    return episode
+
+
+def _start_up(run: OnlineRun) -> dict[str, float]:
+    """The reference's start-up before the first planned episode from scratch: observation statistics from the random
+    seed episodes, then one update per seed step; the last update's metrics."""
+    cfg, agent, online = run.cfg, run.agent, run.online
+    if run.agent_cfg.obs_norm:
+        mean, sd = online.obs_stats()
+        agent.model.set_obs_stats(torch.as_tensor(mean, device=run.device), torch.as_tensor(sd, device=run.device))
     metrics: dict[str, float] = {}
-    for t in range(T):
-        act[t] = policy.act(obs[t])
-        step = env.step(act[t])
-        obs[t + 1], rew[t], term[t], trunc[t], succ[t] = step.observation, step.reward, step.terminated, step.truncated, step.success
+    burst = len(online) * cfg.updates_per_step
+    for i in range(burst):
+        metrics.update(agent.update(mixed_batch(run.offline, online, agent.cfg.batch_size, cfg.offline_ratio, run.rng),
+                                    log=i == burst - 1))
+    run.state["stats_set"] = True
+    return metrics
+
+
+def _learning_episode(env: Env, agent: DCWMAgent, offline: ReplayBuffer | None, online: ReplayBuffer, cfg: FinetuneConfig,
+                      seed: int, std: float, rng: np.random.Generator, learning: bool) -> tuple[Episode, dict[str, float]]:
+    """One episode acting with MPPI (or the prior policy, `act`) + exploration noise, `updates_per_step` updates after
+    each env step (`rollout`'s hook: after the step, before the next act); the last update's metrics."""
+    T = env.spec.episode_length
+    metrics: dict[str, float] = {}
+
+    def update(t: int, observation: np.ndarray, action: np.ndarray, step: StepResult) -> None:
+        nonlocal metrics
         ends = step.terminated or step.truncated or t == T - 1
-        if learning:  # the episode's row reports its last update's metrics: only that one computes them
-            for i in range(cfg.updates_per_step):
-                logs = ends and i == cfg.updates_per_step - 1
-                metrics = agent.update(mixed_batch(offline, online, agent.cfg.batch_size, cfg.offline_ratio, rng), log=logs) or metrics
-        if ends:
-            break
-    n = t + 1
-    trunc[t] = trunc[t] or not term[t]
-    ep = Episode(obs[: n + 1], act[:n], rew[:n], term[:n], trunc[:n], succ[:n], info={"seed": int(seed), "explore_std": std})
-    return ep, metrics
+        for i in range(cfg.updates_per_step):  # the episode's row reports its last update's metrics: only that one computes them
+            logs = ends and i == cfg.updates_per_step - 1
+            metrics = agent.update(mixed_batch(offline, online, agent.cfg.batch_size, cfg.offline_ratio, rng), log=logs) or metrics
+
+    episode = rollout(env, AgentPolicy(agent, cfg.act, explore_std=std), seed, on_step=update if learning else None)
+    return replace(episode, info={"seed": int(seed), "explore_std": std}), metrics
+
+
+def _row(state: dict[str, Any], episode: Episode, std: float, last: dict[str, float], t0: float) -> dict[str, Any]:
+    """The episode's row of metrics.csv: counters, its return and success, the exploration, speed, the last update's metrics."""
+    return {"env_step": state["env_steps"], "episode": state["episode"], "episode_return": episode.total_return,
+            "episode_success_any": float(episode.success_any), "episode_success_final": float(episode.success_final),
+            "explore_std": std, "env_steps_per_s": state["env_steps"] / (time.perf_counter() - t0),
+            "elapsed_s": time.perf_counter() - t0, **{k: v for k, v in last.items() if k in METRICS}}
+
+
+def _model_log_dir(run: OnlineRun) -> Path | None:
+    """Where this evaluation's model logs go: <run>/model_logs/<env_step>/ at the first one past a multiple of
+    log_model_every; None otherwise."""
+    every, steps = run.cfg.log_model_every, run.state["env_steps"]
+    if not every or steps // every <= run.log_block:
+        return None
+    run.log_block = steps // every
+    return run.run_dir / "model_logs" / str(steps)
+
+
+def _evaluate(run: OnlineRun, log_dir: Path | None = None) -> dict[str, float]:
+    """eval_episodes seeded episodes of the agent as it is (no exploration); with `log_dir`, one at a time with the
+    camera and the planner's picture kept (model logs)."""
+    cfg, spec, agent = run.cfg, run.spec, run.agent
+    policy = AgentPolicy(agent, cfg.act)
+    seeds = [EVAL_SEED_BASE + cfg.seed * 1000 + k for k in range(cfg.eval_episodes)]
+    if log_dir is not None:
+        from dcwm_pipeline.model_log import PlanRecorder, log_episode
+
+        recorder, camera = PlanRecorder(policy), "corner2" if "corner2" in spec.cameras else spec.cameras[0]
+        eps = []
+        for k, seed in enumerate(seeds):
+            eps.append(rollout(run.env, recorder, seed, (camera,), 128))
+            log_episode(log_dir / f"episode_{k:03d}_seed{seed}.mcap", agent, eps[-1], recorder.plans, spec, camera,
+                        {"checkpoint": str(run.run_dir), "mode": cfg.act, "env_steps": run.state["env_steps"]},
+                        overwrite=True)  # a resumed run redoes an evaluation its kill cut short
+    else:
+        eps = list(rollout_seeds(run.pool, lambda: make_env(spec.env_id, run.protocol), policy, seeds,
+                                 batch_size_for(run.device)))  # planned together (`rollout.batch_size_for`)
+    return {"eval_success_any": float(np.mean([e.success_any for e in eps])),
+            "eval_success_final": float(np.mean([e.success_final for e in eps])),
+            "eval_return": float(np.mean([e.total_return for e in eps]))}
+
+
+def _checkpoint(run: OnlineRun) -> None:
+    """The agent with the online buffer and the loop state (counters, numpy stream), so `--resume` loses only the
+    unfinished episode."""
+    save_checkpoint(run.run_dir, run.state["env_steps"], run.agent, run.spec.env_id, run.datasets,
+                    replay=run.online.state_arrays() if run.online.episodes else None,
+                    extra={**run.state, "numpy_rng": run.rng.bit_generator.state}, env=to_dict(run.protocol))
