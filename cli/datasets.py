@@ -191,7 +191,7 @@ def stats_command(
     """
     from dcwm_pipeline.data.hub import is_hub_path, parse_hub_path
     from dcwm_pipeline.data.stats import dataset_stats, plot_histograms
-    from dcwm_pipeline.errors import DcwmError
+    from dcwm_pipeline.run_folder import already_exists
 
     if out is None:
         if is_hub_path(path):
@@ -203,7 +203,7 @@ def stats_command(
     note_output(out)
     existing = [p for p in (out / "episode_lengths.png", out / "success.png") if p.exists()]
     if existing and not overwrite:
-        raise DcwmError(f"{existing[0]} already exists; pass --overwrite to replace it")
+        raise already_exists(existing[0])
     with open_dataset(path) as reader:
         stats = dataset_stats(reader)
         title = reader.metadata.env_id

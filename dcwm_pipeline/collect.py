@@ -16,6 +16,7 @@ from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.policies import make_policy
 from dcwm_pipeline.rollout import rollout
+from dcwm_pipeline.run_folder import already_exists
 from dcwm_pipeline.settings import CollectConfig
 
 
@@ -68,7 +69,7 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
         paths = [out / f"{config.stem(task)}{FORMATS[fmt].extension}" for fmt in formats]
         for p in paths:  # check every output before creating any, so a refusal writes nothing
             if p.exists() and not config.overwrite:
-                raise DcwmError(f"{p} already exists; pass --overwrite to replace it")
+                raise already_exists(p)
         writers = []
         finished = False
         try:

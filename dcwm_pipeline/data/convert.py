@@ -18,6 +18,7 @@ from pathlib import Path
 from dcwm_pipeline.data import FORMATS, DatasetMetadata, DatasetReader, Episode, create_writer, open_dataset
 from dcwm_pipeline.data.files import replace_path
 from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.run_folder import already_exists
 
 
 @dataclass
@@ -41,7 +42,7 @@ def check_output(out: Path, overwrite: bool, sources: list[Path] = ()) -> None:
         if Path(src).exists() and out.exists() and out.resolve() == Path(src).resolve():
             raise DcwmError(f"--out {out} is the source dataset; write to another path")
     if (out.exists() or out.is_symlink()) and not overwrite:
-        raise DcwmError(f"{out} already exists; pass --overwrite to replace it")
+        raise already_exists(out)
 
 
 def write_dataset(episodes: Iterable[Episode], fmt: str, out: Path, metadata: DatasetMetadata, config_text: str = "",

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.run_folder import already_exists
 
 
 def check_file_name(name: str, what: str) -> str:
@@ -23,7 +24,7 @@ def prepare_output(path: Path, overwrite: bool) -> Path:
     path = Path(path)
     if path.exists() or path.is_symlink():
         if not overwrite:
-            raise DcwmError(f"{path} already exists; pass --overwrite to replace it")
+            raise already_exists(path)
         if path.is_dir() and not path.is_symlink():
             shutil.rmtree(path)
         else:
@@ -44,7 +45,7 @@ def replace_path(src: Path, dst: Path, overwrite: bool) -> None:
     backup = None
     if dst.exists() or dst.is_symlink():
         if not overwrite:
-            raise DcwmError(f"{dst} already exists; pass --overwrite to replace it")
+            raise already_exists(dst)
         backup = dst.with_name(f".{dst.name}.old")
         _remove(backup)
         os.replace(dst, backup)

@@ -37,6 +37,7 @@ from dcwm_pipeline.data import schema
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode, episode_from_arrays
 from dcwm_pipeline.data.files import prepare_output, replace_path
 from dcwm_pipeline.errors import DcwmError, short
+from dcwm_pipeline.run_folder import already_exists
 
 CODEBASE_VERSION = "v3.0"
 DCWM_META = "meta/dcwm.json"
@@ -101,7 +102,7 @@ class LeRobotWriter:
                  repo_id: str | None = None) -> None:
         self.path = Path(path)
         if (self.path.exists() or self.path.is_symlink()) and not overwrite:
-            raise DcwmError(f"{self.path} already exists; pass --overwrite to replace it")
+            raise already_exists(self.path)
         self.metadata = metadata
         self._config_text = config_text
         self._overwrite = overwrite

@@ -29,6 +29,7 @@ from dcwm_pipeline.data import schema
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode, episode_from_arrays
 from dcwm_pipeline.data.files import prepare_output, replace_path
 from dcwm_pipeline.errors import DcwmError, short
+from dcwm_pipeline.run_folder import already_exists
 
 DCWM_KEY = "dcwm"
 
@@ -82,7 +83,7 @@ class MinariWriter:
         self.path = Path(path)
         self.dataset_id = check_dataset_id(self.path.name)
         if (self.path.exists() or self.path.is_symlink()) and not overwrite:
-            raise DcwmError(f"{self.path} already exists; pass --overwrite to replace it")
+            raise already_exists(self.path)
         self.metadata, self._config_text, self._overwrite = metadata, config_text, overwrite
         self._infos: list[dict] = []
         self._partial = prepare_output(self.path.with_name(self.path.name + ".partial"), overwrite=True)

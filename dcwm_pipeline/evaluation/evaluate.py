@@ -7,15 +7,15 @@ import csv
 import itertools
 import json
 import os
-import shutil
 import time
 from collections.abc import Callable, Iterator
-from datetime import datetime
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from dcwm_pipeline import run_folder
 from dcwm_pipeline.config import to_dict
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
 from dcwm_pipeline.errors import DcwmError
@@ -28,12 +28,6 @@ from dcwm_pipeline.evaluation.plots import (
 from dcwm_pipeline.evaluation.video import write_mp4
 from dcwm_pipeline.rollout import batch_size_for, rollout_seeds
 from dcwm_pipeline.settings import EvaluateConfig
-
-
-def _out_dir(cfg: EvaluateConfig, task: str) -> Path:
-    if cfg.out:
-        return Path(cfg.out)
-    return Path("runs") / "evaluate" / f"{datetime.now():%Y%m%d-%H%M%S}_{task}_{cfg.seed}"
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
@@ -69,7 +63,8 @@ def lerobot_summary(env_id: str, rows: list[dict[str, Any]], max_rewards: list[f
     }
 
 
-def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
+def check_evaluate(cfg: EvaluateConfig) -> None:
+    """The options that need nothing read: what acts, how many episodes and videos, the mode, the model log."""
     if (cfg.checkpoint is None) == (cfg.policy is None):
         raise DcwmError("give either --checkpoint or --policy (scripted|random)")
     if cfg.planner and cfg.checkpoint is None:
@@ -82,6 +77,23 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
         raise DcwmError(f"unknown --mode {cfg.mode!r}; use mppi or policy")
     if cfg.log_model and cfg.checkpoint is None:
         raise DcwmError("--log-model logs a world model's predictions; it needs --checkpoint")
+
+
+@dataclass
+class Actor:
+    """What an evaluation runs: a checkpoint's agent (MPPI or its prior policy) or a reference policy."""
+
+    policy: Any
+    agent: Any = None  # the checkpoint's DCWMAgent
+    run_dir: Path | None = None  # the checkpoint's run folder (its metrics.csv gives the learning curve)
+    env_steps: int = 0  # online env steps the checkpoint was fine-tuned for
+    label: str = ""
+
+
+def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """cfg.episodes seeded episodes (seed, seed + 1, …) → <out>/metrics.csv, eval_info.json, videos/, plots/; with a
+    checkpoint also its baselines on the same seeds. `on_episode(i, row)` after each episode."""
+    check_evaluate(cfg)
     trained = None
     if cfg.checkpoint is not None:
         from dcwm_pipeline.training.checkpoint import read_checkpoint_info
@@ -97,105 +109,126 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
     try:
         if (cfg.videos or cfg.log_model) and cfg.camera not in env.spec.cameras:
             raise DcwmError(f"unknown camera {cfg.camera!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}")
-        run_dir, env_steps, label = None, 0, cfg.policy or ""
-        if cfg.checkpoint is not None:
-            from dcwm_pipeline.policies.agent_policy import AgentPolicy
-            from dcwm_pipeline.training.checkpoint import load_agent
-
-            info = trained
-            if (info.obs_dim, info.act_dim) != (env.spec.obs_dim, env.spec.act_dim):
-                raise DcwmError(f"checkpoint {cfg.checkpoint} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit "
-                                f"{env.spec.env_id} (obs {env.spec.obs_dim}, action {env.spec.act_dim})")
-            agent = load_agent(info.path, cfg.device)
-            if cfg.planner:
-                agent.set_planner(**cfg.planner)
-            policy = AgentPolicy(agent, cfg.mode, source=str(info.path))
-            run_dir = info.path.parent.parent
-            env_steps = int(info.extra.get("env_steps", 0))
-            label = f"dcwm {cfg.mode} ({'fine-tuned' if env_steps else 'pretrained, no online data'})"
-        else:
-            from dcwm_pipeline.policies import make_policy
-
-            policy = make_policy(cfg.policy, env.spec, seed=cfg.seed)
-        out = _out_dir(cfg, task)
-        if out.exists() and any(out.iterdir()):
-            if not cfg.overwrite:
-                raise DcwmError(f"{out} already exists; pass --overwrite to replace it")
-            shutil.rmtree(out)
+        actor = _actor(cfg, trained, env.spec)
+        out = run_folder.run_dir(cfg.out, "evaluate", f"{prefix}/{task}", cfg.mode if cfg.checkpoint else cfg.policy, cfg.seed)
+        run_folder.prepare_out_dir(out, cfg.overwrite)
         (out / "plots").mkdir(parents=True, exist_ok=True)
-        if cfg.log_model:
-            from dcwm_pipeline.model_log import PlanRecorder, log_episode
+        batch = cfg.batch_envs or batch_size_for(actor.agent.device if cfg.checkpoint is not None else "cpu")
 
-            recorder = PlanRecorder(policy)
-
-        batch = cfg.batch_envs or batch_size_for(agent.device if cfg.checkpoint is not None else "cpu")
-
-        def episodes(actor: Any, first: int, count: int, cams: tuple[str, ...] = ()) -> Iterator[Any]:
-            return rollout_seeds(pool, lambda: make_env(f"{prefix}/{task}", env_cfg), actor, range(first, first + count), batch,
+        def episodes(policy: Any, first: int, count: int, cams: tuple[str, ...] = ()) -> Iterator[Any]:
+            return rollout_seeds(pool, lambda: make_env(f"{prefix}/{task}", env_cfg), policy, range(first, first + count), batch,
                                  cams, cfg.video_size)
 
-        actor = recorder if cfg.log_model else policy
-        filmed = (cfg.camera,)
-        stream = itertools.chain(episodes(actor, cfg.seed, cfg.videos, filmed),  # the filmed episodes apart: only they render
-                                 episodes(actor, cfg.seed + cfg.videos, cfg.episodes - cfg.videos, filmed if cfg.log_model else ()))
-        rows, max_rewards, video_paths = [], [], []
         start = time.perf_counter()
-        for i, ep in enumerate(stream):
-            seed = cfg.seed + i
-            cams = (cfg.camera,) if i < cfg.videos or cfg.log_model else ()
-            video = None
-            if cams and i < cfg.videos:
-                video = write_mp4(out / "videos" / f"episode_{i:03d}_seed{seed}.mp4", ep.images[cfg.camera], env.spec.control_freq)
-                video_paths.append(str(video))
-                video = str(video.relative_to(out))
-            row = {**_row(ep, seed), "video": video}
-            if cfg.log_model:
-                info = {"checkpoint": cfg.checkpoint, "mode": cfg.mode, "planner": dict(cfg.planner)}
-                path = log_episode(out / "videos" / f"episode_{i:03d}_seed{seed}.mcap", agent, ep, recorder.plans, env.spec,
-                                   cfg.camera, info)
-                row["model_log"] = str(path.relative_to(out))
-            rows.append(row)
-            max_rewards.append(float(ep.rewards.max()))
-            if on_episode is not None:
-                on_episode(i, row)
+        rows, max_rewards, video_paths = _run_episodes(cfg, actor, episodes, env.spec, out, on_episode)
         seconds = time.perf_counter() - start
-        with open(out / "metrics.csv", "w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
+        _write_csv(out / "metrics.csv", rows)
         agg = aggregate(rows, cfg.seed)
-        baselines = {}
-        if cfg.checkpoint is not None and cfg.baselines:
-            from dcwm_pipeline.policies import make_policy
-
-            others = {"prior policy": AgentPolicy(agent, "policy")} if cfg.mode == "mppi" else {}
-            if env.spec.suite == "metaworld":
-                others["scripted expert"] = make_policy("scripted", env.spec, seed=cfg.seed)
-            for name, other in others.items():
-                baselines[name] = aggregate([_row(ep, cfg.seed + i) for i, ep in enumerate(episodes(other, cfg.seed, cfg.episodes))],
-                                            cfg.seed)
         eval_info = {
             "task": env.spec.env_id,
             "mode": cfg.mode if cfg.checkpoint else cfg.policy,
             "checkpoint": str(cfg.checkpoint) if cfg.checkpoint else None,
-            "agent": to_dict(agent.cfg) if cfg.checkpoint else None,
+            "agent": to_dict(actor.agent.cfg) if cfg.checkpoint else None,
             "planner": dict(cfg.planner),
             "protocol": {**to_dict(env_cfg), "episode_length": env.spec.episode_length, "control_freq": env.spec.control_freq,
-                         "seeds": [cfg.seed, cfg.seed + cfg.episodes - 1], "online_env_steps": env_steps},
+                         "seeds": [cfg.seed, cfg.seed + cfg.episodes - 1], "online_env_steps": actor.env_steps},
             "episodes": rows,
             "aggregate": agg,
-            "baselines": baselines,
+            "baselines": _baselines(cfg, actor, env.spec, episodes),
             **lerobot_summary(env.spec.env_id, rows, max_rewards, seconds, video_paths),
         }
         _write_json(out / "eval_info.json", eval_info)
-        plots = [plot_success_per_task({task: agg}, out / "plots" / "success_per_task.png")]
-        if prefix == "mw":
-            plots.append(plot_reference_comparison(task, agg, env_steps, label, out / "plots" / "vs_published.png"))
-        if run_dir is not None and (run_dir / "metrics.csv").exists():
-            plots.append(plot_learning_curve(run_dir / "metrics.csv", out / "plots" / "learning_curve.png"))
         eval_info["out"] = str(out)
-        eval_info["plots"] = [str(p) for p in plots if p]
+        eval_info["plots"] = [str(p) for p in _plots(task, prefix, agg, actor, out) if p]
         return eval_info
     finally:
         for made in pool:
             made.close()
+
+
+def _actor(cfg: EvaluateConfig, trained: Any, spec: Any) -> Actor:
+    """The checkpoint's agent (it must fit the environment; --plan over its planner) or the reference policy."""
+    if cfg.checkpoint is None:
+        from dcwm_pipeline.policies import make_policy
+
+        return Actor(make_policy(cfg.policy, spec, seed=cfg.seed), label=cfg.policy or "")
+    from dcwm_pipeline.policies.agent_policy import AgentPolicy
+    from dcwm_pipeline.training.checkpoint import load_agent
+
+    info = trained
+    if (info.obs_dim, info.act_dim) != (spec.obs_dim, spec.act_dim):
+        raise DcwmError(f"checkpoint {cfg.checkpoint} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit "
+                        f"{spec.env_id} (obs {spec.obs_dim}, action {spec.act_dim})")
+    agent = load_agent(info.path, cfg.device)
+    if cfg.planner:
+        agent.set_planner(**cfg.planner)
+    env_steps = int(info.extra.get("env_steps", 0))
+    return Actor(AgentPolicy(agent, cfg.mode, source=str(info.path)), agent, info.path.parent.parent, env_steps,
+                 f"dcwm {cfg.mode} ({'fine-tuned' if env_steps else 'pretrained, no online data'})")
+
+
+def _run_episodes(cfg: EvaluateConfig, actor: Actor, episodes: Callable[..., Iterator[Any]], spec: Any, out: Path,
+                  on_episode: Callable[[int, dict[str, Any]], None] | None) -> tuple[list[dict[str, Any]], list[float], list[str]]:
+    """The episodes' rows (with their videos and model logs), their max rewards and the videos' paths.
+
+    The filmed episodes run apart from the rest: only they render (with --log-model every episode does)."""
+    recorder = None
+    if cfg.log_model:
+        from dcwm_pipeline.model_log import PlanRecorder, log_episode
+
+        recorder = PlanRecorder(actor.policy)
+    policy = recorder if recorder is not None else actor.policy
+    filmed = (cfg.camera,)
+    stream = itertools.chain(episodes(policy, cfg.seed, cfg.videos, filmed),
+                             episodes(policy, cfg.seed + cfg.videos, cfg.episodes - cfg.videos, filmed if cfg.log_model else ()))
+    rows, max_rewards, video_paths = [], [], []
+    for i, ep in enumerate(stream):
+        seed = cfg.seed + i
+        video = None
+        if i < cfg.videos:
+            video = write_mp4(out / "videos" / f"episode_{i:03d}_seed{seed}.mp4", ep.images[cfg.camera], spec.control_freq)
+            video_paths.append(str(video))
+            video = str(video.relative_to(out))
+        row = {**_row(ep, seed), "video": video}
+        if recorder is not None:
+            info = {"checkpoint": cfg.checkpoint, "mode": cfg.mode, "planner": dict(cfg.planner)}
+            path = log_episode(out / "videos" / f"episode_{i:03d}_seed{seed}.mcap", actor.agent, ep, recorder.plans, spec,
+                               cfg.camera, info)
+            row["model_log"] = str(path.relative_to(out))
+        rows.append(row)
+        max_rewards.append(float(ep.rewards.max()))
+        if on_episode is not None:
+            on_episode(i, row)
+    return rows, max_rewards, video_paths
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _baselines(cfg: EvaluateConfig, actor: Actor, spec: Any, episodes: Callable[..., Iterator[Any]]) -> dict[str, Any]:
+    """A checkpoint's baselines on the same seeds: its prior policy (when MPPI was evaluated) and, on MetaWorld, the
+    scripted expert."""
+    if cfg.checkpoint is None or not cfg.baselines:
+        return {}
+    from dcwm_pipeline.policies import make_policy
+    from dcwm_pipeline.policies.agent_policy import AgentPolicy
+
+    others = {"prior policy": AgentPolicy(actor.agent, "policy")} if cfg.mode == "mppi" else {}
+    if spec.suite == "metaworld":
+        others["scripted expert"] = make_policy("scripted", spec, seed=cfg.seed)
+    return {name: aggregate([_row(ep, cfg.seed + i) for i, ep in enumerate(episodes(other, cfg.seed, cfg.episodes))], cfg.seed)
+            for name, other in others.items()}
+
+
+def _plots(task: str, prefix: str, agg: dict[str, Any], actor: Actor, out: Path) -> list[Path | None]:
+    """Success per task; on MetaWorld beside the published curves; the checkpoint's learning curve when it has one."""
+    plots = [plot_success_per_task({task: agg}, out / "plots" / "success_per_task.png")]
+    if prefix == "mw":
+        plots.append(plot_reference_comparison(task, agg, actor.env_steps, actor.label, out / "plots" / "vs_published.png"))
+    if actor.run_dir is not None and (actor.run_dir / "metrics.csv").exists():
+        plots.append(plot_learning_curve(actor.run_dir / "metrics.csv", out / "plots" / "learning_curve.png"))
+    return plots
