@@ -13,6 +13,7 @@ import sys
 import tempfile
 import traceback
 from collections.abc import Callable
+from contextvars import ContextVar
 from datetime import datetime
 from pathlib import Path
 from typing import Any, TypeVar
@@ -37,12 +38,14 @@ err_console = Console(stderr=True)
 F = TypeVar("F", bound=Callable[..., Any])
 
 EXIT_BAD_INPUT = EXIT_USER_ERROR
-_output: dict[str, Any] = {"path": None}  # the output a command writes, named by a disk-full message without a path
+# The output the running command writes, named by a disk-full message without a path (a ContextVar, not module
+# state: each command invoked in process, e.g. by a test's CliRunner, sees only its own).
+OUTPUT: ContextVar[object | None] = ContextVar("dcwm_output", default=None)
 
 
 def note_output(path: object) -> None:
     """Name the output a command is about to write, for messages about a full or read-only disk."""
-    _output["path"] = path
+    OUTPUT.set(path)
 
 
 def one_line(text: str) -> str:
@@ -78,7 +81,7 @@ def report_error(exc: BaseException) -> int:
     if isinstance(exc, DcwmError):
         print_error(str(exc))
         return EXIT_USER_ERROR
-    problem = environment_problem(exc, _output["path"])
+    problem = environment_problem(exc, OUTPUT.get())
     if problem is not None:
         print_error(problem)
         return EXIT_USER_ERROR
@@ -96,12 +99,15 @@ def user_errors(func: F) -> F:
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
+        token = OUTPUT.set(None)  # this command names its own output (note_output); the caller's is back after it
         try:
             return func(*args, **kwargs)
         except BaseException as exc:  # noqa: BLE001 - the one place every other failure becomes one line
             if _is_cli_exit(exc):
                 raise
             raise typer.Exit(report_error(exc)) from None
+        finally:
+            OUTPUT.reset(token)
 
     return wrapper  # type: ignore[return-value]
 
