@@ -30,7 +30,7 @@ def evaluate_command(
     videos: int = typer.Option(None, "--videos", help=f"Record mp4 videos of the first K episodes (default: {_d('videos')})."),
     camera: str = typer.Option(None, "--camera", help=f"Camera for the videos (default: {_d('camera')})."),
     video_size: int = typer.Option(None, "--video-size", help=f"Video frame size in pixels (default: {_d('video_size')})."),
-    out: Path = typer.Option(None, "--out", "-o", help="Output folder (default runs/evaluate/<timestamp>_<task>_<seed>)."),
+    out: Path = typer.Option(None, "--out", "-o", help="Output folder (default runs/evaluate/<timestamp>_<suite>-<task>_<mode or policy>_<seed>)."),
     device: str = typer.Option(None, "--device", help=f"auto | cpu | cuda (default: {_d('device')})."),
     overwrite: bool = typer.Option(None, "--overwrite", help="Replace an existing --out."),
     env_set: list[str] = typer.Option(None, "--env", help="An environment protocol setting, over configs/env/ and the "

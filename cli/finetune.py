@@ -26,7 +26,7 @@ def finetune_command(
                                "a checkpoint keeps the one it was pretrained with."),
     steps: int = typer.Option(None, "--steps", help=f"Online budget in env steps, action repeat included (default: {_d('steps')})."),
     preset: str = typer.Option(None, "--preset", help=f"Size preset for --from-scratch (default: {_d('preset')}); a checkpoint brings its own."),
-    out: Path = typer.Option(None, "--out", "-o", help="Run folder (default runs/finetune/<timestamp>_<task>_<kind>_<seed>)."),
+    out: Path = typer.Option(None, "--out", "-o", help="Run folder (default runs/finetune/<timestamp>_<suite>-<task>_<finetune or scratch>_<seed>)."),
     seed: int = typer.Option(None, "--seed", help=f"Seed of the agent and of its data sampling (default: {_d('seed')})."),
     device: str = typer.Option(None, "--device", help=f"auto | cpu | cuda (default: {_d('device')})."),
     offline_ratio: float = typer.Option(None, "--offline-ratio", help=f"Share of each batch from the checkpoint's offline datasets (default: {_d('offline_ratio')})."),

@@ -33,7 +33,7 @@ def pretrain_command(
                                f"tiny (default: {_d('preset')})."),
     steps: int = typer.Option(None, "--steps", help="Total gradient updates (a resumed run continues up to this) "
                               f"(default: {_d('epochs')} passes over the training data, within {_d('min_steps')}–{_d('max_steps')})."),
-    out: Path = typer.Option(None, "--out", "-o", help="Run folder (default runs/pretrain/<timestamp>_<task>_<seed>)."),
+    out: Path = typer.Option(None, "--out", "-o", help="Run folder (default runs/pretrain/<timestamp>_<suite>-<task>_<preset>_<seed>)."),
     seed: int = typer.Option(None, "--seed", help=f"Seed of the agent and of its data sampling (default: {_d('seed')})."),
     device: str = typer.Option(None, "--device", help=f"auto | cpu | cuda (default: {_d('device')})."),
     checkpoint_every: int = typer.Option(None, "--checkpoint-every", help=f"Checkpoint every K updates, and at the end (default: {_d('checkpoint_every')})."),

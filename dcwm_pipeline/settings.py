@@ -56,7 +56,7 @@ class PretrainConfig:
     # of policy steps, far more than the actor gets alongside the model, and small datasets need them too.
     prior_epochs: float = 0.0
     prior_min_steps: int = 0
-    out: str | None = None  # default runs/pretrain/<timestamp>_<task>_<seed>
+    out: str | None = None  # default runs/pretrain/<timestamp>_<suite>-<task>_<preset>_<seed> (run_folder)
     seed: int = 0
     device: str = "auto"
     checkpoint_every: int = 1000
