@@ -1,10 +1,11 @@
 """`dcwm finetune`: online training in the environment with MPPI, replaying offline ∪ online data.
 
-Read top to bottom: build env and agent (from a pretrained checkpoint, or from scratch with random seed
-episodes and then a burst of updates) → each episode: act with MPPI plus scheduled exploration noise (and the
-recipe's widening trust region), one update per agent step on a batch mixed from the offline datasets and the
-online buffer → store the episode → evaluate → checkpoint
-(with the online buffer and loop state, so `--resume` after a kill loses nothing but the unfinished episode).
+Read `finetune` top to bottom: build env and agent (from a pretrained checkpoint, or from scratch with random seed
+episodes and then a burst of updates) → each episode (`rollout`, the one episode loop): act with MPPI plus scheduled
+exploration noise (and the recipe's widening trust region), step, and after each step `updates_per_step` updates on
+a batch mixed from the offline datasets and the online buffer (the rollout's step hook) → store the episode →
+evaluate → checkpoint (with the online buffer and loop state, so `--resume` after a kill loses nothing but the
+unfinished episode). The helpers below `finetune` follow in the order it calls them.
 """
 
 from __future__ import annotations
