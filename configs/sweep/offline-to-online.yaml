@@ -1,4 +1,4 @@
-# The many-task offline-to-online benchmark (issue 10, benchmarks/offline_to_online.py) as a sweep:
+# The many-task offline-to-online benchmark as a sweep (benchmarks/offline_to_online.py runs it with arms offline,default):
 #   dcwm sweep --file configs/sweep/offline-to-online.yaml --out runs/sweep/o2o            # ≈ 15 core-minutes a job at 3k steps
 #   dcwm sweep --file configs/sweep/offline-to-online.yaml --seeds 0,1,2 --set finetune.steps=10000 --out runs/sweep/o2o-10k
 # Per task and seed: 50 scripted + 50 noisy-scripted (σ 0.3) episodes, pretrain with the defaults (recipe
