@@ -111,11 +111,9 @@ def worker(preset: str, plans: int, updates: int) -> dict:
         from dcwm_pipeline.agent.planners import planner_keys
 
         PLANNER_KEYS = planner_keys()
-    except ImportError:  # trees before it: dcwm_pipeline.agent a module, the config in dcwm_pipeline.model
-        from dcwm_pipeline.model import load_agent_config
-        from dcwm_pipeline.model.config import PLANNER_KEYS
-
-        from dcwm_pipeline.agent import DCWMAgent
+    except ImportError:  # trees before it: dcwm_pipeline.agent a module, the config in dcwm_pipeline.agent.model
+        from dcwm_pipeline.agent import DCWMAgent, load_agent_config
+        from dcwm_pipeline.agent.config import PLANNER_KEYS
 
     try:  # the process settings the tree's `dcwm` CLI applies (absent from older trees)
         from dcwm_pipeline.runtime import keep_freed_memory

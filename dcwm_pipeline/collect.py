@@ -17,6 +17,7 @@ from dcwm_pipeline.envs.base import EnvSpec
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.policies import Policy, make_policy, with_noise
 from dcwm_pipeline.rollout import rollout
+from dcwm_pipeline.run_folder import already_exists
 from dcwm_pipeline.settings import CollectConfig
 
 
@@ -81,7 +82,7 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
         paths = [out / f"{config.stem(task)}{FORMATS[fmt].extension}" for fmt in formats]
         for p in paths:  # check every output before creating any, so a refusal writes nothing
             if p.exists() and not config.overwrite:
-                raise DcwmError(f"{p} already exists; pass --overwrite to replace it")
+                raise already_exists(p)
         writers = []
         finished = False
         try:

@@ -64,7 +64,7 @@ class PretrainConfig(Settings):
     # of policy steps, far more than the actor gets alongside the model, and small datasets need them too.
     prior_epochs: float = setting(0.0, low=0, high=10**6)
     prior_min_steps: int = setting(0, low=0)
-    out: str | None = None  # default runs/pretrain/<timestamp>_<task>_<seed>
+    out: str | None = None  # default runs/pretrain/<timestamp>_<suite>-<task>_<preset>_<seed> (run_folder)
     seed: int = setting(0, low=0, high=SEED_MAX)
     device: str = "auto"
     checkpoint_every: int = setting(1000, low=1)
