@@ -25,7 +25,7 @@ def test_the_step_hook_sees_every_step_after_it_is_taken_and_before_the_next_act
                      on_step=lambda t, obs, act, step: seen.append((t, obs.copy(), act.copy(), step.observation, step.reward)))
         plain = rollout(env, make_policy("scripted", env.spec, noise=0.1, seed=3), 3)
         with pytest.raises(ValueError, match="one environment"):
-            rollout_batch([env, env], AgentPolicy(None), [0, 1], on_step=lambda *a: None)
+            rollout_batch([env, env], AgentPolicy(None, "mppi"), [0, 1], on_step=lambda *a: None)
     finally:
         env.close()
     assert [s[0] for s in seen] == list(range(ep.length)) == list(range(10))
