@@ -49,10 +49,6 @@ def _policy(config: CollectConfig, spec: EnvSpec) -> Policy:
 
 def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | None = None) -> CollectResult:
     """Collect `config.episodes` episodes with seeds seed, seed+1, …; every finished episode is durable."""
-    if config.episodes < 1:
-        raise DcwmError(f"--episodes must be ≥ 1, got {config.episodes}")
-    if config.image_size < 16 or config.image_size > 1024:
-        raise DcwmError(f"--image-size must be in [16, 1024], got {config.image_size}")
     if config.name is not None:
         check_file_name(config.name, "--name")
     formats = parse_formats(",".join(config.formats))

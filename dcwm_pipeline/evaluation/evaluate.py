@@ -70,8 +70,6 @@ def check_evaluate(cfg: EvaluateConfig) -> None:
         raise DcwmError("give either --checkpoint or --policy (scripted|random)")
     if cfg.planner and cfg.checkpoint is None:
         raise DcwmError("--plan sets how a checkpoint plans; it needs --checkpoint")
-    if cfg.episodes < 1:
-        raise DcwmError(f"--episodes must be ≥ 1, got {cfg.episodes}")
     if not 0 <= cfg.videos <= cfg.episodes:
         raise DcwmError(f"--videos {cfg.videos} must be between 0 and --episodes {cfg.episodes}")
     if cfg.mode not in act_modes():

@@ -24,12 +24,13 @@ from dcwm_pipeline.agent.checkpoint import (
     resolve_checkpoint,
     save_checkpoint,
 )
-from dcwm_pipeline.agent.config import load_agent_config
+from dcwm_pipeline.agent.config import AgentConfig, load_agent_config
 from dcwm_pipeline.config import build_with_recipe, to_dict
 from dcwm_pipeline.data.replay import ReplayBuffer
 from dcwm_pipeline.data.sources import load_datasets
+from dcwm_pipeline.envs.base import EnvConfig
 from dcwm_pipeline.errors import DcwmError
-from dcwm_pipeline.settings import PretrainConfig
+from dcwm_pipeline.settings import FinetuneConfig, PretrainConfig
 from dcwm_pipeline.training.logger import MetricsLogger
 
 METRICS = ["wm_loss", "consistency_loss", "reward_loss", "next_code_acc", "codebook_usage", "critic_loss", "q_mean",
@@ -66,13 +67,12 @@ def auto_steps(cfg: PretrainConfig, transitions: int, batch_size: int) -> int:
 def pretrain_config(**given: Any) -> PretrainConfig:
     """A PretrainConfig from the values a user gave; the rest from the recipe's `pretrain` section, then the defaults."""
     recipe = given.get("recipe") or PretrainConfig.recipe
-    return build_with_recipe(PretrainConfig, {**given, "recipe": recipe}, recipe, "pretrain")
+    return build_with_recipe(PretrainConfig, {**given, "recipe": recipe}, recipe, "pretrain",
+                             (AgentConfig, EnvConfig, FinetuneConfig))
 
 
 def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]], None] | None = None) -> PretrainResult:
     """Train; `on_step(step, total_steps, metrics)` after every update."""
-    if cfg.steps is not None and cfg.steps < 1:
-        raise DcwmError(f"--steps must be ≥ 1, got {cfg.steps}")
     agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe)
     data = load_datasets(list(cfg.datasets))
     md = data.metadata

@@ -42,7 +42,7 @@ from dcwm_pipeline.envs.base import Env, EnvConfig, EnvSpec, StepResult
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.policies import RandomPolicy
 from dcwm_pipeline.rollout import batch_size_for, rollout, rollout_seeds
-from dcwm_pipeline.settings import EVAL_SEED_BASE, SCRATCH_RECIPE, FinetuneConfig
+from dcwm_pipeline.settings import EVAL_SEED_BASE, SCRATCH_RECIPE, FinetuneConfig, PretrainConfig
 from dcwm_pipeline.training.logger import MetricsLogger
 
 METRICS = ["env_step", "episode", "episode_return", "episode_success_any", "episode_success_final", "explore_std",
@@ -83,7 +83,8 @@ def finetune_config(**given: Any) -> FinetuneConfig:
     task = given.get("task") or (info.env_id if info else None)
     if task is None:
         raise DcwmError("--from-scratch needs --task (mw/<task> or dmc/<domain>-<task>)")
-    return build_with_recipe(FinetuneConfig, {**given, "recipe": recipe, "task": task}, recipe, "finetune")
+    return build_with_recipe(FinetuneConfig, {**given, "recipe": recipe, "task": task}, recipe, "finetune",
+                             (AgentConfig, EnvConfig, PretrainConfig))
 
 
 def mixed_batch(offline: ReplayBuffer | None, online: ReplayBuffer, size: int, ratio: float, rng: np.random.Generator) -> Batch:
