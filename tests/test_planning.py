@@ -219,3 +219,15 @@ def test_a_registered_planner_is_named_by_config_acts_saves_and_loads(random_sho
     agent.set_planner(rs_horizon=2)
     loaded = DCWMAgent.load(agent.save(tmp_path, 1, "mw/reach-v3"), "cpu")
     assert isinstance(loaded.planner, RandomShooting) and loaded.cfg.planner == RandomShootingConfig(rs_horizon=2, rs_samples=16)
+
+
+def test_a_registered_planner_trains_from_the_cli_over_a_preset_written_for_mppi(random_shooting, tmp_path):
+    """`--set planner=random-shooting --set rs_samples=…`: the preset's MPPI keys are not this planner's and stay out."""
+    from dcwm_pipeline.agent import load_agent_config
+    from dcwm_pipeline.channels import parse_channel
+
+    given = parse_channel("--set", ["planner=random-shooting", "rs_samples=8"], "pretrain")
+    cfg = load_agent_config("tiny", given, recipe="paper")
+    assert cfg.planner == RandomShootingConfig(rs_samples=8) and cfg.latent_dim == 8
+    with pytest.raises(DcwmError, match="num_samples"):  # given explicitly, another planner's key is still refused
+        load_agent_config("tiny", {**given, "num_samples": 4}, recipe="paper")

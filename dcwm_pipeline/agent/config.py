@@ -9,7 +9,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from dcwm_pipeline.agent.planners import DEFAULT_PLANNER, PlannerConfig, planner_entry, planner_keys
+from dcwm_pipeline.agent.planners import DEFAULT_PLANNER, PLANNERS, PlannerConfig, planner_entry, planner_keys
 from dcwm_pipeline.config import BIG, Settings, build, config_file, load_recipe, read_yaml, setting
 from dcwm_pipeline.envs.base import EnvConfig
 from dcwm_pipeline.errors import DcwmError
@@ -154,7 +154,12 @@ def load_agent_config(preset: str, overrides: dict[str, Any] | None = None, reci
     if recipe is not None:
         values.update(load_recipe(recipe).agent)
         values["recipe"] = recipe
-    values.update(_flatten(overrides or {}))
+    given = _flatten(overrides or {})
+    name = given.get("planner", values.get("planner", DEFAULT_PLANNER))
+    if isinstance(name, str) and name in PLANNERS:  # presets and recipes give the default planner's keys: not another's
+        foreign = set(planner_keys()) - set(planner_keys(name))
+        values = {k: v for k, v in values.items() if k not in foreign}
+    values.update(given)
     values["preset"] = preset
     return agent_config(values)
 
