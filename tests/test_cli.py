@@ -1,11 +1,16 @@
-"""The `dcwm` command line as a user meets it: real subprocesses, exit codes, one-line errors."""
+"""The `dcwm` command line as a user meets it: exit codes, one-line errors, help.
+
+The error and help checks run in this process (`invoke`, Typer's CliRunner); two tests start real `dcwm` processes
+(`run`) because the process is the point: the end-to-end collect → inspect → validate goes through the entry point
+`main()` (its guard, its memory setting) as a user's shell does, and `doctor` checks headless rendering, which is
+chosen once per process before MuJoCo loads."""
 
 import re
 import shlex
 
 import pytest
 import typer
-from cli_helpers import assert_user_error, run
+from conftest import assert_user_error, invoke, run
 from dcwm_pipeline.cli.app import app
 
 
@@ -43,13 +48,13 @@ def test_collect_inspect_validate_end_to_end(tmp_path):
     (["collect", "--env", "max_env_steps=0"], "max_env_steps (--env max_env_steps=…) must be in [1, 1000000]"),
 ])
 def test_bad_collect_input_is_one_line_and_exit_2(tmp_path, args, fragment):
-    assert_user_error(run(*args, "--episodes" if "--episodes" not in args else "--seed", "1", "--out", str(tmp_path)), fragment)
+    assert_user_error(invoke(*args, "--episodes" if "--episodes" not in args else "--seed", "1", "--out", str(tmp_path)), fragment)
 
 
 def test_unwritable_output_is_a_user_error(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    assert_user_error(run("collect", "--episodes", "1", "--out", str(blocker / "sub")), "cannot create folder")
+    assert_user_error(invoke("collect", "--episodes", "1", "--out", str(blocker / "sub")), "cannot create folder")
 
 
 def test_bad_files_given_to_inspect_and_validate(tmp_path, small_datasets):
@@ -59,11 +64,11 @@ def test_bad_files_given_to_inspect_and_validate(tmp_path, small_datasets):
     mcap = small_datasets["mcap"].read_bytes()
     (tmp_path / "cut.mcap").write_bytes(mcap[: len(mcap) // 2])
     for command in ("inspect", "validate"):
-        assert_user_error(run("datasets", command, str(tmp_path / "junk.hdf5")), "neither an HDF5 nor an MCAP")
-        assert_user_error(run("datasets", command, str(tmp_path / "cut.hdf5")), "corrupt or truncated HDF5")
-        assert_user_error(run("datasets", command, str(tmp_path / "cut.mcap")), "truncated or corrupt at byte")
-        assert_user_error(run("datasets", command, str(tmp_path / "missing.mcap")), "dataset not found")
-    recovered = run("datasets", "inspect", "--recover", str(tmp_path / "cut.mcap"))
+        assert_user_error(invoke("datasets", command, str(tmp_path / "junk.hdf5")), "neither an HDF5 nor an MCAP")
+        assert_user_error(invoke("datasets", command, str(tmp_path / "cut.hdf5")), "corrupt or truncated HDF5")
+        assert_user_error(invoke("datasets", command, str(tmp_path / "cut.mcap")), "truncated or corrupt at byte")
+        assert_user_error(invoke("datasets", command, str(tmp_path / "missing.mcap")), "dataset not found")
+    recovered = invoke("datasets", "inspect", "--recover", str(tmp_path / "cut.mcap"))
     assert recovered.returncode == 0 and "interrupted" in recovered.stdout
 
 
@@ -79,10 +84,10 @@ def test_every_command_and_subcommand_has_help_with_its_options_and_an_example_t
     assert {" ".join(p) for p, _ in commands} >= {"collect", "pretrain", "finetune", "evaluate", "doctor", "datasets convert",
                                                   "datasets push", "sweep", "sweep report"}
     for path, command in commands:
-        result = run(*path, "--help")
+        result = invoke(*path, "--help")
         out = result.stdout
         assert result.returncode == 0, result.stderr
-        assert re.search(r"Usage: \S+(?: -m \S+)? " + re.escape(" ".join((*path, "[OPTIONS]"))), out), out
+        assert re.search(r"Usage: dcwm " + re.escape(" ".join((*path, "[OPTIONS]"))), out), out
         assert len(out.splitlines()) < 80, path
         options = {o for p in command.params if not getattr(p, "hidden", False)  # hidden: a flag of other commands, named
                    for o in (*p.opts, *p.secondary_opts) if o.startswith("-")}  # in its one-line error
@@ -142,7 +147,7 @@ def test_pyproject_lists_every_package_so_a_wheel_install_is_complete():
     (["collect", "--plan", "iterations=2"], "--plan sets how a trained agent plans; it needs --policy agent:"),
 ])
 def test_a_setting_given_to_the_wrong_flag_is_one_line_naming_the_right_one(tmp_path, args, fragment):
-    assert_user_error(run(*args, "--out", str(tmp_path / "out")), fragment)
+    assert_user_error(invoke(*args, "--out", str(tmp_path / "out")), fragment)
     assert not (tmp_path / "out").exists()
 
 

@@ -7,9 +7,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from hf_caches import isolated_hf_caches  # noqa: F401  (autouse)
-from test_cli import assert_user_error, run
-from test_datasets import assert_same_episode
+from conftest import assert_same_episode, assert_user_error, invoke
 
 from dcwm_pipeline.collect import CollectConfig, collect
 from dcwm_pipeline.data import open_dataset
@@ -17,6 +15,8 @@ from dcwm_pipeline.data.convert import convert_dataset
 from dcwm_pipeline.data.merge import merge_datasets
 from dcwm_pipeline.data.stats import dataset_stats
 from dcwm_pipeline.errors import DcwmError
+
+pytestmark = pytest.mark.usefixtures("isolated_hf_caches")  # LeRobot reads build Arrow caches: keep them in tmp
 
 FORMATS = ["hdf5", "mcap", "lerobot", "minari"]
 OUT_NAME = {"hdf5": "out.hdf5", "mcap": "out.mcap", "lerobot": "out.lerobot", "minari": "out-v0"}
@@ -110,30 +110,30 @@ def test_stats_match_numpy_over_all_episodes(sources):
 
 
 def test_cli_convert_stats_merge_and_collect_lerobot(sources, tmp_path):
-    converted = run("datasets", "convert", str(sources["mcap"]), "--to", "lerobot", "--out", str(tmp_path / "r.lerobot"))
+    converted = invoke("datasets", "convert", str(sources["mcap"]), "--to", "lerobot", "--out", str(tmp_path / "r.lerobot"))
     assert converted.returncode == 0, converted.stderr
     assert "converted 3 episodes (300 steps) to lerobot" in converted.stdout
-    inspect = run("datasets", "inspect", str(tmp_path / "r.lerobot"))
+    inspect = invoke("datasets", "inspect", str(tmp_path / "r.lerobot"))
     assert inspect.returncode == 0 and "lerobot (" in inspect.stdout and "images/corner2" in inspect.stdout
-    assert_user_error(run("datasets", "convert", str(sources["mcap"]), "--to", "lerobot", "--out", str(tmp_path / "r.lerobot")),
+    assert_user_error(invoke("datasets", "convert", str(sources["mcap"]), "--to", "lerobot", "--out", str(tmp_path / "r.lerobot")),
                       "already exists; pass --overwrite")
-    stats = run("datasets", "stats", str(tmp_path / "r.lerobot"), "--json")
+    stats = invoke("datasets", "stats", str(tmp_path / "r.lerobot"), "--json")
     assert stats.returncode == 0, stats.stderr
     data = json.loads(stats.stdout)
     assert data["features"]["actions"]["count"] == 300 and len(data["features"]["observations"]["mean"]) == 39
     for png in data["plots"]:
         assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [p.split("/")[-1] for p in data["plots"]] == ["episode_lengths.png", "success.png"]
-    assert_user_error(run("datasets", "stats", str(tmp_path / "r.lerobot")), "already exists; pass --overwrite")
-    merged = run("datasets", "merge", str(sources["hdf5"]), str(tmp_path / "r.lerobot"), "--out", str(tmp_path / "m.hdf5"))
+    assert_user_error(invoke("datasets", "stats", str(tmp_path / "r.lerobot")), "already exists; pass --overwrite")
+    merged = invoke("datasets", "merge", str(sources["hdf5"]), str(tmp_path / "r.lerobot"), "--out", str(tmp_path / "m.hdf5"))
     assert merged.returncode == 0 and "6 episodes (600 steps)" in merged.stdout and "(hdf5," in merged.stdout
-    collected = run("collect", "--episodes", "1", "--format", "lerobot,hdf5", "--out", str(tmp_path / "c"),
+    collected = invoke("collect", "--episodes", "1", "--format", "lerobot,hdf5", "--out", str(tmp_path / "c"),
                     "--cameras", "corner2", "--image-size", "32")
     assert collected.returncode == 0, collected.stderr
     folder = tmp_path / "c/reach-v3_scripted.lerobot"
-    valid = run("datasets", "validate", str(folder))
+    valid = invoke("datasets", "validate", str(folder))
     assert valid.returncode == 0 and "1 episodes, 100 steps" in valid.stdout
     with open_dataset(folder) as a, open_dataset(tmp_path / "c/reach-v3_scripted.hdf5") as b:
         assert a.metadata == b.metadata
         assert_same_episode(a.episode(0), b.episode(0))
-    assert_user_error(run("datasets", "validate", str(tmp_path / "c")), "not a LeRobot dataset")
+    assert_user_error(invoke("datasets", "validate", str(tmp_path / "c")), "not a LeRobot dataset")

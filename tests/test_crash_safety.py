@@ -1,12 +1,14 @@
-"""A collector killed with SIGKILL mid-run leaves every finished episode readable and validate-clean."""
+"""A collector killed with SIGKILL mid-run leaves every finished episode readable and validate-clean.
+
+The collector is a real `dcwm` process: a kill is what the test is about. The validate that follows runs in process."""
 
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import numpy as np
+from conftest import DCWM, invoke
 
 from dcwm_pipeline.data import open_dataset
 from dcwm_pipeline.data.summary import validate
@@ -25,7 +27,7 @@ def _finished_episodes(path) -> int:
 
 
 def test_sigkill_mid_collect_keeps_finished_episodes(tmp_path):
-    cmd = [sys.executable, "-m", "dcwm_pipeline.cli.app", "collect", "--task", "mw/reach-v3", "--episodes", "500",
+    cmd = [*DCWM, "collect", "--task", "mw/reach-v3", "--episodes", "500",
            "--noise", "0.2", "--format", "hdf5,mcap", "--out", str(tmp_path), "--name", "killed"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     mcap = tmp_path / "killed.mcap"
@@ -49,7 +51,6 @@ def test_sigkill_mid_collect_keeps_finished_episodes(tmp_path):
             for i in range(len(reader)):  # each one is exactly what the collector produced for its seed
                 expected = rollout(env, policy, seed=i)
                 np.testing.assert_array_equal(reader.episode(i).actions, expected.actions)
-        cli = subprocess.run([sys.executable, "-m", "dcwm_pipeline.cli.app", "datasets", "validate", str(tmp_path / f"killed.{ext}")],
-                             capture_output=True, text=True)
+        cli = invoke("datasets", "validate", tmp_path / f"killed.{ext}")
         assert cli.returncode == 0 and "did not finish" in cli.stderr, cli.stdout + cli.stderr
     assert counts["mcap"] >= 4 and counts["hdf5"] >= counts["mcap"]  # HDF5 is written first

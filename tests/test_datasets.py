@@ -3,23 +3,11 @@ import dataclasses
 import h5py
 import numpy as np
 import pytest
+from conftest import METADATA, assert_same_episode, make_episode
 
-from dcwm_pipeline.data import DatasetMetadata, Episode, HDF5Reader, HDF5Writer, MCAPWriter, open_dataset
+from dcwm_pipeline.data import DatasetMetadata, HDF5Reader, HDF5Writer, MCAPWriter, open_dataset
 from dcwm_pipeline.data.summary import summarize, validate
 from dcwm_pipeline.errors import DcwmError
-
-FIELDS = ("observations", "actions", "rewards", "terminations", "truncations", "success")
-
-
-def assert_same_episode(a: Episode, b: Episode) -> None:
-    for name in FIELDS:
-        x, y = getattr(a, name), getattr(b, name)
-        assert x.dtype == y.dtype and x.shape == y.shape, name
-        np.testing.assert_array_equal(x, y, err_msg=name)
-    assert a.images.keys() == b.images.keys()
-    for cam in a.images:
-        np.testing.assert_array_equal(a.images[cam], b.images[cam])
-    assert a.info == b.info
 
 
 def test_hdf5_and_mcap_hold_equal_arrays_and_metadata(small_datasets):
@@ -64,18 +52,6 @@ def test_mcap_has_topics_summary_attachment_and_metadata_records(small_datasets)
         assert names.count("dcwm.dataset") == 1 and names.count("dcwm.episode") == 3
         times = [msg.log_time for _, _, msg in reader.iter_messages(topics=["/observation/state"])]
         assert times == sorted(times) and times[1] - times[0] == 25_000_000  # 40 Hz control
-
-
-def make_episode(T=5, obs_dim=3, act_dim=2, seed=0) -> Episode:
-    rng = np.random.default_rng(seed)
-    trunc = np.zeros(T, bool)
-    trunc[-1] = True
-    return Episode(rng.normal(size=(T + 1, obs_dim)).astype(np.float32), rng.uniform(-1, 1, (T, act_dim)).astype(np.float32),
-                   rng.normal(size=T).astype(np.float32), np.zeros(T, bool), trunc, rng.random(T) < 0.5, info={"seed": seed})
-
-
-METADATA = DatasetMetadata(env_id="mw/test", suite="metaworld", task="test", obs_dim=3, act_dim=2, action_repeat=2,
-                           control_freq=40.0, max_episode_steps=5)
 
 
 @pytest.mark.parametrize("writer_cls", [HDF5Writer, MCAPWriter])

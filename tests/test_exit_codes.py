@@ -1,13 +1,23 @@
 """Exit codes (README "Exit codes"): 2 user errors, 1 the data has problems, 3 an internal error, 130 Ctrl-C;
 always at most one line on stderr, never a traceback; a full disk, a read-only folder or a denied permission
-is a user error naming the path."""
+is a user error naming the path.
+
+Most checks run the app in this process (CliRunner, `invoke`). Two start a real `dcwm` process because the process is
+the point: an internal error reaching the entry point `main()` (its guard, the log file, the exit status the shell
+sees) and Ctrl-C as a real SIGINT arriving while a command works."""
 
 from __future__ import annotations
 
 import errno
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
+from conftest import DCWM, invoke, stderr_lines
 from dcwm_pipeline.cli import common
 from dcwm_pipeline.cli.app import app
 from typer.testing import CliRunner
@@ -24,10 +34,6 @@ def dataset(tmp_path):
     return write_base(HDF5Writer, tmp_path / "d.hdf5", PLAIN)
 
 
-def stderr_lines(result):
-    return [line for line in result.stderr.splitlines() if line.strip()]
-
-
 def test_an_internal_error_is_one_line_exit_3_with_the_traceback_in_a_log(tmp_path, monkeypatch, dataset):
     monkeypatch.setenv("DCWM_CACHE", str(tmp_path / "cache"))
 
@@ -41,6 +47,53 @@ def test_an_internal_error_is_one_line_exit_3_with_the_traceback_in_a_log(tmp_pa
     assert line.startswith("internal error: RuntimeError: boom (details: ") and "Traceback" not in result.stderr
     log = next((tmp_path / "cache" / "errors").glob("*.log"))
     assert str(log) in line and "Traceback" in log.read_text() and "broken" in log.read_text()
+
+
+_BROKEN_MAIN = """
+import sys
+import dcwm_pipeline.cli.datasets as datasets
+def broken(reader):
+    raise RuntimeError("boom")
+datasets.summarize = broken
+from dcwm_pipeline.cli.app import main
+sys.argv = ["dcwm", *sys.argv[1:]]
+main()
+"""
+
+
+def test_an_internal_error_in_a_real_process_exits_3_naming_its_log(tmp_path, dataset):
+    env = {**os.environ, "DCWM_CACHE": str(tmp_path / "cache"), "COLUMNS": "200"}
+    result = subprocess.run([sys.executable, "-c", _BROKEN_MAIN, "datasets", "inspect", str(dataset)], capture_output=True,
+                            text=True, env=env, timeout=300)
+    assert result.returncode == 3, result.stdout + result.stderr
+    (line,) = stderr_lines(result)
+    assert line.startswith("internal error: RuntimeError: boom (details: ") and "Traceback" not in result.stdout
+    (log,) = (tmp_path / "cache" / "errors").glob("*.log")
+    assert str(log) in line and "dcwm datasets inspect" in log.read_text() and "in broken" in log.read_text()
+
+
+def test_sigint_to_a_running_collect_exits_130_and_keeps_what_it_finished(tmp_path):
+    from dcwm_pipeline.data import open_dataset
+
+    proc = subprocess.Popen([*DCWM, "collect", "--episodes", "500", "--format", "mcap", "--out", str(tmp_path), "--name", "d"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    path, deadline = tmp_path / "d.mcap", time.time() + 120
+
+    def finished() -> int:
+        try:
+            with open_dataset(path) as reader:
+                return len(reader)
+        except DcwmError:
+            return 0
+
+    while time.time() < deadline and not (path.exists() and finished() >= 2):
+        assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert [line for line in err.splitlines() if line.strip()] == ["interrupted: every finished episode/checkpoint is kept"]
+    assert finished() >= 2
 
 
 @pytest.mark.parametrize("code, fragment", [
@@ -161,13 +214,12 @@ def test_a_disk_full_collect_with_images_leaves_every_format_readable(small_disk
     """HDF5 + MCAP + LeRobot at once on a disk that fills up: one line, exit 2, and what was finished opens with
     plain h5py and mcap readers (no --recover), with nothing half-written or temporary left."""
     import h5py
-    from cli_helpers import run
     from mcap.reader import make_reader
 
     from dcwm_pipeline.data import open_dataset
 
     out = small_disk / "d"
-    result = run("collect", "--episodes", "20", "--cameras", "corner2", "--image-size", "64", "--format", "hdf5,mcap,lerobot",
+    result = invoke("collect", "--episodes", "20", "--cameras", "corner2", "--image-size", "64", "--format", "hdf5,mcap,lerobot",
                  "--out", out)
     assert result.returncode == 2 and "Traceback" not in result.stderr + result.stdout
     errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]

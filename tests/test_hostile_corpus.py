@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
-from cli_helpers import run
+from conftest import run
 from dcwm_pipeline.cli.app import app
 from hostile_corpus import Case, build_corpus
 from hostile_readers import run_case, snapshot

@@ -11,8 +11,7 @@ import os
 import h5py
 import numpy as np
 import pytest
-from cli_helpers import assert_user_error, run
-from test_datasets import METADATA, make_episode
+from conftest import METADATA, assert_user_error, invoke, make_episode
 
 from dcwm_pipeline import config
 from dcwm_pipeline.collect import CollectConfig, collect
@@ -75,10 +74,10 @@ def test_hf_paths_never_create_delete_or_read_outside_the_cache(tmp_path, monkey
 
 
 def test_cli_refuses_a_revision_that_is_a_path_in_one_line(tmp_path, monkeypatch):
-    monkeypatch.setenv("DCWM_CACHE", str(tmp_path / "cache"))  # run() passes the environment on
+    monkeypatch.setenv("DCWM_CACHE", str(tmp_path / "cache"))  # invoke() runs in this process: it sees the environment
     monkeypatch.setenv("HF_ENDPOINT", "http://127.0.0.1:9")
-    assert_user_error(run("datasets", "inspect", "hf://a/b@../../../../../escaped"), "invalid revision")
-    assert_user_error(run("datasets", "pull", "a/b", "--revision", "../x", "--out", tmp_path / "p"), "invalid revision")
+    assert_user_error(invoke("datasets", "inspect", "hf://a/b@../../../../../escaped"), "invalid revision")
+    assert_user_error(invoke("datasets", "pull", "a/b", "--revision", "../x", "--out", tmp_path / "p"), "invalid revision")
     assert files_under(tmp_path) == []
 
 
@@ -86,8 +85,8 @@ def test_cli_refuses_a_revision_that_is_a_path_in_one_line(tmp_path, monkeypatch
 
 def test_collect_names_are_file_names_not_paths(tmp_path):
     out = tmp_path / "out"
-    assert_user_error(run("collect", "--episodes", "1", "--name", "../escaped", "--out", out), "must be a plain file name")
-    assert_user_error(run("collect", "--episodes", "1", "--name", tmp_path / "absolute", "--out", out),
+    assert_user_error(invoke("collect", "--episodes", "1", "--name", "../escaped", "--out", out), "must be a plain file name")
+    assert_user_error(invoke("collect", "--episodes", "1", "--name", tmp_path / "absolute", "--out", out),
                       "must be a plain file name")
     for name in ("a/b", "..", "", "a\\b"):
         with pytest.raises(DcwmError, match="must be a plain file name"):
@@ -112,7 +111,7 @@ def test_overwritten_blocks_of_a_finished_file_are_damage_not_an_unfinished_epis
     with open(path, "r+b") as fh:  # what a bad sector or a broken copy does
         fh.seek(int(path.stat().st_size * fraction))
         fh.write(np.random.default_rng(0).bytes(4096))
-    result = run("datasets", "validate", path)
+    result = invoke("datasets", "validate", path)
     assert result.returncode == 1, result.stdout + result.stderr
     assert "damaged" in result.stderr and "being written" not in result.stderr and "Traceback" not in result.stderr
     with pytest.raises(DcwmError, match="is damaged"):  # never converted with episodes left out
@@ -128,7 +127,7 @@ def test_a_value_changed_on_disk_is_caught_by_the_episode_digest(tmp_path):
     with open(path, "r+b") as fh:
         fh.seek(offset)
         fh.write(b"\x00" if flag else b"\x01")
-    result = run("datasets", "validate", path)
+    result = invoke("datasets", "validate", path)
     assert result.returncode == 1 and "episode_2: the sha256 of infos/success differs" in result.stderr, result.stderr
     for read in (lambda: convert_dataset(path, "mcap", tmp_path / "d.mcap"), lambda: load_datasets([path])):
         with pytest.raises(DcwmError, match="episode_2: the sha256 of infos/success"):
@@ -148,7 +147,7 @@ def test_links_in_an_hdf5_file_are_never_followed(tmp_path):
         del f["episode_1/actions"]
         f["episode_1/actions"] = h5py.SoftLink("/episode_2/actions")
         f["episode_3"] = h5py.ExternalLink(str(outside), "/")
-    result = run("datasets", "validate", path)
+    result = invoke("datasets", "validate", path)
     assert result.returncode == 1, result.stdout + result.stderr
     problems = result.stderr
     assert f"episode_0/observations is an external link to {outside}:/obs" in problems

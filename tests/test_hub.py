@@ -5,18 +5,17 @@ import json
 import os
 import socket
 import subprocess
-import sys
 
 import pytest
 import yaml
-from hf_caches import isolated_hf_caches  # noqa: F401  (autouse)
+from conftest import DCWM, assert_same_episode, assert_user_error
 from hub_standin import HubStandIn
-from test_cli import assert_user_error
-from test_datasets import assert_same_episode
 
 from dcwm_pipeline.data import open_dataset
 from dcwm_pipeline.data.hub import VERSION_TAG, parse_hub_path, pull, push
 from dcwm_pipeline.errors import DcwmError
+
+pytestmark = pytest.mark.usefixtures("isolated_hf_caches")  # LeRobot reads build Arrow caches: keep them in tmp
 
 LEROBOT_FILES = {"meta/info.json", "meta/stats.json", "meta/tasks.parquet", "meta/dcwm.json",
                  "meta/episodes/chunk-000/file-000.parquet", "data/chunk-000/file-000.parquet"}
@@ -194,7 +193,9 @@ def _dead_endpoint() -> str:
 
 
 def _cli(*args, env):
-    return subprocess.run([sys.executable, "-m", "dcwm_pipeline.cli.app", *args], capture_output=True, text=True,
+    """A real `dcwm` process: huggingface_hub reads HF_ENDPOINT, HF_TOKEN and HF_HOME once, at import, so a user's
+    settings take effect as they do only in a fresh process (the in-process tests above patch its constants)."""
+    return subprocess.run([*DCWM, *args], capture_output=True, text=True,
                           timeout=300, env={**os.environ, "COLUMNS": "200", **env})
 
 

@@ -5,13 +5,13 @@ import shutil
 
 import numpy as np
 import pytest
-from hf_caches import isolated_hf_caches  # noqa: F401  (autouse)
-from test_cli import assert_user_error, run
-from test_datasets import METADATA, assert_same_episode, make_episode
+from conftest import METADATA, assert_same_episode, assert_user_error, invoke, make_episode
 
 from dcwm_pipeline.data import LeRobotWriter, open_dataset
 from dcwm_pipeline.data.convert import convert_dataset
 from dcwm_pipeline.errors import DcwmError
+
+pytestmark = pytest.mark.usefixtures("isolated_hf_caches")  # LeRobot reads build Arrow caches: keep them in tmp
 
 
 @pytest.fixture(scope="module")
@@ -132,9 +132,9 @@ def test_unfinalized_lerobot_dataset_is_refused_in_one_line(tmp_path):
         open_dataset(tmp_path / "killed")
     assert "never called finalize()" in str(info.value)
     for command in ("inspect", "validate"):
-        assert_user_error(run("datasets", command, str(tmp_path / "killed")), "not a finished parquet file")
+        assert_user_error(invoke("datasets", command, str(tmp_path / "killed")), "not a finished parquet file")
     shutil.rmtree(tmp_path / "killed/meta")
-    assert_user_error(run("datasets", "validate", str(tmp_path / "killed")), "meta/info.json is missing")
+    assert_user_error(invoke("datasets", "validate", str(tmp_path / "killed")), "meta/info.json is missing")
 
 
 def _cut(path):

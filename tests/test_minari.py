@@ -6,7 +6,7 @@ from __future__ import annotations
 import minari  # a dependency (pyproject): an install without it fails here rather than skipping
 import numpy as np
 import pytest
-from cli_helpers import run
+from conftest import assert_user_error, invoke
 
 from dcwm_pipeline.collect import CollectConfig, collect
 from dcwm_pipeline.data import open_dataset
@@ -78,7 +78,7 @@ def test_we_read_a_dataset_minari_wrote(tmp_path, monkeypatch):
 
 def test_pretrain_reads_a_minari_dataset(collected, tmp_path):
     _hdf5, folder = collected
-    result = run("pretrain", "--dataset", folder, "--preset", "tiny", "--recipe", "paper", "--steps", 3, "--eval-every", 3,
+    result = invoke("pretrain", "--dataset", folder, "--preset", "tiny", "--recipe", "paper", "--steps", 3, "--eval-every", 3,
                  "--log-every", 3, "--device", "cpu", "--out", tmp_path / "run")
     assert result.returncode == 0, result.stderr
     assert (tmp_path / "run" / "checkpoints" / "last" / "model.safetensors").exists()
@@ -97,13 +97,11 @@ def test_a_truncated_minari_file_is_one_line_not_a_traceback(collected, tmp_path
     """Minari opens main_data.hdf5 only when an episode is read: a cut file is a one-line error there too."""
     import shutil
 
-    from cli_helpers import assert_user_error
-
     _hdf5, folder = collected
     damaged = tmp_path / folder.name
     shutil.copytree(folder, damaged)
     data = damaged / "data" / "main_data.hdf5"
     data.write_bytes(data.read_bytes()[: data.stat().st_size // 3])
-    assert_user_error(run("datasets", "validate", damaged), "corrupt or truncated Minari file")
-    assert_user_error(run("pretrain", "--dataset", damaged, "--preset", "tiny", "--steps", 2, "--out", tmp_path / "run"),
+    assert_user_error(invoke("datasets", "validate", damaged), "corrupt or truncated Minari file")
+    assert_user_error(invoke("pretrain", "--dataset", damaged, "--preset", "tiny", "--steps", 2, "--out", tmp_path / "run"),
                       "corrupt or truncated Minari file")

@@ -1,14 +1,12 @@
 import numpy as np
 import pytest
 import torch
+from conftest import TINY, toy_buffer
 
 from dcwm_pipeline.agent import DCWMAgent
-from dcwm_pipeline.data.replay import ReplayBuffer
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.model import FSQ, AgentConfig, load_agent_config
 from dcwm_pipeline.model.world_model import code_cross_entropy, fast_log_softmax, fast_softmax
-
-TINY = dict(latent_dim=8, mlp_dim=32, enc_dim=32, batch_size=32, num_samples=32, num_pi_trajs=4, num_elites=8, iterations=2)
 
 
 @pytest.mark.parametrize("levels", [(5, 3), (8, 5, 5, 5), (4, 4)])
@@ -74,31 +72,11 @@ def test_presets_load_and_bad_settings_are_user_errors():
         load_agent_config("small", {"max_env_steps": 40})  # the unknown key named where it belongs, in the one line
 
 
-def _toy_buffer(cfg: AgentConfig, episodes: int = 8, T: int = 30) -> ReplayBuffer:
-    """A deterministic linear system: the next observation is a fixed function of (obs, action)."""
-    from dcwm_pipeline.data.episode import Episode
-
-    rng = np.random.default_rng(0)
-    buf = ReplayBuffer(6, 2, cfg.horizon, cfg.n_step, cfg.gamma)
-    A = rng.normal(size=(6, 6)) * 0.3
-    B = rng.normal(size=(2, 6))
-    for _ in range(episodes):
-        obs = [rng.normal(size=6)]
-        acts = rng.uniform(-1, 1, (T, 2))
-        for a in acts:
-            obs.append(np.tanh(obs[-1] @ A + a @ B))
-        obs = np.array(obs, np.float32)
-        trunc = np.zeros(T, bool)
-        trunc[-1] = True
-        buf.add(Episode(obs, acts.astype(np.float32), -np.abs(obs[1:, 0]).astype(np.float32), np.zeros(T, bool), trunc, np.zeros(T, bool)))
-    return buf
-
-
 @pytest.mark.parametrize("overrides", [{}, {"encoding": "onehot"}, {"encoding": "label"}, {"dynamics": "deterministic"}, {"consistency": "mse"},
                                        {"reward_input": "next_code"}])
 def test_dynamics_cross_entropy_falls_on_a_fixed_small_dataset(overrides):
     cfg = AgentConfig(**{**TINY, **overrides, "lr_wm": 1e-3})
-    buf = _toy_buffer(cfg)
+    buf = toy_buffer(cfg)
     agent = DCWMAgent(6, 2, cfg, seed=0)
     rng = np.random.default_rng(0)
     batch = buf.sample(64, rng)
@@ -113,7 +91,7 @@ def test_dynamics_cross_entropy_falls_on_a_fixed_small_dataset(overrides):
 def test_next_code_reward_values_actions_only_through_their_predicted_consequence():
     """reward_input=next_code: R reads ĉ' alone, and still learns a reward that is a function of s'."""
     cfg = AgentConfig(**{**TINY, "reward_input": "next_code", "lr_wm": 1e-3})
-    buf = _toy_buffer(cfg)
+    buf = toy_buffer(cfg)
     agent = DCWMAgent(6, 2, cfg, seed=0)
     m = agent.model
     feat = torch.zeros(4, m.feature_dim)
@@ -133,7 +111,7 @@ def test_next_code_reward_values_actions_only_through_their_predicted_consequenc
 
 def test_agent_is_reproducible_for_a_seed():
     cfg = AgentConfig(**TINY)
-    buf = _toy_buffer(cfg)
+    buf = toy_buffer(cfg)
     runs = []
     for _ in range(2):
         agent = DCWMAgent(6, 2, cfg, seed=3)
@@ -147,7 +125,7 @@ def test_agent_is_reproducible_for_a_seed():
 
 def test_encoder_bc_term_trains_the_encoder_towards_the_data_actions_and_leaves_the_actor_alone():
     """bc_encoder_coef > 0: the world-model loss gains a BC term whose gradient reaches the encoder, not the actor."""
-    buf = _toy_buffer(AgentConfig(**TINY))
+    buf = toy_buffer(AgentConfig(**TINY))
     batch = buf.sample(64, np.random.default_rng(0))
     plain = DCWMAgent(6, 2, AgentConfig(**TINY), seed=0)
     _, metrics = plain.world_model_loss(plain._tensors(batch))
@@ -174,7 +152,7 @@ def test_obs_prior_policy_acts_from_the_observation_learns_by_td3_bc_and_propose
     """prior_input=obs: a second actor head reads the observation; `act(mode=policy)` and the planner's first
     prior action use it, the TD3+BC loss trains it, and a checkpoint-shaped state round-trips."""
     cfg = AgentConfig(**{**TINY, "prior_input": "obs", "bc_alpha": 2.5, "lr_ac": 1e-3, "actor_update_freq": 1})
-    buf = _toy_buffer(cfg)
+    buf = toy_buffer(cfg)
     agent = DCWMAgent(6, 2, cfg, seed=0)
     m = agent.model
     obs = torch.randn(3, 6)

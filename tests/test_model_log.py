@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from cli_helpers import assert_user_error, run
+from conftest import assert_user_error, invoke, run
 from mcap.reader import make_reader
 
 from dcwm_pipeline.data import open_dataset
@@ -122,7 +122,7 @@ def test_datasets_inspect_summarises_the_model_topics(logged):
 
 
 def test_log_model_without_a_checkpoint_and_reading_a_plain_dataset_are_one_line_errors(logged, tmp_path):
-    assert_user_error(run("evaluate", "--policy", "scripted", "--task", "mw/reach-v3", "--log-model", "--out", tmp_path / "e"),
+    assert_user_error(invoke("evaluate", "--policy", "scripted", "--task", "mw/reach-v3", "--log-model", "--out", tmp_path / "e"),
                       "--log-model")
     from dcwm_pipeline.errors import DcwmError
 

@@ -9,7 +9,7 @@ import sys
 import time
 
 import pytest
-from cli_helpers import DCWM, assert_user_error, run
+from conftest import DCWM, assert_user_error, invoke, run
 
 from dcwm_pipeline.data import open_dataset
 from dcwm_pipeline.evaluation.video import read_frame_count
@@ -122,25 +122,25 @@ def test_finetune_killed_resumes_from_its_checkpoint_with_its_buffer(pretrained,
 
 def test_bad_evaluate_and_finetune_input(pretrained, tmp_path):
     ckpt = pretrained / "pre"
-    assert_user_error(run("evaluate", "--checkpoint", tmp_path / "missing", "--out", tmp_path / "a"), "checkpoint not found")
-    assert_user_error(run("evaluate", "--checkpoint", ckpt, "--task", "dmc/cartpole-swingup", "--out", tmp_path / "b"),
+    assert_user_error(invoke("evaluate", "--checkpoint", tmp_path / "missing", "--out", tmp_path / "a"), "checkpoint not found")
+    assert_user_error(invoke("evaluate", "--checkpoint", ckpt, "--task", "dmc/cartpole-swingup", "--out", tmp_path / "b"),
                       "do not fit dmc/cartpole-swingup")
-    assert_user_error(run("evaluate", "--checkpoint", ckpt, "--videos", 1, "--camera", "nope", "--episodes", 1, "--out", tmp_path / "c"),
+    assert_user_error(invoke("evaluate", "--checkpoint", ckpt, "--videos", 1, "--camera", "nope", "--episodes", 1, "--out", tmp_path / "c"),
                       "unknown camera 'nope'")
-    assert_user_error(run("evaluate", "--checkpoint", ckpt, "--videos", 3, "--episodes", 2, "--out", tmp_path / "d"),
+    assert_user_error(invoke("evaluate", "--checkpoint", ckpt, "--videos", 3, "--episodes", 2, "--out", tmp_path / "d"),
                       "--videos 3 must be between 0 and --episodes 2")
-    assert_user_error(run("evaluate", "--out", tmp_path / "e"), "either --checkpoint or --policy")
-    assert_user_error(run("evaluate", "--checkpoint", ckpt, "--plan", "num_q=3", "--out", tmp_path / "h"),
+    assert_user_error(invoke("evaluate", "--out", tmp_path / "e"), "either --checkpoint or --policy")
+    assert_user_error(invoke("evaluate", "--checkpoint", ckpt, "--plan", "num_q=3", "--out", tmp_path / "h"),
                       "num_q is an agent setting: use --set num_q=3 on pretrain or finetune")
-    assert_user_error(run("evaluate", "--checkpoint", ckpt, "--plan", "mppi_trust_radius=-1", "--out", tmp_path / "i"),
+    assert_user_error(invoke("evaluate", "--checkpoint", ckpt, "--plan", "mppi_trust_radius=-1", "--out", tmp_path / "i"),
                       "mppi_trust_radius must be > 0")
-    assert_user_error(run("evaluate", "--policy", "scripted", "--plan", "iterations=2", "--out", tmp_path / "j"), "needs --checkpoint")
-    assert_user_error(run("finetune", "--checkpoint", ckpt, "--task", "dmc/cartpole-swingup", "--out", tmp_path / "f"), "do not fit")
-    assert_user_error(run("finetune", "--task", "mw/reach-v3", "--out", tmp_path / "g"), "--checkpoint RUN_OR_CKPT or --from-scratch")
-    assert_user_error(run("finetune", "--checkpoint", ckpt, "--recipe", "paper", "--out", tmp_path / "k"),
+    assert_user_error(invoke("evaluate", "--policy", "scripted", "--plan", "iterations=2", "--out", tmp_path / "j"), "needs --checkpoint")
+    assert_user_error(invoke("finetune", "--checkpoint", ckpt, "--task", "dmc/cartpole-swingup", "--out", tmp_path / "f"), "do not fit")
+    assert_user_error(invoke("finetune", "--task", "mw/reach-v3", "--out", tmp_path / "g"), "--checkpoint RUN_OR_CKPT or --from-scratch")
+    assert_user_error(invoke("finetune", "--checkpoint", ckpt, "--recipe", "paper", "--out", tmp_path / "k"),
                       "was pretrained with the 'offline-to-online' recipe")
-    assert_user_error(run("finetune", "--from-scratch", "--out", tmp_path / "l"), "--from-scratch needs --task")
-    assert_user_error(run("finetune", "--from-scratch", "--task", "mw/reach-v3", "--recipe", "nope", "--out", tmp_path / "m"),
+    assert_user_error(invoke("finetune", "--from-scratch", "--out", tmp_path / "l"), "--from-scratch needs --task")
+    assert_user_error(invoke("finetune", "--from-scratch", "--task", "mw/reach-v3", "--recipe", "nope", "--out", tmp_path / "m"),
                       "unknown recipe 'nope'")
 
 
@@ -173,7 +173,7 @@ def test_collect_with_a_trained_agent(pretrained, tmp_path):
     assert res.returncode == 0, res.stderr
     with open_dataset(tmp_path / "reach-v3_agent.hdf5") as ds:
         assert len(ds) == 1 and ds.metadata.policy["policy"] == "agent-mppi"
-    assert_user_error(run("collect", "--task", "dmc/cartpole-swingup", "--policy", f"agent:{pretrained / 'pre'}", "--out", tmp_path),
+    assert_user_error(invoke("collect", "--task", "dmc/cartpole-swingup", "--policy", f"agent:{pretrained / 'pre'}", "--out", tmp_path),
                       "do not fit dmc/cartpole-swingup")
 
 
@@ -236,5 +236,5 @@ def test_finetune_acting_with_the_prior_policy_never_plans(pretrained, tmp_path,
     assert res["env_steps"] == 200 and res["last"]["eval_success_any"] in (0.0, 1.0)  # acted, learned and evaluated
     with pytest.raises(AssertionError, match="planned"):  # the default plans
         finetune(finetune_config(**opts, out=str(tmp_path / "mppi")))
-    assert_user_error(run("finetune", "--checkpoint", pretrained / "pre", "--act", "plan", "--steps", 200,
+    assert_user_error(invoke("finetune", "--checkpoint", pretrained / "pre", "--act", "plan", "--steps", 200,
                           "--out", tmp_path / "bad"), "--act must be one of mppi, policy")

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from cli_helpers import DCWM, assert_user_error, run
+from conftest import DCWM, assert_user_error, invoke, run
 
 from dcwm_pipeline.data import HDF5Writer
 from dcwm_pipeline.data.hdf5_io import HDF5Reader
@@ -109,19 +109,19 @@ def test_bad_pretrain_input_is_one_line_and_exit_2(tmp_path, small_datasets):
     other = _write(tmp_path / "other.hdf5", 2, obs_dim=12)
     empty = _write(tmp_path / "empty.hdf5", 0)
     nan = _write(tmp_path / "nan.hdf5", 2, nan=True)
-    assert_user_error(run(*base, "--dataset", good, "--dataset", str(other), "--out", str(tmp_path / "a")), "sizes (12, 4) disagree")
-    assert_user_error(run(*base, "--dataset", str(empty), "--out", str(tmp_path / "b")), "holds no episodes")
-    assert_user_error(run(*base, "--dataset", str(nan), "--out", str(tmp_path / "c")), "non-finite")
-    assert_user_error(run(*base, "--dataset", str(tmp_path / "nope.hdf5"), "--out", str(tmp_path / "d")), "dataset not found")
-    assert_user_error(run(*base, "--dataset", good, "--preset", "huge", "--out", str(tmp_path / "e")), "unknown preset")
-    assert run(*base, "--dataset", good, "--out", str(tmp_path / "f")).returncode == 0
-    assert_user_error(run(*base, "--dataset", good, "--out", str(tmp_path / "f")), "pass --resume")
-    assert_user_error(run(*base, "--dataset", good, "--out", str(tmp_path / "f"), "--resume", "--set", "latent_dim=16"),
+    assert_user_error(invoke(*base, "--dataset", good, "--dataset", str(other), "--out", str(tmp_path / "a")), "sizes (12, 4) disagree")
+    assert_user_error(invoke(*base, "--dataset", str(empty), "--out", str(tmp_path / "b")), "holds no episodes")
+    assert_user_error(invoke(*base, "--dataset", str(nan), "--out", str(tmp_path / "c")), "non-finite")
+    assert_user_error(invoke(*base, "--dataset", str(tmp_path / "nope.hdf5"), "--out", str(tmp_path / "d")), "dataset not found")
+    assert_user_error(invoke(*base, "--dataset", good, "--preset", "huge", "--out", str(tmp_path / "e")), "unknown preset")
+    assert invoke(*base, "--dataset", good, "--out", str(tmp_path / "f")).returncode == 0
+    assert_user_error(invoke(*base, "--dataset", good, "--out", str(tmp_path / "f")), "pass --resume")
+    assert_user_error(invoke(*base, "--dataset", good, "--out", str(tmp_path / "f"), "--resume", "--set", "latent_dim=16"),
                       "trained with preset 'tiny' and other settings")
-    assert_user_error(run(*base, "--dataset", good, "--out", str(tmp_path / "g"), "--resume"), "nothing to resume")
-    assert run(*base, "--dataset", good, "--out", str(tmp_path / "f"), "--overwrite").returncode == 0
+    assert_user_error(invoke(*base, "--dataset", good, "--out", str(tmp_path / "g"), "--resume"), "nothing to resume")
+    assert invoke(*base, "--dataset", good, "--out", str(tmp_path / "f"), "--overwrite").returncode == 0
     if not __import__("torch").cuda.is_available():
-        assert_user_error(run(*base, "--dataset", good, "--out", str(tmp_path / "h"), "--device", "cuda"), "no CUDA device")
+        assert_user_error(invoke(*base, "--dataset", good, "--out", str(tmp_path / "h"), "--device", "cuda"), "no CUDA device")
 
 
 def test_corrupt_checkpoint_is_a_user_error(tmp_path, small_datasets):

@@ -4,7 +4,7 @@ and the reference details (planner discount, target-update rates) are what the c
 import numpy as np
 import pytest
 import torch
-from test_model import TINY, _toy_buffer
+from conftest import TINY, toy_buffer
 
 from dcwm_pipeline.agent import DCWMAgent
 from dcwm_pipeline.config import CONFIGS_DIR, load_recipe
@@ -79,7 +79,7 @@ def _moved(net, target, before):
 def test_q_target_follows_every_update_and_the_policy_target_only_actor_steps():
     cfg = AgentConfig(**TINY)
     agent = DCWMAgent(6, 2, cfg, seed=0)
-    buf = _toy_buffer(cfg)
+    buf = toy_buffer(cfg)
     rng = np.random.default_rng(0)
     m = agent.model
     for update in range(4):

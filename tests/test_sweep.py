@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import ray
-from cli_helpers import assert_user_error, run
+from conftest import assert_user_error, invoke, run
 
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.sweep.jobs import TEST_KILL_ENV, run_job
@@ -139,8 +139,8 @@ def test_a_failing_job_is_retried_then_reported_in_one_line_and_the_rest_goes_on
 
 def test_bad_input_fails_fast_with_one_line_before_anything_starts(tmp_path):
     out = tmp_path / "sw"
-    assert_user_error(run("sweep", "--tasks", "mw/reach-v3,mw/nope-v3", "--out", out), "unknown task 'mw/nope-v3'")
-    assert_user_error(run("sweep", "--tasks", "mw/reach-v3", "--set", "pretrain.stepz=5", "--out", out), "unknown pretrain option(s) stepz")
+    assert_user_error(invoke("sweep", "--tasks", "mw/reach-v3,mw/nope-v3", "--out", out), "unknown task 'mw/nope-v3'")
+    assert_user_error(invoke("sweep", "--tasks", "mw/reach-v3", "--set", "pretrain.stepz=5", "--out", out), "unknown pretrain option(s) stepz")
     assert not out.exists()
     bad = {"unknown task or task set 'mt11'": {"tasks": ["mt11"]},
            "set by the sweep": {"finetune": {"seed": 5}},
