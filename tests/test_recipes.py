@@ -104,22 +104,30 @@ def test_help_states_the_dataclass_defaults(command):
 
     import typer
     from dcwm_pipeline.cli.app import app
-    from dcwm_pipeline.cli.common import default_of
 
     from dcwm_pipeline import settings
     from dcwm_pipeline.sweep.spec import SweepSpec
 
     cls = {"collect": settings.CollectConfig, "pretrain": settings.PretrainConfig, "finetune": settings.FinetuneConfig,
            "evaluate": settings.EvaluateConfig, "sweep": SweepSpec}[command]
-    fields = {f.name for f in dataclasses.fields(cls) if f.default is not None}  # None: it depends (on the checkpoint, the data)
+    def shown(value) -> str:  # how a default reads in --help: a tuple comma-joined ("none" if empty), None "none"
+        if isinstance(value, tuple):
+            return ",".join(map(str, value)) or "none"
+        return "none" if value is None else str(value)
+
+    # the field's own default, read here from the dataclass, not through default_of (which wrote the help text)
+    fields = {f.name: f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+              for f in dataclasses.fields(cls) if f.default is not None}  # None: it depends (on the checkpoint, the data)
     checked = 0
     for param in typer.main.get_command(app).commands[command].params:
         name = {"fmt": "formats"}.get(param.name, param.name)
         m = re.search(r"\(default: ([-\w./,]+)[,;)]", param.help or "")
         if m and name in fields:
-            assert default_of(cls, name) == m.group(1), (command, param.name)
+            assert shown(fields[name]) == m.group(1), (command, param.name)
             checked += 1
     assert checked >= 3
+    if command == "collect":  # two known values, written here by hand
+        assert fields["task"] == "mw/reach-v3" and fields["policy"] == "scripted"
 
 
 # ---- where each setting comes from, read back from what the commands write: one order on every command,
