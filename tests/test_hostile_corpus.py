@@ -8,20 +8,22 @@ on a sample, as a user meets it: exit 2 (or 1 for validate's verdict), one line 
 
 from __future__ import annotations
 
-import dataclasses
-
 import pytest
-from conftest import run
-from dcwm_pipeline.cli.app import app
-from hostile_corpus import Case, build_corpus
+from conftest import invoke, run
+from hostile_corpus import build_corpus
 from hostile_readers import run_case, snapshot
-from typer.testing import CliRunner
 
 
 @pytest.fixture(scope="module")
-def corpus(tmp_path_factory):
+def built(tmp_path_factory):
+    """The corpus as `build_corpus` returns it: a list, so a name given twice still shows."""
     root = tmp_path_factory.mktemp("hostile")
-    cases = build_corpus(root)
+    return root, build_corpus(root)
+
+
+@pytest.fixture(scope="module")
+def corpus(built):
+    root, cases = built
     return root, {case.name: case for case in cases}
 
 
@@ -78,18 +80,17 @@ def test_cli_datasets_commands_refuse_a_hostile_file_in_one_line(corpus, name, t
     root, cases = corpus
     path = cases[name].path
     before = snapshot(root, root / "out")
-    runner = CliRunner()
-    verdict = runner.invoke(app, ["datasets", "validate", str(path)])
-    assert_one_line(verdict.exit_code, verdict.stderr, verdict.stdout, codes=(1, 2))
+    verdict = invoke("datasets", "validate", str(path))
+    assert_one_line(verdict.returncode, verdict.stderr, verdict.stdout, codes=(1, 2))
     for args in (["inspect", path], ["stats", path, "--out", tmp_path / "stats"],
                  ["convert", path, "--to", "hdf5", "--out", tmp_path / "c.hdf5"]):
-        result = runner.invoke(app, ["datasets", *map(str, args)])
-        if args[0] == "inspect" and verdict.exit_code == 1 and result.exit_code == 1:
+        result = invoke("datasets", *map(str, args))
+        if args[0] == "inspect" and verdict.returncode == 1 and result.returncode == 1:
             # a readable file whose episodes have problems: inspect summarises it and says, in one line, it is invalid
-            assert_one_line(result.exit_code, result.stderr, result.stdout, codes=(1,))
+            assert_one_line(result.returncode, result.stderr, result.stdout, codes=(1,))
             assert len(result.stderr.strip().splitlines()) == 1, result.stderr
             continue
-        assert_one_line(result.exit_code, result.stderr, result.stdout)
+        assert_one_line(result.returncode, result.stderr, result.stdout)
     assert not (tmp_path / "c.hdf5").exists() and not list(tmp_path.glob("*partial*"))
     assert snapshot(root, root / "out") == before
 
@@ -135,8 +136,8 @@ BAD_FLAGS = [
 def test_cli_numeric_values_have_ranges(corpus, tmp_path, args, fragment):
     root, cases = corpus
     extra = ["--dataset", str(cases["hdf5/base"].path)] if args[0] == "pretrain" else []
-    result = CliRunner().invoke(app, [*args, *extra, "--out", str(tmp_path / "o")])
-    assert_one_line(result.exit_code, result.stderr, result.stdout)
+    result = invoke(*args, *extra, "--out", str(tmp_path / "o"))
+    assert_one_line(result.returncode, result.stderr, result.stdout)
     assert fragment in result.stderr, result.stderr
     assert not (tmp_path / "o").exists()
 
@@ -148,8 +149,8 @@ def test_an_existing_file_as_an_output_folder_is_refused(corpus, tmp_path):
     for args in (["collect", "--episodes", "1"], ["pretrain", "--dataset", str(cases["hdf5/base"].path)],
                  ["evaluate", "--policy", "scripted", "--task", "mw/reach-v3"],
                  ["datasets", "stats", str(cases["hdf5/base"].path)]):
-        result = CliRunner().invoke(app, [*args, "--out", str(blocker)])
-        assert_one_line(result.exit_code, result.stderr, result.stdout)
+        result = invoke(*args, "--out", str(blocker))
+        assert_one_line(result.returncode, result.stderr, result.stdout)
         assert "is a file, not a folder" in result.stderr
     assert blocker.read_text() == "x"
 
@@ -166,12 +167,13 @@ def test_a_weight_that_is_nan_is_refused_on_load(corpus):
         load_checkpoint(cases["checkpoint/optim_nan"].path, device="cpu")
 
 
-def test_case_names_are_unique_and_paths_stay_in_the_corpus(corpus):
-    root, cases = corpus
-    paths = [c.path for c in cases.values() if c.path is not None and c.kind != "path"]
-    assert all(root in p.parents for p in paths)
-    assert len({dataclasses.astuple(c)[0] for c in cases.values()}) == len(cases)
-    assert isinstance(next(iter(cases.values())), Case)
+def test_case_names_are_unique_and_paths_stay_in_the_corpus(built):
+    root, cases = built  # the list: names counted in the dict keyed by name could never repeat
+    paths = [c.path for c in cases if c.path is not None and c.kind != "path"]
+    assert paths and all(root in p.parents for p in paths)
+    names = [c.name for c in cases]
+    assert len(set(names)) == len(names), sorted(n for n in set(names) if names.count(n) > 1)
+    assert all(name.startswith(f"{c.kind}/") for name, c in zip(names, cases))  # the kind names its reader
 
 
 # ------------------------------------------------------------------------------- checked before acted on
@@ -242,9 +244,8 @@ def test_frames_larger_than_the_metadata_are_refused_before_a_pixel_is_decoded(c
     with pytest.raises(DcwmError, match=message):
         convert_dataset(path, "hdf5", tmp_path / "c.hdf5", force=True)
     assert not list(tmp_path.iterdir())
-    runner = CliRunner()
-    result = runner.invoke(app, ["datasets", "convert", str(path), "--to", "hdf5", "--out", str(tmp_path / "c.hdf5")])
-    assert_one_line(result.exit_code, result.stderr, result.stdout)
+    result = invoke("datasets", "convert", str(path), "--to", "hdf5", "--out", str(tmp_path / "c.hdf5"))
+    assert_one_line(result.returncode, result.stderr, result.stdout)
     assert "refused before decoding" in result.stderr and not list(tmp_path.iterdir())
     assert decoded == []
 
@@ -289,18 +290,17 @@ def test_inspect_of_invalid_data_summarises_it_and_says_it_is_invalid(corpus, de
 
     _, cases = corpus
     path = str(cases[name].path)
-    runner = CliRunner()
-    verdict = runner.invoke(app, ["datasets", "validate", path])
+    verdict = invoke("datasets", "validate", path)
     problems = [line for line in verdict.stderr.splitlines() if line.startswith("invalid:")]
-    assert verdict.exit_code == 1 and problems
-    result = runner.invoke(app, ["datasets", "inspect", path])
-    assert result.exit_code == 1 and "episodes" in result.stdout and "invalid: " in result.stdout
+    assert verdict.returncode == 1 and problems
+    result = invoke("datasets", "inspect", path)
+    assert result.returncode == 1 and "episodes" in result.stdout and "invalid: " in result.stdout
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"invalid: {len(problems)} problem"), result.stderr
     assert f"dcwm datasets validate {path} lists them" in lines[0]
-    as_json = runner.invoke(app, ["datasets", "inspect", "--json", path])
+    as_json = invoke("datasets", "inspect", "--json", path)
     summary = json.loads(as_json.stdout)
-    assert as_json.exit_code == 1 and summary["valid"] is False and len(summary["problems"]) == len(problems)
+    assert as_json.returncode == 1 and summary["valid"] is False and len(summary["problems"]) == len(problems)
     if name == "mcap/decompression_bomb":
         assert decoded == [] and summary["image_shapes"] == {"cam": [3000, 3000, 3]}
 
@@ -310,9 +310,9 @@ def test_inspect_of_valid_data_exits_0_without_decoding_a_frame(corpus, decoded)
 
     _, cases = corpus
     for name in ("hdf5/base", "lerobot/base_with_camera"):
-        result = CliRunner().invoke(app, ["datasets", "inspect", "--json", str(cases[name].path)])
+        result = invoke("datasets", "inspect", "--json", str(cases[name].path))
         summary = json.loads(result.stdout)
-        assert result.exit_code == 0 and result.stderr == "" and summary["valid"] and summary["problems"] == []
+        assert result.returncode == 0 and result.stderr == "" and summary["valid"] and summary["problems"] == []
         assert summary["image_shapes"] == {"cam": [8, 8, 3]}
     assert decoded == []
 
@@ -323,17 +323,16 @@ def test_convert_refuses_invalid_input_unless_forced(corpus, tmp_path):
     _, cases = corpus
     path = str(cases["hdf5/episodes_past_max_episode_steps"].path)
     out = tmp_path / "c.mcap"
-    runner = CliRunner()
-    refused = runner.invoke(app, ["datasets", "convert", path, "--to", "mcap", "--out", str(out)])
-    assert_one_line(refused.exit_code, refused.stderr, refused.stdout)
+    refused = invoke("datasets", "convert", path, "--to", "mcap", "--out", str(out))
+    assert_one_line(refused.returncode, refused.stderr, refused.stdout)
     assert "episode 0: episode has 6 steps, more than max_episode_steps 3" in refused.stderr and "--force" in refused.stderr
     assert not list(tmp_path.iterdir())
-    forced = runner.invoke(app, ["datasets", "convert", path, "--to", "mcap", "--out", str(out), "--force"])
-    assert forced.exit_code == 0, forced.stderr
+    forced = invoke("datasets", "convert", path, "--to", "mcap", "--out", str(out), "--force")
+    assert forced.returncode == 0, forced.stderr
     with open_dataset(out) as reader:
         assert len(reader) == 2 and reader.metadata.max_episode_steps == 3 and reader.episode(0).images["cam"].shape == (7, 8, 8, 3)
-    verdict = runner.invoke(app, ["datasets", "validate", str(out)])
-    assert verdict.exit_code == 1 and "more than max_episode_steps 3" in verdict.stderr  # as invalid as its source
+    verdict = invoke("datasets", "validate", str(out))
+    assert verdict.returncode == 1 and "more than max_episode_steps 3" in verdict.stderr  # as invalid as its source
 
 
 def test_state_based_training_decodes_no_frame(corpus, small_datasets, decoded, tmp_path):
