@@ -140,6 +140,21 @@ def assert_user_error(result, fragment: str) -> None:
     assert len(lines) == 1 and lines[0].startswith("error:") and fragment in lines[0], result.stderr
 
 
+# ------------------------------------------------------------------------------------------ the slow marker
+
+# A test is `slow` (over ≈ 20 s on 2 CPU cores) when it needs one of these module fixtures (a trained agent, a model
+# log, a Ray sweep, a built wheel: each is a real pipeline run) or carries @pytest.mark.slow itself. `-m "not slow"`
+# leaves them out; a plain `pytest` runs everything.
+SLOW_FIXTURES = {"pretrained", "logged", "grid", "ray_session", "layers", "installed"}
+
+
+@pytest.hookimpl(tryfirst=True)  # before `-m` deselects
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
+
+
 # ------------------------------------------------------------------------------------------ fixtures
 
 @pytest.fixture(scope="session")

@@ -14,6 +14,7 @@ from conftest import assert_user_error, invoke, run
 from dcwm_pipeline.cli.app import app
 
 
+@pytest.mark.slow
 def test_collect_inspect_validate_end_to_end(tmp_path):
     result = run("collect", "--task", "mw/reach-v3", "--policy", "scripted", "--episodes", "2", "--seed", "0",
                  "--format", "hdf5,mcap", "--out", str(tmp_path), "--cameras", "corner2", "--image-size", "32")

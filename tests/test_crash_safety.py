@@ -8,6 +8,7 @@ import subprocess
 import time
 
 import numpy as np
+import pytest
 from conftest import DCWM, invoke
 
 from dcwm_pipeline.data import open_dataset
@@ -26,6 +27,7 @@ def _finished_episodes(path) -> int:
         return 0
 
 
+@pytest.mark.slow
 def test_sigkill_mid_collect_keeps_finished_episodes(tmp_path):
     cmd = [*DCWM, "collect", "--task", "mw/reach-v3", "--episodes", "500",
            "--noise", "0.2", "--format", "hdf5,mcap", "--out", str(tmp_path), "--name", "killed"]

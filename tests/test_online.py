@@ -154,6 +154,7 @@ def test_a_widening_trust_region_is_kept_in_checkpoints_and_resumes(pretrained, 
     assert read_checkpoint_info(tmp_path / "ft").config.mppi_trust_radius == pytest.approx(0.05 + 0.15 * 2 / 4)
 
 
+@pytest.mark.slow
 def test_from_scratch_starts_with_random_seed_episodes_then_learns(tmp_path):
     res = run("finetune", "--from-scratch", "--preset", "tiny", "--task", "mw/reach-v3", "--steps", 600, "--seed-episodes", 1,
               "--eval-every", 600, "--eval-episodes", 1, "--out", tmp_path / "scratch")

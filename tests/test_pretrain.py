@@ -26,6 +26,7 @@ def metrics_rows(run_dir):
         return list(csv.DictReader(fh))
 
 
+@pytest.mark.slow
 def test_pretrain_writes_run_folder_checkpoints_and_metrics(tmp_path, small_datasets):
     res = pretrain(PretrainConfig(datasets=(str(small_datasets["hdf5"]), str(small_datasets["mcap"])), preset="tiny", steps=30,
                                   out=str(tmp_path / "run"), checkpoint_every=10, log_every=10, eval_every=10))
@@ -57,6 +58,7 @@ def test_save_then_load_gives_identical_actions(tmp_path, small_datasets):
             np.testing.assert_array_equal(a.act(obs, mode=mode), agent.act(obs, mode=mode))
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_continues_step_count_metrics_and_results(tmp_path, small_datasets):
     args = ["pretrain", "--dataset", str(small_datasets["hdf5"]), "--preset", "tiny", "--checkpoint-every", "10",
             "--log-every", "5", "--eval-every", "1000", "--seed", "3"]
@@ -103,6 +105,7 @@ def _write(path, episodes, obs_dim=39, nan=False):
     return path
 
 
+@pytest.mark.slow
 def test_bad_pretrain_input_is_one_line_and_exit_2(tmp_path, small_datasets):
     good = str(small_datasets["hdf5"])
     base = ["pretrain", "--preset", "tiny", "--steps", "2"]
@@ -135,6 +138,7 @@ def test_corrupt_checkpoint_is_a_user_error(tmp_path, small_datasets):
         load_agent(tmp_path / "missing")
 
 
+@pytest.mark.slow
 def test_prior_epochs_train_only_the_prior_policy_after_the_model_and_run_once(tmp_path, small_datasets):
     """prior_epochs: policy-only updates after the model's; world model and critic unchanged by them; a finished
     run resumed does not repeat them; an obs prior policy saves and loads."""

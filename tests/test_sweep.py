@@ -97,6 +97,7 @@ def test_every_node_of_the_cluster_sees_the_sweep_folder(ray_session, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_without_shared_storage_each_job_gets_its_upstream_folders_from_the_record(tmp_path):
     """Each job runs where none of the earlier jobs' files are (the folder deleted), from the records alone."""
     spec = build_spec({**TINY, "tasks": ["mw/reach-v3"], "seeds": [0], "stages": ["collect", "pretrain", "finetune"]})
@@ -125,6 +126,7 @@ def test_report_has_a_row_per_task_the_mean_with_ci_and_iqm_a_csv_and_a_plot(gri
     assert res.returncode == 0 and "mw/reach-v3" in res.stdout and "IQM" in res.stdout, res.stderr
 
 
+@pytest.mark.slow
 def test_a_failing_job_is_retried_then_reported_in_one_line_and_the_rest_goes_on(tmp_path):
     res = run("sweep", "--tasks", "mw/reach-v3,dmc/cartpole-swingup", "--stages", "collect", "--set", "collect.episodes=1",
               "--retries", 1, "--workers", 2, "--out", tmp_path / "sw")
@@ -194,6 +196,7 @@ ARMS_TINY = {**TINY, "tasks": ["mw/reach-v3"], "seeds": [0], "arms": "ablation",
              "evaluate": {"episodes": 1}}
 
 
+@pytest.mark.slow
 def test_arms_share_collect_and_pretrain_and_start_where_they_say(tmp_path):
     spec = build_spec(ARMS_TINY)
     jobs = {job.key: (up.key if up else None, job_options(spec, job, up)) for job, up in plan(spec, tmp_path)}
@@ -227,6 +230,7 @@ def test_bad_arms_are_one_line_errors_before_anything_runs(arms, message):
         build_spec({**ARMS_TINY, "arms": arms})
 
 
+@pytest.mark.slow
 def test_an_ablation_sweep_reports_every_arm_with_rliable_aggregates(tmp_path):
     out = tmp_path / "arms"
     res = run("sweep", "--file", _yaml(tmp_path, {**ARMS_TINY, "arms": None}), "--arms", "ablation", "--workers", 2, "--out", out)
