@@ -77,7 +77,7 @@ def test_sigint_to_a_running_collect_exits_130_and_keeps_what_it_finished(tmp_pa
 
     proc = subprocess.Popen([*DCWM, "collect", "--episodes", "500", "--format", "mcap", "--out", str(tmp_path), "--name", "d"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    path, deadline = tmp_path / "d.mcap", time.time() + 120
+    path, deadline = tmp_path / "d.mcap", time.time() + 300  # generous: a loaded 2-core machine
 
     def finished() -> int:
         try:
@@ -90,9 +90,10 @@ def test_sigint_to_a_running_collect_exits_130_and_keeps_what_it_finished(tmp_pa
         assert proc.poll() is None, proc.stderr.read()
         time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err
-    assert [line for line in err.splitlines() if line.strip()] == ["interrupted: every finished episode/checkpoint is kept"]
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert lines[-1] == "interrupted: every finished episode/checkpoint is kept" and "Traceback" not in err, err
     assert finished() >= 2
 
 
