@@ -679,7 +679,7 @@ FLAGS = [  # (command, values given to its config as flags would give them)
 
 
 def _config_cases() -> list[Case]:
-    cases = [Case(f"set/{value}", "agent_set", values={"set": value}) for value in AGENT_SET]
+    cases = [Case(f"agent_set/{value}", "agent_set", values={"set": value}) for value in AGENT_SET]
     cases += [Case(f"flags/{cmd}/{next(iter(v))}={next(iter(v.values()))}", "flags", values={"command": cmd, **v})
               for cmd, v in FLAGS]
     return cases

@@ -121,7 +121,7 @@ def test_fast_world_model_loss_learns_what_the_textbook_formulas_do(monkeypatch)
     """Issue 15's "the same seed gives the same metrics": 8 updates on `tiny` with the fused cross-entropy and Gumbel
     sample against the same agent with F.cross_entropy and the textbook sampler (the same random stream): the
     metrics and weights agree to float rounding."""
-    import dcwm_pipeline.agent as agent_module
+    import dcwm_pipeline.agent.agent as agent_module
 
     fast, slow = _agent(seed=5), _agent(seed=5)
     cfg = fast.cfg
