@@ -2,6 +2,8 @@ tasks:
 - mw/drawer-close-v3
 - mw/button-press-v3
 - mw/push-v3
+- mw/hammer-v3
+- mw/sweep-into-v3
 - mw/pick-place-v3
 seeds:
 - 0
