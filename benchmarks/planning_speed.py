@@ -48,7 +48,12 @@ def _record_shapes(agent, run) -> list[tuple[int, int, int, int, bool, bool]]:
     import numpy as np
     import torch
 
-    from dcwm_pipeline.agent.model.layers import EnsembleLinear
+    try:
+        from dcwm_pipeline.agent.model.layers import EnsembleLinear
+    except ImportError:  # trees before the agent package
+        import importlib
+
+        EnsembleLinear = importlib.import_module("dcwm_pipeline.model.layers").EnsembleLinear
 
     shapes: list[tuple[int, int, int, int, bool, bool]] = []
 
@@ -111,9 +116,13 @@ def worker(preset: str, plans: int, updates: int) -> dict:
         from dcwm_pipeline.agent.planners import planner_keys
 
         PLANNER_KEYS = planner_keys()
-    except ImportError:  # trees before it: dcwm_pipeline.agent a module, the config in dcwm_pipeline.agent.model
-        from dcwm_pipeline.agent import DCWMAgent, load_agent_config
-        from dcwm_pipeline.agent.config import PLANNER_KEYS
+    except ImportError:  # trees before it: `dcwm_pipeline.agent` a module, the config in the `model` package
+        import importlib
+
+        from dcwm_pipeline.agent import DCWMAgent
+
+        load_agent_config = importlib.import_module("dcwm_pipeline.model").load_agent_config
+        PLANNER_KEYS = importlib.import_module("dcwm_pipeline.model.config").PLANNER_KEYS
 
     try:  # the process settings the tree's `dcwm` CLI applies (absent from older trees)
         from dcwm_pipeline.runtime import keep_freed_memory
