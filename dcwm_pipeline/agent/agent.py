@@ -20,6 +20,13 @@ from dcwm_pipeline.errors import DcwmError
 POLICY_MODE = "policy"  # act with the prior policy alone; any other mode names a planner (agent.planners.PLANNERS)
 
 
+def check_sizes(what: str, obs_dim: int, act_dim: int, spec: Any) -> None:
+    """An agent (or a checkpoint of one) of these sizes acts in `spec`'s environment only if they are the env's."""
+    if (obs_dim, act_dim) != (spec.obs_dim, spec.act_dim):
+        raise DcwmError(f"{what} has sizes (obs {obs_dim}, action {act_dim}) that do not fit {spec.env_id} "
+                        f"(obs {spec.obs_dim}, action {spec.act_dim})")
+
+
 def act_modes() -> tuple[str, ...]:
     """The ways an agent acts: each registered planner's name, or the prior policy alone."""
     return (*PLANNERS, POLICY_MODE)
@@ -80,9 +87,7 @@ class DCWMAgent:
 
     def check_fits(self, spec: Any) -> None:
         """Refuse, in one line, an environment whose observation or action size is not this agent's."""
-        if (self.obs_dim, self.act_dim) != (spec.obs_dim, spec.act_dim):
-            raise DcwmError(f"the agent has sizes (obs {self.obs_dim}, action {self.act_dim}) that do not fit {spec.env_id} "
-                            f"(obs {spec.obs_dim}, action {spec.act_dim})")
+        check_sizes("the agent", self.obs_dim, self.act_dim, spec)
 
     # ---- acting ------------------------------------------------------------------------------------
     @property

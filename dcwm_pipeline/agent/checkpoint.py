@@ -29,7 +29,7 @@ from safetensors.numpy import load_file as load_numpy
 from safetensors.numpy import save_file as save_numpy
 from safetensors.torch import load_file, save_file
 
-from dcwm_pipeline.agent.agent import DCWMAgent, resolve_device
+from dcwm_pipeline.agent.agent import DCWMAgent, check_sizes, resolve_device
 from dcwm_pipeline.agent.config import AgentConfig, agent_config
 from dcwm_pipeline.config import build, to_dict, yaml_error
 from dcwm_pipeline.data import schema
@@ -241,9 +241,7 @@ def read_checkpoint_info(path: str | Path) -> CheckpointInfo:
 
 def check_fits(info: CheckpointInfo, spec: EnvSpec, given: str | Path | None = None) -> None:
     """A checkpoint's agent acts in `spec`'s environment only if its observation and action sizes are the env's."""
-    if (info.obs_dim, info.act_dim) != (spec.obs_dim, spec.act_dim):
-        raise DcwmError(f"checkpoint {given or info.path} has sizes (obs {info.obs_dim}, action {info.act_dim}) that do not fit "
-                        f"{spec.env_id} (obs {spec.obs_dim}, action {spec.act_dim})")
+    check_sizes(f"checkpoint {given or info.path}", info.obs_dim, info.act_dim, spec)
 
 
 def _finite(tensors: dict[str, torch.Tensor], where: str) -> dict[str, torch.Tensor]:
