@@ -5,6 +5,7 @@ tasks:
 - mw/hammer-v3
 - mw/sweep-into-v3
 - mw/pick-place-v3
+- mw/coffee-pull-v3
 seeds:
 - 0
 stages:
