@@ -7,6 +7,8 @@ agent:
   prior_input: obs            # the prior policy reads the observation: from the codes it reached 0–10 % on push and
                               # pick-place where behaviour cloning on the observation reaches 100 %
   bc_alpha: 0.1               # TD3+BC, close to behaviour cloning: at α 2.5 the offline critic pulled the policy to 0–10 %
+  bc_return_temperature: 0.2  # copy the best logged episodes, not the average: on logs that are 90 % a very noisy
+                              # expert's, uniform weights left push's prior policy at 0–5 % (README, "weak data")
   mppi_mean_init: policy      # each plan starts from the prior policy's trajectory ...
   mppi_trust_radius: 0.05     # ... and every candidate stays within 0.05 of it (per action dimension); widening it
                               # online (trust_radius_end: 0.2) lost the prior policy's competence within 2,000 steps

@@ -27,6 +27,15 @@ def check_sizes(what: str, obs_dim: int, act_dim: int, spec: Any) -> None:
                         f"(obs {spec.obs_dim}, action {spec.act_dim})")
 
 
+def return_weights(episode_return: np.ndarray, best: float, temperature: float) -> np.ndarray | None:
+    """Per-sample actor-loss weights exp((R / best − 1) / temperature), rescaled to mean 1; None (all equal) when
+    return weighting is off or no episode's return is above 0 (a ratio to a non-positive best means nothing)."""
+    if temperature <= 0 or not best > 0:
+        return None
+    w = np.exp((np.asarray(episode_return, np.float64) / best - 1.0) / temperature)
+    return (w / w.mean()).astype(np.float32)
+
+
 def act_modes() -> tuple[str, ...]:
     """The ways an agent acts: each registered planner's name, or the prior policy alone."""
     return (*PLANNERS, POLICY_MODE)
@@ -140,8 +149,12 @@ class DCWMAgent:
     def _tensors(self, batch: Batch) -> dict[str, torch.Tensor]:
         s = self.cfg.reward_scale
         t = lambda x: torch.as_tensor(x, dtype=torch.float32, device=self.device)  # noqa: E731
-        return {"obs": t(batch.obs), "act": t(batch.actions), "rew": t(batch.rewards) * s, "ret": t(batch.nstep_return) * s,
-                "disc": t(batch.nstep_discount), "next": t(batch.nstep_obs)}
+        out = {"obs": t(batch.obs), "act": t(batch.actions), "rew": t(batch.rewards) * s, "ret": t(batch.nstep_return) * s,
+               "disc": t(batch.nstep_discount), "next": t(batch.nstep_obs)}
+        weights = return_weights(batch.episode_return, batch.best_return, self.cfg.bc_return_temperature)
+        if weights is not None:
+            out["weight"] = t(weights)
+        return out
 
     def world_model_loss(self, b: dict[str, torch.Tensor], log: bool = True) -> tuple[torch.Tensor, dict[str, float]]:
         """Horizon rollout in latent space: consistency (CE on next-code indices, or MSE) + reward MSE, weighted ρᵗ.
@@ -247,10 +260,11 @@ class DCWMAgent:
         cfg, m = self.cfg, self.model
         m.critic.requires_grad_(False)
         heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.device)[:2]
-        actor_loss = self._actor_loss(m.pi(feat0), feat0, heads, b["act"][:, 0], "bc_loss")
+        weight = b.get("weight")
+        actor_loss = self._actor_loss(m.pi(feat0), feat0, heads, b["act"][:, 0], weight, "bc_loss")
         if m.obs_actor is not None:  # the observation's actor head: the same loss, the same critic heads
             a_obs = m.prior_action(b["obs"][:, 0], feat0)
-            actor_loss = actor_loss + self._actor_loss(a_obs, feat0, heads, b["act"][:, 0], "obs_bc_loss")
+            actor_loss = actor_loss + self._actor_loss(a_obs, feat0, heads, b["act"][:, 0], weight, "obs_bc_loss")
         self.actor_optim.zero_grad(set_to_none=True)
         actor_loss.backward()
         torch.nn.utils.clip_grad_norm_(self._actor_params, cfg.grad_clip)
@@ -259,13 +273,15 @@ class DCWMAgent:
         m.soft_update(m.actor, m.actor_target, cfg.tau)  # the policy target follows actor steps only
         self._actor_metrics["actor_loss"] = actor_loss.detach()  # a tensor: read only when a step logs
 
-    def _actor_loss(self, a: torch.Tensor, feat: torch.Tensor, heads: torch.Tensor, data_act: torch.Tensor, bc_key: str) -> torch.Tensor:
-        """TD3(+BC): −Q of the mean of 2 random heads, as the reference's actor, plus the BC term when bc_alpha > 0."""
+    def _actor_loss(self, a: torch.Tensor, feat: torch.Tensor, heads: torch.Tensor, data_act: torch.Tensor,
+                    weight: torch.Tensor | None, bc_key: str) -> torch.Tensor:
+        """TD3(+BC): −Q of the mean of 2 random heads, as the reference's actor, plus the BC term when bc_alpha > 0;
+        each sample's loss times its return weight when there is one (`bc_return_temperature`)."""
         qa = self.model.q(feat, a, heads).mean(0)
-        loss = -qa.mean()
+        loss = -qa.mean() if weight is None else -(weight * qa).mean()
         if self.cfg.bc_alpha > 0:  # TD3+BC: keep the actor near the data where Q is untrustworthy
             lam = self.cfg.bc_alpha / qa.abs().mean().detach().clamp_min(1e-6)
-            bc = F.mse_loss(a, data_act)
+            bc = F.mse_loss(a, data_act) if weight is None else (weight * ((a - data_act) ** 2).mean(-1)).mean()
             loss = lam * loss + bc
             self._actor_metrics[bc_key] = bc.detach()
         return loss

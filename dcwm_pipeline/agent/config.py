@@ -64,6 +64,11 @@ class AgentConfig(Settings):
     noise_clip: float = setting(0.3, low=0, high=100)
     actor_update_freq: int = setting(2, low=1, high=10**6)
     bc_alpha: float = setting(0.0, low=0, high=1e6)  # TD3+BC: 0 turns the behaviour-cloning term off
+    # Return-weighted actor loss: each transition's TD3+BC loss weighs exp((R / R_best − 1) / temperature), R its
+    # episode's return and R_best the best episode's in the replay (weights rescaled to mean 1 in each batch), so a
+    # prior policy learned from mixed-quality logs copies their best episodes, not the average of all. 0: every
+    # transition weighs the same (published; also when no episode's return is above 0).
+    bc_return_temperature: float = setting(0.0, low=0, high=1e6)
     # What the prior policy reads when it acts and proposes the planner's first action: `latent` (published) its
     # codes; `obs` the observation itself, through a second actor head trained by the same TD3+BC loss (the codes
     # still drive the later plan steps). Offline, the codes lose the gripper-object geometry precise actions need.

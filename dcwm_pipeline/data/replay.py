@@ -24,6 +24,8 @@ class Batch:
     nstep_return: np.ndarray  # [B] Σ_{k<m} γ^k r_{t+k}, m = min(n, steps left in the episode)
     nstep_discount: np.ndarray  # [B] γ^m, or 0 when the episode terminated within those m steps
     nstep_obs: np.ndarray  # [B, obs_dim] observation at t+m to bootstrap from
+    episode_return: np.ndarray  # [B] the undiscounted return of the whole episode each slice comes from
+    best_return: float  # the highest episode return in the buffer(s) sampled: what return weighting compares with
 
 
 class ReplayBuffer:
@@ -38,6 +40,8 @@ class ReplayBuffer:
         self._disc: list[np.ndarray] = []
         self._next: list[np.ndarray] = []  # absolute obs row of the bootstrap observation
         self._starts: list[np.ndarray] = []  # (obs_row, step_row) of every valid slice start
+        self._slice_return: list[np.ndarray] = []  # per valid slice start, its episode's return
+        self.best_return = float("-inf")
         self._obs_rows = 0
         self._step_rows = 0
         self._dirty = True
@@ -80,6 +84,8 @@ class ReplayBuffer:
         if T >= self.horizon:
             s = np.arange(T - self.horizon + 1)
             self._starts.append(np.stack([self._obs_rows + s, self._step_rows + s], 1))
+            self._slice_return.append(np.full(len(s), rewards.sum(), np.float32))
+        self.best_return = max(self.best_return, float(rewards.sum()))
         self._obs_rows += T + 1
         self._step_rows += T
         self.episodes += 1
@@ -95,19 +101,22 @@ class ReplayBuffer:
         self.disc = np.concatenate(self._disc)
         self.next_row = np.concatenate(self._next)
         self.starts = np.concatenate(self._starts) if self._starts else np.zeros((0, 2), np.int64)
+        self.slice_return = np.concatenate(self._slice_return) if self._slice_return else np.zeros(0, np.float32)
         self._dirty = False
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
         self._consolidate()
         if len(self.starts) == 0:
             raise DcwmError(f"replay holds no episode of at least {self.horizon} steps")
-        pick = self.starts[rng.integers(0, len(self.starts), batch_size)]
+        rows = rng.integers(0, len(self.starts), batch_size)
+        pick = self.starts[rows]
         o, s = pick[:, 0], pick[:, 1]
         H = self.horizon
         obs = self.obs[o[:, None] + np.arange(H + 1)]
         actions = self.act[s[:, None] + np.arange(H)]
         rewards = self.rew[s[:, None] + np.arange(H)]
-        return Batch(obs, actions, rewards, self.ret[s], self.disc[s], self.obs[self.next_row[s]])
+        return Batch(obs, actions, rewards, self.ret[s], self.disc[s], self.obs[self.next_row[s]], self.slice_return[rows],
+                     self.best_return)
 
     def obs_stats(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-dimension mean and std of every stored observation (for input normalisation)."""

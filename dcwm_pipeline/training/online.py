@@ -101,7 +101,8 @@ def mixed_batch(offline: ReplayBuffer | None, online: ReplayBuffer, size: int, r
     parts = [b.sample(n, rng) for b, n in ((offline, n_off), (online, size - n_off)) if n > 0 and b is not None]
     if len(parts) == 1:
         return parts[0]
-    return Batch(*(np.concatenate([getattr(p, f) for p in parts]) for f in Batch.__dataclass_fields__))
+    arrays = {f: np.concatenate([getattr(p, f) for p in parts]) for f in Batch.__dataclass_fields__ if f != "best_return"}
+    return Batch(**arrays, best_return=max(p.best_return for p in parts))
 
 
 def check_finetune(cfg: FinetuneConfig) -> None:
