@@ -21,12 +21,12 @@ def _episode(rng: np.random.Generator, action: float, reward: float, T: int = 20
 
 
 def test_weights_follow_the_return_ratio_and_are_off_without_a_positive_best():
-    w = return_weights(np.array([100.0, 50.0, 10.0]), 100.0, 0.2)
+    w = return_weights(np.array([100.0, 50.0, 10.0]), np.full(3, 100.0), 0.2)
     assert np.isclose(w.mean(), 1.0)
     assert np.isclose(w[0] / w[1], np.exp(0.5 / 0.2)) and np.isclose(w[0] / w[2], np.exp(0.9 / 0.2))
-    assert return_weights(np.array([1.0, 2.0]), 2.0, 0.0) is None  # off
-    assert return_weights(np.array([-5.0, -1.0]), -1.0, 0.2) is None  # no positive best: no ratio to take
-    equal = return_weights(np.array([7.0, 7.0]), 7.0, 0.2)
+    assert return_weights(np.array([1.0, 2.0]), np.full(2, 2.0), 0.0) is None  # off
+    assert return_weights(np.array([-5.0, -1.0]), np.full(2, -1.0), 0.2) is None  # no positive best: no ratio to take
+    equal = return_weights(np.array([7.0, 7.0]), np.full(2, 7.0), 0.2)
     assert np.allclose(equal, 1.0)
 
 
@@ -37,11 +37,11 @@ def test_batches_carry_each_slice_episode_return_and_the_best_of_every_buffer_sa
     offline.add(_episode(rng, -0.5, 1.0))  # return 20
     online.add(_episode(rng, 0.0, 3.0))    # return 60: better than anything logged
     b = offline.sample(256, rng)
-    assert b.best_return == 40.0
+    assert (b.best_return == 40.0).all()
     assert set(np.unique(b.episode_return)) == {20.0, 40.0}
     assert (b.episode_return[b.actions[:, 0, 0] > 0] == 40.0).all()  # each slice with its own episode's return
     mixed = mixed_batch(offline, online, 64, 0.5, rng)
-    assert mixed.best_return == 60.0 and len(mixed.episode_return) == 64 == len(mixed.obs)
+    assert (mixed.best_return == 60.0).all() and len(mixed.episode_return) == 64 == len(mixed.obs)
 
 
 def test_the_prior_policy_copies_the_best_episodes_only_when_weighted():

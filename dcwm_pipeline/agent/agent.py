@@ -27,10 +27,11 @@ def check_sizes(what: str, obs_dim: int, act_dim: int, spec: Any) -> None:
                         f"(obs {spec.obs_dim}, action {spec.act_dim})")
 
 
-def return_weights(episode_return: np.ndarray, best: float, temperature: float) -> np.ndarray | None:
+def return_weights(episode_return: np.ndarray, best: np.ndarray, temperature: float) -> np.ndarray | None:
     """Per-sample actor-loss weights exp((R / best − 1) / temperature), rescaled to mean 1; None (all equal) when
-    return weighting is off or no episode's return is above 0 (a ratio to a non-positive best means nothing)."""
-    if temperature <= 0 or not best > 0:
+    return weighting is off or some sample's best return is not above 0 (a ratio to it would mean nothing)."""
+    best = np.asarray(best, np.float64)
+    if temperature <= 0 or not (best > 0).all():
         return None
     w = np.exp((np.asarray(episode_return, np.float64) / best - 1.0) / temperature)
     return (w / w.mean()).astype(np.float32)

@@ -25,7 +25,7 @@ class Batch:
     nstep_discount: np.ndarray  # [B] γ^m, or 0 when the episode terminated within those m steps
     nstep_obs: np.ndarray  # [B, obs_dim] observation at t+m to bootstrap from
     episode_return: np.ndarray  # [B] the undiscounted return of the whole episode each slice comes from
-    best_return: float  # the highest episode return in the buffer(s) sampled: what return weighting compares with
+    best_return: np.ndarray  # [B] the highest episode return of the data each slice was drawn with (its buffer's)
 
 
 class ReplayBuffer:
@@ -116,7 +116,7 @@ class ReplayBuffer:
         actions = self.act[s[:, None] + np.arange(H)]
         rewards = self.rew[s[:, None] + np.arange(H)]
         return Batch(obs, actions, rewards, self.ret[s], self.disc[s], self.obs[self.next_row[s]], self.slice_return[rows],
-                     self.best_return)
+                     np.full(batch_size, self.best_return, np.float32))
 
     def obs_stats(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-dimension mean and std of every stored observation (for input normalisation)."""

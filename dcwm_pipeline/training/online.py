@@ -101,8 +101,9 @@ def mixed_batch(offline: ReplayBuffer | None, online: ReplayBuffer, size: int, r
     parts = [b.sample(n, rng) for b, n in ((offline, n_off), (online, size - n_off)) if n > 0 and b is not None]
     if len(parts) == 1:
         return parts[0]
-    arrays = {f: np.concatenate([getattr(p, f) for p in parts]) for f in Batch.__dataclass_fields__ if f != "best_return"}
-    return Batch(**arrays, best_return=max(p.best_return for p in parts))
+    batch = Batch(*(np.concatenate([getattr(p, f) for p in parts]) for f in Batch.__dataclass_fields__))
+    batch.best_return[:] = batch.best_return.max()  # one task's data: the best of the logged and the online episodes
+    return batch
 
 
 def check_finetune(cfg: FinetuneConfig) -> None:
