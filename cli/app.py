@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from . import datasets, sweep
+from . import agents, datasets, sweep
 from .collect import collect_command
 from .doctor import doctor_command
 from .evaluate import evaluate_command
@@ -13,7 +13,7 @@ from .pretrain import pretrain_command
 
 app = typer.Typer(
     name="dcwm",
-    help="Discrete Codebook World Models: collect data, pretrain, fine-tune, evaluate, share datasets, sweep grids on Ray.",
+    help="Discrete Codebook World Models: collect data, pretrain, fine-tune, evaluate, share datasets and agents, sweep grids on Ray.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_show_locals=False,
@@ -23,6 +23,7 @@ app.command("pretrain")(pretrain_command)
 app.command("finetune")(finetune_command)
 app.command("evaluate")(evaluate_command)
 app.add_typer(datasets.app, name="datasets")
+app.add_typer(agents.app, name="agents")
 app.command("doctor")(doctor_command)
 app.add_typer(sweep.app, name="sweep")
 

@@ -30,6 +30,7 @@ warnings.filterwarnings("ignore", module="gymnasium")
 from dcwm_pipeline.collect import CollectConfig, collect  # noqa: E402
 from dcwm_pipeline.data import DatasetMetadata, Episode  # noqa: E402
 from dcwm_pipeline.data.replay import ReplayBuffer  # noqa: E402
+from hub_standin import HubStandIn  # noqa: E402
 
 # ------------------------------------------------------------------------------------------ running `dcwm`
 
@@ -233,3 +234,29 @@ def toy_buffer(cfg, episodes: int = 8, T: int = 30) -> ReplayBuffer:
         trunc[-1] = True
         buf.add(Episode(obs, acts.astype(np.float32), -np.abs(obs[1:, 0]).astype(np.float32), np.zeros(T, bool), trunc, np.zeros(T, bool)))
     return buf
+
+
+@pytest.fixture(scope="session")
+def hub_server():
+    """One stand-in Hub on 127.0.0.1 for the session (huggingface_hub reads HF_ENDPOINT once, at import)."""
+    with HubStandIn() as standin:
+        yield standin
+
+
+@pytest.fixture
+def hub(hub_server, monkeypatch, tmp_path):
+    """The stand-in with no repositories, huggingface_hub pointed at it, and caches kept in tmp_path."""
+    hub_server.reset()
+    monkeypatch.setenv("HF_ENDPOINT", hub_server.url)
+    monkeypatch.setenv("HF_TOKEN", "hf_stand_in_token")
+    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf_home"))
+    monkeypatch.setenv("DCWM_CACHE", str(tmp_path / "dcwm_cache"))
+    import huggingface_hub.constants as constants
+    import huggingface_hub.file_download as file_download
+
+    # What HF_ENDPOINT set before the import would have given (another test may have imported huggingface_hub)
+    template = hub_server.url + "/{repo_id}/resolve/{revision}/{filename}"
+    monkeypatch.setattr(constants, "ENDPOINT", hub_server.url)
+    monkeypatch.setattr(constants, "HUGGINGFACE_CO_URL_TEMPLATE", template)
+    monkeypatch.setattr(file_download, "HUGGINGFACE_CO_URL_TEMPLATE", template)
+    return hub_server

@@ -5,6 +5,7 @@ batch API with basic PUT transfers, `resolve` downloads with X-Repo-Commit / ETa
 X-Error-Code on failures), keeps repositories in memory as commits of whole file snapshots, and logs every
 request so tests can check the sequence. It listens on 127.0.0.1 only, on a free port.
 
+It hosts dataset and model repositories (`state.repos` and `state.models`, in separate namespaces as on the Hub).
 What it does not model: xet storage (it reports xetEnabled false, so the client takes the LFS path),
 multipart LFS uploads (files above 5 GB), pull requests, gated repos, rate limits, and the Hub's exact
 rule for which files go to LFS (here: binary content, known binary suffixes, or ≥ 10 MB).
@@ -52,7 +53,8 @@ class Repo:
 
 class HubState:
     def __init__(self) -> None:
-        self.repos: dict[str, Repo] = {}
+        self.repos: dict[str, Repo] = {}  # dataset repositories
+        self.models: dict[str, Repo] = {}  # model repositories (dcwm agents)
         self.lfs: dict[str, bytes] = {}  # sha256 -> content
         self.log: list[tuple[str, str]] = []  # (method, path) of every request, in order
         self.cards: list[dict] = []  # YAML front matter of every README.md validated
@@ -68,20 +70,23 @@ class HubState:
 
 
 _REPO = r"/(?P<repo>[^/]+/[^/]+?)"
+_API = r"^/api/(?P<kind>datasets|models)"
+_FILES = r"^(?:/(?P<kind>datasets))?"  # a dataset's files are under /datasets/, a model's at the top
 ROUTES = [
     ("POST", re.compile(r"^/api/repos/create$"), "create_repo"),
     ("POST", re.compile(r"^/api/validate-yaml$"), "validate_yaml"),
-    ("GET", re.compile(rf"^/api/datasets{_REPO}/revision/(?P<rev>[^/]+)$"), "repo_info"),
-    ("GET", re.compile(rf"^/api/datasets{_REPO}/refs$"), "refs"),
-    ("GET", re.compile(rf"^/api/datasets{_REPO}/tree/(?P<rev>[^/]+)(?:/(?P<path>.*))?$"), "tree"),
-    ("POST", re.compile(rf"^/api/datasets{_REPO}/preupload/(?P<rev>[^/]+)$"), "preupload"),
-    ("POST", re.compile(rf"^/api/datasets{_REPO}/commit/(?P<rev>[^/]+)$"), "commit"),
-    ("POST", re.compile(rf"^/api/datasets{_REPO}/tag/(?P<rev>[^/]+)$"), "create_tag"),
-    ("DELETE", re.compile(rf"^/api/datasets{_REPO}/tag/(?P<tag>[^/]+)$"), "delete_tag"),
-    ("POST", re.compile(rf"^/datasets{_REPO}\.git/info/lfs/objects/batch$"), "lfs_batch"),
+    ("GET", re.compile(rf"{_API}{_REPO}$"), "repo_info"),
+    ("GET", re.compile(rf"{_API}{_REPO}/revision/(?P<rev>[^/]+)$"), "repo_info"),
+    ("GET", re.compile(rf"{_API}{_REPO}/refs$"), "refs"),
+    ("GET", re.compile(rf"{_API}{_REPO}/tree/(?P<rev>[^/]+)(?:/(?P<path>.*))?$"), "tree"),
+    ("POST", re.compile(rf"{_API}{_REPO}/preupload/(?P<rev>[^/]+)$"), "preupload"),
+    ("POST", re.compile(rf"{_API}{_REPO}/commit/(?P<rev>[^/]+)$"), "commit"),
+    ("POST", re.compile(rf"{_API}{_REPO}/tag/(?P<rev>[^/]+)$"), "create_tag"),
+    ("DELETE", re.compile(rf"{_API}{_REPO}/tag/(?P<tag>[^/]+)$"), "delete_tag"),
+    ("POST", re.compile(rf"{_FILES}{_REPO}\.git/info/lfs/objects/batch$"), "lfs_batch"),
     ("PUT", re.compile(r"^/lfs-upload/(?P<oid>[0-9a-f]{64})$"), "lfs_put"),
-    ("HEAD", re.compile(rf"^/datasets{_REPO}/resolve/(?P<rev>[^/]+)/(?P<path>.+)$"), "resolve"),
-    ("GET", re.compile(rf"^/datasets{_REPO}/resolve/(?P<rev>[^/]+)/(?P<path>.+)$"), "resolve"),
+    ("HEAD", re.compile(rf"{_FILES}{_REPO}/resolve/(?P<rev>[^/]+)/(?P<path>.+)$"), "resolve"),
+    ("GET", re.compile(rf"{_FILES}{_REPO}/resolve/(?P<rev>[^/]+)/(?P<path>.+)$"), "resolve"),
 ]
 # Calls that need a token. The LFS PUT does not: on the Hub its href is a pre-signed storage URL.
 WRITES = {"create_repo", "preupload", "commit", "create_tag", "delete_tag", "lfs_batch"}
@@ -119,10 +124,12 @@ class _Handler(BaseHTTPRequestHandler):
             for route_method, pattern, name in ROUTES:
                 match = pattern.match(path)
                 if route_method == method and match:
-                    args = {k: unquote(v) for k, v in match.groupdict().items() if v is not None}
+                    groups = match.groupdict()
+                    models = "kind" in groups and groups.pop("kind") != "datasets"
+                    args = {k: unquote(v) for k, v in groups.items() if v is not None}
                     if name in WRITES and not self.headers.get("Authorization", "").startswith("Bearer "):
                         return self._error(401, "Unauthorized", "Invalid username or password.")
-                    repo = state.repos.get(args.get("repo", ""))
+                    repo = (state.models if models else state.repos).get(args.get("repo", ""))
                     if "repo" in args and name != "create_repo" and (repo is None or not self._may_read(repo)):
                         return self._error(404 if repo is None else 401, "RepoNotFound", "Repository not found")
                     return getattr(self, f"_{name}")(repo, body, **{k: v for k, v in args.items() if k != "repo"})
@@ -155,19 +162,21 @@ class _Handler(BaseHTTPRequestHandler):
     # -------------------------------------------------------------------------------------- routes
     def _create_repo(self, _repo, body: bytes) -> None:
         request = json.loads(body or b"{}")
-        if request.get("type") != "dataset":
-            return self._error(400, None, "the stand-in only hosts dataset repositories")
+        kind = request.get("type") or "model"
+        if kind not in ("dataset", "model"):
+            return self._error(400, None, "the stand-in only hosts dataset and model repositories")
         repo_id = f"{request.get('organization') or 'user'}/{request['name']}"
         state = self.server.state
-        url = f"{self.server.base_url}/datasets/{repo_id}"
-        if repo_id in state.repos:  # the Hub names the existing repo's url; huggingface_hub reads it
-            return self._send(409, {"error": "You already created this dataset repo", "url": url},
-                              {"X-Error-Message": "You already created this dataset repo"})
+        repos = state.repos if kind == "dataset" else state.models
+        url = f"{self.server.base_url}/{'datasets/' if kind == 'dataset' else ''}{repo_id}"
+        if repo_id in repos:  # the Hub names the existing repo's url; huggingface_hub reads it
+            return self._send(409, {"error": f"You already created this {kind} repo", "url": url},
+                              {"X-Error-Message": f"You already created this {kind} repo"})
         repo = Repo(repo_id, bool(request.get("private")))
         initial = Commit(state.new_oid(repo_id), "initial commit", {".gitattributes": (GITATTRIBUTES, False)})
         repo.commits.append(initial)
         repo.branches["main"] = initial.oid
-        state.repos[repo_id] = repo
+        repos[repo_id] = repo
         self._send(200, {"url": url, "name": repo_id})
 
     def _validate_yaml(self, _repo, body: bytes) -> None:
@@ -187,7 +196,7 @@ class _Handler(BaseHTTPRequestHandler):
         self.server.state.cards.append(meta)
         self._send(200, {"errors": [], "warnings": []})
 
-    def _repo_info(self, repo: Repo, _body, rev: str) -> None:
+    def _repo_info(self, repo: Repo, _body, rev: str = "main") -> None:
         commit = self._commit_of(repo, rev)
         if commit:
             self._send(200, {"id": repo.repo_id, "sha": commit.oid, "private": repo.private, "xetEnabled": False,

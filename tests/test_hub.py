@@ -9,7 +9,6 @@ import subprocess
 import pytest
 import yaml
 from conftest import DCWM, assert_same_episode, assert_user_error
-from hub_standin import HubStandIn
 
 from dcwm_pipeline.data import open_dataset
 from dcwm_pipeline.data.hub import VERSION_TAG, parse_hub_path, pull, push
@@ -19,32 +18,6 @@ pytestmark = pytest.mark.usefixtures("isolated_hf_caches")  # LeRobot reads buil
 
 LEROBOT_FILES = {"meta/info.json", "meta/stats.json", "meta/tasks.parquet", "meta/dcwm.json",
                  "meta/episodes/chunk-000/file-000.parquet", "data/chunk-000/file-000.parquet"}
-
-
-@pytest.fixture(scope="session")
-def hub_server():
-    """One stand-in Hub on 127.0.0.1 for the session (huggingface_hub reads HF_ENDPOINT once, at import)."""
-    with HubStandIn() as standin:
-        yield standin
-
-
-@pytest.fixture
-def hub(hub_server, monkeypatch, tmp_path):
-    """The stand-in with no repositories, huggingface_hub pointed at it, and caches kept in tmp_path."""
-    hub_server.reset()
-    monkeypatch.setenv("HF_ENDPOINT", hub_server.url)
-    monkeypatch.setenv("HF_TOKEN", "hf_stand_in_token")
-    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf_home"))
-    monkeypatch.setenv("DCWM_CACHE", str(tmp_path / "dcwm_cache"))
-    import huggingface_hub.constants as constants
-    import huggingface_hub.file_download as file_download
-
-    # What HF_ENDPOINT set before the import would have given (another test may have imported huggingface_hub)
-    template = hub_server.url + "/{repo_id}/resolve/{revision}/{filename}"
-    monkeypatch.setattr(constants, "ENDPOINT", hub_server.url)
-    monkeypatch.setattr(constants, "HUGGINGFACE_CO_URL_TEMPLATE", template)
-    monkeypatch.setattr(file_download, "HUGGINGFACE_CO_URL_TEMPLATE", template)
-    return hub_server
 
 
 def routes(state) -> list[str]:

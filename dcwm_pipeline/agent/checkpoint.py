@@ -31,8 +31,10 @@ from safetensors.torch import load_file, save_file
 
 from dcwm_pipeline.agent.agent import DCWMAgent, check_sizes, resolve_device
 from dcwm_pipeline.agent.config import AgentConfig, agent_config
+from dcwm_pipeline.agent.hub import resolve_agent
 from dcwm_pipeline.config import build, to_dict, yaml_error
 from dcwm_pipeline.data import schema
+from dcwm_pipeline.data.hub import is_hub_path
 from dcwm_pipeline.envs.base import EnvConfig, EnvSpec
 from dcwm_pipeline.errors import DcwmError, short
 
@@ -140,7 +142,10 @@ def _write_checkpoint(tmp: Path, root: Path, step: int, agent: DCWMAgent, env_id
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
-    """A run folder (its checkpoints/last) or a checkpoint folder → the checkpoint folder."""
+    """A run folder (its checkpoints/last), a checkpoint folder or an `hf://USER/NAME[@REV]` agent (downloaded into
+    the cache on first use: agent.hub) → the checkpoint folder."""
+    if is_hub_path(path):
+        path = resolve_agent(path)
     path = Path(path)
     if not path.exists():
         raise DcwmError(f"checkpoint not found: {path}")

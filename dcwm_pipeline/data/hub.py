@@ -55,11 +55,11 @@ def cache_dir() -> Path:
     return Path(os.environ.get("DCWM_CACHE") or Path.home() / ".cache" / "dcwm")
 
 
-def check_repo_id(repo_id: str) -> str:
+def check_repo_id(repo_id: str, kind: str = "dataset") -> str:
     """USER/NAME by the Hub's rules; it becomes two folders of the cache, so nothing else may pass."""
     if (not _REPO_ID.fullmatch(repo_id or "") or len(repo_id) > MAX_REPO_ID
             or ".." in repo_id or "--" in repo_id or repo_id.endswith(".git")):
-        raise DcwmError(f"invalid Hub dataset name {repo_id!r}; use USER/NAME (letters, digits, '.', '_', '-'; "
+        raise DcwmError(f"invalid Hub {kind} name {repo_id!r}; use USER/NAME (letters, digits, '.', '_', '-'; "
                         f"no '..' or '--'; at most {MAX_REPO_ID} characters)")
     return repo_id
 
@@ -81,11 +81,11 @@ def is_hub_path(path: str | Path) -> bool:
     return str(path).startswith(("hf://", "hf:/"))
 
 
-def parse_hub_path(text: str | Path) -> tuple[str, str | None]:
+def parse_hub_path(text: str | Path, kind: str = "dataset") -> tuple[str, str | None]:
     """'hf://USER/NAME@REV' → ('USER/NAME', 'REV'); the revision is None when not given."""
     rest = re.sub(r"^hf:/+", "", str(text))
     repo_id, at, revision = rest.partition("@")
-    return check_repo_id(repo_id.strip("/")), check_revision(revision if at else None)
+    return check_repo_id(repo_id.strip("/"), kind), check_revision(revision if at else None)
 
 
 def _reason(exc: BaseException) -> str:
@@ -99,7 +99,7 @@ def _reason(exc: BaseException) -> str:
 
 
 @contextmanager
-def hub_errors(action: str, repo_id: str, revision: str | None = None) -> Iterator[None]:
+def hub_errors(action: str, repo_id: str, revision: str | None = None, kind: str = "dataset") -> Iterator[None]:
     """Turn what huggingface_hub raises into one line that says what failed and what still works.
 
     The client wraps some failures (an LFS upload error becomes a RuntimeError), so the whole chain of
@@ -115,13 +115,13 @@ def hub_errors(action: str, repo_id: str, revision: str | None = None) -> Iterat
             chain.append(seen)
             seen = seen.__cause__ or seen.__context__
         for cause in chain:
-            message = _hub_message(cause, action, repo_id, revision)
+            message = _hub_message(cause, action, repo_id, revision, kind)
             if message:
                 raise DcwmError(message) from None
         raise
 
 
-def _hub_message(exc: BaseException, action: str, repo_id: str, revision: str | None) -> str | None:
+def _hub_message(exc: BaseException, action: str, repo_id: str, revision: str | None, kind: str) -> str | None:
     import requests
     from huggingface_hub.errors import (
         HfHubHTTPError,
@@ -132,13 +132,14 @@ def _hub_message(exc: BaseException, action: str, repo_id: str, revision: str | 
     )
 
     unreachable = f"cannot reach the Hugging Face Hub at {endpoint()}"
-    offline_hint = f"{action} needs the Hub; local datasets and already-cached hf:// datasets work offline"
+    local = "local datasets" if kind == "dataset" else "local checkpoints"
+    offline_hint = f"{action} needs the Hub; {local} and already-cached hf:// {kind}s work offline"
     if isinstance(exc, OfflineModeIsEnabled):
         return f"{unreachable} (HF_HUB_OFFLINE is set); {offline_hint}"
     if isinstance(exc, RepositoryNotFoundError):
-        return f"dataset {repo_id} not found on {endpoint()} (or it is private and this token cannot see it)"
+        return f"{kind} {repo_id} not found on {endpoint()} (or it is private and this token cannot see it)"
     if isinstance(exc, RevisionNotFoundError):
-        return f"revision {revision!r} not found in dataset {repo_id}"
+        return f"revision {revision!r} not found in {kind} {repo_id}"
     if isinstance(exc, LocalEntryNotFoundError):  # snapshot_download's answer when offline and nothing is cached
         return f"{unreachable} ({_reason(exc.__context__ or exc)}); {offline_hint}"
     if isinstance(exc, HfHubHTTPError):
@@ -216,10 +217,10 @@ def pull(repo_id: str, out: Path, revision: str | None = None, overwrite: bool =
     return PullResult(out, repo_id, revision or "main", files, VERSION_TAG in tags)
 
 
-def cache_entry(repo_id: str, revision: str | None) -> Path:
+def cache_entry(repo_id: str, revision: str | None, folder: str = "datasets") -> Path:
     """The cache folder of one revision: one folder per revision ('refs/pr/1' → 'refs%2Fpr%2F1'), and
-    always inside the cache root, even through a symlink planted in the cache."""
-    root = cache_dir() / "hub" / "datasets"
+    always inside the cache root (<cache>/hub/<folder>), even through a symlink planted in the cache."""
+    root = cache_dir() / "hub" / folder
     local = root / check_repo_id(repo_id) / urllib.parse.quote(check_revision(revision) or "main", safe="")
     if not local.resolve().is_relative_to(root.resolve()):
         raise DcwmError(f"the cache folder of hf://{repo_id}@{revision or 'main'} ({local}) leads outside the cache "
