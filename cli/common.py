@@ -152,6 +152,19 @@ def default_of(cls: type, name: str) -> str:
     return "none" if value is None else str(value)
 
 
+def key_values(flag: str, items: list[str] | None) -> dict[str, str] | None:
+    """['k=v', …] → {'k': 'v', …} (strings as given); None when the flag was not given."""
+    if not items:
+        return None
+    out = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        if not eq or not key.strip():
+            raise DcwmError(f"{flag} {item!r}: give KEY=VALUE")
+        out[key.strip()] = value.strip()
+    return out
+
+
 def split_list(text: str | None) -> tuple[str, ...]:
     """'a,b , c' → ('a', 'b', 'c')."""
     return tuple(s.strip() for s in (text or "").split(",") if s.strip())

@@ -10,7 +10,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from dcwm_pipeline.channels import parse_channel
 from dcwm_pipeline.settings import SCRATCH_RECIPE, FinetuneConfig
 
-from .common import check_out_folder, console, default_of, err_console, given, note_output, user_errors
+from .common import check_out_folder, console, default_of, err_console, given, key_values, note_output, split_list, user_errors
 
 
 def _d(name: str) -> str:
@@ -44,6 +44,11 @@ def finetune_command(
     record: Path = typer.Option(None, "--record", help="Also write the online episodes as a dataset (.hdf5 or .mcap)."),
     resume: bool = typer.Option(None, "--resume", help="Continue the run in --out from its last checkpoint."),
     overwrite: bool = typer.Option(None, "--overwrite", help="Replace an existing --out (and --record file)."),
+    logger: str = typer.Option(None, "--logger", help="Where metrics go besides metrics.csv, comma-separated: "
+                               f"tensorboard, wandb (csv alone: only metrics.csv) (default: {_d('loggers')})."),
+    wandb_set: list[str] = typer.Option(None, "--wandb", help="A W&B run setting, KEY=VALUE: project, entity, group, name "
+                                        "(else W&B's WANDB_* variables; project dcwm, name the run folder's). Offline "
+                                        "unless logged in or WANDB_MODE says otherwise."),
     agent_set: list[str] = typer.Option(None, "--set", help="An agent setting, over the checkpoint's (or preset and recipe; "
                                         "planner keys included), e.g. --set explore_episodes=50."),
     env_set: list[str] = typer.Option(None, "--env", help="An environment protocol setting, over configs/env/ and the "
@@ -69,6 +74,7 @@ def finetune_command(
                                   eval_every=eval_every, eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
                                   log_model_every=log_model_every, record=str(record) if record else None, resume=resume, overwrite=overwrite,
                                   overrides=parse_channel("--set", agent_set, "finetune"),
+                                  loggers=split_list(logger) if logger else None, wandb=key_values("--wandb", wandb_set),
                                   env=parse_channel("--env", env_set, "finetune")))
     if cfg.checkpoint:
         trained_on = read_checkpoint_info(cfg.checkpoint).env_id

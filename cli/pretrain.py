@@ -17,7 +17,7 @@ from rich.progress import (
 from dcwm_pipeline.channels import parse_channel
 from dcwm_pipeline.settings import PretrainConfig
 
-from .common import check_out_folder, console, default_of, given, note_output, user_errors
+from .common import check_out_folder, console, default_of, given, key_values, note_output, split_list, user_errors
 
 
 def _d(name: str) -> str:
@@ -41,6 +41,11 @@ def pretrain_command(
     log_every: int = typer.Option(None, "--log-every", help=f"Write a metrics.csv row every K updates (default: {_d('log_every')})."),
     resume: bool = typer.Option(None, "--resume", help="Continue the run in --out from its last checkpoint."),
     overwrite: bool = typer.Option(None, "--overwrite", help="Replace an existing --out."),
+    logger: str = typer.Option(None, "--logger", help="Where metrics go besides metrics.csv, comma-separated: "
+                               f"tensorboard, wandb (csv alone: only metrics.csv) (default: {_d('loggers')})."),
+    wandb_set: list[str] = typer.Option(None, "--wandb", help="A W&B run setting, KEY=VALUE: project, entity, group, name "
+                                        "(else W&B's WANDB_* variables; project dcwm, name the run folder's). Offline "
+                                        "unless logged in or WANDB_MODE says otherwise."),
     agent_set: list[str] = typer.Option(None, "--set", help="An agent setting, over the preset and the recipe (planner keys "
                                         "included: what the run trains and acts with), e.g. --set bc_alpha=0 --set latent_dim=128."),
     env_set: list[str] = typer.Option(None, "--env", hidden=True, help="Not an option here: names the right one."),
@@ -59,7 +64,8 @@ def pretrain_command(
 
     cfg = pretrain_config(**given(datasets=tuple(dataset), recipe=recipe, preset=preset, steps=steps, out=str(out) if out else None,
                                   seed=seed, device=device, checkpoint_every=checkpoint_every, log_every=log_every,
-                                  eval_every=eval_every, resume=resume, overwrite=overwrite, overrides=parse_channel("--set", agent_set, "pretrain")))
+                                  eval_every=eval_every, resume=resume, overwrite=overwrite, overrides=parse_channel("--set", agent_set, "pretrain"),
+                                  loggers=split_list(logger) if logger else None, wandb=key_values("--wandb", wandb_set)))
     progress = Progress(
         TextColumn("[bold]pretrain"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
         TimeElapsedColumn(), TimeRemainingColumn(), console=console, disable=not console.is_terminal,

@@ -18,9 +18,25 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 from dcwm_pipeline.config import SEED_MAX, Settings, setting
+from dcwm_pipeline.errors import DcwmError
 
+LOGGERS = ("csv", "tensorboard", "wandb")  # metrics.csv is always written; the others as `loggers` names them
+DEFAULT_LOGGERS = ("csv", "tensorboard")
+WANDB_KEYS = ("project", "entity", "group", "name")
 EVAL_SEED_BASE = 10_000_000  # evaluation seeds never collide with training episodes' seeds
 SCRATCH_RECIPE = "paper"  # the recipe of a from-scratch finetune that names none (a checkpoint keeps its own)
+
+
+def check_loggers(loggers: tuple[str, ...], wandb: dict[str, Any]) -> None:
+    """Known loggers, and --wandb keys only with the wandb logger."""
+    unknown = [name for name in loggers if name not in LOGGERS]
+    if unknown:
+        raise DcwmError(f"unknown logger {unknown[0]!r}; choose from {', '.join(LOGGERS)} (several: --logger csv,wandb)")
+    bad = sorted(set(wandb) - set(WANDB_KEYS))
+    if bad:
+        raise DcwmError(f"--wandb {bad[0]}: not a W&B setting; choose from {', '.join(WANDB_KEYS)}")
+    if wandb and "wandb" not in loggers:
+        raise DcwmError("--wandb sets the W&B run; it needs --logger wandb")
 
 
 @dataclass(frozen=True)
@@ -74,6 +90,12 @@ class PretrainConfig(Settings):
     resume: bool = False
     overwrite: bool = False
     overrides: dict[str, Any] = field(default_factory=dict)  # --set: agent settings
+    loggers: tuple[str, ...] = DEFAULT_LOGGERS  # where metrics go besides metrics.csv: tensorboard, wandb
+    wandb: dict[str, str] = field(default_factory=dict)  # --wandb: project, entity, group, name of the W&B run
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_loggers(self.loggers, self.wandb)
 
 
 @dataclass(frozen=True)
@@ -102,6 +124,12 @@ class FinetuneConfig(Settings):
     overwrite: bool = False
     overrides: dict[str, Any] = field(default_factory=dict)  # --set: agent settings, over the checkpoint's
     env: dict[str, Any] = field(default_factory=dict)  # --env: the protocol, over the checkpoint's (else configs/env/)
+    loggers: tuple[str, ...] = DEFAULT_LOGGERS  # where metrics go besides metrics.csv: tensorboard, wandb
+    wandb: dict[str, str] = field(default_factory=dict)  # --wandb: project, entity, group, name of the W&B run
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_loggers(self.loggers, self.wandb)
 
 
 @dataclass(frozen=True)

@@ -112,10 +112,12 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
         rng.bit_generator.state = info.extra["numpy_rng"]
     heldout_batch = heldout.sample(512, np.random.default_rng(cfg.seed + 1)) if heldout.num_slices else None
 
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(
-        {"command": "pretrain", "pretrain": {**to_dict(cfg), "steps": total_steps, "prior_steps": n_prior}, "agent": to_dict(agent_cfg), "env_id": md.env_id,
-         "datasets": data.records, "heldout_episodes": heldout_idx.tolist(), "device": str(device)}, sort_keys=False))
-    logger = MetricsLogger(run_dir, METRICS, resume_step=start_step if start_step else None)
+    resolved = {"command": "pretrain", "pretrain": {**to_dict(cfg), "steps": total_steps, "prior_steps": n_prior},
+                "agent": to_dict(agent_cfg), "env_id": md.env_id, "datasets": data.records,
+                "heldout_episodes": heldout_idx.tolist(), "device": str(device)}
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
+    logger = MetricsLogger(run_dir, METRICS, resume_step=start_step if start_step else None, loggers=cfg.loggers,
+                           wandb=cfg.wandb, config=resolved)
 
     def checkpoint(step: int) -> None:
         save_checkpoint(run_dir, step, agent, md.env_id, data.records, extra={"numpy_rng": rng.bit_generator.state})

@@ -134,7 +134,8 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     pool = [env]  # and the environments of batched evaluations, made when first needed
     try:
         run = _set_up(cfg, info, env, pool, protocol, run_dir, resuming)
-        logger = MetricsLogger(run_dir, METRICS, resume_step=run.state["env_steps"] if resuming else None)
+        logger = MetricsLogger(run_dir, METRICS, resume_step=run.state["env_steps"] if resuming else None, loggers=cfg.loggers,
+                               wandb=cfg.wandb, config=yaml.safe_load((run_dir / "config.yaml").read_text()))
         recorder = _recorder(run, resuming)
         t0, last, row = time.perf_counter(), {}, {}
         agent, agent_cfg, state = run.agent, run.agent_cfg, run.state
