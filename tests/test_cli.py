@@ -152,7 +152,7 @@ def test_a_setting_given_to_the_wrong_flag_is_one_line_naming_the_right_one(tmp_
     assert not (tmp_path / "out").exists()
 
 
-FIELD_OF = {"format": "formats", "dataset": "datasets", "set": "overrides", "env": "env", "plan": "planner"}
+FIELD_OF = {"format": "formats", "dataset": "datasets", "set": "overrides", "env": "env", "plan": "planner", "logger": "loggers"}
 SWEEP_ONLY = {"file", "out", "workers", "address", "set"}  # how a sweep runs, and --set STAGE.KEY=VALUE: a sweep file's keys
 
 
