@@ -70,7 +70,13 @@ class PretrainConfig(Settings):
     checkpoint_every: int = setting(1000, low=1)
     log_every: int = setting(50, low=1)
     eval_every: int = setting(250, low=1)
-    heldout_fraction: float = setting(0.1, low=0, high=0.9)
+    heldout_fraction: float = setting(0.1, low=0, high=0.9)  # of each task's episodes
+    # Datasets of several tasks train one agent conditioned on a learned task embedding of this size (TD-MPC2's
+    # task_dim); one task's datasets build none.
+    task_dim: int = setting(64, low=1, high=4096)
+    # How a batch is drawn from several tasks' data: `balanced` (each task an equal share, whatever its size) or
+    # `proportional` (by each task's share of the training slices, as one pooled buffer).
+    task_sampling: str = setting("balanced", choices=("balanced", "proportional"))
     resume: bool = False
     overwrite: bool = False
     overrides: dict[str, Any] = field(default_factory=dict)  # --set: agent settings
@@ -97,6 +103,7 @@ class FinetuneConfig(Settings):
     eval_episodes: int = setting(5, low=1, high=10**5)
     checkpoint_every: int = setting(5_000, low=1)  # env steps (taken at the next episode end)
     record: str | None = None  # also write the online episodes as a dataset (.hdf5 / .mcap)
+    datasets: tuple[str, ...] = ()  # --dataset: episodes of the task mixed into the offline share (few-shot), beside the checkpoint's
     log_model_every: int = setting(0, low=0)  # env steps: model logs of the next evaluation's episodes (dcwm_pipeline.agent.model_log); 0 off
     resume: bool = False
     overwrite: bool = False
@@ -109,6 +116,9 @@ class EvaluateConfig(Settings):
     KIND: ClassVar[str] = "an evaluate option (a `dcwm evaluate` flag)"
 
     task: str | None = None  # None: the checkpoint's task (a reference --policy needs one)
+    # --tasks: several tasks (ids and MetaWorld sets such as mt10), each evaluated as `task` is, into one eval_info.json.
+    # Empty: `task`, else the checkpoint's own tasks (a multi-task pretrained checkpoint: its whole vocabulary).
+    tasks: tuple[str, ...] = ()
     checkpoint: str | None = None
     policy: str | None = None  # 'scripted' | 'random' instead of a checkpoint: reference rows
     mode: str = "mppi"  # mppi | policy (for checkpoints)

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from dcwm_pipeline.agent import DCWMAgent, agent_config
-from dcwm_pipeline.agent.checkpoint import FORMAT_VERSION, read_checkpoint_info
+from dcwm_pipeline.agent.checkpoint import FORMAT_VERSION, SINGLE_TASK_FORMAT, read_checkpoint_info
 from dcwm_pipeline.envs import make_env
 from dcwm_pipeline.errors import DcwmError
 
@@ -41,7 +41,8 @@ def test_save_writes_the_format_version_and_nested_planner_and_a_newer_format_is
     agent.set_planner(mppi_trust_radius=0.2)  # planning otherwise than trained: the checkpoint says so
     ckpt = agent.save(tmp_path / "run", 7, "mw/reach-v3")
     state = json.loads((ckpt / "state.json").read_text())
-    assert state["format_version"] == FORMAT_VERSION == 2 and state["step"] == 7
+    assert state["format_version"] == SINGLE_TASK_FORMAT == 2 and state["step"] == 7  # single-task: written as before
+    assert "tasks" not in state and FORMAT_VERSION == 3
     planner = yaml.safe_load((ckpt / "config.yaml").read_text())["agent"]["planner"]
     assert planner["name"] == "mppi" and planner["mppi_trust_radius"] == 0.2
     assert agent.cfg.planner.mppi_trust_radius == 0.05  # the agent's own config was never rewritten
@@ -50,7 +51,7 @@ def test_save_writes_the_format_version_and_nested_planner_and_a_newer_format_is
     np.testing.assert_array_equal(again.act(OBS, mode="policy"), agent.act(OBS, mode="policy"))
     state["format_version"] = FORMAT_VERSION + 1
     (ckpt / "state.json").write_text(json.dumps(state))
-    with pytest.raises(DcwmError, match=r"written by a newer dcwm \(checkpoint format 3; this one reads formats up to 2\)"):
+    with pytest.raises(DcwmError, match=r"written by a newer dcwm \(checkpoint format 4; this one reads formats up to 3\)"):
         read_checkpoint_info(tmp_path / "run")
     state["format_version"] = "2"
     (ckpt / "state.json").write_text(json.dumps(state))

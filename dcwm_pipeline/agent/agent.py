@@ -1,5 +1,9 @@
 """The DCWM agent: world model + critic + prior policy, their update, acting with its planner or the policy, and its
-save format (`save` / `load`, in agent.checkpoint)."""
+save format (`save` / `load`, in agent.checkpoint).
+
+A multi-task agent (`tasks`, a TaskVocabulary) conditions every head on a learned task embedding: it acts for one
+task at a time (`act(..., task=...)`), learns from batches whose rows name their task (`Batch.task`), and grows by a
+task it has not seen (`add_task`). A single-task agent has no embedding and is what it always was."""
 
 from __future__ import annotations
 
@@ -12,8 +16,9 @@ import torch
 import torch.nn.functional as F
 
 from dcwm_pipeline.agent.config import AgentConfig
-from dcwm_pipeline.agent.model.world_model import WorldModel, code_accuracy, code_cross_entropy
+from dcwm_pipeline.agent.model.world_model import TaskBound, WorldModel, code_accuracy, code_cross_entropy
 from dcwm_pipeline.agent.planners import PLANNERS, PlanRecord, planner_entry, planner_keys
+from dcwm_pipeline.agent.tasks import TaskVocabulary
 from dcwm_pipeline.data.replay import Batch
 from dcwm_pipeline.errors import DcwmError
 
@@ -53,23 +58,32 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+TaskLike = int | str | None
+
+
 class DCWMAgent:
-    def __init__(self, obs_dim: int, act_dim: int, cfg: AgentConfig, device: torch.device | str = "cpu", seed: int = 0) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, cfg: AgentConfig, device: torch.device | str = "cpu", seed: int = 0,
+                 tasks: TaskVocabulary | None = None) -> None:
         self.cfg, self.obs_dim, self.act_dim = cfg, obs_dim, act_dim
+        self.tasks = tasks  # None: a single-task agent (no task embedding)
         self.device = torch.device(device)
         init = torch.Generator().manual_seed(seed)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=init)))
-            self.model = WorldModel(obs_dim, act_dim, cfg).to(self.device)
+            self.model = WorldModel(obs_dim, act_dim, cfg, len(tasks) if tasks else 0,
+                                    tasks.embedding_dim if tasks else 0).to(self.device)
         m = self.model
         fused = True if self.device.type in ("cpu", "cuda") else None  # one kernel per step, not ~10 passes: 2.8x on CPU
-        self.wm_optim = torch.optim.AdamW([*m.encoder.parameters(), *m.dynamics.parameters(), *m.reward.parameters()],
-                                          lr=cfg.lr_wm, fused=fused)
+        embedding = [*m.task_emb.parameters()] if m.task_emb is not None else []  # learned by the world-model loss
+        self.wm_optim = torch.optim.AdamW([*m.encoder.parameters(), *m.dynamics.parameters(), *m.reward.parameters(),
+                                           *embedding], lr=cfg.lr_wm, fused=fused)
         self.critic_optim = torch.optim.Adam(m.critic.parameters(), lr=cfg.lr_ac, fused=fused)
         self._actor_params = [*m.actor.parameters(), *(m.obs_actor.parameters() if m.obs_actor is not None else [])]
         self.actor_optim = torch.optim.Adam(self._actor_params, lr=cfg.lr_ac, fused=fused)
         self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)
-        self.planner = planner_entry(cfg.planner.name).planner(m, cfg, act_dim, self.generator)
+        # A multi-task model is planned through a view that gives every call its task (set before each plan).
+        self._bound = TaskBound(m) if m.task_emb is not None else None
+        self.planner = planner_entry(cfg.planner.name).planner(self._bound or m, cfg, act_dim, self.generator)
         self.updates = 0
         self._actor_metrics: dict[str, torch.Tensor] = {}  # the actor steps every other update; report its latest values
 
@@ -99,6 +113,43 @@ class DCWMAgent:
         """Refuse, in one line, an environment whose observation or action size is not this agent's."""
         check_sizes("the agent", self.obs_dim, self.act_dim, spec)
 
+    # ---- tasks ---------------------------------------------------------------------------------------
+    def task_index(self, task: TaskLike) -> int | None:
+        """The embedding row of `task` (an id of the vocabulary, or a row); None for a single-task agent, which acts
+        for its one task whatever it is told."""
+        if self.tasks is None:
+            return None
+        if task is None:
+            raise DcwmError(f"this agent learned {len(self.tasks)} tasks ({', '.join(self.tasks.ids[:5])}"
+                            f"{', …' if len(self.tasks) > 5 else ''}): say which one it acts for")
+        if isinstance(task, str):
+            return self.tasks.index(task)
+        if not 0 <= int(task) < len(self.tasks):
+            raise DcwmError(f"task index {task} is not one of the agent's {len(self.tasks)} tasks")
+        return int(task)
+
+    def add_task(self, task: str) -> int:
+        """Learn a task not in the vocabulary: a new embedding row at the mean of the learned ones (only the embedding
+        changes shape; its optimiser state gains a zero row), returned as the task's index."""
+        if self.tasks is None:
+            raise DcwmError("a single-task agent has no task vocabulary to add a task to")
+        if task in self.tasks:
+            return self.tasks.index(task)
+        w = self.model.task_emb.weight
+        before = w.shape
+        self.model.add_task_row()
+        for optim in self.optimizers().values():
+            state = optim.state.get(w, {})
+            for key, value in list(state.items()):
+                if torch.is_tensor(value) and tuple(value.shape) == tuple(before):
+                    state[key] = torch.cat([value, value.new_zeros(1, before[1])])
+        self.tasks = self.tasks.with_task(task, self.obs_dim, self.act_dim)
+        return len(self.tasks) - 1
+
+    def _task_rows(self, task: TaskLike, rows: int) -> torch.Tensor | None:
+        index = self.task_index(task)
+        return None if index is None else torch.full((rows,), index, dtype=torch.long, device=self.device)
+
     # ---- acting ------------------------------------------------------------------------------------
     @property
     def planner_config(self) -> Any:
@@ -123,22 +174,26 @@ class DCWMAgent:
     def reset(self) -> None:
         self.planner.reset()
 
-    def act(self, obs: np.ndarray, mode: str | None = None, explore_std: float = 0.0) -> np.ndarray:
+    def act(self, obs: np.ndarray, mode: str | None = None, explore_std: float = 0.0, task: TaskLike = None) -> np.ndarray:
         """obs [obs_dim] or [E, obs_dim] → action(s) in [-1, 1]; explore_std > 0 adds exploration. `mode`: the
-        agent's planner (None or its name) or "policy" (the prior policy alone)."""
-        return self.act_recorded(obs, mode, explore_std)[0]
+        agent's planner (None or its name) or "policy" (the prior policy alone). `task`: the task acted for (an id
+        of a multi-task agent's vocabulary, or its index; every head the plan runs reads its embedding)."""
+        return self.act_recorded(obs, mode, explore_std, task=task)[0]
 
     @torch.no_grad()
     def act_recorded(self, obs: np.ndarray, mode: str | None = None, explore_std: float = 0.0,
-                     record: bool = False) -> tuple[np.ndarray, PlanRecord | None]:
+                     record: bool = False, task: TaskLike = None) -> tuple[np.ndarray, PlanRecord | None]:
         """As `act`, with the plan's record when `record` (None when acting with the policy)."""
         single = obs.ndim == 1
         o = torch.as_tensor(np.atleast_2d(obs), dtype=torch.float32, device=self.device)
+        rows = self._task_rows(task, o.shape[0])
         plan = None
         if mode is None or mode == self.cfg.planner.name:
+            if self._bound is not None:
+                self._bound.tasks = rows
             a, plan = self.planner.plan(o, explore_std, record=record)
         elif mode == POLICY_MODE:
-            a = self.model.prior_action(o, self.model.features(self.model.encode(o)))
+            a = self.model.prior_action(o, self.model.features(self.model.encode(o, rows)), rows)
             if explore_std > 0:
                 a = (a + explore_std * torch.randn(a.shape, generator=self.generator, device=self.device)).clamp(-1, 1)
         else:
@@ -155,6 +210,10 @@ class DCWMAgent:
         weights = return_weights(batch.episode_return, batch.best_return, self.cfg.bc_return_temperature)
         if weights is not None:
             out["weight"] = t(weights)
+        if self.tasks is not None:
+            if batch.task is None:
+                raise ValueError("a multi-task agent learns from batches whose rows name their task (Batch.task)")
+            out["task"] = torch.as_tensor(batch.task, dtype=torch.long, device=self.device)
         return out
 
     def world_model_loss(self, b: dict[str, torch.Tensor], log: bool = True) -> tuple[torch.Tensor, dict[str, float]]:
@@ -163,11 +222,11 @@ class DCWMAgent:
         `log` False skips the metrics (accuracy, codebook usage, host syncs): the loss and its gradients are the same.
         """
         cfg, m = self.cfg, self.model
-        H = b["act"].shape[1]
+        H, task = b["act"].shape[1], b.get("task")
         with torch.no_grad():
-            target_codes = m.encode(b["obs"][:, 1:])
+            target_codes = m.encode(b["obs"][:, 1:], task)
             target_idx = m.fsq.codes_to_indices(target_codes)
-        feat = m.features(m.encode(b["obs"][:, 0]))
+        feat = m.features(m.encode(b["obs"][:, 0], task))
         total = 0.0
         weight_sum = 0.0
         cons_sum, rew_sum, acc_sum = [], [], []
@@ -175,13 +234,14 @@ class DCWMAgent:
         encoder_bc = 0.0
         if cfg.bc_encoder_coef > 0:  # the actor's weights are held fixed here: only the encoder learns from it
             frozen = {k: v.detach() for k, v in m.actor.named_parameters()}
-            bc = F.mse_loss(torch.tanh(torch.func.functional_call(m.actor, frozen, (feat,))), b["act"][:, 0])
+            bc = F.mse_loss(torch.tanh(torch.func.functional_call(m.actor, frozen, (m.with_task(feat, task, detach=True),))),
+                            b["act"][:, 0])
             encoder_bc = cfg.bc_encoder_coef * bc
             if log:
                 metrics["encoder_bc_loss"] = float(bc.detach())
         for t in range(H):
             a = b["act"][:, t]
-            logits = m.dynamics_logits(feat, a)
+            logits = m.dynamics_logits(feat, a, task)
             if cfg.consistency == "ce":
                 cons = code_cross_entropy(logits, target_idx[:, t])
             else:
@@ -191,7 +251,7 @@ class DCWMAgent:
             else:
                 next_codes = m.expected_codes(logits)
             next_feat = m.features(next_codes)
-            rew = F.mse_loss(m.predict_reward(feat, a, next_feat), b["rew"][:, t])
+            rew = F.mse_loss(m.predict_reward(feat, a, next_feat, task), b["rew"][:, t])
             w = cfg.rho ** t
             total = total + w * (cfg.consistency_coef * cons + cfg.reward_coef * rew)
             weight_sum += w
@@ -223,14 +283,15 @@ class DCWMAgent:
         grad_norm = torch.nn.utils.clip_grad_norm_(wm_params, cfg.grad_clip)
         self.wm_optim.step()
 
+        task = b.get("task")
         with torch.no_grad():  # critic and actor learn on detached codes: no value gradient reaches the encoder
-            feat0 = m.features(m.encode(b["obs"][:, 0]))
-            featn = m.features(m.encode(b["next"]))
+            feat0 = m.features(m.encode(b["obs"][:, 0], task))
+            featn = m.features(m.encode(b["next"], task))
             noise = (torch.randn(b["act"][:, 0].shape, generator=self.generator, device=self.device) * cfg.policy_noise)
-            an = (m.pi(featn, target=True) + noise.clamp(-cfg.noise_clip, cfg.noise_clip)).clamp(-1, 1)
+            an = (m.pi(featn, target=True, task=task) + noise.clamp(-cfg.noise_clip, cfg.noise_clip)).clamp(-1, 1)
             heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.device)[:2]
-            y = b["ret"] + b["disc"] * m.q(featn, an, heads, target=True).min(0).values
-        q = m.q(feat0, b["act"][:, 0])
+            y = b["ret"] + b["disc"] * m.q(featn, an, heads, target=True, task=task).min(0).values
+        q = m.q(feat0, b["act"][:, 0], task=task)
         critic_loss = ((q - y.unsqueeze(0)) ** 2).mean()  # a mean over heads and samples, as in the reference
         self.critic_optim.zero_grad(set_to_none=True)
         critic_loss.backward()
@@ -253,7 +314,7 @@ class DCWMAgent:
         cheap, so pretraining can give the policy the many more steps behaviour cloning needs."""
         b = self._tensors(batch)
         with torch.no_grad():
-            feat0 = self.model.features(self.model.encode(b["obs"][:, 0]))
+            feat0 = self.model.features(self.model.encode(b["obs"][:, 0], b.get("task")))
         self._actor_step(b, feat0)
         return {k: float(v) for k, v in self._actor_metrics.items()}
 
@@ -261,11 +322,11 @@ class DCWMAgent:
         cfg, m = self.cfg, self.model
         m.critic.requires_grad_(False)
         heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.device)[:2]
-        weight = b.get("weight")
-        actor_loss = self._actor_loss(m.pi(feat0), feat0, heads, b["act"][:, 0], weight, "bc_loss")
+        weight, task = b.get("weight"), b.get("task")
+        actor_loss = self._actor_loss(m.pi(feat0, task=task), feat0, heads, b["act"][:, 0], weight, "bc_loss", task)
         if m.obs_actor is not None:  # the observation's actor head: the same loss, the same critic heads
-            a_obs = m.prior_action(b["obs"][:, 0], feat0)
-            actor_loss = actor_loss + self._actor_loss(a_obs, feat0, heads, b["act"][:, 0], weight, "obs_bc_loss")
+            a_obs = m.prior_action(b["obs"][:, 0], feat0, task)
+            actor_loss = actor_loss + self._actor_loss(a_obs, feat0, heads, b["act"][:, 0], weight, "obs_bc_loss", task)
         self.actor_optim.zero_grad(set_to_none=True)
         actor_loss.backward()
         torch.nn.utils.clip_grad_norm_(self._actor_params, cfg.grad_clip)
@@ -275,10 +336,10 @@ class DCWMAgent:
         self._actor_metrics["actor_loss"] = actor_loss.detach()  # a tensor: read only when a step logs
 
     def _actor_loss(self, a: torch.Tensor, feat: torch.Tensor, heads: torch.Tensor, data_act: torch.Tensor,
-                    weight: torch.Tensor | None, bc_key: str) -> torch.Tensor:
+                    weight: torch.Tensor | None, bc_key: str, task: torch.Tensor | None = None) -> torch.Tensor:
         """TD3(+BC): −Q of the mean of 2 random heads, as the reference's actor, plus the BC term when bc_alpha > 0;
         each sample's loss times its return weight when there is one (`bc_return_temperature`)."""
-        qa = self.model.q(feat, a, heads).mean(0)
+        qa = self.model.q(feat, a, heads, task=task).mean(0)
         loss = -qa.mean() if weight is None else -(weight * qa).mean()
         if self.cfg.bc_alpha > 0:  # TD3+BC: keep the actor near the data where Q is untrustworthy
             lam = self.cfg.bc_alpha / qa.abs().mean().detach().clamp_min(1e-6)
@@ -291,15 +352,16 @@ class DCWMAgent:
     def evaluate_model(self, batch: Batch) -> dict[str, float]:
         """Held-out world-model quality: one-step and horizon next-code accuracy (expected codes), reward error."""
         m, b = self.model, self._tensors(batch)
-        target_idx = m.fsq.codes_to_indices(m.encode(b["obs"][:, 1:]))
-        feat = m.features(m.encode(b["obs"][:, 0]))
+        task = b.get("task")
+        target_idx = m.fsq.codes_to_indices(m.encode(b["obs"][:, 1:], task))
+        feat = m.features(m.encode(b["obs"][:, 0], task))
         accs, errs = [], []
         for t in range(b["act"].shape[1]):
             a = b["act"][:, t]
-            logits = m.dynamics_logits(feat, a)
+            logits = m.dynamics_logits(feat, a, task)
             accs.append(float(code_accuracy(logits, target_idx[:, t])))
             next_feat = m.expected_features_of(logits)
-            errs.append(float((m.predict_reward(feat, a, next_feat) - b["rew"][:, t]).abs().mean()) / self.cfg.reward_scale)
+            errs.append(float((m.predict_reward(feat, a, next_feat, task) - b["rew"][:, t]).abs().mean()) / self.cfg.reward_scale)
             feat = next_feat
         return {"heldout_next_code_acc": accs[0], "heldout_horizon_code_acc": float(np.mean(accs)),
                 "heldout_reward_mae": errs[0], "heldout_horizon_reward_mae": float(np.mean(errs))}

@@ -9,6 +9,9 @@
 
 state.json carries `format_version` (FORMAT_VERSION; checkpoints without one are format 1, whose config.yaml
 gives the planner's settings flat): a checkpoint from a newer format is refused in one line, older ones load.
+A multi-task agent's checkpoint is format 3: state.json and config.yaml also hold its task vocabulary (`tasks`:
+the embedding size and, in embedding order, each task's id, sizes and pretraining transitions), and the weights a
+`task_emb.weight`. A single-task agent's is written as format 2, as before multi-task agents existed.
 """
 
 from __future__ import annotations
@@ -31,13 +34,16 @@ from safetensors.torch import load_file, save_file
 
 from dcwm_pipeline.agent.agent import DCWMAgent, check_sizes, resolve_device
 from dcwm_pipeline.agent.config import AgentConfig, agent_config
+from dcwm_pipeline.agent.tasks import TaskVocabulary
 from dcwm_pipeline.config import build, to_dict, yaml_error
 from dcwm_pipeline.data import schema
 from dcwm_pipeline.envs.base import EnvConfig, EnvSpec
 from dcwm_pipeline.errors import DcwmError, short
 
-# 2: the planner's settings nested in config.yaml's agent (`planner: {name: mppi, …}`); 1: flat, and no version field.
-FORMAT_VERSION = 2
+# 3: a multi-task agent's task vocabulary (`tasks`); 2: the planner's settings nested in config.yaml's agent
+# (`planner: {name: mppi, …}`); 1: flat, and no version field. A single-task agent is still written as 2.
+FORMAT_VERSION = 3
+SINGLE_TASK_FORMAT = 2
 
 
 @dataclass
@@ -55,6 +61,15 @@ class CheckpointInfo:
     # The environment protocol (EnvConfig) the agent was fine-tuned in; {} for a pretrained one (the suite's
     # configs/env/ default). Later stages start from it: finetune, collect --policy agent:…, evaluate (README).
     env: dict[str, Any] = field(default_factory=dict)
+    tasks: TaskVocabulary | None = None  # a multi-task agent's vocabulary; None: a single-task agent (of env_id)
+
+    @property
+    def own_tasks(self) -> tuple[str, ...]:
+        """The tasks it acts for when none is named: a multi-task pretrained agent's vocabulary; an agent fine-tuned
+        online (or a single-task one), the task of env_id."""
+        if self.tasks is not None and "env_steps" not in self.extra:
+            return self.tasks.ids
+        return (self.env_id,)
 
 
 def _optim_to_flat(name: str, optim: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
@@ -117,11 +132,14 @@ def _write_checkpoint(tmp: Path, root: Path, step: int, agent: DCWMAgent, env_id
         tensors.update(t)
         optim_meta[name] = meta
     save_file(tensors, str(tmp / "optim.safetensors"))
-    state = {"format_version": FORMAT_VERSION, "step": step, "updates": agent.updates, "env_id": env_id, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
-             "datasets": datasets, "optimizers": optim_meta, "extra": extra or {}, **({"env": env} if env else {})}
+    tasks = {"tasks": agent.tasks.to_dict()} if agent.tasks is not None else {}
+    version = FORMAT_VERSION if tasks else SINGLE_TASK_FORMAT
+    state = {"format_version": version, "step": step, "updates": agent.updates, "env_id": env_id, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
+             "datasets": datasets, "optimizers": optim_meta, "extra": extra or {}, **({"env": env} if env else {}), **tasks}
     (tmp / "state.json").write_text(json.dumps(state, indent=1))
     (tmp / "config.yaml").write_text(yaml.safe_dump({"env_id": env_id, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
-                                                     "agent": to_dict(agent.effective_config()), **({"env": env} if env else {})}, sort_keys=False))
+                                                     "agent": to_dict(agent.effective_config()), **({"env": env} if env else {}),
+                                                     **tasks}, sort_keys=False))
     if replay:
         save_numpy({k: np.ascontiguousarray(v) for k, v in replay.items()}, str(tmp / "replay.safetensors"))
     for f in tmp.iterdir():  # make the files durable before they become visible
@@ -183,6 +201,10 @@ def _checked_state(state: Any, where: str) -> dict[str, Any]:
             schema.integer(extra[key], f"{where}: state.json extra.{key}", 0)
     if "numpy_rng" in extra:
         _numpy_rng(extra["numpy_rng"], where)
+    if "tasks" in state:
+        if version < 3:
+            raise DcwmError(f"{where}: state.json has a task vocabulary but format_version {version} (a vocabulary is format 3)")
+        state["tasks"] = TaskVocabulary.from_dict(state["tasks"], f"{where}: state.json", state["obs_dim"], state["act_dim"])
     optimizers = state.get("optimizers")
     if optimizers is not None:
         schema.mapping(optimizers, f"{where}: state.json optimizers")
@@ -236,12 +258,24 @@ def read_checkpoint_info(path: str | Path) -> CheckpointInfo:
     except DcwmError as exc:
         raise DcwmError(f"{ckpt}: state.json env: {exc}") from None
     return CheckpointInfo(ckpt, state["step"], state["env_id"], state["obs_dim"], state["act_dim"], agent_cfg,
-                          state.get("datasets", []), state.get("extra", {}), state.get("env", {}))
+                          state.get("datasets", []), state.get("extra", {}), state.get("env", {}), state.get("tasks"))
 
 
 def check_fits(info: CheckpointInfo, spec: EnvSpec, given: str | Path | None = None) -> None:
     """A checkpoint's agent acts in `spec`'s environment only if its observation and action sizes are the env's."""
     check_sizes(f"checkpoint {given or info.path}", info.obs_dim, info.act_dim, spec)
+
+
+def check_acts_for(info: CheckpointInfo, task: str, given: str | Path | None = None) -> None:
+    """A multi-task checkpoint acts for the tasks of its vocabulary only (fine-tuning adds one)."""
+    if info.tasks is not None and task not in info.tasks:
+        raise DcwmError(f"checkpoint {given or info.path} learned {len(info.tasks)} tasks, not {task} "
+                        f"({', '.join(info.tasks.ids[:5])}{', …' if len(info.tasks) > 5 else ''}); fine-tune it for "
+                        f"{task} first (dcwm finetune --checkpoint … --task {task})")
+
+
+def _tasks_of(tasks: TaskVocabulary | None) -> str:
+    return "one task" if tasks is None else f"{len(tasks)} tasks (embedding {tasks.embedding_dim})"
 
 
 def _finite(tensors: dict[str, torch.Tensor], where: str) -> dict[str, torch.Tensor]:
@@ -260,7 +294,9 @@ def load_checkpoint(path: str | Path, device: str = "auto", agent: DCWMAgent | N
     if with_training_state and "numpy_rng" not in info.extra:
         raise DcwmError(f"{where}: state.json lacks the training state (extra.numpy_rng) that resuming and fine-tuning need")
     if agent is None:
-        agent = DCWMAgent(info.obs_dim, info.act_dim, info.config, resolve_device(device))
+        agent = DCWMAgent(info.obs_dim, info.act_dim, info.config, resolve_device(device), tasks=info.tasks)
+    elif agent.tasks != info.tasks:
+        raise DcwmError(f"{where} holds an agent of {_tasks_of(info.tasks)}, this one is of {_tasks_of(agent.tasks)}")
     try:
         weights = _finite(load_file(str(info.path / "model.safetensors"), device=str(agent.device)), f"{where}/model.safetensors")
         agent.model.load_state_dict(weights)

@@ -2,11 +2,14 @@
 
 Episodes are appended whole, so every derived index (valid slice starts, n-step targets) is computed
 once per episode, not per sample: sampling is a few vectorised gathers.
+
+Several tasks' data stay in one buffer per task (`ReplayBuffer(task=i)`), sampled together by `TaskMixture`: each
+task its share of every batch, each sample with its own task's best return (return weighting never compares tasks).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -26,11 +29,29 @@ class Batch:
     nstep_obs: np.ndarray  # [B, obs_dim] observation at t+m to bootstrap from
     episode_return: np.ndarray  # [B] the undiscounted return of the whole episode each slice comes from
     best_return: np.ndarray  # [B] the highest episode return of the data each slice was drawn with (its buffer's)
+    task: np.ndarray | None = None  # [B] int64 each slice's task index (a multi-task agent's); None: one task
+
+
+def concat_batches(parts: list[Batch]) -> Batch:
+    """One batch of the rows of `parts`, in order (each row keeps its best return and task)."""
+    if len(parts) == 1:
+        return parts[0]
+    values = {}
+    for f in fields(Batch):
+        arrays = [getattr(p, f.name) for p in parts]
+        if all(a is None for a in arrays):
+            values[f.name] = None
+        elif any(a is None for a in arrays):
+            raise ValueError(f"cannot mix batches with and without {f.name}")
+        else:
+            values[f.name] = np.concatenate(arrays)
+    return Batch(**values)
 
 
 class ReplayBuffer:
-    def __init__(self, obs_dim: int, act_dim: int, horizon: int, n_step: int, gamma: float) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, horizon: int, n_step: int, gamma: float, task: int | None = None) -> None:
         self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.task = task  # the task index its batches name (Batch.task); None: no task
         self.horizon, self.n_step, self.gamma = horizon, n_step, gamma
         self._obs: list[np.ndarray] = []
         self._act: list[np.ndarray] = []
@@ -116,7 +137,8 @@ class ReplayBuffer:
         actions = self.act[s[:, None] + np.arange(H)]
         rewards = self.rew[s[:, None] + np.arange(H)]
         return Batch(obs, actions, rewards, self.ret[s], self.disc[s], self.obs[self.next_row[s]], self.slice_return[rows],
-                     np.full(batch_size, self.best_return, np.float32))
+                     np.full(batch_size, self.best_return, np.float32),
+                     None if self.task is None else np.full(batch_size, self.task, np.int64))
 
     def obs_stats(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-dimension mean and std of every stored observation (for input normalisation)."""
@@ -139,3 +161,45 @@ class ReplayBuffer:
             self.add(ep)
             o += T + 1
             s += T
+
+
+TASK_SAMPLING = ("balanced", "proportional")
+
+
+class TaskMixture:
+    """Several tasks' buffers drawn from as one. `balanced`: every task an equal share of each batch, whatever its
+    data's size (TD-MPC2 samples its pooled data uniformly, so a task with 10x the data gets 10x the updates);
+    `proportional`: shares by each buffer's horizon slices, as one pooled buffer would. A share that does not divide
+    the batch goes, one row at a time, to tasks drawn with the leftover fractions as weights."""
+
+    def __init__(self, buffers: list[ReplayBuffer], sampling: str = "balanced") -> None:
+        if sampling not in TASK_SAMPLING:
+            raise ValueError(f"sampling must be one of {TASK_SAMPLING}, got {sampling!r}")
+        if not buffers:
+            raise ValueError("a TaskMixture needs at least one buffer")
+        self.buffers, self.sampling = list(buffers), sampling
+
+    def __len__(self) -> int:
+        return sum(len(b) for b in self.buffers)
+
+    @property
+    def num_slices(self) -> int:
+        return sum(b.num_slices for b in self.buffers)
+
+    def shares(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
+        """How many rows of a batch each buffer gives."""
+        slices = np.array([b.num_slices for b in self.buffers], np.float64)
+        weights = (slices > 0) / max((slices > 0).sum(), 1) if self.sampling == "balanced" else slices / max(slices.sum(), 1)
+        exact = batch_size * weights
+        counts = np.floor(exact).astype(np.int64)
+        left = int(batch_size - counts.sum())
+        if left:
+            frac = exact - counts
+            counts[rng.choice(len(counts), left, replace=False, p=frac / frac.sum())] += 1
+        return counts
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        if self.num_slices == 0:
+            raise DcwmError("replay holds no episode long enough for a horizon slice")
+        parts = [b.sample(int(n), rng) for b, n in zip(self.buffers, self.shares(batch_size, rng)) if n > 0]
+        return concat_batches(parts)

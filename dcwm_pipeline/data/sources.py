@@ -1,9 +1,12 @@
-"""Load one or more datasets for training: agree on sizes, reject bad data, record provenance."""
+"""Load one or more datasets for training: agree on sizes, reject bad data, record provenance.
+
+Datasets of several tasks load together (a multi-task agent learns them all) when they share one observation and
+action size and one action repeat; sizes that differ (DMControl beside MetaWorld) are refused: nothing pads them."""
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -27,9 +30,18 @@ def content_hash(path: Path) -> str:
 
 @dataclass
 class LoadedDatasets:
-    metadata: DatasetMetadata  # of the first dataset; the others agree on env, sizes and protocol
+    metadata: DatasetMetadata  # of the first dataset; the others agree on sizes and protocol
     episodes: list[Episode]
     records: list[dict[str, Any]]  # path, episodes, steps, sha256, env_id: what a checkpoint learned from
+    episode_tasks: list[str] = field(default_factory=list)  # each episode's env id
+
+    @property
+    def tasks(self) -> tuple[str, ...]:
+        """The datasets' tasks (env ids) in the order they first appear."""
+        return tuple(dict.fromkeys(self.episode_tasks))
+
+    def episodes_of(self, task: str) -> list[Episode]:
+        return [ep for ep, t in zip(self.episodes, self.episode_tasks) if t == task]
 
 
 def load_datasets(paths: list[str | Path], expect_env: str | None = None, expect_dims: tuple[int, int] | None = None) -> LoadedDatasets:
@@ -37,6 +49,7 @@ def load_datasets(paths: list[str | Path], expect_env: str | None = None, expect
         raise DcwmError("give at least one --dataset")
     first: DatasetMetadata | None = None
     episodes: list[Episode] = []
+    episode_tasks: list[str] = []
     records = []
     for raw in paths:
         with open_dataset(raw) as reader:
@@ -45,10 +58,9 @@ def load_datasets(paths: list[str | Path], expect_env: str | None = None, expect
             if first is None:
                 first = md
             elif (md.obs_dim, md.act_dim) != (first.obs_dim, first.act_dim):
-                raise DcwmError(f"{raw}: observation/action sizes ({md.obs_dim}, {md.act_dim}) disagree with "
-                                f"{paths[0]} ({first.obs_dim}, {first.act_dim})")
-            elif md.env_id != first.env_id:
-                raise DcwmError(f"{raw} is from {md.env_id} but {paths[0]} is from {first.env_id}; train on one task at a time")
+                raise DcwmError(f"cannot train on {raw} ({md.env_id}: obs {md.obs_dim}, action {md.act_dim}) beside "
+                                f"{paths[0]} ({first.env_id}: obs {first.obs_dim}, action {first.act_dim}): datasets of "
+                                "different observation or action sizes cannot be mixed (no padding)")
             elif md.action_repeat != first.action_repeat:
                 raise DcwmError(f"{raw} uses action repeat {md.action_repeat}, {paths[0]} uses {first.action_repeat}")
             if expect_env is not None and md.env_id != expect_env:
@@ -66,8 +78,9 @@ def load_datasets(paths: list[str | Path], expect_env: str | None = None, expect
                 if problems:
                     raise DcwmError(f"{raw}: episode {i}: {problems[0]}")
                 episodes.append(ep)
+                episode_tasks.append(md.env_id)
                 steps += ep.length
             records.append({"path": str(path.resolve()), "env_id": md.env_id, "episodes": len(reader), "steps": steps,
                             "sha256": content_hash(path)})
     assert first is not None
-    return LoadedDatasets(first, episodes, records)
+    return LoadedDatasets(first, episodes, records, episode_tasks)

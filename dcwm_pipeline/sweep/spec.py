@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from dcwm_pipeline.config import read_yaml
+from dcwm_pipeline.envs.task_sets import resolve_tasks as _resolve_tasks
 from dcwm_pipeline.errors import DcwmError
 
 STAGES = ("collect", "pretrain", "finetune", "evaluate")
@@ -40,40 +41,9 @@ ARMS: dict[str, dict[str, Any]] = {
 ARM_SETS = {"ablation": (DEFAULT_ARM, "offline", "prior-only", "scratch")}  # what each part adds, on the same data and seeds
 
 
-def task_sets() -> dict[str, list[str]]:
-    """MetaWorld's own benchmark task sets, read from the `metaworld` package: mt10, mt50 (= all), ml10/ml45 train/test."""
-    from metaworld import env_dict
-
-    sets = {"mt10": list(env_dict.MT10_V3), "mt50": list(env_dict.MT50_V3), "all": list(env_dict.MT50_V3)}
-    for name, split in (("ml10", env_dict.ML10_V3), ("ml45", env_dict.ML45_V3)):
-        for part in ("train", "test"):
-            sets[f"{name}-{part}"] = list(split[part])
-    return {k: [f"mw/{t}" for t in v] for k, v in sets.items()}
-
-
 def resolve_tasks(items: list[str] | tuple[str, ...]) -> tuple[str, ...]:
     """Task ids and set names → canonical task ids, in order, each once; an unknown one is a one-line error."""
-    from dcwm_pipeline.envs import parse_env_id
-
-    sets = None
-    out: list[str] = []
-    for item in items:
-        name = str(item).strip()
-        if not name:
-            continue
-        if "/" not in name:
-            sets = sets or task_sets()
-            if name.lower() not in sets:
-                raise DcwmError(f"unknown task or task set {name!r}: give mw/<task>, dmc/<domain>-<task> or one of "
-                                f"{', '.join(sets)}")
-            ids = sets[name.lower()]
-        else:
-            prefix, task = parse_env_id(name)
-            ids = [f"{prefix}/{task}"]
-        out += [t for t in ids if t not in out]
-    if not out:
-        raise DcwmError("no tasks: give --tasks (e.g. mw/reach-v3,mw/push-v3 or mt10) or `tasks:` in the sweep file")
-    return tuple(out)
+    return _resolve_tasks(items, "--tasks (e.g. mw/reach-v3,mw/push-v3 or mt10) or `tasks:` in the sweep file")
 
 
 @dataclass(frozen=True)

@@ -2,10 +2,16 @@
 
 Read top to bottom: load datasets → hold out episodes → replay → agent → loop(update, log, evaluate,
 checkpoint). A killed run resumes from its last checkpoint with the same step count, RNG and metrics.
+
+Datasets of several tasks train one agent conditioned on a learned task embedding (its task vocabulary in the
+checkpoint): each task holds out its own episodes and has its own replay buffer, and every batch gives each task its
+share (`task_sampling`). Held-out metrics in metrics.csv are over a balanced batch of all tasks; at the end each task's
+are written to heldout_per_task.json. One task's datasets train exactly the single-task agent, with no embedding.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -25,9 +31,10 @@ from dcwm_pipeline.agent.checkpoint import (
     save_checkpoint,
 )
 from dcwm_pipeline.agent.config import AgentConfig, load_agent_config
+from dcwm_pipeline.agent.tasks import TaskEntry, TaskVocabulary
 from dcwm_pipeline.config import build_with_recipe, to_dict
-from dcwm_pipeline.data.replay import ReplayBuffer
-from dcwm_pipeline.data.sources import load_datasets
+from dcwm_pipeline.data.replay import ReplayBuffer, TaskMixture
+from dcwm_pipeline.data.sources import LoadedDatasets, load_datasets
 from dcwm_pipeline.envs.base import EnvConfig
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.settings import FinetuneConfig, PretrainConfig
@@ -45,6 +52,20 @@ class PretrainResult:
     metrics: dict[str, float]
     seconds: float
     prior_steps: int = 0  # policy-only updates after the model's
+    tasks: tuple[str, ...] = ()  # a multi-task run's task vocabulary, in embedding order
+    heldout_per_task: dict[str, dict[str, float]] | None = None  # a multi-task run's held-out metrics, per task
+
+
+@dataclass
+class Replays:
+    """The training and held-out data as the loop samples them: one buffer (one task) or a TaskMixture of one buffer
+    per task, the held-out episodes' indices (over all datasets' episodes, in order) and a multi-task vocabulary."""
+
+    train: ReplayBuffer | TaskMixture
+    heldout: ReplayBuffer | TaskMixture
+    heldout_idx: list[int]
+    tasks: TaskVocabulary | None = None
+    heldout_by_task: dict[str, ReplayBuffer] | None = None
 
 
 def _split(n: int, fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -52,6 +73,43 @@ def _split(n: int, fraction: float, rng: np.random.Generator) -> tuple[np.ndarra
     order = rng.permutation(n)
     k = min(n - 1, max(1, int(round(n * fraction)))) if n >= 2 and fraction > 0 else 0
     return np.sort(order[k:]), np.sort(order[:k])
+
+
+def split_replays(data: LoadedDatasets, cfg: PretrainConfig, agent_cfg: AgentConfig, rng: np.random.Generator) -> Replays:
+    """Hold out `heldout_fraction` of the episodes and fill the replay: one buffer for one task; for several, one per
+    task (each holding out its own share, so every task is measured), sampled by `task_sampling`."""
+    md = data.metadata
+
+    def buffer(task: int | None = None) -> ReplayBuffer:
+        return ReplayBuffer(md.obs_dim, md.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma, task)
+
+    if len(data.tasks) == 1:
+        train_idx, heldout_idx = _split(len(data.episodes), cfg.heldout_fraction, rng)
+        train, heldout = buffer(), buffer()
+        for i in train_idx:
+            train.add(data.episodes[i])
+        for i in heldout_idx:
+            heldout.add(data.episodes[i])
+        if train.num_slices == 0:
+            raise DcwmError(f"no training episode has the {agent_cfg.horizon} steps a horizon slice needs")
+        return Replays(train, heldout, heldout_idx.tolist())
+    trains, heldouts, held, entries = [], [], [], []
+    for k, task in enumerate(data.tasks):
+        idx = np.array([i for i, t in enumerate(data.episode_tasks) if t == task])
+        train_idx, heldout_idx = _split(len(idx), cfg.heldout_fraction, rng)
+        trains.append(buffer(k))
+        heldouts.append(buffer(k))
+        for i in idx[train_idx]:
+            trains[-1].add(data.episodes[i])
+        for i in idx[heldout_idx]:
+            heldouts[-1].add(data.episodes[i])
+        held += idx[heldout_idx].tolist()
+        if trains[-1].num_slices == 0:
+            raise DcwmError(f"no training episode of {task} has the {agent_cfg.horizon} steps a horizon slice needs")
+        entries.append(TaskEntry(task, md.obs_dim, md.act_dim, len(trains[-1])))
+    return Replays(TaskMixture(trains, cfg.task_sampling), TaskMixture(heldouts, "balanced"), sorted(held),
+                   TaskVocabulary(tuple(entries), cfg.task_dim),
+                   {t: b for t, b in zip(data.tasks, heldouts) if b.num_slices})
 
 
 def prior_steps(cfg: PretrainConfig, transitions: int, batch_size: int) -> int:
@@ -76,7 +134,8 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
     agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe)
     data = load_datasets(list(cfg.datasets))
     md = data.metadata
-    run_dir = run_folder.run_dir(cfg.out, "pretrain", md.env_id, cfg.preset, cfg.seed)
+    label = md.env_id if len(data.tasks) == 1 else f"{md.env_id.partition('/')[0]}/{len(data.tasks)}tasks"
+    run_dir = run_folder.run_dir(cfg.out, "pretrain", label, cfg.preset, cfg.seed)
 
     start_step, prior_done = 0, False
     if run_folder.prepare_run_dir(run_dir, cfg.resume, cfg.overwrite, resolve_checkpoint):
@@ -84,26 +143,20 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
         if info.config != agent_cfg:
             raise DcwmError(f"{run_dir} was trained with preset {info.config.preset!r} and other settings; "
                             "resume with the same --preset/--set, or start a new --out")
-        if info.env_id != md.env_id:
-            raise DcwmError(f"{run_dir} holds a checkpoint of {info.env_id}, the datasets are {md.env_id}")
+        if info.env_id != md.env_id or (info.tasks.ids if info.tasks else (info.env_id,)) != data.tasks:
+            raise DcwmError(f"{run_dir} holds a checkpoint of {', '.join(info.tasks.ids if info.tasks else (info.env_id,))}, "
+                            f"the datasets are of {', '.join(data.tasks)}")
         start_step = info.step
         prior_done = bool(info.extra.get("prior_steps_done"))  # the last save came after the policy-only updates
 
     rng = np.random.default_rng(cfg.seed)
-    train_idx, heldout_idx = _split(len(data.episodes), cfg.heldout_fraction, rng)
-    train = ReplayBuffer(md.obs_dim, md.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma)
-    heldout = ReplayBuffer(md.obs_dim, md.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma)
-    for i in train_idx:
-        train.add(data.episodes[i])
-    for i in heldout_idx:
-        heldout.add(data.episodes[i])
-    if train.num_slices == 0:
-        raise DcwmError(f"no training episode has the {agent_cfg.horizon} steps a horizon slice needs")
+    replays = split_replays(data, cfg, agent_cfg, rng)
+    train, heldout = replays.train, replays.heldout
     total_steps = cfg.steps or auto_steps(cfg, len(train), agent_cfg.batch_size)
     n_prior = prior_steps(cfg, len(train), agent_cfg.batch_size)
 
     device = resolve_device(cfg.device)
-    agent = DCWMAgent(md.obs_dim, md.act_dim, agent_cfg, device, seed=cfg.seed)
+    agent = DCWMAgent(md.obs_dim, md.act_dim, agent_cfg, device, seed=cfg.seed, tasks=replays.tasks)
     if agent_cfg.obs_norm:
         mean, std = train.obs_stats()
         agent.model.set_obs_stats(torch.as_tensor(mean, device=device), torch.as_tensor(std, device=device))
@@ -112,9 +165,10 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
         rng.bit_generator.state = info.extra["numpy_rng"]
     heldout_batch = heldout.sample(512, np.random.default_rng(cfg.seed + 1)) if heldout.num_slices else None
 
+    tasks = {"tasks": replays.tasks.to_dict()} if replays.tasks else {}
     (run_dir / "config.yaml").write_text(yaml.safe_dump(
         {"command": "pretrain", "pretrain": {**to_dict(cfg), "steps": total_steps, "prior_steps": n_prior}, "agent": to_dict(agent_cfg), "env_id": md.env_id,
-         "datasets": data.records, "heldout_episodes": heldout_idx.tolist(), "device": str(device)}, sort_keys=False))
+         **tasks, "datasets": data.records, "heldout_episodes": replays.heldout_idx, "device": str(device)}, sort_keys=False))
     logger = MetricsLogger(run_dir, METRICS, resume_step=start_step if start_step else None)
 
     def checkpoint(step: int) -> None:
@@ -147,8 +201,14 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
                 metrics.update(agent.update_prior(train.sample(agent_cfg.batch_size, rng)))
         if heldout_batch is not None:
             metrics.update(agent.evaluate_model(heldout_batch))
+        per_task = None
+        if replays.heldout_by_task is not None:  # each task's own held-out episodes, as the pooled batch is drawn
+            per_task = {task: agent.evaluate_model(buf.sample(512, np.random.default_rng(cfg.seed + 1)))
+                        for task, buf in replays.heldout_by_task.items()}
+            (run_dir / "heldout_per_task.json").write_text(json.dumps(per_task, indent=1))
         save_checkpoint(run_dir, step, agent, md.env_id, data.records,
                         extra={"numpy_rng": rng.bit_generator.state, "prior_steps_done": n_prior > 0})
     finally:
         logger.close()
-    return PretrainResult(run_dir, step, metrics, time.perf_counter() - t0, n_prior)
+    return PretrainResult(run_dir, step, metrics, time.perf_counter() - t0, n_prior, data.tasks if replays.tasks else (),
+                          per_task)

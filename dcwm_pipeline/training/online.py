@@ -36,7 +36,7 @@ from dcwm_pipeline.agent.config import AgentConfig, load_agent_config
 from dcwm_pipeline.agent.policy import AgentPolicy
 from dcwm_pipeline.config import build_with_recipe, to_dict
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode
-from dcwm_pipeline.data.replay import Batch, ReplayBuffer
+from dcwm_pipeline.data.replay import Batch, ReplayBuffer, concat_batches
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
 from dcwm_pipeline.envs.base import Env, EnvConfig, EnvSpec, StepResult
 from dcwm_pipeline.errors import DcwmError
@@ -101,7 +101,7 @@ def mixed_batch(offline: ReplayBuffer | None, online: ReplayBuffer, size: int, r
     parts = [b.sample(n, rng) for b, n in ((offline, n_off), (online, size - n_off)) if n > 0 and b is not None]
     if len(parts) == 1:
         return parts[0]
-    batch = Batch(*(np.concatenate([getattr(p, f) for p in parts]) for f in Batch.__dataclass_fields__))
+    batch = concat_batches(parts)
     batch.best_return[:] = batch.best_return.max()  # one task's data: the best of the logged and the online episodes
     return batch
 

@@ -3,6 +3,11 @@
 Everything downstream of the encoder reads a latent *feature* vector built from codes by the chosen
 encoding (`codebook`: the codes themselves; `onehot`: one-hot code indices; `label`: the index as a
 scalar). Planning feeds *expected* features, E[c'] = Σᵢ pᵢ c⁽ⁱ⁾ under the predicted categorical.
+
+A multi-task model (`num_tasks` ≥ 1) also learns a task embedding (TD-MPC2's: `nn.Embedding(num_tasks, task_dim,
+max_norm=1)`) concatenated into the input of every head: encoder, dynamics, reward, critic, actor and obs_actor. Its
+methods then take each row's task index (`task`, long [B]); the critic and actors read the embedding detached, as
+they read the codes, so only the world-model loss shapes it. A single-task model has no embedding and ignores `task`.
 """
 
 from __future__ import annotations
@@ -105,20 +110,22 @@ def bf16_is_fast(device: torch.device) -> bool:
 
 
 class WorldModel(nn.Module):
-    def __init__(self, obs_dim: int, act_dim: int, cfg: AgentConfig) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, cfg: AgentConfig, num_tasks: int = 0, task_dim: int = 0) -> None:
         super().__init__()
         self.cfg = cfg
         self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.num_tasks, self.task_dim = (num_tasks, task_dim) if num_tasks and task_dim else (0, 0)
+        k = self.task_dim  # each head's input grows by the embedding; 0 for a single-task model
         d, b, C = cfg.latent_dim, cfg.code_channels, cfg.num_codes
         self.fsq = FSQ(cfg.fsq_levels)
         self.feature_dim = {"codebook": d * b, "onehot": d * C, "label": d}[cfg.encoding]
         hidden = [cfg.mlp_dim, cfg.mlp_dim]
-        self.encoder = mlp(obs_dim, [cfg.enc_dim], d * b)
-        self.dynamics = mlp(self.feature_dim + act_dim, hidden, d * C)
-        self.reward = mlp(self.feature_dim + (act_dim if cfg.reward_input == "code_action" else 0), hidden, 1)
-        self.critic = EnsembleMLP(cfg.num_q, self.feature_dim + act_dim, hidden, 1)
-        self.actor = mlp(self.feature_dim, hidden, act_dim)
-        self.obs_actor = mlp(obs_dim, hidden, act_dim) if cfg.prior_input == "obs" else None
+        self.encoder = mlp(obs_dim + k, [cfg.enc_dim], d * b)
+        self.dynamics = mlp(self.feature_dim + act_dim + k, hidden, d * C)
+        self.reward = mlp(self.feature_dim + (act_dim if cfg.reward_input == "code_action" else 0) + k, hidden, 1)
+        self.critic = EnsembleMLP(cfg.num_q, self.feature_dim + act_dim + k, hidden, 1)
+        self.actor = mlp(self.feature_dim + k, hidden, act_dim)
+        self.obs_actor = mlp(obs_dim + k, hidden, act_dim) if cfg.prior_input == "obs" else None
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.register_buffer("obs_mean", torch.zeros(obs_dim))
@@ -128,11 +135,41 @@ class WorldModel(nn.Module):
         ones = torch.ones(C, 1)  # [values | 1]: expectations and the softmax normaliser in one matmul
         self.register_buffer("codebook_and_one", torch.cat([self.fsq.codebook, ones], 1), persistent=False)
         self.register_buffer("labels_and_one", torch.cat([labels.unsqueeze(1), ones], 1), persistent=False)
+        # Made last, so a multi-task model's other heads draw their initial weights in a single-task model's order.
+        self.task_emb = nn.Embedding(self.num_tasks, k, max_norm=1) if k else None
+
+    # ---- the task embedding -------------------------------------------------------------------------
+    def with_task(self, x: torch.Tensor, task: torch.Tensor | None, detach: bool = False) -> torch.Tensor:
+        """x [B, ..., D] with each row's task embedding appended → [B, ..., D + task_dim] (x itself when single-task)."""
+        if self.task_emb is None:
+            return x
+        if task is None:
+            raise ValueError(f"a model of {self.num_tasks} tasks needs each row's task index")
+        emb = self.task_emb(task)  # [B, k]; rows renormalised to norm ≤ 1 (max_norm) as they are looked up
+        if detach:
+            emb = emb.detach()
+        emb = emb.view(emb.shape[0], *([1] * (x.dim() - 2)), emb.shape[-1]).expand(*x.shape[:-1], emb.shape[-1])
+        return torch.cat([x, emb.to(x.dtype)], -1)
+
+    @torch.no_grad()
+    def add_task_row(self) -> torch.Tensor:
+        """Append an embedding row for a task the model has not learned: the mean of the learned rows (each at the
+        norm a lookup gives it), a start between the tasks it knows. The same Parameter grows, so optimisers keep it;
+        returns it."""
+        if self.task_emb is None:
+            raise ValueError("a single-task model has no task embedding to grow")
+        w = self.task_emb.weight
+        unit = w * (1.0 / w.norm(dim=1, keepdim=True).clamp_min(1e-7)).clamp(max=1.0)
+        w.data = torch.cat([w.data, unit.mean(0, keepdim=True)])
+        self.task_emb.num_embeddings += 1
+        self.num_tasks += 1
+        self.__dict__.pop("_planning_twin", None)  # built for the old size
+        return w
 
     # ---- codes and features -------------------------------------------------------------------------
-    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+    def encode(self, obs: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
         """obs [..., obs_dim] → codes [..., d, b] on the FSQ grid (straight-through)."""
-        z = self.encoder((obs - self.obs_mean) / self.obs_std)
+        z = self.encoder(self.with_task((obs - self.obs_mean) / self.obs_std, task))
         return self.fsq(z.unflatten(-1, (self.cfg.latent_dim, self.cfg.code_channels)))
 
     def features(self, codes: torch.Tensor) -> torch.Tensor:
@@ -177,13 +214,13 @@ class WorldModel(nn.Module):
         return largest >= _BF16_MIN_WEIGHTS and bf16_is_fast(self.codebook_and_one.device)
 
     # ---- heads ------------------------------------------------------------------------------------
-    def dynamics_logits(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        out = self.dynamics(torch.cat([feat, action], -1))
+    def dynamics_logits(self, feat: torch.Tensor, action: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
+        out = self.dynamics(self.with_task(torch.cat([feat, action], -1), task))
         return out.unflatten(-1, (self.cfg.latent_dim, self.cfg.num_codes))
 
-    def next_features(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def next_features(self, feat: torch.Tensor, action: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
         """Expected next features: the planner's one-step model."""
-        return self.expected_features_of(self.dynamics_logits(feat, action))
+        return self.expected_features_of(self.dynamics_logits(feat, action, task))
 
     def planning_model(self, precision: str = "float32") -> WorldModel:
         """The model a plan scores candidates with (`plan_precision`): itself in float32, or a twin whose dynamics,
@@ -205,7 +242,7 @@ class WorldModel(nn.Module):
         twin = self.__dict__.get("_planning_twin")  # kept outside the module tree: not a parameter, not in checkpoints
         if twin is None or twin.codebook_and_one.device != self.codebook_and_one.device:
             with torch.random.fork_rng(devices=[]):  # its random init is overwritten below; leave the global stream be
-                twin = WorldModel(self.obs_dim, self.act_dim, self.cfg)
+                twin = WorldModel(self.obs_dim, self.act_dim, self.cfg, self.num_tasks, self.task_dim)
             twin = twin.to(self.codebook_and_one.device).requires_grad_(False)
             for name in _PLANNED:
                 for m in getattr(twin, name).modules():
@@ -213,7 +250,7 @@ class WorldModel(nn.Module):
                         m.to(torch.bfloat16)
             self.__dict__["_planning_twin"] = twin
         with torch.no_grad():
-            for name in _PLANNED:
+            for name in _PLANNED + (("task_emb",) if self.task_emb is not None else ()):
                 for dst, src in zip(getattr(twin, name).parameters(), getattr(self, name).parameters(), strict=True):
                     dst.copy_(src)
         return twin
@@ -233,7 +270,8 @@ class WorldModel(nn.Module):
         soft = out[..., :-1] / out[..., -1:]
         return hard + (soft - soft.detach())
 
-    def predict_reward(self, feat: torch.Tensor, action: torch.Tensor, next_feat: torch.Tensor) -> torch.Tensor:
+    def predict_reward(self, feat: torch.Tensor, action: torch.Tensor, next_feat: torch.Tensor,
+                       task: torch.Tensor | None = None) -> torch.Tensor:
         """Reward of the step feat --action--> next_feat.
 
         `code_action` (published) reads (c, a). `next_code` reads only the predicted next code, so an action
@@ -241,22 +279,23 @@ class WorldModel(nn.Module):
         such as "small actions come with high reward" (experts slow down at the goal), which MPPI exploits.
         """
         if self.cfg.reward_input == "code_action":
-            return self.reward(torch.cat([feat, action], -1)).squeeze(-1)
-        return self.reward(next_feat).squeeze(-1)
+            return self.reward(self.with_task(torch.cat([feat, action], -1), task)).squeeze(-1)
+        return self.reward(self.with_task(next_feat, task)).squeeze(-1)
 
-    def q(self, feat: torch.Tensor, action: torch.Tensor, heads: torch.Tensor | None = None, target: bool = False) -> torch.Tensor:
+    def q(self, feat: torch.Tensor, action: torch.Tensor, heads: torch.Tensor | None = None, target: bool = False,
+          task: torch.Tensor | None = None) -> torch.Tensor:
         """Q values [E, B] of the ensemble (or of `heads`)."""
         net = self.critic_target if target else self.critic
-        return net(torch.cat([feat, action], -1), heads).squeeze(-1)
+        return net(self.with_task(torch.cat([feat, action], -1), task, detach=True), heads).squeeze(-1)
 
-    def pi(self, feat: torch.Tensor, target: bool = False) -> torch.Tensor:
-        return torch.tanh((self.actor_target if target else self.actor)(feat))
+    def pi(self, feat: torch.Tensor, target: bool = False, task: torch.Tensor | None = None) -> torch.Tensor:
+        return torch.tanh((self.actor_target if target else self.actor)(self.with_task(feat, task, detach=True)))
 
-    def prior_action(self, obs: torch.Tensor, feat: torch.Tensor) -> torch.Tensor:
+    def prior_action(self, obs: torch.Tensor, feat: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
         """The prior policy's action at a real observation (`prior_input`): from obs itself, or from its features."""
         if self.obs_actor is None:
-            return self.pi(feat)
-        return torch.tanh(self.obs_actor((obs - self.obs_mean) / self.obs_std))
+            return self.pi(feat, task=task)
+        return torch.tanh(self.obs_actor(self.with_task((obs - self.obs_mean) / self.obs_std, task, detach=True)))
 
     @staticmethod
     @torch.no_grad()
@@ -267,3 +306,45 @@ class WorldModel(nn.Module):
     def set_obs_stats(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         self.obs_mean.copy_(mean)
         self.obs_std.copy_(std.clamp_min(1e-3))
+
+
+class TaskBound:
+    """A multi-task model seen as a single-task one (the planner's `LatentModel`): every call gets the task of its rows
+    from `tasks` [E], one per environment of the plan, rows environment-major as planners lay them out (row r of a call
+    with B rows belongs to environment r // (B / E)). Planners need not know about tasks."""
+
+    def __init__(self, model: WorldModel, tasks: torch.Tensor | None = None) -> None:
+        self.model = model
+        self.tasks = tasks  # set by the agent before each plan
+
+    def _rows(self, x: torch.Tensor) -> torch.Tensor:
+        if self.tasks is None:
+            raise ValueError("TaskBound: no task set for this plan")
+        E, B = self.tasks.shape[0], x.shape[0]
+        if B % E:
+            raise ValueError(f"{B} rows do not split into {E} environments' tasks")
+        return self.tasks.repeat_interleave(B // E) if B != E else self.tasks
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.model.encode(obs, self._rows(obs))
+
+    def features(self, codes: torch.Tensor) -> torch.Tensor:
+        return self.model.features(codes)
+
+    def next_features(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.model.next_features(feat, action, self._rows(feat))
+
+    def planning_model(self, precision: str = "float32") -> TaskBound:
+        return TaskBound(self.model.planning_model(precision), self.tasks)
+
+    def predict_reward(self, feat: torch.Tensor, action: torch.Tensor, next_feat: torch.Tensor) -> torch.Tensor:
+        return self.model.predict_reward(feat, action, next_feat, self._rows(feat))
+
+    def q(self, feat: torch.Tensor, action: torch.Tensor, heads: torch.Tensor | None = None, target: bool = False) -> torch.Tensor:
+        return self.model.q(feat, action, heads, target, self._rows(feat))
+
+    def pi(self, feat: torch.Tensor, target: bool = False) -> torch.Tensor:
+        return self.model.pi(feat, target, self._rows(feat))
+
+    def prior_action(self, obs: torch.Tensor, feat: torch.Tensor) -> torch.Tensor:
+        return self.model.prior_action(obs, feat, self._rows(obs))
