@@ -10,7 +10,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from dcwm_pipeline.channels import parse_channel
 from dcwm_pipeline.settings import EvaluateConfig
 
-from .common import check_out_folder, console, default_of, given, note_output, user_errors
+from .common import check_out_folder, console, default_of, given, note_output, split_list, user_errors
 
 
 def _d(name: str) -> str:
@@ -22,6 +22,9 @@ def evaluate_command(
     checkpoint: Path = typer.Option(None, "--checkpoint", "-c", help="A run folder (its last checkpoint) or a checkpoint folder."),
     policy: str = typer.Option(None, "--policy", help="Evaluate a reference policy instead: scripted | random."),
     task: str = typer.Option(None, "--task", "-t", help="mw/<task> or dmc/<domain>-<task> (default: the checkpoint's task)."),
+    tasks: str = typer.Option(None, "--tasks", help="Several tasks, comma-separated ids and/or MetaWorld sets (mt10, mt50, "
+                              "ml10-train, …), each evaluated on the same seeds into one eval_info.json (default: a "
+                              "multi-task checkpoint's own tasks)."),
     episodes: int = typer.Option(None, "--episodes", "-n", help=f"Episodes; episode i uses seed SEED+i (default: {_d('episodes')})."),
     seed: int = typer.Option(None, "--seed", help=f"First episode seed (default: {_d('seed')}, never a seed of collected data)."),
     baselines: bool = typer.Option(None, "--baselines/--no-baselines", help="Also run the prior policy and (MetaWorld) the "
@@ -49,21 +52,28 @@ def evaluate_command(
 
     Example: dcwm evaluate --checkpoint runs/reach --task mw/reach-v3 --episodes 20 --videos 2 --out runs/reach-eval
     """
-    from dcwm_pipeline.evaluation.evaluate import evaluate
+    from dcwm_pipeline.evaluation.evaluate import check_evaluate, evaluate, evaluation_tasks
 
     parse_channel("--set", agent_set, "evaluate")  # --set sets the agent on pretrain/finetune: one line naming the right flag
-    cfg = EvaluateConfig(**given(task=task, checkpoint=str(checkpoint) if checkpoint else None, policy=policy, mode=mode,
+    cfg = EvaluateConfig(**given(task=task, tasks=split_list(tasks) if tasks is not None else None, checkpoint=str(checkpoint) if checkpoint else None, policy=policy, mode=mode,
                                  episodes=episodes, seed=seed, baselines=baselines, videos=videos, camera=camera,
                                  video_size=video_size, out=str(out) if out else None, device=device, overwrite=overwrite,
                                  env=parse_channel("--env", env_set, "evaluate"), planner=parse_channel("--plan", plan_set, "evaluate"),
                                  log_model=log_model, batch_envs=batch_envs))
     check_out_folder(out)
     note_output(out)
+    check_evaluate(cfg)
+    trained = None
+    if cfg.checkpoint is not None:
+        from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
+
+        trained = read_checkpoint_info(cfg.checkpoint)
+    total = cfg.episodes * sum(len(ids) for _, ids in evaluation_tasks(cfg, trained))
     progress = Progress(TextColumn("[bold]evaluate"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                         TimeElapsedColumn(), console=console, disable=not console.is_terminal)
     wins = {"n": 0}
     with progress:
-        bar = progress.add_task("evaluate", total=cfg.episodes, info="")
+        bar = progress.add_task("evaluate", total=total, info="")
 
         def on_episode(i: int, row: dict) -> None:
             wins["n"] += row["success_any"]
@@ -71,8 +81,14 @@ def evaluate_command(
 
         info = evaluate(cfg, on_episode)
     a = info["aggregate"]
+    for name, t in info.get("by_task", {}).items():  # several tasks: a line each, then their mean
+        b = t["aggregate"]
+        console.print(f"{name}: success_any {b['success_any']:.0%}, success_final {b['success_final']:.0%}, return "
+                      f"{b['return_mean']:.1f}" + "".join(f"; {k} {v['success_any']:.0%} / {v['success_final']:.0%}"
+                                                          for k, v in t["baselines"].items()), highlight=False)
+    what = info["task"] if "task" in info else f"mean of {a['tasks']} tasks"
     console.print(
-        f"{info['task']} ({info['mode']}), {a['episodes']} episodes: success_any {a['success_any']:.0%} "
+        f"{what} ({info['mode']}), {a['episodes']} episodes: success_any {a['success_any']:.0%} "
         f"(95% CI {a['success_any_ci95'][0]:.0%}–{a['success_any_ci95'][1]:.0%}), success_final {a['success_final']:.0%}, "
         f"return {a['return_mean']:.1f} ± {a['return_std']:.1f}\nresults: {info['out']}/eval_info.json, metrics.csv"
         + (f", videos/ ({cfg.videos})" if cfg.videos else "") + (f", videos/*.mcap ({cfg.episodes}, model log)" if cfg.log_model else "")
@@ -80,5 +96,5 @@ def evaluate_command(
         highlight=False,
     )
     for name, b in info["baselines"].items():
-        console.print(f"  same seeds, {name}: success_any {b['success_any']:.0%}, success_final {b['success_final']:.0%}, "
+        console.print(f"  same seeds, {name}{' (mean over tasks)' if 'by_task' in info else ''}: success_any {b['success_any']:.0%}, success_final {b['success_final']:.0%}, "
                       f"return {b['return_mean']:.1f}", highlight=False)

@@ -26,7 +26,9 @@ def _d(name: str) -> str:
 
 @user_errors
 def pretrain_command(
-    dataset: list[str] = typer.Option(..., "--dataset", "-d", help="A dataset (.hdf5, .mcap, LeRobot or Minari folder); repeat for more."),
+    dataset: list[str] = typer.Option(..., "--dataset", "-d", help="A dataset (.hdf5, .mcap, LeRobot or Minari folder); repeat for "
+                                      "more. Datasets of several tasks (of one observation and action size) train one "
+                                      "agent for all of them, conditioned on a learned task embedding."),
     recipe: str = typer.Option(None, "--recipe", help=f"Algorithm recipe from configs/recipe/ (default: {_d('recipe')}; "
                                "paper = the published settings)."),
     preset: str = typer.Option(None, "--preset", help="Size preset from configs/agent/: small (for CPUs), paper (published), "
@@ -49,6 +51,9 @@ def pretrain_command(
     """Pretrain encoder, FSQ codebook, dynamics, reward, critic ensemble and prior policy offline.
 
     Example: dcwm pretrain --dataset datasets/reach/reach-v3_scripted.hdf5 --out runs/reach
+
+    Several tasks: dcwm pretrain --dataset datasets/reach.hdf5 --dataset datasets/push.hdf5 --out runs/two (each task
+    an equal share of every batch; the checkpoint records its task vocabulary).
     """
     from dcwm_pipeline.training.offline import pretrain, pretrain_config
 
@@ -74,10 +79,14 @@ def pretrain_command(
         result = pretrain(cfg, on_step)
     m = result.metrics
     prior = f" + {result.prior_steps} policy-only updates" if result.prior_steps else ""
+    tasks = f" on {len(result.tasks)} tasks" if result.tasks else ""
     console.print(
-        f"pretrained {result.step} updates{prior} ({cfg.recipe} recipe) in {result.seconds:.0f} s → {result.run_dir}/checkpoints/last\n"
+        f"pretrained {result.step} updates{prior} ({cfg.recipe} recipe){tasks} in {result.seconds:.0f} s → {result.run_dir}/checkpoints/last\n"
         f"held-out next-code accuracy {m.get('heldout_next_code_acc', float('nan')):.3f}, "
         f"reward MAE {m.get('heldout_reward_mae', float('nan')):.3f}, Q {m.get('q_mean', float('nan')):.1f}; "
         f"metrics in {result.run_dir}/metrics.csv",
         highlight=False,
     )
+    for task, h in (result.heldout_per_task or {}).items():
+        console.print(f"  {task}: held-out next-code accuracy {h['heldout_next_code_acc']:.3f}, reward MAE "
+                      f"{h['heldout_reward_mae']:.3f}", highlight=False)

@@ -82,24 +82,31 @@ class PlanRecorder:
 
 
 @torch.no_grad()
-def episode_predictions(agent: Any, episode: Episode, plans: list[PlanRecord] = ()) -> dict[str, np.ndarray]:
-    """Per-step predictions for a real episode, in one batched pass: columns "<topic>.<field>", each [T] or [T, n]."""
+def episode_predictions(agent: Any, episode: Episode, plans: list[PlanRecord] = (), task: int | str | None = None
+                        ) -> dict[str, np.ndarray]:
+    """Per-step predictions for a real episode, in one batched pass: columns "<topic>.<field>", each [T] or [T, n]
+    (`task`: the task a multi-task agent acted for)."""
     m, cfg = agent.model, agent.cfg
+    index = agent.task_index(task)
+
+    def rows(n: int) -> torch.Tensor | None:
+        return None if index is None else torch.full((n,), index, dtype=torch.long, device=agent.device)
+
     from dcwm_pipeline.agent.model.world_model import code_hits, fast_log_softmax, fast_softmax
 
     t = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float32, device=agent.device)  # noqa: E731
     obs, act = t(episode.observations), t(episode.actions)
     T, H, scale = act.shape[0], agent.planner_config.mppi_horizon, cfg.reward_scale
-    codes = m.encode(obs)
+    codes = m.encode(obs, rows(T + 1))
     idx, feat = m.fsq.codes_to_indices(codes), m.features(codes)  # the real codes of every observation
-    logits = m.dynamics_logits(feat[:-1], act)
-    pred_reward = m.predict_reward(feat[:-1], act, m.expected_features(fast_softmax(logits))) / scale
+    logits = m.dynamics_logits(feat[:-1], act, rows(T))
+    pred_reward = m.predict_reward(feat[:-1], act, m.expected_features(fast_softmax(logits)), rows(T)) / scale
     surprise = -fast_log_softmax(logits).gather(-1, idx[1:].unsqueeze(-1)).squeeze(-1).mean(-1)  # nats per position
     horizon_acc = torch.full((T,), float("nan"), device=agent.device)
     if T >= H:  # from obs s with the real actions s…s+H-1, as the planner rolls (expected codes), against obs s+H
         f = feat[: T - H + 1]
         for h in range(H):
-            lg = m.dynamics_logits(f, act[h: T - H + 1 + h])
+            lg = m.dynamics_logits(f, act[h: T - H + 1 + h], rows(T - H + 1))
             f = m.expected_features(fast_softmax(lg))
         horizon_acc[H - 1:] = code_hits(lg, idx[H:]).float().mean(-1)
     seen = torch.nn.functional.one_hot(idx[1:], cfg.num_codes).cumsum(0) > 0  # [T, d, C]
@@ -109,7 +116,7 @@ def episode_predictions(agent: Any, episode: Episode, plans: list[PlanRecord] = 
         g = rewards[k] + cfg.gamma * g
         to_go[k] = g
     cols = {
-        "value.q_chosen": m.q(feat[:-1], act).mean(0) / scale, "value.return_to_go": to_go,
+        "value.q_chosen": m.q(feat[:-1], act, task=rows(T)).mean(0) / scale, "value.return_to_go": to_go,
         "reward.predicted": pred_reward, "reward.real": rewards, "reward.error": pred_reward.cpu().numpy() - rewards,
         "dynamics.next_code_acc": code_hits(logits, idx[1:]).float().mean(-1), "dynamics.horizon_code_acc": horizon_acc,
         "dynamics.surprise": surprise, "dynamics.codebook_usage": seen.sum(-1).float().mean(-1) / cfg.num_codes,
@@ -197,7 +204,8 @@ def log_episode(path: Path, agent: Any, episode: Episode, plans: list[PlanRecord
     info = {**info, "seed": episode.info.get("seed"), "horizon": p.mppi_horizon, "gamma": c.gamma, "recipe": c.recipe,
             "mppi_trust_radius": p.mppi_trust_radius, "mppi_action": p.mppi_action, "reward_input": c.reward_input}
     path.parent.mkdir(parents=True, exist_ok=True)
-    return write_model_log(path, episode, episode_predictions(agent, episode, plans), md, info, overwrite)
+    task = spec.env_id if agent.tasks is not None else None
+    return write_model_log(path, episode, episode_predictions(agent, episode, plans, task), md, info, overwrite)
 
 
 @dataclass

@@ -8,22 +8,27 @@ import numpy as np
 
 
 def agent_policy(path: str, spec: Any, planner: dict[str, Any] | None = None) -> AgentPolicy:
-    """A trained DCWM agent (a run folder's last checkpoint, or a checkpoint folder) planning in `spec`'s environment,
-    with `planner` settings other than its checkpoint's (--plan), on the CPU (collection runs many at once)."""
-    from dcwm_pipeline.agent.checkpoint import check_fits, load_agent, read_checkpoint_info
+    """A trained DCWM agent (a run folder's last checkpoint, or a checkpoint folder) planning in `spec`'s environment
+    (a multi-task agent: for that task, which must be in its vocabulary), with `planner` settings other than its
+    checkpoint's (--plan), on the CPU (collection runs many at once)."""
+    from dcwm_pipeline.agent.checkpoint import check_acts_for, check_fits, load_agent, read_checkpoint_info
 
     info = read_checkpoint_info(path)
     check_fits(info, spec, path)
+    check_acts_for(info, spec.env_id, path)
     agent = load_agent(info.path, "cpu")
     if planner:
         agent.set_planner(**planner)
-    return AgentPolicy(agent, source=str(info.path))
+    return AgentPolicy(agent, source=str(info.path), task=spec.env_id if agent.tasks is not None else None)
 
 
 class AgentPolicy:
-    def __init__(self, agent: Any, mode: str | None = None, explore_std: float = 0.0, source: str = "") -> None:
+    def __init__(self, agent: Any, mode: str | None = None, explore_std: float = 0.0, source: str = "",
+                 task: int | str | None = None) -> None:
         mode = mode or agent.cfg.planner.name  # None: the agent's planner
         self.agent, self.mode, self.explore_std, self.source = agent, mode, explore_std, source
+        # The task it acts for (a multi-task agent's embedding row; checked now, not at the first step).
+        self.task = None if task is None and getattr(agent, "tasks", None) is None else agent.task_index(task)
         self.name = f"agent-{mode}"
 
     def reset(self, seed: int) -> None:
@@ -39,14 +44,17 @@ class AgentPolicy:
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         """observation [obs_dim] → action, or [E, obs_dim] → [E, A] for a batch reset by `reset_batch`."""
-        return self.agent.act(observation, mode=self.mode, explore_std=self.explore_std)
+        return self.agent.act(observation, mode=self.mode, explore_std=self.explore_std, task=self.task)
 
     def act_recorded(self, observation: np.ndarray) -> tuple[np.ndarray, Any]:
         """As `act`, with the plan's record (agent.planners.PlanRecord; None acting with the policy)."""
-        return self.agent.act_recorded(observation, mode=self.mode, explore_std=self.explore_std, record=True)
+        return self.agent.act_recorded(observation, mode=self.mode, explore_std=self.explore_std, record=True, task=self.task)
 
     def describe(self) -> dict[str, Any]:
-        return {"policy": self.name, "checkpoint": self.source, "explore_std": self.explore_std}
+        out = {"policy": self.name, "checkpoint": self.source, "explore_std": self.explore_std}
+        if self.task is not None:
+            out["task"] = self.agent.tasks.ids[self.task]
+        return out
 
 
 def _stream_seed(seed: int) -> int:

@@ -20,7 +20,7 @@ from dcwm_pipeline.agent.agent import POLICY_MODE, act_modes
 from dcwm_pipeline.config import to_dict
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
 from dcwm_pipeline.errors import DcwmError
-from dcwm_pipeline.evaluation.metrics import aggregate
+from dcwm_pipeline.evaluation.metrics import aggregate, bootstrap_ci
 from dcwm_pipeline.evaluation.plots import (
     plot_learning_curve,
     plot_reference_comparison,
@@ -64,10 +64,48 @@ def lerobot_summary(env_id: str, rows: list[dict[str, Any]], max_rewards: list[f
     }
 
 
+def lerobot_summary_tasks(results: list[TaskResult], seconds: float) -> dict[str, Any]:
+    """lerobot-eval's keys for several tasks, as its `eval_policy_all` fills them: `per_task` one entry per task
+    (task_group the set or task it was named by, task_id its index in the group), `per_group` and `overall` pooled
+    over the group's (every) episodes; `per_episode` lists every episode with its task (a key lerobot leaves out)."""
+    def means(rs: list[TaskResult]) -> dict[str, float]:
+        rows = [r for t in rs for r in t.rows]
+        maxes = [m for t in rs for m in t.max_rewards]
+        return {"avg_sum_reward": float(np.mean([r["return"] for r in rows])), "avg_max_reward": float(np.mean(maxes)),
+                "pc_success": float(np.mean([bool(r["success_any"]) for r in rows]) * 100)}
+
+    n = sum(len(t.rows) for t in results)
+    videos = [v for t in results for v in t.video_paths]
+    groups: dict[str, list[TaskResult]] = {}
+    for t in results:
+        groups.setdefault(t.group, []).append(t)
+    per_episode, ix = [], 0
+    for t in results:
+        for r, m in zip(t.rows, t.max_rewards):
+            per_episode.append({"episode_ix": ix, "sum_reward": r["return"], "max_reward": m, "success": bool(r["success_any"]),
+                                "seed": r["seed"], "task": t.task, "task_group": t.group, "task_id": t.task_id})
+            ix += 1
+    timing = {"eval_s": seconds, "eval_ep_s": seconds / n}
+    return {
+        "per_episode": per_episode,
+        "aggregated": {**means(results), **timing},
+        "per_task": [{"task_group": t.group, "task_id": t.task_id, "task": t.task,
+                      "metrics": {"sum_rewards": [r["return"] for r in t.rows], "max_rewards": t.max_rewards,
+                                  "successes": [bool(r["success_any"]) for r in t.rows], "video_paths": t.video_paths}}
+                     for t in results],
+        "per_group": {g: {**means(rs), "n_episodes": sum(len(t.rows) for t in rs),
+                          "video_paths": [v for t in rs for v in t.video_paths]} for g, rs in groups.items()},
+        "overall": {**means(results), "n_episodes": n, **timing, "video_paths": videos},
+        "video_paths": videos,
+    }
+
+
 def check_evaluate(cfg: EvaluateConfig) -> None:
     """The options that need nothing read: what acts, how many episodes and videos, the mode, the model log."""
     if (cfg.checkpoint is None) == (cfg.policy is None):
         raise DcwmError("give either --checkpoint or --policy (scripted|random)")
+    if cfg.task is not None and cfg.tasks:
+        raise DcwmError("give either --task (one task) or --tasks (several), not both")
     if cfg.planner and cfg.checkpoint is None:
         raise DcwmError("--plan sets how a checkpoint plans; it needs --checkpoint")
     if not 0 <= cfg.videos <= cfg.episodes:
@@ -76,6 +114,37 @@ def check_evaluate(cfg: EvaluateConfig) -> None:
         raise DcwmError(f"unknown --mode {cfg.mode!r}; use {' or '.join(act_modes())}")
     if cfg.log_model and cfg.checkpoint is None:
         raise DcwmError("--log-model logs a world model's predictions; it needs --checkpoint")
+
+
+def evaluation_tasks(cfg: EvaluateConfig, trained: Any = None) -> list[tuple[str, tuple[str, ...]]]:
+    """What is evaluated, as (group, task ids): `--tasks` (a set such as mt10 is one group), else `--task`, else the
+    checkpoint's own tasks (a multi-task pretrained one: its whole vocabulary, each task its own group). A checkpoint
+    acts only for the tasks it knows: a multi-task one for its vocabulary, a single-task one under --tasks only for
+    its own (`--task` runs it on another task of the same sizes, as ever)."""
+    from dcwm_pipeline.envs.task_sets import task_groups
+
+    if cfg.tasks:
+        groups = task_groups(cfg.tasks)
+        if not groups:
+            raise DcwmError("--tasks names no task: give task ids (mw/reach-v3,mw/push-v3) or a set (mt10)")
+    elif cfg.task is not None:
+        prefix, task = parse_env_id(cfg.task)
+        groups = [(f"{prefix}/{task}", (f"{prefix}/{task}",))]
+    elif trained is not None:
+        groups = [(t, (t,)) for t in trained.own_tasks]
+    else:
+        raise DcwmError("--policy needs --task or --tasks (mw/<task> or dmc/<domain>-<task>)")
+    if trained is not None:
+        from dcwm_pipeline.agent.checkpoint import check_acts_for
+
+        tasks = [t for _, ids in groups for t in ids]
+        if trained.tasks is None and cfg.tasks and tasks != [trained.env_id]:
+            other = next(t for t in tasks if t != trained.env_id)
+            raise DcwmError(f"checkpoint {cfg.checkpoint} learned one task ({trained.env_id}), not {other}: --tasks "
+                            f"evaluates a multi-task checkpoint's tasks (--task {other} runs this one there anyway)")
+        for t in tasks:
+            check_acts_for(trained, t, cfg.checkpoint)
+    return groups
 
 
 @dataclass
@@ -87,85 +156,168 @@ class Actor:
     run_dir: Path | None = None  # the checkpoint's run folder (its metrics.csv gives the learning curve)
     env_steps: int = 0  # online env steps the checkpoint was fine-tuned for
     label: str = ""
+    task: str | None = None  # the task a multi-task agent acts for
+
+
+@dataclass
+class TaskResult:
+    """One task's evaluation: its episodes' rows, max rewards and videos, the aggregate and the baselines."""
+
+    task: str
+    group: str
+    task_id: int
+    spec: Any
+    rows: list[dict[str, Any]]
+    max_rewards: list[float]
+    video_paths: list[str]
+    aggregate: dict[str, Any]
+    baselines: dict[str, Any]
+    seconds: float
+    protocol: dict[str, Any]
+    label: str  # what acted, as the plots name it
 
 
 def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
-    """cfg.episodes seeded episodes (seed, seed + 1, …) → <out>/metrics.csv, eval_info.json, videos/, plots/; with a
-    checkpoint also its baselines on the same seeds. `on_episode(i, row)` after each episode."""
+    """cfg.episodes seeded episodes (seed, seed + 1, …) of each task → <out>/metrics.csv, eval_info.json, videos/,
+    plots/; with a checkpoint also its baselines on the same seeds. `on_episode(i, row)` after each episode (i counts
+    over all tasks). One task writes the single-task eval_info.json; several, one with every task's rows (`by_task`)."""
     check_evaluate(cfg)
     trained = None
     if cfg.checkpoint is not None:
         from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
 
         trained = read_checkpoint_info(cfg.checkpoint)
-    env_id = cfg.task or (trained.env_id if trained else None)
-    if env_id is None:
-        raise DcwmError("--policy needs --task (mw/<task> or dmc/<domain>-<task>)")
-    prefix, task = parse_env_id(env_id)
-    env_cfg = load_env_config(prefix, cfg.env, trained=trained.env if trained else None)  # configs/env/ < checkpoint < --env
-    env = make_env(f"{prefix}/{task}", env_cfg)
-    pool = [env]  # and the environments of batched episodes, made when first needed
+    groups = evaluation_tasks(cfg, trained)
+    tasks = [(group, k, t) for group, ids in groups for k, t in enumerate(ids)]
+    pools: dict[str, list[Any]] = {}  # each task's environments (its first, and those of batched episodes)
     try:
-        if (cfg.videos or cfg.log_model) and cfg.camera not in env.spec.cameras:
-            raise DcwmError(f"unknown camera {cfg.camera!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}")
-        actor = _actor(cfg, trained, env.spec)
-        out = run_folder.run_dir(cfg.out, "evaluate", f"{prefix}/{task}", cfg.mode if cfg.checkpoint else cfg.policy, cfg.seed)
+        for _, _, task in tasks:  # every environment made and checked before a folder is
+            prefix, _ = parse_env_id(task)
+            env = make_env(task, load_env_config(prefix, cfg.env, trained=trained.env if trained else None))
+            pools[task] = [env]
+            if (cfg.videos or cfg.log_model) and cfg.camera not in env.spec.cameras:
+                raise DcwmError(f"unknown camera {cfg.camera!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}")
+            if trained is not None:
+                from dcwm_pipeline.agent.checkpoint import check_fits
+
+                check_fits(trained, env.spec, cfg.checkpoint)
+        agent = _load(cfg, trained)
+        first = tasks[0][2]
+        label = first if len(tasks) == 1 else f"{parse_env_id(first)[0]}/{len(tasks)}tasks"
+        out = run_folder.run_dir(cfg.out, "evaluate", label, cfg.mode if cfg.checkpoint else cfg.policy, cfg.seed)
         run_folder.prepare_out_dir(out, cfg.overwrite)
         (out / "plots").mkdir(parents=True, exist_ok=True)
-        batch = cfg.batch_envs or batch_size_for(actor.agent.device if cfg.checkpoint is not None else "cpu")
+        start, done = time.perf_counter(), 0
+        results = []
+        for group, k, task in tasks:
+            def counted(i: int, row: dict[str, Any], base: int = done) -> None:
+                if on_episode is not None:
+                    on_episode(base + i, row)
 
-        def episodes(policy: Any, first: int, count: int, cams: tuple[str, ...] = ()) -> Iterator[Any]:
-            return rollout_seeds(pool, lambda: make_env(f"{prefix}/{task}", env_cfg), policy, range(first, first + count), batch,
-                                 cams, cfg.video_size)
-
-        start = time.perf_counter()
-        rows, max_rewards, video_paths = _run_episodes(cfg, actor, episodes, env.spec, out, on_episode)
+            actor = _actor(cfg, trained, agent, task)
+            videos = out / "videos" if len(tasks) == 1 else out / "videos" / task.replace("/", "-")
+            results.append(_evaluate_task(cfg, actor, task, group, k, pools[task], trained, out, videos, counted))
+            done += cfg.episodes
         seconds = time.perf_counter() - start
-        _write_csv(out / "metrics.csv", rows)
-        agg = aggregate(rows, cfg.seed)
-        eval_info = {
-            "task": env.spec.env_id,
-            "mode": cfg.mode if cfg.checkpoint else cfg.policy,
-            "checkpoint": str(cfg.checkpoint) if cfg.checkpoint else None,
-            "agent": to_dict(actor.agent.effective_config()) if cfg.checkpoint else None,
-            "planner": dict(cfg.planner),
-            "protocol": {**to_dict(env_cfg), "episode_length": env.spec.episode_length, "control_freq": env.spec.control_freq,
-                         "seeds": [cfg.seed, cfg.seed + cfg.episodes - 1], "online_env_steps": actor.env_steps},
-            "episodes": rows,
-            "aggregate": agg,
-            "baselines": _baselines(cfg, actor, env.spec, episodes),
-            **lerobot_summary(env.spec.env_id, rows, max_rewards, seconds, video_paths),
-        }
+        common = {"mode": cfg.mode if cfg.checkpoint else cfg.policy,
+                  "checkpoint": str(cfg.checkpoint) if cfg.checkpoint else None,
+                  "agent": to_dict(agent.effective_config()) if agent is not None else None,
+                  "planner": dict(cfg.planner)}
+        if len(results) == 1:
+            r = results[0]
+            _write_csv(out / "metrics.csv", r.rows)
+            eval_info = {"task": r.spec.env_id, **common, "protocol": r.protocol, "episodes": r.rows, "aggregate": r.aggregate,
+                         "baselines": r.baselines, **lerobot_summary(r.spec.env_id, r.rows, r.max_rewards, seconds, r.video_paths)}
+        else:
+            _write_csv(out / "metrics.csv", [{"task": r.task, **row} for r in results for row in r.rows])
+            eval_info = {"tasks": [r.task for r in results], **common, "protocol": results[0].protocol,
+                         "episodes": [{"task": r.task, **row} for r in results for row in r.rows],
+                         "aggregate": _mean_over_tasks(results, cfg.seed),
+                         "by_task": {r.task: {"group": r.group, "task_id": r.task_id, "aggregate": r.aggregate,
+                                              "baselines": r.baselines, "protocol": r.protocol} for r in results},
+                         "baselines": _baselines_over_tasks(results),
+                         **lerobot_summary_tasks(results, seconds)}
         _write_json(out / "eval_info.json", eval_info)
         eval_info["out"] = str(out)
-        eval_info["plots"] = [str(p) for p in _plots(task, prefix, agg, actor, out) if p]
+        eval_info["plots"] = [str(p) for p in _plots(results, trained, out) if p]
         return eval_info
     finally:
-        for made in pool:
-            made.close()
+        for pool in pools.values():
+            for made in pool:
+                made.close()
 
 
-def _actor(cfg: EvaluateConfig, trained: Any, spec: Any) -> Actor:
-    """The checkpoint's agent (it must fit the environment; --plan over its planner) or the reference policy."""
-    if cfg.checkpoint is None:
-        from dcwm_pipeline.policies import make_policy
+def _load(cfg: EvaluateConfig, trained: Any) -> Any:
+    """The checkpoint's agent, once for every task (--plan over its planner); None for a reference policy."""
+    if trained is None:
+        return None
+    from dcwm_pipeline.agent.checkpoint import load_agent
 
-        return Actor(make_policy(cfg.policy, spec, seed=cfg.seed), label=cfg.policy or "")
-    from dcwm_pipeline.agent.checkpoint import check_fits, load_agent
+    agent = load_agent(trained.path, cfg.device)
+    if cfg.planner:
+        agent.set_planner(**cfg.planner)
+    return agent
+
+
+def _actor(cfg: EvaluateConfig, trained: Any, agent: Any, task: str) -> Actor:
+    """The checkpoint's agent acting for `task` (a multi-task one: that task's embedding), or the reference policy."""
+    if agent is None:
+        return Actor(None, label=cfg.policy or "")
     from dcwm_pipeline.agent.policy import AgentPolicy
 
     info = trained
-    check_fits(info, spec, cfg.checkpoint)
-    agent = load_agent(info.path, cfg.device)
-    if cfg.planner:
-        agent.set_planner(**cfg.planner)
+    for_task = task if agent.tasks is not None else None
     env_steps = int(info.extra.get("env_steps", 0))
-    return Actor(AgentPolicy(agent, cfg.mode, source=str(info.path)), agent, info.path.parent.parent, env_steps,
-                 f"dcwm {cfg.mode} ({'fine-tuned' if env_steps else 'pretrained, no online data'})")
+    return Actor(AgentPolicy(agent, cfg.mode, source=str(info.path), task=for_task), agent, info.path.parent.parent, env_steps,
+                 f"dcwm {cfg.mode} ({'fine-tuned' if env_steps else 'pretrained, no online data'})", for_task)
+
+
+def _evaluate_task(cfg: EvaluateConfig, actor: Actor, task: str, group: str, task_id: int, pool: list[Any], trained: Any,
+                   out: Path, videos: Path, on_episode: Callable[[int, dict[str, Any]], None]) -> TaskResult:
+    """cfg.episodes episodes of one task (and its baselines on the same seeds)."""
+    from dcwm_pipeline.policies import make_policy
+
+    prefix, _ = parse_env_id(task)
+    env_cfg = load_env_config(prefix, cfg.env, trained=trained.env if trained else None)  # configs/env/ < checkpoint < --env
+    spec = pool[0].spec
+    if actor.policy is None:
+        actor.policy = make_policy(cfg.policy, spec, seed=cfg.seed)
+    batch = cfg.batch_envs or batch_size_for(actor.agent.device if actor.agent is not None else "cpu")
+
+    def episodes(policy: Any, first: int, count: int, cams: tuple[str, ...] = ()) -> Iterator[Any]:
+        return rollout_seeds(pool, lambda: make_env(task, env_cfg), policy, range(first, first + count), batch,
+                             cams, cfg.video_size)
+
+    start = time.perf_counter()
+    rows, max_rewards, video_paths = _run_episodes(cfg, actor, episodes, spec, out, videos, on_episode)
+    seconds = time.perf_counter() - start
+    protocol = {**to_dict(env_cfg), "episode_length": spec.episode_length, "control_freq": spec.control_freq,
+                "seeds": [cfg.seed, cfg.seed + cfg.episodes - 1], "online_env_steps": actor.env_steps}
+    return TaskResult(spec.env_id, group, task_id, spec, rows, max_rewards, video_paths, aggregate(rows, cfg.seed),
+                      _baselines(cfg, actor, spec, episodes), seconds, protocol, actor.label)
+
+
+def _mean_over_tasks(results: list[TaskResult], seed: int) -> dict[str, Any]:
+    """Every episode pooled (each task has as many), with the bootstrap interval over the tasks' means beside it."""
+    pooled = aggregate([row for r in results for row in r.rows], seed)
+    by_task = np.array([r.aggregate["success_any"] for r in results])
+    return {**pooled, "tasks": len(results), "success_any_ci95_over_tasks": list(bootstrap_ci(by_task, seed))}
+
+
+def _baselines_over_tasks(results: list[TaskResult]) -> dict[str, Any]:
+    """Each baseline's mean over the tasks that have it."""
+    names = dict.fromkeys(n for r in results for n in r.baselines)
+    out = {}
+    for name in names:
+        aggs = [r.baselines[name] for r in results if name in r.baselines]
+        out[name] = {k: float(np.mean([a[k] for a in aggs])) for k in ("success_any", "success_final", "return_mean")}
+        out[name]["tasks"] = len(aggs)
+    return out
 
 
 def _run_episodes(cfg: EvaluateConfig, actor: Actor, episodes: Callable[..., Iterator[Any]], spec: Any, out: Path,
-                  on_episode: Callable[[int, dict[str, Any]], None] | None) -> tuple[list[dict[str, Any]], list[float], list[str]]:
+                  videos: Path, on_episode: Callable[[int, dict[str, Any]], None] | None
+                  ) -> tuple[list[dict[str, Any]], list[float], list[str]]:
     """The episodes' rows (with their videos and model logs), their max rewards and the videos' paths.
 
     The filmed episodes run apart from the rest: only they render (with --log-model every episode does)."""
@@ -183,13 +335,13 @@ def _run_episodes(cfg: EvaluateConfig, actor: Actor, episodes: Callable[..., Ite
         seed = cfg.seed + i
         video = None
         if i < cfg.videos:
-            video = write_mp4(out / "videos" / f"episode_{i:03d}_seed{seed}.mp4", ep.images[cfg.camera], spec.control_freq)
+            video = write_mp4(videos / f"episode_{i:03d}_seed{seed}.mp4", ep.images[cfg.camera], spec.control_freq)
             video_paths.append(str(video))
             video = str(video.relative_to(out))
         row = {**_row(ep, seed), "video": video}
         if recorder is not None:
             info = {"checkpoint": cfg.checkpoint, "mode": cfg.mode, "planner": dict(cfg.planner)}
-            path = log_episode(out / "videos" / f"episode_{i:03d}_seed{seed}.mcap", actor.agent, ep, recorder.plans, spec,
+            path = log_episode(videos / f"episode_{i:03d}_seed{seed}.mcap", actor.agent, ep, recorder.plans, spec,
                                cfg.camera, info)
             row["model_log"] = str(path.relative_to(out))
         rows.append(row)
@@ -214,18 +366,24 @@ def _baselines(cfg: EvaluateConfig, actor: Actor, spec: Any, episodes: Callable[
     from dcwm_pipeline.agent.policy import AgentPolicy
     from dcwm_pipeline.policies import make_policy
 
-    others = {"prior policy": AgentPolicy(actor.agent, POLICY_MODE)} if cfg.mode != POLICY_MODE else {}
+    others = {"prior policy": AgentPolicy(actor.agent, POLICY_MODE, task=actor.task)} if cfg.mode != POLICY_MODE else {}
     if spec.suite == "metaworld":
         others["scripted expert"] = make_policy("scripted", spec, seed=cfg.seed)
     return {name: aggregate([_row(ep, cfg.seed + i) for i, ep in enumerate(episodes(other, cfg.seed, cfg.episodes))], cfg.seed)
             for name, other in others.items()}
 
 
-def _plots(task: str, prefix: str, agg: dict[str, Any], actor: Actor, out: Path) -> list[Path | None]:
-    """Success per task; on MetaWorld beside the published curves; the checkpoint's learning curve when it has one."""
-    plots = [plot_success_per_task({task: agg}, out / "plots" / "success_per_task.png")]
-    if prefix == "mw":
-        plots.append(plot_reference_comparison(task, agg, actor.env_steps, actor.label, out / "plots" / "vs_published.png"))
-    if actor.run_dir is not None and (actor.run_dir / "metrics.csv").exists():
-        plots.append(plot_learning_curve(actor.run_dir / "metrics.csv", out / "plots" / "learning_curve.png"))
+def _plots(results: list[TaskResult], trained: Any, out: Path) -> list[Path | None]:
+    """Success per task; on MetaWorld beside the published curves (one plot per task when several); the checkpoint's
+    learning curve when it has one."""
+    plots = [plot_success_per_task({parse_env_id(r.task)[1]: r.aggregate for r in results}, out / "plots" / "success_per_task.png")]
+    env_steps = int(trained.extra.get("env_steps", 0)) if trained is not None else 0
+    for r in results:
+        prefix, task = parse_env_id(r.task)
+        if prefix == "mw":
+            name = "vs_published.png" if len(results) == 1 else f"vs_published_{task}.png"
+            plots.append(plot_reference_comparison(task, r.aggregate, env_steps, r.label, out / "plots" / name))
+    run_dir = trained.path.parent.parent if trained is not None else None
+    if run_dir is not None and (run_dir / "metrics.csv").exists():
+        plots.append(plot_learning_curve(run_dir / "metrics.csv", out / "plots" / "learning_curve.png"))
     return plots
