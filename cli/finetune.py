@@ -21,7 +21,9 @@ def _d(name: str) -> str:
 def finetune_command(
     checkpoint: Path = typer.Option(None, "--checkpoint", "-c", help="Pretrained run folder or checkpoint folder."),
     from_scratch: bool = typer.Option(None, "--from-scratch", help="Train the same agent with no checkpoint (random seed episodes)."),
-    task: str = typer.Option(None, "--task", "-t", help="mw/<task> or dmc/<domain>-<task> (default: the checkpoint's task)."),
+    task: str = typer.Option(None, "--task", "-t", help="mw/<task> or dmc/<domain>-<task> (default: the checkpoint's task; "
+                             "a multi-task checkpoint needs one: a task it learned, or a new one it then learns with a "
+                             "new task embedding)."),
     recipe: str = typer.Option(None, "--recipe", help=f"Algorithm recipe (configs/recipe/) for --from-scratch (default: {SCRATCH_RECIPE}); "
                                "a checkpoint keeps the one it was pretrained with."),
     steps: int = typer.Option(None, "--steps", help=f"Online budget in env steps, action repeat included (default: {_d('steps')})."),
@@ -42,6 +44,8 @@ def finetune_command(
                                         "also write each episode's model log (<out>/model_logs/<env_step>/*.mcap; see "
                                         f"`evaluate --log-model`); 0: off (default: {_d('log_model_every')})."),
     record: Path = typer.Option(None, "--record", help="Also write the online episodes as a dataset (.hdf5 or .mcap)."),
+    dataset: list[str] = typer.Option(None, "--dataset", "-d", help="Episodes of the task (any dataset format) mixed into "
+                                      "the offline share of each batch beside the checkpoint's (few-shot); repeat for more."),
     resume: bool = typer.Option(None, "--resume", help="Continue the run in --out from its last checkpoint."),
     overwrite: bool = typer.Option(None, "--overwrite", help="Replace an existing --out (and --record file)."),
     agent_set: list[str] = typer.Option(None, "--set", help="An agent setting, over the checkpoint's (or preset and recipe; "
@@ -68,12 +72,19 @@ def finetune_command(
                                   offline_ratio=offline_ratio, updates_per_step=updates_per_step, act=act, seed_episodes=seed_episodes,
                                   eval_every=eval_every, eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
                                   log_model_every=log_model_every, record=str(record) if record else None, resume=resume, overwrite=overwrite,
+                                  datasets=tuple(dataset) if dataset else None,
                                   overrides=parse_channel("--set", agent_set, "finetune"),
                                   env=parse_channel("--env", env_set, "finetune")))
     if cfg.checkpoint:
-        trained_on = read_checkpoint_info(cfg.checkpoint).env_id
+        info = read_checkpoint_info(cfg.checkpoint)
+        trained_on = info.env_id
         task, trained = parse_env_id(cfg.task), parse_env_id(trained_on)
-        if task != trained and task[0] == trained[0] == "mw":  # MetaWorld tasks share sizes: nothing else would say it
+        if info.tasks is not None:
+            if f"{task[0]}/{task[1]}" not in info.tasks:
+                console.print(f"{cfg.task} is not among the {len(info.tasks)} tasks of {cfg.checkpoint}: it starts from "
+                              "their shared weights with a new task embedding (the mean of the learned ones)",
+                              highlight=False, soft_wrap=True)
+        elif task != trained and task[0] == trained[0] == "mw":  # MetaWorld tasks share sizes: nothing else would say it
             err_console.print(f"[yellow]warning:[/] {cfg.checkpoint} was pretrained on {trained_on}; fine-tuning it on "
                               f"{cfg.task} starts from another task's model", highlight=False, soft_wrap=True)
     progress = Progress(TextColumn("[bold]finetune"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f} env steps"),

@@ -6,6 +6,10 @@ exploration noise (and the recipe's widening trust region), step, and after each
 a batch mixed from the offline datasets and the online buffer (the rollout's step hook) → store the episode →
 evaluate → checkpoint (with the online buffer and loop state, so `--resume` after a kill loses nothing but the
 unfinished episode). The helpers below `finetune` follow in the order it calls them.
+
+From a multi-task checkpoint the run is for one task (`--task`): a task of its vocabulary acts and learns through its
+own embedding; another gets a new embedding row (the mean of the learned ones) and the vocabulary grows by it. Its
+offline share is that task's datasets among the checkpoint's, with the episodes `--dataset` adds (few-shot).
 """
 
 from __future__ import annotations
@@ -80,6 +84,9 @@ def finetune_config(**given: Any) -> FinetuneConfig:
     The recipe is the one named, else the checkpoint's (it is recorded in its agent config), else `paper`."""
     info = read_checkpoint_info(given["checkpoint"]) if given.get("checkpoint") else None
     recipe = given.get("recipe") or (info.config.recipe if info else SCRATCH_RECIPE)
+    if info is not None and not given.get("task") and len(info.own_tasks) > 1:
+        raise DcwmError(f"{given['checkpoint']} learned {len(info.own_tasks)} tasks ({', '.join(info.own_tasks[:5])}"
+                        f"{', …' if len(info.own_tasks) > 5 else ''}): give --task, one of them or a new one")
     task = given.get("task") or (info.env_id if info else None)
     if task is None:
         raise DcwmError("--from-scratch needs --task (mw/<task> or dmc/<domain>-<task>)")
@@ -110,6 +117,8 @@ def check_finetune(cfg: FinetuneConfig) -> None:
     """The options that need nothing read: where to start, the budget, the batch mix, how to act."""
     if cfg.from_scratch == (cfg.checkpoint is not None):
         raise DcwmError("give either --checkpoint RUN_OR_CKPT or --from-scratch")
+    if cfg.datasets and cfg.offline_ratio == 0:
+        raise DcwmError("--dataset mixes its episodes into the offline share of each batch; it needs --offline-ratio above 0")
     check_act(cfg.act)
 
 
@@ -193,6 +202,7 @@ class OnlineRun:
     rng: np.random.Generator
     state: dict[str, Any]
     log_block: int = 0  # model logs are written when env_steps passes a multiple of log_model_every
+    task: int | None = None  # a multi-task agent's embedding row for this run's task
 
     @property
     def spec(self) -> EnvSpec:
@@ -222,43 +232,66 @@ def _set_up(cfg: FinetuneConfig, info: CheckpointInfo | None, env: Env, pool: li
     else:
         agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe or SCRATCH_RECIPE)
         agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
+    task = agent.task_index(spec.env_id) if agent.tasks is not None else None
+    if cfg.datasets:  # few-shot: this task's episodes join the offline share
+        offline, added = _few_shot(cfg, spec, agent_cfg, offline, task)
+        datasets = [*datasets, *added]
     state = {"env_steps": 0, "episode": 0, "next_eval": cfg.eval_every, "next_checkpoint": cfg.checkpoint_every,
              "stats_set": cfg.checkpoint is not None}  # the start-up is done (name kept: earlier runs' checkpoints hold it)
-    run = OnlineRun(cfg, run_dir, env, pool, protocol, device, agent, agent_cfg, offline, _buffer(spec, agent_cfg), datasets,
-                    np.random.default_rng(cfg.seed), state)
+    run = OnlineRun(cfg, run_dir, env, pool, protocol, device, agent, agent_cfg, offline, _buffer(spec, agent_cfg, task),
+                    datasets, np.random.default_rng(cfg.seed), state, task=task)
     if resuming:
         _resume(run)
     run.log_block = state["env_steps"] // cfg.log_model_every if cfg.log_model_every else 0
+    tasks = {"tasks": run.agent.tasks.to_dict()} if run.agent.tasks is not None else {}
     (run_dir / "config.yaml").write_text(yaml.safe_dump(
         {"command": "finetune", "finetune": to_dict(cfg), "agent": to_dict(agent_cfg), "env_id": spec.env_id,
-         "env": to_dict(protocol), "offline_datasets": datasets}, sort_keys=False))
+         "env": to_dict(protocol), "offline_datasets": datasets, **tasks}, sort_keys=False))
     return run
 
 
-def _buffer(spec: EnvSpec, agent_cfg: AgentConfig) -> ReplayBuffer:
-    return ReplayBuffer(spec.obs_dim, spec.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma)
+def _buffer(spec: EnvSpec, agent_cfg: AgentConfig, task: int | None = None) -> ReplayBuffer:
+    return ReplayBuffer(spec.obs_dim, spec.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma, task)
 
 
 def _load_pretrained(cfg: FinetuneConfig, info: CheckpointInfo, spec: EnvSpec, device: torch.device
                      ) -> tuple[AgentConfig, DCWMAgent, ReplayBuffer | None, list[dict[str, Any]]]:
     """The pretrained agent (its recipe kept, --set over its settings), the offline data it was trained on (a buffer
-    of it, None when --offline-ratio is 0 or it has none) and their records."""
+    of it, None when --offline-ratio is 0 or it has none) and their records. A multi-task agent is for `spec`'s task:
+    its vocabulary grows by it when it is new, and its offline data is that task's datasets alone."""
     check_fits(info, spec, cfg.checkpoint)
     if cfg.recipe is not None and cfg.recipe != info.config.recipe:
         raise DcwmError(f"{cfg.checkpoint} was pretrained with the {info.config.recipe!r} recipe; a checkpoint keeps its "
                         "recipe (change single settings with --set)")
     agent_cfg = load_agent_config(info.config.preset, {**to_dict(info.config), **cfg.overrides})
-    agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
+    agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed, tasks=info.tasks)
     agent, _ = load_checkpoint(info.path, agent=agent)
+    records = info.datasets
+    task = None
+    if agent.tasks is not None:
+        task = agent.add_task(spec.env_id)  # its row, new (the mean of the learned ones) when the task is not in it
+        records = [d for d in info.datasets if d.get("env_id") == spec.env_id]
     offline = None
-    if info.datasets and cfg.offline_ratio > 0:
+    if records and cfg.offline_ratio > 0:
         from dcwm_pipeline.data.sources import load_datasets
 
-        data = load_datasets([d["path"] for d in info.datasets], expect_dims=(spec.obs_dim, spec.act_dim))
-        offline = _buffer(spec, agent_cfg)
+        data = load_datasets([d["path"] for d in records], expect_dims=(spec.obs_dim, spec.act_dim))
+        offline = _buffer(spec, agent_cfg, task)
         for ep in data.episodes:
             offline.add(ep)
     return agent_cfg, agent, offline, info.datasets
+
+
+def _few_shot(cfg: FinetuneConfig, spec: EnvSpec, agent_cfg: AgentConfig, offline: ReplayBuffer | None, task: int | None
+              ) -> tuple[ReplayBuffer, list[dict[str, Any]]]:
+    """`--dataset`: episodes of this run's task added to the offline buffer (made when the checkpoint brought none)."""
+    from dcwm_pipeline.data.sources import load_datasets
+
+    data = load_datasets(list(cfg.datasets), expect_env=spec.env_id, expect_dims=(spec.obs_dim, spec.act_dim))
+    offline = offline if offline is not None else _buffer(spec, agent_cfg, task)
+    for ep in data.episodes:
+        offline.add(ep)
+    return offline, data.records
 
 
 def _resume(run: OnlineRun) -> None:
@@ -302,7 +335,8 @@ def _episode(run: OnlineRun, ep_index: int, seed_phase: int, std: float, last: d
     if not run.state["stats_set"] and run.online.episodes:
         last.update(_start_up(run))
     learning = run.offline is not None or run.online.num_slices > 0 and ep_index >= seed_phase
-    episode, metrics = _learning_episode(run.env, run.agent, run.offline, run.online, run.cfg, seed, std, run.rng, learning)
+    episode, metrics = _learning_episode(run.env, run.agent, run.offline, run.online, run.cfg, seed, std, run.rng, learning,
+                                         run.task)
     last.update(metrics)
     return episode
 
@@ -324,7 +358,8 @@ def _start_up(run: OnlineRun) -> dict[str, float]:
 
 
 def _learning_episode(env: Env, agent: DCWMAgent, offline: ReplayBuffer | None, online: ReplayBuffer, cfg: FinetuneConfig,
-                      seed: int, std: float, rng: np.random.Generator, learning: bool) -> tuple[Episode, dict[str, float]]:
+                      seed: int, std: float, rng: np.random.Generator, learning: bool, task: int | None = None
+                      ) -> tuple[Episode, dict[str, float]]:
     """One episode acting with MPPI (or the prior policy, `act`) + exploration noise, `updates_per_step` updates after
     each env step (`rollout`'s hook: after the step, before the next act); the last update's metrics."""
     T = env.spec.episode_length
@@ -337,7 +372,7 @@ def _learning_episode(env: Env, agent: DCWMAgent, offline: ReplayBuffer | None, 
             logs = ends and i == cfg.updates_per_step - 1
             metrics = agent.update(mixed_batch(offline, online, agent.cfg.batch_size, cfg.offline_ratio, rng), log=logs) or metrics
 
-    episode = rollout(env, AgentPolicy(agent, cfg.act, explore_std=std), seed, on_step=update if learning else None)
+    episode = rollout(env, AgentPolicy(agent, cfg.act, explore_std=std, task=task), seed, on_step=update if learning else None)
     return replace(episode, info={"seed": int(seed), "explore_std": std}), metrics
 
 
@@ -363,7 +398,7 @@ def _evaluate(run: OnlineRun, log_dir: Path | None = None) -> dict[str, float]:
     """eval_episodes seeded episodes of the agent as it is (no exploration); with `log_dir`, one at a time with the
     camera and the planner's picture kept (model logs)."""
     cfg, spec, agent = run.cfg, run.spec, run.agent
-    policy = AgentPolicy(agent, cfg.act)
+    policy = AgentPolicy(agent, cfg.act, task=run.task)
     seeds = [EVAL_SEED_BASE + cfg.seed * 1000 + k for k in range(cfg.eval_episodes)]
     if log_dir is not None:
         from dcwm_pipeline.agent.model_log import PlanRecorder, log_episode
