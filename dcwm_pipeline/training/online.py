@@ -41,6 +41,7 @@ from dcwm_pipeline.agent.policy import AgentPolicy
 from dcwm_pipeline.config import build_with_recipe, to_dict
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode
 from dcwm_pipeline.data.replay import Batch, ReplayBuffer, concat_batches
+from dcwm_pipeline.data.sources import LoadedDatasets, load_datasets
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
 from dcwm_pipeline.envs.base import Env, EnvConfig, EnvSpec, StepResult
 from dcwm_pipeline.errors import DcwmError
@@ -130,6 +131,10 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     info = read_checkpoint_info(cfg.checkpoint) if cfg.checkpoint is not None else None
     # The protocol: configs/env/ < the checkpoint's (a fine-tuned one's) < --env; checked before a folder is made.
     protocol = load_env_config(prefix, cfg.env, trained=info.env if info else None)
+    few_shot = None
+    if cfg.datasets:  # read (and checked to be this task's) before a folder is made
+        few_shot = load_datasets(list(cfg.datasets), expect_env=f"{prefix}/{task}",
+                                 expect_dims=(info.obs_dim, info.act_dim) if info else None)
     kind = "scratch" if cfg.from_scratch else "finetune"
     run_dir = run_folder.run_dir(cfg.out, "finetune", f"{prefix}/{task}", kind, cfg.seed)
     resuming = run_folder.prepare_run_dir(run_dir, cfg.resume, cfg.overwrite, resolve_checkpoint)
@@ -142,7 +147,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     env = make_env(f"{prefix}/{task}", protocol)
     pool = [env]  # and the environments of batched evaluations, made when first needed
     try:
-        run = _set_up(cfg, info, env, pool, protocol, run_dir, resuming)
+        run = _set_up(cfg, info, env, pool, protocol, run_dir, resuming, few_shot)
         logger = MetricsLogger(run_dir, METRICS, resume_step=run.state["env_steps"] if resuming else None)
         recorder = _recorder(run, resuming)
         t0, last, row = time.perf_counter(), {}, {}
@@ -222,7 +227,7 @@ def _resumed_protocol(cfg: FinetuneConfig, prefix: str, run_dir: Path, trained: 
 
 
 def _set_up(cfg: FinetuneConfig, info: CheckpointInfo | None, env: Env, pool: list[Env], protocol: EnvConfig, run_dir: Path,
-            resuming: bool) -> OnlineRun:
+            resuming: bool, few_shot: LoadedDatasets | None = None) -> OnlineRun:
     """The agent (from the checkpoint, or new), its offline data, the online buffer and the loop state; a resumed
     run's from its last checkpoint. Then the run's config.yaml."""
     spec, device = env.spec, resolve_device(cfg.device)
@@ -233,9 +238,11 @@ def _set_up(cfg: FinetuneConfig, info: CheckpointInfo | None, env: Env, pool: li
         agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe or SCRATCH_RECIPE)
         agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
     task = agent.task_index(spec.env_id) if agent.tasks is not None else None
-    if cfg.datasets:  # few-shot: this task's episodes join the offline share
-        offline, added = _few_shot(cfg, spec, agent_cfg, offline, task)
-        datasets = [*datasets, *added]
+    if few_shot is not None:  # --dataset: this task's episodes join the offline share
+        offline = offline if offline is not None else _buffer(spec, agent_cfg, task)
+        for ep in few_shot.episodes:
+            offline.add(ep)
+        datasets = [*datasets, *few_shot.records]
     state = {"env_steps": 0, "episode": 0, "next_eval": cfg.eval_every, "next_checkpoint": cfg.checkpoint_every,
              "stats_set": cfg.checkpoint is not None}  # the start-up is done (name kept: earlier runs' checkpoints hold it)
     run = OnlineRun(cfg, run_dir, env, pool, protocol, device, agent, agent_cfg, offline, _buffer(spec, agent_cfg, task),
@@ -273,25 +280,12 @@ def _load_pretrained(cfg: FinetuneConfig, info: CheckpointInfo, spec: EnvSpec, d
         records = [d for d in info.datasets if d.get("env_id") == spec.env_id]
     offline = None
     if records and cfg.offline_ratio > 0:
-        from dcwm_pipeline.data.sources import load_datasets
-
         data = load_datasets([d["path"] for d in records], expect_dims=(spec.obs_dim, spec.act_dim))
         offline = _buffer(spec, agent_cfg, task)
         for ep in data.episodes:
             offline.add(ep)
     return agent_cfg, agent, offline, info.datasets
 
-
-def _few_shot(cfg: FinetuneConfig, spec: EnvSpec, agent_cfg: AgentConfig, offline: ReplayBuffer | None, task: int | None
-              ) -> tuple[ReplayBuffer, list[dict[str, Any]]]:
-    """`--dataset`: episodes of this run's task added to the offline buffer (made when the checkpoint brought none)."""
-    from dcwm_pipeline.data.sources import load_datasets
-
-    data = load_datasets(list(cfg.datasets), expect_env=spec.env_id, expect_dims=(spec.obs_dim, spec.act_dim))
-    offline = offline if offline is not None else _buffer(spec, agent_cfg, task)
-    for ep in data.episodes:
-        offline.add(ep)
-    return offline, data.records
 
 
 def _resume(run: OnlineRun) -> None:
