@@ -112,7 +112,7 @@ def test_bad_pretrain_input_is_one_line_and_exit_2(tmp_path, small_datasets):
     other = _write(tmp_path / "other.hdf5", 2, obs_dim=12)
     empty = _write(tmp_path / "empty.hdf5", 0)
     nan = _write(tmp_path / "nan.hdf5", 2, nan=True)
-    assert_user_error(invoke(*base, "--dataset", good, "--dataset", str(other), "--out", str(tmp_path / "a")), "sizes (12, 4) disagree")
+    assert_user_error(invoke(*base, "--dataset", good, "--dataset", str(other), "--out", str(tmp_path / "a")), "(mw/reach-v3: obs 12, action 4) beside")
     assert_user_error(invoke(*base, "--dataset", str(empty), "--out", str(tmp_path / "b")), "holds no episodes")
     assert_user_error(invoke(*base, "--dataset", str(nan), "--out", str(tmp_path / "c")), "non-finite")
     assert_user_error(invoke(*base, "--dataset", str(tmp_path / "nope.hdf5"), "--out", str(tmp_path / "d")), "dataset not found")
