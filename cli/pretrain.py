@@ -41,6 +41,10 @@ def pretrain_command(
     checkpoint_every: int = typer.Option(None, "--checkpoint-every", help=f"Checkpoint every K updates, and at the end (default: {_d('checkpoint_every')})."),
     eval_every: int = typer.Option(None, "--eval-every", help=f"Held-out world-model evaluation every K updates (default: {_d('eval_every')})."),
     log_every: int = typer.Option(None, "--log-every", help=f"Write a metrics.csv row every K updates (default: {_d('log_every')})."),
+    task_sampling: str = typer.Option(None, "--task-sampling", help="Several tasks: balanced (each an equal share of every "
+                                      "batch) or proportional (by its share of the data) "
+                                      f"(default: {_d('task_sampling')})."),
+    task_dim: int = typer.Option(None, "--task-dim", help=f"Several tasks: the task embedding's size (default: {_d('task_dim')})."),
     resume: bool = typer.Option(None, "--resume", help="Continue the run in --out from its last checkpoint."),
     overwrite: bool = typer.Option(None, "--overwrite", help="Replace an existing --out."),
     agent_set: list[str] = typer.Option(None, "--set", help="An agent setting, over the preset and the recipe (planner keys "
@@ -64,7 +68,7 @@ def pretrain_command(
 
     cfg = pretrain_config(**given(datasets=tuple(dataset), recipe=recipe, preset=preset, steps=steps, out=str(out) if out else None,
                                   seed=seed, device=device, checkpoint_every=checkpoint_every, log_every=log_every,
-                                  eval_every=eval_every, resume=resume, overwrite=overwrite, overrides=parse_channel("--set", agent_set, "pretrain")))
+                                  eval_every=eval_every, task_sampling=task_sampling, task_dim=task_dim, resume=resume, overwrite=overwrite, overrides=parse_channel("--set", agent_set, "pretrain")))
     progress = Progress(
         TextColumn("[bold]pretrain"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
         TimeElapsedColumn(), TimeRemainingColumn(), console=console, disable=not console.is_terminal,

@@ -213,6 +213,8 @@ def test_datasets_of_sizes_that_cannot_be_mixed_are_refused_naming_them(task_dat
     assert_user_error(result, "datasets of different observation or action sizes cannot be mixed")
     assert str(dmc) in result.stderr and "dmc/cartpole-swingup: obs 5, action 1" in result.stderr
     assert "mw/reach-v3: obs 39, action 4" in result.stderr and not (tmp_path / "r").exists()
+    assert_user_error(invoke("pretrain", "--dataset", task_data[TASKS[0]], "--dataset", task_data[TASKS[1]],
+                             "--task-sampling", "by-size", "--out", tmp_path / "s"), "--task-sampling must be one of balanced, proportional")
 
 
 def test_tasks_a_checkpoint_cannot_act_for_are_one_line(two_task_run, task_data, tmp_path):
