@@ -233,3 +233,52 @@ def test_tasks_a_checkpoint_cannot_act_for_are_one_line(two_task_run, task_data,
     assert_user_error(invoke("finetune", "--checkpoint", two_task_run, "--task", TASKS[0], "--dataset", task_data[TASKS[1]],
                              "--steps", 10, "--out", tmp_path / "g"), "is from mw/push-v3, expected mw/reach-v3")
     assert not any((tmp_path / n).exists() for n in "abcdefg")
+
+
+# ---- in a sweep ---------------------------------------------------------------------------------------
+
+MT_SWEEP = {"tasks": list(TASKS), "seeds": [0], "preset": "tiny", "recipe": "paper", "retries": 0,
+            "collect": {"episodes": 2}, "pretrain": {"multitask": True, "steps": 10},
+            "finetune": {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200},
+            "evaluate": {"episodes": 1, "baselines": False}, "arms": ["default", "offline"]}
+
+
+def test_a_multitask_sweep_pretrains_once_per_seed_after_every_tasks_collect():
+    from dcwm_pipeline.sweep.spec import build_spec, extra_upstreams, load_spec, plan
+
+    spec = build_spec(MT_SWEEP)
+    pairs = [(j.key, u.key if u else None, [e.key for e in extra_upstreams(spec, j, None)]) for j, u in plan(spec, None)]
+    assert pairs[:3] == [("mw/reach-v3/0/collect", None, []), ("mw/push-v3/0/collect", None, []),
+                         ("mw/multitask/0/pretrain", "mw/reach-v3/0/collect", ["mw/push-v3/0/collect"])]
+    assert {k: u for k, u, _ in pairs[3:]} == {
+        "mw/reach-v3/0/finetune": "mw/multitask/0/pretrain", "mw/reach-v3/0/evaluate": "mw/reach-v3/0/finetune",
+        "mw/reach-v3/0/evaluate-offline": "mw/multitask/0/pretrain", "mw/push-v3/0/finetune": "mw/multitask/0/pretrain",
+        "mw/push-v3/0/evaluate": "mw/push-v3/0/finetune", "mw/push-v3/0/evaluate-offline": "mw/multitask/0/pretrain"}
+    mt10 = load_spec(Path(__file__).parents[1] / "configs" / "sweep" / "mt10.yaml", {})
+    assert len(mt10.tasks) == 10 and mt10.multitask and sum(j.stage == "pretrain" for j, _ in plan(mt10, None)) == 1
+    for bad, message in (({"multitask": "yes"}, "pretrain.multitask must be true or false"),
+                         ({"multitask": True, "task_sampling": "by-size"}, "task-sampling must be one of")):
+        with pytest.raises(DcwmError, match=message):
+            build_spec({**MT_SWEEP, "pretrain": bad})
+    with pytest.raises(DcwmError, match="tasks of one suite"):
+        build_spec({**MT_SWEEP, "tasks": ["mw/reach-v3", "dmc/walker-walk"]})
+
+
+@pytest.mark.slow
+def test_a_multitask_sweep_runs_and_reports_each_task_from_the_shared_pretrain(tmp_path):
+    from dcwm_pipeline.sweep.report import build_report
+    from dcwm_pipeline.sweep.runner import run_sequential
+    from dcwm_pipeline.sweep.spec import build_spec
+
+    run = run_sequential(build_spec(MT_SWEEP), tmp_path / "mt")
+    assert [j.state for j in run.jobs] == ["done"] * 9, [(j.job.key, j.state, j.error) for j in run.jobs]
+    pre = json.loads((tmp_path / "mt" / "mw" / "multitask" / "0" / "pretrain" / "done").read_text())
+    assert pre["result"]["tasks"] == list(TASKS) and len(pre["upstreams"]) == 2
+    assert read_checkpoint_info(pre["result"]["run_dir"]).tasks.ids == TASKS
+    for task in TASKS:
+        ft = read_checkpoint_info(tmp_path / "mt" / task / "0" / "finetune")
+        assert ft.env_id == task and ft.tasks.ids == TASKS
+        ev = json.loads((tmp_path / "mt" / task / "0" / "evaluate-offline" / "done").read_text())
+        assert ev["result"]["checkpoint"] == pre["result"]["run_dir"]
+    report = build_report(tmp_path / "mt")
+    assert [r["task"] for r in report.rows] == sorted(TASKS) and not report.missing

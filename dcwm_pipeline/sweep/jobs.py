@@ -116,17 +116,26 @@ def _test_kill_once(job: Job) -> None:
 
 
 def run_job(out: str, job: Job, options: dict[str, Any], upstream: dict[str, Any] | None,
-            ship: bool = False) -> dict[str, Any]:
+            ship: bool = False, *also: dict[str, Any]) -> dict[str, Any]:
     """Run one stage (or return its record if it is already done with these options); its record, also in `done`.
 
     `ship` (a cluster without shared storage): the record also carries this job's folder and its upstream's
-    (see transfer.py), and the upstream folders this node lacks are written from the upstream's record first."""
+    (see transfer.py), and the upstream folders this node lacks are written from the upstream's record first.
+    `also`: the records of the other jobs it needs (a multi-task pretrain: every other task's collect), pooled with
+    the upstream's into one (`upstreams` their folders, `result.datasets` all their datasets)."""
     from dcwm_pipeline.sweep.transfer import FILES_KEY, pack, unpack
 
     job_dir = job.dir(Path(out))
-    if upstream is not None and FILES_KEY in upstream:
-        unpack(upstream[FILES_KEY])
-        upstream = {k: v for k, v in upstream.items() if k != FILES_KEY}
+    records = []
+    for record in (upstream, *also):
+        if record is not None and FILES_KEY in record:
+            unpack(record[FILES_KEY])
+            record = {k: v for k, v in record.items() if k != FILES_KEY}
+        records.append(record)
+    upstream = records[0]
+    if also:
+        upstream = {**upstream, "upstreams": [r["dir"] for r in records],
+                    "result": {"datasets": [d for r in records for d in r["result"]["datasets"]]}}
     record = read_done(job_dir)
     if record is None or record.get("options") != plain(options):
         record = _run(job, job_dir, options, upstream)
@@ -139,11 +148,15 @@ def chain_files(upstream: dict[str, Any] | None) -> dict[str, bytes]:
     """The upstream's folder and those it started from, packed from this node (they are here: this job ran on them)."""
     from dcwm_pipeline.sweep.transfer import pack
 
-    dirs = []
-    while upstream is not None:
-        dirs.append(Path(upstream["dir"]))
-        upstream = read_done(Path(upstream["upstream"])) if upstream.get("upstream") else None
-    return pack([d for d in dirs if (d / "done").is_file()])
+    dirs, todo = [], [upstream]
+    while todo:
+        record = todo.pop()
+        if record is None:
+            continue
+        dirs.append(Path(record["dir"]))
+        ups = record.get("upstreams") or ([record["upstream"]] if record.get("upstream") else [])  # a multi-task pretrain: several
+        todo += [read_done(Path(u)) for u in ups]
+    return pack([d for d in dict.fromkeys(dirs) if (d / "done").is_file()])
 
 
 def _run(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None) -> dict[str, Any]:
@@ -168,7 +181,9 @@ def _run(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, A
         result = STAGES[job.stage](job, job_dir, options, upstream, tick)
         print(f"{job.key}: done in {time.perf_counter() - t0:.1f} s", flush=True)
     record = {"task": job.task, "seed": job.seed, "stage": job.stage, "arm": job.arm, "options": plain(options),
-              "upstream": upstream["dir"] if upstream else None, "dir": str(job_dir), "seconds": time.perf_counter() - t0,
+              "upstream": upstream["dir"] if upstream else None,
+              **({"upstreams": upstream["upstreams"]} if upstream and "upstreams" in upstream else {}),
+              "dir": str(job_dir), "seconds": time.perf_counter() - t0,
               "finished": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}", "host": socket.gethostname(),
               "result": plain(result)}
     _write_done(job_dir, record)
@@ -201,7 +216,8 @@ def _pretrain(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[s
     res = pretrain(cfg, on_step=tick)
     keep = ("heldout_next_code_acc", "heldout_reward_mae", "next_code_acc", "consistency_loss", "q_mean")
     return {"run_dir": str(res.run_dir.resolve()), "steps": res.step, "resumed": resume,
-            "metrics": {k: float(res.metrics[k]) for k in keep if k in res.metrics}}
+            "metrics": {k: float(res.metrics[k]) for k in keep if k in res.metrics},
+            **({"tasks": list(res.tasks), "heldout_per_task": res.heldout_per_task} if res.tasks else {})}
 
 
 def finetune_evaluations(run_dir: Path) -> list[dict[str, float]]:

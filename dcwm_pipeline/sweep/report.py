@@ -22,7 +22,7 @@ import numpy as np
 
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.evaluation.metrics import bootstrap_ci
-from dcwm_pipeline.sweep.spec import DEFAULT_ARM, SweepSpec, parse_arms, plan
+from dcwm_pipeline.sweep.spec import DEFAULT_ARM, MULTITASK, SweepSpec, parse_arms, plan
 
 BC_ARM, EXPERT_ARM = "bc", "expert"  # the arms read from an evaluation's baselines (see seed_results)
 ARM_ORDER = (BC_ARM, "offline", "prior-only", DEFAULT_ARM, "scratch", EXPERT_ARM)  # columns; other arms after these
@@ -101,7 +101,7 @@ def _expected(out: Path) -> list[str]:
 
     raw = yaml.safe_load(path.read_text()) or {}
     spec = SweepSpec(tasks=tuple(raw.get("tasks", [])), seeds=tuple(raw.get("seeds", [])), stages=tuple(raw.get("stages", [])),
-                     arms=parse_arms(raw.get("arms")))
+                     pretrain=dict(raw.get("pretrain") or {}), arms=parse_arms(raw.get("arms")))
     return [job.key for job, _ in plan(spec, None)]
 
 
@@ -116,6 +116,11 @@ def seed_results(records: list[dict[str, Any]]) -> list[SeedResult]:
         return by.setdefault((task, seed, arm), SeedResult(task, seed, arm))
 
     for r in records:
+        if r["task"].endswith(f"/{MULTITASK}"):  # a multi-task sweep's shared pretrain: each task's minutes get a share
+            tasks = r["result"].get("tasks") or []
+            for task in tasks:
+                result(task, r["seed"], DEFAULT_ARM).seconds["pretrain"] = float(r["seconds"]) / len(tasks)
+            continue
         sr = result(r["task"], r["seed"], r.get("arm", DEFAULT_ARM))
         sr.seconds[r["stage"]] = float(r["seconds"])
         res = r["result"]

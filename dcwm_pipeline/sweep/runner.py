@@ -28,7 +28,7 @@ from dcwm_pipeline.sweep.jobs import (
     run_job,
     staging_log,
 )
-from dcwm_pipeline.sweep.spec import Job, SweepSpec, job_options, plan
+from dcwm_pipeline.sweep.spec import Job, SweepSpec, extra_upstreams, job_options, plan
 from dcwm_pipeline.sweep.transfer import FILES_KEY, unpack
 
 STATES = ("queued", "running", "done", "skipped", "failed", "blocked")
@@ -45,6 +45,11 @@ class JobState:
     log: Path | None = None
     submitted: float = 0.0
     ref: Any = None  # its Ray ObjectRef, while it runs
+    also: tuple[Job, ...] = ()  # the jobs it needs beside its upstream (a multi-task pretrain: the other tasks' collects)
+
+    @property
+    def upstreams(self) -> tuple[Job, ...]:
+        return ((self.upstream,) if self.upstream is not None else ()) + self.also
 
 
 @dataclass
@@ -91,7 +96,7 @@ def prepare(spec: SweepSpec, out: Path) -> SweepRun:
     clash = []
     for job, up in plan(spec, out):
         opts = job_options(spec, job, up)
-        st = JobState(job, up, opts)
+        st = JobState(job, up, opts, also=extra_upstreams(spec, job, out))
         done = read_done(job.dir(out))
         if done is not None:
             if done.get("options") != plain(opts):
@@ -191,19 +196,23 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: s
         task = ray.remote(run_job)
         by_key = {j.job.key: j for j in run.jobs}
         refs: dict[Any, JobState] = {}
+        ship = bool(run.blind_nodes)
+
+        def handed(job: Job) -> Any:
+            """What a job gets of one it starts from: its Ray ref, or the record of one done before."""
+            up = by_key.get(job.key)
+            if up is None or up.state == "skipped":  # done before (maybe not in these stages)
+                record = read_done(job.dir(run.out))
+                return {**record, FILES_KEY: chain_files(record)} if ship else record
+            return up.ref
+
         for st in todo:
-            up = by_key.get(st.upstream.key) if st.upstream else None
-            ship = bool(run.blind_nodes)
-            if st.upstream is not None and (up is None or up.state == "skipped"):  # done before (maybe not in these stages)
-                upstream: Any = read_done(st.upstream.dir(run.out))
-                if ship:
-                    upstream = {**upstream, FILES_KEY: chain_files(upstream)}
-            else:
-                upstream = up.ref if up is not None else None
+            upstream = handed(st.upstream) if st.upstream is not None else None
+            also = [handed(j) for j in st.also]  # top-level arguments: Ray hands each job its upstreams' records
             num_gpus = min(1.0, gpus / max(run.workers, 1)) if gpus and st.job.stage != "collect" else 0.0
             st.ref = task.options(num_cpus=1, num_gpus=num_gpus, max_retries=spec.retries, retry_exceptions=True,
                                   runtime_env={"env_vars": _env_vars()}, name=st.job.key).remote(
-                str(run.out), st.job, st.options, upstream, ship)
+                str(run.out), st.job, st.options, upstream, ship, *also)
             st.submitted = time.time()
             refs[st.ref] = st
         if on_update:
@@ -219,9 +228,9 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: s
                         unpack(st.record.pop(FILES_KEY))
                     st.state = "done"
                 except Exception as exc:  # noqa: BLE001  a job's failure is reported, the grid goes on
-                    up = by_key.get(st.upstream.key) if st.upstream else None
-                    if up is not None and up.state in ("failed", "blocked"):
-                        st.state, st.error = "blocked", f"its {st.upstream.stage} failed"
+                    up = _failed_upstream(st, by_key)
+                    if up is not None:
+                        st.state, st.error = "blocked", f"its {up.job.stage} failed"
                     else:
                         st.state, st.error = "failed", _one_line(exc)
                         st.log = log_path(st.job.dir(run.out))
@@ -248,9 +257,15 @@ def _settle_blocked(run: SweepRun) -> None:
     """A job reported failed because the job it starts from failed (Ray hands the error on) is 'blocked' instead."""
     by_key = {j.job.key: j for j in run.jobs}
     for st in run.jobs:  # upstream first: plan() orders the chain
-        up = by_key.get(st.upstream.key) if st.upstream else None
-        if st.state == "failed" and up is not None and up.state in ("failed", "blocked"):
+        up = _failed_upstream(st, by_key)
+        if st.state == "failed" and up is not None:
             st.state, st.error, st.log = "blocked", f"its {up.job.stage} failed", None
+
+
+def _failed_upstream(st: JobState, by_key: dict[str, JobState]) -> JobState | None:
+    """The first job this one needs that failed (or could not start)."""
+    ups = [by_key.get(j.key) for j in st.upstreams]
+    return next((u for u in ups if u is not None and u.state in ("failed", "blocked")), None)
 
 
 def run_sequential(spec: SweepSpec, out: Path, on_update: Callable[[SweepRun], None] | None = None) -> SweepRun:
@@ -262,14 +277,15 @@ def run_sequential(spec: SweepSpec, out: Path, on_update: Callable[[SweepRun], N
     for st in run.jobs:
         if st.state != "queued":
             continue
-        up = by_key.get(st.upstream.key) if st.upstream else None
-        upstream = (up.record if up is not None else read_done(st.upstream.dir(run.out))) if st.upstream else None
-        if st.upstream is not None and upstream is None:
-            st.state, st.error = "blocked", f"its {st.upstream.stage} failed"
+        records = [(by_key[j.key].record if j.key in by_key else read_done(j.dir(run.out))) for j in st.upstreams]
+        missing = next((j for j, r in zip(st.upstreams, records) if r is None), None)
+        if missing is not None:
+            st.state, st.error = "blocked", f"its {missing.stage} failed"
             continue
+        upstream, also = (records[0], records[1:]) if records else (None, [])
         st.state = "running"
         try:
-            st.record = run_job(str(run.out), st.job, st.options, upstream)
+            st.record = run_job(str(run.out), st.job, st.options, upstream, False, *also)
             st.state = "done"
         except Exception as exc:  # noqa: BLE001
             st.state, st.error, st.log = "failed", _one_line(exc), log_path(st.job.dir(run.out))

@@ -8,6 +8,10 @@ are refused in a stage's options.
 Arms compare ways to go from the same data to an evaluated agent, on the same collect and pretrain jobs and the
 same seeds ("does planning help on my data?"): each arm has its own finetune and evaluate jobs, in the stage's
 folder for the arm named `default` and in `<stage>-<arm>/` for the others.
+
+`pretrain: {multitask: true}` pretrains one agent per seed over every task's datasets (in
+`<out>/<suite>/multitask/<seed>/pretrain/`, after all of that seed's collect jobs); each task's finetune and
+evaluate jobs then start from it, for their own task.
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ ARMS: dict[str, dict[str, Any]] = {
     "scratch": {"from_scratch": True, "finetune": {"recipe": "paper"}, "evaluate": {"baselines": False}},  # no offline data
 }
 ARM_SETS = {"ablation": (DEFAULT_ARM, "offline", "prior-only", "scratch")}  # what each part adds, on the same data and seeds
+MULTITASK = "multitask"  # the task name of a multi-task pretrain job: <suite>/multitask
+SWEEP_PRETRAIN_KEYS = {"multitask"}  # the pretrain stage's own key; its other keys are pretrain_config's
 
 
 def resolve_tasks(items: list[str] | tuple[str, ...]) -> tuple[str, ...]:
@@ -144,6 +150,11 @@ class SweepSpec:
     def arm(self, name: str) -> Arm:
         return next(a for a in self.arms if a.name == name)
 
+    @property
+    def multitask(self) -> bool:
+        """One pretrain per seed over every task's datasets (`pretrain: {multitask: true}`)."""
+        return bool(self.pretrain.get("multitask", False))
+
 
 def merge_dotted(values: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
     """Apply `stage.key=value` overrides (from --set) onto a sweep file's mapping, nested by dots."""
@@ -212,6 +223,12 @@ def build_spec(values: dict[str, Any], out: Path | None = None) -> SweepSpec:
     if not isinstance(stride, int) or stride < 1:
         raise DcwmError(f"collect.seed_stride must be an integer ≥ 1, got {stride!r}")
 
+    pretrain = _mapping(values.get("pretrain"), "pretrain")
+    if not isinstance(pretrain.get("multitask", False), bool):
+        raise DcwmError(f"pretrain.multitask must be true or false, got {pretrain['multitask']!r}")
+    if pretrain.get("multitask") and len({t.partition("/")[0] for t in tasks}) > 1:
+        raise DcwmError("pretrain.multitask trains one agent on tasks of one suite (one observation and action size); "
+                        f"these are of {', '.join(sorted({t.partition('/')[0] for t in tasks}))}")
     spec = SweepSpec(tasks=tasks, seeds=seeds, stages=stages, recipe=values.get("recipe"), preset=values.get("preset"),
                      retries=retries, collect=CollectStage(sources, stride),
                      **{s: _mapping(values.get(s), s) for s in ("pretrain", "finetune", "evaluate")},
@@ -258,7 +275,7 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
         if stem in stems:
             raise DcwmError(f"two collect sources write the same dataset name {stem!r}; give one of them a `name`")
         stems.add(stem)
-    _refuse("pretrain", spec.pretrain, PretrainConfig)
+    _refuse("pretrain", {k: v for k, v in spec.pretrain.items() if k not in SWEEP_PRETRAIN_KEYS}, PretrainConfig)
     pre = pretrain_config(**pretrain_options(spec), datasets=("x.hdf5",))
     load_agent_config(pre.preset, pre.overrides, recipe=pre.recipe)
     for arm in spec.arms:
@@ -268,12 +285,12 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
             raise DcwmError(f"arm {arm.name}: {exc}" if len(spec.arms) > 1 else str(exc)) from None
     for src in spec.collect.sources:
         _check_env_and_planner("collect", src, task)
-    for t in spec.tasks:
-        for s in spec.seeds:
-            for job, up in _jobs(spec, t, s, out):
-                if job.stage in ("pretrain", "evaluate") and up is None:
-                    need = "collect" if job.stage == "pretrain" else "pretrain or finetune"
-                    raise DcwmError(f"stage {job.stage} needs {need} in the stages (or already done in the sweep folder)")
+    for job, up in plan(spec, out):
+        if job.stage in ("pretrain", "evaluate") and up is None:
+            need = "collect" if job.stage == "pretrain" else "pretrain or finetune"
+            raise DcwmError(f"stage {job.stage} needs {need} in the stages (or already done in the sweep folder)")
+        if job.stage == "pretrain" and len(extra_upstreams(spec, job, out)) != len(spec.tasks) - 1 and spec.multitask:
+            raise DcwmError("a multi-task pretrain needs every task's collect in the stages (or already done in the sweep folder)")
 
 
 def _check_arm(spec: SweepSpec, arm: Arm, task: str, preset: str) -> None:
@@ -318,7 +335,7 @@ def _check_env_and_planner(stage: str, options: dict[str, Any], task: str) -> No
 def pretrain_options(spec: SweepSpec) -> dict[str, Any]:
     """pretrain_config keyword arguments: the sweep's recipe and preset under the stage's own options."""
     top = {k: v for k, v in (("recipe", spec.recipe), ("preset", spec.preset)) if v is not None}
-    return {**top, **spec.pretrain}
+    return {**top, **{k: v for k, v in spec.pretrain.items() if k not in SWEEP_PRETRAIN_KEYS}}
 
 
 def finetune_options(spec: SweepSpec, from_scratch: bool) -> dict[str, Any]:
@@ -353,24 +370,44 @@ def is_done(job_dir: Path) -> bool:
     return (job_dir / "done").is_file()
 
 
+def multitask_job(spec: SweepSpec, seed: int) -> Job:
+    """A seed's one pretrain over every task's datasets (`pretrain: {multitask: true}`)."""
+    return Job(f"{spec.tasks[0].partition('/')[0]}/{MULTITASK}", seed, "pretrain")
+
+
+def _runs(spec: SweepSpec, job: Job, out: Path | None) -> bool:
+    return job.stage in spec.stages or (out is not None and is_done(job.dir(out)))
+
+
+def extra_upstreams(spec: SweepSpec, job: Job, out: Path | None) -> tuple[Job, ...]:
+    """The jobs a job needs beside its upstream: a multi-task pretrain's other tasks' collects."""
+    if not (spec.multitask and job.stage == "pretrain"):
+        return ()
+    return tuple(c for c in (Job(t, job.seed, "collect") for t in spec.tasks[1:]) if _runs(spec, c, out))
+
+
 def upstream_job(spec: SweepSpec, job: Job, out: Path | None) -> Job | None:
     """The job a job starts from: the nearest earlier stage of its chain that this sweep runs or that is done in `out`.
 
     collect has none; pretrain needs collect; finetune starts from pretrain (without one, or in a from-scratch arm, it
     trains from scratch); evaluate takes the arm's fine-tuned agent, else (or in an arm without finetune) the pretrained one."""
     arm = spec.arm(job.arm)
+    if spec.multitask and job.stage == "pretrain":  # its first task's collect (the others: extra_upstreams)
+        first = Job(spec.tasks[0], job.seed, "collect")
+        return first if _runs(spec, first, out) else None
     chain = {"collect": (), "pretrain": ("collect",), "finetune": () if arm.from_scratch else ("pretrain",),
              "evaluate": ("finetune",) if arm.from_scratch else ("finetune", "pretrain") if arm.finetune else ("pretrain",)}
     for stage in chain[job.stage]:
-        up = Job(job.task, job.seed, stage, job.arm)
-        if stage in spec.stages or (out is not None and is_done(up.dir(out))):
+        up = multitask_job(spec, job.seed) if stage == "pretrain" and spec.multitask else Job(job.task, job.seed, stage, job.arm)
+        if _runs(spec, up, out):
             return up
     return None
 
 
 def _jobs(spec: SweepSpec, task: str, seed: int, out: Path | None) -> list[tuple[Job, Job | None]]:
-    """One (task, seed)'s jobs with their upstream: collect and pretrain once, then each arm's finetune and evaluate."""
-    jobs = [Job(task, seed, s) for s in ("collect", "pretrain") if s in spec.stages]
+    """One (task, seed)'s jobs with their upstream: collect and pretrain once (a multi-task sweep's pretrain is the
+    seed's, not the task's), then each arm's finetune and evaluate."""
+    jobs = [Job(task, seed, s) for s in ("collect", "pretrain") if s in spec.stages and not (s == "pretrain" and spec.multitask)]
     for arm in spec.arms:
         jobs += [Job(task, seed, s, arm.name) for s in ("finetune", "evaluate")
                  if s in spec.stages and (s != "finetune" or arm.finetune)]
@@ -379,7 +416,17 @@ def _jobs(spec: SweepSpec, task: str, seed: int, out: Path | None) -> list[tuple
 
 def plan(spec: SweepSpec, out: Path | None) -> list[tuple[Job, Job | None]]:
     """Every job with the job it starts from (None: none), upstream jobs first."""
-    return [pair for seed in spec.seeds for task in spec.tasks for pair in _jobs(spec, task, seed, out)]
+    if not spec.multitask:
+        return [pair for seed in spec.seeds for task in spec.tasks for pair in _jobs(spec, task, seed, out)]
+    pairs = []
+    for seed in spec.seeds:  # every task's collect, the seed's one pretrain, then every task's finetune and evaluate
+        per_task = [_jobs(spec, task, seed, out) for task in spec.tasks]
+        pairs += [p for jobs in per_task for p in jobs if p[0].stage == "collect"]
+        if "pretrain" in spec.stages:
+            job = multitask_job(spec, seed)
+            pairs.append((job, upstream_job(spec, job, out)))
+        pairs += [p for jobs in per_task for p in jobs if p[0].stage != "collect"]
+    return pairs
 
 
 def job_options(spec: SweepSpec, job: Job, upstream: Job | None) -> dict[str, Any]:
