@@ -196,6 +196,10 @@ def test_finetune_for_a_new_task_grows_the_vocabulary_and_mixes_its_few_shot_epi
     tuned = load_file(str(info.path / "model.safetensors"))
     assert [k for k in tuned if tuned[k].shape != pretrained[k].shape] == ["task_emb.weight"]
     assert tuned["task_emb.weight"].shape == (3, 64)
+    more = invoke("finetune", "--checkpoint", two_task_run, "--task", new, "--dataset", task_data[new], "--steps", 400,
+                  "--eval-every", 200, "--eval-episodes", 1, "--out", tmp_path / "ft", "--resume")
+    assert more.returncode == 0, more.stderr  # the grown vocabulary is the run's: it resumes
+    assert read_checkpoint_info(tmp_path / "ft").extra["env_steps"] == 400
     # a task it learned: no new row, and the fine-tuned checkpoint evaluates for it by default
     seen = invoke("finetune", "--checkpoint", two_task_run, "--task", TASKS[1], "--steps", 200, "--eval-every", 200,
                   "--eval-episodes", 1, "--out", tmp_path / "seen")
@@ -206,6 +210,29 @@ def test_finetune_for_a_new_task_grows_the_vocabulary_and_mixes_its_few_shot_epi
 
 
 # ---- bad input: one line, exit 2 ------------------------------------------------------------------
+
+def test_a_damaged_vocabulary_is_one_line(two_task_run, tmp_path):
+    import shutil
+
+    def damaged(name, change):
+        ckpt = tmp_path / name
+        shutil.copytree(read_checkpoint_info(two_task_run).path, ckpt)
+        state = json.loads((ckpt / "state.json").read_text())
+        change(state)
+        (ckpt / "state.json").write_text(json.dumps(state))
+        return ckpt
+
+    cases = [(lambda s: s["tasks"]["vocabulary"][1].update(obs_dim=12), "has sizes (obs 12, action 4), the agent (obs 39"),
+             (lambda s: s["tasks"]["vocabulary"][1].update(id=TASKS[0]), "names a task twice"),
+             (lambda s: s["tasks"].update(vocabulary=[]), "must be a list of 1 to"),
+             (lambda s: s["tasks"].update(embedding_dim=32), "cannot load checkpoint"),
+             (lambda s: s["tasks"]["vocabulary"].pop(), "cannot load checkpoint"),
+             (lambda s: s.update(format_version=2), "a vocabulary is format 3")]
+    for i, (change, fragment) in enumerate(cases):
+        ckpt = damaged(f"c{i}", change)
+        assert_user_error(invoke("evaluate", "--checkpoint", ckpt, "--task", TASKS[0], "--episodes", 1, "--no-baselines",
+                                 "--out", tmp_path / f"e{i}"), fragment)
+
 
 def test_datasets_of_sizes_that_cannot_be_mixed_are_refused_naming_them(task_data, tmp_path):
     dmc = collect(CollectConfig(task="dmc/cartpole-swingup", policy="random", episodes=1, out=str(tmp_path))).paths[0]
