@@ -161,6 +161,7 @@ class WorldModel(nn.Module):
         w = self.task_emb.weight
         unit = w * (1.0 / w.norm(dim=1, keepdim=True).clamp_min(1e-7)).clamp(max=1.0)
         w.data = torch.cat([w.data, unit.mean(0, keepdim=True)])
+        w.grad = None  # of the old shape
         self.task_emb.num_embeddings += 1
         self.num_tasks += 1
         self.__dict__.pop("_planning_twin", None)  # built for the old size
