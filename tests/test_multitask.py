@@ -259,7 +259,9 @@ def test_tasks_a_checkpoint_cannot_act_for_are_one_line(two_task_run, task_data,
                       "learned 2 tasks (mw/reach-v3, mw/push-v3): give --task")
     assert_user_error(invoke("finetune", "--checkpoint", two_task_run, "--task", TASKS[0], "--dataset", task_data[TASKS[1]],
                              "--steps", 10, "--out", tmp_path / "g"), "is from mw/push-v3, expected mw/reach-v3")
-    assert not any((tmp_path / n).exists() for n in "abcdefg")
+    assert_user_error(invoke("collect", "--task", "mw/hammer-v3", "--policy", f"agent:{two_task_run}", "--episodes", 1,
+                             "--out", tmp_path / "h"), "learned 2 tasks, not mw/hammer-v3")
+    assert not any((tmp_path / n).exists() for n in "abcdefgh")
 
 
 # ---- in a sweep ---------------------------------------------------------------------------------------
