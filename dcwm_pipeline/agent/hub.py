@@ -224,6 +224,8 @@ def agent_card(info: Any, repo_id: str, eval_info: dict[str, Any] | None, run: d
              f"**{env_id}**, trained with dcwm: observation size {info.obs_dim}, action size {info.act_dim}.", "",
              "| | |", "|---|---|",
              f"| task | {env_id} |",
+             *([f"| tasks (a multi-task agent) | {len(info.tasks)}: {', '.join(info.tasks.ids)}; task embedding of "
+                f"{info.tasks.embedding_dim} |"] if getattr(info, "tasks", None) is not None else []),
              f"| recipe / preset | {cfg.recipe} / {cfg.preset} |",
              f"| online env steps | {env_steps:,}" + (" (pretrained offline only)" if not env_steps else "") + " |",
              f"| checkpoint | step {info.step} |", "",

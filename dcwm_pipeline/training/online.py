@@ -6,6 +6,10 @@ exploration noise (and the recipe's widening trust region), step, and after each
 a batch mixed from the offline datasets and the online buffer (the rollout's step hook) → store the episode →
 evaluate → checkpoint (with the online buffer and loop state, so `--resume` after a kill loses nothing but the
 unfinished episode). The helpers below `finetune` follow in the order it calls them.
+
+From a multi-task checkpoint the run is for one task (`--task`): a task of its vocabulary acts and learns through its
+own embedding; another gets a new embedding row (the mean of the learned ones) and the vocabulary grows by it. Its
+offline share is that task's datasets among the checkpoint's, with the episodes `--dataset` adds (few-shot).
 """
 
 from __future__ import annotations
@@ -36,7 +40,8 @@ from dcwm_pipeline.agent.config import AgentConfig, load_agent_config
 from dcwm_pipeline.agent.policy import AgentPolicy
 from dcwm_pipeline.config import build_with_recipe, to_dict
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode
-from dcwm_pipeline.data.replay import Batch, ReplayBuffer
+from dcwm_pipeline.data.replay import Batch, ReplayBuffer, concat_batches
+from dcwm_pipeline.data.sources import LoadedDatasets, load_datasets
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
 from dcwm_pipeline.envs.base import Env, EnvConfig, EnvSpec, StepResult
 from dcwm_pipeline.errors import DcwmError
@@ -80,6 +85,9 @@ def finetune_config(**given: Any) -> FinetuneConfig:
     The recipe is the one named, else the checkpoint's (it is recorded in its agent config), else `paper`."""
     info = read_checkpoint_info(given["checkpoint"]) if given.get("checkpoint") else None
     recipe = given.get("recipe") or (info.config.recipe if info else SCRATCH_RECIPE)
+    if info is not None and not given.get("task") and len(info.own_tasks) > 1:
+        raise DcwmError(f"{given['checkpoint']} learned {len(info.own_tasks)} tasks ({', '.join(info.own_tasks[:5])}"
+                        f"{', …' if len(info.own_tasks) > 5 else ''}): give --task, one of them or a new one")
     task = given.get("task") or (info.env_id if info else None)
     if task is None:
         raise DcwmError("--from-scratch needs --task (mw/<task> or dmc/<domain>-<task>)")
@@ -101,7 +109,7 @@ def mixed_batch(offline: ReplayBuffer | None, online: ReplayBuffer, size: int, r
     parts = [b.sample(n, rng) for b, n in ((offline, n_off), (online, size - n_off)) if n > 0 and b is not None]
     if len(parts) == 1:
         return parts[0]
-    batch = Batch(*(np.concatenate([getattr(p, f) for p in parts]) for f in Batch.__dataclass_fields__))
+    batch = concat_batches(parts)
     batch.best_return[:] = batch.best_return.max()  # one task's data: the best of the logged and the online episodes
     return batch
 
@@ -110,6 +118,8 @@ def check_finetune(cfg: FinetuneConfig) -> None:
     """The options that need nothing read: where to start, the budget, the batch mix, how to act."""
     if cfg.from_scratch == (cfg.checkpoint is not None):
         raise DcwmError("give either --checkpoint RUN_OR_CKPT or --from-scratch")
+    if cfg.datasets and cfg.offline_ratio == 0:
+        raise DcwmError("--dataset mixes its episodes into the offline share of each batch; it needs --offline-ratio above 0")
     check_act(cfg.act)
 
 
@@ -121,6 +131,10 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     info = read_checkpoint_info(cfg.checkpoint) if cfg.checkpoint is not None else None
     # The protocol: configs/env/ < the checkpoint's (a fine-tuned one's) < --env; checked before a folder is made.
     protocol = load_env_config(prefix, cfg.env, trained=info.env if info else None)
+    few_shot = None
+    if cfg.datasets:  # read (and checked to be this task's) before a folder is made
+        few_shot = load_datasets(list(cfg.datasets), expect_env=f"{prefix}/{task}",
+                                 expect_dims=(info.obs_dim, info.act_dim) if info else None)
     kind = "scratch" if cfg.from_scratch else "finetune"
     run_dir = run_folder.run_dir(cfg.out, "finetune", f"{prefix}/{task}", kind, cfg.seed)
     resuming = run_folder.prepare_run_dir(run_dir, cfg.resume, cfg.overwrite, resolve_checkpoint)
@@ -133,7 +147,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     env = make_env(f"{prefix}/{task}", protocol)
     pool = [env]  # and the environments of batched evaluations, made when first needed
     try:
-        run = _set_up(cfg, info, env, pool, protocol, run_dir, resuming)
+        run = _set_up(cfg, info, env, pool, protocol, run_dir, resuming, few_shot)
         logger = MetricsLogger(run_dir, METRICS, resume_step=run.state["env_steps"] if resuming else None, loggers=cfg.loggers,
                                wandb=cfg.wandb, config=yaml.safe_load((run_dir / "config.yaml").read_text()))
         recorder = _recorder(run, resuming)
@@ -194,6 +208,7 @@ class OnlineRun:
     rng: np.random.Generator
     state: dict[str, Any]
     log_block: int = 0  # model logs are written when env_steps passes a multiple of log_model_every
+    task: int | None = None  # a multi-task agent's embedding row for this run's task
 
     @property
     def spec(self) -> EnvSpec:
@@ -213,7 +228,7 @@ def _resumed_protocol(cfg: FinetuneConfig, prefix: str, run_dir: Path, trained: 
 
 
 def _set_up(cfg: FinetuneConfig, info: CheckpointInfo | None, env: Env, pool: list[Env], protocol: EnvConfig, run_dir: Path,
-            resuming: bool) -> OnlineRun:
+            resuming: bool, few_shot: LoadedDatasets | None = None) -> OnlineRun:
     """The agent (from the checkpoint, or new), its offline data, the online buffer and the loop state; a resumed
     run's from its last checkpoint. Then the run's config.yaml."""
     spec, device = env.spec, resolve_device(cfg.device)
@@ -223,43 +238,55 @@ def _set_up(cfg: FinetuneConfig, info: CheckpointInfo | None, env: Env, pool: li
     else:
         agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe or SCRATCH_RECIPE)
         agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
+    task = agent.task_index(spec.env_id) if agent.tasks is not None else None
+    if few_shot is not None:  # --dataset: this task's episodes join the offline share
+        offline = offline if offline is not None else _buffer(spec, agent_cfg, task)
+        for ep in few_shot.episodes:
+            offline.add(ep)
+        datasets = [*datasets, *few_shot.records]
     state = {"env_steps": 0, "episode": 0, "next_eval": cfg.eval_every, "next_checkpoint": cfg.checkpoint_every,
              "stats_set": cfg.checkpoint is not None}  # the start-up is done (name kept: earlier runs' checkpoints hold it)
-    run = OnlineRun(cfg, run_dir, env, pool, protocol, device, agent, agent_cfg, offline, _buffer(spec, agent_cfg), datasets,
-                    np.random.default_rng(cfg.seed), state)
+    run = OnlineRun(cfg, run_dir, env, pool, protocol, device, agent, agent_cfg, offline, _buffer(spec, agent_cfg, task),
+                    datasets, np.random.default_rng(cfg.seed), state, task=task)
     if resuming:
         _resume(run)
     run.log_block = state["env_steps"] // cfg.log_model_every if cfg.log_model_every else 0
+    tasks = {"tasks": run.agent.tasks.to_dict()} if run.agent.tasks is not None else {}
     (run_dir / "config.yaml").write_text(yaml.safe_dump(
         {"command": "finetune", "finetune": to_dict(cfg), "agent": to_dict(agent_cfg), "env_id": spec.env_id,
-         "env": to_dict(protocol), "offline_datasets": datasets}, sort_keys=False))
+         "env": to_dict(protocol), "offline_datasets": datasets, **tasks}, sort_keys=False))
     return run
 
 
-def _buffer(spec: EnvSpec, agent_cfg: AgentConfig) -> ReplayBuffer:
-    return ReplayBuffer(spec.obs_dim, spec.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma)
+def _buffer(spec: EnvSpec, agent_cfg: AgentConfig, task: int | None = None) -> ReplayBuffer:
+    return ReplayBuffer(spec.obs_dim, spec.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma, task)
 
 
 def _load_pretrained(cfg: FinetuneConfig, info: CheckpointInfo, spec: EnvSpec, device: torch.device
                      ) -> tuple[AgentConfig, DCWMAgent, ReplayBuffer | None, list[dict[str, Any]]]:
     """The pretrained agent (its recipe kept, --set over its settings), the offline data it was trained on (a buffer
-    of it, None when --offline-ratio is 0 or it has none) and their records."""
+    of it, None when --offline-ratio is 0 or it has none) and their records. A multi-task agent is for `spec`'s task:
+    its vocabulary grows by it when it is new, and its offline data is that task's datasets alone."""
     check_fits(info, spec, cfg.checkpoint)
     if cfg.recipe is not None and cfg.recipe != info.config.recipe:
         raise DcwmError(f"{cfg.checkpoint} was pretrained with the {info.config.recipe!r} recipe; a checkpoint keeps its "
                         "recipe (change single settings with --set)")
     agent_cfg = load_agent_config(info.config.preset, {**to_dict(info.config), **cfg.overrides})
-    agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
+    agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed, tasks=info.tasks)
     agent, _ = load_checkpoint(info.path, agent=agent)
+    records = info.datasets
+    task = None
+    if agent.tasks is not None:
+        task = agent.add_task(spec.env_id)  # its row, new (the mean of the learned ones) when the task is not in it
+        records = [d for d in info.datasets if d.get("env_id") == spec.env_id]
     offline = None
-    if info.datasets and cfg.offline_ratio > 0:
-        from dcwm_pipeline.data.sources import load_datasets
-
-        data = load_datasets([d["path"] for d in info.datasets], expect_dims=(spec.obs_dim, spec.act_dim))
-        offline = _buffer(spec, agent_cfg)
+    if records and cfg.offline_ratio > 0:
+        data = load_datasets([d["path"] for d in records], expect_dims=(spec.obs_dim, spec.act_dim))
+        offline = _buffer(spec, agent_cfg, task)
         for ep in data.episodes:
             offline.add(ep)
     return agent_cfg, agent, offline, info.datasets
+
 
 
 def _resume(run: OnlineRun) -> None:
@@ -303,7 +330,8 @@ def _episode(run: OnlineRun, ep_index: int, seed_phase: int, std: float, last: d
     if not run.state["stats_set"] and run.online.episodes:
         last.update(_start_up(run))
     learning = run.offline is not None or run.online.num_slices > 0 and ep_index >= seed_phase
-    episode, metrics = _learning_episode(run.env, run.agent, run.offline, run.online, run.cfg, seed, std, run.rng, learning)
+    episode, metrics = _learning_episode(run.env, run.agent, run.offline, run.online, run.cfg, seed, std, run.rng, learning,
+                                         run.task)
     last.update(metrics)
     return episode
 
@@ -325,7 +353,8 @@ def _start_up(run: OnlineRun) -> dict[str, float]:
 
 
 def _learning_episode(env: Env, agent: DCWMAgent, offline: ReplayBuffer | None, online: ReplayBuffer, cfg: FinetuneConfig,
-                      seed: int, std: float, rng: np.random.Generator, learning: bool) -> tuple[Episode, dict[str, float]]:
+                      seed: int, std: float, rng: np.random.Generator, learning: bool, task: int | None = None
+                      ) -> tuple[Episode, dict[str, float]]:
     """One episode acting with MPPI (or the prior policy, `act`) + exploration noise, `updates_per_step` updates after
     each env step (`rollout`'s hook: after the step, before the next act); the last update's metrics."""
     T = env.spec.episode_length
@@ -338,7 +367,7 @@ def _learning_episode(env: Env, agent: DCWMAgent, offline: ReplayBuffer | None, 
             logs = ends and i == cfg.updates_per_step - 1
             metrics = agent.update(mixed_batch(offline, online, agent.cfg.batch_size, cfg.offline_ratio, rng), log=logs) or metrics
 
-    episode = rollout(env, AgentPolicy(agent, cfg.act, explore_std=std), seed, on_step=update if learning else None)
+    episode = rollout(env, AgentPolicy(agent, cfg.act, explore_std=std, task=task), seed, on_step=update if learning else None)
     return replace(episode, info={"seed": int(seed), "explore_std": std}), metrics
 
 
@@ -364,7 +393,7 @@ def _evaluate(run: OnlineRun, log_dir: Path | None = None) -> dict[str, float]:
     """eval_episodes seeded episodes of the agent as it is (no exploration); with `log_dir`, one at a time with the
     camera and the planner's picture kept (model logs)."""
     cfg, spec, agent = run.cfg, run.spec, run.agent
-    policy = AgentPolicy(agent, cfg.act)
+    policy = AgentPolicy(agent, cfg.act, task=run.task)
     seeds = [EVAL_SEED_BASE + cfg.seed * 1000 + k for k in range(cfg.eval_episodes)]
     if log_dir is not None:
         from dcwm_pipeline.agent.model_log import PlanRecorder, log_episode
