@@ -39,6 +39,9 @@ def finetune_command(
                                       f"(default: the recipe's, else {_d('seed_episodes')})."),
     eval_every: int = typer.Option(None, "--eval-every", help=f"Evaluate every K env steps, and at the end (default: {_d('eval_every')})."),
     eval_episodes: int = typer.Option(None, "--eval-episodes", help=f"Episodes per evaluation (default: {_d('eval_episodes')})."),
+    eval_at_start: bool = typer.Option(None, "--eval-at-start/--no-eval-at-start", help="With --checkpoint: evaluate "
+                                       "the pretrained agent before the first online step, the learning curve's point "
+                                       f"at 0 env steps (training is the same either way) (default: {_d('eval_at_start')})."),
     checkpoint_every: int = typer.Option(None, "--checkpoint-every", help=f"Checkpoint (with the online buffer) every K env steps (default: {_d('checkpoint_every')})."),
     log_model_every: int = typer.Option(None, "--log-model-every", help="At the first evaluation after every K env steps, "
                                         "also write each episode's model log (<out>/model_logs/<env_step>/*.mcap; see "
@@ -75,7 +78,8 @@ def finetune_command(
     cfg = finetune_config(**given(task=task, checkpoint=str(checkpoint) if checkpoint else None, from_scratch=from_scratch,
                                   recipe=recipe, preset=preset, steps=steps, out=str(out) if out else None, seed=seed, device=device,
                                   offline_ratio=offline_ratio, updates_per_step=updates_per_step, act=act, seed_episodes=seed_episodes,
-                                  eval_every=eval_every, eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
+                                  eval_every=eval_every, eval_episodes=eval_episodes, eval_at_start=eval_at_start,
+                                  checkpoint_every=checkpoint_every,
                                   log_model_every=log_model_every, record=str(record) if record else None, resume=resume, overwrite=overwrite,
                                   datasets=tuple(dataset) if dataset else None,
                                   overrides=parse_channel("--set", agent_set, "finetune"),

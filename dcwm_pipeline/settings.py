@@ -123,6 +123,10 @@ class FinetuneConfig(Settings):
     seed_episodes: int = setting(5, low=0, high=10**6)  # from scratch: random-action episodes, then a burst of one update per seed step
     eval_every: int = setting(5_000, low=1)  # env steps
     eval_episodes: int = setting(5, low=1, high=10**5)
+    # From a checkpoint: evaluate the pretrained agent before the first online step (the row at env_step 0 of
+    # metrics.csv), so the learning curve starts where offline training left it. Training is unchanged by it.
+    # From scratch there is no such point: the untrained agent is not evaluated.
+    eval_at_start: bool = True
     checkpoint_every: int = setting(5_000, low=1)  # env steps (taken at the next episode end)
     record: str | None = None  # also write the online episodes as a dataset (.hdf5 / .mcap)
     datasets: tuple[str, ...] = ()  # --dataset: episodes of the task mixed into the offline share (few-shot), beside the checkpoint's

@@ -30,7 +30,8 @@ def test_tiny_pipeline_collect_pretrain_finetune_evaluate(pretrained, tmp_path):
              "--eval-episodes", 1, "--checkpoint-every", 200, "--out", tmp_path / "ft", "--record", tmp_path / "online.mcap")
     assert ft.returncode == 0, ft.stderr
     rows = list(csv.DictReader(open(tmp_path / "ft" / "metrics.csv")))
-    assert [int(r["env_step"]) for r in rows] == [200, 400] and rows[-1]["eval_success_any"] != ""
+    assert [int(r["env_step"]) for r in rows] == [0, 200, 400] and rows[-1]["eval_success_any"] != ""
+    assert rows[0]["eval_success_any"] != "" and rows[0]["episode"] == "0"  # the pretrained agent, before any online step
     info = read_checkpoint_info(tmp_path / "ft")
     assert info.step == 400 and info.extra["episode"] == 2 and info.datasets[0]["episodes"] == 2
     cfg = info.config
@@ -57,7 +58,7 @@ def test_tiny_pipeline_collect_pretrain_finetune_evaluate(pretrained, tmp_path):
     assert 0 <= agg["success_any_ci95"][0] <= agg["success_any"] <= agg["success_any_ci95"][1] <= 1 and agg["episodes"] == 2
     video = tmp_path / "eval" / data["episodes"][0]["video"]
     assert data["episodes"][1]["video"] is None and read_frame_count(video) == 101
-    for plot in ("success_per_task.png", "vs_published.png", "learning_curve.png"):
+    for plot in ("success_per_task.png", "vs_published.png", "learning_curve.png", "training_curves.png"):
         assert (tmp_path / "eval" / "plots" / plot).stat().st_size > 1000
     assert len(list(csv.DictReader(open(tmp_path / "eval" / "metrics.csv")))) == 2
 
@@ -114,7 +115,7 @@ def test_finetune_killed_resumes_from_its_checkpoint_with_its_buffer(pretrained,
     resumed = run(*args, "--steps", killed_at + 400, "--resume")
     assert resumed.returncode == 0, resumed.stderr
     rows = list(csv.DictReader(open(tmp_path / "ft" / "metrics.csv")))
-    assert [int(r["env_step"]) for r in rows] == list(range(200, killed_at + 401, 200))
+    assert [int(r["env_step"]) for r in rows] == [0, *range(200, killed_at + 401, 200)]  # 0: evaluated once, not on resume
     info = read_checkpoint_info(tmp_path / "ft")
     assert info.step == killed_at + 400 and info.extra["episode"] == (killed_at + 400) // 200
     assert len(load_replay_arrays(tmp_path / "ft")["lengths"]) == (killed_at + 400) // 200
@@ -160,6 +161,7 @@ def test_from_scratch_starts_with_random_seed_episodes_then_learns(tmp_path):
               "--eval-every", 600, "--eval-episodes", 1, "--out", tmp_path / "scratch")
     assert res.returncode == 0, res.stderr
     rows = list(csv.DictReader(open(tmp_path / "scratch" / "metrics.csv")))
+    assert rows[0]["env_step"] == "200"  # from scratch the untrained agent is not evaluated at 0
     assert rows[0]["wm_loss"] == "" and rows[1]["wm_loss"] != ""  # no learning during the random seed episode
     # the reference's schedule: exploration decays from the first planned episode, not from the seed episodes
     assert float(rows[1]["explore_std"]) == 1.0 and float(rows[2]["explore_std"]) < 1.0

@@ -31,3 +31,14 @@ def aggregate(episodes: list[dict[str, Any]], seed: int = 0) -> dict[str, Any]:
         "success_any_ci95": list(bootstrap_ci(s_any, seed)),
         "episodes": len(episodes),
     }
+
+
+def wilson_ci(successes: int, episodes: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score 95 % interval of a success rate: from a mean and an episode count alone (what metrics.csv keeps of
+    an in-loop evaluation), and, unlike a bootstrap, not [1, 1] when a few episodes all succeed."""
+    if episodes <= 0:
+        return (0.0, 1.0)
+    p, n = successes / episodes, episodes
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (float(max(0.0, centre - half)), float(min(1.0, centre + half)))

@@ -5,7 +5,8 @@ episodes and then a burst of updates) → each episode (`rollout`, the one episo
 exploration noise (and the recipe's widening trust region), step, and after each step `updates_per_step` updates on
 a batch mixed from the offline datasets and the online buffer (the rollout's step hook) → store the episode →
 evaluate → checkpoint (with the online buffer and loop state, so `--resume` after a kill loses nothing but the
-unfinished episode). The helpers below `finetune` follow in the order it calls them.
+unfinished episode). From a checkpoint, the pretrained agent is evaluated once before the first episode (`eval_at_start`:
+the row at env_step 0), with every random state it touches put back, so training is the same with or without it. The helpers below `finetune` follow in the order it calls them.
 
 From a multi-task checkpoint the run is for one task (`--task`): a task of its vocabulary acts and learns through its
 own embedding; another gets a new embedding row (the mean of the learned ones) and the vocabulary grows by it. Its
@@ -52,7 +53,7 @@ from dcwm_pipeline.training.logger import MetricsLogger
 
 METRICS = ["env_step", "episode", "episode_return", "episode_success_any", "episode_success_final", "explore_std",
            "env_steps_per_s", "wm_loss", "consistency_loss", "reward_loss", "next_code_acc", "critic_loss", "q_mean",
-           "actor_loss", "eval_success_any", "eval_success_final", "eval_return", "elapsed_s"]
+           "actor_loss", "eval_success_any", "eval_success_final", "eval_return", "eval_episodes", "eval_s", "elapsed_s"]
 
 
 def explore_std(cfg: AgentConfig, episode: int) -> float:
@@ -154,6 +155,8 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
         t0, last, row = time.perf_counter(), {}, {}
         agent, agent_cfg, state = run.agent, run.agent_cfg, run.state
         try:
+            if cfg.eval_at_start and info is not None and not resuming:  # the learning curve's point at 0 online steps
+                logger.log(0, {"env_step": 0, "episode": 0, **_evaluate_at_start(run), "elapsed_s": time.perf_counter() - t0})
             while state["env_steps"] < cfg.steps:
                 ep_index = state["episode"]
                 seed_phase = cfg.seed_episodes if cfg.from_scratch else 0
@@ -389,10 +392,26 @@ def _model_log_dir(run: OnlineRun) -> Path | None:
     return run.run_dir / "model_logs" / str(steps)
 
 
+def _evaluate_at_start(run: OnlineRun) -> dict[str, float]:
+    """`_evaluate` before the first online step, leaving every random state it touches as it found it: the agent's
+    generator (each episode reseeds it), the global torch streams, the planner's warm start and per-episode streams."""
+    agent = run.agent
+    generator = agent.generator.get_state()
+    cuda = [run.device.index or 0] if run.device.type == "cuda" else []
+    with torch.random.fork_rng(devices=cuda):
+        row = _evaluate(run)
+    agent.generator.set_state(generator)
+    agent.reset()
+    agent.planner.seed_environments(None)
+    return row
+
+
 def _evaluate(run: OnlineRun, log_dir: Path | None = None) -> dict[str, float]:
     """eval_episodes seeded episodes of the agent as it is (no exploration); with `log_dir`, one at a time with the
-    camera and the planner's picture kept (model logs)."""
+    camera and the planner's picture kept (model logs). The row holds the means, the episode count (what a plot's
+    confidence interval needs) and the seconds it took."""
     cfg, spec, agent = run.cfg, run.spec, run.agent
+    start = time.perf_counter()
     policy = AgentPolicy(agent, cfg.act, task=run.task)
     seeds = [EVAL_SEED_BASE + cfg.seed * 1000 + k for k in range(cfg.eval_episodes)]
     if log_dir is not None:
@@ -410,7 +429,8 @@ def _evaluate(run: OnlineRun, log_dir: Path | None = None) -> dict[str, float]:
                                  batch_size_for(run.device)))  # planned together (`rollout.batch_size_for`)
     return {"eval_success_any": float(np.mean([e.success_any for e in eps])),
             "eval_success_final": float(np.mean([e.success_final for e in eps])),
-            "eval_return": float(np.mean([e.total_return for e in eps]))}
+            "eval_return": float(np.mean([e.total_return for e in eps])), "eval_episodes": len(eps),
+            "eval_s": time.perf_counter() - start}
 
 
 def _checkpoint(run: OnlineRun) -> None:
