@@ -2,13 +2,16 @@
 training), the evaluate plots built on it, and the sweep report's offline point and reference lines."""
 
 import csv
+import json
 
 import numpy as np
 import pytest
 from conftest import run
+from matplotlib.axes import Axes
 from safetensors.numpy import load_file
 
 from dcwm_pipeline.evaluation.metrics import wilson_ci
+from dcwm_pipeline.sweep.report import arm_curve, build_report, plot_report, write_report
 from dcwm_pipeline.training.online import finetune, finetune_config
 
 EVAL_OR_TIMING = {"eval_success_any", "eval_success_final", "eval_return", "eval_episodes", "eval_s", "elapsed_s",
@@ -67,3 +70,46 @@ def test_wilson_interval_is_wide_where_few_episodes_all_succeed():
     assert lo == 0.0 and 0.25 < hi < 0.35
     lo, hi = wilson_ci(10, 20)
     assert lo < 0.5 < hi and abs((0.5 - lo) - (hi - 0.5)) < 1e-9
+
+
+def _done(out, task, seed, folder, stage, arm, result, upstream=None, options=None):
+    job = out / task / str(seed) / folder
+    job.mkdir(parents=True)
+    (job / "done").write_text(json.dumps({"task": task, "seed": seed, "stage": stage, "arm": arm, "options": options or {},
+                                          "upstream": upstream, "dir": str(job), "seconds": 60.0, "result": result}))
+
+
+def _evaluation(success, online_env_steps, baselines):
+    return {"aggregate": {"success_any": success, "success_final": success, "return_mean": 100.0 * success},
+            "online_env_steps": online_env_steps,
+            "baselines": {name: {"success_any": v, "success_final": v, "return_mean": 100.0 * v, "episodes": 10}
+                          for name, v in baselines.items()}}
+
+
+def _finetune(curve):
+    return {"env_steps": max(curve), "evaluations": [{"env_step": s, "success_any": v, "success_final": v, "return": 100.0 * v}
+                                                     for s, v in curve.items()]}
+
+
+def test_the_report_starts_the_fine_tuned_curve_at_its_step_0_evaluation(tmp_path):
+    out = tmp_path / "sweep"
+    _done(out, "mw/reach-v3", 0, "finetune", "finetune", "default", _finetune({0: 0.4, 200: 0.8}), upstream="pre")
+    _done(out, "mw/reach-v3", 0, "evaluate", "evaluate", "default", _evaluation(0.9, 200, {"scripted expert": 1.0}))
+    report = write_report(build_report(out))
+    assert arm_curve(report.seeds, "default", "success_any") == {0: {"mw/reach-v3": 0.4}, 200: {"mw/reach-v3": 0.9}}
+    assert report.rows[0]["success_any@0"] == 0.4 and report.arms.names == ["default", "expert"]
+    assert (out / "report" / "report.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_report_takes_the_offline_arm_as_the_point_at_0_and_the_prior_policy_as_a_level(tmp_path, monkeypatch):
+    out = tmp_path / "sweep"
+    _done(out, "mw/reach-v3", 0, "finetune", "finetune", "default", _finetune({0: 0.4, 200: 0.8}), upstream="pre")
+    _done(out, "mw/reach-v3", 0, "evaluate-offline", "evaluate", "offline",
+          _evaluation(0.5, 0, {"prior policy": 0.3, "scripted expert": 1.0}))
+    report = build_report(out)
+    assert report.arms.names == ["bc", "offline", "default", "expert"]
+    assert arm_curve(report.seeds, "default", "success_any")[0] == {"mw/reach-v3": 0.5}  # the offline arm's evaluation
+    levels = []
+    monkeypatch.setattr(Axes, "axhline", lambda self, y, **kw: levels.append((round(y), kw["label"])))
+    plot_report(report, tmp_path / "report.png")
+    assert levels == [(30, "prior policy, offline (1 task): 30 %"), (100, "scripted expert (1 task): 100 %")] * 2

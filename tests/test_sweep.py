@@ -116,7 +116,7 @@ def test_without_shared_storage_each_job_gets_its_upstream_folders_from_the_reco
 def test_report_has_a_row_per_task_the_mean_with_ci_and_iqm_a_csv_and_a_plot(grid):
     root, _, _ = grid
     report = write_report(build_report(root / "ray"))
-    assert [r["task"] for r in report.rows] == ["mw/push-v3", "mw/reach-v3"] and report.eval_steps == [200]
+    assert [r["task"] for r in report.rows] == ["mw/push-v3", "mw/reach-v3"] and report.eval_steps == [0, 200]  # 0: the pretrained agent
     assert all(r["seeds"] == 2 and "return@200" in r and r["minutes"] > 0 for r in report.rows)
     lo, hi = report.ci95["success_any"]
     assert 0 <= lo <= report.mean["success_any"] <= hi <= 1 and 0 <= report.iqm["success_any"] <= 1 and not report.missing

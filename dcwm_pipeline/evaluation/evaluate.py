@@ -25,6 +25,7 @@ from dcwm_pipeline.evaluation.plots import (
     plot_learning_curve,
     plot_reference_comparison,
     plot_success_per_task,
+    plot_training_curves,
 )
 from dcwm_pipeline.evaluation.video import write_mp4
 from dcwm_pipeline.rollout import batch_size_for, rollout_seeds
@@ -375,7 +376,8 @@ def _baselines(cfg: EvaluateConfig, actor: Actor, spec: Any, episodes: Callable[
 
 def _plots(results: list[TaskResult], trained: Any, out: Path) -> list[Path | None]:
     """Success per task; on MetaWorld beside the published curves (one plot per task when several); the checkpoint's
-    learning curve when it has one."""
+    learning curve (with this evaluation's baselines as levels and its result as a point) and training curves when its
+    run has a metrics.csv."""
     plots = [plot_success_per_task({parse_env_id(r.task)[1]: r.aggregate for r in results}, out / "plots" / "success_per_task.png")]
     env_steps = int(trained.extra.get("env_steps", 0)) if trained is not None else 0
     for r in results:
@@ -385,5 +387,8 @@ def _plots(results: list[TaskResult], trained: Any, out: Path) -> list[Path | No
             plots.append(plot_reference_comparison(task, r.aggregate, env_steps, r.label, out / "plots" / name))
     run_dir = trained.path.parent.parent if trained is not None else None
     if run_dir is not None and (run_dir / "metrics.csv").exists():
-        plots.append(plot_learning_curve(run_dir / "metrics.csv", out / "plots" / "learning_curve.png"))
+        own = next((r for r in results if r.task == trained.env_id), results[0])  # the task the run trained on
+        plots.append(plot_learning_curve(run_dir / "metrics.csv", out / "plots" / "learning_curve.png", own.task,
+                                         own.baselines, (env_steps, own.aggregate) if env_steps else None))
+        plots.append(plot_training_curves(run_dir / "metrics.csv", out / "plots" / "training_curves.png", own.task))
     return plots

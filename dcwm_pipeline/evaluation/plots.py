@@ -1,4 +1,4 @@
-"""PNG plots: a run's learning curve, success per task, and the run beside the published DCWM / TD-MPC2 curves."""
+"""PNG plots: a run's learning curve and training curves, success per task, and the run beside the published DCWM / TD-MPC2 curves."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from dcwm_pipeline.data.files import save_figure  # noqa: E402
+from dcwm_pipeline.evaluation.metrics import wilson_ci  # noqa: E402
 
 REFERENCE_TABLE = "reference_mw_success.csv"
 
@@ -32,36 +33,124 @@ def _read_metrics(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def plot_learning_curve(metrics_csv: Path, out: Path) -> Path | None:
-    """Success vs env steps for an online run; losses and held-out accuracy vs updates for a pretraining run."""
+def _config_eval_episodes(run_dir: Path) -> int | None:
+    """finetune's eval_episodes from the run's config.yaml: the episode count of rows logged before the column was."""
+    try:
+        import yaml
+
+        return int((yaml.safe_load((run_dir / "config.yaml").read_text()) or {}).get("finetune", {}).get("eval_episodes"))
+    except (OSError, TypeError, ValueError, AttributeError):
+        return None
+
+
+def evaluation_points(metrics_csv: Path, metric: str) -> list[tuple[float, float, tuple[float, float] | None]]:
+    """An online run's evaluations of `metric` (eval_<metric>): (env step, mean, its Wilson 95 % interval or None).
+
+    metrics.csv keeps each evaluation's mean and episode count; success is 0 or 1 per episode, so the two give the
+    interval (the episode count of older runs from their config.yaml)."""
+    rows = _read_metrics(metrics_csv)
+    fallback = _config_eval_episodes(metrics_csv.parent)
+    points = []
+    for r in rows:
+        if not r.get(f"eval_{metric}"):
+            continue
+        mean, n = float(r[f"eval_{metric}"]), int(float(r["eval_episodes"])) if r.get("eval_episodes") else fallback
+        points.append((float(r["env_step"]), mean, wilson_ci(round(mean * n), n) if n else None))
+    return points
+
+
+def plot_learning_curve(metrics_csv: Path, out: Path, task: str | None = None, baselines: dict[str, Any] | None = None,
+                        evaluation: tuple[int, dict[str, Any]] | None = None) -> Path | None:
+    """An online run: success_any and success_final against online env steps from 0 (the pretrained agent's
+    evaluation, when finetune made one), each in-loop evaluation with its Wilson 95 % band; `baselines` (an
+    evaluation's, on its seeds: the prior policy, the scripted expert) as levels, and `evaluation` (env steps, its
+    aggregate) as a point of its own. A pretraining run: next-code accuracy and cross-entropy against updates."""
     rows = _read_metrics(metrics_csv)
     if not rows:
         return None
+    if "eval_success_any" not in rows[0]:
+        return _plot_pretrain_curve(rows, metrics_csv, out)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    for ax, metric in zip(axes, ("success_any", "success_final")):
+        pts = evaluation_points(metrics_csv, metric)
+        if pts:
+            xs, ys = [p[0] for p in pts], [100 * p[1] for p in pts]
+            ax.plot(xs, ys, "-o", color="tab:blue", markersize=5, label="dcwm, in-loop evaluations")
+            banded = [p for p in pts if p[2] is not None]
+            if banded:
+                ax.fill_between([p[0] for p in banded], [100 * p[2][0] for p in banded], [100 * p[2][1] for p in banded],
+                                color="tab:blue", alpha=0.15, linewidth=0, label="95 % CI (Wilson)")
+        if evaluation is not None:
+            steps, agg = evaluation
+            n = int(agg.get("episodes", 0))
+            y = 100 * agg[metric]
+            lo, hi = wilson_ci(round(agg[metric] * n), n)
+            ax.errorbar([steps], [y], yerr=[[y - 100 * lo], [100 * hi - y]], fmt="*", markersize=13, color="black",
+                        capsize=4, label=f"this evaluation ({n} episodes)")
+        for (name, b), (color, style) in zip((baselines or {}).items(), (("tab:orange", "-."), ("tab:green", "--"))):
+            ax.axhline(100 * b[metric], color=color, linestyle=style, linewidth=1.5,
+                       label=f"{name}, {b.get('episodes', '?')} episodes: {100 * b[metric]:.0f} %")
+        ax.set_xlim(left=0)
+        ax.set_ylim(-3, 103)
+        ax.set_xlabel("online env steps")
+        ax.set_title(metric)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right", fontsize=8)
+    axes[0].set_ylabel("success rate (%)")
+    fig.suptitle(f"{task or metrics_csv.parent.name}: success during fine-tuning (0 = the pretrained agent)")
+    fig.tight_layout()
+    save_figure(fig, out)
+    plt.close(fig)
+    return out
+
+
+def _plot_pretrain_curve(rows: list[dict[str, str]], metrics_csv: Path, out: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6, 4))
-    if "eval_success_any" in rows[0]:
-        pts = [(float(r["env_step"]), float(r["eval_success_any"])) for r in rows if r.get("eval_success_any")]
-        fin = [(float(r["env_step"]), float(r["eval_success_final"])) for r in rows if r.get("eval_success_final")]
+    for key, label in (("next_code_acc", "next-code accuracy (train)"), ("heldout_next_code_acc", "next-code accuracy (held out)")):
+        pts = [(float(r["step"]), float(r[key])) for r in rows if r.get(key)]
         if pts:
-            ax.plot(*zip(*pts), marker="o", label="success_any")
-        if fin:
-            ax.plot(*zip(*fin), marker="s", label="success_final")
-        ax.set_xlabel("env steps")
-        ax.set_ylabel("success rate")
-        ax.set_ylim(-0.05, 1.05)
-    else:
-        for key, label in (("next_code_acc", "next-code accuracy (train)"), ("heldout_next_code_acc", "next-code accuracy (held out)")):
-            pts = [(float(r["step"]), float(r[key])) for r in rows if r.get(key)]
-            if pts:
-                ax.plot(*zip(*pts), label=label)
-        ax.set_xlabel("updates")
-        ax.set_ylabel("accuracy")
-        ax2 = ax.twinx()
-        pts = [(float(r["step"]), float(r["consistency_loss"])) for r in rows if r.get("consistency_loss")]
-        if pts:
-            ax2.plot(*zip(*pts), color="gray", linestyle="--", label="CE loss")
-            ax2.set_ylabel("cross-entropy")
+            ax.plot(*zip(*pts), label=label)
+    ax.set_xlabel("updates")
+    ax.set_ylabel("accuracy")
+    ax2 = ax.twinx()
+    pts = [(float(r["step"]), float(r["consistency_loss"])) for r in rows if r.get("consistency_loss")]
+    if pts:
+        ax2.plot(*zip(*pts), color="gray", linestyle="--", label="CE loss")
+        ax2.set_ylabel("cross-entropy")
     ax.legend(loc="best")
     ax.set_title(f"learning curve: {metrics_csv.parent.name}")
+    fig.tight_layout()
+    save_figure(fig, out)
+    plt.close(fig)
+    return out
+
+
+TRAINING_PANELS = (("world-model loss", (("wm_loss", "total"), ("consistency_loss", "code consistency (CE)"))),
+                   ("reward error", (("reward_loss", "reward MSE (train)"), ("heldout_reward_mae", "reward MAE (held out)"))),
+                   ("Q", (("q_mean", "mean Q"), ("q_target", "TD target"))),
+                   ("actor loss", (("actor_loss", "actor (TD3 + BC)"), ("bc_loss", "BC term"))))
+
+
+def plot_training_curves(metrics_csv: Path, out: Path, task: str | None = None) -> Path | None:
+    """The losses a run logged against its steps (env steps online, updates offline): world-model loss, reward error,
+    Q and actor loss, one panel each; None when it logged none of them."""
+    rows = _read_metrics(metrics_csv)
+    if not rows or not any(key in rows[0] for _, keys in TRAINING_PANELS for key, _ in keys):
+        return None
+    x_key, x_label = ("env_step", "online env steps") if "env_step" in rows[0] else ("step", "updates")
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), sharex=True)
+    for ax, (title, keys) in zip(axes.ravel(), TRAINING_PANELS):
+        for key, label in keys:
+            pts = [(float(r[x_key]), float(r[key])) for r in rows if r.get(key)]
+            if pts:
+                ax.plot(*zip(*pts), marker="." if len(pts) < 50 else None, label=label)
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        if ax.lines:
+            ax.legend(loc="best", fontsize=8)
+    for ax in axes[1]:
+        ax.set_xlabel(x_label)
+    fig.suptitle(f"{task or metrics_csv.parent.name}: training ({metrics_csv.parent.name}/metrics.csv)")
     fig.tight_layout()
     save_figure(fig, out)
     plt.close(fig)

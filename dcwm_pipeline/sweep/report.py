@@ -27,6 +27,10 @@ from dcwm_pipeline.sweep.spec import DEFAULT_ARM, MULTITASK, SweepSpec, parse_ar
 BC_ARM, EXPERT_ARM = "bc", "expert"  # the arms read from an evaluation's baselines (see seed_results)
 ARM_ORDER = (BC_ARM, "offline", "prior-only", DEFAULT_ARM, "scratch", EXPERT_ARM)  # columns; other arms after these
 METRICS = ("success_any", "success_final", "final_return")
+# In report.png: the references drawn as levels (line styles), and the names arms are shown by.
+LEVEL_ARMS = {BC_ARM: "-.", EXPERT_ARM: "--"}
+ARM_LABELS = {BC_ARM: "prior policy, offline", EXPERT_ARM: "scripted expert", "offline": "offline: pretrained agent, MPPI",
+              DEFAULT_ARM: "fine-tuned"}
 
 
 def iqm(values: np.ndarray) -> float:
@@ -294,9 +298,11 @@ def arm_curve(seeds: list[SeedResult], arm: str, metric: str) -> dict[int, dict[
 
 
 def plot_report(report: SweepReport, path: Path) -> Path | None:
-    """Mean success over tasks against online env steps, one line per arm with its bootstrap 95 % CI band over tasks
-    (offline arms a point at 0, the scripted expert a level), beside the published from-scratch DCWM / TD-MPC2 mean
-    over the same MetaWorld tasks; success_any left, success_final right."""
+    """Mean success over tasks against online env steps, one line per arm with its bootstrap 95 % CI band over tasks,
+    beside the published from-scratch DCWM / TD-MPC2 mean over the same MetaWorld tasks; success_any left,
+    success_final right. A fine-tuned arm starts at 0 from its pretrained agent's evaluation (the offline arm's, else
+    its own step-0 row), the offline arm is a point at 0, and the prior policy (`bc`) and the scripted expert are
+    levels."""
     from dcwm_pipeline.evaluation.plots import plt, reference_curves
 
     scored = [s for s in report.seeds if s.success_any is not None]
@@ -317,12 +323,13 @@ def plot_report(report: SweepReport, path: Path) -> Path | None:
             ys = [100 * float(np.mean(list(by.values()))) for by in curve.values()]
             cis = [bootstrap_ci(np.array(list(by.values()))) for by in curve.values()]
             n = max(len(by) for by in curve.values())
-            label = f"{arm} ({n} task{'s' if n > 1 else ''})"
-            if arm == EXPERT_ARM:
-                ax.axhline(ys[-1], color=color, linestyle="--", linewidth=1, label=f"scripted expert ({n} tasks)")
+            tasks_n = f"{n} task{'s' if n > 1 else ''}"
+            label = f"{ARM_LABELS.get(arm, arm)} ({tasks_n})"
+            if arm in LEVEL_ARMS:  # what the agent is measured against: a level across the whole axis
+                ax.axhline(ys[-1], color=color, linestyle=LEVEL_ARMS[arm], linewidth=1.5, label=f"{label}: {ys[-1]:.0f} %")
             elif len(xs) == 1:
-                ax.errorbar(xs, ys, yerr=[[ys[0] - 100 * cis[0][0]], [100 * cis[0][1] - ys[0]]], fmt="o", color=color,
-                            capsize=4, label=label)
+                ax.errorbar(xs, ys, yerr=[[ys[0] - 100 * cis[0][0]], [100 * cis[0][1] - ys[0]]], fmt="D" if xs[0] == 0 else "o",
+                            color=color, markersize=7, capsize=4, label=label)
             else:
                 ax.plot(xs, ys, "-o", color=color, label=label, markersize=4)
                 ax.fill_between(xs, [100 * c[0] for c in cis], [100 * c[1] for c in cis], color=color, alpha=0.15, linewidth=0)
@@ -338,7 +345,9 @@ def plot_report(report: SweepReport, path: Path) -> Path | None:
         ax.set_title(metric)
         ax.set_ylim(-2, 102)
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel(f"mean success over {len(tasks)} tasks (%), 95 % CI over tasks")
+    axes[0].set_ylabel(f"mean success over {len(tasks)} task{'s' * (len(tasks) > 1)} (%), 95 % CI over tasks")
+    names_shown = ", ".join(tasks[:4]) + (f", … ({len(tasks)} tasks)" if len(tasks) > 4 else "")
+    fig.suptitle(f"{names_shown}: success against online env steps (0 = the pretrained agent)")
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3)
     fig.savefig(path, dpi=110, bbox_inches="tight")
