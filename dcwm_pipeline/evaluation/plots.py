@@ -75,7 +75,9 @@ def plot_learning_curve(metrics_csv: Path, out: Path, task: str | None = None, b
         pts = evaluation_points(metrics_csv, metric)
         if pts:
             xs, ys = [p[0] for p in pts], [100 * p[1] for p in pts]
-            ax.plot(xs, ys, "-o", color="tab:blue", markersize=5, label="dcwm, in-loop evaluations")
+            n = {int(float(r["eval_episodes"])) for r in _read_metrics(metrics_csv) if r.get("eval_episodes")}
+            each = f", {n.pop()} episodes each" if len(n) == 1 else ""
+            ax.plot(xs, ys, "-o", color="tab:blue", markersize=5, label=f"evaluations during fine-tuning{each}")
             banded = [p for p in pts if p[2] is not None]
             if banded:
                 ax.fill_between([p[0] for p in banded], [100 * p[2][0] for p in banded], [100 * p[2][1] for p in banded],
@@ -95,11 +97,12 @@ def plot_learning_curve(metrics_csv: Path, out: Path, task: str | None = None, b
         ax.set_xlabel("online env steps")
         ax.set_title(metric)
         ax.grid(alpha=0.3)
-        ax.legend(loc="lower right", fontsize=8)
     axes[0].set_ylabel("success rate (%)")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3)  # below: the bands stay clear
     fig.suptitle(f"{task or metrics_csv.parent.name}: success during fine-tuning (0 = the pretrained agent)")
     fig.tight_layout()
-    save_figure(fig, out)
+    save_figure(fig, out, bbox_inches="tight")
     plt.close(fig)
     return out
 

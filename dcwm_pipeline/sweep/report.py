@@ -297,6 +297,14 @@ def arm_curve(seeds: list[SeedResult], arm: str, metric: str) -> dict[int, dict[
     return {step: {t: float(np.mean(v)) for t, v in by.items()} for step, by in sorted(points.items())}
 
 
+def _steps_label(steps: float) -> str:
+    """10000 → '10k', 1000000 → '1M': tick labels that fit."""
+    for size, suffix in ((1_000_000, "M"), (1_000, "k")):
+        if steps >= size:
+            return f"{steps / size:g}{suffix}"
+    return f"{steps:g}"
+
+
 def plot_report(report: SweepReport, path: Path) -> Path | None:
     """Mean success over tasks against online env steps, one line per arm with its bootstrap 95 % CI band over tasks,
     beside the published from-scratch DCWM / TD-MPC2 mean over the same MetaWorld tasks; success_any left,
@@ -339,8 +347,10 @@ def plot_report(report: SweepReport, path: Path) -> Path | None:
             common = sorted(set.intersection(*(set(c) for c in curves))) if curves else []
             if common:
                 ax.plot(common, [100 * float(np.mean([c[x] for c in curves])) for x in common], style,
-                        label=f"published {method}, from scratch ({len(curves)} tasks)")
+                        label=f"published {method}, from scratch ({len(curves)} task{'s' * (len(curves) > 1)})")
         ax.set_xscale("symlog", linthresh=last, linscale=2)
+        decades = [10 ** k for k in range(int(np.ceil(np.log10(last * 1.5))), 7)]
+        ax.set_xticks([0, last, *decades], ["0", *(_steps_label(x) for x in (last, *decades))])
         ax.set_xlabel("online env steps (linear to the sweep's budget, then log)")
         ax.set_title(metric)
         ax.set_ylim(-2, 102)
