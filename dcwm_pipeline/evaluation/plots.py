@@ -70,13 +70,13 @@ def plot_learning_curve(metrics_csv: Path, out: Path, task: str | None = None, b
         return None
     if "eval_success_any" not in rows[0]:
         return _plot_pretrain_curve(rows, metrics_csv, out)
+    counts = {int(float(r["eval_episodes"])) for r in rows if r.get("eval_episodes")}
+    each = f", {counts.pop()} episodes each" if len(counts) == 1 else ""
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
     for ax, metric in zip(axes, ("success_any", "success_final")):
         pts = evaluation_points(metrics_csv, metric)
         if pts:
             xs, ys = [p[0] for p in pts], [100 * p[1] for p in pts]
-            n = {int(float(r["eval_episodes"])) for r in _read_metrics(metrics_csv) if r.get("eval_episodes")}
-            each = f", {n.pop()} episodes each" if len(n) == 1 else ""
             ax.plot(xs, ys, "-o", color="tab:blue", markersize=5, label=f"evaluations during fine-tuning{each}")
             banded = [p for p in pts if p[2] is not None]
             if banded:
