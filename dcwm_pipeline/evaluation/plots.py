@@ -214,9 +214,11 @@ def runs_by_kind(results: dict[str, dict[str, Any]]) -> dict[str, list[dict[str,
 
 
 def mean_curve(curves: list[list]) -> list[list[float]]:
-    """Column-wise mean over seeds of [(env_step, success_any, success_final, return), …], up to the shortest."""
-    n = min(len(c) for c in curves)
-    return [[sum(c[i][j] for c in curves) / len(curves) for j in range(len(curves[0][0]))] for i in range(n)]
+    """Column-wise mean over seeds of [(env_step, success_any, success_final, return), …] at the env steps every seed
+    evaluated at (a run with its step-0 evaluation pools with one without it)."""
+    by_step = [{c[0]: c for c in curve} for curve in curves]
+    steps = sorted(set.intersection(*(set(b) for b in by_step)))
+    return [[sum(b[s][j] for b in by_step) / len(by_step) for j in range(len(curves[0][0]))] for s in steps]
 
 
 def plot_finetune_vs_scratch(task: str, results: dict[str, dict[str, Any]], out: Path) -> Path:
