@@ -112,4 +112,4 @@ def test_the_report_takes_the_offline_arm_as_the_point_at_0_and_the_prior_policy
     levels = []
     monkeypatch.setattr(Axes, "axhline", lambda self, y, **kw: levels.append((round(y), kw["label"])))
     plot_report(report, tmp_path / "report.png")
-    assert levels == [(30, "prior policy, offline (1 task): 30 %"), (100, "scripted expert (1 task): 100 %")] * 2
+    assert levels == [(30, "prior policy, offline (1 task)"), (100, "scripted expert (1 task)")] * 2

@@ -90,10 +90,9 @@ def plot_learning_curve(metrics_csv: Path, out: Path, task: str | None = None, b
             ax.errorbar([steps], [y], yerr=[[y - 100 * lo], [100 * hi - y]], fmt="*", markersize=13, color="black",
                         capsize=4, label=f"this evaluation ({n} episodes)")
         for (name, b), (color, style) in zip((baselines or {}).items(), (("tab:orange", "-."), ("tab:green", "--"))):
-            ax.axhline(100 * b[metric], color=color, linestyle=style, linewidth=1.5,
-                       label=f"{name}, {b.get('episodes', '?')} episodes: {100 * b[metric]:.0f} %")
+            level_line(ax, 100 * b[metric], color, style, f"{name} (this evaluation's seeds, {b.get('episodes', '?')} episodes)")
         ax.set_xlim(left=0)
-        ax.set_ylim(-3, 103)
+        ax.set_ylim(-3, 108)
         ax.set_xlabel("online env steps")
         ax.set_title(metric)
         ax.grid(alpha=0.3)
@@ -105,6 +104,14 @@ def plot_learning_curve(metrics_csv: Path, out: Path, task: str | None = None, b
     save_figure(fig, out, bbox_inches="tight")
     plt.close(fig)
     return out
+
+
+def level_line(ax: Any, y: float, color: str, style: str, label: str) -> None:
+    """A reference level across the axes, its value written at its right end (the legend is shared by panels whose
+    levels differ)."""
+    ax.axhline(y, color=color, linestyle=style, linewidth=1.5, label=label)
+    ax.annotate(f"{y:.0f} %", xy=(1, y), xycoords=("axes fraction", "data"), xytext=(-3, 2), textcoords="offset points",
+                ha="right", va="bottom", fontsize=8, color=color)
 
 
 def _plot_pretrain_curve(rows: list[dict[str, str]], metrics_csv: Path, out: Path) -> Path:

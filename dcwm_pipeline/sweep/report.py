@@ -311,7 +311,7 @@ def plot_report(report: SweepReport, path: Path) -> Path | None:
     success_final right. A fine-tuned arm starts at 0 from its pretrained agent's evaluation (the offline arm's, else
     its own step-0 row), the offline arm is a point at 0, and the prior policy (`bc`) and the scripted expert are
     levels."""
-    from dcwm_pipeline.evaluation.plots import plt, reference_curves
+    from dcwm_pipeline.evaluation.plots import level_line, plt, reference_curves
 
     scored = [s for s in report.seeds if s.success_any is not None]
     if not scored:
@@ -334,7 +334,7 @@ def plot_report(report: SweepReport, path: Path) -> Path | None:
             tasks_n = f"{n} task{'s' if n > 1 else ''}"
             label = f"{ARM_LABELS.get(arm, arm)} ({tasks_n})"
             if arm in LEVEL_ARMS:  # what the agent is measured against: a level across the whole axis
-                ax.axhline(ys[-1], color=color, linestyle=LEVEL_ARMS[arm], linewidth=1.5, label=f"{label}: {ys[-1]:.0f} %")
+                level_line(ax, ys[-1], color, LEVEL_ARMS[arm], label)
             elif len(xs) == 1:
                 ax.errorbar(xs, ys, yerr=[[ys[0] - 100 * cis[0][0]], [100 * cis[0][1] - ys[0]]], fmt="D" if xs[0] == 0 else "o",
                             color=color, markersize=7, capsize=4, label=label)
@@ -353,7 +353,7 @@ def plot_report(report: SweepReport, path: Path) -> Path | None:
         ax.set_xticks([0, last, *decades], ["0", *(_steps_label(x) for x in (last, *decades))])
         ax.set_xlabel("online env steps (linear to the sweep's budget, then log)")
         ax.set_title(metric)
-        ax.set_ylim(-2, 102)
+        ax.set_ylim(-2, 108)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel(f"mean success over {len(tasks)} task{'s' * (len(tasks) > 1)} (%), 95 % CI over tasks")
     names_shown = ", ".join(tasks[:4]) + (f", … ({len(tasks)} tasks)" if len(tasks) > 4 else "")
