@@ -27,10 +27,11 @@ import pytest
 
 warnings.filterwarnings("ignore", module="gymnasium")
 
+from hub_standin import HubStandIn  # noqa: E402
+
 from dcwm_pipeline.collect import CollectConfig, collect  # noqa: E402
 from dcwm_pipeline.data import DatasetMetadata, Episode  # noqa: E402
 from dcwm_pipeline.data.replay import ReplayBuffer  # noqa: E402
-from hub_standin import HubStandIn  # noqa: E402
 
 # ------------------------------------------------------------------------------------------ running `dcwm`
 
@@ -260,3 +261,13 @@ def hub(hub_server, monkeypatch, tmp_path):
     monkeypatch.setattr(constants, "HUGGINGFACE_CO_URL_TEMPLATE", template)
     monkeypatch.setattr(file_download, "HUGGINGFACE_CO_URL_TEMPLATE", template)
     return hub_server
+
+
+@pytest.fixture(scope="session")
+def pretrained(tmp_path_factory):
+    """A tiny reach agent pretrained by the CLI (`<root>/pre`, its data in `<root>/data`), read-only for the tests."""
+    root = tmp_path_factory.mktemp("pipeline")
+    assert run("collect", "--episodes", 2, "--out", root / "data").returncode == 0
+    res = run("pretrain", "--dataset", root / "data" / "reach-v3_scripted.hdf5", "--preset", "tiny", "--steps", 5, "--out", root / "pre")
+    assert res.returncode == 0, res.stderr
+    return root

@@ -18,22 +18,13 @@ EVAL_OR_TIMING = {"eval_success_any", "eval_success_final", "eval_return", "eval
                   "env_steps_per_s"}
 
 
-@pytest.fixture(scope="module")
-def pretrained(tmp_path_factory):
-    root = tmp_path_factory.mktemp("curve")
-    assert run("collect", "--episodes", 2, "--out", root / "data").returncode == 0
-    res = run("pretrain", "--dataset", root / "data" / "reach-v3_scripted.hdf5", "--preset", "tiny", "--steps", 5, "--out", root / "pre")
-    assert res.returncode == 0, res.stderr
-    return root / "pre"
-
-
 def _rows(run_dir):
     with open(run_dir / "metrics.csv", newline="") as fh:
         return list(csv.DictReader(fh))
 
 
 def test_evaluating_at_start_leaves_training_bit_identical(pretrained, tmp_path):
-    opts = {"checkpoint": str(pretrained), "steps": 400, "eval_every": 200, "eval_episodes": 2, "checkpoint_every": 200,
+    opts = {"checkpoint": str(pretrained / "pre"), "steps": 400, "eval_every": 200, "eval_episodes": 2, "checkpoint_every": 200,
             "loggers": ("csv",)}
     with_eval = finetune(finetune_config(**opts, out=str(tmp_path / "with"), eval_at_start=True))["run_dir"]
     without = finetune(finetune_config(**opts, out=str(tmp_path / "without"), eval_at_start=False))["run_dir"]
@@ -49,7 +40,7 @@ def test_evaluating_at_start_leaves_training_bit_identical(pretrained, tmp_path)
 
 
 def test_resuming_does_not_evaluate_at_start_again(pretrained, tmp_path):
-    opts = {"checkpoint": str(pretrained), "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200,
+    opts = {"checkpoint": str(pretrained / "pre"), "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200,
             "loggers": ("csv",), "out": str(tmp_path / "ft")}
     finetune(finetune_config(**opts, steps=200))
     finetune(finetune_config(**opts, steps=400, resume=True))
@@ -57,7 +48,7 @@ def test_resuming_does_not_evaluate_at_start_again(pretrained, tmp_path):
 
 
 def test_no_eval_at_start_flag(pretrained, tmp_path):
-    res = run("finetune", "--checkpoint", pretrained, "--steps", 200, "--eval-every", 200, "--eval-episodes", 1,
+    res = run("finetune", "--checkpoint", pretrained / "pre", "--steps", 200, "--eval-every", 200, "--eval-episodes", 1,
               "--no-eval-at-start", "--logger", "csv", "--out", tmp_path / "ft")
     assert res.returncode == 0, res.stderr
     assert [r["env_step"] for r in _rows(tmp_path / "ft")] == ["200"]

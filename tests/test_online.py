@@ -16,15 +16,6 @@ from dcwm_pipeline.data import open_dataset
 from dcwm_pipeline.evaluation.video import read_frame_count
 
 
-@pytest.fixture(scope="module")
-def pretrained(tmp_path_factory):
-    root = tmp_path_factory.mktemp("pipeline")
-    assert run("collect", "--episodes", 2, "--out", root / "data").returncode == 0
-    res = run("pretrain", "--dataset", root / "data" / "reach-v3_scripted.hdf5", "--preset", "tiny", "--steps", 5, "--out", root / "pre")
-    assert res.returncode == 0, res.stderr
-    return root
-
-
 def test_tiny_pipeline_collect_pretrain_finetune_evaluate(pretrained, tmp_path):
     ft = run("finetune", "--checkpoint", pretrained / "pre", "--task", "mw/reach-v3", "--steps", 400, "--eval-every", 400,
              "--eval-episodes", 1, "--checkpoint-every", 200, "--out", tmp_path / "ft", "--record", tmp_path / "online.mcap")
