@@ -24,6 +24,9 @@ LOGGERS = ("csv", "tensorboard", "wandb")  # metrics.csv is always written; the 
 DEFAULT_LOGGERS = ("csv", "tensorboard")
 WANDB_KEYS = ("project", "entity", "group", "name")
 EVAL_SEED_BASE = 10_000_000  # evaluation seeds never collide with training episodes' seeds
+# Online episodes' seeds live in the upper half of the 32-bit range: never a seed `collect` gives data (from 0, or the
+# sweep's seed·100000 + offset) nor an evaluation's, so fine-tuning meets initial states its data does not hold.
+ONLINE_SEED_BASE = 2**31
 SCRATCH_RECIPE = "paper"  # the recipe of a from-scratch finetune that names none (a checkpoint keeps its own)
 
 

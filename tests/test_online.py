@@ -29,6 +29,10 @@ def test_tiny_pipeline_collect_pretrain_finetune_evaluate(pretrained, tmp_path):
     assert cfg.recipe == "offline-to-online" and cfg.planner.mppi_trust_radius == 0.05  # the checkpoint keeps its recipe
     with open_dataset(tmp_path / "online.mcap") as rec:
         assert len(rec) == 2 and rec.metadata.policy["policy"] == "dcwm-finetune"
+        online_seeds = [rec.episode(i).info["seed"] for i in range(len(rec))]
+    with open_dataset(pretrained / "data" / "reach-v3_scripted.hdf5") as data:
+        data_seeds = [data.episode(i).info["seed"] for i in range(len(data))]
+    assert online_seeds == [2**31, 2**31 + 1] and data_seeds == [0, 1]  # online initial states are not the data's
 
     ev = run("evaluate", "--checkpoint", tmp_path / "ft", "--task", "mw/reach-v3", "--episodes", 2, "--seed", 5, "--mode", "mppi",
              "--videos", 1, "--camera", "corner2", "--video-size", 64, "--out", tmp_path / "eval")

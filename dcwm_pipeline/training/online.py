@@ -48,7 +48,7 @@ from dcwm_pipeline.envs.base import Env, EnvConfig, EnvSpec, StepResult
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.policies import RandomPolicy
 from dcwm_pipeline.rollout import batch_size_for, rollout, rollout_seeds
-from dcwm_pipeline.settings import EVAL_SEED_BASE, SCRATCH_RECIPE, FinetuneConfig, PretrainConfig
+from dcwm_pipeline.settings import EVAL_SEED_BASE, ONLINE_SEED_BASE, SCRATCH_RECIPE, FinetuneConfig, PretrainConfig
 from dcwm_pipeline.training.logger import MetricsLogger
 
 METRICS = ["env_step", "episode", "episode_return", "episode_success_any", "episode_success_final", "explore_std",
@@ -324,10 +324,16 @@ def _recorder(run: OnlineRun, resuming: bool) -> Any:
     return create_writer(fmt, record_path, md, overwrite=cfg.overwrite)
 
 
+def online_seed(seed: int, ep_index: int) -> int:
+    """The environment seed of a run's online episode `ep_index`: ONLINE_SEED_BASE + seed·10⁶ + ep_index (wrapping
+    within the upper half of the 32-bit range)."""
+    return ONLINE_SEED_BASE + (seed * 1_000_000 + ep_index) % ONLINE_SEED_BASE
+
+
 def _episode(run: OnlineRun, ep_index: int, seed_phase: int, std: float, last: dict[str, float]) -> Episode:
     """Episode `ep_index`: one of the random seed episodes from scratch, else the agent's with its updates after each
     step (after the start-up's, before the first); the updates' last metrics go into `last`."""
-    seed = run.cfg.seed * 1_000_000 + ep_index
+    seed = online_seed(run.cfg.seed, ep_index)
     if ep_index < seed_phase:
         return rollout(run.env, RandomPolicy(run.spec.act_dim), seed)
     if not run.state["stats_set"] and run.online.episodes:
