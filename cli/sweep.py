@@ -24,6 +24,8 @@ app = typer.Typer(
     help="Run tasks × seeds × stages as a grid of Ray tasks (local cores, or a cluster with --address); resumable.\n\n"
          "Example: dcwm sweep --tasks mw/reach-v3,mw/push-v3 --seeds 0,1,2 --out runs/sweep/two\n\n"
          "Example: dcwm sweep --file configs/sweep/offline-to-online.yaml --out runs/sweep/o2o\n\n"
+         "Example: dcwm sweep --tasks mw/reach-v3 --seeds 0,1 --stages finetune,evaluate --checkpoint hf://USER/NAME "
+         "--out runs/sweep/from-agent\n\n"
          "Then: dcwm sweep report runs/sweep/two",
     invoke_without_command=True,
     no_args_is_help=True,
@@ -111,7 +113,7 @@ def print_arms(report: SweepReport) -> None:
 def sweep_command(
     ctx: typer.Context,
     file: Path = typer.Option(None, "--file", "-f", help="Sweep file (YAML: tasks, seeds, stages, recipe, preset, retries, "
-                              "and per-stage options; see configs/sweep/). Flags win over it."),
+                              "arms, checkpoint, and per-stage options; see configs/sweep/). Flags win over it."),
     tasks: str = typer.Option(None, "--tasks", "-t", help="Comma-separated task ids and task sets: mw/reach-v3, dmc/walker-walk, "
                               "mt10, mt50 (= all), ml10-train, ml10-test, ml45-train, ml45-test."),
     seeds: str = typer.Option(None, "--seeds", help=f"Comma-separated seeds (default: {default_of(SweepSpec, 'seeds')})."),
@@ -121,6 +123,10 @@ def sweep_command(
     workers: int = typer.Option(None, "--workers", "-w", help="CPUs of the local Ray, one job each (default: all cores)."),
     address: str = typer.Option(None, "--address", help="Join a running Ray cluster instead of starting one: HOST:6379 "
                                 "(`ray start --head`), auto, or ray://HOST:10001 (Ray Client)."),
+    checkpoint: str = typer.Option(None, "--checkpoint", "-c", help="Start from this agent instead of a pretrain stage: a run "
+                                   "folder, a checkpoint folder or hf://USER/NAME[@REVISION] (downloaded once, before any "
+                                   "job starts). Every arm's finetune jobs fine-tune it (a from-scratch arm's aside); an "
+                                   "evaluate with no finetune before it evaluates it. E.g. --stages finetune,evaluate."),
     recipe: str = typer.Option(None, "--recipe", help="Recipe of pretrain (and of a from-scratch finetune)."),
     preset: str = typer.Option(None, "--preset", help="Size preset of pretrain (and of a from-scratch finetune)."),
     arms: str = typer.Option(None, "--arms", help="Ways from the same data and seeds to an evaluated agent, compared in the "
@@ -148,7 +154,7 @@ def sweep_command(
         raise DcwmError(f"--workers must be ≥ 1, got {workers}")
     flags = {k: v for k, v in {"tasks": split_list(tasks) if tasks else None, "seeds": split_list(seeds) if seeds else None,
                                "stages": split_list(stages) if stages else None, "recipe": recipe, "preset": preset,
-                               "retries": retries, "arms": arms}.items() if v is not None}
+                               "retries": retries, "arms": arms, "checkpoint": checkpoint}.items() if v is not None}
     if file is None and "tasks" not in flags:
         raise DcwmError("give --tasks (e.g. mw/reach-v3,mw/push-v3 or mt10) or --file SWEEP.yaml")
     spec = load_spec(file, {**parse_overrides(sweep_set), **flags}, out)

@@ -1,15 +1,19 @@
 """Agents on the Hub: `dcwm agents push` and `--checkpoint hf://USER/NAME[@REV]`, with the real huggingface_hub client
 against the local stand-in for the Hub's endpoints (tests/hub_standin.py; the real Hub is out of reach here)."""
 
+import csv
 import json
+import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
-from conftest import assert_user_error, invoke
+from conftest import assert_user_error, invoke, run
 
 from dcwm_pipeline.agent.hub import AGENT_FILES
 from dcwm_pipeline.data.hub import push
+from dcwm_pipeline.errors import DcwmError
 
 pytestmark = pytest.mark.usefixtures("isolated_hf_caches")
 
@@ -97,3 +101,72 @@ def test_bad_agent_names_revisions_and_repositories_are_one_line(hub, trained, s
     assert_user_error(invoke("agents", "push", trained / "run", "alice/agent", "--eval", other), "not the checkpoint pushed")
     assert_user_error(invoke("agents", "push", trained / "run", "not a name"), "invalid Hub agent name")
     assert_user_error(invoke("agents", "push", "hf://alice/agent", "alice/copy"), "local run or checkpoint folder")
+
+
+TINY_FINETUNE = {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200}
+
+
+def _sweep_file(tmp_path: Path, **values) -> Path:
+    """A tiny sweep of fine-tune → evaluate jobs (and the offline arm's evaluation) from a start agent."""
+    spec = {"tasks": ["mw/reach-v3"], "seeds": [0, 1], "stages": ["finetune", "evaluate"], "arms": ["default", "offline"],
+            "retries": 0, "finetune": TINY_FINETUNE,
+            "evaluate": {"episodes": 1, "baselines": False}, **values}
+    path = tmp_path / "sweep.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+@pytest.mark.slow
+def test_a_sweep_fine_tunes_and_evaluates_an_hf_agent_downloaded_once(hub, trained, tmp_path):
+    from dcwm_pipeline.sweep.report import arm_curve, build_report
+    from dcwm_pipeline.sweep.runner import prepare
+    from dcwm_pipeline.sweep.spec import load_spec
+
+    assert invoke("agents", "push", trained / "run", "alice/agent").returncode == 0
+    first = hub.state.models["alice/agent"].branches["main"]
+    assert invoke("agents", "push", trained / "run", "alice/agent").returncode == 0  # main moves on; `first` stays
+    hub.state.log.clear()
+    out = tmp_path / "sw"
+    # the step-0 evaluation left out: the offline arm's evaluation of the same agent is the curve's point at 0
+    file = _sweep_file(tmp_path, checkpoint="hf://alice/agent", finetune={**TINY_FINETUNE, "eval_at_start": False})
+    res = run("sweep", "--file", file, "--workers", 2, "--out", out)
+    assert res.returncode == 0, res.stdout + res.stderr
+    downloads = [c for c in hub.state.calls() if c.startswith("GET /alice/agent/resolve/") and c.endswith("/model.safetensors")]
+    assert len(downloads) == 1, hub.state.calls()  # once, before the jobs; six jobs read the cached copy
+
+    cached = (Path(os.environ["DCWM_CACHE"]) / "hub" / "agents" / "alice" / "agent" / "main").resolve()
+    for seed in (0, 1):
+        ft = yaml.safe_load((out / f"mw/reach-v3/{seed}/finetune/config.yaml").read_text())["finetune"]
+        assert ft["checkpoint"] == "hf://alice/agent" and not ft["from_scratch"]
+        with open(out / f"mw/reach-v3/{seed}/finetune/metrics.csv") as fh:
+            assert [r["env_step"] for r in csv.DictReader(fh) if r["eval_success_any"]] == ["200"]  # no row at 0
+        offline = json.loads((out / f"mw/reach-v3/{seed}/evaluate-offline/eval_info.json").read_text())
+        assert offline["protocol"]["online_env_steps"] == 0 and offline["checkpoint"] == "hf://alice/agent"
+        assert json.loads((out / f"mw/reach-v3/{seed}/evaluate-offline/done").read_text())["options"]["checkpoint"] == "hf://alice/agent"
+    assert (cached / "model.safetensors").read_bytes() == (trained / "run/checkpoints/last/model.safetensors").read_bytes()
+
+    report = build_report(out)
+    curve = arm_curve(report.seeds, "default", "success_any")
+    offline_result = next(s for s in report.seeds if s.arm == "offline" and s.seed == 0)
+    assert list(curve) == [0, 200] and not report.missing  # report.png's fine-tuned line starts at the offline point
+    assert curve[0]["mw/reach-v3"] == np.mean([s.success_any for s in report.seeds if s.arm == "offline"])
+    assert offline_result.online_env_steps == 0
+
+    # the same sweep from another agent (an earlier revision) is other jobs: refused where they are done
+    with pytest.raises(DcwmError, match="done with other options"):
+        prepare(load_spec(file, {"checkpoint": f"hf://alice/agent@{first}"}), out)
+
+
+def test_a_sweep_from_a_bad_agent_is_one_line_before_anything_runs(hub, trained, small_datasets, tmp_path):
+    assert invoke("agents", "push", trained / "run", "alice/agent").returncode == 0
+    push(small_datasets["hdf5"], "alice/reach-data")
+    out = tmp_path / "sw"
+    sweep = ("sweep", "--file", _sweep_file(tmp_path), "--out", out, "--checkpoint")
+    assert_user_error(invoke(*sweep, "hf://alice/agent@nope"), "revision 'nope' not found in agent alice/agent")
+    assert_user_error(invoke(*sweep, "hf://alice/reach-data"), "is a dataset, not an agent")
+    assert_user_error(invoke(*sweep, tmp_path / "nowhere"), "checkpoint not found")
+    assert_user_error(invoke(*sweep, "hf://alice/agent", "--stages", "pretrain,finetune"), "not both")
+    assert_user_error(invoke(*sweep, "hf://alice/agent", "--tasks", "dmc/walker-walk"), "cannot act in dmc/walker-walk")
+    assert_user_error(invoke("sweep", "--file", _sweep_file(tmp_path, finetune={"checkpoint": "hf://alice/agent"}), "--out", out),
+                      "the agent a sweep starts from is its own `checkpoint:`")
+    assert not out.exists()

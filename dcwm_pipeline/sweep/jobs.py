@@ -233,12 +233,13 @@ def _finetune(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[s
     from dcwm_pipeline.training.online import finetune, finetune_config
 
     resume = (job_dir / "checkpoints" / "last").exists()
-    start = {"checkpoint": upstream["result"]["run_dir"]} if upstream else {"from_scratch": True}
+    # its upstream's agent, else the sweep's checkpoint (in its options: spec.start_checkpoint), else none: from scratch
+    start = {"checkpoint": upstream["result"]["run_dir"]} if upstream else {} if options.get("checkpoint") else {"from_scratch": True}
     cfg = finetune_config(**options, **start, task=job.task, out=str(job_dir), seed=job.seed, resume=resume,
                           overwrite=not resume)
     res = finetune(cfg, on_episode=tick)
     return {"run_dir": str(Path(res["run_dir"]).resolve()), "env_steps": res["env_steps"], "episodes": res["episodes"],
-            "from_scratch": upstream is None, "resumed": resume, "evaluations": finetune_evaluations(job_dir)}
+            "from_scratch": cfg.from_scratch, "resumed": resume, "evaluations": finetune_evaluations(job_dir)}
 
 
 def _evaluate(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None,
@@ -246,13 +247,13 @@ def _evaluate(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[s
     from dcwm_pipeline.config import build
     from dcwm_pipeline.evaluation.evaluate import EvaluateConfig, evaluate
 
-    assert upstream is not None  # spec.check_options refuses an evaluate with nothing trained
-    cfg = build(EvaluateConfig, {**options, "task": job.task, "checkpoint": upstream["result"]["run_dir"], "out": str(job_dir),
-                                 "overwrite": True})
+    # its upstream's agent, else the sweep's checkpoint (in its options); spec.check_options refuses one with neither
+    checkpoint = upstream["result"]["run_dir"] if upstream else options["checkpoint"]
+    cfg = build(EvaluateConfig, {**options, "task": job.task, "checkpoint": checkpoint, "out": str(job_dir), "overwrite": True})
     info = evaluate(cfg, on_episode=tick)
     return {"aggregate": info["aggregate"], "baselines": info["baselines"], "online_env_steps": info["protocol"]["online_env_steps"],
             "episodes": [{k: e[k] for k in ("seed", "success_any", "success_final", "return")} for e in info["episodes"]],
-            "checkpoint": upstream["result"]["run_dir"]}
+            "checkpoint": checkpoint}
 
 
 STAGES: dict[str, Callable[..., dict[str, Any]]] = {"collect": _collect, "pretrain": _pretrain, "finetune": _finetune,

@@ -105,7 +105,7 @@ def _expected(out: Path) -> list[str]:
 
     raw = yaml.safe_load(path.read_text()) or {}
     spec = SweepSpec(tasks=tuple(raw.get("tasks", [])), seeds=tuple(raw.get("seeds", [])), stages=tuple(raw.get("stages", [])),
-                     pretrain=dict(raw.get("pretrain") or {}), arms=parse_arms(raw.get("arms")))
+                     pretrain=dict(raw.get("pretrain") or {}), arms=parse_arms(raw.get("arms")), checkpoint=raw.get("checkpoint"))
     return [job.key for job, _ in plan(spec, None)]
 
 
@@ -130,7 +130,8 @@ def seed_results(records: list[dict[str, Any]]) -> list[SeedResult]:
         res = r["result"]
         if r["stage"] == "finetune":
             sr.evaluations = res["evaluations"]
-            if r.get("upstream"):  # from the pretrained agent, evaluated as the offline arm (MPPI) or as bc (its prior)
+            if not res.get("from_scratch", not r.get("upstream")):  # a trained start: the sweep's pretrain or checkpoint,
+                # evaluated by the offline arm (MPPI) or as its baseline bc (the prior policy)
                 sr.start = BC_ARM if r["options"].get("act") == "policy" else "offline"
             sr.online_env_steps = max(sr.online_env_steps, int(res["env_steps"]))
             if sr.source != "evaluate" and sr.evaluations:

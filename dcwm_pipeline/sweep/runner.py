@@ -18,6 +18,7 @@ from typing import Any
 
 import yaml
 
+from dcwm_pipeline.data.hub import is_hub_path
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.sweep.jobs import (
     TEST_KILL_ENV,
@@ -190,6 +191,9 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: s
     try:
         if address and todo:
             run.blind_nodes = blind_nodes(run.out)  # then results travel in the records (transfer.py)
+            if run.blind_nodes and spec.checkpoint is not None and not is_hub_path(spec.checkpoint):
+                raise DcwmError(f"{len(run.blind_nodes)} node(s) do not see {run.out}, so nor the local checkpoint "
+                                f"{spec.checkpoint}: push it (dcwm agents push) and give it as hf://USER/NAME")
         run.workers = int(ray.cluster_resources().get("CPU", 1)) if todo else (workers or 1)
         run.overhead["ray_start_s"] = time.perf_counter() - t0
         gpus = ray.cluster_resources().get("GPU", 0.0) if todo else 0.0

@@ -12,6 +12,11 @@ folder for the arm named `default` and in `<stage>-<arm>/` for the others.
 `pretrain: {multitask: true}` pretrains one agent per seed over every task's datasets (in
 `<out>/<suite>/multitask/<seed>/pretrain/`, after all of that seed's collect jobs); each task's finetune and
 evaluate jobs then start from it, for their own task.
+
+`checkpoint: RUN | CHECKPOINT | hf://USER/NAME[@REV]` starts the sweep from an agent it did not train (one pulled or
+given), in place of a pretrain stage: every arm's finetune job (a from-scratch arm's aside) fine-tunes it, an
+evaluate job with no finetune before it evaluates it. It is read (an `hf://` agent downloaded into dcwm's cache)
+and checked once, before any job starts; the jobs then read the cached copy.
 """
 
 from __future__ import annotations
@@ -139,6 +144,9 @@ class SweepSpec:
     finetune: dict[str, Any] = field(default_factory=dict)
     evaluate: dict[str, Any] = field(default_factory=dict)
     arms: tuple[Arm, ...] = (Arm(),)  # the ways from pretrain to evaluate compared on the same data and seeds
+    # The agent the finetune and evaluate jobs start from instead of a pretrain stage: a run or checkpoint folder (kept
+    # as an absolute path) or hf://USER/NAME[@REV]; None: the sweep's own pretrain (or from scratch without one).
+    checkpoint: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -229,12 +237,29 @@ def build_spec(values: dict[str, Any], out: Path | None = None) -> SweepSpec:
     if pretrain.get("multitask") and len({t.partition("/")[0] for t in tasks}) > 1:
         raise DcwmError("pretrain.multitask trains one agent on tasks of one suite (one observation and action size); "
                         f"these are of {', '.join(sorted({t.partition('/')[0] for t in tasks}))}")
+    checkpoint = _parse_checkpoint(values.get("checkpoint"), stages)
     spec = SweepSpec(tasks=tasks, seeds=seeds, stages=stages, recipe=values.get("recipe"), preset=values.get("preset"),
                      retries=retries, collect=CollectStage(sources, stride),
                      **{s: _mapping(values.get(s), s) for s in ("pretrain", "finetune", "evaluate")},
-                     arms=parse_arms(values.get("arms")))
+                     arms=parse_arms(values.get("arms")), checkpoint=checkpoint)
     check_options(spec, out)
     return spec
+
+
+def _parse_checkpoint(value: Any, stages: tuple[str, ...]) -> str | None:
+    """The sweep's `checkpoint` as its jobs are given it: hf://… as written, a local folder as an absolute path (a
+    Ray worker need not run in this folder). A sweep starts from its pretrain stage or from this, not both."""
+    from dcwm_pipeline.data.hub import is_hub_path
+
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value.strip():
+        raise DcwmError(f"checkpoint must be a run folder, a checkpoint folder or hf://USER/NAME[@REVISION], got {value!r}")
+    if "pretrain" in stages:
+        raise DcwmError("a sweep starts from its pretrain stage or from `checkpoint` (--checkpoint), not both: drop pretrain "
+                        "from the stages (e.g. --stages finetune,evaluate), or the checkpoint")
+    value = value.strip()
+    return value if is_hub_path(value) else str(Path(value).expanduser().resolve())
 
 
 def load_spec(path: Path | None, overrides: dict[str, Any], out: Path | None = None) -> SweepSpec:
@@ -247,7 +272,9 @@ def _refuse(stage: str, options: dict[str, Any], cls: type) -> None:
     names = {f.name for f in dataclasses.fields(cls)} - MANAGED[stage]
     managed = sorted(set(options) & MANAGED[stage])
     if managed:
-        raise DcwmError(f"{stage} option(s) {', '.join(managed)} are set by the sweep for each job; remove them")
+        hint = (" (the agent a sweep starts from is its own `checkpoint:`, --checkpoint on the command line)"
+                if "checkpoint" in managed else "")
+        raise DcwmError(f"{stage} option(s) {', '.join(managed)} are set by the sweep for each job; remove them{hint}")
     unknown = sorted(set(options) - names)
     if unknown:
         raise DcwmError(f"unknown {stage} option(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
@@ -285,12 +312,35 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
             raise DcwmError(f"arm {arm.name}: {exc}" if len(spec.arms) > 1 else str(exc)) from None
     for src in spec.collect.sources:
         _check_env_and_planner("collect", src, task)
+    if spec.checkpoint is not None:
+        _check_start(spec)
     for job, up in plan(spec, out):
-        if job.stage in ("pretrain", "evaluate") and up is None:
+        if job.stage in ("pretrain", "evaluate") and up is None and start_checkpoint(spec, job, up) is None:
             need = "collect" if job.stage == "pretrain" else "pretrain or finetune"
             raise DcwmError(f"stage {job.stage} needs {need} in the stages (or already done in the sweep folder)")
         if job.stage == "pretrain" and len(extra_upstreams(spec, job, out)) != len(spec.tasks) - 1 and spec.multitask:
             raise DcwmError("a multi-task pretrain needs every task's collect in the stages (or already done in the sweep folder)")
+
+
+def _check_start(spec: SweepSpec) -> None:
+    """The sweep's start agent, read and checked once before any job starts (an hf:// agent is downloaded into the
+    cache here, so the jobs read it from there), and of the suite of every task it is to act in."""
+    from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
+
+    info = read_checkpoint_info(spec.checkpoint)
+    suite = info.env_id.partition("/")[0]
+    other = [t for t in spec.tasks if t.partition("/")[0] != suite]
+    if other:
+        raise DcwmError(f"checkpoint {spec.checkpoint} is an agent for {info.env_id}: it cannot act in {other[0]} "
+                        "(another suite, other observation and action sizes)")
+
+
+def start_checkpoint(spec: SweepSpec, job: Job, upstream: Job | None) -> str | None:
+    """The sweep's `checkpoint` for a job that starts from it: a finetune (not from scratch) or an evaluate with no
+    job of the sweep before it; None for every other job."""
+    if spec.checkpoint is None or upstream is not None or job.stage not in ("finetune", "evaluate"):
+        return None
+    return None if spec.arm(job.arm).from_scratch else spec.checkpoint
 
 
 def _check_arm(spec: SweepSpec, arm: Arm, task: str, preset: str) -> None:
@@ -390,7 +440,9 @@ def upstream_job(spec: SweepSpec, job: Job, out: Path | None) -> Job | None:
     """The job a job starts from: the nearest earlier stage of its chain that this sweep runs or that is done in `out`.
 
     collect has none; pretrain needs collect; finetune starts from pretrain (without one, or in a from-scratch arm, it
-    trains from scratch); evaluate takes the arm's fine-tuned agent, else (or in an arm without finetune) the pretrained one."""
+    trains from scratch); evaluate takes the arm's fine-tuned agent, else (or in an arm without finetune) the pretrained one.
+    With the sweep's `checkpoint`, no job is a pretrain's: where the pretrain would be, the job starts from the
+    checkpoint (start_checkpoint) and has no upstream job."""
     arm = spec.arm(job.arm)
     if spec.multitask and job.stage == "pretrain":  # its first task's collect (the others: extra_upstreams)
         first = Job(spec.tasks[0], job.seed, "collect")
@@ -398,6 +450,8 @@ def upstream_job(spec: SweepSpec, job: Job, out: Path | None) -> Job | None:
     chain = {"collect": (), "pretrain": ("collect",), "finetune": () if arm.from_scratch else ("pretrain",),
              "evaluate": ("finetune",) if arm.from_scratch else ("finetune", "pretrain") if arm.finetune else ("pretrain",)}
     for stage in chain[job.stage]:
+        if stage == "pretrain" and spec.checkpoint is not None:  # the sweep starts from its checkpoint instead
+            continue
         up = multitask_job(spec, job.seed) if stage == "pretrain" and spec.multitask else Job(job.task, job.seed, stage, job.arm)
         if _runs(spec, up, out):
             return up
@@ -436,6 +490,8 @@ def job_options(spec: SweepSpec, job: Job, upstream: Job | None) -> dict[str, An
     if job.stage == "pretrain":
         return pretrain_options(spec)
     arm = spec.arm(job.arm)
+    start = start_checkpoint(spec, job, upstream)
+    given = {"checkpoint": start} if start is not None else {}  # in `done`: another start agent is another job
     if job.stage == "finetune":
-        return {**finetune_options(spec, from_scratch=upstream is None), **arm.finetune_options}
-    return {**spec.evaluate, **arm.evaluate_options}
+        return {**finetune_options(spec, from_scratch=upstream is None and start is None), **arm.finetune_options, **given}
+    return {**spec.evaluate, **arm.evaluate_options, **given}
