@@ -178,7 +178,7 @@ def test_finetune_resume_of_a_finished_run_says_it_is_complete_and_touches_nothi
 def test_a_video_appears_only_whole_and_a_failed_one_leaves_nothing(tmp_path, monkeypatch):
     import imageio.v2 as imageio
 
-    from dcwm_pipeline.evaluation.video import read_frame_count, write_mp4
+    from dcwm_pipeline.data.video import read_frame_count, write_mp4
 
     frames = np.zeros((4, 32, 32, 3), np.uint8)
     assert read_frame_count(write_mp4(tmp_path / "ok.mp4", frames, 10)) == 4

@@ -13,7 +13,7 @@ from conftest import DCWM, assert_user_error, invoke, run
 
 from dcwm_pipeline.agent.checkpoint import load_replay_arrays, read_checkpoint_info
 from dcwm_pipeline.data import open_dataset
-from dcwm_pipeline.evaluation.video import read_frame_count
+from dcwm_pipeline.data.video import read_frame_count
 
 
 def test_tiny_pipeline_collect_pretrain_finetune_evaluate(pretrained, tmp_path):

@@ -18,6 +18,7 @@ import numpy as np
 from dcwm_pipeline import run_folder
 from dcwm_pipeline.agent.agent import POLICY_MODE, act_modes
 from dcwm_pipeline.config import to_dict
+from dcwm_pipeline.data.video import write_mp4
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.evaluation.metrics import aggregate, bootstrap_ci
@@ -27,7 +28,6 @@ from dcwm_pipeline.evaluation.plots import (
     plot_success_per_task,
     plot_training_curves,
 )
-from dcwm_pipeline.evaluation.video import write_mp4
 from dcwm_pipeline.rollout import batch_size_for, rollout_seeds
 from dcwm_pipeline.settings import EvaluateConfig
 

@@ -1,4 +1,5 @@
-"""mp4 videos of episodes (H.264 through imageio's bundled ffmpeg)."""
+"""mp4 videos of episodes' frames (H.264 through imageio's bundled ffmpeg), for evaluate's and finetune's
+evaluations."""
 
 from __future__ import annotations
 
