@@ -8,9 +8,19 @@ import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from dcwm_pipeline.channels import parse_channel
-from dcwm_pipeline.settings import SCRATCH_RECIPE, FinetuneConfig
+from dcwm_pipeline.settings import SCRATCH_RECIPE, VIDEO_CAMERA, VIDEO_SIZE, FinetuneConfig
 
-from .common import check_out_folder, console, default_of, err_console, given, key_values, note_output, split_list, user_errors
+from .common import (
+    check_out_folder,
+    console,
+    default_of,
+    err_console,
+    given,
+    key_values,
+    note_output,
+    split_list,
+    user_errors,
+)
 
 
 def _d(name: str) -> str:
@@ -39,6 +49,10 @@ def finetune_command(
                                       f"(default: the recipe's, else {_d('seed_episodes')})."),
     eval_every: int = typer.Option(None, "--eval-every", help=f"Evaluate every K env steps, and at the end (default: {_d('eval_every')})."),
     eval_episodes: int = typer.Option(None, "--eval-episodes", help=f"Episodes per evaluation (default: {_d('eval_episodes')})."),
+    eval_videos: int = typer.Option(None, "--eval-videos", help="Film the first K episodes of each evaluation: "
+                                    f"<out>/videos/<env_step>/*.mp4 (camera {VIDEO_CAMERA}, {VIDEO_SIZE} px, as `evaluate "
+                                    "--videos`), and with --logger wandb as W&B videos at that env step "
+                                    f"(default: {_d('eval_videos')})."),
     eval_at_start: bool = typer.Option(None, "--eval-at-start/--no-eval-at-start", help="With --checkpoint: evaluate "
                                        "the pretrained agent before the first online step, the learning curve's point "
                                        f"at 0 env steps (training is the same either way) (default: {_d('eval_at_start')})."),
@@ -78,7 +92,8 @@ def finetune_command(
     cfg = finetune_config(**given(task=task, checkpoint=str(checkpoint) if checkpoint else None, from_scratch=from_scratch,
                                   recipe=recipe, preset=preset, steps=steps, out=str(out) if out else None, seed=seed, device=device,
                                   offline_ratio=offline_ratio, updates_per_step=updates_per_step, act=act, seed_episodes=seed_episodes,
-                                  eval_every=eval_every, eval_episodes=eval_episodes, eval_at_start=eval_at_start,
+                                  eval_every=eval_every, eval_episodes=eval_episodes, eval_videos=eval_videos,
+                                  eval_at_start=eval_at_start,
                                   checkpoint_every=checkpoint_every,
                                   log_model_every=log_model_every, record=str(record) if record else None, resume=resume, overwrite=overwrite,
                                   datasets=tuple(dataset) if dataset else None,

@@ -28,6 +28,9 @@ EVAL_SEED_BASE = 10_000_000  # evaluation seeds never collide with training epis
 # sweep's seed·100000 + offset) nor an evaluation's, so fine-tuning meets initial states its data does not hold.
 ONLINE_SEED_BASE = 2**31
 SCRATCH_RECIPE = "paper"  # the recipe of a from-scratch finetune that names none (a checkpoint keeps its own)
+# How evaluation episodes are filmed: `evaluate --videos` unless --camera / --video-size say otherwise, and finetune's
+# in-loop evaluations (`eval_videos`; an environment without this camera: its first one).
+VIDEO_CAMERA, VIDEO_SIZE = "corner2", 256
 
 
 def check_loggers(loggers: tuple[str, ...], wandb: dict[str, Any]) -> None:
@@ -126,6 +129,9 @@ class FinetuneConfig(Settings):
     seed_episodes: int = setting(5, low=0, high=10**6)  # from scratch: random-action episodes, then a burst of one update per seed step
     eval_every: int = setting(5_000, low=1)  # env steps
     eval_episodes: int = setting(5, low=1, high=10**5)
+    # Film the first K episodes of each evaluation (<run>/videos/<env_step>/*.mp4, as `evaluate --videos` films them),
+    # logged as W&B videos at that env step with the wandb logger; 0: none.
+    eval_videos: int = setting(0, low=0, high=10**5)
     # From a checkpoint: evaluate the pretrained agent before the first online step (the row at env_step 0 of
     # metrics.csv), so the learning curve starts where offline training left it. Training is unchanged by it.
     # From scratch there is no such point: the untrained agent is not evaluated.
@@ -161,8 +167,8 @@ class EvaluateConfig(Settings):
     seed: int = setting(EVAL_SEED_BASE, low=0, high=SEED_MAX)  # episode i uses seed + i: never a seed `collect` gave the data, the same as finetune's evaluations
     baselines: bool = True  # with a checkpoint: also the prior policy and (MetaWorld) the scripted expert, same seeds
     videos: int = setting(0, low=0, high=10**5)
-    camera: str = "corner2"
-    video_size: int = setting(256, low=16, high=1024)
+    camera: str = VIDEO_CAMERA
+    video_size: int = setting(VIDEO_SIZE, low=16, high=1024)
     out: str | None = None
     device: str = "auto"
     overwrite: bool = False

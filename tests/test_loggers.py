@@ -1,6 +1,7 @@
 """--logger csv|tensorboard|wandb: a real W&B offline run is written and holds what metrics.csv holds."""
 
 import csv
+import hashlib
 import json
 
 import pytest
@@ -56,3 +57,28 @@ def test_bad_logger_options_are_one_line(small_datasets, tmp_path, flags, fragme
     for command in (("pretrain", "--dataset", small_datasets["hdf5"]), ("finetune", "--from-scratch", "--task", "mw/reach-v3")):
         assert_user_error(invoke(*command, *flags, "--out", tmp_path / "x"), fragment)
         assert not (tmp_path / "x").exists()
+
+
+def test_finetune_films_its_evaluations_and_logs_them_as_wandb_videos_at_their_env_step(pretrained, tmp_path, monkeypatch):
+    from dcwm_pipeline.data.video import read_frame_count
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    out = tmp_path / "ft"
+    result = invoke("finetune", "--checkpoint", pretrained / "pre", "--steps", "200", "--eval-every", "200", "--eval-episodes", "2",
+                    "--eval-videos", "1", "--logger", "csv,wandb", "--out", out)
+    assert result.returncode == 0, result.stderr
+    films = sorted(out.glob("videos/*/*.mp4"), key=lambda p: int(p.parent.name))
+    assert [p.relative_to(out).as_posix() for p in films] == ["videos/0/episode_000_seed10000000.mp4",
+                                                              "videos/200/episode_000_seed10000000.mp4"]  # the first of 2
+    assert all(read_frame_count(p) == 101 for p in films)  # 100 agent steps and the first frame
+    history, _ = _wandb_records(out)
+    logged = {h["_step"]: h["eval_video/videos"] for h in history if "eval_video/videos" in h}
+    assert sorted(logged) == [0, 200] and all(len(v) == 1 and v[0]["_type"] == "video-file" for v in logged.values())
+    (run_dir,) = out.glob("wandb/offline-run-*")
+    for film in films:
+        (video,) = logged[int(film.parent.name)]
+        assert video["sha256"] == hashlib.sha256(film.read_bytes()).hexdigest()  # that evaluation's mp4, as it is
+        assert (run_dir / "files" / video["path"]).read_bytes() == film.read_bytes()
+    assert_user_error(invoke("finetune", "--checkpoint", pretrained / "pre", "--eval-episodes", "2", "--eval-videos", "3",
+                             "--out", tmp_path / "x"), "--eval-videos 3 must be between 0 and --eval-episodes 2")
+    assert not (tmp_path / "x").exists()

@@ -4,6 +4,7 @@ TensorBoard and/or Weights & Biases as the run's `loggers` say; resumable withou
 W&B runs offline (a run folder under <run>/wandb/ that `wandb sync` uploads later) unless the user is logged in or
 sets WANDB_MODE; its project, entity, group and name come from `--wandb KEY=VALUE`, else W&B's own environment
 variables (WANDB_PROJECT, …), else project "dcwm" and the run folder's name. A resumed run continues the same W&B run.
+An evaluation's mp4 videos are logged to W&B as videos at the row's step.
 """
 
 from __future__ import annotations
@@ -11,10 +12,12 @@ from __future__ import annotations
 import csv
 import netrc
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 WANDB_ID_FILE = "wandb_id.txt"
+VIDEO_KEY = "eval_video"  # the W&B media key of an evaluation's videos
 
 
 class MetricsLogger:
@@ -41,7 +44,9 @@ class MetricsLogger:
         if "wandb" in loggers:
             self._wandb = _wandb_run(Path(run_dir), wandb or {}, config or {}, resume_step is not None)
 
-    def log(self, step: int, metrics: dict[str, Any]) -> None:
+    def log(self, step: int, metrics: dict[str, Any], videos: Sequence[Path] = ()) -> None:
+        """One row; `videos` (mp4 files of an evaluation at this step) go to W&B as videos beside it (TensorBoard's
+        video summaries would need moviepy: the files stay in the run folder)."""
         self._writer.writerow({"step": step, **{k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in metrics.items()}})
         self._fh.flush()
         scalars = {k: v for k, v in metrics.items() if isinstance(v, int | float) and not isinstance(v, bool)}
@@ -49,7 +54,10 @@ class MetricsLogger:
             for key, value in scalars.items():
                 self._tb.add_scalar(key, value, step)
         if self._wandb is not None:
-            self._wandb.log(scalars, step=step)
+            import wandb
+
+            media = {VIDEO_KEY: [wandb.Video(str(p), caption=Path(p).stem, format="mp4") for p in videos]} if videos else {}
+            self._wandb.log({**scalars, **media}, step=step)
 
     def close(self) -> None:
         self._fh.close()

@@ -43,12 +43,21 @@ from dcwm_pipeline.config import build_with_recipe, to_dict
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode
 from dcwm_pipeline.data.replay import Batch, ReplayBuffer, concat_batches
 from dcwm_pipeline.data.sources import LoadedDatasets, load_datasets
+from dcwm_pipeline.data.video import write_mp4
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
 from dcwm_pipeline.envs.base import Env, EnvConfig, EnvSpec, StepResult
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.policies import RandomPolicy
 from dcwm_pipeline.rollout import batch_size_for, rollout, rollout_seeds
-from dcwm_pipeline.settings import EVAL_SEED_BASE, ONLINE_SEED_BASE, SCRATCH_RECIPE, FinetuneConfig, PretrainConfig
+from dcwm_pipeline.settings import (
+    EVAL_SEED_BASE,
+    ONLINE_SEED_BASE,
+    SCRATCH_RECIPE,
+    VIDEO_CAMERA,
+    VIDEO_SIZE,
+    FinetuneConfig,
+    PretrainConfig,
+)
 from dcwm_pipeline.training.logger import MetricsLogger
 
 METRICS = ["env_step", "episode", "episode_return", "episode_success_any", "episode_success_final", "explore_std",
@@ -116,9 +125,11 @@ def mixed_batch(offline: ReplayBuffer | None, online: ReplayBuffer, size: int, r
 
 
 def check_finetune(cfg: FinetuneConfig) -> None:
-    """The options that need nothing read: where to start, the budget, the batch mix, how to act."""
+    """The options that need nothing read: where to start, the budget, the batch mix, how to act, what to film."""
     if cfg.from_scratch == (cfg.checkpoint is not None):
         raise DcwmError("give either --checkpoint RUN_OR_CKPT or --from-scratch")
+    if cfg.eval_videos > cfg.eval_episodes:
+        raise DcwmError(f"--eval-videos {cfg.eval_videos} must be between 0 and --eval-episodes {cfg.eval_episodes}")
     if cfg.datasets and cfg.offline_ratio == 0:
         raise DcwmError("--dataset mixes its episodes into the offline share of each batch; it needs --offline-ratio above 0")
     check_act(cfg.act)
@@ -156,7 +167,8 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
         agent, agent_cfg, state = run.agent, run.agent_cfg, run.state
         try:
             if cfg.eval_at_start and info is not None and not resuming:  # the learning curve's point at 0 online steps
-                logger.log(0, {"env_step": 0, "episode": 0, **_evaluate_at_start(run), "elapsed_s": time.perf_counter() - t0})
+                evaluation, videos = _evaluate_at_start(run)
+                logger.log(0, {"env_step": 0, "episode": 0, **evaluation, "elapsed_s": time.perf_counter() - t0}, videos)
             while state["env_steps"] < cfg.steps:
                 ep_index = state["episode"]
                 seed_phase = cfg.seed_episodes if cfg.from_scratch else 0
@@ -169,11 +181,12 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
                     recorder.write(episode)
                 state["env_steps"] += episode.length * run.spec.action_repeat
                 state["episode"] += 1
-                row = _row(state, episode, 1.0 if ep_index < seed_phase else std, last, t0)
+                row, videos = _row(state, episode, 1.0 if ep_index < seed_phase else std, last, t0), []
                 if state["env_steps"] >= state["next_eval"] or state["env_steps"] >= cfg.steps:  # evaluate
-                    row.update(_evaluate(run, _model_log_dir(run)))
+                    evaluation, videos = _evaluate(run, _model_log_dir(run))
+                    row.update(evaluation)
                     state["next_eval"] += cfg.eval_every
-                logger.log(state["env_steps"], row)
+                logger.log(state["env_steps"], row, videos)
                 if on_episode is not None:
                     on_episode(row)
                 if state["env_steps"] >= state["next_checkpoint"] and state["env_steps"] < cfg.steps:  # checkpoint
@@ -398,45 +411,54 @@ def _model_log_dir(run: OnlineRun) -> Path | None:
     return run.run_dir / "model_logs" / str(steps)
 
 
-def _evaluate_at_start(run: OnlineRun) -> dict[str, float]:
+def _evaluate_at_start(run: OnlineRun) -> tuple[dict[str, float], list[Path]]:
     """`_evaluate` before the first online step, leaving every random state it touches as it found it: the agent's
     generator (each episode reseeds it), the global torch streams, the planner's warm start and per-episode streams."""
     agent = run.agent
     generator = agent.generator.get_state()
     cuda = [run.device.index or 0] if run.device.type == "cuda" else []
     with torch.random.fork_rng(devices=cuda):
-        row = _evaluate(run)
+        row, videos = _evaluate(run)
     agent.generator.set_state(generator)
     agent.reset()
     agent.planner.seed_environments(None)
-    return row
+    return row, videos
 
 
-def _evaluate(run: OnlineRun, log_dir: Path | None = None) -> dict[str, float]:
-    """eval_episodes seeded episodes of the agent as it is (no exploration); with `log_dir`, one at a time with the
-    camera and the planner's picture kept (model logs). The row holds the means, the episode count (what a plot's
-    confidence interval needs) and the seconds it took."""
+def _evaluate(run: OnlineRun, log_dir: Path | None = None) -> tuple[dict[str, float], list[Path]]:
+    """eval_episodes seeded episodes of the agent as it is (no exploration), the first `eval_videos` of them filmed
+    (<run>/videos/<env_step>/); with `log_dir`, one at a time with the camera and the planner's picture kept (model
+    logs). The row holds the means, the episode count (what a plot's confidence interval needs) and the seconds it
+    took; the videos' paths come beside it."""
     cfg, spec, agent = run.cfg, run.spec, run.agent
     start = time.perf_counter()
     policy = AgentPolicy(agent, cfg.act, task=run.task)
     seeds = [EVAL_SEED_BASE + cfg.seed * 1000 + k for k in range(cfg.eval_episodes)]
+    camera = VIDEO_CAMERA if VIDEO_CAMERA in spec.cameras else spec.cameras[0]
+    filmed = cfg.eval_videos
     if log_dir is not None:
         from dcwm_pipeline.agent.model_log import PlanRecorder, log_episode
 
-        recorder, camera = PlanRecorder(policy), "corner2" if "corner2" in spec.cameras else spec.cameras[0]
+        recorder = PlanRecorder(policy)
         eps = []
         for k, seed in enumerate(seeds):
-            eps.append(rollout(run.env, recorder, seed, (camera,), 128))
+            eps.append(rollout(run.env, recorder, seed, (camera,), VIDEO_SIZE if k < filmed else 128))
             log_episode(log_dir / f"episode_{k:03d}_seed{seed}.mcap", agent, eps[-1], recorder.plans, spec, camera,
                         {"checkpoint": str(run.run_dir), "mode": cfg.act, "env_steps": run.state["env_steps"]},
                         overwrite=True)  # a resumed run redoes an evaluation its kill cut short
-    else:
-        eps = list(rollout_seeds(run.pool, lambda: make_env(spec.env_id, run.protocol), policy, seeds,
-                                 batch_size_for(run.device)))  # planned together (`rollout.batch_size_for`)
+    else:  # planned together (`rollout.batch_size_for`); only the filmed episodes render
+        def episodes(chunk: list[int], cameras: tuple[str, ...]) -> list[Episode]:
+            return list(rollout_seeds(run.pool, lambda: make_env(spec.env_id, run.protocol), policy, chunk,
+                                      batch_size_for(run.device), cameras, VIDEO_SIZE))
+
+        eps = episodes(seeds[:filmed], (camera,)) + episodes(seeds[filmed:], ())
+    folder = run.run_dir / "videos" / str(run.state["env_steps"])
+    videos = [write_mp4(folder / f"episode_{k:03d}_seed{seed}.mp4", ep.images[camera], spec.control_freq)
+              for k, (seed, ep) in enumerate(zip(seeds[:filmed], eps))]
     return {"eval_success_any": float(np.mean([e.success_any for e in eps])),
             "eval_success_final": float(np.mean([e.success_final for e in eps])),
             "eval_return": float(np.mean([e.total_return for e in eps])), "eval_episodes": len(eps),
-            "eval_s": time.perf_counter() - start}
+            "eval_s": time.perf_counter() - start}, videos
 
 
 def _checkpoint(run: OnlineRun) -> None:
