@@ -17,7 +17,16 @@ from rich.progress import (
 from dcwm_pipeline.channels import parse_channel
 from dcwm_pipeline.settings import PretrainConfig
 
-from .common import check_out_folder, console, default_of, given, key_values, note_output, split_list, user_errors
+from .common import (
+    check_out_folder,
+    console,
+    default_of,
+    given,
+    key_values,
+    note_output,
+    split_list,
+    user_errors,
+)
 
 
 def _d(name: str) -> str:

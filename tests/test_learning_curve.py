@@ -5,7 +5,6 @@ import csv
 import json
 
 import numpy as np
-import pytest
 from conftest import run
 from matplotlib.axes import Axes
 from safetensors.numpy import load_file
