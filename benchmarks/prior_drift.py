@@ -1,0 +1,87 @@
+"""Does continued training move a pretrained prior policy away from its competence? From a pretrained checkpoint,
+`--updates` of fine-tuning's joint update (world model, critic, actor every `actor_update_freq`) on a fixed buffer
+(the checkpoint's offline data, plus a fine-tuned run's online buffer with `--online`), no new env steps; then
+the prior policy's success on the evaluation seeds, before and after, for each setting given to `--arm`.
+
+    python benchmarks/prior_drift.py --checkpoint runs/sweep/weak/mw/pick-place-v3/0/pretrain \
+        --online runs/sweep/weak/mw/pick-place-v3/0/finetune --arm actor_update_freq=2 --arm actor_update_freq=1
+
+It isolates the update rule from the data the online phase brings: the same batches, in the same order, for every
+arm (one numpy stream seeded 0). Episodes: the evaluation seeds (10,000,000 + k), acting with the prior policy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import numpy as np
+import torch
+import yaml
+
+from dcwm_pipeline.agent import DCWMAgent
+from dcwm_pipeline.agent.checkpoint import load_checkpoint, load_replay_arrays, read_checkpoint_info
+from dcwm_pipeline.agent.config import load_agent_config
+from dcwm_pipeline.agent.policy import AgentPolicy
+from dcwm_pipeline.config import to_dict
+from dcwm_pipeline.data.replay import ReplayBuffer
+from dcwm_pipeline.data.sources import load_datasets
+from dcwm_pipeline.envs import make_env
+from dcwm_pipeline.rollout import rollout
+from dcwm_pipeline.settings import EVAL_SEED_BASE
+from dcwm_pipeline.training.online import mixed_batch
+
+
+def prior_success(agent: DCWMAgent, env, episodes: int) -> tuple[float, float, float]:
+    eps = [rollout(env, AgentPolicy(agent, "policy"), EVAL_SEED_BASE + k) for k in range(episodes)]
+    return (float(np.mean([e.success_any for e in eps])), float(np.mean([e.success_final for e in eps])),
+            float(np.mean([e.total_return for e in eps])))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", required=True, help="a pretrained run or checkpoint folder")
+    parser.add_argument("--online", help="a fine-tuned run whose online buffer joins the batches (offline_ratio 0.5)")
+    parser.add_argument("--arm", action="append", default=[], metavar="KEY=VALUE[,KEY=VALUE]",
+                        help="agent settings over the checkpoint's for one arm (repeatable; none: the checkpoint's own)")
+    parser.add_argument("--updates", type=int, default=3000, help="joint updates (3,000: one per env step of 3k steps)")
+    parser.add_argument("--episodes", type=int, default=50)
+    args = parser.parse_args()
+
+    info = read_checkpoint_info(args.checkpoint)
+    base_cfg = load_agent_config(info.config.preset, to_dict(info.config))
+    env = make_env(info.env_id)
+    spec = env.spec
+
+    def buffer() -> ReplayBuffer:
+        return ReplayBuffer(spec.obs_dim, spec.act_dim, base_cfg.horizon, base_cfg.n_step, base_cfg.gamma)
+
+    offline = buffer()
+    for ep in load_datasets([d["path"] for d in info.datasets], expect_dims=(spec.obs_dim, spec.act_dim)).episodes:
+        offline.add(ep)
+    online = buffer()
+    if args.online:
+        online.load_state_arrays(load_replay_arrays(args.online))
+
+    def pretrained(overrides: dict) -> DCWMAgent:
+        cfg = dataclasses.replace(base_cfg, **overrides)
+        agent = DCWMAgent(spec.obs_dim, spec.act_dim, cfg, torch.device("cpu"), seed=0)
+        return load_checkpoint(info.path, agent=agent)[0]
+
+    print(f"{info.env_id}: {offline.episodes} offline episodes, {online.episodes} online; {args.updates} updates; "
+          f"prior policy over {args.episodes} episodes: success_any / success_final (return)")
+    sa, sf, ret = prior_success(pretrained({}), env, args.episodes)
+    print(f"  {'pretrained':<32} {sa:6.0%} / {sf:4.0%} ({ret:,.0f})", flush=True)
+    for arm in args.arm or [""]:
+        overrides = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in arm.split(",") if kv)}
+        agent, rng, start = pretrained(overrides), np.random.default_rng(0), time.perf_counter()
+        for _ in range(args.updates):
+            agent.update(mixed_batch(offline, online, base_cfg.batch_size, 0.5, rng), log=False)
+        sa, sf, ret = prior_success(agent, env, args.episodes)
+        print(f"  {arm or 'checkpoint settings':<32} {sa:6.0%} / {sf:4.0%} ({ret:,.0f})   "
+              f"[{time.perf_counter() - start:.0f} s]", flush=True)
+
+
+if __name__ == "__main__":
+    main()
