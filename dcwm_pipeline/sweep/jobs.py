@@ -233,8 +233,12 @@ def _finetune(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[s
     from dcwm_pipeline.training.online import finetune, finetune_config
 
     resume = (job_dir / "checkpoints" / "last").exists()
-    # its upstream's agent, else the sweep's checkpoint (in its options: spec.start_checkpoint), else none: from scratch
-    start = {"checkpoint": upstream["result"]["run_dir"]} if upstream else {} if options.get("checkpoint") else {"from_scratch": True}
+    if upstream:  # its upstream's agent
+        start = {"checkpoint": upstream["result"]["run_dir"]}
+    elif options.get("checkpoint"):  # the sweep's checkpoint, already in its options (spec.start_checkpoint)
+        start = {}
+    else:
+        start = {"from_scratch": True}
     cfg = finetune_config(**options, **start, task=job.task, out=str(job_dir), seed=job.seed, resume=resume,
                           overwrite=not resume)
     res = finetune(cfg, on_episode=tick)
