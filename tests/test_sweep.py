@@ -214,6 +214,11 @@ def test_arms_share_collect_and_pretrain_and_start_where_they_say(tmp_path):
         [(key, jobs[key][1]) for key in (k + "collect", k + "pretrain", k + "finetune", k + "evaluate")]
     own = build_spec({**ARMS_TINY, "arms": {"default": None, "wide": {"finetune": {"overrides": {"mppi_trust_radius": 0.2}}}}})
     assert [a.name for a in own.arms] == ["default", "wide"] and own.arm("wide").finetune_options["overrides"] == {"mppi_trust_radius": 0.2}
+    # an arm run on its own, later, on the grid's folder: the shared collect and pretrain plan as before
+    alone = build_spec({**ARMS_TINY, "arms": ["prior-only"]})
+    assert [(j.key, u.key if u else None) for j, u in plan(alone, tmp_path)] == [
+        (k + "collect", None), (k + "pretrain", k + "collect"), (k + "finetune-prior-only", k + "pretrain"),
+        (k + "evaluate-prior-only", k + "finetune-prior-only")]
 
 
 @pytest.mark.parametrize("arms, message", [

@@ -50,6 +50,7 @@ ARMS: dict[str, dict[str, Any]] = {
 ARM_SETS = {"ablation": (DEFAULT_ARM, "offline", "prior-only", "scratch")}  # what each part adds, on the same data and seeds
 MULTITASK = "multitask"  # the task name of a multi-task pretrain job: <suite>/multitask
 SWEEP_PRETRAIN_KEYS = {"multitask"}  # the pretrain stage's own key; its other keys are pretrain_config's
+ARM_STAGES = ("finetune", "evaluate")  # the stages each arm runs for itself; collect and pretrain are shared
 
 
 def resolve_tasks(items: list[str] | tuple[str, ...]) -> tuple[str, ...]:
@@ -157,6 +158,10 @@ class SweepSpec:
 
     def arm(self, name: str) -> Arm:
         return next(a for a in self.arms if a.name == name)
+
+    def job_arm(self, job: Job) -> Arm:
+        """The arm a finetune or evaluate job belongs to; collect and pretrain are every arm's (the plain default)."""
+        return self.arm(job.arm) if job.stage in ARM_STAGES else Arm()
 
     @property
     def multitask(self) -> bool:
@@ -338,7 +343,7 @@ def _check_start(spec: SweepSpec) -> None:
 def start_checkpoint(spec: SweepSpec, job: Job, upstream: Job | None) -> str | None:
     """The sweep's `checkpoint` for a job that starts from it: a finetune (not from scratch) or an evaluate with no
     job of the sweep before it; None for every other job."""
-    if spec.checkpoint is None or upstream is not None or job.stage not in ("finetune", "evaluate"):
+    if spec.checkpoint is None or upstream is not None or job.stage not in ARM_STAGES:
         return None
     return None if spec.arm(job.arm).from_scratch else spec.checkpoint
 
@@ -443,7 +448,7 @@ def upstream_job(spec: SweepSpec, job: Job, out: Path | None) -> Job | None:
     trains from scratch); evaluate takes the arm's fine-tuned agent, else (or in an arm without finetune) the pretrained one.
     With the sweep's `checkpoint`, no job is a pretrain's: where the pretrain would be, the job starts from the
     checkpoint (start_checkpoint) and has no upstream job."""
-    arm = spec.arm(job.arm)
+    arm = spec.job_arm(job)
     if spec.multitask and job.stage == "pretrain":  # its first task's collect (the others: extra_upstreams)
         first = Job(spec.tasks[0], job.seed, "collect")
         return first if _runs(spec, first, out) else None
@@ -463,7 +468,7 @@ def _jobs(spec: SweepSpec, task: str, seed: int, out: Path | None) -> list[tuple
     seed's, not the task's), then each arm's finetune and evaluate."""
     jobs = [Job(task, seed, s) for s in ("collect", "pretrain") if s in spec.stages and not (s == "pretrain" and spec.multitask)]
     for arm in spec.arms:
-        jobs += [Job(task, seed, s, arm.name) for s in ("finetune", "evaluate")
+        jobs += [Job(task, seed, s, arm.name) for s in ARM_STAGES
                  if s in spec.stages and (s != "finetune" or arm.finetune)]
     return [(job, upstream_job(spec, job, out)) for job in jobs]
 
