@@ -8,6 +8,12 @@ the prior policy's success on the evaluation seeds, before and after, for each s
 
 It isolates the update rule from the data the online phase brings: the same batches, in the same order, for every
 arm (one numpy stream seeded 0). Episodes: the evaluation seeds (10,000,000 + k), acting with the prior policy.
+
+`--eval-every N` evaluates the prior every N updates: is the loss of competence a drift or a fluctuation? An arm
+with `prior_average=D` acts with the running average of the prior's weights; its live prior is evaluated beside it.
+
+    python benchmarks/prior_drift.py --checkpoint runs/sweep/weak/mw/pick-place-v3/0/pretrain \
+        --online runs/sweep/weak/mw/pick-place-v3/0/finetune --arm prior_average=0 --arm prior_average=0.998 --eval-every 500
 """
 
 from __future__ import annotations
@@ -33,10 +39,16 @@ from dcwm_pipeline.settings import EVAL_SEED_BASE
 from dcwm_pipeline.training.online import mixed_batch
 
 
-def prior_success(agent: DCWMAgent, env, episodes: int) -> tuple[float, float, float]:
-    eps = [rollout(env, AgentPolicy(agent, "policy"), EVAL_SEED_BASE + k) for k in range(episodes)]
-    return (float(np.mean([e.success_any for e in eps])), float(np.mean([e.success_final for e in eps])),
-            float(np.mean([e.total_return for e in eps])))
+def prior_success(agent: DCWMAgent, env, episodes: int, live: bool = False) -> str:
+    """success_any / success_final (return) of the prior policy acting, or of its live weights when it averages them."""
+    m = agent.model
+    average, m.prior_avg = m.prior_avg, (None if live else m.prior_avg)
+    try:
+        eps = [rollout(env, AgentPolicy(agent, "policy"), EVAL_SEED_BASE + k) for k in range(episodes)]
+    finally:
+        m.prior_avg = average
+    return (f"{np.mean([e.success_any for e in eps]):4.0%} / {np.mean([e.success_final for e in eps]):4.0%} "
+            f"({np.mean([e.total_return for e in eps]):,.0f})")
 
 
 def main() -> None:
@@ -47,6 +59,7 @@ def main() -> None:
                         help="agent settings over the checkpoint's for one arm (repeatable; none: the checkpoint's own)")
     parser.add_argument("--updates", type=int, default=3000, help="joint updates (3,000: one per env step of 3k steps)")
     parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--eval-every", type=int, default=0, help="also evaluate the prior every N updates (0: at the end only)")
     args = parser.parse_args()
 
     info = read_checkpoint_info(args.checkpoint)
@@ -71,16 +84,17 @@ def main() -> None:
 
     print(f"{info.env_id}: {offline.episodes} offline episodes, {online.episodes} online; {args.updates} updates; "
           f"prior policy over {args.episodes} episodes: success_any / success_final (return)")
-    sa, sf, ret = prior_success(pretrained({}), env, args.episodes)
-    print(f"  {'pretrained':<32} {sa:6.0%} / {sf:4.0%} ({ret:,.0f})", flush=True)
+    print(f"  {'pretrained':<31} {prior_success(pretrained({}), env, args.episodes)}", flush=True)
     for arm in args.arm or [""]:
         overrides = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in arm.split(",") if kv)}
         agent, rng, start = pretrained(overrides), np.random.default_rng(0), time.perf_counter()
-        for _ in range(args.updates):
+        for u in range(1, args.updates + 1):
             agent.update(mixed_batch(offline, online, base_cfg.batch_size, 0.5, rng), log=False)
-        sa, sf, ret = prior_success(agent, env, args.episodes)
-        print(f"  {arm or 'checkpoint settings':<32} {sa:6.0%} / {sf:4.0%} ({ret:,.0f})   "
-              f"[{time.perf_counter() - start:.0f} s]", flush=True)
+            if u == args.updates or (args.eval_every and u % args.eval_every == 0):
+                line = f"  {arm or 'checkpoint settings':<24} {u:>6} {prior_success(agent, env, args.episodes)}"
+                if agent.model.prior_avg is not None:
+                    line += f"   live weights: {prior_success(agent, env, args.episodes, live=True)}"
+                print(f"{line}   [{time.perf_counter() - start:.0f} s]", flush=True)
 
 
 if __name__ == "__main__":

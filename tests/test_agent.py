@@ -2,6 +2,7 @@
 committed fixture) loads and acts exactly as it did; a saved agent carries its format version; a newer format is
 refused in one line; an agent refuses an environment of other sizes."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -67,3 +68,48 @@ def test_an_agent_refuses_an_environment_of_other_sizes():
             agent.check_fits(env.spec)
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("prior_input", ["obs", "latent"])
+def test_acting_reads_the_averaged_prior_and_learning_trains_the_live_one(prior_input, tmp_path):
+    import torch
+    from conftest import TINY, toy_buffer
+
+    from dcwm_pipeline.agent.checkpoint import load_checkpoint
+
+    cfg = agent_config({**TINY, "prior_input": prior_input, "prior_average": 0.9, "bc_alpha": 0.1, "actor_update_freq": 1})
+    agent = DCWMAgent(6, 2, cfg, seed=0)
+    m, buf, rng = agent.model, toy_buffer(cfg), np.random.default_rng(0)
+    live, avg = m.live_prior, m.prior_avg
+    assert live is (m.obs_actor if prior_input == "obs" else m.actor)
+    expected = [p.detach().clone() for p in avg.parameters()]
+    for _ in range(3):
+        agent.update(buf.sample(16, rng))
+        expected = [e + 0.1 * (p.detach() - e) for e, p in zip(expected, live.parameters())]  # a' = a + (1 − decay)(live − a)
+    for e, a in zip(expected, avg.parameters()):
+        torch.testing.assert_close(a, e)
+    assert not any(p.requires_grad for p in avg.parameters())
+    obs = np.random.default_rng(1).normal(size=(4, 6)).astype(np.float32)
+    o = torch.as_tensor(obs)
+    feat = m.features(m.encode(o))
+    with torch.no_grad():
+        acted = torch.as_tensor(agent.act(obs, mode="policy"))
+        torch.testing.assert_close(acted, m.prior_action(o, feat))
+        assert not torch.allclose(m.prior_action(o, feat), m.prior_action(o, feat, live=True), atol=1e-4)
+
+    # A checkpoint keeps the average; one saved without it, loaded with an average, starts it at the live weights.
+    agent.save(tmp_path / "with", 3, "toy")
+    again = DCWMAgent.load(tmp_path / "with", "cpu")
+    for a, b in zip(again.model.prior_avg.parameters(), avg.parameters()):
+        torch.testing.assert_close(a, b)
+    plain = DCWMAgent(6, 2, dataclasses.replace(cfg, prior_average=0.0), seed=0)
+    plain.update(buf.sample(16, rng))
+    assert plain.model.prior_avg is None
+    plain.save(tmp_path / "plain", 1, "toy")
+    grown, _ = load_checkpoint(tmp_path / "plain", agent=DCWMAgent(6, 2, cfg, seed=0), with_training_state=False)
+    for a, b in zip(grown.model.prior_avg.parameters(), plain.model.live_prior.parameters()):
+        torch.testing.assert_close(a, b)
+    dropped, _ = load_checkpoint(tmp_path / "with", agent=DCWMAgent(6, 2, dataclasses.replace(cfg, prior_average=0.0), seed=0),
+                                 with_training_state=False)
+    with torch.no_grad():  # the average it was saved with is not what it acts with now
+        torch.testing.assert_close(dropped.model.prior_action(o, feat), dropped.model.prior_action(o, feat, live=True))

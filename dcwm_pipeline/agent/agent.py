@@ -325,7 +325,7 @@ class DCWMAgent:
         weight, task = b.get("weight"), b.get("task")
         actor_loss = self._actor_loss(m.pi(feat0, task=task), feat0, heads, b["act"][:, 0], weight, "bc_loss", task)
         if m.obs_actor is not None:  # the observation's actor head: the same loss, the same critic heads
-            a_obs = m.prior_action(b["obs"][:, 0], feat0, task)
+            a_obs = m.prior_action(b["obs"][:, 0], feat0, task, live=True)
             actor_loss = actor_loss + self._actor_loss(a_obs, feat0, heads, b["act"][:, 0], weight, "obs_bc_loss", task)
         self.actor_optim.zero_grad(set_to_none=True)
         actor_loss.backward()
@@ -333,6 +333,8 @@ class DCWMAgent:
         self.actor_optim.step()
         m.critic.requires_grad_(True)
         m.soft_update(m.actor, m.actor_target, cfg.tau)  # the policy target follows actor steps only
+        if m.prior_avg is not None:  # and the prior acting reads averages the live one's steps
+            m.soft_update(m.live_prior, m.prior_avg, 1.0 - cfg.prior_average)
         self._actor_metrics["actor_loss"] = actor_loss.detach()  # a tensor: read only when a step logs
 
     def _actor_loss(self, a: torch.Tensor, feat: torch.Tensor, heads: torch.Tensor, data_act: torch.Tensor,

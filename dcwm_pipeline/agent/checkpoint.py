@@ -304,7 +304,7 @@ def load_checkpoint(path: str | Path, device: str = "auto", agent: DCWMAgent | N
         raise DcwmError(f"{where} holds an agent of {_tasks_of(info.tasks)}, this one is of {_tasks_of(agent.tasks)}")
     try:
         weights = _finite(load_file(str(info.path / "model.safetensors"), device=str(agent.device)), f"{where}/model.safetensors")
-        agent.model.load_state_dict(weights)
+        agent.model.load_state_dict(agent.model.with_prior_average(weights))
         if with_training_state:
             state = json.loads(schema.read_text(info.path / "state.json", "state.json"))
             tensors = _finite(load_file(str(info.path / "optim.safetensors")), f"{where}/optim.safetensors")

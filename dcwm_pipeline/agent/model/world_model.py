@@ -128,6 +128,8 @@ class WorldModel(nn.Module):
         self.obs_actor = mlp(obs_dim + k, hidden, act_dim) if cfg.prior_input == "obs" else None
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        # The prior acting reads (`prior_average` > 0): a running average of the live prior's weights, never trained.
+        self.prior_avg = copy.deepcopy(self.live_prior).requires_grad_(False) if cfg.prior_average > 0 else None
         self.register_buffer("obs_mean", torch.zeros(obs_dim))
         self.register_buffer("obs_std", torch.ones(obs_dim))
         labels = (self.fsq.codes_to_indices(self.fsq.codebook).float() / (C - 1)) * 2 - 1
@@ -292,11 +294,27 @@ class WorldModel(nn.Module):
     def pi(self, feat: torch.Tensor, target: bool = False, task: torch.Tensor | None = None) -> torch.Tensor:
         return torch.tanh((self.actor_target if target else self.actor)(self.with_task(feat, task, detach=True)))
 
-    def prior_action(self, obs: torch.Tensor, feat: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
-        """The prior policy's action at a real observation (`prior_input`): from obs itself, or from its features."""
-        if self.obs_actor is None:
-            return self.pi(feat, task=task)
-        return torch.tanh(self.obs_actor(self.with_task((obs - self.obs_mean) / self.obs_std, task, detach=True)))
+    @property
+    def live_prior(self) -> nn.Module:
+        """The head the prior policy's loss trains: the observation's actor (`prior_input` obs) or the codes' actor."""
+        return self.obs_actor if self.obs_actor is not None else self.actor
+
+    def prior_action(self, obs: torch.Tensor, feat: torch.Tensor, task: torch.Tensor | None = None,
+                     live: bool = False) -> torch.Tensor:
+        """The prior policy's action at a real observation (`prior_input`): from obs itself, or from its features;
+        with the averaged weights when there are some (`prior_average`) and not `live` (the loss trains the live ones)."""
+        net = self.live_prior if live or self.prior_avg is None else self.prior_avg
+        x = feat if self.obs_actor is None else (obs - self.obs_mean) / self.obs_std
+        return torch.tanh(net(self.with_task(x, task, detach=True)))
+
+    def with_prior_average(self, weights: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """A checkpoint's weights fitted to this model's `prior_avg`: one saved without an average starts it at the
+        live prior's weights; an average this model does not keep is dropped."""
+        weights = {k: v for k, v in weights.items() if not k.startswith("prior_avg.")} if self.prior_avg is None else weights
+        if self.prior_avg is not None and not any(k.startswith("prior_avg.") for k in weights):
+            live = "obs_actor." if self.obs_actor is not None else "actor."
+            weights = {**weights, **{"prior_avg." + k[len(live):]: v for k, v in weights.items() if k.startswith(live)}}
+        return weights
 
     @staticmethod
     @torch.no_grad()
