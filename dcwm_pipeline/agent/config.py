@@ -73,10 +73,11 @@ class AgentConfig(Settings):
     # codes; `obs` the observation itself, through a second actor head trained by the same TD3+BC loss (the codes
     # still drive the later plan steps). Offline, the codes lose the gripper-object geometry precise actions need.
     prior_input: str = setting("latent", choices=("latent", "obs"))
-    # Acting reads a running average of the prior policy's weights (decay per actor step), not its latest ones: the
-    # live prior's success jumps between updates (pick-place: 93 %, 53 %, 3 %, 93 % at 500, 1,000, 1,500, 2,000
-    # updates) while learning goes on, and the planner follows it. The updates still train the live weights.
-    # 0: act with the latest weights (published).
+    # > 0: acting reads a running average of the prior policy's weights (this decay per actor step), while the updates
+    # train the live ones. On a fixed buffer the live prior's success jumps between updates (pick-place: 93 %, 53 %,
+    # 3 %, 93 % at 500, 1,000, 1,500, 2,000) and the average's holds (80–90 %); fine-tuned online with 0.998 it did
+    # not end higher (pick-place 40 % against 60 %, coffee-pull 80 % / 70 % against 80 % / 80 %), so it is off by
+    # default. 0: act with the latest weights (published).
     prior_average: float = setting(0.0, low=0, high=0.9999)
     # Weight of a behaviour-cloning loss through the encoder, in the world-model loss: the codes then keep what
     # the data's actions depend on (gripper-object geometry), which dynamics and reward alone leave coarse.
