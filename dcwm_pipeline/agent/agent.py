@@ -333,7 +333,7 @@ class DCWMAgent:
         self.actor_optim.step()
         m.critic.requires_grad_(True)
         m.soft_update(m.actor, m.actor_target, cfg.tau)  # the policy target follows actor steps only
-        if m.prior_avg is not None:  # and the prior acting reads averages the live one's steps
+        if m.prior_avg is not None:  # the averaged prior that acting reads follows the live one
             m.soft_update(m.live_prior, m.prior_avg, 1.0 - cfg.prior_average)
         self._actor_metrics["actor_loss"] = actor_loss.detach()  # a tensor: read only when a step logs
 
