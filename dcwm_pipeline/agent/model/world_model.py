@@ -295,9 +295,13 @@ class WorldModel(nn.Module):
         return torch.tanh((self.actor_target if target else self.actor)(self.with_task(feat, task, detach=True)))
 
     @property
-    def live_prior(self) -> nn.Module:
+    def live_prior_name(self) -> str:
         """The head the prior policy's loss trains: the observation's actor (`prior_input` obs) or the codes' actor."""
-        return self.obs_actor if self.obs_actor is not None else self.actor
+        return "obs_actor" if self.obs_actor is not None else "actor"
+
+    @property
+    def live_prior(self) -> nn.Module:
+        return getattr(self, self.live_prior_name)
 
     def prior_action(self, obs: torch.Tensor, feat: torch.Tensor, task: torch.Tensor | None = None,
                      live: bool = False) -> torch.Tensor:
@@ -312,7 +316,7 @@ class WorldModel(nn.Module):
         live prior's weights; an average this model does not keep is dropped."""
         weights = {k: v for k, v in weights.items() if not k.startswith("prior_avg.")} if self.prior_avg is None else weights
         if self.prior_avg is not None and not any(k.startswith("prior_avg.") for k in weights):
-            live = "obs_actor." if self.obs_actor is not None else "actor."
+            live = self.live_prior_name + "."
             weights = {**weights, **{"prior_avg." + k[len(live):]: v for k, v in weights.items() if k.startswith(live)}}
         return weights
 
