@@ -44,6 +44,8 @@ def pretrain_command(
                                f"tiny (default: {_d('preset')})."),
     steps: int = typer.Option(None, "--steps", help="Total gradient updates (a resumed run continues up to this) "
                               f"(default: {_d('epochs')} passes over the training data, within {_d('min_steps')}–{_d('max_steps')})."),
+    prior_steps: int = typer.Option(None, "--prior-steps", help="Prior-policy-only updates after the model's (0: none) "
+                                    "(default: the recipe's prior_epochs passes over the training data, at least its prior_min_steps)."),
     out: Path = typer.Option(None, "--out", "-o", help="Run folder (default runs/pretrain/<timestamp>_<suite>-<task>_<preset>_<seed>)."),
     seed: int = typer.Option(None, "--seed", help=f"Seed of the agent and of its data sampling (default: {_d('seed')})."),
     device: str = typer.Option(None, "--device", help=f"auto | cpu | cuda (default: {_d('device')})."),
@@ -80,7 +82,7 @@ def pretrain_command(
     check_out_folder(out)
     note_output(out)
 
-    cfg = pretrain_config(**given(datasets=tuple(dataset), recipe=recipe, preset=preset, steps=steps, out=str(out) if out else None,
+    cfg = pretrain_config(**given(datasets=tuple(dataset), recipe=recipe, preset=preset, steps=steps, prior_steps=prior_steps, out=str(out) if out else None,
                                   seed=seed, device=device, checkpoint_every=checkpoint_every, log_every=log_every,
                                   eval_every=eval_every, task_sampling=task_sampling, task_dim=task_dim, resume=resume, overwrite=overwrite,
                                   overrides=parse_channel("--set", agent_set, "pretrain"),

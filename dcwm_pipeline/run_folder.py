@@ -62,6 +62,12 @@ def prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool, check_resumabl
     return resuming
 
 
+def remove_if_empty(run_dir: Path) -> None:
+    """Undo `prepare_run_dir` for a run refused before it wrote anything."""
+    if run_dir.is_dir() and not any(run_dir.iterdir()):
+        run_dir.rmdir()
+
+
 def prepare_out_dir(out: Path, overwrite: bool) -> None:
     """Empty an output folder that is written whole each time (evaluate's): a non-empty one needs `overwrite`.
     The folder itself is made by its first file's writer."""

@@ -81,9 +81,10 @@ class PretrainConfig(Settings):
     epochs: float = setting(40.0, low=0, high=10**6, low_open=True)  # with steps None: updates = epochs × transitions / batch size, within [min_steps, max_steps]
     min_steps: int = setting(1000, low=1)
     max_steps: int = setting(10_000, low=1)
-    # Then prior_epochs × transitions / batch size (within [prior_min_steps, max_steps]) prior-policy-only updates on
-    # the trained model (`DCWMAgent.update_prior`, ~8× cheaper than a full update): behaviour cloning needs thousands
-    # of policy steps, far more than the actor gets alongside the model, and small datasets need them too.
+    # Then prior-policy-only updates on the trained model (`DCWMAgent.update_prior`, ~8× cheaper than a full update):
+    # behaviour cloning needs thousands of policy steps, far more than the actor gets alongside the model, and small
+    # datasets need them too. prior_steps None: prior_epochs × transitions / batch size, within [prior_min_steps, max_steps].
+    prior_steps: int | None = setting(None, low=0)
     prior_epochs: float = setting(0.0, low=0, high=10**6)
     prior_min_steps: int = setting(0, low=0)
     out: str | None = None  # default runs/pretrain/<timestamp>_<suite>-<task>_<preset>_<seed> (run_folder)

@@ -268,6 +268,7 @@ def pretrained(tmp_path_factory):
     """A tiny reach agent pretrained by the CLI (`<root>/pre`, its data in `<root>/data`), read-only for the tests."""
     root = tmp_path_factory.mktemp("pipeline")
     assert run("collect", "--episodes", 2, "--out", root / "data").returncode == 0
-    res = run("pretrain", "--dataset", root / "data" / "reach-v3_scripted.hdf5", "--preset", "tiny", "--steps", 5, "--out", root / "pre")
+    res = run("pretrain", "--dataset", root / "data" / "reach-v3_scripted.hdf5", "--preset", "tiny", "--steps", 5, "--prior-steps", 5,
+              "--out", root / "pre")
     assert res.returncode == 0, res.stderr
     return root

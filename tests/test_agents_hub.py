@@ -22,7 +22,8 @@ pytestmark = pytest.mark.usefixtures("isolated_hf_caches")
 def trained(tmp_path_factory, small_datasets):
     """A tiny pretrained run on 3 reach episodes and its evaluation (2 episodes)."""
     root = tmp_path_factory.mktemp("agent")
-    result = invoke("pretrain", "--dataset", small_datasets["hdf5"], "--preset", "tiny", "--steps", "20", "--out", root / "run")
+    result = invoke("pretrain", "--dataset", small_datasets["hdf5"], "--preset", "tiny", "--steps", "20", "--prior-steps", "5",
+                    "--out", root / "run")
     assert result.returncode == 0, result.stderr
     result = invoke("evaluate", "--checkpoint", root / "run", "--episodes", "2", "--no-baselines", "--out", root / "eval")
     assert result.returncode == 0, result.stderr

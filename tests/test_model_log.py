@@ -23,7 +23,8 @@ def logged(tmp_path_factory):
     """A tiny checkpoint evaluated twice on the same seeds: with --log-model and without."""
     root = tmp_path_factory.mktemp("model_log")
     assert run("collect", "--episodes", 2, "--format", "hdf5,mcap", "--out", root / "data").returncode == 0
-    res = run("pretrain", "--dataset", root / "data" / "reach-v3_scripted.hdf5", "--preset", "tiny", "--steps", 20, "--out", root / "pre")
+    res = run("pretrain", "--dataset", root / "data" / "reach-v3_scripted.hdf5", "--preset", "tiny", "--steps", 20, "--prior-steps", 5,
+              "--out", root / "pre")
     assert res.returncode == 0, res.stderr
     common = ("evaluate", "--checkpoint", root / "pre", "--episodes", 2, "--no-baselines", "--video-size", 32)
     res = run(*common, "--log-model", "--videos", 1, "--out", root / "logged")

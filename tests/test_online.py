@@ -138,6 +138,9 @@ def test_bad_evaluate_and_finetune_input(pretrained, tmp_path):
     assert_user_error(invoke("finetune", "--from-scratch", "--out", tmp_path / "l"), "--from-scratch needs --task")
     assert_user_error(invoke("finetune", "--from-scratch", "--task", "mw/reach-v3", "--recipe", "nope", "--out", tmp_path / "m"),
                       "unknown recipe 'nope'")
+    assert_user_error(invoke("finetune", "--checkpoint", ckpt, "--set", "latent_dimm=8", "--out", tmp_path / "n"),
+                      "unknown config key(s) latent_dimm")
+    assert not any((tmp_path / k).exists() for k in "fgklmn")  # refused before a run folder is made
 
 
 def test_a_widening_trust_region_is_kept_in_checkpoints_and_resumes(pretrained, tmp_path):

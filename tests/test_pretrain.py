@@ -1,6 +1,7 @@
 """`dcwm pretrain`: checkpoints, resume after SIGKILL, the agent API, and bad input."""
 
 import csv
+import dataclasses
 import os
 import signal
 import subprocess
@@ -61,7 +62,7 @@ def test_save_then_load_gives_identical_actions(tmp_path, small_datasets):
 @pytest.mark.slow
 def test_resume_after_sigkill_continues_step_count_metrics_and_results(tmp_path, small_datasets):
     args = ["pretrain", "--dataset", str(small_datasets["hdf5"]), "--preset", "tiny", "--checkpoint-every", "10",
-            "--log-every", "5", "--eval-every", "1000", "--seed", "3"]
+            "--log-every", "5", "--eval-every", "1000", "--seed", "3", "--prior-steps", "5"]
     reference = run(*args, "--steps", "60", "--out", str(tmp_path / "ref"))
     assert reference.returncode == 0, reference.stderr
     proc = subprocess.Popen([*DCWM, *args, "--steps", "100000", "--out", str(tmp_path / "killed")],
@@ -105,10 +106,9 @@ def _write(path, episodes, obs_dim=39, nan=False):
     return path
 
 
-@pytest.mark.slow
 def test_bad_pretrain_input_is_one_line_and_exit_2(tmp_path, small_datasets):
     good = str(small_datasets["hdf5"])
-    base = ["pretrain", "--preset", "tiny", "--steps", "2"]
+    base = ["pretrain", "--preset", "tiny", "--steps", "2", "--prior-steps", "2"]
     other = _write(tmp_path / "other.hdf5", 2, obs_dim=12)
     empty = _write(tmp_path / "empty.hdf5", 0)
     nan = _write(tmp_path / "nan.hdf5", 2, nan=True)
@@ -125,6 +125,7 @@ def test_bad_pretrain_input_is_one_line_and_exit_2(tmp_path, small_datasets):
     assert invoke(*base, "--dataset", good, "--out", str(tmp_path / "f"), "--overwrite").returncode == 0
     if not __import__("torch").cuda.is_available():
         assert_user_error(invoke(*base, "--dataset", good, "--out", str(tmp_path / "h"), "--device", "cuda"), "no CUDA device")
+    assert not any((tmp_path / k).exists() for k in "abcdegh")  # refused before a run folder is made
 
 
 def test_corrupt_checkpoint_is_a_user_error(tmp_path, small_datasets):
@@ -160,7 +161,8 @@ def test_prior_epochs_train_only_the_prior_policy_after_the_model_and_run_once(t
 
 
 def test_prior_steps_scale_with_the_data_within_a_floor_and_the_cap():
-    """Policy-only updates: prior_epochs passes over the data, at least prior_min_steps, at most max_steps; none unless asked."""
+    """Policy-only updates: prior_epochs passes over the data, at least prior_min_steps, at most max_steps; none unless asked;
+    exactly prior_steps where given."""
     from dcwm_pipeline.training.offline import prior_steps
 
     cfg = PretrainConfig(datasets=("x",), prior_epochs=150.0, prior_min_steps=5000, max_steps=10_000)
@@ -168,3 +170,5 @@ def test_prior_steps_scale_with_the_data_within_a_floor_and_the_cap():
     assert prior_steps(cfg, 12_000, 256) == 7031  # more data: more passes' worth
     assert prior_steps(cfg, 100_000, 256) == 10_000  # the cap
     assert prior_steps(PretrainConfig(datasets=("x",)), 100_000, 256) == 0
+    assert prior_steps(dataclasses.replace(cfg, prior_steps=7), 100_000, 256) == 7  # --prior-steps: as asked
+    assert prior_steps(dataclasses.replace(cfg, prior_steps=0), 3_600, 256) == 0

@@ -19,7 +19,7 @@ from dcwm_pipeline.sweep.spec import STAGES, build_spec, job_options, load_spec,
 from dcwm_pipeline.sweep.transfer import FILES_KEY, unpack
 
 TINY = {"tasks": ["mw/reach-v3", "mw/push-v3"], "seeds": [0, 1], "preset": "tiny", "retries": 2,
-        "collect": {"episodes": 2}, "pretrain": {"steps": 10},
+        "collect": {"episodes": 2}, "pretrain": {"steps": 10, "prior_steps": 5},
         "finetune": {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200},
         "evaluate": {"episodes": 1, "baselines": False}}
 KILLED = "mw/push-v3/1/pretrain"

@@ -113,7 +113,9 @@ def split_replays(data: LoadedDatasets, cfg: PretrainConfig, agent_cfg: AgentCon
 
 
 def prior_steps(cfg: PretrainConfig, transitions: int, batch_size: int) -> int:
-    """The number of policy-only updates after the model's."""
+    """The number of policy-only updates after the model's: as asked, else set by the data's size."""
+    if cfg.prior_steps is not None:
+        return cfg.prior_steps
     return int(min(cfg.max_steps, max(cfg.prior_min_steps, round(cfg.prior_epochs * transitions / batch_size))))
 
 
@@ -136,6 +138,9 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
     md = data.metadata
     label = md.env_id if len(data.tasks) == 1 else f"{md.env_id.partition('/')[0]}/{len(data.tasks)}tasks"
     run_dir = run_folder.run_dir(cfg.out, "pretrain", label, cfg.preset, cfg.seed)
+    device = resolve_device(cfg.device)  # these two refuse (no CUDA; data too short for a horizon) before a folder is made
+    rng = np.random.default_rng(cfg.seed)
+    replays = split_replays(data, cfg, agent_cfg, rng)
 
     start_step, prior_done = 0, False
     if run_folder.prepare_run_dir(run_dir, cfg.resume, cfg.overwrite, resolve_checkpoint):
@@ -149,13 +154,10 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
         start_step = info.step
         prior_done = bool(info.extra.get("prior_steps_done"))  # the last save came after the policy-only updates
 
-    rng = np.random.default_rng(cfg.seed)
-    replays = split_replays(data, cfg, agent_cfg, rng)
     train, heldout = replays.train, replays.heldout
     total_steps = cfg.steps or auto_steps(cfg, len(train), agent_cfg.batch_size)
     n_prior = prior_steps(cfg, len(train), agent_cfg.batch_size)
 
-    device = resolve_device(cfg.device)
     agent = DCWMAgent(md.obs_dim, md.act_dim, agent_cfg, device, seed=cfg.seed, tasks=replays.tasks)
     if agent_cfg.obs_norm:
         mean, std = train.obs_stats()

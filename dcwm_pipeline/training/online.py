@@ -147,8 +147,10 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     if cfg.datasets:  # read (and checked to be this task's) before a folder is made
         few_shot = load_datasets(list(cfg.datasets), expect_env=f"{prefix}/{task}",
                                  expect_dims=(info.obs_dim, info.act_dim) if info else None)
+    agent_cfg = _agent_config(cfg, info)  # a bad --set or recipe is refused before a folder is made
     kind = "scratch" if cfg.from_scratch else "finetune"
     run_dir = run_folder.run_dir(cfg.out, "finetune", f"{prefix}/{task}", kind, cfg.seed)
+    fresh = not run_dir.exists()
     resuming = run_folder.prepare_run_dir(run_dir, cfg.resume, cfg.overwrite, resolve_checkpoint)
     if resuming:
         done = check_resumable(run_dir)
@@ -159,7 +161,12 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     env = make_env(f"{prefix}/{task}", protocol)
     pool = [env]  # and the environments of batched evaluations, made when first needed
     try:
-        run = _set_up(cfg, info, env, pool, protocol, run_dir, resuming, few_shot)
+        try:
+            run = _set_up(cfg, info, agent_cfg, env, pool, protocol, run_dir, resuming, few_shot)
+        except DcwmError:  # e.g. a checkpoint that does not fit the task: no empty run folder left behind
+            if fresh:
+                run_folder.remove_if_empty(run_dir)
+            raise
         logger = MetricsLogger(run_dir, METRICS, resume_step=run.state["env_steps"] if resuming else None, loggers=cfg.loggers,
                                wandb=cfg.wandb, config=yaml.safe_load((run_dir / "config.yaml").read_text()))
         recorder = _recorder(run, resuming)
@@ -243,16 +250,25 @@ def _resumed_protocol(cfg: FinetuneConfig, prefix: str, run_dir: Path, trained: 
     return protocol
 
 
-def _set_up(cfg: FinetuneConfig, info: CheckpointInfo | None, env: Env, pool: list[Env], protocol: EnvConfig, run_dir: Path,
-            resuming: bool, few_shot: LoadedDatasets | None = None) -> OnlineRun:
+def _agent_config(cfg: FinetuneConfig, info: CheckpointInfo | None) -> AgentConfig:
+    """The run's agent settings: a pretrained agent's (its recipe kept) or the preset's and recipe's, --set over them."""
+    if info is None:
+        return load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe or SCRATCH_RECIPE)
+    if cfg.recipe is not None and cfg.recipe != info.config.recipe:
+        raise DcwmError(f"{cfg.checkpoint} was pretrained with the {info.config.recipe!r} recipe; a checkpoint keeps its "
+                        "recipe (change single settings with --set)")
+    return load_agent_config(info.config.preset, {**to_dict(info.config), **cfg.overrides})
+
+
+def _set_up(cfg: FinetuneConfig, info: CheckpointInfo | None, agent_cfg: AgentConfig, env: Env, pool: list[Env],
+            protocol: EnvConfig, run_dir: Path, resuming: bool, few_shot: LoadedDatasets | None = None) -> OnlineRun:
     """The agent (from the checkpoint, or new), its offline data, the online buffer and the loop state; a resumed
     run's from its last checkpoint. Then the run's config.yaml."""
     spec, device = env.spec, resolve_device(cfg.device)
     offline, datasets = None, []
     if info is not None:
-        agent_cfg, agent, offline, datasets = _load_pretrained(cfg, info, spec, device)
+        agent, offline, datasets = _load_pretrained(cfg, info, agent_cfg, spec, device)
     else:
-        agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe or SCRATCH_RECIPE)
         agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed)
     task = agent.task_index(spec.env_id) if agent.tasks is not None else None
     if few_shot is not None:  # --dataset: this task's episodes join the offline share
@@ -278,16 +294,12 @@ def _buffer(spec: EnvSpec, agent_cfg: AgentConfig, task: int | None = None) -> R
     return ReplayBuffer(spec.obs_dim, spec.act_dim, agent_cfg.horizon, agent_cfg.n_step, agent_cfg.gamma, task)
 
 
-def _load_pretrained(cfg: FinetuneConfig, info: CheckpointInfo, spec: EnvSpec, device: torch.device
-                     ) -> tuple[AgentConfig, DCWMAgent, ReplayBuffer | None, list[dict[str, Any]]]:
-    """The pretrained agent (its recipe kept, --set over its settings), the offline data it was trained on (a buffer
+def _load_pretrained(cfg: FinetuneConfig, info: CheckpointInfo, agent_cfg: AgentConfig, spec: EnvSpec, device: torch.device
+                     ) -> tuple[DCWMAgent, ReplayBuffer | None, list[dict[str, Any]]]:
+    """The pretrained agent with `agent_cfg` (`_agent_config`), the offline data it was trained on (a buffer
     of it, None when --offline-ratio is 0 or it has none) and their records. A multi-task agent is for `spec`'s task:
     its vocabulary grows by it when it is new, and its offline data is that task's datasets alone."""
     check_fits(info, spec, cfg.checkpoint)
-    if cfg.recipe is not None and cfg.recipe != info.config.recipe:
-        raise DcwmError(f"{cfg.checkpoint} was pretrained with the {info.config.recipe!r} recipe; a checkpoint keeps its "
-                        "recipe (change single settings with --set)")
-    agent_cfg = load_agent_config(info.config.preset, {**to_dict(info.config), **cfg.overrides})
     agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed, tasks=info.tasks)
     agent, _ = load_checkpoint(info.path, agent=agent)
     records = info.datasets
@@ -301,7 +313,7 @@ def _load_pretrained(cfg: FinetuneConfig, info: CheckpointInfo, spec: EnvSpec, d
         offline = _buffer(spec, agent_cfg, task)
         for ep in data.episodes:
             offline.add(ep)
-    return agent_cfg, agent, offline, info.datasets
+    return agent, offline, info.datasets
 
 
 
