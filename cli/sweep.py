@@ -132,7 +132,8 @@ def sweep_command(
     arms: str = typer.Option(None, "--arms", help="Ways from the same data and seeds to an evaluated agent, compared in the "
                              "report: ablation (= default,offline,prior-only,scratch) or a comma-separated list of them. default: "
                              "fine-tune the pretrained agent as the defaults do; offline: evaluate it before any online step (MPPI; "
-                             "its prior-policy row is behaviour cloning); prior-only: fine-tune and act with the prior policy, no "
+                             "its prior-policy row is behaviour cloning); bc: behaviour cloning alone (the pretrained agent's prior policy, no plans: "
+                             "the cheap way to add seeds to it); prior-only: fine-tune and act with the prior policy, no "
                              "planning; scratch: train from scratch (recipe paper) for the same online budget. A sweep file's "
                              "`arms:` may define others."),
     retries: int = typer.Option(None, "--retries", help=f"Runs again a failed or killed job this many times (default: {default_of(SweepSpec, 'retries')})."),

@@ -214,6 +214,9 @@ def test_arms_share_collect_and_pretrain_and_start_where_they_say(tmp_path):
         [(key, jobs[key][1]) for key in (k + "collect", k + "pretrain", k + "finetune", k + "evaluate")]
     own = build_spec({**ARMS_TINY, "arms": {"default": None, "wide": {"finetune": {"overrides": {"mppi_trust_radius": 0.2}}}}})
     assert [a.name for a in own.arms] == ["default", "wide"] and own.arm("wide").finetune_options["overrides"] == {"mppi_trust_radius": 0.2}
+    bc = build_spec({**ARMS_TINY, "arms": ["bc"]})  # behaviour cloning alone: the pretrained agent's prior policy
+    assert [(j.key, u.key if u else None, job_options(bc, j, u)) for j, u in plan(bc, tmp_path)][2:] == [
+        (k + "evaluate-bc", k + "pretrain", {"episodes": 1, "mode": "policy", "baselines": False})]
     # an arm run on its own, later, on the grid's folder: the shared collect and pretrain plan as before
     alone = build_spec({**ARMS_TINY, "arms": ["prior-only"]})
     assert [(j.key, u.key if u else None) for j, u in plan(alone, tmp_path)] == [
@@ -238,7 +241,8 @@ def test_bad_arms_are_one_line_errors_before_anything_runs(arms, message):
 @pytest.mark.slow
 def test_an_ablation_sweep_reports_every_arm_with_rliable_aggregates(tmp_path):
     out = tmp_path / "arms"
-    res = run("sweep", "--file", _yaml(tmp_path, {**ARMS_TINY, "arms": None}), "--arms", "ablation", "--workers", 2, "--out", out)
+    res = run("sweep", "--file", _yaml(tmp_path, {**ARMS_TINY, "arms": None}), "--arms", "default,offline,prior-only,scratch,bc",
+              "--workers", 2, "--out", out)
     assert res.returncode == 0, res.stderr
     assert "P(default > arm)" in res.stdout and "bc" in res.stdout
     ev = json.loads((out / "mw/reach-v3/0/evaluate-prior-only/eval_info.json").read_text())
@@ -248,7 +252,9 @@ def test_an_ablation_sweep_reports_every_arm_with_rliable_aggregates(tmp_path):
     report = build_report(out)
     a = report.arms
     assert a.names == ["bc", "offline", "prior-only", "default", "scratch", "expert"] and not report.missing
-    prior = offline["baselines"]["prior policy"]
+    prior = offline["baselines"]["prior policy"]  # the offline arm's baseline is what the bc arm measures on its own
+    bc = json.loads((out / "mw/reach-v3/0/evaluate-bc/eval_info.json").read_text())
+    assert bc["mode"] == "policy" and not bc["baselines"] and bc["aggregate"]["return_mean"] == prior["return_mean"]
     assert a.rows[0]["bc.success_any"] == prior["success_any"] and a.rows[0]["bc.final_return"] == prior["return_mean"]
     assert a.rows[0]["expert.success_any"] == 1.0  # the scripted expert reaches on reach
     assert set(a.improvement) == {f"{n}.{m}" for n in a.names if n != "default" for m in ("success_any", "success_final", "final_return")}

@@ -24,7 +24,7 @@ from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.evaluation.metrics import bootstrap_ci
 from dcwm_pipeline.sweep.spec import DEFAULT_ARM, MULTITASK, SweepSpec, parse_arms, plan
 
-BC_ARM, EXPERT_ARM = "bc", "expert"  # the arms read from an evaluation's baselines (see seed_results)
+BC_ARM, EXPERT_ARM = "bc", "expert"  # the arms also read from an evaluation's baselines (see seed_results)
 ARM_ORDER = (BC_ARM, "offline", "prior-only", DEFAULT_ARM, "scratch", EXPERT_ARM)  # columns; other arms after these
 METRICS = ("success_any", "success_final", "final_return")
 # In report.png: the references drawn as levels (line styles), and the names arms are shown by.
@@ -113,7 +113,8 @@ def seed_results(records: list[dict[str, Any]]) -> list[SeedResult]:
     """One result per (task, seed, arm): the arm's evaluate stage, else its fine-tuning's last evaluation.
 
     An evaluation of the pretrained agent (0 online steps) with baselines also gives the behaviour-cloning arm (its
-    prior policy, `bc`); any evaluation's scripted-expert baseline gives the `expert` arm (the same seeds)."""
+    prior policy, `bc`) where the `bc` arm did not run; any evaluation's scripted-expert baseline gives the `expert`
+    arm (the same seeds)."""
     by: dict[tuple[str, int, str], SeedResult] = {}
 
     def result(task: str, seed: int, arm: str) -> SeedResult:

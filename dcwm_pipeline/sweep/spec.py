@@ -44,6 +44,7 @@ DEFAULT_ARM = "default"  # the arm a sweep without `arms` runs: the stages' own 
 ARMS: dict[str, dict[str, Any]] = {
     DEFAULT_ARM: {},  # fine-tune the pretrained agent with the defaults (MPPI in the trust region), evaluate it
     "offline": {"finetune": False},  # evaluate the pretrained agent: MPPI offline; its prior-policy row is behaviour cloning
+    "bc": {"finetune": False, "evaluate": {"mode": "policy", "baselines": False}},  # behaviour cloning alone: no plans, cheap
     "prior-only": {"finetune": {"act": "policy"}, "evaluate": {"mode": "policy", "baselines": False}},  # no planning at all
     "scratch": {"from_scratch": True, "finetune": {"recipe": "paper"}, "evaluate": {"baselines": False}},  # no offline data
 }
