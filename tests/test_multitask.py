@@ -311,3 +311,29 @@ def test_a_multitask_sweep_runs_and_reports_each_task_from_the_shared_pretrain(t
         assert ev["result"]["checkpoint"] == pre["result"]["run_dir"]
     report = build_report(tmp_path / "mt")
     assert [r["task"] for r in report.rows] == sorted(TASKS) and not report.missing
+
+
+@pytest.mark.slow
+def test_a_sweep_from_a_multitask_checkpoint_fine_tunes_a_new_task_on_its_own_few_shot_collect(two_task_run, tmp_path):
+    """ML10's few-shot protocol as one sweep: --checkpoint <multi-task agent>, stages collect,finetune,evaluate: each
+    task's collected episodes join its fine-tune's batches (finetune --dataset); the from-scratch arm gets none."""
+    from dcwm_pipeline.sweep.runner import run_sequential
+    from dcwm_pipeline.sweep.spec import build_spec, job_options, plan
+
+    new = "mw/button-press-v3"
+    spec = build_spec({"tasks": [new], "seeds": [0], "stages": ["collect", "finetune", "evaluate"], "retries": 0,
+                       "checkpoint": str(two_task_run), "collect": {"episodes": 2},
+                       "finetune": {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200},
+                       "evaluate": {"episodes": 1, "baselines": False},
+                       "arms": {"default": None, "scratch": {"from_scratch": True, "finetune": {"recipe": "paper", "preset": "tiny"}}}})
+    k = f"{new}/0/"
+    jobs = {j.key: (u.key if u else None, job_options(spec, j, u)) for j, u in plan(spec, tmp_path / "sw")}
+    assert jobs[k + "finetune"][0] == k + "collect" and jobs[k + "finetune"][1]["checkpoint"] == str(two_task_run.resolve())
+    assert jobs[k + "finetune-scratch"][0] is None and "checkpoint" not in jobs[k + "finetune-scratch"][1]
+    run = run_sequential(spec, tmp_path / "sw")
+    assert [j.state for j in run.jobs] == ["done"] * 5, [(j.job.key, j.state, j.error) for j in run.jobs]
+    collected = json.loads((tmp_path / "sw" / k / "collect" / "done").read_text())["result"]["datasets"]
+    info = read_checkpoint_info(tmp_path / "sw" / k / "finetune")
+    assert info.tasks.ids == (*TASKS, new) and [d["env_id"] for d in info.datasets] == [*TASKS, new]
+    assert [d["path"] for d in info.datasets][-1] == collected[0]  # the few shots are the sweep's own collect
+    assert read_checkpoint_info(tmp_path / "sw" / k / "finetune-scratch").datasets == []

@@ -233,12 +233,15 @@ def _finetune(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[s
     from dcwm_pipeline.training.online import finetune, finetune_config
 
     resume = (job_dir / "checkpoints" / "last").exists()
-    if upstream:  # its upstream's agent
+    if upstream and upstream["stage"] == "collect":  # the sweep's checkpoint, with the task's episodes (few-shot)
+        start = {"datasets": (*options.get("datasets", ()), *upstream["result"]["datasets"])}
+    elif upstream:  # its upstream's agent
         start = {"checkpoint": upstream["result"]["run_dir"]}
     elif options.get("checkpoint"):  # the sweep's checkpoint, already in its options (spec.start_checkpoint)
         start = {}
     else:
         start = {"from_scratch": True}
+    options = {k: v for k, v in options.items() if k not in start}
     cfg = finetune_config(**options, **start, task=job.task, out=str(job_dir), seed=job.seed, resume=resume,
                           overwrite=not resume)
     res = finetune(cfg, on_episode=tick)

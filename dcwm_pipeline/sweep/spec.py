@@ -342,9 +342,9 @@ def _check_start(spec: SweepSpec) -> None:
 
 
 def start_checkpoint(spec: SweepSpec, job: Job, upstream: Job | None) -> str | None:
-    """The sweep's `checkpoint` for a job that starts from it: a finetune (not from scratch) or an evaluate with no
-    job of the sweep before it; None for every other job."""
-    if spec.checkpoint is None or upstream is not None or job.stage not in ARM_STAGES:
+    """The sweep's `checkpoint` for a job that starts from it: a finetune (not from scratch; with or without its
+    task's collect as few-shot data) or an evaluate with no job of the sweep before it; None for every other job."""
+    if spec.checkpoint is None or job.stage not in ARM_STAGES or (upstream is not None and upstream.stage != "collect"):
         return None
     return None if spec.arm(job.arm).from_scratch else spec.checkpoint
 
@@ -448,12 +448,14 @@ def upstream_job(spec: SweepSpec, job: Job, out: Path | None) -> Job | None:
     collect has none; pretrain needs collect; finetune starts from pretrain (without one, or in a from-scratch arm, it
     trains from scratch); evaluate takes the arm's fine-tuned agent, else (or in an arm without finetune) the pretrained one.
     With the sweep's `checkpoint`, no job is a pretrain's: where the pretrain would be, the job starts from the
-    checkpoint (start_checkpoint) and has no upstream job."""
+    checkpoint (start_checkpoint); a finetune's upstream is then the task's collect, whose episodes it mixes into its
+    batches (few-shot, `finetune --dataset`), or none."""
     arm = spec.job_arm(job)
     if spec.multitask and job.stage == "pretrain":  # its first task's collect (the others: extra_upstreams)
         first = Job(spec.tasks[0], job.seed, "collect")
         return first if _runs(spec, first, out) else None
-    chain = {"collect": (), "pretrain": ("collect",), "finetune": () if arm.from_scratch else ("pretrain",),
+    start = ("collect",) if spec.checkpoint is not None else ("pretrain",)
+    chain = {"collect": (), "pretrain": ("collect",), "finetune": () if arm.from_scratch else start,
              "evaluate": ("finetune",) if arm.from_scratch else ("finetune", "pretrain") if arm.finetune else ("pretrain",)}
     for stage in chain[job.stage]:
         if stage == "pretrain" and spec.checkpoint is not None:  # the sweep starts from its checkpoint instead
