@@ -337,3 +337,19 @@ def test_a_sweep_from_a_multitask_checkpoint_fine_tunes_a_new_task_on_its_own_fe
     assert info.tasks.ids == (*TASKS, new) and [d["env_id"] for d in info.datasets] == [*TASKS, new]
     assert [d["path"] for d in info.datasets][-1] == collected[0]  # the few shots are the sweep's own collect
     assert read_checkpoint_info(tmp_path / "sw" / k / "finetune-scratch").datasets == []
+
+
+def test_the_ml10_sweep_file_runs_each_test_task_three_ways(two_task_run):
+    """configs/sweep/ml10.yaml: ML10's 5 test tasks; from a given agent with the few shots (a) and from scratch (c);
+    with a pretrain of their own on the same episodes (b)."""
+    from dcwm_pipeline.envs.task_sets import resolve_tasks
+    from dcwm_pipeline.sweep.spec import load_spec, plan
+
+    ml10 = Path(__file__).parents[1] / "configs" / "sweep" / "ml10.yaml"
+    given = load_spec(ml10, {"checkpoint": str(two_task_run)})
+    assert given.tasks == resolve_tasks(["ml10-test"]) and len(given.tasks) == 5
+    assert {(j.stage, j.arm, u.stage if u else None) for j, u in plan(given, None)} == {
+        ("collect", "default", None), ("finetune", "default", "collect"), ("finetune", "scratch", None)}
+    single = load_spec(ml10, {"stages": "collect,pretrain,finetune", "arms": "default"})
+    assert {(j.stage, u.stage if u else None) for j, u in plan(single, None)} == {
+        ("collect", None), ("pretrain", "collect"), ("finetune", "pretrain")}
