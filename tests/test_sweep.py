@@ -202,7 +202,10 @@ def test_arms_share_collect_and_pretrain_and_start_where_they_say(tmp_path):
     jobs = {job.key: (up.key if up else None, job_options(spec, job, up)) for job, up in plan(spec, tmp_path)}
     k = "mw/reach-v3/0/"
     assert list(jobs) == [k + s for s in ("collect", "pretrain", "finetune", "evaluate", "evaluate-offline",
-                                          "finetune-prior-only", "evaluate-prior-only", "finetune-scratch", "evaluate-scratch")]
+                                          "finetune-prior-only", "evaluate-prior-only", "finetune-scratch", "evaluate-scratch",
+                                          "evaluate-default-policy")]  # after the finetune it evaluates, whatever the arms' order
+    # the default arm's own fine-tuned agent, acting with its prior policy: no fine-tune of its own
+    assert jobs[k + "evaluate-default-policy"] == (k + "finetune", {"episodes": 1, "mode": "policy", "baselines": False})
     assert jobs[k + "evaluate-offline"][0] == k + "pretrain"  # the pretrained agent, before any online step
     assert jobs[k + "finetune-prior-only"] == (k + "pretrain", {**ARMS_TINY["finetune"], "act": "policy"})
     assert jobs[k + "evaluate-prior-only"] == (k + "finetune-prior-only", {"episodes": 1, "mode": "policy", "baselines": False})
@@ -232,6 +235,10 @@ def test_arms_share_collect_and_pretrain_and_start_where_they_say(tmp_path):
     ({"bad/name": {}}, "letters, digits"),
     ({"default": None, "x": {"finetune": {"act": "plan"}}}, "arm x: --act must be"),
     ({"default": None, "x": {"evaluate": {"mode": "mppi", "bogus": 1}}}, "arm x: unknown evaluate option(s) bogus"),
+    ({"x": {"agent_of": "x"}}, "agent_of names another arm"),
+    ({"default": None, "x": {"agent_of": "default", "finetune": {}}}, "agent_of names another arm"),
+    (["default-policy"], "arm default-policy evaluates arm default's fine-tuned agent: run that arm too (--arms default,default-policy)"),
+    ({"offline": None, "x": {"agent_of": "offline"}}, "arm x evaluates arm offline's fine-tuned agent"),  # offline fine-tunes nothing
 ])
 def test_bad_arms_are_one_line_errors_before_anything_runs(arms, message):
     with pytest.raises(DcwmError, match=re.escape(message)):
@@ -241,8 +248,8 @@ def test_bad_arms_are_one_line_errors_before_anything_runs(arms, message):
 @pytest.mark.slow
 def test_an_ablation_sweep_reports_every_arm_with_rliable_aggregates(tmp_path):
     out = tmp_path / "arms"
-    res = run("sweep", "--file", _yaml(tmp_path, {**ARMS_TINY, "arms": None}), "--arms", "default,offline,prior-only,scratch,bc",
-              "--workers", 2, "--out", out)
+    res = run("sweep", "--file", _yaml(tmp_path, {**ARMS_TINY, "arms": None}), "--arms",
+              "default-policy,default,offline,prior-only,scratch,bc", "--workers", 2, "--out", out)
     assert res.returncode == 0, res.stderr
     assert "P(default > arm)" in res.stdout and "bc" in res.stdout
     ev = json.loads((out / "mw/reach-v3/0/evaluate-prior-only/eval_info.json").read_text())
@@ -251,7 +258,10 @@ def test_an_ablation_sweep_reports_every_arm_with_rliable_aggregates(tmp_path):
     assert offline["protocol"]["online_env_steps"] == 0 and "prior policy" in offline["baselines"]
     report = build_report(out)
     a = report.arms
-    assert a.names == ["bc", "offline", "prior-only", "default", "scratch", "expert"] and not report.missing
+    assert a.names == ["bc", "offline", "prior-only", "default", "default-policy", "scratch", "expert"] and not report.missing
+    own = json.loads((out / "mw/reach-v3/0/evaluate-default-policy/eval_info.json").read_text())  # the default's agent, no plans
+    assert own["mode"] == "policy" and own["checkpoint"] == str(out / "mw/reach-v3/0/finetune")
+    assert own["protocol"]["online_env_steps"] == 200 and not (out / "mw/reach-v3/0/finetune-default-policy").exists()
     prior = offline["baselines"]["prior policy"]  # the offline arm's baseline is what the bc arm measures on its own
     bc = json.loads((out / "mw/reach-v3/0/evaluate-bc/eval_info.json").read_text())
     assert bc["mode"] == "policy" and not bc["baselines"] and bc["aggregate"]["return_mean"] == prior["return_mean"]

@@ -25,12 +25,12 @@ from dcwm_pipeline.evaluation.metrics import bootstrap_ci
 from dcwm_pipeline.sweep.spec import DEFAULT_ARM, MULTITASK, SweepSpec, parse_arms, plan
 
 BC_ARM, EXPERT_ARM = "bc", "expert"  # the arms also read from an evaluation's baselines (see seed_results)
-ARM_ORDER = (BC_ARM, "offline", "prior-only", DEFAULT_ARM, "scratch", EXPERT_ARM)  # columns; other arms after these
+ARM_ORDER = (BC_ARM, "offline", "prior-only", DEFAULT_ARM, "default-policy", "scratch", EXPERT_ARM)  # columns; other arms after these
 METRICS = ("success_any", "success_final", "final_return")
 # In report.png: the references drawn as levels (line styles), and the names arms are shown by.
 LEVEL_ARMS = {BC_ARM: "-.", EXPERT_ARM: "--"}
 ARM_LABELS = {BC_ARM: "prior policy, offline", EXPERT_ARM: "scripted expert", "offline": "offline: pretrained agent, MPPI",
-              DEFAULT_ARM: "fine-tuned"}
+              DEFAULT_ARM: "fine-tuned", "default-policy": "fine-tuned, acting with its prior policy"}
 
 
 def iqm(values: np.ndarray) -> float:

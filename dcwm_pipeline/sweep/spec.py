@@ -46,9 +46,11 @@ ARMS: dict[str, dict[str, Any]] = {
     "offline": {"finetune": False},  # evaluate the pretrained agent: MPPI offline; its prior-policy row is behaviour cloning
     "bc": {"finetune": False, "evaluate": {"mode": "policy", "baselines": False}},  # behaviour cloning alone: no plans, cheap
     "prior-only": {"finetune": {"act": "policy"}, "evaluate": {"mode": "policy", "baselines": False}},  # no planning at all
+    # the default arm's fine-tuned agent acting with its prior policy: the same weights with and without plans
+    "default-policy": {"agent_of": DEFAULT_ARM, "evaluate": {"mode": "policy", "baselines": False}},
     "scratch": {"from_scratch": True, "finetune": {"recipe": "paper"}, "evaluate": {"baselines": False}},  # no offline data
 }
-ARM_SETS = {"ablation": (DEFAULT_ARM, "offline", "prior-only", "scratch")}  # what each part adds, on the same data and seeds
+ARM_SETS = {"ablation": (DEFAULT_ARM, "offline", "prior-only", "default-policy", "scratch")}  # what each part adds, on the same data and seeds
 MULTITASK = "multitask"  # the task name of a multi-task pretrain job: <suite>/multitask
 SWEEP_PRETRAIN_KEYS = {"multitask"}  # the pretrain stage's own key; its other keys are pretrain_config's
 ARM_STAGES = ("finetune", "evaluate")  # the stages each arm runs for itself; collect and pretrain are shared
@@ -86,15 +88,18 @@ class Arm:
     from_scratch: bool = False  # True: no pretrained start and no offline data, the same online budget
     finetune_options: dict[str, Any] = field(default_factory=dict)
     evaluate_options: dict[str, Any] = field(default_factory=dict)
+    agent_of: str | None = None  # another arm whose fine-tuned agent this arm evaluates (no fine-tune of its own)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"finetune": dict(self.finetune_options) if self.finetune else False, "from_scratch": self.from_scratch,
-                "evaluate": dict(self.evaluate_options)}
+        d = {"finetune": dict(self.finetune_options) if self.finetune else False, "from_scratch": self.from_scratch,
+             "evaluate": dict(self.evaluate_options)}
+        return {**d, "agent_of": self.agent_of} if self.agent_of is not None else d
 
 
 def parse_arms(value: Any) -> tuple[Arm, ...]:
     """A sweep file's `arms`: an arm set's name (ablation), a list of built-in arm names, or a mapping name → settings
-    (`finetune`: false or options, `from_scratch`, `evaluate`: options; none: the built-in arm of that name)."""
+    (`finetune`: false or options, `from_scratch`, `evaluate`: options, `agent_of`: the arm whose fine-tuned agent it
+    evaluates instead of fine-tuning one; none: the built-in arm of that name)."""
     if value is None:
         return (Arm(),)
     if isinstance(value, str) and value.strip() in ARM_SETS:
@@ -118,16 +123,20 @@ def parse_arms(value: Any) -> tuple[Arm, ...]:
                 raise DcwmError(f"arm {name!r} is not built in ({', '.join(ARMS)}): give its settings")
             settings = ARMS[name]
         settings = _mapping(settings, f"arms.{name}")
-        bad = sorted(set(settings) - {"finetune", "from_scratch", "evaluate"})
+        bad = sorted(set(settings) - {"finetune", "from_scratch", "evaluate", "agent_of"})
         if bad:
-            raise DcwmError(f"arms.{name}: unknown key(s) {', '.join(bad)}; known: evaluate, finetune, from_scratch")
-        ft = settings.get("finetune", {})
+            raise DcwmError(f"arms.{name}: unknown key(s) {', '.join(bad)}; known: agent_of, evaluate, finetune, from_scratch")
+        of = settings.get("agent_of")
+        ft = settings.get("finetune", False if of is not None else {})
         scratch = settings.get("from_scratch", False)
         if not isinstance(scratch, bool) or not (ft is False or ft is None or isinstance(ft, dict)):
             raise DcwmError(f"arms.{name}: finetune must be false or a mapping of finetune options, from_scratch true or false")
         if scratch and ft is False:
             raise DcwmError(f"arms.{name}: from_scratch needs a finetune (finetune: false evaluates the pretrained agent)")
-        arms.append(Arm(name, ft is not False, scratch, dict(ft or {}), _mapping(settings.get("evaluate"), f"arms.{name}.evaluate")))
+        if of is not None and (not isinstance(of, str) or of == name or ft is not False or scratch):
+            raise DcwmError(f"arms.{name}: agent_of names another arm, whose fine-tuned agent it evaluates (with no "
+                            "finetune or from_scratch of its own)")
+        arms.append(Arm(name, ft is not False, scratch, dict(ft or {}), _mapping(settings.get("evaluate"), f"arms.{name}.evaluate"), of))
     return tuple(arms)
 
 
@@ -321,6 +330,10 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
     if spec.checkpoint is not None:
         _check_start(spec)
     for job, up in plan(spec, out):
+        of = spec.job_arm(job).agent_of
+        if job.stage == "evaluate" and of is not None and up is None:
+            raise DcwmError(f"arm {job.arm} evaluates arm {of}'s fine-tuned agent: run that arm too (--arms {of},{job.arm}), "
+                            "or have its finetune done in the sweep folder")
         if job.stage in ("pretrain", "evaluate") and up is None and start_checkpoint(spec, job, up) is None:
             need = "collect" if job.stage == "pretrain" else "pretrain or finetune"
             raise DcwmError(f"stage {job.stage} needs {need} in the stages (or already done in the sweep folder)")
@@ -449,8 +462,13 @@ def upstream_job(spec: SweepSpec, job: Job, out: Path | None) -> Job | None:
     trains from scratch); evaluate takes the arm's fine-tuned agent, else (or in an arm without finetune) the pretrained one.
     With the sweep's `checkpoint`, no job is a pretrain's: where the pretrain would be, the job starts from the
     checkpoint (start_checkpoint); a finetune's upstream is then the task's collect, whose episodes it mixes into its
-    batches (few-shot, `finetune --dataset`), or none."""
+    batches (few-shot, `finetune --dataset`), or none. An arm with `agent_of` evaluates that arm's finetune (one this
+    sweep runs, or one done in `out`)."""
     arm = spec.job_arm(job)
+    if job.stage == "evaluate" and arm.agent_of is not None:
+        up = Job(job.task, job.seed, "finetune", arm.agent_of)
+        runs = "finetune" in spec.stages and any(a.name == arm.agent_of and a.finetune for a in spec.arms)
+        return up if runs or (out is not None and is_done(up.dir(out))) else None
     if spec.multitask and job.stage == "pretrain":  # its first task's collect (the others: extra_upstreams)
         first = Job(spec.tasks[0], job.seed, "collect")
         return first if _runs(spec, first, out) else None
@@ -468,9 +486,9 @@ def upstream_job(spec: SweepSpec, job: Job, out: Path | None) -> Job | None:
 
 def _jobs(spec: SweepSpec, task: str, seed: int, out: Path | None) -> list[tuple[Job, Job | None]]:
     """One (task, seed)'s jobs with their upstream: collect and pretrain once (a multi-task sweep's pretrain is the
-    seed's, not the task's), then each arm's finetune and evaluate."""
+    seed's, not the task's), then each arm's finetune and evaluate (an arm that evaluates another's agent after the others)."""
     jobs = [Job(task, seed, s) for s in ("collect", "pretrain") if s in spec.stages and not (s == "pretrain" and spec.multitask)]
-    for arm in spec.arms:
+    for arm in sorted(spec.arms, key=lambda a: a.agent_of is not None):  # upstream jobs first
         jobs += [Job(task, seed, s, arm.name) for s in ARM_STAGES
                  if s in spec.stages and (s != "finetune" or arm.finetune)]
     return [(job, upstream_job(spec, job, out)) for job in jobs]
