@@ -273,6 +273,21 @@ def test_an_ablation_sweep_reports_every_arm_with_rliable_aggregates(tmp_path):
     assert rows[0].startswith("task,bc.success_any") and [r.split(",")[0] for r in rows[1:]] == ["mw/reach-v3", "mean", "iqm", "P(default > arm)"]
 
 
+def test_the_probability_of_improvement_compares_two_arms_on_the_runs_both_have():
+    """The default on three seeds against an arm on one: P(default > arm) is seed 0's, not seed 0's against all three."""
+    from dcwm_pipeline.sweep.report import SeedResult, arm_table
+
+    def run(task: str, seed: int, arm: str, success: float) -> SeedResult:
+        return SeedResult(task, seed, arm, success, success, 100 * success)
+
+    tasks = ["mw/push-v3", "mw/hammer-v3"]
+    seeds = [run(t, 0, "prior-only", 0.5) for t in tasks] + [run(t, 0, "default", 0.4) for t in tasks]
+    seeds += [run(t, s, "default", 1.0) for t in tasks for s in (1, 2)]  # seeds the other arm was never run on
+    a = arm_table(seeds, tasks)
+    assert a.improvement["prior-only.success_any"] == 0.0  # seed 0: 0.4 < 0.5 on both tasks; pooled it would be 2/3
+    assert a.mean["default.success_any"] == pytest.approx(0.8) and a.mean["prior-only.success_any"] == 0.5  # each arm's own runs
+
+
 def _yaml(tmp_path: Path, values: dict) -> Path:
     import yaml
 

@@ -237,15 +237,17 @@ def arm_table(seeds: list[SeedResult], tasks: list[str]) -> ArmTable:
 
 
 def _run_matrix(seeds: list[SeedResult], a: str, b: str, metric: str) -> tuple[np.ndarray, np.ndarray]:
-    """rliable's score matrices [runs, tasks] of two arms over the tasks both scored, with the seeds each scored on all of them."""
+    """rliable's score matrices [runs, tasks] of two arms on the same runs: the tasks both scored, and the seeds both
+    scored on every one of them — so an arm run on more seeds (e.g. the default on three, the others on one) is
+    compared on the seeds they share, not pooled."""
     def scores(arm: str) -> dict[tuple[str, int], float]:
         return {(s.task, s.seed): float(getattr(s, metric)) for s in seeds if s.arm == arm and s.success_any is not None}
 
     sa, sb = scores(a), scores(b)
     tasks = sorted({t for t, _ in sa} & {t for t, _ in sb})
+    runs = sorted(seed for seed in {s for _, s in sa} if all((t, seed) in sa and (t, seed) in sb for t in tasks))
 
     def matrix(sc: dict[tuple[str, int], float]) -> np.ndarray:
-        runs = sorted(seed for seed in {s for _, s in sc} if all((t, seed) in sc for t in tasks))
         return np.array([[sc[(t, seed)] for t in tasks] for seed in runs], dtype=float).reshape(len(runs), len(tasks))
 
     return (matrix(sa), matrix(sb)) if tasks else (np.zeros((0, 0)), np.zeros((0, 0)))
