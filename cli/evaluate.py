@@ -29,7 +29,8 @@ def evaluate_command(
     seed: int = typer.Option(None, "--seed", help=f"First episode seed (default: {_d('seed')}, never a seed of collected data)."),
     baselines: bool = typer.Option(None, "--baselines/--no-baselines", help="Also run the prior policy and (MetaWorld) the "
                                    f"scripted expert on the same seeds, for comparison (default: {_d('baselines')})."),
-    mode: str = typer.Option(None, "--mode", help=f"mppi (plan with the world model) | policy (the prior policy) (default: {_d('mode')})."),
+    mode: str = typer.Option(None, "--mode", help="mppi (plan with the world model) | policy (the prior policy alone) (default: "
+                            "the agent's own way, its `plan` setting: mppi, or policy for an agent fine-tuned with --act policy)."),
     videos: int = typer.Option(None, "--videos", help=f"Record mp4 videos of the first K episodes (default: {_d('videos')})."),
     camera: str = typer.Option(None, "--camera", help=f"Camera for the videos (default: {_d('camera')})."),
     video_size: int = typer.Option(None, "--video-size", help=f"Video frame size in pixels (default: {_d('video_size')})."),

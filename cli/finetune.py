@@ -44,7 +44,8 @@ def finetune_command(
     offline_ratio: float = typer.Option(None, "--offline-ratio", help=f"Share of each batch from the checkpoint's offline datasets (default: {_d('offline_ratio')})."),
     updates_per_step: int = typer.Option(None, "--updates-per-step", help=f"Gradient updates per agent step (default: {_d('updates_per_step')})."),
     act: str = typer.Option(None, "--act", help="What the agent acts with online and in its evaluations: mppi (plan with the "
-                            f"world model) or policy (the prior policy alone: no planning, to see what planning adds) (default: {_d('act')})."),
+                            "world model) or policy (the prior policy alone: no planning, to see what planning adds), recorded as its "
+                            "`plan` setting, which evaluate and collect follow (default: the agent's own, mppi unless --set plan=false)."),
     seed_episodes: int = typer.Option(None, "--seed-episodes", help="Random episodes before learning, --from-scratch "
                                       f"(default: the recipe's, else {_d('seed_episodes')})."),
     eval_every: int = typer.Option(None, "--eval-every", help=f"Evaluate every K env steps, and at the end (default: {_d('eval_every')})."),

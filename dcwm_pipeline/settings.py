@@ -126,7 +126,9 @@ class FinetuneConfig(Settings):
     device: str = "auto"
     offline_ratio: float = setting(0.5, low=0, high=1)  # least share of each batch drawn from the offline datasets (see mixed_batch)
     updates_per_step: int = setting(1, low=1, high=1000)
-    act: str = "mppi"  # mppi | policy: what the agent acts with online and in its evaluations (policy: the prior, no planning)
+    # mppi | policy: what the agent acts with online and in its evaluations (policy: the prior, no planning), recorded
+    # as its `plan` setting in the checkpoints it writes. None: the agent's own (`plan`: the checkpoint's, the recipe's).
+    act: str | None = None
     seed_episodes: int = setting(5, low=0, high=10**6)  # from scratch: random-action episodes, then a burst of one update per seed step
     eval_every: int = setting(5_000, low=1)  # env steps
     eval_episodes: int = setting(5, low=1, high=10**5)
@@ -163,7 +165,7 @@ class EvaluateConfig(Settings):
     tasks: tuple[str, ...] = ()
     checkpoint: str | None = None
     policy: str | None = None  # 'scripted' | 'random' instead of a checkpoint: reference rows
-    mode: str = "mppi"  # mppi | policy (for checkpoints)
+    mode: str | None = None  # mppi | policy (for checkpoints); None: the agent's own way (its `plan` setting)
     episodes: int = setting(20, low=1, high=10**5)
     seed: int = setting(EVAL_SEED_BASE, low=0, high=SEED_MAX)  # episode i uses seed + i: never a seed `collect` gave the data, the same as finetune's evaluations
     baselines: bool = True  # with a checkpoint: also the prior policy and (MetaWorld) the scripted expert, same seeds

@@ -79,7 +79,7 @@ def _hand_written_episode(env, agent, offline, online, cfg, seed, std, rng, lear
 def test_online_episodes_through_rollout_are_the_hand_written_loops(act):
     env = make_env("mw/reach-v3", load_env_config("mw", {"max_env_steps": 24}))
     spec = env.spec
-    agent_cfg = load_agent_config("tiny", {}, recipe="paper")
+    agent_cfg = load_agent_config("tiny", {"plan": act != "policy"}, recipe="paper")  # the loop acts the agent's way
     cfg = FinetuneConfig(task="mw/reach-v3", from_scratch=True, preset="tiny", updates_per_step=2, act=act)
     runs = []
     try:

@@ -224,7 +224,8 @@ def test_finetune_resume_of_a_complete_run_says_so_and_touches_nothing(pretraine
     assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in (tmp_path / "ft").rglob("*") if p.is_file()} == before
 
 
-def test_finetune_acting_with_the_prior_policy_never_plans(pretrained, tmp_path, monkeypatch):
+def test_act_policy_never_plans_and_is_recorded_so_each_fine_tuned_agent_evaluates_the_way_it_was_trained(
+        pretrained, tmp_path, monkeypatch):
     from dcwm_pipeline.agent.planners.mppi import MPPIPlanner
     from dcwm_pipeline.training.online import finetune, finetune_config
 
@@ -234,8 +235,17 @@ def test_finetune_acting_with_the_prior_policy_never_plans(pretrained, tmp_path,
     monkeypatch.setattr(MPPIPlanner, "plan", no_planning)
     opts = {"checkpoint": str(pretrained / "pre"), "steps": 200, "eval_every": 200, "eval_episodes": 1}
     res = finetune(finetune_config(**opts, act="policy", out=str(tmp_path / "policy")))
-    assert res["env_steps"] == 200 and res["last"]["eval_success_any"] in (0.0, 1.0)  # acted, learned and evaluated
+    assert res["env_steps"] == 200 and res["act"] == "policy" and res["last"]["eval_success_any"] in (0.0, 1.0)
+    assert read_checkpoint_info(tmp_path / "policy").config.plan is False  # how it acted, in the agent it wrote
     with pytest.raises(AssertionError, match="planned"):  # the default plans
-        finetune(finetune_config(**opts, out=str(tmp_path / "mppi")))
+        finetune(finetune_config(**opts, out=str(tmp_path / "planned")))
+    monkeypatch.undo()
+    res = finetune(finetune_config(**opts, out=str(tmp_path / "mppi"), overwrite=True))
+    assert res["act"] == "mppi" and read_checkpoint_info(tmp_path / "mppi").config.plan is True
+    for name, baselines in (("policy", {"scripted expert"}), ("mppi", {"prior policy", "scripted expert"})):
+        ev = run("evaluate", "--checkpoint", tmp_path / name, "--episodes", 1, "--out", tmp_path / f"eval-{name}")
+        assert ev.returncode == 0, ev.stderr  # no --mode: the agent's own way
+        data = json.loads((tmp_path / f"eval-{name}" / "eval_info.json").read_text())
+        assert data["mode"] == name and set(data["baselines"]) == baselines and f"({name}), 1 episodes" in ev.stdout
     assert_user_error(invoke("finetune", "--checkpoint", pretrained / "pre", "--act", "plan", "--steps", 200,
                           "--out", tmp_path / "bad"), "--act must be one of mppi, policy")

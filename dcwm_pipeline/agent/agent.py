@@ -42,6 +42,11 @@ def return_weights(episode_return: np.ndarray, best: np.ndarray, temperature: fl
     return (w / w.mean()).astype(np.float32)
 
 
+def own_mode(cfg: AgentConfig) -> str:
+    """How an agent of this config acts when no mode is named: its planner's name, or the prior policy alone."""
+    return cfg.planner.name if cfg.plan else POLICY_MODE
+
+
 def act_modes() -> tuple[str, ...]:
     """The ways an agent acts: each registered planner's name, or the prior policy alone."""
     return (*PLANNERS, POLICY_MODE)
@@ -176,8 +181,9 @@ class DCWMAgent:
 
     def act(self, obs: np.ndarray, mode: str | None = None, explore_std: float = 0.0, task: TaskLike = None) -> np.ndarray:
         """obs [obs_dim] or [E, obs_dim] → action(s) in [-1, 1]; explore_std > 0 adds exploration. `mode`: the
-        agent's planner (None or its name) or "policy" (the prior policy alone). `task`: the task acted for (an id
-        of a multi-task agent's vocabulary, or its index; every head the plan runs reads its embedding)."""
+        agent's planner (its name), "policy" (the prior policy alone), or None: the agent's own way (its config's
+        `plan`). `task`: the task acted for (an id of a multi-task agent's vocabulary, or its index; every head the
+        plan runs reads its embedding)."""
         return self.act_recorded(obs, mode, explore_std, task=task)[0]
 
     @torch.no_grad()
@@ -187,8 +193,8 @@ class DCWMAgent:
         single = obs.ndim == 1
         o = torch.as_tensor(np.atleast_2d(obs), dtype=torch.float32, device=self.device)
         rows = self._task_rows(task, o.shape[0])
-        plan = None
-        if mode is None or mode == self.cfg.planner.name:
+        plan, mode = None, own_mode(self.cfg) if mode is None else mode
+        if mode == self.cfg.planner.name:
             if self._bound is not None:
                 self._bound.tasks = rows
             a, plan = self.planner.plan(o, explore_std, record=record)

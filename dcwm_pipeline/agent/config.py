@@ -89,6 +89,10 @@ class AgentConfig(Settings):
     batch_size: int = setting(512, low=1, high=65536)
     # The planner and its settings (agent.planners: `mppi`, DC-MPC's MPPI on expected codes).
     planner: PlannerConfig = setting(factory=_default_planner)
+    # How the agent acts when no one says otherwise: true plans with its planner (published), false acts with its
+    # prior policy alone. `finetune --act` sets it for the agent it fine-tunes (so `evaluate` and `collect --policy
+    # agent:` act as it was fine-tuned); `evaluate --mode` overrides it for one evaluation.
+    plan: bool = True
     # Online, MPPI's trust region widens linearly from mppi_trust_radius to this over `explore_episodes` planned
     # episodes, as the model learns the states the agent itself visits. None: the radius stays fixed.
     trust_radius_end: float | None = setting(None, low=0, high=100, low_open=True)

@@ -220,7 +220,8 @@ def agent_card(info: Any, repo_id: str, eval_info: dict[str, Any] | None, run: d
         }]}]
     lines = ["---", yaml.safe_dump(meta, sort_keys=False).strip(), "---", "",
              f"# {repo_id}", "",
-             f"A DCWM agent (Discrete Codebook World Model, planning with {cfg.planner.name.upper()} on expected codes) for "
+             f"A DCWM agent (Discrete Codebook World Model; it acts "
+             f"{'planning with ' + cfg.planner.name.upper() + ' on expected codes' if cfg.plan else 'with its prior policy'}) for "
              f"**{env_id}**, trained with dcwm: observation size {info.obs_dim}, action size {info.act_dim}.", "",
              "| | |", "|---|---|",
              f"| task | {env_id} |",
@@ -235,7 +236,7 @@ def agent_card(info: Any, repo_id: str, eval_info: dict[str, Any] | None, run: d
              f"dcwm collect --policy agent:hf://{repo_id} --task {env_id} --episodes 10",
              "```", "", "```python", "from dcwm_pipeline.agent.checkpoint import load_agent",
              f'agent = load_agent("hf://{repo_id}")   # add @REVISION for a branch, tag or commit',
-             'action = agent.act(obs, mode="mppi")   # or mode="policy" for the prior policy alone', "```", "",
+             'action = agent.act(obs)   # its own way (config `plan`); mode="mppi" plans, mode="policy" the prior alone', "```", "",
              "## Evaluation", ""]
     if agg:
         protocol = eval_info.get("protocol", {})

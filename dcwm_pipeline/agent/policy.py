@@ -8,9 +8,9 @@ import numpy as np
 
 
 def agent_policy(path: str, spec: Any, planner: dict[str, Any] | None = None) -> AgentPolicy:
-    """A trained DCWM agent (a run folder's last checkpoint, or a checkpoint folder) planning in `spec`'s environment
-    (a multi-task agent: for that task, which must be in its vocabulary), with `planner` settings other than its
-    checkpoint's (--plan), on the CPU (collection runs many at once)."""
+    """A trained DCWM agent (a run folder's last checkpoint, or a checkpoint folder) acting its own way (its `plan`)
+    in `spec`'s environment (a multi-task agent: for that task, which must be in its vocabulary), with `planner`
+    settings other than its checkpoint's (--plan), on the CPU (collection runs many at once)."""
     from dcwm_pipeline.agent.checkpoint import check_acts_for, check_fits, load_agent, read_checkpoint_info
 
     info = read_checkpoint_info(path)
@@ -25,7 +25,10 @@ def agent_policy(path: str, spec: Any, planner: dict[str, Any] | None = None) ->
 class AgentPolicy:
     def __init__(self, agent: Any, mode: str | None = None, explore_std: float = 0.0, source: str = "",
                  task: int | str | None = None) -> None:
-        mode = mode or agent.cfg.planner.name  # None: the agent's planner
+        if mode is None:  # the agent's own way: its planner, or its prior policy alone (its `plan` setting)
+            from dcwm_pipeline.agent.agent import own_mode
+
+            mode = own_mode(agent.cfg)
         self.agent, self.mode, self.explore_std, self.source = agent, mode, explore_std, source
         # The task it acts for (a multi-task agent's embedding row; checked now, not at the first step).
         self.task = None if task is None and getattr(agent, "tasks", None) is None else agent.task_index(task)

@@ -1,9 +1,10 @@
-"""`dcwm evaluate`: seeded episodes of a checkpoint (MPPI or prior policy) or a reference policy, with
-eval_info.json, metrics.csv, mp4 videos and PNG plots in one folder."""
+"""`dcwm evaluate`: seeded episodes of a checkpoint (acting its own way, or as --mode says: MPPI or prior policy)
+or a reference policy, with eval_info.json, metrics.csv, mp4 videos and PNG plots in one folder."""
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import itertools
 import json
 import os
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from dcwm_pipeline import run_folder
-from dcwm_pipeline.agent.agent import POLICY_MODE, act_modes
+from dcwm_pipeline.agent.agent import POLICY_MODE, act_modes, own_mode
 from dcwm_pipeline.config import to_dict
 from dcwm_pipeline.data.video import write_mp4
 from dcwm_pipeline.envs import load_env_config, make_env, parse_env_id
@@ -111,7 +112,7 @@ def check_evaluate(cfg: EvaluateConfig) -> None:
         raise DcwmError("--plan sets how a checkpoint plans; it needs --checkpoint")
     if not 0 <= cfg.videos <= cfg.episodes:
         raise DcwmError(f"--videos {cfg.videos} must be between 0 and --episodes {cfg.episodes}")
-    if cfg.mode not in act_modes():
+    if cfg.mode is not None and cfg.mode not in act_modes():
         raise DcwmError(f"unknown --mode {cfg.mode!r}; use {' or '.join(act_modes())}")
     if cfg.log_model and cfg.checkpoint is None:
         raise DcwmError("--log-model logs a world model's predictions; it needs --checkpoint")
@@ -188,6 +189,8 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
         from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
 
         trained = read_checkpoint_info(cfg.checkpoint)
+        if cfg.mode is None:  # the agent's own way: planning, or its prior policy alone (its `plan` setting)
+            cfg = dataclasses.replace(cfg, mode=own_mode(trained.config))
     groups = evaluation_tasks(cfg, trained)
     tasks = [(group, k, t) for group, ids in groups for k, t in enumerate(ids)]
     pools: dict[str, list[Any]] = {}  # each task's environments (its first, and those of batched episodes)

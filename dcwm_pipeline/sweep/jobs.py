@@ -246,7 +246,7 @@ def _finetune(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[s
                           overwrite=not resume)
     res = finetune(cfg, on_episode=tick)
     return {"run_dir": str(Path(res["run_dir"]).resolve()), "env_steps": res["env_steps"], "episodes": res["episodes"],
-            "from_scratch": cfg.from_scratch, "resumed": resume, "evaluations": finetune_evaluations(job_dir)}
+            "from_scratch": cfg.from_scratch, "resumed": resume, "act": res["act"], "evaluations": finetune_evaluations(job_dir)}
 
 
 def _evaluate(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None,

@@ -133,7 +133,7 @@ def seed_results(records: list[dict[str, Any]]) -> list[SeedResult]:
             sr.evaluations = res["evaluations"]
             if not res.get("from_scratch", not r.get("upstream")):  # a trained start: the sweep's pretrain or checkpoint,
                 # evaluated by the offline arm (MPPI) or as its baseline bc (the prior policy)
-                sr.start = BC_ARM if r["options"].get("act") == "policy" else "offline"
+                sr.start = BC_ARM if res.get("act", r["options"].get("act")) == "policy" else "offline"
             sr.online_env_steps = max(sr.online_env_steps, int(res["env_steps"]))
             if sr.source != "evaluate" and sr.evaluations:
                 last = sr.evaluations[-1]

@@ -26,7 +26,8 @@ import torch
 import yaml
 
 from dcwm_pipeline import run_folder
-from dcwm_pipeline.agent import DCWMAgent, act_modes, resolve_device
+from dcwm_pipeline.agent import DCWMAgent, act_modes, own_mode, resolve_device
+from dcwm_pipeline.agent.agent import POLICY_MODE
 from dcwm_pipeline.agent.checkpoint import (
     CheckpointInfo,
     check_fits,
@@ -82,10 +83,10 @@ def trust_radius(cfg: AgentConfig, episode: int) -> float | None:
     return start + frac * (cfg.trust_radius_end - start)
 
 
-def check_act(act: str) -> None:
-    """FinetuneConfig.act names a way to act: a planner or the prior policy (checked before a sweep's first job, as
-    before a finetune's folder is made)."""
-    if act not in act_modes():
+def check_act(act: str | None) -> None:
+    """FinetuneConfig.act names a way to act: a planner or the prior policy, or None (the agent's own); checked
+    before a sweep's first job, as before a finetune's folder is made."""
+    if act is not None and act not in act_modes():
         raise DcwmError(f"--act must be one of {', '.join(act_modes())}, got {act!r}")
 
 
@@ -156,6 +157,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
         done = check_resumable(run_dir)
         if done.extra["env_steps"] >= cfg.steps:  # a complete run: nothing to do and nothing written, so re-running is safe
             return {"run_dir": run_dir, "env_steps": done.extra["env_steps"], "episodes": done.extra["episode"], "last": {},
+                    "act": own_mode(agent_cfg),
                     "seconds": 0.0, "complete": True}
         protocol = _resumed_protocol(cfg, prefix, run_dir, done.env, protocol)
     env = make_env(f"{prefix}/{task}", protocol)
@@ -208,7 +210,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
         for made in pool:
             made.close()
     return {"run_dir": run_dir, "env_steps": state["env_steps"], "episodes": state["episode"], "last": row,
-            "seconds": time.perf_counter() - t0, "complete": False}
+            "act": own_mode(agent_cfg), "seconds": time.perf_counter() - t0, "complete": False}
 
 
 @dataclass
@@ -253,11 +255,17 @@ def _resumed_protocol(cfg: FinetuneConfig, prefix: str, run_dir: Path, trained: 
 def _agent_config(cfg: FinetuneConfig, info: CheckpointInfo | None) -> AgentConfig:
     """The run's agent settings: a pretrained agent's (its recipe kept) or the preset's and recipe's, --set over them."""
     if info is None:
-        return load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe or SCRATCH_RECIPE)
-    if cfg.recipe is not None and cfg.recipe != info.config.recipe:
-        raise DcwmError(f"{cfg.checkpoint} was pretrained with the {info.config.recipe!r} recipe; a checkpoint keeps its "
-                        "recipe (change single settings with --set)")
-    return load_agent_config(info.config.preset, {**to_dict(info.config), **cfg.overrides})
+        agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe or SCRATCH_RECIPE)
+    else:
+        if cfg.recipe is not None and cfg.recipe != info.config.recipe:
+            raise DcwmError(f"{cfg.checkpoint} was pretrained with the {info.config.recipe!r} recipe; a checkpoint keeps "
+                            "its recipe (change single settings with --set)")
+        agent_cfg = load_agent_config(info.config.preset, {**to_dict(info.config), **cfg.overrides})
+    if cfg.act is None:
+        return agent_cfg
+    if cfg.act != POLICY_MODE and cfg.act != agent_cfg.planner.name:
+        raise DcwmError(f"--act {cfg.act}: this agent plans with {agent_cfg.planner.name} (or --act {POLICY_MODE})")
+    return replace(agent_cfg, plan=cfg.act != POLICY_MODE)  # --act: how this run acts, recorded as the agent's `plan`
 
 
 def _set_up(cfg: FinetuneConfig, info: CheckpointInfo | None, agent_cfg: AgentConfig, env: Env, pool: list[Env],
@@ -401,7 +409,7 @@ def _learning_episode(env: Env, agent: DCWMAgent, offline: ReplayBuffer | None, 
             logs = ends and i == cfg.updates_per_step - 1
             metrics = agent.update(mixed_batch(offline, online, agent.cfg.batch_size, cfg.offline_ratio, rng), log=logs) or metrics
 
-    episode = rollout(env, AgentPolicy(agent, cfg.act, explore_std=std, task=task), seed, on_step=update if learning else None)
+    episode = rollout(env, AgentPolicy(agent, explore_std=std, task=task), seed, on_step=update if learning else None)
     return replace(episode, info={"seed": int(seed), "explore_std": std}), metrics
 
 
@@ -444,7 +452,7 @@ def _evaluate(run: OnlineRun, log_dir: Path | None = None) -> tuple[dict[str, fl
     took; the videos' paths come beside it."""
     cfg, spec, agent = run.cfg, run.spec, run.agent
     start = time.perf_counter()
-    policy = AgentPolicy(agent, cfg.act, task=run.task)
+    policy = AgentPolicy(agent, task=run.task)
     seeds = [EVAL_SEED_BASE + cfg.seed * 1000 + k for k in range(cfg.eval_episodes)]
     camera = VIDEO_CAMERA if VIDEO_CAMERA in spec.cameras else spec.cameras[0]
     filmed = cfg.eval_videos
@@ -456,7 +464,7 @@ def _evaluate(run: OnlineRun, log_dir: Path | None = None) -> tuple[dict[str, fl
         for k, seed in enumerate(seeds):
             eps.append(rollout(run.env, recorder, seed, (camera,), VIDEO_SIZE if k < filmed else 128))
             log_episode(log_dir / f"episode_{k:03d}_seed{seed}.mcap", agent, eps[-1], recorder.plans, spec, camera,
-                        {"checkpoint": str(run.run_dir), "mode": cfg.act, "env_steps": run.state["env_steps"]},
+                        {"checkpoint": str(run.run_dir), "mode": own_mode(agent.cfg), "env_steps": run.state["env_steps"]},
                         overwrite=True)  # a resumed run redoes an evaluation its kill cut short
     else:  # planned together (`rollout.batch_size_for`); only the filmed episodes render
         def episodes(chunk: list[int], cameras: tuple[str, ...]) -> list[Episode]:
