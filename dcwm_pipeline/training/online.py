@@ -464,7 +464,7 @@ def _evaluate(run: OnlineRun, log_dir: Path | None = None) -> tuple[dict[str, fl
         for k, seed in enumerate(seeds):
             eps.append(rollout(run.env, recorder, seed, (camera,), VIDEO_SIZE if k < filmed else 128))
             log_episode(log_dir / f"episode_{k:03d}_seed{seed}.mcap", agent, eps[-1], recorder.plans, spec, camera,
-                        {"checkpoint": str(run.run_dir), "mode": own_mode(agent.cfg), "env_steps": run.state["env_steps"]},
+                        {"checkpoint": str(run.run_dir), "mode": policy.mode, "env_steps": run.state["env_steps"]},
                         overwrite=True)  # a resumed run redoes an evaluation its kill cut short
     else:  # planned together (`rollout.batch_size_for`); only the filmed episodes render
         def episodes(chunk: list[int], cameras: tuple[str, ...]) -> list[Episode]:
