@@ -17,10 +17,11 @@ collect:
     - {seed_offset: 1000, noise: 0.3}
 pretrain:
   multitask: true              # one agent for all tasks: <out>/mw/multitask/<seed>/pretrain/
-finetune:
-  steps: 3000
-  eval_every: 3000
-  eval_episodes: 10
-  checkpoint_every: 3000
+finetune:                      # the expert regime's schedule (configs/sweep/expert.yaml as its runs were scored): the
+  steps: 3000                  # single-task grid of this file with `--set pretrain.multitask=false` is the same jobs
+  eval_every: 3000             # as those, so their seeds' runs can be reused
+  eval_episodes: 20
+  checkpoint_every: 1500
+  eval_at_start: false         # the offline arm scores the start
 evaluate:
-  episodes: 10
+  episodes: 20
