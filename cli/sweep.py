@@ -106,6 +106,9 @@ def print_arms(report: SweepReport) -> None:
     table.add_row("P(default > arm)", *[pair(a.improvement, n, chance=True) if f"{n}.success_any" in a.improvement else ""
                                         for n in a.names])
     console.print(table)
+    if a.minutes:
+        console.print("job core-minutes over the tasks: " + " · ".join(f"{k} {v:,.1f}" for k, v in a.minutes.items()),
+                      highlight=False)
 
 
 @app.callback()
@@ -199,11 +202,16 @@ def sweep_command(
 @user_errors
 def report_command(
     folder: Path = typer.Argument(..., help="A sweep folder (--out of `dcwm sweep`)."),
+    against: list[Path] = typer.Option(None, "--against", help="Another sweep folder of the same tasks and seeds (repeatable): "
+                                       "its arms join the arms table as ARM@FOLDER-NAME, with P(default > each) and "
+                                       "the core-minutes behind each; written to FOLDER/report/against-NAME/."),
 ) -> None:
     """Table per task, mean over tasks (bootstrap 95% CI, IQM), report/summary.csv and report.png, from finished jobs.
 
     Example: dcwm sweep report runs/sweep/two
+
+    Example: dcwm sweep report runs/sweep/mt10 --against runs/sweep/mt10-single
     """
     from dcwm_pipeline.sweep.report import build_report, write_report
 
-    print_report(write_report(build_report(folder)))
+    print_report(write_report(build_report(folder, against or ())))

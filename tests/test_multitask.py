@@ -3,6 +3,7 @@ embedding; its checkpoint records the task vocabulary; it acts, is evaluated and
 and a task it never saw gets a new embedding row. One task's datasets still train the agent without any embedding."""
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -295,7 +296,7 @@ def test_a_multitask_sweep_pretrains_once_per_seed_after_every_tasks_collect():
 
 @pytest.mark.slow
 def test_a_multitask_sweep_runs_and_reports_each_task_from_the_shared_pretrain(tmp_path):
-    from dcwm_pipeline.sweep.report import build_report
+    from dcwm_pipeline.sweep.report import build_report, write_report
     from dcwm_pipeline.sweep.runner import run_sequential
     from dcwm_pipeline.sweep.spec import build_spec
 
@@ -309,8 +310,32 @@ def test_a_multitask_sweep_runs_and_reports_each_task_from_the_shared_pretrain(t
         assert ft.env_id == task and ft.tasks.ids == TASKS
         ev = json.loads((tmp_path / "mt" / task / "0" / "evaluate-offline" / "done").read_text())
         assert ev["result"]["checkpoint"] == pre["result"]["run_dir"]
-    report = build_report(tmp_path / "mt")
+    report = write_report(build_report(tmp_path / "mt"))
     assert [r["task"] for r in report.rows] == sorted(TASKS) and not report.missing
+
+    # Against another folder of the same tasks and seeds (here the same jobs copied): its arms join as ARM@NAME
+    shutil.copytree(tmp_path / "mt", tmp_path / "mt-again")
+    own = (tmp_path / "mt" / "report" / "arms.csv").read_text()
+    both = write_report(build_report(tmp_path / "mt", [tmp_path / "mt-again"]))
+    a = both.arms
+    assert a.names == ["offline", "offline@mt-again", "default", "default@mt-again"], a.names
+    for row in a.rows:
+        for m in ("success_any", "success_final", "final_return"):
+            assert row[f"default@mt-again.{m}"] == row[f"default.{m}"] and row[f"offline@mt-again.{m}"] == row[f"offline.{m}"]
+    assert a.improvement["default@mt-again.success_any"] == 0.5  # the same runs: neither improves on the other
+    jobs = [json.loads(p.read_text()) for p in (tmp_path / "mt").glob("*/*/*/*/done")]
+    data = sum(r["seconds"] for r in jobs if r["stage"] in ("collect", "pretrain")) / 60  # the shared pretrain counted once
+    assert a.minutes["collect+pretrain"] == pytest.approx(data) and a.minutes["collect+pretrain@mt-again"] == pytest.approx(data)
+    tuned = sum(r["seconds"] for r in jobs if r["stage"] == "finetune" or r["dir"].endswith("/evaluate")) / 60
+    assert a.minutes["default"] == pytest.approx(tuned) and list(a.minutes)[:2] == ["collect+pretrain", "collect+pretrain@mt-again"]
+    assert both.folder == tmp_path / "mt" / "report" / "against-mt-again" and (both.folder / "arms.csv").is_file()
+    assert (tmp_path / "mt" / "report" / "arms.csv").read_text() == own  # the folder's own report untouched
+    res = invoke("sweep", "report", tmp_path / "mt", "--against", tmp_path / "mt-again")
+    assert res.returncode == 0 and "default@mt-again" in res.stdout and "job core-minutes" in res.stdout, res.stdout
+    assert_user_error(invoke("sweep", "report", tmp_path / "mt", "--against", tmp_path / "nowhere"), "sweep folder not found")
+    (tmp_path / "other").mkdir()
+    shutil.copytree(tmp_path / "mt", tmp_path / "other" / "mt")
+    assert_user_error(invoke("sweep", "report", tmp_path / "mt", "--against", tmp_path / "other" / "mt"), "different names")
 
 
 @pytest.mark.slow

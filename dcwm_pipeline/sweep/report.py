@@ -8,6 +8,10 @@ With arms (spec.Arm), every arm is a column set of its own: success_any / succes
 over tasks with its bootstrap 95 % CI, rliable's IQM over runs and its probability that the default arm improves on
 each other arm; the prior-policy baseline of the offline arm's evaluation is the behaviour-cloning arm (`bc`), the
 scripted expert's the `expert` arm. report/arms.csv holds them.
+
+Against other sweep folders (`dcwm sweep report A --against B`: the same tasks and seeds another way, e.g. MT10's
+multi-task grid against its single-task one), B's arms join A's table as `<arm>@<B's folder name>`, with
+P(A's default > each) and the core-minutes of the jobs behind each arm, written to A/report/against-B/.
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ ARM_ORDER = (BC_ARM, "offline", "prior-only", DEFAULT_ARM, "default-policy", "sc
 METRICS = ("success_any", "success_final", "final_return")
 # In report.png: the references drawn as levels (line styles), and the names arms are shown by.
 LEVEL_ARMS = {BC_ARM: "-.", EXPERT_ARM: "--"}
+FOLDER_SEP = "@"  # an arm of another sweep folder in a comparison: <arm>@<folder name>
+DATA_JOBS = ("collect", "pretrain")  # the jobs every arm of a folder starts from (`minutes`: "collect+pretrain")
 ARM_LABELS = {BC_ARM: "prior policy, offline", EXPERT_ARM: "scripted expert", "offline": "offline: pretrained agent, MPPI",
               DEFAULT_ARM: "fine-tuned", "default-policy": "fine-tuned, acting with its prior policy"}
 
@@ -69,6 +75,7 @@ class ArmTable:
     ci95: dict[str, tuple[float, float]]
     iqm: dict[str, float]  # "<arm>.<metric>": rliable's IQM over every (task, seed) run
     improvement: dict[str, float]  # "<arm>.<metric>": rliable's probability that the default arm improves on it (common tasks)
+    minutes: dict[str, float] = field(default_factory=dict)  # job core-minutes over the tasks (see job_minutes)
 
 
 @dataclass
@@ -84,6 +91,12 @@ class SweepReport:
     arm: str = DEFAULT_ARM  # the arm of `rows`
     arms: ArmTable | None = None  # with more than one arm
     files: list[Path] = field(default_factory=list)
+    against: list[str] = field(default_factory=list)  # the names of the other sweep folders whose arms are in `arms`
+
+    @property
+    def folder(self) -> Path:
+        """Where the report is written: <out>/report, or <out>/report/against-<names> in a comparison."""
+        return self.out / "report" / ("against-" + "+".join(self.against)) if self.against else self.out / "report"
 
 
 def _records(out: Path) -> list[dict[str, Any]]:
@@ -162,16 +175,36 @@ def _main_arm(seeds: list[SeedResult]) -> str:
     return DEFAULT_ARM if DEFAULT_ARM in arms or not arms else arms[0]
 
 
-def build_report(out: Path) -> SweepReport:
-    """The report of every finished job in `out` (nothing is written)."""
-    out = Path(out)
+def _finished(out: Path) -> list[dict[str, Any]]:
     if not out.is_dir():
         raise DcwmError(f"sweep folder not found: {out}")
     records = _records(out)
     if not records:
         raise DcwmError(f"{out} holds no finished sweep job (no <task>/<seed>/<stage>/done)")
+    return records
+
+
+def other_folder_results(out: Path, against: list[Path]) -> list[SeedResult]:
+    """The results of other sweep folders, each arm renamed `<arm>@<folder name>` (names must differ from `out`'s)."""
+    names = [out.resolve().name] + [Path(o).resolve().name for o in against]
+    if len(set(names)) < len(names):
+        raise DcwmError(f"sweep folders to compare need different names (their arms are told apart by them): {', '.join(names)}")
+    results = []
+    for other, name in zip(against, names[1:]):
+        for s in seed_results(_finished(Path(other))):
+            s.arm, s.start = f"{s.arm}{FOLDER_SEP}{name}", s.start and f"{s.start}{FOLDER_SEP}{name}"
+            results.append(s)
+    return results
+
+
+def build_report(out: Path, against: list[Path] | tuple[Path, ...] = ()) -> SweepReport:
+    """The report of every finished job in `out` (nothing is written); with `against`, those folders' arms beside
+    its own in the arms table."""
+    out = Path(out)
+    records = _finished(out)
     done = {f"{r['task']}/{r['seed']}/{Path(r['dir']).name}" for r in records}
     every = seed_results(records)
+    others = other_folder_results(out, list(against))
     main = _main_arm(every)
     seeds = [s for s in every if s.arm == main]
     steps = sorted({e["env_step"] for s in seeds for e in s.evaluations})
@@ -202,16 +235,41 @@ def build_report(out: Path) -> SweepReport:
     iqms = {k: iqm(np.array([getattr(s, k) for s in seeds if s.success_any is not None]))
             for k in ("success_any", "success_final")}  # over every (task, seed) run, as rliable pools them
     missing = [k for k in _expected(out) if k not in done]
-    arms = arm_table(every, tasks) if len({s.arm for s in every}) > 1 else None
-    return SweepReport(out, every, rows, mean, ci, iqms, steps, missing, main, arms)
+    compared = every + others
+    arms = arm_table(compared, sorted({s.task for s in compared})) if len({s.arm for s in compared}) > 1 else None
+    return SweepReport(out, compared, rows, mean, ci, iqms, steps, missing, main, arms,
+                       against=[Path(o).resolve().name for o in against])
+
+
+def _arm_order(arm: str) -> tuple[int, str, str]:
+    """Columns: the built-in arms in ARM_ORDER, each followed by the same arm of the other folders."""
+    base, _, folder = arm.partition(FOLDER_SEP)
+    return ARM_ORDER.index(base) if base in ARM_ORDER else len(ARM_ORDER), base, folder
+
+
+def job_minutes(seeds: list[SeedResult]) -> dict[str, float]:
+    """Core-minutes of the jobs behind each arm, summed over tasks (each task's mean over its seeds): an arm's own
+    finetune and evaluate jobs under its name, the collect and pretrain jobs all of a folder's arms start from under
+    `collect+pretrain` (`collect+pretrain@<folder>`; a multi-task pretrain shared out over its tasks). In a sweep
+    each job has one core, so its wall clock is its core time."""
+    per: dict[tuple[str, str], dict[int, float]] = {}
+    for s in seeds:
+        _, _, folder = s.arm.partition(FOLDER_SEP)
+        for stage, sec in s.seconds.items():
+            key = "+".join(DATA_JOBS) + (FOLDER_SEP + folder if folder else "") if stage in DATA_JOBS else s.arm
+            by_seed = per.setdefault((key, s.task), {})
+            by_seed[s.seed] = by_seed.get(s.seed, 0.0) + sec / 60
+    totals: dict[str, float] = {}
+    for (key, _), by_seed in per.items():
+        totals[key] = totals.get(key, 0.0) + float(np.mean(list(by_seed.values())))
+    return dict(sorted(totals.items(), key=lambda kv: (not kv[0].startswith("+".join(DATA_JOBS)), _arm_order(kv[0]))))
 
 
 def arm_table(seeds: list[SeedResult], tasks: list[str]) -> ArmTable:
     """Each arm's success and return per task and over tasks; IQM and probability of improvement from rliable."""
     from rliable import metrics as rl  # rliable.metrics needs only numpy and scipy
 
-    order = {a: i for i, a in enumerate(ARM_ORDER)}
-    names = sorted({s.arm for s in seeds if s.success_any is not None}, key=lambda a: (order.get(a, len(order)), a))
+    names = sorted({s.arm for s in seeds if s.success_any is not None}, key=_arm_order)
     tasks = [t for t in tasks if any(s.task == t and s.success_any is not None for s in seeds)]  # scored by some arm
     rows, mean, ci, iqms, better = [], {}, {}, {}, {}
     for task in tasks:
@@ -233,7 +291,7 @@ def arm_table(seeds: list[SeedResult], tasks: list[str]) -> ArmTable:
             if arm != DEFAULT_ARM and DEFAULT_ARM in names:
                 x, y = _run_matrix(seeds, DEFAULT_ARM, arm, m)
                 better[key] = float(rl.probability_of_improvement(x, y)) if x.size and y.size else float("nan")
-    return ArmTable(names, rows, mean, ci, iqms, better)
+    return ArmTable(names, rows, mean, ci, iqms, better, job_minutes(seeds))
 
 
 def _run_matrix(seeds: list[SeedResult], a: str, b: str, metric: str) -> tuple[np.ndarray, np.ndarray]:
@@ -256,8 +314,8 @@ def _run_matrix(seeds: list[SeedResult], a: str, b: str, metric: str) -> tuple[n
 def write_report(report: SweepReport) -> SweepReport:
     """summary.csv (a row per task and the mean), summary.json (also every seed, the CIs and IQMs), report.png; with
     arms also arms.csv (a row per task and the mean, each arm's columns)."""
-    folder = report.out / "report"
-    folder.mkdir(exist_ok=True)
+    folder = report.folder
+    folder.mkdir(parents=True, exist_ok=True)
     with open(folder / "summary.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(report.rows[0]))
         w.writeheader()
@@ -272,9 +330,10 @@ def write_report(report: SweepReport) -> SweepReport:
             w.writerows([*a.rows, {"task": "mean", **a.mean}, {"task": "iqm", **a.iqm},
                          {"task": "P(default > arm)", **a.improvement}])
         report.files.insert(1, folder / "arms.csv")
-        arms = {"names": a.names, "rows": a.rows, "mean": a.mean, "ci95": a.ci95, "iqm": a.iqm, "improvement": a.improvement}
+        arms = {"names": a.names, "rows": a.rows, "mean": a.mean, "ci95": a.ci95, "iqm": a.iqm, "improvement": a.improvement,
+                "minutes": a.minutes}
     (folder / "summary.json").write_text(json.dumps(
-        {"arm": report.arm, "rows": report.rows, "mean": report.mean, "ci95": report.ci95, "iqm": report.iqm,
+        {"arm": report.arm, "against": report.against, "rows": report.rows, "mean": report.mean, "ci95": report.ci95, "iqm": report.iqm,
          "missing": report.missing, "arms": arms, "seeds": [vars(s) for s in report.seeds]}, indent=1, default=float))
     png = plot_report(report, folder / "report.png")
     if png is not None:
@@ -336,9 +395,11 @@ def plot_report(report: SweepReport, path: Path) -> Path | None:
             cis = [bootstrap_ci(np.array(list(by.values()))) for by in curve.values()]
             n = max(len(by) for by in curve.values())
             tasks_n = f"{n} task{'s' if n > 1 else ''}"
-            label = f"{ARM_LABELS.get(arm, arm)} ({tasks_n})"
-            if arm in LEVEL_ARMS:  # what the agent is measured against: a level across the whole axis
-                level_line(ax, ys[-1], color, LEVEL_ARMS[arm], label)
+            base, _, folder = arm.partition(FOLDER_SEP)
+            folder = folder or (report.out.resolve().name if report.against else "")
+            label = f"{ARM_LABELS.get(base, base)}{f' [{folder}]' if folder else ''} ({tasks_n})"
+            if base in LEVEL_ARMS:  # what the agent is measured against: a level across the whole axis
+                level_line(ax, ys[-1], color, LEVEL_ARMS[base], label)
             elif len(xs) == 1:
                 ax.errorbar(xs, ys, yerr=[[ys[0] - 100 * cis[0][0]], [100 * cis[0][1] - ys[0]]], fmt="D" if xs[0] == 0 else "o",
                             color=color, markersize=7, capsize=4, label=label)
