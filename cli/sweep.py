@@ -202,7 +202,7 @@ def sweep_command(
 @user_errors
 def report_command(
     folder: Path = typer.Argument(..., help="A sweep folder (--out of `dcwm sweep`)."),
-    against: list[Path] = typer.Option(None, "--against", help="Another sweep folder of the same tasks and seeds (repeatable): "
+    against: list[Path] = typer.Option(None, "--against", metavar="FOLDER", help="Another sweep folder of the same tasks and seeds (repeatable): "
                                        "its arms join the arms table as ARM@FOLDER-NAME, with P(default > each) and "
                                        "the core-minutes behind each; written to FOLDER/report/against-NAME/."),
 ) -> None:

@@ -5,6 +5,7 @@
 #   dcwm sweep --file configs/sweep/mt10.yaml --arms offline,default --out runs/sweep/mt10     # + the pretrained agent offline
 # The single-task grid on the same data, seeds and budget is the same file without `multitask`:
 #   dcwm sweep --file configs/sweep/mt10.yaml --set pretrain.multitask=false --out runs/sweep/mt10-single
+# and the two side by side: dcwm sweep report runs/sweep/mt10 --against runs/sweep/mt10-single
 tasks: [mt10]
 seeds: [0]
 stages: [collect, pretrain, finetune, evaluate]
