@@ -34,7 +34,8 @@ METRICS = ("success_any", "success_final", "final_return")
 # In report.png: the references drawn as levels (line styles), and the names arms are shown by.
 LEVEL_ARMS = {BC_ARM: "-.", EXPERT_ARM: "--"}
 FOLDER_SEP = "@"  # an arm of another sweep folder in a comparison: <arm>@<folder name>
-DATA_JOBS = ("collect", "pretrain")  # the jobs every arm of a folder starts from (`minutes`: "collect+pretrain")
+DATA_JOBS = ("collect", "pretrain")  # the jobs every arm of a folder starts from, counted in `minutes` as DATA_KEY
+DATA_KEY = "+".join(DATA_JOBS)
 ARM_LABELS = {BC_ARM: "prior policy, offline", EXPERT_ARM: "scripted expert", "offline": "offline: pretrained agent, MPPI",
               DEFAULT_ARM: "fine-tuned", "default-policy": "fine-tuned, acting with its prior policy"}
 
@@ -184,8 +185,8 @@ def _finished(out: Path) -> list[dict[str, Any]]:
     return records
 
 
-def other_folder_results(out: Path, against: list[Path]) -> list[SeedResult]:
-    """The results of other sweep folders, each arm renamed `<arm>@<folder name>` (names must differ from `out`'s)."""
+def other_folder_results(out: Path, against: list[Path]) -> tuple[list[str], list[SeedResult]]:
+    """The other sweep folders' names and results, each arm renamed `<arm>@<folder name>` (names must differ from `out`'s)."""
     names = [out.resolve().name] + [Path(o).resolve().name for o in against]
     if len(set(names)) < len(names):
         raise DcwmError(f"sweep folders to compare need different names (their arms are told apart by them): {', '.join(names)}")
@@ -194,7 +195,7 @@ def other_folder_results(out: Path, against: list[Path]) -> list[SeedResult]:
         for s in seed_results(_finished(Path(other))):
             s.arm, s.start = f"{s.arm}{FOLDER_SEP}{name}", s.start and f"{s.start}{FOLDER_SEP}{name}"
             results.append(s)
-    return results
+    return names[1:], results
 
 
 def build_report(out: Path, against: list[Path] | tuple[Path, ...] = ()) -> SweepReport:
@@ -204,7 +205,7 @@ def build_report(out: Path, against: list[Path] | tuple[Path, ...] = ()) -> Swee
     records = _finished(out)
     done = {f"{r['task']}/{r['seed']}/{Path(r['dir']).name}" for r in records}
     every = seed_results(records)
-    others = other_folder_results(out, list(against))
+    against_names, others = other_folder_results(out, list(against))
     main = _main_arm(every)
     seeds = [s for s in every if s.arm == main]
     steps = sorted({e["env_step"] for s in seeds for e in s.evaluations})
@@ -238,7 +239,7 @@ def build_report(out: Path, against: list[Path] | tuple[Path, ...] = ()) -> Swee
     compared = every + others
     arms = arm_table(compared, sorted({s.task for s in compared})) if len({s.arm for s in compared}) > 1 else None
     return SweepReport(out, compared, rows, mean, ci, iqms, steps, missing, main, arms,
-                       against=[Path(o).resolve().name for o in against])
+                       against=against_names)
 
 
 def _arm_order(arm: str) -> tuple[int, str, str]:
@@ -256,13 +257,13 @@ def job_minutes(seeds: list[SeedResult]) -> dict[str, float]:
     for s in seeds:
         _, _, folder = s.arm.partition(FOLDER_SEP)
         for stage, sec in s.seconds.items():
-            key = "+".join(DATA_JOBS) + (FOLDER_SEP + folder if folder else "") if stage in DATA_JOBS else s.arm
+            key = DATA_KEY + (FOLDER_SEP + folder if folder else "") if stage in DATA_JOBS else s.arm
             by_seed = per.setdefault((key, s.task), {})
             by_seed[s.seed] = by_seed.get(s.seed, 0.0) + sec / 60
     totals: dict[str, float] = {}
     for (key, _), by_seed in per.items():
         totals[key] = totals.get(key, 0.0) + float(np.mean(list(by_seed.values())))
-    return dict(sorted(totals.items(), key=lambda kv: (not kv[0].startswith("+".join(DATA_JOBS)), _arm_order(kv[0]))))
+    return dict(sorted(totals.items(), key=lambda kv: (not kv[0].startswith(DATA_KEY), _arm_order(kv[0]))))
 
 
 def arm_table(seeds: list[SeedResult], tasks: list[str]) -> ArmTable:
