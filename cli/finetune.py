@@ -64,6 +64,9 @@ def finetune_command(
     record: Path = typer.Option(None, "--record", help="Also write the online episodes as a dataset (.hdf5 or .mcap)."),
     dataset: list[str] = typer.Option(None, "--dataset", "-d", help="Episodes of the task (any dataset format) mixed into "
                                       "the offline share of each batch beside the checkpoint's (few-shot); repeat for more."),
+    new_task_embedding: str = typer.Option(None, "--new-task-embedding", help="A multi-task checkpoint and a task it has "
+                                           "not learned: its new embedding starts at the mean of the learned ones or at a "
+                                           f"random unit row from --seed: mean | random (default: {_d('new_task_embedding')})."),
     resume: bool = typer.Option(None, "--resume", help="Continue the run in --out from its last checkpoint."),
     overwrite: bool = typer.Option(None, "--overwrite", help="Replace an existing --out (and --record file)."),
     logger: str = typer.Option(None, "--logger", help="Where metrics go besides metrics.csv, comma-separated: "
@@ -97,7 +100,7 @@ def finetune_command(
                                   eval_at_start=eval_at_start,
                                   checkpoint_every=checkpoint_every,
                                   log_model_every=log_model_every, record=str(record) if record else None, resume=resume, overwrite=overwrite,
-                                  datasets=tuple(dataset) if dataset else None,
+                                  datasets=tuple(dataset) if dataset else None, new_task_embedding=new_task_embedding,
                                   overrides=parse_channel("--set", agent_set, "finetune"),
                                   loggers=split_list(logger) if logger else None, wandb=key_values("--wandb", wandb_set),
                                   env=parse_channel("--env", env_set, "finetune")))
@@ -108,7 +111,8 @@ def finetune_command(
         if info.tasks is not None:
             if f"{task[0]}/{task[1]}" not in info.tasks:
                 console.print(f"{cfg.task} is not among the {len(info.tasks)} tasks of {cfg.checkpoint}: it starts from "
-                              "their shared weights with a new task embedding (the mean of the learned ones)",
+                              f"their shared weights with a new task embedding ({cfg.new_task_embedding}"
+                              f"{' of the learned ones' if cfg.new_task_embedding == 'mean' else ''})",
                               highlight=False, soft_wrap=True)
         elif task != trained and task[0] == trained[0] == "mw":  # MetaWorld tasks share sizes: nothing else would say it
             err_console.print(f"[yellow]warning:[/] {cfg.checkpoint} was pretrained on {trained_on}; fine-tuning it on "

@@ -142,6 +142,9 @@ class FinetuneConfig(Settings):
     checkpoint_every: int = setting(5_000, low=1)  # env steps (taken at the next episode end)
     record: str | None = None  # also write the online episodes as a dataset (.hdf5 / .mcap)
     datasets: tuple[str, ...] = ()  # --dataset: episodes of the task mixed into the offline share (few-shot), beside the checkpoint's
+    # A multi-task checkpoint and a task it has not learned: its new embedding row starts at the mean of the learned
+    # rows (between the tasks it knows), or at a random unit row drawn from the run's seed.
+    new_task_embedding: str = setting("mean", choices=("mean", "random"))
     log_model_every: int = setting(0, low=0)  # env steps: model logs of the next evaluation's episodes (dcwm_pipeline.agent.model_log); 0 off
     resume: bool = False
     overwrite: bool = False

@@ -146,6 +146,22 @@ def test_a_task_not_in_the_vocabulary_gets_a_new_row_at_the_mean_and_only_the_em
     assert again.tasks == agent.tasks
 
 
+def test_a_new_task_row_can_start_at_a_random_unit_row_drawn_from_the_seed():
+    rows = []
+    for seed in (4, 4, 5):
+        agent = DCWMAgent(39, 4, agent_config(TINY), "cpu", seed=0, tasks=tiny_vocabulary(*TASKS))
+        learned = agent.model.task_emb.weight[:2].detach().clone()
+        assert agent.add_task("mw/button-press-v3", "random", seed) == 2
+        weight = agent.model.task_emb.weight.detach()
+        torch.testing.assert_close(weight[:2], learned)
+        rows.append(weight[2])
+    torch.testing.assert_close(rows[0].norm(), torch.tensor(1.0))
+    torch.testing.assert_close(rows[0], rows[1])
+    assert not torch.allclose(rows[0], rows[2]) and not torch.allclose(rows[0], learned.mean(0))
+    with pytest.raises(DcwmError, match="starts at 'mean' or 'random', got 'zero'"):
+        agent.add_task("mw/hammer-v3", "zero")
+
+
 def test_a_format1_checkpoint_still_loads_and_acts_without_a_task():
     agent = DCWMAgent.load(FORMAT1, "cpu")
     assert agent.tasks is None and agent.model.task_emb is None
@@ -260,6 +276,8 @@ def test_tasks_a_checkpoint_cannot_act_for_are_one_line(two_task_run, task_data,
                       "learned 2 tasks (mw/reach-v3, mw/push-v3): give --task")
     assert_user_error(invoke("finetune", "--checkpoint", two_task_run, "--task", TASKS[0], "--dataset", task_data[TASKS[1]],
                              "--steps", 10, "--out", tmp_path / "g"), "is from mw/push-v3, expected mw/reach-v3")
+    assert_user_error(invoke("finetune", "--checkpoint", two_task_run, "--task", "mw/hammer-v3", "--new-task-embedding",
+                             "zero", "--steps", 10, "--out", tmp_path / "g"), "--new-task-embedding must be one of mean, random, got 'zero'")
     assert_user_error(invoke("collect", "--task", "mw/hammer-v3", "--policy", f"agent:{two_task_run}", "--episodes", 1,
                              "--out", tmp_path / "h"), "learned 2 tasks, not mw/hammer-v3")
     assert not any((tmp_path / n).exists() for n in "abcdefgh")
@@ -365,7 +383,8 @@ def test_a_sweep_from_a_multitask_checkpoint_fine_tunes_a_new_task_on_its_own_fe
 
 
 def test_the_ml10_sweep_file_runs_each_test_task_three_ways(two_task_run):
-    """configs/sweep/ml10.yaml: ML10's 5 test tasks; from a given agent with the few shots (a) and from scratch (c);
+    """configs/sweep/ml10.yaml: ML10's 5 test tasks; from a given agent with the few shots (a; its new embedding row
+    at the mean or at random) and from scratch (c);
     with a pretrain of their own on the same episodes (b)."""
     from dcwm_pipeline.envs.task_sets import resolve_tasks
     from dcwm_pipeline.sweep.spec import load_spec, plan
@@ -374,7 +393,8 @@ def test_the_ml10_sweep_file_runs_each_test_task_three_ways(two_task_run):
     given = load_spec(ml10, {"checkpoint": str(two_task_run)})
     assert given.tasks == resolve_tasks(["ml10-test"]) and len(given.tasks) == 5
     assert {(j.stage, j.arm, u.stage if u else None) for j, u in plan(given, None)} == {
-        ("collect", "default", None), ("finetune", "default", "collect"), ("finetune", "scratch", None)}
+        ("collect", "default", None), ("finetune", "default", "collect"), ("finetune", "random-embedding", "collect"),
+        ("finetune", "scratch", None)}
     single = load_spec(ml10, {"stages": "collect,pretrain,finetune", "arms": "default"})
     assert {(j.stage, u.stage if u else None) for j, u in plan(single, None)} == {
         ("collect", None), ("pretrain", "collect"), ("finetune", "pretrain")}

@@ -133,16 +133,19 @@ class DCWMAgent:
             raise DcwmError(f"task index {task} is not one of the agent's {len(self.tasks)} tasks")
         return int(task)
 
-    def add_task(self, task: str) -> int:
-        """Learn a task not in the vocabulary: a new embedding row at the mean of the learned ones (only the embedding
-        changes shape; its optimiser state gains a zero row), returned as the task's index."""
+    def add_task(self, task: str, start: str = "mean", seed: int = 0) -> int:
+        """Learn a task not in the vocabulary: a new embedding row (only the embedding changes shape; its optimiser
+        state gains a zero row), at the mean of the learned ones (`start` "mean") or a random unit row drawn from
+        `seed` ("random"); returned as the task's index."""
         if self.tasks is None:
             raise DcwmError("a single-task agent has no task vocabulary to add a task to")
         if task in self.tasks:
             return self.tasks.index(task)
         w = self.model.task_emb.weight
         before = w.shape
-        self.model.add_task_row()
+        if start not in ("mean", "random"):
+            raise DcwmError(f"a new task's embedding starts at 'mean' or 'random', got {start!r}")
+        self.model.add_task_row(torch.Generator().manual_seed(seed) if start == "random" else None)
         for optim in self.optimizers().values():
             state = optim.state.get(w, {})
             for key, value in list(state.items()):

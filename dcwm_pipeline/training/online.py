@@ -9,7 +9,7 @@ unfinished episode). From a checkpoint, the pretrained agent is evaluated once b
 the row at env_step 0), with every random state it touches put back, so training is the same with or without it. The helpers below `finetune` follow in the order it calls them.
 
 From a multi-task checkpoint the run is for one task (`--task`): a task of its vocabulary acts and learns through its
-own embedding; another gets a new embedding row (the mean of the learned ones) and the vocabulary grows by it. Its
+own embedding; another gets a new embedding row (the mean of the learned ones, or a random one: `new_task_embedding`) and the vocabulary grows by it. Its
 offline share is that task's datasets among the checkpoint's, with the episodes `--dataset` adds (few-shot).
 """
 
@@ -313,7 +313,7 @@ def _load_pretrained(cfg: FinetuneConfig, info: CheckpointInfo, agent_cfg: Agent
     records = info.datasets
     task = None
     if agent.tasks is not None:
-        task = agent.add_task(spec.env_id)  # its row, new (the mean of the learned ones) when the task is not in it
+        task = agent.add_task(spec.env_id, cfg.new_task_embedding, cfg.seed)  # its row, new when the task is not in it
         records = [d for d in info.datasets if d.get("env_id") == spec.env_id]
     offline = None
     if records and cfg.offline_ratio > 0:

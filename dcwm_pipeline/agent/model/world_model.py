@@ -154,15 +154,20 @@ class WorldModel(nn.Module):
         return torch.cat([x, emb.to(x.dtype)], -1)
 
     @torch.no_grad()
-    def add_task_row(self) -> torch.Tensor:
+    def add_task_row(self, generator: torch.Generator | None = None) -> torch.Tensor:
         """Append an embedding row for a task the model has not learned: the mean of the learned rows (each at the
-        norm a lookup gives it), a start between the tasks it knows. The same Parameter grows, so optimisers keep it;
-        returns it."""
+        norm a lookup gives it), a start between the tasks it knows; with `generator`, a random unit row drawn from
+        it instead. The same Parameter grows, so optimisers keep it; returns it."""
         if self.task_emb is None:
             raise ValueError("a single-task model has no task embedding to grow")
         w = self.task_emb.weight
-        unit = w * (1.0 / w.norm(dim=1, keepdim=True).clamp_min(1e-7)).clamp(max=1.0)
-        w.data = torch.cat([w.data, unit.mean(0, keepdim=True)])
+        if generator is None:
+            unit = w * (1.0 / w.norm(dim=1, keepdim=True).clamp_min(1e-7)).clamp(max=1.0)
+            row = unit.mean(0, keepdim=True)
+        else:
+            row = torch.randn(1, w.shape[1], generator=generator, dtype=w.dtype, device=generator.device)
+            row = (row / row.norm()).to(w.device)
+        w.data = torch.cat([w.data, row])
         w.grad = None  # of the old shape
         self.task_emb.num_embeddings += 1
         self.num_tasks += 1
