@@ -140,7 +140,7 @@ def sweep_command(
                              "planning; default-policy: the default arm's fine-tuned agent acting with its prior policy alone "
                              "(the same weights without plans, seconds a task); scratch: train from scratch (recipe paper) for "
                              "the same online budget. A sweep file's "
-                             "`arms:` may define others."),
+                             "`arms:` may define others, which --arms picks by name too."),
     retries: int = typer.Option(None, "--retries", help=f"Runs again a failed or killed job this many times (default: {default_of(SweepSpec, 'retries')})."),
     sweep_set: list[str] = typer.Option(None, "--set", help="A key of the sweep file, STAGE.KEY=VALUE (a stage's `overrides`, "
                                         "`env` and `planner` are what --set, --env and --plan set): e.g. --set finetune.steps=5000 "

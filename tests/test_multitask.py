@@ -398,3 +398,9 @@ def test_the_ml10_sweep_file_runs_each_test_task_three_ways(two_task_run):
     single = load_spec(ml10, {"stages": "collect,pretrain,finetune", "arms": "default"})
     assert {(j.stage, u.stage if u else None) for j, u in plan(single, None)} == {
         ("collect", None), ("pretrain", "collect"), ("finetune", "pretrain")}
+    # --arms picks the file's own arms by name, with the file's settings, beside built-in ones
+    picked = load_spec(ml10, {"checkpoint": str(two_task_run), "arms": "random-embedding,offline"})
+    assert [a.name for a in picked.arms] == ["random-embedding", "offline"]
+    assert picked.arm("random-embedding").finetune_options == {"new_task_embedding": "random"}
+    with pytest.raises(DcwmError, match="unknown arm 'nope': the sweep file defines default, random-embedding, scratch"):
+        load_spec(ml10, {"checkpoint": str(two_task_run), "arms": "default,nope"})

@@ -280,7 +280,22 @@ def _parse_checkpoint(value: Any, stages: tuple[str, ...]) -> str | None:
 def load_spec(path: Path | None, overrides: dict[str, Any], out: Path | None = None) -> SweepSpec:
     """The sweep file (if any) with the command line's values (and --set stage.key=value) on top."""
     values = read_yaml(path) if path is not None else {}
+    if "arms" in overrides:
+        overrides = {**overrides, "arms": choose_arms(values.get("arms"), overrides["arms"])}
     return build_spec(merge_dotted(values, overrides), out)
+
+
+def choose_arms(defined: Any, chosen: Any) -> Any:
+    """--arms over a sweep file's `arms:`: names the file defines keep the file's settings, others are built-in (or an
+    arm set), so a flag can pick some of a file's own arms."""
+    if not isinstance(defined, dict) or isinstance(chosen, dict) or (isinstance(chosen, str) and chosen.strip() in ARM_SETS):
+        return chosen
+    names = [str(n).strip() for n in _as_list(chosen, "arms")]
+    unknown = [n for n in names if n not in defined and n not in ARMS]
+    if unknown:
+        raise DcwmError(f"unknown arm {unknown[0]!r}: the sweep file defines {', '.join(map(str, defined))}; built in: "
+                        f"{', '.join(ARMS)}; arm sets: {', '.join(ARM_SETS)}")
+    return {n: defined.get(n) for n in names}
 
 
 def _refuse(stage: str, options: dict[str, Any], cls: type) -> None:
