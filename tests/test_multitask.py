@@ -131,7 +131,7 @@ def test_a_task_not_in_the_vocabulary_gets_a_new_row_at_the_mean_and_only_the_em
     before = {k: v.clone() for k, v in agent.model.state_dict().items()}
     agent.wm_optim.state[agent.model.task_emb.weight] = {"step": torch.tensor(3.0), "exp_avg": torch.ones(2, 8),
                                                        "exp_avg_sq": torch.ones(2, 8)}
-    assert agent.add_task("mw/button-press-v3") == 2 and agent.add_task(TASKS[1]) == 1
+    assert agent.add_task("mw/button-press-v3", "mean") == 2 and agent.add_task(TASKS[1], "mean") == 1
     after = agent.model.state_dict()
     changed = [k for k in after if after[k].shape != before[k].shape]
     assert changed == ["task_emb.weight"] and after["task_emb.weight"].shape == (3, 8)

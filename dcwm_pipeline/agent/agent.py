@@ -133,10 +133,10 @@ class DCWMAgent:
             raise DcwmError(f"task index {task} is not one of the agent's {len(self.tasks)} tasks")
         return int(task)
 
-    def add_task(self, task: str, start: str = "mean", seed: int = 0) -> int:
+    def add_task(self, task: str, start: str, seed: int = 0) -> int:
         """Learn a task not in the vocabulary: a new embedding row (only the embedding changes shape; its optimiser
         state gains a zero row), at the mean of the learned ones (`start` "mean") or a random unit row drawn from
-        `seed` ("random"); returned as the task's index."""
+        `seed` ("random"; FinetuneConfig.new_task_embedding says which); returned as the task's index."""
         if self.tasks is None:
             raise DcwmError("a single-task agent has no task vocabulary to add a task to")
         if task in self.tasks:

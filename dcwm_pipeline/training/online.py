@@ -9,8 +9,9 @@ unfinished episode). From a checkpoint, the pretrained agent is evaluated once b
 the row at env_step 0), with every random state it touches put back, so training is the same with or without it. The helpers below `finetune` follow in the order it calls them.
 
 From a multi-task checkpoint the run is for one task (`--task`): a task of its vocabulary acts and learns through its
-own embedding; another gets a new embedding row (the mean of the learned ones, or a random one: `new_task_embedding`) and the vocabulary grows by it. Its
-offline share is that task's datasets among the checkpoint's, with the episodes `--dataset` adds (few-shot).
+own embedding; another gets a new embedding row (the mean of the learned ones, or a random one: `new_task_embedding`)
+and the vocabulary grows by it. Its offline share is that task's datasets among the checkpoint's, with the episodes
+`--dataset` adds (few-shot).
 """
 
 from __future__ import annotations
