@@ -7,6 +7,7 @@
 #   dcwm sweep --file configs/sweep/ml10.yaml --checkpoint runs/sweep/ml10-train/mw/multitask/0/pretrain --out runs/sweep/ml10
 #   (b) a single-task agent pretrained on the same 10 episodes (the same collect seeds), fine-tuned:
 #   dcwm sweep --file configs/sweep/ml10.yaml --stages collect,pretrain,finetune --arms default --out runs/sweep/ml10-single
+# Fewer episodes of each new task: the same commands with --set collect.episodes=3 (and --out folders of their own).
 tasks: [ml10-test]
 seeds: [0]
 stages: [collect, finetune]           # each arm's result: its fine-tune's last evaluation (20 episodes)
