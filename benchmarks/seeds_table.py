@@ -1,0 +1,98 @@
+"""One regime over seeds: the per-task table (mean over seeds, and each seed's success_any) with rliable's IQM and
+P(default > arm), from the arms.csv that `dcwm sweep report` writes for each seed's folder.
+
+Seeds are often run in folders of their own (two sweep processes side by side, or a later session adding a seed);
+this pools them the way `dcwm sweep report` pools the seeds of one folder (its `arm_table`).
+
+    python benchmarks/seeds_table.py --arms bc,default \
+        results/regimes/demos-online-seeds/arms.csv=0 results/regimes/demos-seeds/seed1.csv=1 \
+        --write results/regimes/demos-seeds/seeds.csv
+
+Each input is `ARMS_CSV=SEED`, or a CSV with a `seed` column (the `--write` output, to table it again).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from dcwm_pipeline.sweep.report import DEFAULT_ARM, METRICS, SeedResult, arm_table
+
+ALIASES = {"final_return": ("final_return", "return")}  # older arms.csv files name the return column `return`
+
+
+def read(spec: str, arms: list[str]) -> list[SeedResult]:
+    """The (task, seed, arm) results of one arms.csv (its rows of tasks only)."""
+    path, _, seed = spec.partition("=")
+    out = []
+    for row in csv.DictReader(open(path)):
+        if "/" not in row["task"]:  # the report's mean, IQM and probability rows
+            continue
+        for arm in arms:
+            values = {}
+            for m in METRICS:
+                col = next((f"{arm}.{c}" for c in ALIASES.get(m, (m,)) if row.get(f"{arm}.{c}") not in (None, "")), None)
+                values[m] = float(row[col]) if col else None
+            if values["success_any"] is not None:
+                out.append(SeedResult(row["task"], int(seed or row["seed"]), arm, **values))
+    return out
+
+
+def pct(x: float) -> str:
+    return f"{100 * x:.0f}"
+
+
+def cell(row: dict, arm: str) -> str:
+    a, f, r = (row[f"{arm}.{m}"] for m in METRICS)
+    return "–" if np.isnan(a) else f"{pct(a)} / {pct(f)} ({r:,.0f})"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("inputs", nargs="+", help="ARMS_CSV=SEED, or a CSV with a seed column")
+    ap.add_argument("--arms", default=f"bc,{DEFAULT_ARM}", help="arms to table, comma-separated, in column order")
+    ap.add_argument("--write", type=Path, help="also write the pooled runs, one row per (task, seed)")
+    args = ap.parse_args()
+    arms = args.arms.split(",")
+    seeds = [s for spec in args.inputs for s in read(spec, arms)]
+    tasks = list(dict.fromkeys(s.task for s in seeds))
+    table = arm_table(seeds, tasks)
+    per_seed = {(s.task, s.arm): {} for s in seeds}
+    for s in seeds:
+        per_seed[(s.task, s.arm)][s.seed] = s.success_any
+    first, last = arms[0], arms[-1]
+    print("| task | seeds | " + " | ".join(arms) + f" | per seed: {first} → {last} (success_any) |")
+    print("|---" * (len(arms) + 3) + "|")
+    for row in table.rows:
+        t = row["task"]
+        runs = sorted(set(per_seed.get((t, first), {})) | set(per_seed.get((t, last), {})))
+        trail = ", ".join(f"{pct(per_seed[(t, first)][k]) if k in per_seed.get((t, first), {}) else '–'} → "
+                          f"{pct(per_seed[(t, last)][k]) if k in per_seed.get((t, last), {}) else '–'}" for k in runs)
+        print(f"| {t.removeprefix('mw/')} | {','.join(map(str, runs))} | " + " | ".join(cell(row, a) for a in arms)
+              + f" | {trail} |")
+    means = {f"{a}.{m}": table.mean[f"{a}.{m}"] for a in arms for m in METRICS}
+    print(f"| **mean of {len(table.rows)} tasks** ({sum(1 for s in seeds if s.arm == last)} runs) | | "
+          + " | ".join(cell(means, a) for a in arms) + " | |")
+    print()
+    for m in METRICS:
+        iqm = ", ".join(f"{a} {table.iqm[f'{a}.{m}']:.3g}" for a in arms)
+        better = ", ".join(f"> {a} {table.improvement[f'{a}.{m}']:.2f}" for a in arms if f"{a}.{m}" in table.improvement)
+        print(f"- {m}: IQM {iqm}" + (f"; P({DEFAULT_ARM} {better})" if better else ""))
+    if args.write:
+        args.write.parent.mkdir(parents=True, exist_ok=True)
+        with open(args.write, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["task", "seed"] + [f"{a}.{m}" for a in arms for m in METRICS])
+            index = {(s.task, s.seed, s.arm): s for s in seeds}
+            for t in tasks:
+                for k in sorted({s.seed for s in seeds if s.task == t}):
+                    w.writerow([t, k] + [("" if (t, k, a) not in index else getattr(index[(t, k, a)], m))
+                                         for a in arms for m in METRICS])
+        print(f"\nwrote {args.write}")
+
+
+if __name__ == "__main__":
+    main()
