@@ -5,10 +5,11 @@ Seeds are often run in folders of their own (two sweep processes side by side, o
 this pools them the way `dcwm sweep report` pools the seeds of one folder (its `arm_table`).
 
     python benchmarks/seeds_table.py --arms bc,default \
-        results/regimes/demos-online-seeds/arms.csv=0 results/regimes/demos-seeds/seed1.csv=1 \
-        --write results/regimes/demos-seeds/seeds.csv
+        results/regimes/demos-online-seeds/arms.csv=0 results/regimes/demos-seed1=1 results/regimes/demos-seed2=2 \
+        --write results/regimes/demos-seeds.csv
 
-Each input is `ARMS_CSV=SEED`, or a CSV with a `seed` column (the `--write` output, to table it again).
+Each input is `ARMS_CSV=SEED` (a folder: every arms*.csv in it, one per task), or a CSV with a `seed` column (the
+`--write` output, to table it again).
 """
 
 from __future__ import annotations
@@ -27,8 +28,12 @@ ALIASES = {"final_return": ("final_return", "return")}  # older arms.csv files n
 def read(spec: str, arms: list[str]) -> list[SeedResult]:
     """The (task, seed, arm) results of one arms.csv (its rows of tasks only)."""
     path, _, seed = spec.partition("=")
+    files = sorted(Path(path).glob("arms*.csv")) if Path(path).is_dir() else [Path(path)]
+    if not files or not all(f.is_file() for f in files):
+        raise SystemExit(f"error: no arms.csv at {path}")
+    rows = [row for f in files for row in csv.DictReader(open(f))]
     out = []
-    for row in csv.DictReader(open(path)):
+    for row in rows:
         if "/" not in row["task"]:  # the report's mean, IQM and probability rows
             continue
         for arm in arms:
@@ -52,7 +57,7 @@ def cell(row: dict, arm: str) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("inputs", nargs="+", help="ARMS_CSV=SEED, or a CSV with a seed column")
+    ap.add_argument("inputs", nargs="+", help="ARMS_CSV=SEED or FOLDER=SEED, or a CSV with a seed column")
     ap.add_argument("--arms", default=f"bc,{DEFAULT_ARM}", help="arms to table, comma-separated, in column order")
     ap.add_argument("--write", type=Path, help="also write the pooled runs, one row per (task, seed)")
     args = ap.parse_args()
