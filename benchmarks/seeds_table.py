@@ -4,12 +4,13 @@ P(default > arm), from the arms.csv that `dcwm sweep report` writes for each see
 Seeds are often run in folders of their own (two sweep processes side by side, or a later session adding a seed);
 this pools them the way `dcwm sweep report` pools the seeds of one folder (its `arm_table`).
 
-    python benchmarks/seeds_table.py --arms bc,default \
+    python benchmarks/seeds_table.py \
         results/regimes/demos-online-seeds/arms.csv=0 results/regimes/demos-seed1=1 results/regimes/demos-seed2=2 \
-        --write results/regimes/demos-seeds.csv
+        results/regimes/demos-online-seeds/default-policy.csv --arms bc,default-policy,default --write results/regimes/demos-seeds.csv
 
 Each input is `ARMS_CSV=SEED` (a folder: every arms*.csv in it, one per task), or a CSV with a `seed` column (the
-`--write` output, to table it again).
+`--write` output, to table it again). A CSV of one arm's evaluations (columns task, seed, success_any, success_final,
+return) gives the arm its file is named after: `default-policy.csv` → `default-policy`.
 """
 
 from __future__ import annotations
@@ -31,18 +32,28 @@ def read(spec: str, arms: list[str]) -> list[SeedResult]:
     files = sorted(Path(path).glob("arms*.csv")) if Path(path).is_dir() else [Path(path)]
     if not files or not all(f.is_file() for f in files):
         raise SystemExit(f"error: no arms.csv at {path}")
-    rows = [row for f in files for row in csv.DictReader(open(f))]
     out = []
-    for row in rows:
-        if "/" not in row["task"]:  # the report's mean, IQM and probability rows
-            continue
-        for arm in arms:
-            values = {}
-            for m in METRICS:
-                col = next((f"{arm}.{c}" for c in ALIASES.get(m, (m,)) if row.get(f"{arm}.{c}") not in (None, "")), None)
-                values[m] = float(row[col]) if col else None
-            if values["success_any"] is not None:
-                out.append(SeedResult(row["task"], int(seed or row["seed"]), arm, **values))
+    for f in files:
+        for row in csv.DictReader(open(f)):
+            if "/" not in row["task"]:  # the report's mean, IQM and probability rows
+                continue
+            if "success_any" in row:  # one arm's evaluations, named by the file: <arm>.csv
+                row = {"task": row["task"], "seed": row.get("seed", "")} | {
+                    f"{f.stem}.{k}": v for k, v in row.items() if k not in ("task", "seed")}
+            out += results(row, arms, seed)
+    return out
+
+
+def results(row: dict[str, str], arms: list[str], seed: str) -> list[SeedResult]:
+    """The arms' results in one row of an arms table."""
+    out = []
+    for arm in arms:
+        values = {}
+        for m in METRICS:
+            col = next((f"{arm}.{c}" for c in ALIASES.get(m, (m,)) if row.get(f"{arm}.{c}") not in (None, "")), None)
+            values[m] = float(row[col]) if col else None
+        if values["success_any"] is not None:
+            out.append(SeedResult(row["task"], int(seed or row["seed"]), arm, **values))
     return out
 
 
