@@ -73,7 +73,10 @@ def main() -> None:
     ap.add_argument("--write", type=Path, help="also write the pooled runs, one row per (task, seed)")
     args = ap.parse_args()
     arms = args.arms.split(",")
-    seeds = [s for spec in args.inputs for s in read(spec, arms)]
+    unique: dict[tuple[str, int, str], SeedResult] = {}
+    for s in (s for spec in args.inputs for s in read(spec, arms)):
+        unique.setdefault((s.task, s.seed, s.arm), s)  # a run in two inputs counts once, as the first gives it
+    seeds = list(unique.values())
     tasks = list(dict.fromkeys(s.task for s in seeds))
     table = arm_table(seeds, tasks)
     per_seed = {(s.task, s.arm): {} for s in seeds}
