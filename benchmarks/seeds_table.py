@@ -70,6 +70,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("inputs", nargs="+", help="ARMS_CSV=SEED or FOLDER=SEED, or a CSV with a seed column")
     ap.add_argument("--arms", default=f"bc,{DEFAULT_ARM}", help="arms to table, comma-separated, in column order")
+    ap.add_argument("--tasks", help="only these tasks, in this order (comma-separated; default: all, as first read). "
+                    "P(default > arm) counts the seeds scored on every task tabled, so table the tasks that share seeds")
     ap.add_argument("--write", type=Path, help="also write the pooled runs, one row per (task, seed)")
     args = ap.parse_args()
     arms = args.arms.split(",")
@@ -77,7 +79,8 @@ def main() -> None:
     for s in (s for spec in args.inputs for s in read(spec, arms)):
         unique.setdefault((s.task, s.seed, s.arm), s)  # a run in two inputs counts once, as the first gives it
     seeds = list(unique.values())
-    tasks = list(dict.fromkeys(s.task for s in seeds))
+    tasks = args.tasks.split(",") if args.tasks else list(dict.fromkeys(s.task for s in seeds))
+    seeds = [s for s in seeds if s.task in tasks]
     table = arm_table(seeds, tasks)
     per_seed = {(s.task, s.arm): {} for s in seeds}
     for s in seeds:
