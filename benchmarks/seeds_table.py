@@ -34,13 +34,16 @@ def read(spec: str, arms: list[str]) -> list[SeedResult]:
         raise SystemExit(f"error: no arms.csv at {path}")
     out = []
     for f in files:
-        for row in csv.DictReader(open(f)):
-            if "/" not in row["task"]:  # the report's mean, IQM and probability rows
-                continue
-            if "success_any" in row:  # one arm's evaluations, named by the file: <arm>.csv
-                row = {"task": row["task"], "seed": row.get("seed", "")} | {
-                    f"{f.stem}.{k}": v for k, v in row.items() if k not in ("task", "seed")}
-            out += results(row, arms, seed)
+        try:
+            for row in csv.DictReader(open(f)):
+                if "/" not in row["task"]:  # the report's mean, IQM and probability rows
+                    continue
+                if "success_any" in row:  # one arm's evaluations, named by the file: <arm>.csv
+                    row = {"task": row["task"], "seed": row.get("seed", "")} | {
+                        f"{f.stem}.{k}": v for k, v in row.items() if k not in ("task", "seed")}
+                out += results(row, arms, seed)
+        except (UnicodeDecodeError, csv.Error, KeyError, TypeError, ValueError) as e:
+            raise SystemExit(f"error: {f} is not an arms table with task and seed ({type(e).__name__}: {e})") from None
     return out
 
 
