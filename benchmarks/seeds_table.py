@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dcwm_pipeline.sweep.report import DEFAULT_ARM, METRICS, SeedResult, arm_table
+from dcwm_pipeline.sweep.report import DEFAULT_ARM, METRICS, SeedResult, _run_matrix, arm_table
 
 ALIASES = {"final_return": ("final_return", "return")}  # older arms.csv files name the return column `return`
 
@@ -106,6 +106,10 @@ def main() -> None:
         iqm = ", ".join(f"{a} {table.iqm[f'{a}.{m}']:.3g}" for a in arms)
         better = ", ".join(f"> {a} {table.improvement[f'{a}.{m}']:.2f}" for a in arms if f"{a}.{m}" in table.improvement)
         print(f"- {m}: IQM {iqm}" + (f"; P({DEFAULT_ARM} {better})" if better else ""))
+    for a in (a for a in arms if a != DEFAULT_ARM and f"{a}.success_any" in table.improvement):
+        x, _ = _run_matrix(seeds, DEFAULT_ARM, a, "success_any")
+        print(f"- P({DEFAULT_ARM} > {a}) counts {x.shape[0]} seed(s) × {x.shape[1]} task(s): the seeds both arms scored on "
+              "every task tabled")
     if args.write:
         args.write.parent.mkdir(parents=True, exist_ok=True)
         with open(args.write, "w", newline="") as fh:
