@@ -85,17 +85,18 @@ def main() -> None:
     tasks = args.tasks.split(",") if args.tasks else list(dict.fromkeys(s.task for s in seeds))
     seeds = [s for s in seeds if s.task in tasks]
     table = arm_table(seeds, tasks)
-    per_seed = {(s.task, s.arm): {} for s in seeds}
-    for s in seeds:
-        per_seed[(s.task, s.arm)][s.seed] = s.success_any
-    first, last = arms[0], arms[-1]
+    index = {(s.task, s.seed, s.arm): s for s in seeds}
+    first, last = arms[0], DEFAULT_ARM if DEFAULT_ARM in arms else arms[-1]
+
+    def any_pct(task: str, seed: int, arm: str) -> str:
+        return pct(index[(task, seed, arm)].success_any) if (task, seed, arm) in index else "–"
+
     print("| task | seeds | " + " | ".join(arms) + f" | per seed: {first} → {last} (success_any) |")
     print("|---" * (len(arms) + 3) + "|")
     for row in table.rows:
         t = row["task"]
-        runs = sorted(set(per_seed.get((t, first), {})) | set(per_seed.get((t, last), {})))
-        trail = ", ".join(f"{pct(per_seed[(t, first)][k]) if k in per_seed.get((t, first), {}) else '–'} → "
-                          f"{pct(per_seed[(t, last)][k]) if k in per_seed.get((t, last), {}) else '–'}" for k in runs)
+        runs = sorted({k for (task, k, arm) in index if task == t and arm in (first, last)})
+        trail = ", ".join(f"{any_pct(t, k, first)} → {any_pct(t, k, last)}" for k in runs)
         print(f"| {t.removeprefix('mw/')} | {','.join(map(str, runs))} | " + " | ".join(cell(row, a) for a in arms)
               + f" | {trail} |")
     means = {f"{a}.{m}": table.mean[f"{a}.{m}"] for a in arms for m in METRICS}
@@ -115,7 +116,6 @@ def main() -> None:
         with open(args.write, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["task", "seed"] + [f"{a}.{m}" for a in arms for m in METRICS])
-            index = {(s.task, s.seed, s.arm): s for s in seeds}
             for t in tasks:
                 for k in sorted({s.seed for s in seeds if s.task == t}):
                     w.writerow([t, k] + [("" if (t, k, a) not in index else getattr(index[(t, k, a)], m))
