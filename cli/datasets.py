@@ -56,7 +56,8 @@ def inspect_command(
         ("episodes", str(s.episodes)),
         ("steps", f"{s.steps} (episode length {s.length_min}–{s.length_max})"),
         ("success", f"any {s.success_any:.1%}, final {s.success_final:.1%}" if md.get("has_success", True) else "n/a"),
-        ("return", f"{s.return_mean:.2f} ± {s.return_std:.2f}"),
+        ("return", f"{s.return_mean:.2f} ± {s.return_std:.2f}"
+                   + (f" ({s.nonfinite_returns} episode(s) with non-finite rewards left out)" if s.nonfinite_returns else "")),
         ("observations", f"float32 {[ 'T+1', *s.observation_shape]}"),
         ("actions", f"float32 {['T', *s.action_shape]} in [-1, 1]"),
     ]
@@ -165,14 +166,18 @@ def merge_command(
     out: Path = typer.Option(..., "--out", "-o", help="Output file (.hdf5/.mcap) or folder (lerobot; minari: <name>-v<version>)."),
     to: str = typer.Option(None, "--to", help=f"Output format: {_formats_help()} (default: named by --out's suffix, else the first source's)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
+    force: bool = typer.Option(False, "--force", help="Merge episodes that validate calls invalid; the output is as invalid."),
 ) -> None:
     """Merge datasets into one: every episode of every source, in order (policies may differ).
+
+    Each episode is checked as validate checks it: one with problems stops the
+    merge (exit 2, no output is left) unless --force.
 
     Example: dcwm datasets merge datasets/reach/reach-v3_scripted.hdf5 datasets/reach/reach-v3_random.hdf5 --out datasets/reach/mixed.hdf5
     """
     from dcwm_pipeline.data.merge import merge_datasets
 
-    result = merge_datasets(sources, out, to, overwrite=overwrite)
+    result = merge_datasets(sources, out, to, overwrite=overwrite, force=force)
     console.print(f"merged {len(sources)} datasets: {result.episodes} episodes ({result.steps} steps) → {result.path} "
                   f"({result.format}, {human_bytes(dataset_size(result.path))})", highlight=False)
 
@@ -238,8 +243,12 @@ def push_command(
     private: bool = typer.Option(False, "--private", help="Create the repository as private."),
     include: str = typer.Option(None, "--include", help="Also upload these formats under dcwm/: hdf5, mcap (comma-separated)."),
     license: str = typer.Option(None, "--license", help=f"License named in the dataset card (default: {LICENSE})."),
+    force: bool = typer.Option(False, "--force", help="Push episodes that validate calls invalid; the shared dataset is as invalid."),
 ) -> None:
     """Upload a dataset to the Hugging Face Hub: LeRobot v3.0 layout + dataset card, tagged v3.0.
+
+    Each episode is checked as validate checks it first: one with problems stops
+    the push (exit 2, nothing is uploaded) unless --force.
 
     Uses huggingface_hub's login (`hf auth login` or HF_TOKEN) and endpoint (HF_ENDPOINT).
 
@@ -247,7 +256,7 @@ def push_command(
     """
     from dcwm_pipeline.data.hub import push
 
-    result = push(path, repo_id, private=private, include=split_list(include), license=license)
+    result = push(path, repo_id, private=private, include=split_list(include), license=license, force=force)
     console.print(f"pushed {len(result.files)} files to {result.url} (commit {result.commit[:10]}, tag {result.tag})",
                   highlight=False)
 

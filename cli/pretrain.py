@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import typer
@@ -99,14 +100,18 @@ def pretrain_command(
             progress.update(bar, completed=step, total=total, info=info)
 
         result = pretrain(cfg, on_step)
+    if result.complete:
+        console.print(f"{result.run_dir} has done its {result.step} updates already: nothing to train "
+                      f"(give a larger --steps to train on)", highlight=False)
+        return
     m = result.metrics
     prior = f" + {result.prior_steps} policy-only updates" if result.prior_steps else ""
     tasks = f" on {len(result.tasks)} tasks" if result.tasks else ""
+    scores = [f"{label} {m[key]:{fmt}}" for label, key, fmt in (("held-out next-code accuracy", "heldout_next_code_acc", ".3f"),
+              ("reward MAE", "heldout_reward_mae", ".3f"), ("Q", "q_mean", ".1f")) if math.isfinite(m.get(key, math.nan))]
     console.print(
         f"pretrained {result.step} updates{prior} ({cfg.recipe} recipe){tasks} in {result.seconds:.0f} s → {result.run_dir}/checkpoints/last\n"
-        f"held-out next-code accuracy {m.get('heldout_next_code_acc', float('nan')):.3f}, "
-        f"reward MAE {m.get('heldout_reward_mae', float('nan')):.3f}, Q {m.get('q_mean', float('nan')):.1f}; "
-        f"metrics in {result.run_dir}/metrics.csv",
+        f"{', '.join(scores) + '; ' if scores else ''}metrics in {result.run_dir}/metrics.csv",
         highlight=False,
     )
     for task, h in (result.heldout_per_task or {}).items():

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-import time
+from contextlib import ExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -11,6 +11,7 @@ import typer
 from rich.live import Live
 from rich.table import Table
 
+from dcwm_pipeline import run_folder
 from dcwm_pipeline.config import parse_overrides
 from dcwm_pipeline.sweep.spec import SweepSpec
 
@@ -150,7 +151,6 @@ def sweep_command(
     if ctx.invoked_subcommand is not None:
         return
     from dcwm_pipeline.errors import DcwmError
-    from dcwm_pipeline.sweep.report import build_report, write_report
     from dcwm_pipeline.sweep.runner import run_sweep
     from dcwm_pipeline.sweep.spec import load_spec
 
@@ -179,18 +179,26 @@ def sweep_command(
                 console.print(f"{j.state} {j.job.key}{secs}{why}", highlight=False, soft_wrap=True)
             seen[j.job.key] = j.state
 
-    t0 = time.perf_counter()
-    if live is not None:
-        with live:
+    with ExitStack() as held:  # the sweep folder's claim, until the report is written (run_sweep's own nests in it)
+        run_folder.claimed(out, "sweep", held)
+        if live is not None:
+            with live:
+                run = run_sweep(spec, out, workers, address, on_update)
+        else:
             run = run_sweep(spec, out, workers, address, on_update)
-    else:
-        run = run_sweep(spec, out, workers, address, on_update)
-    console.print(f"{len(run.jobs)} jobs in {time.perf_counter() - t0:.0f} s: {run.count('done')} run, {run.count('skipped')} "
+        _finish(run, out, live is not None)
+
+
+def _finish(run: SweepRun, out: Path, live: bool) -> None:
+    """The sweep's closing lines and its report; exit 1 where jobs failed."""
+    from dcwm_pipeline.sweep.report import build_report, write_report
+
+    console.print(f"{len(run.jobs)} jobs in {run.seconds:.0f} s: {run.count('done')} run, {run.count('skipped')} "
                   f"already done, {run.count('failed')} failed, {run.count('blocked')} not started (upstream failed)", highlight=False)
     if run.blind_nodes:
         console.print(f"{len(run.blind_nodes)} node(s) do not see {out} (first: {run.blind_nodes[0]}): their results came back "
                       "inside the jobs' records and were written here", highlight=False)
-    for j in run.failed if live is not None else []:  # without a terminal each was printed when it failed
+    for j in run.failed if live else []:  # without a terminal each was printed when it failed
         console.print(f"[red]failed[/] {j.job.key}: {j.error} (log: {j.log})", highlight=False, soft_wrap=True)
     if run.count("done") + run.count("skipped"):
         print_report(write_report(build_report(run.out)))

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import yaml
 
+from dcwm_pipeline import claims
 from dcwm_pipeline.config import to_dict
 from dcwm_pipeline.data import FORMATS, DatasetMetadata, Episode, create_writer, parse_formats
 from dcwm_pipeline.data.files import check_file_name
@@ -76,30 +77,32 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
         config_text = yaml.safe_dump({"collect": to_dict(config), "env": to_dict(env_config)}, sort_keys=False)
         out = Path(config.out)
         paths = [out / f"{config.stem(task)}{FORMATS[fmt].extension}" for fmt in formats]
-        for p in paths:  # check every output before creating any, so a refusal writes nothing
-            if p.exists() and not config.overwrite:
-                raise already_exists(p)
-        writers = []
-        finished = False
-        try:
-            for fmt, p in zip(formats, paths):
-                writers.append(create_writer(fmt, p, metadata, config_text, overwrite=config.overwrite))
-            start = time.perf_counter()
-            steps = successes = 0
-            returns: list[float] = []
-            for i in range(config.episodes):
-                episode = rollout(env, policy, config.seed + i, config.cameras, config.image_size)
-                for writer in writers:
-                    writer.write(episode)
-                steps += episode.length
-                successes += episode.success_any
-                returns.append(episode.total_return)
-                if on_episode is not None:
-                    on_episode(i, episode)
-            finished = True
-        finally:
-            for writer in writers:  # a failed or interrupted collect keeps its episodes but is not complete
-                writer.close(complete=finished)
-        return CollectResult(paths, config.episodes, steps, successes, time.perf_counter() - start, returns)
+        stem = out / config.stem(task)  # its files are claimed (claims.py): a second collect of them is refused
+        with claims.claim(claims.file_claim(stem), "collect", what=f"{stem}{'/'.join(FORMATS[f].extension for f in formats)}"):
+            for p in paths:  # check every output before creating any, so a refusal writes nothing
+                if p.exists() and not config.overwrite:
+                    raise already_exists(p)
+            writers = []
+            finished = False
+            try:
+                for fmt, p in zip(formats, paths):
+                    writers.append(create_writer(fmt, p, metadata, config_text, overwrite=config.overwrite))
+                start = time.perf_counter()
+                steps = successes = 0
+                returns: list[float] = []
+                for i in range(config.episodes):
+                    episode = rollout(env, policy, config.seed + i, config.cameras, config.image_size)
+                    for writer in writers:
+                        writer.write(episode)
+                    steps += episode.length
+                    successes += episode.success_any
+                    returns.append(episode.total_return)
+                    if on_episode is not None:
+                        on_episode(i, episode)
+                finished = True
+            finally:
+                for writer in writers:  # a failed or interrupted collect keeps its episodes but is not complete
+                    writer.close(complete=finished)
+            return CollectResult(paths, config.episodes, steps, successes, time.perf_counter() - start, returns)
     finally:
         env.close()

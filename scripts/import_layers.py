@@ -13,7 +13,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("__init__", "errors", "runtime", "config", "run_folder"),
+    ("__init__", "errors", "runtime", "config", "claims", "run_folder"),
     ("envs",),
     ("policies",),
     ("settings", "data"),

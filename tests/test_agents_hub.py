@@ -4,6 +4,9 @@ against the local stand-in for the Hub's endpoints (tests/hub_standin.py; the re
 import csv
 import json
 import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -118,6 +121,29 @@ def _sweep_file(tmp_path: Path, **values) -> Path:
 
 
 @pytest.mark.slow
+def test_two_processes_fetching_one_agent_at_once_download_it_once_and_both_read_it(hub, trained, tmp_path):
+    """The cache's own claim (claims.py) orders them: the second waits for the first download, then reads its copy."""
+    assert invoke("agents", "push", trained / "run", "alice/agent").returncode == 0
+    hub.state.log.clear()
+    go = tmp_path / "go"
+    code = ("import pathlib, time, huggingface_hub\nfrom dcwm_pipeline.agent.hub import resolve_agent\n"
+            f"while not pathlib.Path({str(go)!r}).exists(): time.sleep(0.005)\n"  # both imported: start at once
+            "print(resolve_agent('hf://alice/agent'))")
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    time.sleep(8)
+    go.touch()
+    results = [(p.wait(120), *p.communicate()) for p in procs]
+    assert [r[0] for r in results] == [0, 0], results
+    cached = {r[1].strip() for r in results}
+    assert cached == {str(Path(os.environ["DCWM_CACHE"]) / "hub" / "agents" / "alice" / "agent" / "main")}
+    downloads = [c for c in hub.state.calls() if c.startswith("GET /alice/agent/resolve/") and c.endswith("/model.safetensors")]
+    assert len(downloads) == 1, hub.state.calls()
+    local = Path(cached.pop())
+    assert (local / "model.safetensors").read_bytes() == (trained / "run/checkpoints/last/model.safetensors").read_bytes()
+    assert sorted(p.name for p in local.parent.iterdir()) == ["main"]  # no download folder or claim left beside it
+
+
 def test_a_sweep_fine_tunes_and_evaluates_an_hf_agent_downloaded_once(hub, trained, tmp_path):
     from dcwm_pipeline.sweep.report import arm_curve, build_report
     from dcwm_pipeline.sweep.runner import prepare

@@ -79,6 +79,27 @@ def test_writers_round_trip_and_refuse_bad_episodes(tmp_path, writer_cls):
         assert len(reader) == 0 and not validate(reader).ok
 
 
+@pytest.mark.parametrize("fmt", ["hdf5", "mcap", "lerobot", "minari"])
+def test_every_writer_refuses_frames_of_another_size_than_image_size(tmp_path, fmt):
+    """A reader refuses frames of another size than the metadata's image_size, so no writer may write them."""
+    from dcwm_pipeline.data import FORMATS, create_writer
+
+    md = dataclasses.replace(METADATA, cameras=("cam",), image_size=(8, 8))
+    suffix = {"lerobot": ".lerobot", "minari": "-v0"}.get(fmt, FORMATS[fmt].extension if fmt != "minari" else "")
+    good, big = make_episode(), make_episode(seed=1)
+    good.images = {"cam": np.zeros((6, 8, 8, 3), np.uint8)}
+    big.images = {"cam": np.zeros((6, 16, 8, 3), np.uint8)}
+    writer = create_writer(fmt, tmp_path / f"d{suffix}", md)
+    try:
+        writer.write(good)
+        with pytest.raises(DcwmError, match="images/cam frames are 16×8 px, the metadata's image_size is 8×8"):
+            writer.write(big)
+    finally:
+        writer.close()
+    with open_dataset(tmp_path / f"d{suffix}") as reader:
+        assert len(reader) == 1 and validate(reader).ok
+
+
 def test_episode_problems_catch_boundaries_shapes_and_ranges():
     ep = make_episode()
     assert ep.problems() == []

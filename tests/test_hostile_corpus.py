@@ -335,6 +335,39 @@ def test_convert_refuses_invalid_input_unless_forced(corpus, tmp_path):
     assert verdict.returncode == 1 and "more than max_episode_steps 3" in verdict.stderr  # as invalid as its source
 
 
+def test_inspect_of_non_finite_rewards_is_its_verdict_alone_and_a_finite_return(tmp_path):
+    """No numpy warning before the verdict: the return's mean is over the episodes whose rewards are finite."""
+    from hostile_corpus import PLAIN, _mcap_episode, _write_mcap
+
+    bad = _mcap_episode()
+    bad["obs"][2][1], bad["act"][1][0], bad["rew"][1] = float("inf"), float("nan"), (float("inf"), False)
+    path = _write_mcap(tmp_path / "nonfinite.mcap", PLAIN.to_json(), [bad, _mcap_episode()])
+    result = run("datasets", "inspect", path)  # a fresh interpreter: its default warning filters
+    assert_one_line(result.returncode, result.stderr, result.stdout, codes=(1,))
+    assert len([line for line in result.stderr.splitlines() if line.strip()]) == 1, result.stderr
+    assert "non-finite values" in result.stderr and "(1 episode(s) with non-finite rewards left out)" in result.stdout
+    assert "nan" not in result.stdout.replace("non-finite", "")
+
+
+def test_merge_and_push_refuse_invalid_episodes_unless_forced(corpus, tmp_path, hub):
+    """As convert does: nothing invalid is passed on as a new, clean-looking dataset, here or on the Hub."""
+    _, cases = corpus
+    path = str(cases["hdf5/episodes_past_max_episode_steps"].path)
+    out = tmp_path / "m.hdf5"
+    refused = invoke("datasets", "merge", path, path, "--out", str(out))
+    assert_one_line(refused.returncode, refused.stderr, refused.stdout)
+    assert "episode 0: episode has 6 steps, more than max_episode_steps 3" in refused.stderr and "--force" in refused.stderr
+    assert not out.exists()
+    forced = invoke("datasets", "merge", path, path, "--out", str(out), "--force")
+    assert forced.returncode == 0 and "4 episodes" in forced.stdout, forced.stderr
+    refused = invoke("datasets", "push", path, "--repo-id", "alice/bad")
+    assert_one_line(refused.returncode, refused.stderr, refused.stdout)
+    assert "more than max_episode_steps 3" in refused.stderr and hub.state.calls() == []  # the Hub was not asked
+    forced = invoke("datasets", "push", path, "--repo-id", "alice/bad", "--force")
+    assert forced.returncode == 0, forced.stderr
+    assert "alice/bad" in hub.state.repos
+
+
 def test_state_based_training_decodes_no_frame(corpus, small_datasets, decoded, tmp_path):
     """pretrain (and finetune's replay, through load_datasets) never looks at a frame, so none is decoded."""
     from dcwm_pipeline.data.sources import load_datasets

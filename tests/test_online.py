@@ -114,6 +114,12 @@ def test_finetune_killed_resumes_from_its_checkpoint_with_its_buffer(pretrained,
     info = read_checkpoint_info(tmp_path / "ft")
     assert info.step == killed_at + 400 and info.extra["episode"] == (killed_at + 400) // 200
     assert len(load_replay_arrays(tmp_path / "ft")["lengths"]) == (killed_at + 400) // 200
+    # the run belongs to finetune: pretrain's --resume is refused before it writes anything
+    before = sorted((p.name, p.stat().st_mtime) for p in (tmp_path / "ft").rglob("*"))
+    assert_user_error(invoke("pretrain", "--dataset", pretrained / "data" / "reach-v3_scripted.hdf5", "--preset", "tiny",
+                             "--steps", 30, "--resume", "--out", tmp_path / "ft"),
+                      f"{tmp_path / 'ft'} is a finetune run: `dcwm pretrain --resume` continues pretrain runs only")
+    assert sorted((p.name, p.stat().st_mtime) for p in (tmp_path / "ft").rglob("*")) == before
 
 
 def test_bad_evaluate_and_finetune_input(pretrained, tmp_path):

@@ -84,6 +84,10 @@ def test_resume_after_sigkill_continues_step_count_metrics_and_results(tmp_path,
     for key in ("wm_loss", "critic_loss", "consistency_loss"):  # same results as the uninterrupted run
         assert [r[key] for r in rows] == [r[key] for r in ref_rows], key
     assert read_checkpoint_info(tmp_path / "killed").step == 60
+    again = run(*args, "--steps", "30", "--out", str(tmp_path / "killed"), "--resume")  # fewer than it has done
+    assert again.returncode == 0 and "has done its 60 updates already: nothing to train" in again.stdout, again.stderr
+    assert "nan" not in again.stdout.lower() and metrics_rows(tmp_path / "killed") == rows
+    assert read_checkpoint_info(tmp_path / "killed").step == 60
 
 
 def _write(path, episodes, obs_dim=39, nan=False):

@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from contextlib import ExitStack
 from datetime import datetime
 from pathlib import Path
 
@@ -29,30 +30,51 @@ def test_the_refusal_of_an_existing_output_is_written_once():
     assert [p.relative_to(ROOT).as_posix() for p in writers] == ["dcwm_pipeline/run_folder.py"]
 
 
+def _prepare(run, resume=False, overwrite=False, check=None, command="pretrain"):
+    """prepare_run_dir with its claim released at once (the command's run would hold it until it ends)."""
+    with ExitStack() as held:
+        return prepare_run_dir(run, resume, overwrite, check or (lambda _: None), command, held)
+
+
+def _prepare_out(out, overwrite=False):
+    with ExitStack() as held:
+        prepare_out_dir(out, overwrite, "evaluate", held)
+
+
 def test_a_run_folder_is_refused_resumed_or_replaced(tmp_path):
     run = tmp_path / "run"
     checked = []
-    assert prepare_run_dir(run, resume=False, overwrite=False, check_resumable=checked.append) is False and run.is_dir()
+    with ExitStack() as held:
+        assert prepare_run_dir(run, False, False, checked.append, "pretrain", held) is False and run.is_dir()
+        assert [p.name for p in run.iterdir()] == [".dcwm-claim"]  # claimed while it runs
+    assert not run.exists()  # a run that wrote nothing leaves nothing
+    assert _prepare(run) is False
+    run.mkdir()
     (run / "metrics.csv").write_text("x")
     with pytest.raises(DcwmError, match="pass --resume to continue it or --overwrite"):
-        prepare_run_dir(run, resume=False, overwrite=False, check_resumable=checked.append)
-    assert prepare_run_dir(run, resume=True, overwrite=False, check_resumable=checked.append) is True and checked == [run]
-    assert (run / "metrics.csv").exists()
-    assert prepare_run_dir(run, resume=False, overwrite=True, check_resumable=checked.append) is False
+        _prepare(run)
+    assert _prepare(run, resume=True, check=checked.append) is True and checked == [run]
+    assert [p.name for p in run.iterdir()] == ["metrics.csv"]  # the claim is gone with its run
+    (run / "config.yaml").write_text("command: finetune\n")
+    with pytest.raises(DcwmError, match=f"^{run} is a finetune run: `dcwm pretrain --resume` continues pretrain runs only"):
+        _prepare(run, resume=True, check=checked.append)
+    assert checked == [run]  # refused before its checkpoint is read
+    assert _prepare(run, overwrite=True) is False
     assert run.is_dir() and not any(run.iterdir())
     with pytest.raises(DcwmError, match="nothing to resume"):
-        prepare_run_dir(tmp_path / "new", resume=True, overwrite=False, check_resumable=checked.append)
+        _prepare(tmp_path / "new", resume=True)
+    assert not (tmp_path / "new").exists()
     (tmp_path / "file").write_text("")
     with pytest.raises(DcwmError, match="is a file, not a run folder"):
-        prepare_run_dir(tmp_path / "file", resume=False, overwrite=True, check_resumable=checked.append)
+        _prepare(tmp_path / "file", overwrite=True)
     out = tmp_path / "eval"
     out.mkdir()
-    prepare_out_dir(out, overwrite=False)  # empty: nothing to refuse
+    _prepare_out(out)  # empty: nothing to refuse
     (out / "eval_info.json").write_text("{}")
     with pytest.raises(DcwmError, match=f"^{out} already exists; pass --overwrite to replace it$"):
-        prepare_out_dir(out, overwrite=False)
-    prepare_out_dir(out, overwrite=True)
-    assert not out.exists()
+        _prepare_out(out)
+    _prepare_out(out, overwrite=True)
+    assert out.is_dir() and not any(out.iterdir())
 
 
 def test_the_run_folder_module_needs_no_torch():

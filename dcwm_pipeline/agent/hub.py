@@ -19,6 +19,7 @@ from typing import Any
 
 import yaml
 
+from dcwm_pipeline import claims
 from dcwm_pipeline.data.files import replace_path
 from dcwm_pipeline.data.hub import (
     PushResult,
@@ -50,8 +51,11 @@ def resolve_agent(text: str | Path) -> Path:
     local = cache_entry(repo_id, revision, "agents")
     if all((local / name).is_file() for name in AGENT_FILES):
         return local
-    local.parent.mkdir(parents=True, exist_ok=True)
-    return pull_agent(repo_id, local, revision)
+    # One download per revision: a second process fetching it waits for the first, then reads its copy.
+    with claims.claim(claims.file_claim(local), "agents pull", wait=True):
+        if all((local / name).is_file() for name in AGENT_FILES):
+            return local
+        return pull_agent(repo_id, local, revision)
 
 
 def pull_agent(repo_id: str, out: Path, revision: str | None = None) -> Path:

@@ -191,6 +191,14 @@ class DatasetMetadata:
                 out.append(f"images/{cam} frames are {shape[1]}×{shape[2]} px, the metadata's image_size is {h}×{w}")
         return out
 
+    def check_writable(self, episode: Episode, where: str) -> None:
+        """What every writer refuses before it writes an episode: other sizes, other cameras, or frames of another
+        size than `image_size` (a reader would refuse them, so the file would hold an episode no one can read)."""
+        episode.check(self.obs_dim, self.act_dim, where=where, cameras=self.cameras)
+        problems = self.frame_problems(episode.frame_shapes())
+        if problems:
+            raise DcwmError(f"{where}: {problems[0]}" + (f" (+{len(problems) - 1} more)" if len(problems) > 1 else ""))
+
     def episode_problems(self, episode: Episode, frame_shapes: dict[str, tuple[int, ...]] | None = None) -> list[str]:
         """Episode problems, including a mismatch with this dataset's sizes and cameras; `frame_shapes` stands for
         frames the reader did not decode (see `Episode.problems`)."""

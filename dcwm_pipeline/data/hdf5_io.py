@@ -86,7 +86,7 @@ class HDF5Writer:
         self._file.flush()
 
     def write(self, episode: Episode) -> None:
-        episode.check(self.metadata.obs_dim, self.metadata.act_dim, where=f"episode {self._episodes}")
+        self.metadata.check_writable(episode, f"episode {self._episodes}")
         self._check_space(episode)
         self._failed = True  # until this episode is on disk: a write that fails leaves the file unfinished
         group = self._file.create_group(f"episode_{self._episodes}")

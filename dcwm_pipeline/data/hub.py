@@ -25,6 +25,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from dcwm_pipeline import claims
 from dcwm_pipeline.data.files import replace_path
 from dcwm_pipeline.errors import DcwmError
 
@@ -184,14 +185,19 @@ class PullResult:
 def pull(repo_id: str, out: Path, revision: str | None = None, overwrite: bool = False,
          lerobot_only: bool = False) -> PullResult:
     """Download one revision of a Hub dataset into `out` and check it is a LeRobot v3.0 dataset."""
+    check_repo_id(repo_id)
+    check_revision(revision)
+    out = Path(out)
+    with claims.claim(claims.file_claim(out), "datasets pull"):  # the download folder below is this process's alone
+        return _pull(repo_id, out, revision, overwrite, lerobot_only)
+
+
+def _pull(repo_id: str, out: Path, revision: str | None, overwrite: bool, lerobot_only: bool) -> PullResult:
     from huggingface_hub import HfApi, snapshot_download
 
     from dcwm_pipeline.data.convert import check_output
     from dcwm_pipeline.data.lerobot_io import check_lerobot_folder
 
-    check_repo_id(repo_id)
-    check_revision(revision)
-    out = Path(out)
     check_output(out, overwrite)
     tmp = out.with_name(f".{out.name}.partial")
     if tmp.exists():
@@ -234,8 +240,10 @@ def resolve_hub_path(text: str) -> Path:
     local = cache_entry(repo_id, revision)
     if (local / "meta" / "info.json").is_file():
         return local
-    local.parent.mkdir(parents=True, exist_ok=True)
-    pull(repo_id, local, revision, overwrite=True, lerobot_only=True)
+    # One download per revision: a second process fetching it waits for the first, then reads its copy.
+    with claims.claim(claims.file_claim(local), "datasets pull", wait=True):
+        if not (local / "meta" / "info.json").is_file():
+            pull(repo_id, local, revision, overwrite=True, lerobot_only=True)
     return local
 
 
@@ -252,13 +260,14 @@ class PushResult:
 
 
 def push(path: str | Path, repo_id: str, private: bool = False, include: tuple[str, ...] = (),
-         license: str | None = None) -> PushResult:
-    """Upload a dataset (any format) to the Hub as LeRobot v3.0 + card (+ `include` formats), tag it v3.0."""
+         license: str | None = None, force: bool = False) -> PushResult:
+    """Upload a dataset (any format) to the Hub as LeRobot v3.0 + card (+ `include` formats), tag it v3.0. An episode
+    `validate` would report stops it before the Hub is asked anything, unless `force`."""
     from huggingface_hub import CommitOperationAdd, CommitOperationDelete, HfApi
 
     from dcwm_pipeline.data import dataset_format, open_dataset
     from dcwm_pipeline.data.cards import LICENSE, dataset_card
-    from dcwm_pipeline.data.convert import write_dataset
+    from dcwm_pipeline.data.convert import checked_episodes, write_dataset
     from dcwm_pipeline.data.summary import summarize
 
     check_repo_id(repo_id)
@@ -272,6 +281,9 @@ def push(path: str | Path, repo_id: str, private: bool = False, include: tuple[s
         staging = Path(staging)
         if len(reader) == 0:
             raise DcwmError(f"{path} holds no episodes; nothing to push")
+        if not force:  # nothing invalid leaves this machine as a clean-looking shared dataset
+            for _ in checked_episodes(reader, str(path)):
+                pass
         api = HfApi(endpoint=endpoint())
         with hub_errors("push", repo_id):  # first, so an unreachable Hub or a missing login fails before any work
             api.create_repo(repo_id, repo_type="dataset", private=private, exist_ok=True)

@@ -133,7 +133,7 @@ class LeRobotWriter:
     def _write(self, episode: Episode) -> None:
         md = self.metadata
         where = f"episode {len(self._infos)}"
-        episode.check(md.obs_dim, md.act_dim, where=where, cameras=md.cameras)
+        md.check_writable(episode, where)
         T = episode.length
         zero_action = np.zeros(md.act_dim, np.float32)
         printed = io.StringIO()  # LeRobot prints a failed frame write (a full disk) and goes on; dcwm stops at the first

@@ -153,7 +153,7 @@ class MCAPWriter:
 
     def _write(self, episode: Episode) -> None:
         md, m, w = self.metadata, self._m, self._writer
-        episode.check(md.obs_dim, md.act_dim, where=f"episode {self._episodes}")
+        md.check_writable(episode, f"episode {self._episodes}")
         if set(episode.images) != set(self._ch_images):
             raise DcwmError(f"episode {self._episodes} has cameras {sorted(episode.images)}, dataset has {sorted(self._ch_images)}")
         e, T, t0, dt = self._episodes, episode.length, self._clock_ns, self._dt_ns

@@ -16,7 +16,13 @@ from pathlib import Path
 import yaml
 
 from dcwm_pipeline.data import DatasetMetadata, DatasetReader, Episode, dataset_format, open_dataset
-from dcwm_pipeline.data.convert import ConvertResult, check_output, format_for_path, write_dataset
+from dcwm_pipeline.data.convert import (
+    ConvertResult,
+    check_output,
+    checked_episodes,
+    format_for_path,
+    write_dataset,
+)
 from dcwm_pipeline.errors import DcwmError
 
 MUST_AGREE = ("env_id", "suite", "task", "obs_dim", "act_dim", "action_repeat", "control_freq", "max_episode_steps",
@@ -38,8 +44,9 @@ def merged_metadata(metadatas: list[DatasetMetadata], names: list[str]) -> Datas
 
 
 def merge_datasets(sources: list[str | Path], out: Path, fmt: str | None = None, overwrite: bool = False,
-                   on_episode: Callable[[int, Episode], None] | None = None) -> ConvertResult:
-    """Write every episode of every source, in order, as one new dataset.
+                   on_episode: Callable[[int, Episode], None] | None = None, force: bool = False) -> ConvertResult:
+    """Write every episode of every source, in order, as one new dataset; an episode `validate` would report stops
+    it (no output is left) unless `force`, as in a conversion.
 
     The format is `fmt`, else the one `out`'s suffix names (.hdf5, .mcap, .lerobot), else the first source's.
     """
@@ -56,8 +63,8 @@ def merge_datasets(sources: list[str | Path], out: Path, fmt: str | None = None,
                                                  for n, r in zip(names, readers)]}, sort_keys=False)
 
         def episodes() -> Iterator[Episode]:
-            for reader in readers:
-                yield from (reader.episode(i) for i in range(len(reader)))
+            for reader, name in zip(readers, names):
+                yield from (iter(reader) if force else checked_episodes(reader, name))
 
         fmt = fmt or format_for_path(Path(out)) or dataset_format(readers[0])
         return write_dataset(episodes(), fmt, Path(out), metadata, config_text, overwrite, on_episode)

@@ -101,7 +101,7 @@ class MinariWriter:
 
         md = self.metadata
         where = f"episode {len(self._infos)}"
-        episode.check(md.obs_dim, md.act_dim, where=where, cameras=md.cameras)
+        md.check_writable(episode, where)
         observations: Any = episode.observations
         if md.cameras:
             observations = {"state": episode.observations, "images": {cam: episode.images[cam] for cam in md.cameras}}

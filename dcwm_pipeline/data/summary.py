@@ -39,7 +39,7 @@ class DatasetSummary:
     steps: int
     success_any: float
     success_final: float
-    return_mean: float
+    return_mean: float  # over the episodes whose return is finite
     return_std: float
     length_min: int
     length_max: int
@@ -49,6 +49,7 @@ class DatasetSummary:
     metadata: dict[str, Any]
     note: str | None = None
     problems: list[str] = field(default_factory=list)  # what `validate` would report, its pixel checks aside
+    nonfinite_returns: int = 0  # episodes whose rewards hold inf or NaN (a problem too): left out of the return's mean
 
     @property
     def valid(self) -> bool:
@@ -80,14 +81,16 @@ def summarize(reader: DatasetReader) -> DatasetSummary:
     report = validate(reader, decode_images=False, visit=visit)
     md = reader.metadata
     n = len(lengths)
+    finite = [r for r in returns if np.isfinite(r)]
     return DatasetSummary(
         path=reader.path, format=dataset_format(reader), size_bytes=dataset_size(reader.path),
         complete=reader.complete, episodes=n, steps=int(sum(lengths)),
         success_any=float(np.mean(s_any)) if n else 0.0, success_final=float(np.mean(s_final)) if n else 0.0,
-        return_mean=float(np.mean(returns)) if n else 0.0, return_std=float(np.std(returns)) if n else 0.0,
+        return_mean=float(np.mean(finite)) if finite else 0.0, return_std=float(np.std(finite)) if finite else 0.0,
         length_min=min(lengths, default=0), length_max=max(lengths, default=0),
         observation_shape=[md.obs_dim], action_shape=[md.act_dim], image_shapes=image_shapes,
         metadata=json.loads(md.to_json()), note=interrupted_note(reader), problems=report.problems,
+        nonfinite_returns=n - len(finite),
     )
 
 

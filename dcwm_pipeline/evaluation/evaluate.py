@@ -10,6 +10,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Iterator
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -182,7 +183,14 @@ class TaskResult:
 def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """cfg.episodes seeded episodes (seed, seed + 1, …) of each task → <out>/metrics.csv, eval_info.json, videos/,
     plots/; with a checkpoint also its baselines on the same seeds. `on_episode(i, row)` after each episode (i counts
-    over all tasks). One task writes the single-task eval_info.json; several, one with every task's rows (`by_task`)."""
+    over all tasks). One task writes the single-task eval_info.json; several, one with every task's rows (`by_task`).
+    The output folder is claimed until it returns."""
+    with ExitStack() as held:
+        return _evaluate_all(cfg, on_episode, held)
+
+
+def _evaluate_all(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], None] | None,
+                  held: ExitStack) -> dict[str, Any]:
     check_evaluate(cfg)
     trained = None
     if cfg.checkpoint is not None:
@@ -209,7 +217,7 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
         first = tasks[0][2]
         label = first if len(tasks) == 1 else f"{parse_env_id(first)[0]}/{len(tasks)}tasks"
         out = run_folder.run_dir(cfg.out, "evaluate", label, cfg.mode if cfg.checkpoint else cfg.policy, cfg.seed)
-        run_folder.prepare_out_dir(out, cfg.overwrite)
+        run_folder.prepare_out_dir(out, cfg.overwrite, "evaluate", held)
         (out / "plots").mkdir(parents=True, exist_ok=True)
         start, done = time.perf_counter(), 0
         results = []

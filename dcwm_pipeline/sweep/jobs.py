@@ -21,6 +21,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from dcwm_pipeline import claims
 from dcwm_pipeline.sweep.spec import Job
 
 TEST_KILL_ENV = "DCWM_SWEEP_TEST_KILL"  # "<task>/<seed>/<stage>:<marker file>": see _test_kill_once
@@ -136,9 +137,12 @@ def run_job(out: str, job: Job, options: dict[str, Any], upstream: dict[str, Any
     if also:
         upstream = {**upstream, "upstreams": [r["dir"] for r in records],
                     "result": {"datasets": [d for r in records for d in r["result"]["datasets"]]}}
-    record = read_done(job_dir)
-    if record is None or record.get("options") != plain(options):
-        record = _run(job, job_dir, options, upstream)
+    # The job's folder is claimed for the job's life. The driver holds the sweep folder's, so another holder can only
+    # be an attempt whose driver died and left it running: wait for it, then take its `done` if it wrote one.
+    with claims.claim(claims.folder_claim(job_dir), f"sweep job {job.key}", wait=True):
+        record = read_done(job_dir)
+        if record is None or record.get("options") != plain(options):
+            record = _run(job, job_dir, options, upstream)
     if ship:
         return {**record, FILES_KEY: {**chain_files(upstream), **pack([job_dir])}}
     return record

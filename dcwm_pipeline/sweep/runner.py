@@ -12,12 +12,14 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from dcwm_pipeline import run_folder
 from dcwm_pipeline.data.hub import is_hub_path
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.sweep.jobs import (
@@ -163,7 +165,15 @@ def _one_line(exc: BaseException) -> str:
 
 def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: str | None = None,
               on_update: Callable[[SweepRun], None] | None = None, poll_s: float = 0.5) -> SweepRun:
-    """Run every unfinished job of the grid on Ray and wait for all; `on_update(run)` after each poll of the jobs."""
+    """Run every unfinished job of the grid on Ray and wait for all; `on_update(run)` after each poll of the jobs.
+    The sweep folder is claimed until it returns: a second driver on it is refused in one line."""
+    with ExitStack() as held:
+        run_folder.claimed(Path(out), "sweep", held)
+        return _run_sweep(spec, out, workers, address, on_update, poll_s)
+
+
+def _run_sweep(spec: SweepSpec, out: Path, workers: int | None, address: str | None,
+               on_update: Callable[[SweepRun], None] | None, poll_s: float) -> SweepRun:
     import ray
 
     t0 = time.perf_counter()
@@ -274,6 +284,12 @@ def _failed_upstream(st: JobState, by_key: dict[str, JobState]) -> JobState | No
 
 def run_sequential(spec: SweepSpec, out: Path, on_update: Callable[[SweepRun], None] | None = None) -> SweepRun:
     """The same jobs one by one in this process, no Ray: the reference a Ray sweep's results are compared with."""
+    with ExitStack() as held:
+        run_folder.claimed(Path(out), "sweep", held)
+        return _run_sequential(spec, out, on_update)
+
+
+def _run_sequential(spec: SweepSpec, out: Path, on_update: Callable[[SweepRun], None] | None) -> SweepRun:
     t0 = time.perf_counter()
     run = prepare(spec, out)
     run.workers = 1

@@ -13,6 +13,8 @@ import shutil
 import tarfile
 from pathlib import Path
 
+from dcwm_pipeline.claims import is_claim_file
+
 FILES_KEY = "files"  # in a shipped record: {job folder: its tar.gz}
 
 
@@ -22,7 +24,7 @@ def pack(dirs: list[Path]) -> dict[str, bytes]:
     for d in dirs:
         buf = io.BytesIO()
         with tarfile.open(fileobj=buf, mode="w:gz") as tar:
-            tar.add(d, arcname=".")
+            tar.add(d, arcname=".", filter=lambda m: None if is_claim_file(Path(m.name)) else m)  # a claim is this host's
         out[str(d)] = buf.getvalue()
     return out
 

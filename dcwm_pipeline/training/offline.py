@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -54,6 +55,7 @@ class PretrainResult:
     prior_steps: int = 0  # policy-only updates after the model's
     tasks: tuple[str, ...] = ()  # a multi-task run's task vocabulary, in embedding order
     heldout_per_task: dict[str, dict[str, float]] | None = None  # a multi-task run's held-out metrics, per task
+    complete: bool = False  # resumed a run that had already done its updates: nothing was trained or written
 
 
 @dataclass
@@ -132,7 +134,13 @@ def pretrain_config(**given: Any) -> PretrainConfig:
 
 
 def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]], None] | None = None) -> PretrainResult:
-    """Train; `on_step(step, total_steps, metrics)` after every update."""
+    """Train; `on_step(step, total_steps, metrics)` after every update. The run folder is claimed until it returns."""
+    with ExitStack() as held:
+        return _pretrain(cfg, on_step, held)
+
+
+def _pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]], None] | None,
+              held: ExitStack) -> PretrainResult:
     agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe)
     data = load_datasets(list(cfg.datasets))
     md = data.metadata
@@ -143,7 +151,7 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
     replays = split_replays(data, cfg, agent_cfg, rng)
 
     start_step, prior_done = 0, False
-    if run_folder.prepare_run_dir(run_dir, cfg.resume, cfg.overwrite, resolve_checkpoint):
+    if run_folder.prepare_run_dir(run_dir, cfg.resume, cfg.overwrite, resolve_checkpoint, "pretrain", held):
         info = read_checkpoint_info(run_dir)
         if info.config != agent_cfg:
             raise DcwmError(f"{run_dir} was trained with preset {info.config.preset!r} and other settings; "
@@ -157,6 +165,8 @@ def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]]
     train, heldout = replays.train, replays.heldout
     total_steps = cfg.steps or auto_steps(cfg, len(train), agent_cfg.batch_size)
     n_prior = prior_steps(cfg, len(train), agent_cfg.batch_size)
+    if start_step >= total_steps and (prior_done or not n_prior) and start_step:  # nothing left: like finetune's
+        return PretrainResult(run_dir, start_step, {}, 0.0, complete=True)
 
     agent = DCWMAgent(md.obs_dim, md.act_dim, agent_cfg, device, seed=cfg.seed, tasks=replays.tasks)
     if agent_cfg.obs_norm:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -139,7 +140,13 @@ def check_finetune(cfg: FinetuneConfig) -> None:
 
 def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None] | None = None) -> dict[str, Any]:
     """Act → step → update (after each step, in `rollout`'s hook) → store → evaluate → checkpoint, episode by episode,
-    until `cfg.steps` env steps; `on_episode(row)` after each episode's row is logged."""
+    until `cfg.steps` env steps; `on_episode(row)` after each episode's row is logged. The run folder is claimed
+    until it returns."""
+    with ExitStack() as held:
+        return _finetune(cfg, on_episode, held)
+
+
+def _finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None] | None, held: ExitStack) -> dict[str, Any]:
     check_finetune(cfg)
     prefix, task = parse_env_id(cfg.task)
     info = read_checkpoint_info(cfg.checkpoint) if cfg.checkpoint is not None else None
@@ -152,8 +159,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     agent_cfg = _agent_config(cfg, info)  # a bad --set or recipe is refused before a folder is made
     kind = "scratch" if cfg.from_scratch else "finetune"
     run_dir = run_folder.run_dir(cfg.out, "finetune", f"{prefix}/{task}", kind, cfg.seed)
-    fresh = not run_dir.exists()
-    resuming = run_folder.prepare_run_dir(run_dir, cfg.resume, cfg.overwrite, resolve_checkpoint)
+    resuming = run_folder.prepare_run_dir(run_dir, cfg.resume, cfg.overwrite, resolve_checkpoint, "finetune", held)
     if resuming:
         done = check_resumable(run_dir)
         if done.extra["env_steps"] >= cfg.steps:  # a complete run: nothing to do and nothing written, so re-running is safe
@@ -164,12 +170,7 @@ def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None]
     env = make_env(f"{prefix}/{task}", protocol)
     pool = [env]  # and the environments of batched evaluations, made when first needed
     try:
-        try:
-            run = _set_up(cfg, info, agent_cfg, env, pool, protocol, run_dir, resuming, few_shot)
-        except DcwmError:  # e.g. a checkpoint that does not fit the task: no empty run folder left behind
-            if fresh:
-                run_folder.remove_if_empty(run_dir)
-            raise
+        run = _set_up(cfg, info, agent_cfg, env, pool, protocol, run_dir, resuming, few_shot)  # refused: no folder left
         logger = MetricsLogger(run_dir, METRICS, resume_step=run.state["env_steps"] if resuming else None, loggers=cfg.loggers,
                                wandb=cfg.wandb, config=yaml.safe_load((run_dir / "config.yaml").read_text()))
         recorder = _recorder(run, resuming)
