@@ -19,7 +19,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("settings", "data"),
     ("rollout",),
     ("agent",),
-    ("training", "collect", "channels"),
+    ("training", "collect", "channels", "peers"),
     ("evaluation",),
     ("sweep",),
     ("cli",),

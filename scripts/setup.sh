@@ -29,6 +29,6 @@ fi
 .venv/bin/python -m pip install --quiet --upgrade "pip>=24"
 # PyPI's Linux torch is the CUDA build (~4 GB); it also runs on the CPU.
 # --no-cache-dir: the CUDA wheels would otherwise sit twice on disk (cache + venv), ~4 GB more at peak.
-.venv/bin/python -m pip install --quiet --no-cache-dir -c constraints.txt -e ".[dev]"
+.venv/bin/python -m pip install --quiet --no-cache-dir -c constraints.txt -e ".[dev,peers]"
 .venv/bin/dcwm --help >/dev/null
 echo "dcwm is installed in .venv (activate with: source .venv/bin/activate)"

@@ -186,6 +186,10 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
     check_evaluate(cfg)
     trained = None
     if cfg.checkpoint is not None:
+        from dcwm_pipeline.peers import is_peer_run
+
+        if is_peer_run(cfg.checkpoint):  # a model-free peer's run (dcwm_pipeline.peers): its policy acts
+            return _evaluate_peer(cfg, on_episode)
         from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
 
         trained = read_checkpoint_info(cfg.checkpoint)
@@ -249,6 +253,48 @@ def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], No
         for pool in pools.values():
             for made in pool:
                 made.close()
+
+
+def _evaluate_peer(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], None] | None) -> dict[str, Any]:
+    """A peer run's policy on the seeds and protocol a dcwm checkpoint is evaluated on (its own task and env protocol
+    unless --task / --env say otherwise), into the same files; it has no prior policy, no planner, no model log."""
+    from dcwm_pipeline.peers.rlpd import load_peer_policy
+
+    if cfg.mode is not None or cfg.planner or cfg.log_model or cfg.tasks:
+        raise DcwmError(f"{cfg.checkpoint} is a model-free peer's run: --mode, --plan, --log-model and --tasks do not apply")
+    policy, info = load_peer_policy(cfg.checkpoint, cfg.device)
+    env_steps = int(info.get("env_steps", 0))
+
+    class Trained:  # what _evaluate_task reads of a checkpoint: the protocol it learned in
+        env = info.get("env", {})
+
+    task = cfg.task or info["env_id"]
+    env = make_env(task, load_env_config(parse_env_id(task)[0], cfg.env, trained=Trained.env))
+    pool = [env]
+    try:
+        if (env.spec.obs_dim, env.spec.act_dim) != (info["obs_dim"], info["act_dim"]):
+            raise DcwmError(f"peer run {cfg.checkpoint} acts with observation {info['obs_dim']} and action {info['act_dim']}, "
+                            f"not {env.spec.env_id}'s {env.spec.obs_dim} and {env.spec.act_dim}")
+        out = run_folder.run_dir(cfg.out, "evaluate", task, info["peer"], cfg.seed)
+        run_folder.prepare_out_dir(out, cfg.overwrite)
+        (out / "plots").mkdir(parents=True, exist_ok=True)
+        actor = Actor(policy, None, Path(cfg.checkpoint), env_steps, f"{info['peer']} ({info.get('library', '')})")
+        start = time.perf_counter()
+        r = _evaluate_task(dataclasses.replace(cfg, baselines=False), actor, task, task, 0, pool, Trained, out,
+                           out / "videos", on_episode or (lambda i, row: None))
+        seconds = time.perf_counter() - start
+    finally:
+        for made in pool:
+            made.close()
+    _write_csv(out / "metrics.csv", r.rows)
+    eval_info = {"task": r.spec.env_id, "mode": info["peer"], "checkpoint": str(cfg.checkpoint), "agent": None,
+                 "peer": {k: info.get(k) for k in ("peer", "library", "settings", "updates_per_step", "offline_ratio")},
+                 "planner": {}, "protocol": r.protocol, "episodes": r.rows, "aggregate": r.aggregate, "baselines": {},
+                 **lerobot_summary(r.spec.env_id, r.rows, r.max_rewards, seconds, r.video_paths)}
+    _write_json(out / "eval_info.json", eval_info)
+    eval_info["out"] = str(out)
+    eval_info["plots"] = [str(p) for p in _plots([r], None, out) if p]
+    return eval_info
 
 
 def _load(cfg: EvaluateConfig, trained: Any) -> Any:

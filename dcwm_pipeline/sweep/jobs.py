@@ -167,7 +167,7 @@ def _run(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, A
 
     torch.set_num_threads(1)  # one core per job: several torch processes on the same cores must not spin
     keep_freed_memory()  # as the `dcwm` CLI: large tensors' memory reused, not mapped afresh
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     with _job_log(job_dir) as place:
         print(f"{job.key}: {json.dumps(plain(options))}", flush=True)
         ticks = {"n": 0}
@@ -183,7 +183,7 @@ def _run(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, A
     record = {"task": job.task, "seed": job.seed, "stage": job.stage, "arm": job.arm, "options": plain(options),
               "upstream": upstream["dir"] if upstream else None,
               **({"upstreams": upstream["upstreams"]} if upstream and "upstreams" in upstream else {}),
-              "dir": str(job_dir), "seconds": time.perf_counter() - t0,
+              "dir": str(job_dir), "seconds": time.perf_counter() - t0, "core_seconds": time.process_time() - cpu0,
               "finished": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}", "host": socket.gethostname(),
               "result": plain(result)}
     _write_done(job_dir, record)
@@ -232,6 +232,10 @@ def _finetune(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[s
               tick: Callable[..., None]) -> dict[str, Any]:
     from dcwm_pipeline.training.online import finetune, finetune_config
 
+    if "peer" in options:  # a model-free peer arm (sweep/peer_jobs.py)
+        from dcwm_pipeline.sweep.peer_jobs import finetune_peer
+
+        return finetune_peer(job, job_dir, options, upstream, tick)
     resume = (job_dir / "checkpoints" / "last").exists()
     if upstream and upstream["stage"] == "collect":  # the sweep's checkpoint, with the task's episodes (few-shot)
         start = {"datasets": (*options.get("datasets", ()), *upstream["result"]["datasets"])}

@@ -37,7 +37,8 @@ FOLDER_SEP = "@"  # an arm of another sweep folder in a comparison: <arm>@<folde
 DATA_JOBS = ("collect", "pretrain")  # the jobs every arm of a folder starts from, counted in `minutes` as DATA_KEY
 DATA_KEY = "+".join(DATA_JOBS)
 ARM_LABELS = {BC_ARM: "prior policy, offline", EXPERT_ARM: "scripted expert", "offline": "offline: pretrained agent, MPPI",
-              DEFAULT_ARM: "fine-tuned", "default-policy": "fine-tuned, acting with its prior policy"}
+              DEFAULT_ARM: "fine-tuned", "default-policy": "fine-tuned, acting with its prior policy",
+              "rlpd": "RLPD (SAC, SB3), dcwm's update ratio", "rlpd-utd20": "RLPD (SAC, SB3), its published update ratio 20"}
 
 
 def iqm(values: np.ndarray) -> float:
@@ -171,8 +172,11 @@ def seed_results(records: list[dict[str, Any]]) -> list[SeedResult]:
 
 
 def _main_arm(seeds: list[SeedResult]) -> str:
-    """The arm of the per-task table: the default one, else the first that ran."""
-    arms = [s.arm for s in seeds if s.arm not in (BC_ARM, EXPERT_ARM)]
+    """The arm of the per-task table: the default one, else the first that ran and was scored (a sweep of peer arms
+    alone: its collect jobs count as the default arm's, unscored)."""
+    arms = [s.arm for s in seeds if s.arm not in (BC_ARM, EXPERT_ARM) and (s.arm == DEFAULT_ARM or s.success_any is not None)]
+    if DEFAULT_ARM in arms and not any(s.arm == DEFAULT_ARM and s.success_any is not None for s in seeds):
+        arms = [a for a in arms if a != DEFAULT_ARM] or arms
     return DEFAULT_ARM if DEFAULT_ARM in arms or not arms else arms[0]
 
 

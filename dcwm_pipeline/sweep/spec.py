@@ -29,6 +29,7 @@ from typing import Any
 from dcwm_pipeline.config import read_yaml
 from dcwm_pipeline.envs.task_sets import resolve_tasks as _resolve_tasks
 from dcwm_pipeline.errors import DcwmError
+from dcwm_pipeline.peers import check_installed, peer
 
 STAGES = ("collect", "pretrain", "finetune", "evaluate")
 # What the sweep sets per job; a stage's options may not.
@@ -49,8 +50,13 @@ ARMS: dict[str, dict[str, Any]] = {
     # the default arm's fine-tuned agent acting with its prior policy: the same weights with and without plans
     "default-policy": {"agent_of": DEFAULT_ARM, "evaluate": {"mode": "policy", "baselines": False}},
     "scratch": {"from_scratch": True, "finetune": {"recipe": "paper"}, "evaluate": {"baselines": False}},  # no offline data
+    # Model-free peers (dcwm_pipeline.peers) from the collect stage's files, no pretrain; at dcwm's update-to-data
+    # ratio (the finetune stage's updates_per_step) and at the published one
+    "rlpd": {"peer": "rlpd", "evaluate": {"baselines": False}},
+    "rlpd-utd20": {"peer": "rlpd", "finetune": {"updates_per_step": 20}, "evaluate": {"baselines": False}},
 }
-ARM_SETS = {"ablation": (DEFAULT_ARM, "offline", "prior-only", "default-policy", "scratch")}  # what each part adds, on the same data and seeds
+ARM_SETS = {"ablation": (DEFAULT_ARM, "offline", "prior-only", "default-policy", "scratch"),  # what each part adds, on the same data and seeds
+            "peers": (DEFAULT_ARM, "bc", "rlpd")}  # dcwm beside what a user would pick instead, on the same data and seeds
 MULTITASK = "multitask"  # the task name of a multi-task pretrain job: <suite>/multitask
 SWEEP_PRETRAIN_KEYS = {"multitask"}  # the pretrain stage's own key; its other keys are pretrain_config's
 ARM_STAGES = ("finetune", "evaluate")  # the stages each arm runs for itself; collect and pretrain are shared
@@ -89,11 +95,15 @@ class Arm:
     finetune_options: dict[str, Any] = field(default_factory=dict)
     evaluate_options: dict[str, Any] = field(default_factory=dict)
     agent_of: str | None = None  # another arm whose fine-tuned agent this arm evaluates (no fine-tune of its own)
+    # A model-free peer (dcwm_pipeline.peers.PEERS) trained by this arm's finetune job from the collect stage's files
+    # (no pretrain), its `overrides` the peer's settings over configs/peers/<peer>.yaml; evaluated as dcwm's agents are.
+    peer: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = {"finetune": dict(self.finetune_options) if self.finetune else False, "from_scratch": self.from_scratch,
              "evaluate": dict(self.evaluate_options)}
-        return {**d, "agent_of": self.agent_of} if self.agent_of is not None else d
+        d = {**d, "agent_of": self.agent_of} if self.agent_of is not None else d
+        return {**d, "peer": self.peer} if self.peer is not None else d
 
 
 def parse_arms(value: Any) -> tuple[Arm, ...]:
@@ -123,9 +133,15 @@ def parse_arms(value: Any) -> tuple[Arm, ...]:
                 raise DcwmError(f"arm {name!r} is not built in ({', '.join(ARMS)}): give its settings")
             settings = ARMS[name]
         settings = _mapping(settings, f"arms.{name}")
-        bad = sorted(set(settings) - {"finetune", "from_scratch", "evaluate", "agent_of"})
+        bad = sorted(set(settings) - {"finetune", "from_scratch", "evaluate", "agent_of", "peer"})
         if bad:
-            raise DcwmError(f"arms.{name}: unknown key(s) {', '.join(bad)}; known: agent_of, evaluate, finetune, from_scratch")
+            raise DcwmError(f"arms.{name}: unknown key(s) {', '.join(bad)}; known: agent_of, evaluate, finetune, from_scratch, peer")
+        of_peer = settings.get("peer")
+        if of_peer is not None:
+            peer(str(of_peer))  # an unknown peer: one line listing the known ones
+            if settings.get("finetune") is False or settings.get("from_scratch") or settings.get("agent_of") is not None:
+                raise DcwmError(f"arms.{name}: a peer arm trains its peer in its finetune job (no finetune: false, "
+                                "from_scratch or agent_of)")
         of = settings.get("agent_of")
         ft = settings.get("finetune", False if of is not None else {})
         scratch = settings.get("from_scratch", False)
@@ -136,7 +152,8 @@ def parse_arms(value: Any) -> tuple[Arm, ...]:
         if of is not None and (not isinstance(of, str) or of == name or ft is not False or scratch):
             raise DcwmError(f"arms.{name}: agent_of names another arm, whose fine-tuned agent it evaluates (with no "
                             "finetune or from_scratch of its own)")
-        arms.append(Arm(name, ft is not False, scratch, dict(ft or {}), _mapping(settings.get("evaluate"), f"arms.{name}.evaluate"), of))
+        arms.append(Arm(name, ft is not False, scratch, dict(ft or {}), _mapping(settings.get("evaluate"), f"arms.{name}.evaluate"), of,
+                        None if of_peer is None else str(of_peer)))
     return tuple(arms)
 
 
@@ -349,6 +366,9 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
         if job.stage == "evaluate" and of is not None and up is None:
             raise DcwmError(f"arm {job.arm} evaluates arm {of}'s fine-tuned agent: run that arm too (--arms {of},{job.arm}), "
                             "or have its finetune done in the sweep folder")
+        if job.stage == "finetune" and up is None and spec.job_arm(job).peer is not None:
+            raise DcwmError(f"arm {job.arm} trains its peer from the collect stage's files: put collect in the stages "
+                            "(or have it done in the sweep folder)")
         if job.stage in ("pretrain", "evaluate") and up is None and start_checkpoint(spec, job, up) is None:
             need = "collect" if job.stage == "pretrain" else "pretrain or finetune"
             raise DcwmError(f"stage {job.stage} needs {need} in the stages (or already done in the sweep folder)")
@@ -374,7 +394,8 @@ def start_checkpoint(spec: SweepSpec, job: Job, upstream: Job | None) -> str | N
     task's collect as few-shot data) or an evaluate with no job of the sweep before it; None for every other job."""
     if spec.checkpoint is None or job.stage not in ARM_STAGES or (upstream is not None and upstream.stage != "collect"):
         return None
-    return None if spec.arm(job.arm).from_scratch else spec.checkpoint
+    arm = spec.arm(job.arm)
+    return None if arm.from_scratch or arm.peer is not None else spec.checkpoint
 
 
 def _check_arm(spec: SweepSpec, arm: Arm, task: str, preset: str) -> None:
@@ -384,7 +405,15 @@ def _check_arm(spec: SweepSpec, arm: Arm, task: str, preset: str) -> None:
     from dcwm_pipeline.evaluation.evaluate import EvaluateConfig
     from dcwm_pipeline.training.online import FinetuneConfig, check_act
 
-    if arm.finetune:
+    if arm.peer is not None:  # its library installed, its settings built, before any job runs
+        from dcwm_pipeline.peers.config import load_peer_config
+
+        check_installed(arm.peer)
+        opts = {**spec.finetune, **arm.finetune_options}
+        _refuse("finetune", opts, FinetuneConfig)
+        load_peer_config(arm.peer, build(FinetuneConfig, {**opts, "task": task}).overrides)
+        _check_env_and_planner("finetune", opts, task)
+    elif arm.finetune:
         opts = {**spec.finetune, **arm.finetune_options}
         _refuse("finetune", opts, FinetuneConfig)
         ft = build(FinetuneConfig, {**opts, "task": task})
@@ -487,11 +516,11 @@ def upstream_job(spec: SweepSpec, job: Job, out: Path | None) -> Job | None:
     if spec.multitask and job.stage == "pretrain":  # its first task's collect (the others: extra_upstreams)
         first = Job(spec.tasks[0], job.seed, "collect")
         return first if _runs(spec, first, out) else None
-    start = ("collect",) if spec.checkpoint is not None else ("pretrain",)
+    start = ("collect",) if spec.checkpoint is not None or arm.peer is not None else ("pretrain",)  # a peer: the files
     chain = {"collect": (), "pretrain": ("collect",), "finetune": () if arm.from_scratch else start,
              "evaluate": ("finetune",) if arm.from_scratch else ("finetune", "pretrain") if arm.finetune else ("pretrain",)}
     for stage in chain[job.stage]:
-        if stage == "pretrain" and spec.checkpoint is not None:  # the sweep starts from its checkpoint instead
+        if stage == "pretrain" and (spec.checkpoint is not None or arm.peer is not None):  # the sweep starts from its checkpoint instead
             continue
         up = multitask_job(spec, job.seed) if stage == "pretrain" and spec.multitask else Job(job.task, job.seed, stage, job.arm)
         if _runs(spec, up, out):
@@ -533,6 +562,8 @@ def job_options(spec: SweepSpec, job: Job, upstream: Job | None) -> dict[str, An
     arm = spec.arm(job.arm)
     start = start_checkpoint(spec, job, upstream)
     given = {"checkpoint": start} if start is not None else {}  # in `done`: another start agent is another job
+    if job.stage == "finetune" and arm.peer is not None:  # the sweep's finetune options (the budget), the peer's name
+        return {**finetune_options(spec, from_scratch=False), **arm.finetune_options, "peer": arm.peer}
     if job.stage == "finetune":
         return {**finetune_options(spec, from_scratch=upstream is None and start is None), **arm.finetune_options, **given}
     return {**spec.evaluate, **arm.evaluate_options, **given}
