@@ -65,11 +65,14 @@ def evaluate_command(
     note_output(out)
     check_evaluate(cfg)
     trained = None
-    if cfg.checkpoint is not None:
+    from dcwm_pipeline.peers import is_peer_run
+
+    peer = cfg.checkpoint is not None and is_peer_run(cfg.checkpoint)  # a model-free peer's run: one task, its own
+    if cfg.checkpoint is not None and not peer:
         from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
 
         trained = read_checkpoint_info(cfg.checkpoint)
-    total = cfg.episodes * sum(len(ids) for _, ids in evaluation_tasks(cfg, trained))
+    total = cfg.episodes * (1 if peer else sum(len(ids) for _, ids in evaluation_tasks(cfg, trained)))
     progress = Progress(TextColumn("[bold]evaluate"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                         TimeElapsedColumn(), console=console, disable=not console.is_terminal)
     wins = {"n": 0}

@@ -1,0 +1,102 @@
+"""The model-free peers (dcwm_pipeline.peers): RLPD's pieces on SB3, the `rlpd` arm end to end through `dcwm sweep`
+on a real MetaWorld task (collect → finetune → evaluate → report), and the one-line errors of a peer arm."""
+
+import csv
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch as th
+import yaml
+from conftest import assert_user_error, invoke, run
+
+from dcwm_pipeline.peers import PEERS
+from dcwm_pipeline.sweep.spec import build_spec, plan
+
+TASK = "mw/reach-v3"
+TINY_RLPD = ["--set", "collect.episodes=3", "--set", "collect.formats=[mcap]",  # the peer reads MCAP through dcwm's readers
+             "--set", "finetune.steps=400", "--set", "finetune.eval_every=400", "--set", "finetune.eval_episodes=1",
+             "--set", "evaluate.episodes=3", "--set", "finetune.overrides.hidden_dims=[32,32]",
+             "--set", "finetune.overrides.batch_size=64"]
+
+
+def test_symmetric_buffer_draws_half_its_batch_from_the_offline_data():
+    import gymnasium as gym
+
+    from dcwm_pipeline.peers.sb3_parts import SymmetricReplayBuffer
+
+    box = gym.spaces.Box(-1, 1, (3,), np.float32)
+    offline = {"observations": np.full((50, 3), 7, np.float32), "actions": np.zeros((50, 3), np.float32),
+               "rewards": np.zeros((50, 1), np.float32), "next_observations": np.full((50, 3), 7, np.float32),
+               "dones": np.zeros((50, 1), np.float32)}
+    buf = SymmetricReplayBuffer(100, box, box, "cpu", offline=offline, offline_ratio=0.5, seed=0)
+    assert (buf.sample(8).observations == 7).all()  # no online step yet: all offline
+    for _ in range(5):
+        buf.add(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1), np.zeros(1), [{}])
+    batch = buf.sample(64)
+    assert batch.observations.shape == (64, 3) and int((batch.observations[:, 0] == 7).sum()) == 32
+
+
+def test_critic_ensemble_has_layer_norm_a_subset_target_and_a_mean_for_the_actor():
+    import gymnasium as gym
+
+    from dcwm_pipeline.peers.sb3_parts import RLPDPolicy
+
+    box = gym.spaces.Box(-1, 1, (4,), np.float32)
+    policy = RLPDPolicy(box, box, lambda _: 3e-4, net_arch=[16, 16], n_critics=10, n_min_critics=2,
+                        share_features_extractor=False)
+    assert sum(isinstance(m, th.nn.LayerNorm) for m in policy.critic.modules()) == 20
+    obs, act = th.zeros(5, 4), th.zeros(5, 4)
+    qs = policy.critic(obs, act)
+    assert len(qs) == 10 and len(policy.critic_target(obs, act)) == 2  # the loss: every critic; the target: two of them
+    mean = policy.critic(obs, act.clone().requires_grad_())  # the actor's actions carry its gradient
+    assert len(mean) == 1 and th.allclose(mean[0], th.stack(qs).mean(0))
+
+
+@pytest.mark.slow
+def test_rlpd_arm_runs_through_the_sweep_into_the_report_and_dcwm_evaluate_reads_it(tmp_path):
+    out = tmp_path / "sweep"
+    res = run("sweep", "--tasks", TASK, "--stages", "collect,finetune,evaluate", "--arms", "rlpd", "--workers", "1",
+              "--out", out, *TINY_RLPD)
+    assert res.returncode == 0, res.stdout + res.stderr
+    job = out / TASK / "0"
+    assert not (job / "pretrain").exists()  # a peer has no pretraining phase
+    done = json.loads((job / "finetune-rlpd" / "done").read_text())
+    assert done["result"]["env_steps"] == 400 and done["result"]["peer"] == "rlpd"
+    assert 0 < done["core_seconds"] and 0 < done["seconds"]
+    assert json.loads((job / "finetune-rlpd" / "peer.json").read_text())["datasets"][0]["path"].endswith(".mcap")
+    ev = json.loads((job / "evaluate-rlpd" / "eval_info.json").read_text())
+    assert [e["seed"] for e in ev["episodes"]] == [10_000_000, 10_000_001, 10_000_002]  # dcwm evaluate's seeds
+    with open(out / "report" / "arms.csv", newline="") as fh:
+        rows = {r["task"]: r for r in csv.DictReader(fh)}
+    row = rows[TASK]
+    for metric in ("success_any", "success_final"):
+        assert 0.0 <= float(row[f"rlpd.{metric}"]) <= 1.0
+    assert float(row["rlpd.final_return"]) == pytest.approx(ev["aggregate"]["return_mean"])
+    again = invoke("evaluate", "--checkpoint", job / "finetune-rlpd", "--episodes", "3", "--out", tmp_path / "ev")
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert json.loads((tmp_path / "ev" / "eval_info.json").read_text())["aggregate"] == ev["aggregate"]
+
+
+def test_a_peer_arm_without_its_library_is_one_line_naming_the_install_command(tmp_path, monkeypatch):
+    monkeypatch.setitem(PEERS, "rlpd", dataclasses.replace(PEERS["rlpd"], library="dcwm_no_such_library"))
+    res = invoke("sweep", "--tasks", TASK, "--arms", "default,rlpd", "--out", tmp_path / "sweep")
+    assert_user_error(res, "pip install -c constraints.txt -e '.[peers]'")
+    assert not (tmp_path / "sweep").exists()  # before any job
+
+
+def test_an_unknown_peer_or_arm_is_one_line_listing_the_known_ones(tmp_path):
+    file = tmp_path / "sweep.yaml"
+    file.write_text(yaml.safe_dump({"tasks": [TASK], "arms": {"mine": {"peer": "iql-nope"}}}))
+    assert_user_error(invoke("sweep", "--file", file, "--out", tmp_path / "a"), "unknown peer 'iql-nope'; known peers: rlpd")
+    assert_user_error(invoke("sweep", "--tasks", TASK, "--arms", "rlpdd", "--out", tmp_path / "b"), "rlpd, rlpd-utd20")
+
+
+def test_the_peers_arm_set_trains_its_peer_from_the_collect_files_beside_dcwm_from_its_pretrain():
+    spec = build_spec({"tasks": [TASK], "arms": "peers"})
+    ups = {job.key: up.key if up else None for job, up in plan(spec, None)}
+    assert ups[f"{TASK}/0/finetune-rlpd"] == f"{TASK}/0/collect"
+    assert ups[f"{TASK}/0/evaluate-rlpd"] == f"{TASK}/0/finetune-rlpd"
+    assert ups[f"{TASK}/0/finetune"] == f"{TASK}/0/pretrain"
+    assert spec.arm("rlpd").to_dict()["peer"] == "rlpd"
