@@ -22,7 +22,6 @@ import json
 import os
 import socket
 import sys
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from datetime import UTC, datetime
@@ -146,7 +145,7 @@ def _acquire(lock: Path, command: str, wait: bool, what: str | None) -> int | No
             break
         os.close(fd)  # the holder we waited for removed the file: lock the one now there
     record = {"command": command, "pid": os.getpid(), "host": socket.gethostname(),
-              "since": f"{datetime.now(UTC):%Y-%m-%d %H:%M:%S} UTC", "time": time.time()}
+              "since": f"{datetime.now(UTC):%Y-%m-%d %H:%M:%S} UTC"}
     os.ftruncate(fd, 0)
     os.pwrite(fd, json.dumps(record).encode(), 0)
     return fd

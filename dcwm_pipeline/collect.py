@@ -78,7 +78,9 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
         out = Path(config.out)
         paths = [out / f"{config.stem(task)}{FORMATS[fmt].extension}" for fmt in formats]
         stem = out / config.stem(task)  # its files are claimed (claims.py): a second collect of them is refused
-        with claims.claim(claims.file_claim(stem), "collect", what=f"{stem}{'/'.join(FORMATS[f].extension for f in formats)}"):
+        exts = [FORMATS[f].extension.lstrip(".") for f in formats]
+        files = f"{stem}.{exts[0]}" if len(exts) == 1 else f"{stem}.{{{','.join(exts)}}}"
+        with claims.claim(claims.file_claim(stem), "collect", what=files):
             for p in paths:  # check every output before creating any, so a refusal writes nothing
                 if p.exists() and not config.overwrite:
                     raise already_exists(p)

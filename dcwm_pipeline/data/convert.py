@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from dcwm_pipeline import claims
 from dcwm_pipeline.data import FORMATS, DatasetMetadata, DatasetReader, Episode, create_writer, open_dataset
 from dcwm_pipeline.data.files import replace_path
 from dcwm_pipeline.errors import DcwmError
@@ -47,10 +48,17 @@ def check_output(out: Path, overwrite: bool, sources: list[Path] = ()) -> None:
 
 def write_dataset(episodes: Iterable[Episode], fmt: str, out: Path, metadata: DatasetMetadata, config_text: str = "",
                   overwrite: bool = False, on_episode: Callable[[int, Episode], None] | None = None) -> ConvertResult:
-    """Write `episodes` (an iterable of Episode) as a new `fmt` dataset at `out`, atomically."""
+    """Write `episodes` (an iterable of Episode) as a new `fmt` dataset at `out`, atomically; `out` is claimed
+    (claims.py) meanwhile, so a second writer of it is refused rather than sharing its temporary files."""
     if fmt not in FORMATS:
         raise DcwmError(f"unknown format {fmt!r}; choose from {', '.join(FORMATS)}")
     out = Path(out)
+    with claims.claim(claims.file_claim(out), "datasets", what=str(out)):
+        return _write_dataset(episodes, fmt, out, metadata, config_text, overwrite, on_episode)
+
+
+def _write_dataset(episodes: Iterable[Episode], fmt: str, out: Path, metadata: DatasetMetadata, config_text: str,
+                   overwrite: bool, on_episode: Callable[[int, Episode], None] | None) -> ConvertResult:
     check_output(out, overwrite)
     start = time.perf_counter()
     tmp = out.with_name(f".{out.name}.partial")
