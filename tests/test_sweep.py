@@ -139,6 +139,32 @@ def test_a_failing_job_is_retried_then_reported_in_one_line_and_the_rest_goes_on
     assert (tmp_path / "sw" / "mw/reach-v3/0/collect/done").exists()
 
 
+def test_a_sweep_runs_its_arms_on_the_users_own_datasets(tmp_path, small_datasets):
+    """collect.dataset: the user's own files (one per task and seed) in place of rollouts, checked before any job."""
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    shutil.copy(small_datasets["hdf5"], logs / "reach-v3_0.hdf5")
+    sets = {"tasks": "mw/reach-v3", "seeds": "0", "stages": "collect,pretrain", "preset": "tiny",
+            "collect.dataset": str(logs / "{task}_{seed}.hdf5"), "pretrain.steps": 5, "pretrain.prior_steps": 2}
+    run = run_sequential(load_spec(None, sets), tmp_path / "sw")
+    assert [j.state for j in run.jobs] == ["done", "done"], [j.error for j in run.jobs]
+    collected = run.jobs[0].record["result"]
+    assert collected["datasets"] == [str(logs / "reach-v3_0.hdf5")] and collected["sources"][0]["episodes"] == 3
+    assert not list((tmp_path / "sw" / "mw/reach-v3/0/collect").glob("*.hdf5"))  # handed on, not copied
+    trained = json.loads((tmp_path / "sw" / "mw/reach-v3/0/pretrain/checkpoints/last/state.json").read_text())
+    assert [d["episodes"] for d in trained["datasets"]] == [3]
+
+    shutil.copy(small_datasets["hdf5"], logs / "push-v3_0.hdf5")  # reach episodes under push's name
+    for given, message in (({"seeds": "0,1"}, f"collect dataset for mw/reach-v3 seed 1: {logs / 'reach-v3_1.hdf5'} not found"),
+                           ({"tasks": "mw/push-v3"}, "holds mw/reach-v3 episodes"),
+                           ({"collect.episodes": 5}, "a collect source with a dataset rolls nothing out: episodes")):
+        with pytest.raises(DcwmError, match=re.escape(message)):
+            load_spec(None, {**sets, **given})
+    assert_user_error(invoke("sweep", "--tasks", "mw/reach-v3", "--seeds", "0,1", "--set", f"collect.dataset={logs}/{{task}}_{{seed}}.hdf5",
+                             "--out", tmp_path / "sw2"), "seed 1: ")
+    assert not (tmp_path / "sw2").exists()
+
+
 def test_bad_input_fails_fast_with_one_line_before_anything_starts(tmp_path):
     out = tmp_path / "sw"
     assert_user_error(invoke("sweep", "--tasks", "mw/reach-v3,mw/nope-v3", "--out", out), "unknown task 'mw/nope-v3'")

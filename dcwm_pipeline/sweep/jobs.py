@@ -201,12 +201,28 @@ def _collect(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[st
 
     datasets, sources = [], []
     for source in options["sources"]:
+        if "dataset" in source:  # the user's own dataset: checked and handed on as it is
+            sources.append(_given_dataset(job, source["dataset"]))
+            datasets += sources[-1]["paths"]
+            tick()
+            continue
         cfg = build(CollectConfig, {**source, "out": str(job_dir), "overwrite": True})  # an unfinished attempt's files go
         res = collect(cfg, on_episode=tick)
         datasets += [str(p.resolve()) for p in res.paths]
         sources.append({"paths": [str(p.resolve()) for p in res.paths], "episodes": res.episodes, "steps": res.steps,
                         "success_rate": res.success_rate})
     return {"datasets": datasets, "sources": sources}
+
+
+def _given_dataset(job: Job, path: str) -> dict[str, Any]:
+    """A collect source that is a dataset the user has: read through dcwm's readers (every episode checked, as
+    training will read it) and of the job's task; its record as a collected one's."""
+    from dcwm_pipeline.data.sources import load_datasets
+
+    data = load_datasets([path], expect_env=job.task)
+    return {"paths": [path], "episodes": len(data.episodes), "steps": int(sum(ep.length for ep in data.episodes)),
+            "success_rate": float(sum(ep.success_any for ep in data.episodes) / max(1, len(data.episodes))),
+            "given": True}
 
 
 def _pretrain(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None,

@@ -67,21 +67,40 @@ def resolve_tasks(items: list[str] | tuple[str, ...]) -> tuple[str, ...]:
     return _resolve_tasks(items, "--tasks (e.g. mw/reach-v3,mw/push-v3 or mt10) or `tasks:` in the sweep file")
 
 
+DATASET_KEY = "dataset"  # a collect source that is the user's own dataset, not a rollout
+
+
 @dataclass(frozen=True)
 class CollectStage:
-    """The collect stage: one dataset per source (a CollectConfig's options); source seeds never overlap across sweep seeds."""
+    """The collect stage: one dataset per source (a CollectConfig's options); source seeds never overlap across sweep seeds.
 
-    sources: tuple[dict[str, Any], ...] = ({},)  # each: CollectConfig keys plus seed_offset
+    A source `{dataset: PATH}` is a dataset the user already has (any format dcwm reads, or hf://USER/NAME[@REV]),
+    its path with `{task}` (e.g. push-v3) and `{seed}` (the sweep seed) filled in per job: the sweep then compares its
+    arms on the user's own logs. Its collect job checks the file (the job's task, readable) and hands it on as it is."""
+
+    sources: tuple[dict[str, Any], ...] = ({},)  # each: CollectConfig keys plus seed_offset, or {dataset: PATH}
     seed_stride: int = 100_000  # sweep seed s collects episodes from seed s·stride + seed_offset on
 
     def source_configs(self, task: str, seed: int) -> list[dict[str, Any]]:
-        """Each source's CollectConfig keyword arguments for one (task, seed), the sweep's own keys included."""
+        """Each source's CollectConfig keyword arguments for one (task, seed), the sweep's own keys included; a
+        dataset source: its path for that (task, seed)."""
         out = []
         for src in self.sources:
+            if DATASET_KEY in src:
+                out.append({DATASET_KEY: dataset_path(src[DATASET_KEY], task, seed)})
+                continue
             src = dict(src)
             offset = src.pop("seed_offset", 0)
             out.append({**src, "task": task, "seed": seed * self.seed_stride + int(offset)})
         return out
+
+
+def dataset_path(template: str, task: str, seed: int) -> str:
+    """A dataset source's path for one job: `{task}` (the task without its suite, e.g. push-v3) and `{seed}` filled in."""
+    try:
+        return template.format(task=task.partition("/")[2], seed=seed)
+    except (KeyError, IndexError, ValueError) as exc:
+        raise DcwmError(f"collect dataset {template!r}: use {{task}} and {{seed}} only ({type(exc).__name__}: {exc})") from None
 
 
 @dataclass(frozen=True)
@@ -229,6 +248,21 @@ def _mapping(value: Any, key: str) -> dict[str, Any]:
     return dict(value)
 
 
+def _dataset_source(src: dict[str, Any]) -> dict[str, Any]:
+    """A collect source as given; a dataset source alone (nothing to roll out) with its path made absolute, as the
+    jobs may run in other folders."""
+    if DATASET_KEY not in src:
+        return src
+    path, others = src[DATASET_KEY], sorted(set(src) - {DATASET_KEY})
+    if not isinstance(path, str) or not path.strip():
+        raise DcwmError(f"collect dataset must be a path (with {{task}} and {{seed}} where they differ), got {path!r}")
+    if others:
+        raise DcwmError(f"a collect source with a dataset rolls nothing out: {', '.join(others)} do not apply to it")
+    from dcwm_pipeline.data.hub import is_hub_path
+
+    return {DATASET_KEY: path if is_hub_path(path) else str(Path(path).expanduser().absolute())}
+
+
 def build_spec(values: dict[str, Any], out: Path | None = None) -> SweepSpec:
     """A checked SweepSpec from a mapping (a sweep file with the command line's values on top).
 
@@ -258,7 +292,7 @@ def build_spec(values: dict[str, Any], out: Path | None = None) -> SweepSpec:
     raw_sources = collect.get("sources", [{}])
     if not isinstance(raw_sources, list) or not raw_sources:
         raise DcwmError("collect.sources must be a non-empty list of collect options (one dataset each)")
-    sources = tuple({**shared, **_mapping(s, "collect.sources[]")} for s in raw_sources)
+    sources = tuple(_dataset_source(src) for src in ({**shared, **_mapping(s, "collect.sources[]")} for s in raw_sources))
     stride = collect.get("seed_stride", CollectStage.seed_stride)
     if not isinstance(stride, int) or stride < 1:
         raise DcwmError(f"collect.seed_stride must be an integer ≥ 1, got {stride!r}")
@@ -337,7 +371,11 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
 
     task = spec.tasks[0]
     stems = set()
+    if "collect" in spec.stages:
+        check_dataset_sources(spec)
     for src in spec.collect.sources:
+        if DATASET_KEY in src:
+            continue
         opts = {k: v for k, v in src.items() if k != "seed_offset"}
         _refuse("collect", opts, CollectConfig)
         if not isinstance(src.get("seed_offset", 0), int):
@@ -358,7 +396,8 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
         except DcwmError as exc:
             raise DcwmError(f"arm {arm.name}: {exc}" if len(spec.arms) > 1 else str(exc)) from None
     for src in spec.collect.sources:
-        _check_env_and_planner("collect", src, task)
+        if DATASET_KEY not in src:
+            _check_env_and_planner("collect", src, task)
     if spec.checkpoint is not None:
         _check_start(spec)
     for job, up in plan(spec, out):
@@ -387,6 +426,26 @@ def _check_start(spec: SweepSpec) -> None:
     if other:
         raise DcwmError(f"checkpoint {spec.checkpoint} is an agent for {info.env_id}: it cannot act in {other[0]} "
                         "(another suite, other observation and action sizes)")
+
+
+def check_dataset_sources(spec: SweepSpec) -> None:
+    """Every dataset source of every (task, seed) exists and is of its task, before any job starts (its metadata
+    read, no episode)."""
+    from dcwm_pipeline.data import open_dataset
+    from dcwm_pipeline.data.hub import is_hub_path
+
+    for task in spec.tasks:
+        for seed in spec.seeds:
+            for src in spec.collect.source_configs(task, seed):
+                path = src.get(DATASET_KEY)
+                if path is None or is_hub_path(path):  # an hf:// dataset is checked by its job, once downloaded
+                    continue
+                if not Path(path).exists():
+                    raise DcwmError(f"collect dataset for {task} seed {seed}: {path} not found")
+                with open_dataset(path) as reader:
+                    env_id = reader.metadata.env_id
+                if env_id != task:
+                    raise DcwmError(f"collect dataset for {task} seed {seed}: {path} holds {env_id} episodes")
 
 
 def start_checkpoint(spec: SweepSpec, job: Job, upstream: Job | None) -> str | None:
