@@ -62,7 +62,7 @@ class SeedResult:
     final_return: float | None = None
     source: str | None = None  # evaluate | finetune (its last evaluation)
     evaluations: list[dict[str, float]] = field(default_factory=list)  # finetune's: env_step, success_any, success_final, return
-    seconds: dict[str, float] = field(default_factory=dict)  # stage → s
+    seconds: dict[str, float] = field(default_factory=dict)  # stage → core-seconds (job_seconds)
     online_env_steps: int = 0
     start: str | None = None  # a fine-tuned arm: the arm that evaluated its starting agent (offline, or bc acting with it)
 
@@ -139,10 +139,10 @@ def seed_results(records: list[dict[str, Any]]) -> list[SeedResult]:
         if r["task"].endswith(f"/{MULTITASK}"):  # a multi-task sweep's shared pretrain: each task's minutes get a share
             tasks = r["result"].get("tasks") or []
             for task in tasks:
-                result(task, r["seed"], DEFAULT_ARM).seconds["pretrain"] = float(r["seconds"]) / len(tasks)
+                result(task, r["seed"], DEFAULT_ARM).seconds["pretrain"] = job_seconds(r) / len(tasks)
             continue
         sr = result(r["task"], r["seed"], r.get("arm", DEFAULT_ARM))
-        sr.seconds[r["stage"]] = float(r["seconds"])
+        sr.seconds[r["stage"]] = job_seconds(r)
         res = r["result"]
         if r["stage"] == "finetune":
             sr.evaluations = res["evaluations"]
@@ -252,11 +252,17 @@ def _arm_order(arm: str) -> tuple[int, str, str]:
     return ARM_ORDER.index(base) if base in ARM_ORDER else len(ARM_ORDER), base, folder
 
 
+def job_seconds(record: dict[str, Any]) -> float:
+    """A job's cost: its process's CPU time (`core_seconds`), so a busy machine does not inflate it; records from
+    before it was kept give their wall clock, the same at one core per job on an idle machine."""
+    return float(record.get("core_seconds", record["seconds"]))
+
+
 def job_minutes(seeds: list[SeedResult]) -> dict[str, float]:
     """Core-minutes of the jobs behind each arm, summed over tasks (each task's mean over its seeds): an arm's own
     finetune and evaluate jobs under its name, the collect and pretrain jobs all of a folder's arms start from under
-    `collect+pretrain` (`collect+pretrain@<folder>`; a multi-task pretrain shared out over its tasks). In a sweep
-    each job has one core, so its wall clock is its core time."""
+    `collect+pretrain` (`collect+pretrain@<folder>`; a multi-task pretrain shared out over its tasks), each job's
+    time its `job_seconds`."""
     per: dict[tuple[str, str], dict[int, float]] = {}
     for s in seeds:
         _, _, folder = s.arm.partition(FOLDER_SEP)
