@@ -121,27 +121,45 @@ def _sweep_file(tmp_path: Path, **values) -> Path:
 
 
 @pytest.mark.slow
-def test_two_processes_fetching_one_agent_at_once_download_it_once_and_both_read_it(hub, trained, tmp_path):
-    """The cache's own claim (claims.py) orders them: the second waits for the first download, then reads its copy."""
-    assert invoke("agents", "push", trained / "run", "alice/agent").returncode == 0
-    hub.state.log.clear()
+def _fetch_at_once(tmp_path, code: str) -> list[str]:
+    """`code` (printing a path) in two processes started together once both have imported; what each printed."""
     go = tmp_path / "go"
-    code = ("import pathlib, time, huggingface_hub\nfrom dcwm_pipeline.agent.hub import resolve_agent\n"
-            f"while not pathlib.Path({str(go)!r}).exists(): time.sleep(0.005)\n"  # both imported: start at once
-            "print(resolve_agent('hf://alice/agent'))")
+    code = ("import pathlib, time, huggingface_hub\nimport dcwm_pipeline.agent.hub\n"
+            f"while not pathlib.Path({str(go)!r}).exists(): time.sleep(0.005)\n" + code)
     procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for _ in range(2)]
     time.sleep(8)
     go.touch()
     results = [(p.wait(120), *p.communicate()) for p in procs]
     assert [r[0] for r in results] == [0, 0], results
-    cached = {r[1].strip() for r in results}
-    assert cached == {str(Path(os.environ["DCWM_CACHE"]) / "hub" / "agents" / "alice" / "agent" / "main")}
-    downloads = [c for c in hub.state.calls() if c.startswith("GET /alice/agent/resolve/") and c.endswith("/model.safetensors")]
+    return [r[1].strip() for r in results]
+
+
+@pytest.mark.parametrize("kind", ["agent", "dataset"])
+def test_two_processes_fetching_one_revision_at_once_download_it_once_and_both_read_it(hub, trained, small_datasets,
+                                                                                      tmp_path, kind):
+    """The cache entry's claim (claims.py) orders them: the second waits for the first download, then reads its copy
+    (without it, both download into the same temporary folder and one of them fails)."""
+    if kind == "agent":
+        assert invoke("agents", "push", trained / "run", "alice/agent").returncode == 0
+        code, big = "from dcwm_pipeline.agent.hub import resolve_agent as r; print(r('hf://alice/agent'))", "/model.safetensors"
+        cache = Path(os.environ["DCWM_CACHE"]) / "hub" / "agents" / "alice" / "agent" / "main"
+    else:
+        push(small_datasets["hdf5"], "alice/data")
+        code, big = "from dcwm_pipeline.data.hub import resolve_hub_path as r; print(r('hf://alice/data'))", "/meta/info.json"
+        cache = Path(os.environ["DCWM_CACHE"]) / "hub" / "datasets" / "alice" / "data" / "main"
+    hub.state.log.clear()
+    assert set(_fetch_at_once(tmp_path, code)) == {str(cache)}
+    downloads = [c for c in hub.state.calls() if c.startswith("GET ") and "alice/" in c and "/resolve/" in c and c.endswith(big)]
     assert len(downloads) == 1, hub.state.calls()
-    local = Path(cached.pop())
-    assert (local / "model.safetensors").read_bytes() == (trained / "run/checkpoints/last/model.safetensors").read_bytes()
-    assert sorted(p.name for p in local.parent.iterdir()) == ["main"]  # no download folder or claim left beside it
+    assert sorted(p.name for p in cache.parent.iterdir()) == ["main"]  # no download folder or claim left beside it
+    if kind == "agent":
+        assert (cache / "model.safetensors").read_bytes() == (trained / "run/checkpoints/last/model.safetensors").read_bytes()
+    else:
+        from dcwm_pipeline.data import open_dataset
+
+        with open_dataset(str(cache)) as reader:
+            assert len(reader) == 3
 
 
 def test_a_sweep_fine_tunes_and_evaluates_an_hf_agent_downloaded_once(hub, trained, tmp_path):
