@@ -19,7 +19,7 @@ def _d(name: str) -> str:
 
 @user_errors
 def evaluate_command(
-    checkpoint: Path = typer.Option(None, "--checkpoint", "-c", help="A run folder (its last checkpoint), a checkpoint folder, hf://USER/NAME[@REV] (an agent on the Hub) or a peer's run folder."),
+    checkpoint: Path = typer.Option(None, "--checkpoint", "-c", help="A run folder (its last checkpoint), a checkpoint folder, hf://USER/NAME\\[@REV] (an agent on the Hub) or a peer's run folder."),
     policy: str = typer.Option(None, "--policy", help="Evaluate a reference policy instead: scripted | random."),
     task: str = typer.Option(None, "--task", "-t", help="mw/<task> or dmc/<domain>-<task> (default: the checkpoint's task)."),
     tasks: str = typer.Option(None, "--tasks", help="Several tasks, comma-separated ids and/or MetaWorld sets (mt10, mt50, "

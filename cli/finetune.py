@@ -29,7 +29,7 @@ def _d(name: str) -> str:
 
 @user_errors
 def finetune_command(
-    checkpoint: Path = typer.Option(None, "--checkpoint", "-c", help="Pretrained run folder, checkpoint folder or hf://USER/NAME[@REV] (an agent on the Hub)."),
+    checkpoint: Path = typer.Option(None, "--checkpoint", "-c", help="Pretrained run folder, checkpoint folder or hf://USER/NAME\\[@REV] (an agent on the Hub)."),
     from_scratch: bool = typer.Option(None, "--from-scratch", help="Train the same agent with no checkpoint (random seed episodes)."),
     task: str = typer.Option(None, "--task", "-t", help="mw/<task> or dmc/<domain>-<task> (default: the checkpoint's task; "
                              "a multi-task checkpoint needs one: a task it learned, or a new one it then learns with a "

@@ -128,7 +128,7 @@ def sweep_command(
     address: str = typer.Option(None, "--address", help="Join a running Ray cluster instead of starting one: HOST:6379 "
                                 "(`ray start --head`), auto, or ray://HOST:10001 (Ray Client)."),
     checkpoint: str = typer.Option(None, "--checkpoint", "-c", help="Start from this agent instead of a pretrain stage: a run "
-                                   "folder, a checkpoint folder or hf://USER/NAME[@REVISION] (downloaded once, before any "
+                                   "folder, a checkpoint folder or hf://USER/NAME\\[@REVISION] (downloaded once, before any "
                                    "job starts). Every arm's finetune jobs fine-tune it (a from-scratch arm's aside); an "
                                    "evaluate with no finetune before it evaluates it. E.g. --stages finetune,evaluate."),
     recipe: str = typer.Option(None, "--recipe", help="Recipe of pretrain (and of a from-scratch finetune)."),
