@@ -182,3 +182,11 @@ def test_no_option_writes_a_default_its_dataclass_holds():
             else:
                 assert param.required or param.default in (None, False), where
     assert checked > 60
+
+
+def test_checkpoint_flags_say_they_take_an_agent_on_the_hub():
+    """The README's `--checkpoint hf://USER/NAME[@REV]`, said by --help too (its brackets not eaten as markup)."""
+    for command, shown in (("evaluate", "hf://USER/NAME[@REV]"), ("finetune", "hf://USER/NAME[@REV]"),
+                           ("sweep", "hf://USER/NAME[@REVISION]")):
+        result = invoke(command, "--help", env={"COLUMNS": "400"})
+        assert result.returncode == 0 and shown in result.stdout, command
