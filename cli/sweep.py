@@ -134,13 +134,15 @@ def sweep_command(
     recipe: str = typer.Option(None, "--recipe", help="Recipe of pretrain (and of a from-scratch finetune)."),
     preset: str = typer.Option(None, "--preset", help="Size preset of pretrain (and of a from-scratch finetune)."),
     arms: str = typer.Option(None, "--arms", help="Ways from the same data and seeds to an evaluated agent, compared in the "
-                             "report: ablation (= default,offline,prior-only,default-policy,scratch) or a comma-separated list of them. default: "
+                             "report: ablation (= default,offline,prior-only,default-policy,scratch), peers (= default,bc,rlpd,iql,calql) or a "
+                             "comma-separated list of them. default: "
                              "fine-tune the pretrained agent as the defaults do; offline: evaluate it before any online step (MPPI; "
                              "its prior-policy row is behaviour cloning); bc: behaviour cloning alone (the pretrained agent's prior policy, no plans: "
                              "the cheap way to add seeds to it); prior-only: fine-tune and act with the prior policy, no "
                              "planning; default-policy: the default arm's fine-tuned agent acting with its prior policy alone "
                              "(the same weights without plans, seconds a task); scratch: train from scratch (recipe paper) for "
-                             "the same online budget. A sweep file's "
+                             "the same online budget; rlpd, rlpd-utd20, iql, calql: model-free peers (RLPD's SAC on Stable-Baselines3, "
+                             "IQL and Cal-QL on d3rlpy) trained from the collect stage's files for the same online budget. A sweep file's "
                              "`arms:` may define others, which --arms picks by name too."),
     retries: int = typer.Option(None, "--retries", help=f"Runs again a failed or killed job this many times (default: {default_of(SweepSpec, 'retries')})."),
     sweep_set: list[str] = typer.Option(None, "--set", help="A key of the sweep file, STAGE.KEY=VALUE (a stage's `overrides`, "

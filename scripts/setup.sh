@@ -30,5 +30,8 @@ fi
 # PyPI's Linux torch is the CUDA build (~4 GB); it also runs on the CPU.
 # --no-cache-dir: the CUDA wheels would otherwise sit twice on disk (cache + venv), ~4 GB more at peak.
 .venv/bin/python -m pip install --quiet --no-cache-dir -c constraints.txt -e ".[dev,peers]"
+# d3rlpy (the iql and calql peers) without its requirements: it pins gymnasium==1.0.0, dcwm runs 1.4.0 (metaworld);
+# the peers extra above brought the rest of what it needs (README "Peers").
+.venv/bin/python -m pip install --quiet --no-deps -c constraints.txt d3rlpy==2.8.1
 .venv/bin/dcwm --help >/dev/null
 echo "dcwm is installed in .venv (activate with: source .venv/bin/activate)"

@@ -267,7 +267,7 @@ def _evaluate_peer(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any
                    held: ExitStack) -> dict[str, Any]:
     """A peer run's policy on the seeds and protocol a dcwm checkpoint is evaluated on (its own task and env protocol
     unless --task / --env say otherwise), into the same files; it has no prior policy, no planner, no model log."""
-    from dcwm_pipeline.peers.rlpd import load_peer_policy
+    from dcwm_pipeline.peers.run import load_peer_policy
 
     if cfg.mode is not None or cfg.planner or cfg.log_model or cfg.tasks:
         raise DcwmError(f"{cfg.checkpoint} is a model-free peer's run: --mode, --plan, --log-model and --tasks do not apply")

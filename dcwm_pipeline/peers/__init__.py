@@ -21,17 +21,27 @@ WEIGHTS_FILE = "policy.safetensors"
 
 @dataclass(frozen=True)
 class Peer:
-    """A peer method: the library it runs on (its import name) and the command that installs it."""
+    """A peer method: the library it runs on (its import name), the command that installs it, and the module of
+    dcwm_pipeline.peers that trains it (its `finetune`) and rebuilds its policy (its `load_policy`)."""
 
     name: str
     library: str  # import name, checked before any job runs
     install: str  # what the one-line error tells a user to run
     summary: str
+    module: str  # dcwm_pipeline.peers.<module>, imported only when the peer runs
 
 
+SB3_INSTALL = "pip install -c constraints.txt -e '.[peers]'"
+# d3rlpy 2.8.1 pins gymnasium==1.0.0 while dcwm runs 1.4 (metaworld needs it): installed without its own
+# requirements, which the `peers` extra brings instead (README "Peers"; scripts/setup.sh does both).
+D3RLPY_INSTALL = f"{SB3_INSTALL} && pip install --no-deps d3rlpy==2.8.1"
 PEERS: dict[str, Peer] = {
-    "rlpd": Peer("rlpd", "stable_baselines3", "pip install -c constraints.txt -e '.[peers]'",
-                 "SAC in RLPD's recipe (Ball et al., ICML 2023) on Stable-Baselines3"),
+    "rlpd": Peer("rlpd", "stable_baselines3", SB3_INSTALL,
+                 "SAC in RLPD's recipe (Ball et al., ICML 2023) on Stable-Baselines3", "rlpd"),
+    "iql": Peer("iql", "d3rlpy", D3RLPY_INSTALL,
+                "IQL (Kostrikov et al., ICLR 2022) on d3rlpy: offline pretraining, then online", "d3rlpy_peers"),
+    "calql": Peer("calql", "d3rlpy", D3RLPY_INSTALL,
+                  "Cal-QL (Nakamoto et al., NeurIPS 2023) on d3rlpy: offline pretraining, then online", "d3rlpy_peers"),
 }
 
 

@@ -38,11 +38,72 @@ class RLPDConfig(Settings):
         super().__post_init__()
         if self.n_min_critics > self.n_critics:
             raise DcwmError(f"n_min_critics ({self.n_min_critics}) cannot exceed n_critics ({self.n_critics})")
-        if not self.hidden_dims or any(int(h) < 1 for h in self.hidden_dims):
-            raise DcwmError(f"hidden_dims must be a non-empty list of sizes ≥ 1, got {list(self.hidden_dims)}")
+        _check_sizes("hidden_dims", self.hidden_dims)
 
 
-CONFIGS: dict[str, type] = {"rlpd": RLPDConfig}
+def _check_sizes(key: str, sizes: tuple[int, ...]) -> None:
+    if not sizes or any(int(h) < 1 for h in sizes):
+        raise DcwmError(f"{key} must be a non-empty list of sizes ≥ 1, got {list(sizes)}")
+
+
+@dataclass(frozen=True)
+class D3rlpyPeerConfig(Settings):
+    """What IQL and Cal-QL on d3rlpy share: offline pretraining on the collect stage's files for `offline_steps`
+    gradient steps, then online fine-tuning with the offline data kept (`mixed_batches`: each batch the finetune
+    stage's `offline_ratio` offline, d3rlpy's MixedReplayBuffer; otherwise the offline episodes seed the online FIFO
+    buffer and are sampled uniformly with it). The online update-to-data ratio is the finetune stage's
+    `updates_per_step`; the published one is stated in `published_updates_per_step`."""
+
+    CHANNEL: ClassVar[str] = "--set"
+
+    offline_steps: int = setting(low=0, high=10**8)
+    mixed_batches: bool
+    actor_hidden_dims: tuple[int, ...]
+    critic_hidden_dims: tuple[int, ...]  # each critic (and IQL's value function)
+    n_critics: int = setting(low=1, high=100)
+    actor_learning_rate: float = setting(low=0, high=1, low_open=True)
+    critic_learning_rate: float = setting(low=0, high=1, low_open=True)
+    batch_size: int = setting(low=1, high=100_000)
+    gamma: float = setting(low=0, high=1)
+    tau: float = setting(low=0, high=1, low_open=True)
+    published_updates_per_step: int = setting(low=1, high=1000)  # stated, for the report: not run
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _check_sizes("actor_hidden_dims", self.actor_hidden_dims)
+        _check_sizes("critic_hidden_dims", self.critic_hidden_dims)
+
+
+@dataclass(frozen=True)
+class IQLConfig(D3rlpyPeerConfig):
+    """IQL (d3rlpy's IQLConfig). No defaults here: configs/peers/iql.yaml holds every value and its source."""
+
+    KIND: ClassVar[str] = "an IQL setting (configs/peers/iql.yaml; in a sweep: finetune.overrides)"
+
+    expectile: float = setting(low=0, high=1, low_open=True)  # τ of the value function's expectile regression
+    weight_temp: float = setting(low=0, high=1000)  # β, the inverse temperature of the advantage weights
+    max_weight: float = setting(low=0, high=10**6, low_open=True)  # advantage weights clipped here
+    actor_cosine_decay: bool  # the actor's learning rate decays to 0 over the offline steps, reset for online
+
+
+@dataclass(frozen=True)
+class CalQLConfig(D3rlpyPeerConfig):
+    """Cal-QL (d3rlpy's CalQLConfig: CQL with its Q-values of policy actions kept above the data's Monte-Carlo
+    returns). No defaults here: configs/peers/calql.yaml holds every value and its source."""
+
+    KIND: ClassVar[str] = "a Cal-QL setting (configs/peers/calql.yaml; in a sweep: finetune.overrides)"
+
+    temp_learning_rate: float = setting(low=0, high=1, low_open=True)  # SAC's entropy temperature
+    alpha_learning_rate: float = setting(low=0, high=1)  # the conservative weight's Lagrangian; 0: α fixed
+    initial_temperature: float = setting(low=0, high=1000, low_open=True)
+    initial_alpha: float = setting(low=0, high=1000, low_open=True)
+    alpha_threshold: float = setting(low=-1000, high=1000)  # the Lagrangian's target gap τ
+    conservative_weight: float = setting(low=0, high=1000)
+    n_action_samples: int = setting(low=1, high=1000)
+    max_q_backup: bool
+
+
+CONFIGS: dict[str, type] = {"rlpd": RLPDConfig, "iql": IQLConfig, "calql": CalQLConfig}
 
 
 def load_peer_config(name: str, overrides: dict[str, Any] | None = None) -> Any:

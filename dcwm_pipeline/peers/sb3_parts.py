@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
@@ -24,7 +23,6 @@ from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 
 from dcwm_pipeline.data.episode import Episode
-from dcwm_pipeline.envs.base import Env
 
 
 def offline_transitions(episodes: list[Episode]) -> dict[str, np.ndarray]:
@@ -114,23 +112,3 @@ class RLPDPolicy(SACPolicy):
     def _build(self, lr_schedule: Any) -> None:
         super()._build(lr_schedule)
         self.critic_target.subset = self.n_min_critics
-
-
-class GymEnv(gym.Env):
-    """A dcwm environment as a gymnasium one for SB3: its episodes seeded by `seed_of(episode index)` (the online
-    seeds dcwm's fine-tuning uses), success in `info`."""
-
-    def __init__(self, env: Env, seed_of: Any) -> None:
-        spec = env.spec
-        self.env, self.seed_of, self.episodes = env, seed_of, 0
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (spec.obs_dim,), np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.act_dim,), np.float32)
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-        obs = self.env.reset(self.seed_of(self.episodes))
-        self.episodes += 1
-        return np.asarray(obs, np.float32), {}
-
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        s = self.env.step(np.asarray(action, np.float32))
-        return np.asarray(s.observation, np.float32), float(s.reward), bool(s.terminated), bool(s.truncated), {"success": bool(s.success)}

@@ -15,7 +15,7 @@ def finetune_peer(job: Job, job_dir: Path, options: dict[str, Any], upstream: di
                   tick: Callable[..., None]) -> dict[str, Any]:
     from dcwm_pipeline.config import build
     from dcwm_pipeline.peers import check_installed
-    from dcwm_pipeline.peers.rlpd import finetune_rlpd
+    from dcwm_pipeline.peers.run import finetune_peer as run_peer
     from dcwm_pipeline.settings import FinetuneConfig
     from dcwm_pipeline.sweep.jobs import finetune_evaluations
 
@@ -25,7 +25,7 @@ def finetune_peer(job: Job, job_dir: Path, options: dict[str, Any], upstream: di
     opts = {k: v for k, v in options.items() if k != "peer"}
     datasets = [*opts.pop("datasets", ()), *upstream["result"]["datasets"]]
     cfg = build(FinetuneConfig, {**opts, "task": job.task, "out": str(job_dir), "seed": job.seed, "overwrite": True})
-    res = finetune_rlpd(cfg, datasets, on_episode=tick)  # a killed attempt starts over (overwrite)
+    res = run_peer(name, cfg, datasets, on_episode=tick)  # a killed attempt starts over (overwrite)
     # from_scratch: no pretrained agent, so the report draws no starting arm for it
     return {"run_dir": str(Path(res["run_dir"]).resolve()), "env_steps": res["env_steps"], "episodes": res["episodes"],
             "from_scratch": True, "resumed": False, "act": name, "peer": name, "updates_per_step": cfg.updates_per_step,

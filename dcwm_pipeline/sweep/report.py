@@ -38,7 +38,8 @@ DATA_JOBS = ("collect", "pretrain")  # the jobs every arm of a folder starts fro
 DATA_KEY = "+".join(DATA_JOBS)
 ARM_LABELS = {BC_ARM: "prior policy, offline", EXPERT_ARM: "scripted expert", "offline": "offline: pretrained agent, MPPI",
               DEFAULT_ARM: "fine-tuned", "default-policy": "fine-tuned, acting with its prior policy",
-              "rlpd": "RLPD (SAC, SB3), dcwm's update ratio", "rlpd-utd20": "RLPD (SAC, SB3), its published update ratio 20"}
+              "rlpd": "RLPD (SAC, SB3), dcwm's update ratio", "rlpd-utd20": "RLPD (SAC, SB3), its published update ratio 20",
+              "iql": "IQL (d3rlpy), offline then online", "calql": "Cal-QL (d3rlpy), offline then online"}
 
 
 def iqm(values: np.ndarray) -> float:

@@ -54,9 +54,12 @@ ARMS: dict[str, dict[str, Any]] = {
     # ratio (the finetune stage's updates_per_step) and at the published one
     "rlpd": {"peer": "rlpd", "evaluate": {"baselines": False}},
     "rlpd-utd20": {"peer": "rlpd", "finetune": {"updates_per_step": 20}, "evaluate": {"baselines": False}},
+    # pretrained offline on those files, then fine-tuned online (published update ratio 1 = dcwm's default)
+    "iql": {"peer": "iql", "evaluate": {"baselines": False}},
+    "calql": {"peer": "calql", "evaluate": {"baselines": False}},
 }
 ARM_SETS = {"ablation": (DEFAULT_ARM, "offline", "prior-only", "default-policy", "scratch"),  # what each part adds, on the same data and seeds
-            "peers": (DEFAULT_ARM, "bc", "rlpd")}  # dcwm beside what a user would pick instead, on the same data and seeds
+            "peers": (DEFAULT_ARM, "bc", "rlpd", "iql", "calql")}  # dcwm beside what a user would pick instead, on the same data and seeds
 MULTITASK = "multitask"  # the task name of a multi-task pretrain job: <suite>/multitask
 SWEEP_PRETRAIN_KEYS = {"multitask"}  # the pretrain stage's own key; its other keys are pretrain_config's
 ARM_STAGES = ("finetune", "evaluate")  # the stages each arm runs for itself; collect and pretrain are shared
