@@ -1,5 +1,6 @@
-"""The model-free peers (dcwm_pipeline.peers): RLPD's pieces on SB3, the `rlpd` arm end to end through `dcwm sweep`
-on a real MetaWorld task (collect → finetune → evaluate → report), and the one-line errors of a peer arm."""
+"""The model-free peers (dcwm_pipeline.peers): RLPD's pieces on SB3, dcwm episodes as d3rlpy's dataset, the `rlpd`,
+`iql` and `calql` arms end to end through `dcwm sweep` on a real MetaWorld task (collect → finetune → evaluate →
+report; d3rlpy on gymnasium 1.4), and the one-line errors of a peer arm."""
 
 import csv
 import dataclasses
@@ -11,7 +12,8 @@ import torch as th
 import yaml
 from conftest import assert_user_error, invoke, run
 
-from dcwm_pipeline.peers import PEERS
+from dcwm_pipeline.data.episode import Episode
+from dcwm_pipeline.peers import D3RLPY_INSTALL, PEERS
 from dcwm_pipeline.sweep.spec import build_spec, plan
 
 TASK = "mw/reach-v3"
@@ -19,6 +21,9 @@ TINY_RLPD = ["--set", "collect.episodes=3", "--set", "collect.formats=[mcap]",  
              "--set", "finetune.steps=400", "--set", "finetune.eval_every=400", "--set", "finetune.eval_episodes=1",
              "--set", "evaluate.episodes=3", "--set", "finetune.overrides.hidden_dims=[32,32]",
              "--set", "finetune.overrides.batch_size=64"]
+TINY_D3RLPY = [*TINY_RLPD[:-4], "--set", "finetune.overrides.actor_hidden_dims=[32,32]",  # a few hundred steps each
+               "--set", "finetune.overrides.critic_hidden_dims=[32,32]", "--set", "finetune.overrides.batch_size=64",
+               "--set", "finetune.overrides.offline_steps=200"]
 
 
 def test_symmetric_buffer_draws_half_its_batch_from_the_offline_data():
@@ -79,6 +84,58 @@ def test_rlpd_arm_runs_through_the_sweep_into_the_report_and_dcwm_evaluate_reads
     assert json.loads((tmp_path / "ev" / "eval_info.json").read_text())["aggregate"] == ev["aggregate"]
 
 
+def test_d3rlpy_dataset_keeps_every_step_and_ends_each_episode_as_it_ended():
+    from dcwm_pipeline.peers.d3rlpy_peers import mdp_dataset
+
+    def episode(n: int, terminated: bool, value: float) -> Episode:
+        ends = np.arange(n) == n - 1
+        return Episode(np.full((n + 1, 3), value, np.float32), np.zeros((n, 2), np.float32), np.ones(n, np.float32),
+                       ends & terminated, ends & (not terminated), np.zeros(n, bool))
+
+    data = mdp_dataset([episode(5, False, 1.0), episode(4, True, 2.0)])
+    first, second = data.episodes
+    assert (first.size(), second.size()) == (5, 4) and (first.terminated, second.terminated) == (False, True)
+    assert (first.observations == 1).all() and (second.observations == 2).all()
+    assert data.transition_count == 4 + 4  # d3rlpy drops a timed-out episode's last step (no next observation)
+
+
+@pytest.mark.slow
+def test_iql_and_calql_arms_pretrain_offline_then_fine_tune_through_the_sweep_and_dcwm_evaluate_reads_them(tmp_path):
+    out = tmp_path / "sweep"
+    res = run("sweep", "--tasks", TASK, "--stages", "collect,finetune,evaluate", "--arms", "iql,calql", "--workers", "1",
+              "--out", out, *TINY_D3RLPY)
+    assert res.returncode == 0, res.stdout + res.stderr
+    job = out / TASK / "0"
+    with open(out / "report" / "arms.csv", newline="") as fh:
+        row = {r["task"]: r for r in csv.DictReader(fh)}[TASK]
+    for arm in ("iql", "calql"):
+        done = json.loads((job / f"finetune-{arm}" / "done").read_text())
+        assert done["result"]["env_steps"] == 400 and done["result"]["peer"] == arm and 0 < done["core_seconds"]
+        record = json.loads((job / f"finetune-{arm}" / "peer.json").read_text())
+        assert record["library"] == "d3rlpy 2.8.1" and record["offline_steps"] == 200
+        assert record["datasets"][0]["path"].endswith(".mcap") and record["settings"]["critic_hidden_dims"] == [32, 32]
+        with open(job / f"finetune-{arm}" / "metrics.csv", newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        assert [int(r["env_step"]) for r in rows] == [200, 400] and rows[-1]["eval_success_any"] != ""
+        ev = json.loads((job / f"evaluate-{arm}" / "eval_info.json").read_text())
+        assert [e["seed"] for e in ev["episodes"]] == [10_000_000, 10_000_001, 10_000_002]
+        for metric in ("success_any", "success_final"):
+            assert 0.0 <= float(row[f"{arm}.{metric}"]) <= 1.0
+        assert float(row[f"{arm}.final_return"]) == pytest.approx(ev["aggregate"]["return_mean"])
+    again = invoke("evaluate", "--checkpoint", job / "finetune-calql", "--episodes", "3", "--out", tmp_path / "ev")
+    assert again.returncode == 0, again.stdout + again.stderr
+    ev = json.loads((job / "evaluate-calql" / "eval_info.json").read_text())
+    assert json.loads((tmp_path / "ev" / "eval_info.json").read_text())["aggregate"] == ev["aggregate"]
+
+
+def test_a_d3rlpy_peer_arm_without_d3rlpy_is_one_line_naming_its_no_deps_install(tmp_path, monkeypatch):
+    monkeypatch.setitem(PEERS, "iql", dataclasses.replace(PEERS["iql"], library="dcwm_no_such_library"))
+    res = invoke("sweep", "--tasks", TASK, "--arms", "default,iql", "--out", tmp_path / "sweep")
+    assert_user_error(res, "pip install --no-deps d3rlpy==2.8.1")
+    assert D3RLPY_INSTALL.startswith("pip install -c constraints.txt -e '.[peers]' && ")
+    assert not (tmp_path / "sweep").exists()  # before any job
+
+
 def test_a_peer_arm_without_its_library_is_one_line_naming_the_install_command(tmp_path, monkeypatch):
     monkeypatch.setitem(PEERS, "rlpd", dataclasses.replace(PEERS["rlpd"], library="dcwm_no_such_library"))
     res = invoke("sweep", "--tasks", TASK, "--arms", "default,rlpd", "--out", tmp_path / "sweep")
@@ -89,7 +146,7 @@ def test_a_peer_arm_without_its_library_is_one_line_naming_the_install_command(t
 def test_an_unknown_peer_or_arm_is_one_line_listing_the_known_ones(tmp_path):
     file = tmp_path / "sweep.yaml"
     file.write_text(yaml.safe_dump({"tasks": [TASK], "arms": {"mine": {"peer": "iql-nope"}}}))
-    assert_user_error(invoke("sweep", "--file", file, "--out", tmp_path / "a"), "unknown peer 'iql-nope'; known peers: rlpd")
+    assert_user_error(invoke("sweep", "--file", file, "--out", tmp_path / "a"), "unknown peer 'iql-nope'; known peers: rlpd, iql, calql")
     assert_user_error(invoke("sweep", "--tasks", TASK, "--arms", "rlpdd", "--out", tmp_path / "b"), "rlpd, rlpd-utd20")
 
 
@@ -99,4 +156,7 @@ def test_the_peers_arm_set_trains_its_peer_from_the_collect_files_beside_dcwm_fr
     assert ups[f"{TASK}/0/finetune-rlpd"] == f"{TASK}/0/collect"
     assert ups[f"{TASK}/0/evaluate-rlpd"] == f"{TASK}/0/finetune-rlpd"
     assert ups[f"{TASK}/0/finetune"] == f"{TASK}/0/pretrain"
+    for arm in ("iql", "calql"):  # pretrained offline by their own finetune jobs, from the same collect files
+        assert ups[f"{TASK}/0/finetune-{arm}"] == f"{TASK}/0/collect"
+        assert ups[f"{TASK}/0/evaluate-{arm}"] == f"{TASK}/0/finetune-{arm}"
     assert spec.arm("rlpd").to_dict()["peer"] == "rlpd"
