@@ -124,11 +124,15 @@ def _sweep_file(tmp_path: Path, **values) -> Path:
 def _fetch_at_once(tmp_path, code: str) -> list[str]:
     """`code` (printing a path) in two processes started together once both have imported; what each printed."""
     go = tmp_path / "go"
-    code = ("import pathlib, time, huggingface_hub\nimport dcwm_pipeline.agent.hub\n"
+    code = ("import pathlib, sys, time, huggingface_hub\nimport dcwm_pipeline.agent.hub\n"
+            "pathlib.Path(sys.argv[1]).touch()\n"
             f"while not pathlib.Path({str(go)!r}).exists(): time.sleep(0.005)\n" + code)
-    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for _ in range(2)]
-    time.sleep(8)
+    ready = [tmp_path / f"ready-{i}" for i in range(2)]
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(r)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for r in ready]
+    deadline = time.time() + 120
+    while not all(r.exists() for r in ready) and time.time() < deadline:
+        time.sleep(0.01)
     go.touch()
     results = [(p.wait(120), *p.communicate()) for p in procs]
     assert [r[0] for r in results] == [0, 0], results
