@@ -314,7 +314,7 @@ def test_a_multitask_sweep_pretrains_once_per_seed_after_every_tasks_collect():
 
 @pytest.mark.slow
 def test_a_multitask_sweep_runs_and_reports_each_task_from_the_shared_pretrain(tmp_path):
-    from dcwm_pipeline.sweep.report import build_report, write_report
+    from dcwm_pipeline.sweep.report import build_report, job_seconds, write_report
     from dcwm_pipeline.sweep.runner import run_sequential
     from dcwm_pipeline.sweep.spec import build_spec
 
@@ -342,9 +342,9 @@ def test_a_multitask_sweep_runs_and_reports_each_task_from_the_shared_pretrain(t
             assert row[f"default@mt-again.{m}"] == row[f"default.{m}"] and row[f"offline@mt-again.{m}"] == row[f"offline.{m}"]
     assert a.improvement["default@mt-again.success_any"] == 0.5  # the same runs: neither improves on the other
     jobs = [json.loads(p.read_text()) for p in (tmp_path / "mt").glob("*/*/*/*/done")]
-    data = sum(r["seconds"] for r in jobs if r["stage"] in ("collect", "pretrain")) / 60  # the shared pretrain counted once
+    data = sum(job_seconds(r) for r in jobs if r["stage"] in ("collect", "pretrain")) / 60  # the shared pretrain counted once
     assert a.minutes["collect+pretrain"] == pytest.approx(data) and a.minutes["collect+pretrain@mt-again"] == pytest.approx(data)
-    tuned = sum(r["seconds"] for r in jobs if r["stage"] == "finetune" or r["dir"].endswith("/evaluate")) / 60
+    tuned = sum(job_seconds(r) for r in jobs if r["stage"] == "finetune" or r["dir"].endswith("/evaluate")) / 60
     assert a.minutes["default"] == pytest.approx(tuned) and list(a.minutes)[:2] == ["collect+pretrain", "collect+pretrain@mt-again"]
     assert both.folder == tmp_path / "mt" / "report" / "against-mt-again" and (both.folder / "arms.csv").is_file()
     assert (tmp_path / "mt" / "report" / "arms.csv").read_text() == own  # the folder's own report untouched
