@@ -160,3 +160,51 @@ def test_the_peers_arm_set_trains_its_peer_from_the_collect_files_beside_dcwm_fr
         assert ups[f"{TASK}/0/finetune-{arm}"] == f"{TASK}/0/collect"
         assert ups[f"{TASK}/0/evaluate-{arm}"] == f"{TASK}/0/finetune-{arm}"
     assert spec.arm("rlpd").to_dict()["peer"] == "rlpd"
+
+
+def test_a_dcwm_minari_export_opens_in_minari_and_d3rlpy_and_the_iql_peer_reads_it_aligned(tmp_path, monkeypatch):
+    """The export is what a Minari or d3rlpy user opens: `minari.load_dataset` gives every step and
+    `recover_environment()` the env it came from (the same first observation at the episode's seed); d3rlpy's
+    `get_minari` returns that env too. Its dataset keeps each episode's final observation (Minari stores T+1), which
+    shifts every episode after the first by one step (d3rlpy 2.8.1; the README says so): the iql arm reads the
+    Minari folder through dcwm's reader instead, aligned, and trains on it."""
+    import d3rlpy
+    import minari
+
+    from dcwm_pipeline.collect import CollectConfig, collect
+    from dcwm_pipeline.data import open_dataset
+    from dcwm_pipeline.data.sources import load_datasets
+    from dcwm_pipeline.peers.d3rlpy_peers import mdp_dataset
+
+    result = collect(CollectConfig(task=TASK, policy="scripted", episodes=2, seed=5, epsilon=0.2, formats=("hdf5", "minari"),
+                                   out=str(tmp_path), name="reach", env={"max_env_steps": 60}))
+    hdf5, folder = result.paths
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(folder.parent))
+    with open_dataset(hdf5) as ref:
+        ours = [ref.episode(i) for i in range(len(ref))]
+    theirs = minari.load_dataset(folder.name)
+    for episode, mine in zip(theirs.iterate_episodes(), ours, strict=True):
+        assert np.array_equal(episode.observations, mine.observations) and np.array_equal(episode.actions, mine.actions)
+    env = theirs.recover_environment()
+    assert env.spec.max_episode_steps == 30 and env.observation_space.shape == (39,) and env.action_space.shape == (4,)
+    for mine in ours:
+        obs, _ = env.reset(seed=mine.info["seed"])
+        assert np.array_equal(obs, mine.observations[0])  # the same env and protocol: the same start
+    for t, action in enumerate(ours[-1].actions):
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert reward == pytest.approx(ours[-1].rewards[t], rel=1e-5) and "success" in info
+    assert truncated and not terminated and np.array_equal(obs, ours[-1].observations[-1])
+
+    shifted, their_env = d3rlpy.datasets.get_minari(folder.name)
+    assert their_env.spec.max_episode_steps == 30 and their_env.reset(seed=ours[0].info["seed"])[0].shape == (39,)
+    first, second = shifted.episodes
+    assert np.array_equal(first.observations, ours[0].observations[:-1])
+    assert np.array_equal(second.observations[0], ours[0].observations[-1])  # the first episode's final observation
+
+    data = mdp_dataset(load_datasets([folder], expect_env=TASK).episodes)  # what the iql and calql arms train on
+    for episode, mine in zip(data.episodes, ours, strict=True):
+        assert np.array_equal(episode.observations, mine.observations[:-1]) and np.array_equal(episode.actions, mine.actions)
+    iql = d3rlpy.algos.IQLConfig(batch_size=32).create(device="cpu:0")
+    iql.fit(data, n_steps=20, n_steps_per_epoch=20, show_progress=False, save_interval=10**9,
+            experiment_name="minari", logger_adapter=d3rlpy.logging.NoopAdapterFactory())
+    assert iql.predict(obs[None]).shape == (1, 4)

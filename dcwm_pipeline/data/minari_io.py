@@ -3,9 +3,11 @@
 Layout (Minari's own): a folder named by the dataset id, `<root>/<name>-v<version>/`, holding
     data/main_data.hdf5   episode_<i> groups: observations (T+1), actions, rewards, terminations, truncations,
                           infos/success (T+1: the reset's False, then one per step), seed
-    data/metadata.json    Minari's metadata (dataset_id, spaces, env_spec with the env id, totals) and, under
-                          `dcwm`, dcwm's DatasetMetadata, resolved config and per-episode info
-so `MINARI_DATASETS_PATH=<root>` makes `minari.load_dataset("<name>-v<version>")` read it.
+    data/metadata.json    Minari's metadata (dataset_id, spaces, env_spec, totals) and, under `dcwm`, dcwm's
+                          DatasetMetadata, resolved config and per-episode info
+so `MINARI_DATASETS_PATH=<root>` makes `minari.load_dataset("<name>-v<version>")` read it, and its env_spec (the
+entry point `dcwm_pipeline.envs.gymnasium_env:make_gymnasium_env`, the env id and protocol as kwargs) makes
+`recover_environment()` rebuild the env the data came from: d3rlpy's `get_minari` reads a dcwm dataset whole.
 
 Observations are a Box of the state, or with cameras a Dict {"state": Box, "images": Dict {camera: uint8
 Box}}; images are stored raw (`jpeg_encoding=False`), because Minari's JPEG encoding changes pixels and dcwm's
@@ -28,6 +30,7 @@ import numpy as np
 from dcwm_pipeline.data import schema
 from dcwm_pipeline.data.episode import DatasetMetadata, Episode, episode_from_arrays
 from dcwm_pipeline.data.files import prepare_output, replace_path
+from dcwm_pipeline.envs.gymnasium_env import ENTRY_POINT as GYMNASIUM_ENTRY_POINT
 from dcwm_pipeline.errors import DcwmError, short
 from dcwm_pipeline.run_folder import already_exists
 
@@ -89,8 +92,10 @@ class MinariWriter:
         self._partial = prepare_output(self.path.with_name(self.path.name + ".partial"), overwrite=True)
         self._partial.mkdir()
         observation_space, action_space = spaces(metadata)
-        env_spec = EnvSpec(id=metadata.env_id, entry_point=None, max_episode_steps=metadata.max_episode_steps,
-                           kwargs=dict(metadata.env_config))
+        # The entry point and kwargs rebuild the env the data came from: `recover_environment()` works (d3rlpy's
+        # get_minari too); the kwargs are the env id and the protocol (EnvConfig fields) of the episodes.
+        env_spec = EnvSpec(id=metadata.env_id, entry_point=GYMNASIUM_ENTRY_POINT, max_episode_steps=metadata.max_episode_steps,
+                           kwargs={"env_id": metadata.env_id, **metadata.env_config})
         self._storage = MinariStorage.new(self._partial / "data", observation_space=observation_space,
                                           action_space=action_space, env_spec=env_spec, data_format="hdf5",
                                           jpeg_encoding=False)

@@ -18,9 +18,10 @@ from typing import Any
 import numpy as np
 
 from dcwm_pipeline.data.episode import Episode
+from dcwm_pipeline.envs.gymnasium_env import GymnasiumEnv
 from dcwm_pipeline.peers import WEIGHTS_FILE
 from dcwm_pipeline.peers.config import CalQLConfig, D3rlpyPeerConfig, IQLConfig
-from dcwm_pipeline.peers.run import EpisodeLog, GymEnv, PeerPolicy, PeerRun, write_record
+from dcwm_pipeline.peers.run import EpisodeLog, PeerPolicy, PeerRun, write_record
 
 
 def _device(device: str) -> str:
@@ -102,7 +103,7 @@ def finetune(run: PeerRun, on_episode: Callable[[dict[str, Any]], None] | None) 
         actor_optim._lr_scheduler = None  # and held there online (the cosine would otherwise swing back up)
     log = EpisodeLog(run, on_episode)
     log.policy = PeerPolicy(_acting(algo), run.name, str(run.run_dir))
-    env = GymEnv(run.pool[0], lambda i: online_seed(cfg.seed, i), log)
+    env = GymnasiumEnv(run.pool[0], lambda i: online_seed(cfg.seed, i), log.step)
     offline_size = dataset.transition_count
     if s.mixed_batches:  # Cal-QL: each batch offline_ratio from the dataset, the rest from the online buffer
         online = d3rlpy.dataset.create_fifo_replay_buffer(run.agent_steps + 1, env=env)

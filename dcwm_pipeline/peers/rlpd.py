@@ -17,9 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from dcwm_pipeline.envs.gymnasium_env import GymnasiumEnv
 from dcwm_pipeline.peers import WEIGHTS_FILE
 from dcwm_pipeline.peers.config import RLPDConfig
-from dcwm_pipeline.peers.run import EpisodeLog, GymEnv, PeerPolicy, PeerRun, write_record
+from dcwm_pipeline.peers.run import EpisodeLog, PeerPolicy, PeerRun, write_record
 
 
 def _policy_kwargs(cfg: RLPDConfig) -> dict[str, Any]:
@@ -52,7 +53,7 @@ def finetune(run: PeerRun, on_episode: Callable[[dict[str, Any]], None] | None) 
     cfg, peer_cfg, spec = run.cfg, run.settings, run.spec
     offline = offline_transitions(run.data.episodes)
     log = EpisodeLog(run, on_episode)
-    model = SAC(RLPDPolicy, GymEnv(run.pool[0], lambda i: online_seed(cfg.seed, i), log),
+    model = SAC(RLPDPolicy, GymnasiumEnv(run.pool[0], lambda i: online_seed(cfg.seed, i), log.step),
                 learning_rate=peer_cfg.learning_rate,
                 buffer_size=run.agent_steps + 1, learning_starts=peer_cfg.learning_starts,
                 batch_size=peer_cfg.batch_size, tau=peer_cfg.tau, gamma=peer_cfg.gamma, train_freq=1,

@@ -1,6 +1,6 @@
 """What every peer's run shares, whatever library trains it: the run folder claimed and the data read as `dcwm
-finetune` reads them, the online budget in whole episodes, a dcwm environment as a gymnasium one (the online seeds
-dcwm's fine-tuning uses), each episode's row in metrics.csv with its evaluations, the run record (peer.json), and
+finetune` reads them, the online budget in whole episodes (the env itself, seeded as dcwm's fine-tuning seeds it, is
+`envs.gymnasium_env.GymnasiumEnv`), each episode's row in metrics.csv with its evaluations, the run record (peer.json), and
 the policy that `dcwm evaluate` rebuilds from a run folder.
 
 No library is imported here: each peer's module (rlpd.py, d3rlpy_peers.py) brings its own.
@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 from dcwm_pipeline import run_folder
@@ -108,7 +107,7 @@ def evaluate_policy(run: PeerRun, policy: PeerPolicy) -> dict[str, float]:
 
 class EpisodeLog:
     """metrics.csv, one row per online episode; an evaluation every eval_every env steps and at the last episode.
-    Fed by `GymEnv` at each step, so every library's loop is logged alike."""
+    Fed by `GymnasiumEnv` at each step (`on_step`), so every library's loop is logged alike."""
 
     def __init__(self, run: PeerRun, on_episode: Callable[[dict[str, Any]], None] | None) -> None:
         self.run, self.on_episode = run, on_episode
@@ -143,28 +142,6 @@ class EpisodeLog:
         self.ret, self.success = 0.0, False
         if self.on_episode is not None:
             self.on_episode(row)
-
-
-class GymEnv(gym.Env):
-    """A dcwm environment as a gymnasium one for a library's online loop: its episodes seeded by
-    `seed_of(episode index)` (the online seeds dcwm's fine-tuning uses), success in `info`, each step told to `log`."""
-
-    def __init__(self, env: Env, seed_of: Callable[[int], int], log: EpisodeLog | None = None) -> None:
-        spec = env.spec
-        self.env, self.seed_of, self.log, self.episodes = env, seed_of, log, 0
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (spec.obs_dim,), np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.act_dim,), np.float32)
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-        obs = self.env.reset(self.seed_of(self.episodes))
-        self.episodes += 1
-        return np.asarray(obs, np.float32), {}
-
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        s = self.env.step(np.asarray(action, np.float32))
-        if self.log is not None:
-            self.log.step(float(s.reward), bool(s.success), bool(s.terminated or s.truncated))
-        return np.asarray(s.observation, np.float32), float(s.reward), bool(s.terminated), bool(s.truncated), {"success": bool(s.success)}
 
 
 def write_record(run: PeerRun, log: EpisodeLog, library: str, **extra: Any) -> None:
