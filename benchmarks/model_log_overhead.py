@@ -50,7 +50,7 @@ def main() -> None:
           f"(all: plain {[round(t, 1) for t in times[False]]}, logged {[round(t, 1) for t in times[True]]}); same results: {same}")
     print(f"model log: {np.mean(sizes) / 1e6:.2f} MB per episode ({min(sizes)}–{max(sizes)} bytes)")
     # the post-episode work alone (predictions in one pass + writing the file), redone on the logged episodes
-    from dcwm_pipeline.agent.checkpoint import load_agent
+    from dcwm_pipeline.agent import load_agent
     from dcwm_pipeline.agent.model_log import log_episode
     from dcwm_pipeline.envs import make_env
 

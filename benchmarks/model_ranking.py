@@ -28,7 +28,7 @@ warnings.filterwarnings("ignore")
 def main() -> None:
     import torch
 
-    from dcwm_pipeline.agent.checkpoint import load_agent
+    from dcwm_pipeline.agent import load_agent
     from dcwm_pipeline.envs import make_env
     from dcwm_pipeline.policies import make_policy
 

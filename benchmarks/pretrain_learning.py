@@ -27,7 +27,7 @@ warnings.filterwarnings("ignore")
 
 
 def main() -> None:
-    from dcwm_pipeline.agent.checkpoint import load_agent
+    from dcwm_pipeline.agent import load_agent
     from dcwm_pipeline.agent.policy import AgentPolicy
     from dcwm_pipeline.envs import make_env
     from dcwm_pipeline.rollout import rollout

@@ -26,8 +26,8 @@ import numpy as np
 import torch
 import yaml
 
-from dcwm_pipeline.agent import DCWMAgent
-from dcwm_pipeline.agent.checkpoint import load_checkpoint, load_replay_arrays, read_checkpoint_info
+from dcwm_pipeline.agent import DCWMAgent, load_checkpoint
+from dcwm_pipeline.agent.checkpoint import load_replay_arrays, read_checkpoint_info
 from dcwm_pipeline.agent.config import load_agent_config
 from dcwm_pipeline.agent.policy import AgentPolicy
 from dcwm_pipeline.config import to_dict

@@ -29,7 +29,7 @@ def push_command(
 
     Example: dcwm agents push runs/quickstart/finetune USER/dcwm-reach --eval runs/quickstart/evaluate
     """
-    from dcwm_pipeline.agent.hub import push_agent
+    from dcwm_pipeline.agent.hub_push import push_agent
 
     result = push_agent(run, repo_id, private=private, evaluation=evaluation)
     removed = f", {len(result.deleted)} stale removed" if result.deleted else ""
@@ -46,7 +46,7 @@ def pull_command(
 
     Example: dcwm agents pull hf://USER/dcwm-reach@main
     """
-    from dcwm_pipeline.agent.hub import resolve_agent
+    from dcwm_pipeline.agent.checkpoint import resolve_checkpoint
 
-    path = resolve_agent(name if name.startswith("hf:") else f"hf://{name}")
+    path = resolve_checkpoint(name if name.startswith("hf:") else f"hf://{name}")
     console.print(f"{name}: {path}", highlight=False)

@@ -254,7 +254,7 @@ def push_command(
 
     Example: dcwm datasets push datasets/reach/reach-v3_scripted.hdf5 --repo-id USER/reach-scripted --include hdf5
     """
-    from dcwm_pipeline.data.hub import push
+    from dcwm_pipeline.data.hub_push import push
 
     result = push(path, repo_id, private=private, include=split_list(include), license=license, force=force)
     console.print(f"pushed {len(result.files)} files to {result.url} (commit {result.commit[:10]}, tag {result.tag})",

@@ -1,5 +1,6 @@
 """The package's import graph against its layers: every import (module-level or inside a function) of a module
-of a higher layer, and every cycle of module-level imports. `python scripts/import_layers.py` prints the report
+of a higher layer, and every cycle of imports — deferred ones (inside a function) counted too: an import moved into
+a function still makes two modules that cannot be understood, tested or moved apart. `python scripts/import_layers.py` prints the report
 (exit 1 when there is either); tests/test_layers.py runs the same check.
 
 Layers, lowest first (README "Layout"): a module imports only from its own layer or lower ones.
@@ -76,7 +77,7 @@ def imports(module: str, path: Path, known: set[str]) -> list[tuple[str, int, bo
 
 
 def check() -> tuple[list[str], list[list[str]], dict[str, set[str]]]:
-    """(upward imports, module-level cycles, the module-level graph)."""
+    """(upward imports, import cycles, the import graph: module-level and deferred imports alike)."""
     mods = modules()
     known = set(mods)
     upward, graph = [], {m: set() for m in mods}
@@ -85,8 +86,7 @@ def check() -> tuple[list[str], list[list[str]], dict[str, set[str]]]:
             if layer_of(target) > layer_of(module):
                 upward.append(f"{path.relative_to(ROOT)}:{line}: {module} (layer {layer_of(module)}) imports {target} "
                               f"(layer {layer_of(target)})")
-            if at_top:
-                graph[module].add(target)
+            graph[module].add(target)
     return upward, cycles(graph), graph
 
 
@@ -129,7 +129,7 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 def main() -> int:
     upward, circles, graph = check()
     edges = sum(len(v) for v in graph.values())
-    print(f"{len(graph)} modules, {edges} module-level imports between them; layers: "
+    print(f"{len(graph)} modules, {edges} imports between them (module-level or deferred); layers: "
           + " → ".join("/".join(parts) for parts in LAYERS))
     print(f"upward imports: {len(upward)}")
     for line in upward:

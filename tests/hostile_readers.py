@@ -57,6 +57,7 @@ def dataset_readers(path: Path, out: Path) -> list[tuple[str, Callable[[], Any]]
 
 
 def checkpoint_readers(path: Path, out: Path) -> list[tuple[str, Callable[[], Any]]]:
+    from dcwm_pipeline import agent as ag
     from dcwm_pipeline.agent import checkpoint as ck
 
     def replay():
@@ -67,8 +68,8 @@ def checkpoint_readers(path: Path, out: Path) -> list[tuple[str, Callable[[], An
             ReplayBuffer(OBS, ACT, 1, 1, 0.9).load_state_arrays(arrays)
 
     return [("read_checkpoint_info", lambda: ck.read_checkpoint_info(path)),
-            ("load_checkpoint", lambda: ck.load_checkpoint(path, device="cpu")),
-            ("load_agent", lambda: ck.load_agent(path, device="cpu")), ("load_replay", replay)]
+            ("load_checkpoint", lambda: ag.load_checkpoint(path, device="cpu")),
+            ("load_agent", lambda: ag.load_agent(path, device="cpu")), ("load_replay", replay)]
 
 
 def config_readers(case: Case, out: Path) -> list[tuple[str, Callable[[], Any]]]:

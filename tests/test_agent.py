@@ -75,7 +75,7 @@ def test_acting_reads_the_averaged_prior_and_learning_trains_the_live_one(prior_
     import torch
     from conftest import TINY, toy_buffer
 
-    from dcwm_pipeline.agent.checkpoint import load_checkpoint
+    from dcwm_pipeline.agent import load_checkpoint
 
     cfg = agent_config({**TINY, "prior_input": prior_input, "prior_average": 0.9, "bc_alpha": 0.1, "actor_update_freq": 1})
     agent = DCWMAgent(6, 2, cfg, seed=0)

@@ -15,7 +15,7 @@ import yaml
 from conftest import assert_user_error, invoke, run
 
 from dcwm_pipeline.agent.hub import AGENT_FILES
-from dcwm_pipeline.data.hub import push
+from dcwm_pipeline.data.hub_push import push
 from dcwm_pipeline.errors import DcwmError
 
 pytestmark = pytest.mark.usefixtures("isolated_hf_caches")
@@ -146,7 +146,7 @@ def test_two_processes_fetching_one_revision_at_once_download_it_once_and_both_r
     (without it, both download into the same temporary folder and one of them fails)."""
     if kind == "agent":
         assert invoke("agents", "push", trained / "run", "alice/agent").returncode == 0
-        code, big = "from dcwm_pipeline.agent.hub import resolve_agent as r; print(r('hf://alice/agent'))", "/model.safetensors"
+        code, big = "from dcwm_pipeline.agent.checkpoint import resolve_checkpoint as r; print(r('hf://alice/agent'))", "/model.safetensors"
         cache = Path(os.environ["DCWM_CACHE"]) / "hub" / "agents" / "alice" / "agent" / "main"
     else:
         push(small_datasets["hdf5"], "alice/data")

@@ -267,7 +267,8 @@ def test_optimizers_are_fused_and_an_older_checkpoint_resumes_fused_with_its_own
     from one written before the optimisers were fused."""
     import json
 
-    from dcwm_pipeline.agent.checkpoint import load_checkpoint, save_checkpoint
+    from dcwm_pipeline.agent import load_checkpoint
+    from dcwm_pipeline.agent.checkpoint import save_checkpoint
 
     agent = _agent("tiny")
     assert all(g["fused"] for o in (agent.wm_optim, agent.critic_optim, agent.actor_optim) for g in o.param_groups)

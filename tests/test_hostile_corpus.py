@@ -156,7 +156,7 @@ def test_an_existing_file_as_an_output_folder_is_refused(corpus, tmp_path):
 
 
 def test_a_weight_that_is_nan_is_refused_on_load(corpus):
-    from dcwm_pipeline.agent.checkpoint import load_agent, load_checkpoint
+    from dcwm_pipeline.agent import load_agent, load_checkpoint
     from dcwm_pipeline.errors import DcwmError
 
     _, cases = corpus

@@ -11,7 +11,8 @@ import yaml
 from conftest import DCWM, assert_same_episode, assert_user_error
 
 from dcwm_pipeline.data import open_dataset
-from dcwm_pipeline.data.hub import VERSION_TAG, parse_hub_path, pull, push
+from dcwm_pipeline.data.hub import VERSION_TAG, parse_hub_path, pull
+from dcwm_pipeline.data.hub_push import push
 from dcwm_pipeline.errors import DcwmError
 
 pytestmark = pytest.mark.usefixtures("isolated_hf_caches")  # LeRobot reads build Arrow caches: keep them in tmp

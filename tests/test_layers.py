@@ -1,5 +1,5 @@
-"""The layout is the architecture: no module imports from a higher layer, and no two modules import each other
-at module level (scripts/import_layers.py; its report: `python scripts/import_layers.py`)."""
+"""The layout is the architecture: no module imports from a higher layer, and no two modules import each other,
+at module level or inside a function (scripts/import_layers.py; its report: `python scripts/import_layers.py`)."""
 
 import importlib.util
 import textwrap
@@ -25,8 +25,9 @@ def test_no_module_imports_upward_or_in_a_circle(layers):
     assert circles == []
 
 
-def test_the_walk_sees_an_upward_import_inside_a_function_and_a_cycle(layers, tmp_path, monkeypatch):
-    """The checker itself: a tree with a lazy upward import and a module-level cycle is reported, both."""
+def test_the_walk_sees_an_upward_import_inside_a_function_and_cycles_deferred_or_not(layers, tmp_path, monkeypatch):
+    """The checker itself: a lazy upward import, a module-level cycle and a cycle made by a deferred import are
+    reported, all three."""
     for path, text in {
         "dcwm_pipeline/__init__.py": "",
         "dcwm_pipeline/envs/__init__.py": "def f():\n    from dcwm_pipeline.agent import x\n",
@@ -35,6 +36,8 @@ def test_the_walk_sees_an_upward_import_inside_a_function_and_a_cycle(layers, tm
         "dcwm_pipeline/agent/c.py": "import dcwm_pipeline.agent.b\nfrom typing import TYPE_CHECKING\n"
                                     "if TYPE_CHECKING:\n    from dcwm_pipeline.sweep import y\n",
         "dcwm_pipeline/sweep/__init__.py": "y = 1\n",
+        "dcwm_pipeline/data/d.py": "from dcwm_pipeline.data.e import z\n",
+        "dcwm_pipeline/data/e.py": "def z():\n    from dcwm_pipeline.data import d\n",
         "cli/app.py": "from dcwm_pipeline.sweep import y\n",
     }.items():
         (tmp_path / path).parent.mkdir(parents=True, exist_ok=True)
@@ -43,4 +46,4 @@ def test_the_walk_sees_an_upward_import_inside_a_function_and_a_cycle(layers, tm
     upward, circles, _ = layers.check()
     assert [line.split(": ", 1)[1] for line in upward] == [
         "dcwm_pipeline.envs (layer 1) imports dcwm_pipeline.agent (layer 5)"]  # not the TYPE_CHECKING one
-    assert circles == [["dcwm_pipeline.agent.b", "dcwm_pipeline.agent.c"]]
+    assert circles == [["dcwm_pipeline.agent.b", "dcwm_pipeline.agent.c"], ["dcwm_pipeline.data.d", "dcwm_pipeline.data.e"]]

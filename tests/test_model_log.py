@@ -12,7 +12,7 @@ import torch
 from conftest import assert_user_error, invoke, run
 from mcap.reader import make_reader
 
-from dcwm_pipeline.agent.checkpoint import load_agent
+from dcwm_pipeline.agent import load_agent
 from dcwm_pipeline.agent.model.world_model import code_cross_entropy, fast_softmax
 from dcwm_pipeline.agent.model_log import TOPICS, read_model_log
 from dcwm_pipeline.data import open_dataset

@@ -11,12 +11,8 @@ import numpy as np
 import pytest
 from conftest import DCWM, assert_user_error, invoke, run
 
-from dcwm_pipeline.agent.checkpoint import (
-    load_agent,
-    load_checkpoint,
-    read_checkpoint_info,
-    save_checkpoint,
-)
+from dcwm_pipeline.agent import load_agent, load_checkpoint
+from dcwm_pipeline.agent.checkpoint import read_checkpoint_info, save_checkpoint
 from dcwm_pipeline.data import HDF5Writer
 from dcwm_pipeline.data.hdf5_io import HDF5Reader
 from dcwm_pipeline.training.offline import PretrainConfig, pretrain

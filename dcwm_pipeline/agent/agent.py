@@ -1,5 +1,5 @@
-"""The DCWM agent: world model + critic + prior policy, their update, acting with its planner or the policy, and its
-save format (`save` / `load`, in agent.checkpoint).
+"""The DCWM agent: world model + critic + prior policy, their update, acting with its planner or the policy, and
+building one from a checkpoint (`DCWMAgent.load`, `load_checkpoint`; the format itself is agent.checkpoint).
 
 A multi-task agent (`tasks`, a TaskVocabulary) conditions every head on a learned task embedding: it acts for one
 task at a time (`act(..., task=...)`), learns from batches whose rows name their task (`Batch.task`), and grows by a
@@ -15,6 +15,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from dcwm_pipeline.agent.checkpoint import (
+    CheckpointInfo,
+    check_sizes,
+    load_state,
+    read_checkpoint_info,
+    save_checkpoint,
+)
 from dcwm_pipeline.agent.config import AgentConfig
 from dcwm_pipeline.agent.model.world_model import TaskBound, WorldModel, code_accuracy, code_cross_entropy
 from dcwm_pipeline.agent.planners import PLANNERS, PlanRecord, planner_entry, planner_keys
@@ -23,13 +30,6 @@ from dcwm_pipeline.data.replay import Batch
 from dcwm_pipeline.errors import DcwmError
 
 POLICY_MODE = "policy"  # act with the prior policy alone; any other mode names a planner (agent.planners.PLANNERS)
-
-
-def check_sizes(what: str, obs_dim: int, act_dim: int, spec: Any) -> None:
-    """An agent (or a checkpoint of one) of these sizes acts in `spec`'s environment only if they are the env's."""
-    if (obs_dim, act_dim) != (spec.obs_dim, spec.act_dim):
-        raise DcwmError(f"{what} has sizes (obs {obs_dim}, action {act_dim}) that do not fit {spec.env_id} "
-                        f"(obs {spec.obs_dim}, action {spec.act_dim})")
 
 
 def return_weights(episode_return: np.ndarray, best: np.ndarray, temperature: float) -> np.ndarray | None:
@@ -96,22 +96,18 @@ class DCWMAgent:
         """The optimisers by the names the save format keeps their state under."""
         return {"wm": self.wm_optim, "critic": self.critic_optim, "actor": self.actor_optim}
 
-    # ---- saving and loading (the format: agent.checkpoint, imported when used: it builds agents) ---------
+    # ---- saving and loading (the format: agent.checkpoint) ---------------------------------------------
     def save(self, run_dir: str | Path, step: int, env_id: str, datasets: list[dict[str, Any]] | None = None,
              loop_state: dict[str, Any] | None = None, replay: dict[str, np.ndarray] | None = None,
              env: dict[str, Any] | None = None) -> Path:
         """Write <run_dir>/checkpoints/<step>/ (weights, optimisers, config, `loop_state`, the online `replay`
         buffer, the environment protocol `env`) atomically and point checkpoints/last at it."""
-        from dcwm_pipeline.agent.checkpoint import save_checkpoint
-
         return save_checkpoint(Path(run_dir), step, self, env_id, datasets or [], loop_state, replay, env)
 
     @classmethod
     def load(cls, path: str | Path, device: str = "auto") -> DCWMAgent:
-        """A trained agent from a run folder (its last checkpoint) or a checkpoint folder, in evaluation mode;
-        checkpoints of every earlier format load (agent.checkpoint.FORMAT_VERSION)."""
-        from dcwm_pipeline.agent.checkpoint import load_agent
-
+        """A trained agent from a run folder (its last checkpoint), a checkpoint folder or `hf://USER/NAME[@REV]`,
+        in evaluation mode; checkpoints of every earlier format load (agent.checkpoint.FORMAT_VERSION)."""
         return load_agent(path, device)
 
     def check_fits(self, spec: Any) -> None:
@@ -376,3 +372,22 @@ class DCWMAgent:
             feat = next_feat
         return {"heldout_next_code_acc": accs[0], "heldout_horizon_code_acc": float(np.mean(accs)),
                 "heldout_reward_mae": errs[0], "heldout_horizon_reward_mae": float(np.mean(errs))}
+
+
+def load_checkpoint(path: str | Path, device: str = "auto", agent: DCWMAgent | None = None,
+                    with_training_state: bool = True) -> tuple[DCWMAgent, CheckpointInfo]:
+    """Rebuild the agent of a checkpoint (or load it into `agent`), with optimisers and RNG when
+    `with_training_state`; the checkpoint read and checked once (`read_checkpoint_info`)."""
+    info = read_checkpoint_info(path)
+    if agent is None:
+        agent = DCWMAgent(info.obs_dim, info.act_dim, info.config, resolve_device(device), tasks=info.tasks)
+    load_state(agent, info, with_training_state)
+    return agent, info
+
+
+def load_agent(path: str | Path, device: str = "auto") -> DCWMAgent:
+    """The agent API for later stages: weights from a run folder (its last checkpoint), a checkpoint folder or an
+    hf:// agent, in evaluation mode."""
+    agent, _ = load_checkpoint(path, device, with_training_state=False)
+    agent.model.eval()
+    return agent

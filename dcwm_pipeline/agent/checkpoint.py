@@ -22,7 +22,7 @@ import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -32,7 +32,6 @@ from safetensors.numpy import load_file as load_numpy
 from safetensors.numpy import save_file as save_numpy
 from safetensors.torch import load_file, save_file
 
-from dcwm_pipeline.agent.agent import DCWMAgent, check_sizes, resolve_device
 from dcwm_pipeline.agent.config import AgentConfig, agent_config
 from dcwm_pipeline.agent.hub import resolve_agent
 from dcwm_pipeline.agent.tasks import TaskVocabulary
@@ -41,6 +40,9 @@ from dcwm_pipeline.data import schema
 from dcwm_pipeline.data.hub import is_hub_path
 from dcwm_pipeline.envs.base import EnvConfig, EnvSpec
 from dcwm_pipeline.errors import DcwmError, short
+
+if TYPE_CHECKING:  # the agent is built from a checkpoint in agent.py, above this module
+    from dcwm_pipeline.agent.agent import DCWMAgent
 
 # 3: a multi-task agent's task vocabulary (`tasks`); 2: the planner's settings nested in config.yaml's agent
 # (`planner: {name: mppi, …}`); 1: flat, and no version field. A single-task agent is still written as 2.
@@ -163,7 +165,7 @@ def resolve_checkpoint(path: str | Path) -> Path:
     """A run folder (its checkpoints/last), a checkpoint folder or an `hf://USER/NAME[@REV]` agent (downloaded into
     the cache on first use: agent.hub) → the checkpoint folder."""
     if is_hub_path(path):
-        path = resolve_agent(path)
+        path = resolve_agent(path, check=read_checkpoint_info)  # every field checked before the copy is cached
     path = Path(path)
     if not path.exists():
         raise DcwmError(f"checkpoint not found: {path}")
@@ -266,6 +268,13 @@ def read_checkpoint_info(path: str | Path) -> CheckpointInfo:
                           state.get("datasets", []), state.get("extra", {}), state.get("env", {}), state.get("tasks"))
 
 
+def check_sizes(what: str, obs_dim: int, act_dim: int, spec: Any) -> None:
+    """An agent (or a checkpoint of one) of these sizes acts in `spec`'s environment only if they are the env's."""
+    if (obs_dim, act_dim) != (spec.obs_dim, spec.act_dim):
+        raise DcwmError(f"{what} has sizes (obs {obs_dim}, action {act_dim}) that do not fit {spec.env_id} "
+                        f"(obs {spec.obs_dim}, action {spec.act_dim})")
+
+
 def check_fits(info: CheckpointInfo, spec: EnvSpec, given: str | Path | None = None) -> None:
     """A checkpoint's agent acts in `spec`'s environment only if its observation and action sizes are the env's."""
     check_sizes(f"checkpoint {given or info.path}", info.obs_dim, info.act_dim, spec)
@@ -291,16 +300,13 @@ def _finite(tensors: dict[str, torch.Tensor], where: str) -> dict[str, torch.Ten
     return tensors
 
 
-def load_checkpoint(path: str | Path, device: str = "auto", agent: DCWMAgent | None = None,
-                    with_training_state: bool = True) -> tuple[DCWMAgent, CheckpointInfo]:
-    """Rebuild the agent (or load into `agent`), with optimisers and RNG when `with_training_state`."""
-    info = read_checkpoint_info(path)
+def load_state(agent: DCWMAgent, info: CheckpointInfo, with_training_state: bool = True) -> None:
+    """Load the checkpoint `info` describes into `agent` (built with its sizes, config and tasks): its weights, and
+    its optimisers, generator and update count when `with_training_state`."""
     where = str(info.path)
     if with_training_state and "numpy_rng" not in info.extra:
         raise DcwmError(f"{where}: state.json lacks the training state (extra.numpy_rng) that resuming and fine-tuning need")
-    if agent is None:
-        agent = DCWMAgent(info.obs_dim, info.act_dim, info.config, resolve_device(device), tasks=info.tasks)
-    elif agent.tasks != info.tasks:
+    if agent.tasks != info.tasks:
         raise DcwmError(f"{where} holds an agent of {_tasks_of(info.tasks)}, this one is of {_tasks_of(agent.tasks)}")
     try:
         weights = _finite(load_file(str(info.path / "model.safetensors"), device=str(agent.device)), f"{where}/model.safetensors")
@@ -318,7 +324,6 @@ def load_checkpoint(path: str | Path, device: str = "auto", agent: DCWMAgent | N
         raise DcwmError(f"{where}: cannot load checkpoint ({exc})") from None
     except (SafetensorError, RuntimeError, KeyError, OSError, ValueError, TypeError, IndexError, AttributeError) as exc:
         raise DcwmError(f"{info.path}: cannot load checkpoint ({type(exc).__name__}: {short(exc)})") from None
-    return agent, info
 
 
 def check_resumable(run_dir: str | Path) -> CheckpointInfo:
@@ -342,10 +347,3 @@ def load_replay_arrays(path: str | Path) -> dict[str, np.ndarray] | None:
         raise DcwmError(f"{f} is not a readable replay buffer ({type(exc).__name__}: {short(exc)})") from None
     schema.replay_arrays(arrays, info.obs_dim, info.act_dim, str(f))
     return arrays
-
-
-def load_agent(path: str | Path, device: str = "auto") -> DCWMAgent:
-    """The agent API for later stages: weights from a run folder (its last checkpoint) or a checkpoint folder."""
-    agent, _ = load_checkpoint(path, device, with_training_state=False)
-    agent.model.eval()
-    return agent

@@ -11,7 +11,8 @@ def agent_policy(path: str, spec: Any, planner: dict[str, Any] | None = None) ->
     """A trained DCWM agent (a run folder's last checkpoint, or a checkpoint folder) acting its own way (its `plan`)
     in `spec`'s environment (a multi-task agent: for that task, which must be in its vocabulary), with `planner`
     settings other than its checkpoint's (--plan), on the CPU (collection runs many at once)."""
-    from dcwm_pipeline.agent.checkpoint import check_acts_for, check_fits, load_agent, read_checkpoint_info
+    from dcwm_pipeline.agent.agent import load_agent
+    from dcwm_pipeline.agent.checkpoint import check_acts_for, check_fits, read_checkpoint_info
 
     info = read_checkpoint_info(path)
     check_fits(info, spec, path)

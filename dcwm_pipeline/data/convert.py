@@ -17,9 +17,8 @@ from pathlib import Path
 
 from dcwm_pipeline import claims
 from dcwm_pipeline.data import FORMATS, DatasetMetadata, DatasetReader, Episode, create_writer, open_dataset
-from dcwm_pipeline.data.files import replace_path
+from dcwm_pipeline.data.files import check_output, replace_path
 from dcwm_pipeline.errors import DcwmError
-from dcwm_pipeline.run_folder import already_exists
 
 
 @dataclass
@@ -34,16 +33,6 @@ class ConvertResult:
 def format_for_path(path: Path) -> str | None:
     """The format a path's suffix names (.hdf5/.h5, .mcap, .lerobot), or None."""
     return {".hdf5": "hdf5", ".h5": "hdf5", ".mcap": "mcap", ".lerobot": "lerobot"}.get(Path(path).suffix.lower())
-
-
-def check_output(out: Path, overwrite: bool, sources: list[Path] = ()) -> None:
-    """Refuse an existing output without `overwrite`, and an output that is one of the sources."""
-    out = Path(out)
-    for src in sources:
-        if Path(src).exists() and out.exists() and out.resolve() == Path(src).resolve():
-            raise DcwmError(f"--out {out} is the source dataset; write to another path")
-    if (out.exists() or out.is_symlink()) and not overwrite:
-        raise already_exists(out)
 
 
 def write_dataset(episodes: Iterable[Episode], fmt: str, out: Path, metadata: DatasetMetadata, config_text: str = "",

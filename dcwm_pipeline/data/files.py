@@ -69,3 +69,13 @@ def save_figure(fig: Any, path: Path, **savefig_kwargs: Any) -> None:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def check_output(out: Path, overwrite: bool, sources: list[Path] = ()) -> None:
+    """Refuse an existing output without `overwrite`, and an output that is one of the sources."""
+    out = Path(out)
+    for src in sources:
+        if Path(src).exists() and out.exists() and out.resolve() == Path(src).resolve():
+            raise DcwmError(f"--out {out} is the source dataset; write to another path")
+    if (out.exists() or out.is_symlink()) and not overwrite:
+        raise already_exists(out)

@@ -18,11 +18,11 @@ import yaml
 from dcwm_pipeline.data import DatasetMetadata, DatasetReader, Episode, dataset_format, open_dataset
 from dcwm_pipeline.data.convert import (
     ConvertResult,
-    check_output,
     checked_episodes,
     format_for_path,
     write_dataset,
 )
+from dcwm_pipeline.data.files import check_output
 from dcwm_pipeline.errors import DcwmError
 
 MUST_AGREE = ("env_id", "suite", "task", "obs_dim", "act_dim", "action_repeat", "control_freq", "max_episode_steps",

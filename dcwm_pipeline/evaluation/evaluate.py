@@ -310,7 +310,7 @@ def _load(cfg: EvaluateConfig, trained: Any) -> Any:
     """The checkpoint's agent, once for every task (--plan over its planner); None for a reference policy."""
     if trained is None:
         return None
-    from dcwm_pipeline.agent.checkpoint import load_agent
+    from dcwm_pipeline.agent import load_agent
 
     agent = load_agent(trained.path, cfg.device)
     if cfg.planner:

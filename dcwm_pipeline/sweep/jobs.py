@@ -255,7 +255,7 @@ def _finetune(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[s
     if "peer" in options:  # a model-free peer arm (sweep/peer_jobs.py)
         from dcwm_pipeline.sweep.peer_jobs import finetune_peer
 
-        return finetune_peer(job, job_dir, options, upstream, tick)
+        return {**finetune_peer(job, job_dir, options, upstream, tick), "evaluations": finetune_evaluations(job_dir)}
     resume = (job_dir / "checkpoints" / "last").exists()
     if upstream and upstream["stage"] == "collect":  # the sweep's checkpoint, with the task's episodes (few-shot)
         start = {"datasets": (*options.get("datasets", ()), *upstream["result"]["datasets"])}

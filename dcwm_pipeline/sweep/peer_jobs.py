@@ -1,6 +1,7 @@
 """A peer arm's finetune job: its peer trained from the upstream collect job's files (dcwm_pipeline.peers), with
 the sweep's finetune options (the same online budget, seed, evaluations), recorded as a dcwm finetune job is so the
-report reads both alike. Its evaluate job is the plain one: `dcwm evaluate` reads a peer run."""
+report reads both alike (jobs.py adds the evaluations its metrics.csv logged, as for every finetune job). Its
+evaluate job is the plain one: `dcwm evaluate` reads a peer run."""
 
 from __future__ import annotations
 
@@ -17,7 +18,6 @@ def finetune_peer(job: Job, job_dir: Path, options: dict[str, Any], upstream: di
     from dcwm_pipeline.peers import check_installed
     from dcwm_pipeline.peers.run import finetune_peer as run_peer
     from dcwm_pipeline.settings import FinetuneConfig
-    from dcwm_pipeline.sweep.jobs import finetune_evaluations
 
     name = options["peer"]
     check_installed(name)
@@ -28,5 +28,4 @@ def finetune_peer(job: Job, job_dir: Path, options: dict[str, Any], upstream: di
     res = run_peer(name, cfg, datasets, on_episode=tick)  # a killed attempt starts over (overwrite)
     # from_scratch: no pretrained agent, so the report draws no starting arm for it
     return {"run_dir": str(Path(res["run_dir"]).resolve()), "env_steps": res["env_steps"], "episodes": res["episodes"],
-            "from_scratch": True, "resumed": False, "act": name, "peer": name, "updates_per_step": cfg.updates_per_step,
-            "evaluations": finetune_evaluations(job_dir)}
+            "from_scratch": True, "resumed": False, "act": name, "peer": name, "updates_per_step": cfg.updates_per_step}

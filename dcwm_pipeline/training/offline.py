@@ -24,9 +24,8 @@ import torch
 import yaml
 
 from dcwm_pipeline import run_folder
-from dcwm_pipeline.agent import DCWMAgent, resolve_device
+from dcwm_pipeline.agent import DCWMAgent, load_checkpoint, resolve_device
 from dcwm_pipeline.agent.checkpoint import (
-    load_checkpoint,
     read_checkpoint_info,
     resolve_checkpoint,
     save_checkpoint,

@@ -28,13 +28,12 @@ import torch
 import yaml
 
 from dcwm_pipeline import run_folder
-from dcwm_pipeline.agent import DCWMAgent, act_modes, own_mode, resolve_device
+from dcwm_pipeline.agent import DCWMAgent, act_modes, load_checkpoint, own_mode, resolve_device
 from dcwm_pipeline.agent.agent import POLICY_MODE
 from dcwm_pipeline.agent.checkpoint import (
     CheckpointInfo,
     check_fits,
     check_resumable,
-    load_checkpoint,
     load_replay_arrays,
     read_checkpoint_info,
     resolve_checkpoint,
