@@ -57,7 +57,7 @@ nav:
   - Home: index.md
   - Quick start: quickstart.md
   - Results:
-      - results/index.md
+      - Overview: results/index.md
       - Weak data: results/weak.md
       - Expert-rich data: results/expert.md
       - Many tasks: results/many-tasks.md

@@ -13,10 +13,9 @@ import re
 from typing import Any
 
 import typer.main
+from dcwm_pipeline.cli.app import app
 from rich.errors import MarkupError
 from rich.markup import render
-
-from dcwm_pipeline.cli.app import app
 
 
 def _as_terminal_shows(text: str) -> str:
