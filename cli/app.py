@@ -29,7 +29,7 @@ app.add_typer(sweep.app, name="sweep")
 
 
 def main() -> None:
-    """The `dcwm` entry point: nothing escapes as a traceback (exit codes: README "Exit codes")."""
+    """The `dcwm` entry point: nothing escapes as a traceback (exit codes: docs/guide/dataset-format.md, "Exit codes")."""
     from dcwm_pipeline.runtime import keep_freed_memory
 
     from .common import guarded

@@ -40,7 +40,7 @@ def evaluate_command(
     env_set: list[str] = typer.Option(None, "--env", help="An environment protocol setting, over configs/env/ and the "
                                       "checkpoint's (a fine-tuned one's), e.g. --env max_env_steps=500."),
     plan_set: list[str] = typer.Option(None, "--plan", help="Plan with other MPPI settings than the checkpoint's, "
-                                       "e.g. --plan mppi_trust_radius=0.2 (the offline recipe; see README)."),
+                                       "e.g. --plan mppi_trust_radius=0.2 (the offline recipe; docs/guide/finetune-evaluate.md)."),
     log_model: bool = typer.Option(None, "--log-model", help="Per episode, write videos/*.mcap: the real episode with the "
                                    "camera image beside what the model predicted (reward, value, codes, plan); Foxglove/Rerun "
                                    "open it, `dcwm datasets inspect` summarises it."),

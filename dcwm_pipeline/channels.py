@@ -1,5 +1,5 @@
 """The one flag of each kind of setting (`--set`, `--env`, `--plan`) and the one-line error for a key given with
-the wrong one (README "Recipes and presets")."""
+the wrong one (docs/guide/recipes.md)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from dcwm_pipeline.config import parse_overrides
 from dcwm_pipeline.envs.base import EnvConfig
 from dcwm_pipeline.errors import DcwmError
 
-# The one flag of each kind of setting, with the same meaning on every command that takes it (README "Recipes and
-# presets"): flag → (what it sets, the commands that take it). While training, planner keys are part of the agent
+# The one flag of each kind of setting, with the same meaning on every command that takes it (docs/guide/recipes.md):
+# flag → (what it sets, the commands that take it). While training, planner keys are part of the agent
 # (--set): they are what the run acts with; --plan changes how a trained agent plans.
 CHANNELS: dict[str, tuple[str, tuple[str, ...]]] = {
     "--set": ("the agent (AgentConfig)", ("pretrain", "finetune")),

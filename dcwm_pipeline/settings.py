@@ -5,7 +5,7 @@ This module imports nothing heavy, so the CLI reads its flags' defaults (and `--
 these classes without importing torch. What each stage does with them lives in its module (collect.py,
 training/offline.py, training/online.py, evaluation/evaluate.py).
 
-Where a setting comes from, lowest first (README "Recipes and presets"): the dataclass default < the preset
+Where a setting comes from, lowest first (docs/guide/recipes.md): the dataclass default < the preset
 (configs/agent/) < the recipe (configs/recipe/) < the checkpoint < flags. Each kind of setting has one flag:
 `--set` the agent (AgentConfig; planner keys included while training), `--env` the environment protocol
 (EnvConfig), `--plan` how a trained agent plans (its planner's settings, agent.planners), named flags the command's own.

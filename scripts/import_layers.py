@@ -3,7 +3,7 @@ of a higher layer, and every cycle of imports — deferred ones (inside a functi
 a function still makes two modules that cannot be understood, tested or moved apart. `python scripts/import_layers.py` prints the report
 (exit 1 when there is either); tests/test_layers.py runs the same check.
 
-Layers, lowest first (README "Layout"): a module imports only from its own layer or lower ones.
+Layers, lowest first (docs/architecture.md): a module imports only from its own layer or lower ones.
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ def check() -> tuple[list[str], list[list[str]], dict[str, set[str]]]:
     known = set(mods)
     upward, graph = [], {m: set() for m in mods}
     for module, path in mods.items():
-        for target, line, at_top in imports(module, path, known):
+        for target, line, _at_top in imports(module, path, known):
             if layer_of(target) > layer_of(module):
                 upward.append(f"{path.relative_to(ROOT)}:{line}: {module} (layer {layer_of(module)}) imports {target} "
                               f"(layer {layer_of(target)})")

@@ -63,7 +63,7 @@ class CheckpointInfo:
     datasets: list[dict[str, Any]] = field(default_factory=list)
     extra: dict[str, Any] = field(default_factory=dict)  # loop state: RNG, counters, …
     # The environment protocol (EnvConfig) the agent was fine-tuned in; {} for a pretrained one (the suite's
-    # configs/env/ default). Later stages start from it: finetune, collect --policy agent:…, evaluate (README).
+    # configs/env/ default). Later stages start from it: finetune, collect --policy agent:…, evaluate (docs/guide/finetune-evaluate.md).
     env: dict[str, Any] = field(default_factory=dict)
     tasks: TaskVocabulary | None = None  # a multi-task agent's vocabulary; None: a single-task agent (of env_id)
 

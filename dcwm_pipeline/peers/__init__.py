@@ -1,7 +1,7 @@
 """Model-free offline-to-online peers: what a user would pick instead of a world model, run as sweep arms.
 
 Each peer is a well-kept library's algorithm with only the pieces of its published recipe the library lacks
-written here (README "Peers"). This module is light (no torch, no library import): the sweep checks a peer arm's
+written here (docs/guide/sweep.md, "Peers"). This module is light (no torch, no library import): the sweep checks a peer arm's
 name and library here before any job runs.
 """
 
@@ -33,7 +33,7 @@ class Peer:
 
 SB3_INSTALL = "pip install -c constraints.txt -e '.[peers]'"
 # d3rlpy 2.8.1 pins gymnasium==1.0.0 while dcwm runs 1.4 (metaworld needs it): installed without its own
-# requirements, which the `peers` extra brings instead (README "Peers"; scripts/setup.sh does both).
+# requirements, which the `peers` extra brings instead (docs/guide/sweep.md, "Peers"; scripts/setup.sh does both).
 D3RLPY_INSTALL = f"{SB3_INSTALL} && pip install --no-deps gym==0.26.2 d3rlpy==2.8.1"
 PEERS: dict[str, Peer] = {
     "rlpd": Peer("rlpd", "stable_baselines3", SB3_INSTALL,

@@ -1,4 +1,4 @@
-"""The pieces of RLPD's recipe that Stable-Baselines3's SAC lacks, and nothing else (README "Peers"):
+"""The pieces of RLPD's recipe that Stable-Baselines3's SAC lacks, and nothing else (docs/guide/sweep.md, "Peers"):
 
 - `SymmetricReplayBuffer`: each batch drawn half from the offline data, half from the online replay (RLPD's
   symmetric sampling; the share is the finetune stage's `offline_ratio`).
