@@ -27,7 +27,7 @@ import torch
 import yaml
 
 from dcwm_pipeline.agent import DCWMAgent, load_checkpoint
-from dcwm_pipeline.agent.checkpoint import load_replay_arrays, read_checkpoint_info
+from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
 from dcwm_pipeline.agent.config import load_agent_config
 from dcwm_pipeline.agent.policy import AgentPolicy
 from dcwm_pipeline.config import to_dict
@@ -75,7 +75,7 @@ def main() -> None:
         offline.add(ep)
     online = buffer()
     if args.online:
-        online.load_state_arrays(load_replay_arrays(args.online))
+        online.load_state_arrays(read_checkpoint_info(args.online).replay_arrays())
 
     def pretrained(overrides: dict) -> DCWMAgent:
         cfg = dataclasses.replace(base_cfg, **overrides)

@@ -135,12 +135,6 @@ def check_out_folder(path: Path | str | None, flag: str = "--out") -> None:
         raise DcwmError(f"{flag} {path} is a file, not a folder; give a folder")
 
 
-def given(**options: Any) -> dict[str, Any]:
-    """The options a user gave (Typer default None means "not given"), so a command's dataclass and its recipe
-    hold every default once."""
-    return {k: v for k, v in options.items() if v is not None}
-
-
 def default_of(cls: type, name: str) -> str:
     """A dataclass field's default as `--help` shows it, read from the class so the default is written once."""
     import dataclasses

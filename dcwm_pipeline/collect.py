@@ -6,6 +6,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -36,15 +37,16 @@ class CollectResult:
         return self.successes / self.episodes if self.episodes else 0.0
 
 
-def _policy(config: CollectConfig, spec: EnvSpec) -> Policy:
-    """The policy `config` names: random, scripted, or a trained agent (`agent:<run>`), with its noise."""
+def _policy(config: CollectConfig, spec: EnvSpec, trained: Any = None) -> Policy:
+    """The policy `config` names: random, scripted, or a trained agent (`agent:<run>`, read already: `trained`), with
+    its noise."""
     if not config.policy.startswith("agent:"):
         if config.planner:
             raise DcwmError("--plan sets how a trained agent plans; it needs --policy agent:<run or checkpoint>")
         return make_policy(config.policy, spec, config.noise, config.epsilon, config.seed)
     from dcwm_pipeline.agent.policy import agent_policy
 
-    agent = agent_policy(config.policy[len("agent:"):], spec, config.planner)
+    agent = agent_policy(trained, spec, config.planner, given=config.policy[len("agent:"):])
     return with_noise(agent, spec, config.noise, config.epsilon, config.seed)
 
 
@@ -58,14 +60,14 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
     if config.policy.startswith("agent:"):  # a fine-tuned agent acts in the protocol it was trained in, unless --env
         from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
 
-        trained = read_checkpoint_info(config.policy[len("agent:"):]).env
-    env_config = load_env_config(prefix, config.env, trained=trained)
+        trained = read_checkpoint_info(config.policy[len("agent:"):])  # read and checked once, passed down
+    env_config = load_env_config(prefix, config.env, trained=trained.env if trained is not None else None)
     env = make_env(f"{prefix}/{task}", env_config)
     try:
         unknown = [c for c in config.cameras if c not in env.spec.cameras]
         if unknown:
             raise DcwmError(f"unknown camera {unknown[0]!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}")
-        policy = _policy(config, env.spec)
+        policy = _policy(config, env.spec, trained)
         spec = env.spec
         metadata = DatasetMetadata(
             env_id=spec.env_id, suite=spec.suite, task=spec.task, obs_dim=spec.obs_dim, act_dim=spec.act_dim,

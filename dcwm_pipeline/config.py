@@ -95,15 +95,39 @@ SEED_MAX = 2**32 - 1
 BIG = 10**9
 
 
+@dataclasses.dataclass(frozen=True)
+class Flag:
+    """A settings field as a command-line option, declared once on the field (`setting(…, help=…)`); the commands
+    of a settings class build their options from these (cli/options.py).
+
+    `help` may name defaults as `{default}` (the field's) or `{field_name}` (another field's); without "(default"
+    in it, "(default: …)." follows, read from the class, unless the default is None, False or empty. `names`: the
+    option's names (default `--field-name`). `kind`: how the
+    given text becomes the field's value: value, path, repeat (the option repeated → a tuple), csv (comma-separated
+    → a tuple), keyvalue (KEY=VALUE pairs → a dict) or channel (`--set`/`--env`/`--plan` pairs, dcwm_pipeline.channels).
+    """
+
+    help: str
+    names: tuple[str, ...] = ()
+    kind: str = "value"
+    hidden: bool = False
+    required: bool = False
+
+
 def setting(default: Any = dataclasses.MISSING, *, low: float | None = None, high: float = BIG, low_open: bool = False,
-            choices: tuple[str, ...] | None = None, factory: Callable[[], Any] | None = None) -> Any:
+            choices: tuple[str, ...] | None = None, factory: Callable[[], Any] | None = None, help: str | None = None,
+            names: tuple[str, ...] = (), kind: str = "value", hidden: bool = False,
+            required: bool = False) -> Any:
     """A dataclass field with the values it may take: a number in [low, high] (low excluded with `low_open`) or one
-    of `choices`. Far outside its range a value is a typo or hostile (`--seed -1`, a batch of 10¹⁰, a 10¹² latent)."""
+    of `choices`. Far outside its range a value is a typo or hostile (`--seed -1`, a batch of 10¹⁰, a 10¹² latent).
+    With `help`, it is also a command-line option (`Flag`: the other keywords after `help`)."""
     metadata: dict[str, Any] = {}
     if low is not None:
         metadata["range"] = (low, high, low_open)
     if choices is not None:
         metadata["choices"] = tuple(choices)
+    if help is not None:
+        metadata["flag"] = Flag(help, tuple(names), kind, hidden, required)
     if factory is not None:
         return dataclasses.field(default_factory=factory, metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)

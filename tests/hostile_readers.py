@@ -61,7 +61,7 @@ def checkpoint_readers(path: Path, out: Path) -> list[tuple[str, Callable[[], An
     from dcwm_pipeline.agent import checkpoint as ck
 
     def replay():
-        arrays = ck.load_replay_arrays(path)
+        arrays = ck.read_checkpoint_info(path).replay_arrays()
         if arrays is not None:
             from dcwm_pipeline.data.replay import ReplayBuffer
 

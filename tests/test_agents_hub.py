@@ -95,7 +95,7 @@ def test_bad_agent_names_revisions_and_repositories_are_one_line(hub, trained, s
     api.create_repo("alice/other-model", repo_type="model")
     api.upload_file(path_or_fileobj=b"weights of some other library", path_in_repo="pytorch_model.bin", repo_id="alice/other-model")
     assert_user_error(invoke(*evaluate, "hf://alice/other-model"), "holds no dcwm agent")
-    assert not any(p.name.endswith(".partial") for p in (tmp_path.parent).rglob("*.partial"))
+    assert not list((Path(os.environ["DCWM_CACHE"]) / "hub").rglob("*.partial"))  # no half-downloaded agent is left
 
     other = tmp_path / "other-eval"
     (other).mkdir()

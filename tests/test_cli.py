@@ -190,3 +190,36 @@ def test_checkpoint_flags_say_they_take_an_agent_on_the_hub():
                            ("sweep", "hf://USER/NAME[@REVISION]")):
         result = invoke(command, "--help", env={"COLUMNS": "400"})
         assert result.returncode == 0 and shown in result.stdout, command
+
+
+def test_an_option_added_as_one_field_is_a_flag_with_its_help_default_and_conversion():
+    """An option is declared once, on its settings field (`setting(…, help=…)`); cli/options.py makes the flag,
+    its help with the default read from the class, and the value the command receives. A channel flag the command
+    does not take is hidden and names the right one."""
+    import dataclasses
+
+    from typer.testing import CliRunner
+
+    from dcwm_pipeline.cli.options import settings_command
+    from dcwm_pipeline.config import Settings, setting
+
+    @dataclasses.dataclass(frozen=True)
+    class DemoConfig(Settings):
+        frobs: int = setting(3, low=1, help="How many frobs")
+        names: tuple[str, ...] = setting((), kind="csv", help="Comma-separated names")
+        where: str | None = setting(None, kind="path", names=("--where", "-w"), help="A folder (default: {frobs} frobs in it).")
+        quiet: bool = setting(False, help="Say less.")
+        internal: float = setting(0.5, low=0)  # no help: not a flag (a recipe's key)
+
+    seen = []
+    demo = typer.Typer()
+    demo.command("demo")(settings_command(DemoConfig, "demo")(lambda given: seen.append(given)))
+    runner = CliRunner()
+    out = runner.invoke(demo, ["--help"], env={"COLUMNS": "200"}).stdout
+    assert "How many frobs (default: 3)." in out and "A folder (default: 3 frobs in it)." in out
+    assert "--where" in out and "-w" in out and "--quiet" in out and "--internal" not in out and "--set" not in out
+    assert runner.invoke(demo, []).exit_code == 0 and seen.pop() == {}  # nothing given: the class holds every default
+    result = runner.invoke(demo, ["--frobs", "5", "--names", "a, b", "-w", "x/y", "--quiet"])
+    assert result.exit_code == 0 and seen.pop() == {"frobs": 5, "names": ("a", "b"), "where": "x/y", "quiet": True}
+    wrong = runner.invoke(demo, ["--set", "latent_dim=8"])
+    assert wrong.exit_code == 2 and "latent_dim is an agent setting: use --set latent_dim=8 on pretrain or finetune" in wrong.stderr

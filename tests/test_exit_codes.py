@@ -161,10 +161,10 @@ def test_short_keeps_a_library_message_to_its_first_line():
 def test_finetune_resume_of_a_finished_run_says_it_is_complete_and_touches_nothing(tmp_path):
     from hostile_corpus import make_checkpoint
 
-    from dcwm_pipeline.agent.checkpoint import check_resumable
+    from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
 
     make_checkpoint(tmp_path / "run")  # a fine-tuning checkpoint at 12 env steps
-    assert check_resumable(tmp_path / "run").extra["env_steps"] == 12
+    assert read_checkpoint_info(tmp_path / "run").check_resumable(tmp_path / "run").extra["env_steps"] == 12
     before = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in (tmp_path / "run").rglob("*") if p.is_file()}
     for steps in ("12", "10"):
         result = CliRunner().invoke(app, ["finetune", "--from-scratch", "--task", "mw/reach-v3", "--steps", steps, "--resume",

@@ -11,7 +11,7 @@ import time
 import pytest
 from conftest import DCWM, assert_user_error, invoke, run
 
-from dcwm_pipeline.agent.checkpoint import load_replay_arrays, read_checkpoint_info
+from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
 from dcwm_pipeline.data import open_dataset
 from dcwm_pipeline.data.video import read_frame_count
 
@@ -106,14 +106,14 @@ def test_finetune_killed_resumes_from_its_checkpoint_with_its_buffer(pretrained,
     proc.wait()
     killed_at = int(last.resolve().name)
     assert killed_at >= 400
-    assert len(load_replay_arrays(last)["lengths"]) == killed_at // 200
+    assert len(read_checkpoint_info(last).replay_arrays()["lengths"]) == killed_at // 200
     resumed = run(*args, "--steps", killed_at + 400, "--resume")
     assert resumed.returncode == 0, resumed.stderr
     rows = list(csv.DictReader(open(tmp_path / "ft" / "metrics.csv")))
     assert [int(r["env_step"]) for r in rows] == [0, *range(200, killed_at + 401, 200)]  # 0: evaluated once, not on resume
     info = read_checkpoint_info(tmp_path / "ft")
     assert info.step == killed_at + 400 and info.extra["episode"] == (killed_at + 400) // 200
-    assert len(load_replay_arrays(tmp_path / "ft")["lengths"]) == (killed_at + 400) // 200
+    assert len(read_checkpoint_info(tmp_path / "ft").replay_arrays()["lengths"]) == (killed_at + 400) // 200
     # the run belongs to finetune: pretrain's --resume is refused before it writes anything
     before = sorted((p.name, p.stat().st_mtime) for p in (tmp_path / "ft").rglob("*"))
     assert_user_error(invoke("pretrain", "--dataset", pretrained / "data" / "reach-v3_scripted.hdf5", "--preset", "tiny",

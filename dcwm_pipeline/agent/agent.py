@@ -374,20 +374,20 @@ class DCWMAgent:
                 "heldout_reward_mae": errs[0], "heldout_horizon_reward_mae": float(np.mean(errs))}
 
 
-def load_checkpoint(path: str | Path, device: str = "auto", agent: DCWMAgent | None = None,
+def load_checkpoint(source: str | Path | CheckpointInfo, device: str = "auto", agent: DCWMAgent | None = None,
                     with_training_state: bool = True) -> tuple[DCWMAgent, CheckpointInfo]:
     """Rebuild the agent of a checkpoint (or load it into `agent`), with optimisers and RNG when
-    `with_training_state`; the checkpoint read and checked once (`read_checkpoint_info`)."""
-    info = read_checkpoint_info(path)
+    `with_training_state`. `source` is a path (read and checked here) or the `CheckpointInfo` a command already read."""
+    info = source if isinstance(source, CheckpointInfo) else read_checkpoint_info(source)
     if agent is None:
         agent = DCWMAgent(info.obs_dim, info.act_dim, info.config, resolve_device(device), tasks=info.tasks)
     load_state(agent, info, with_training_state)
     return agent, info
 
 
-def load_agent(path: str | Path, device: str = "auto") -> DCWMAgent:
-    """The agent API for later stages: weights from a run folder (its last checkpoint), a checkpoint folder or an
-    hf:// agent, in evaluation mode."""
-    agent, _ = load_checkpoint(path, device, with_training_state=False)
+def load_agent(source: str | Path | CheckpointInfo, device: str = "auto") -> DCWMAgent:
+    """The agent API for later stages: weights from a run folder (its last checkpoint), a checkpoint folder, an
+    hf:// agent or a `CheckpointInfo` already read, in evaluation mode."""
+    agent, _ = load_checkpoint(source, device, with_training_state=False)
     agent.model.eval()
     return agent

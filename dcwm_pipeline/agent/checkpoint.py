@@ -12,6 +12,11 @@ gives the planner's settings flat): a checkpoint from a newer format is refused 
 A multi-task agent's checkpoint is format 3: state.json and config.yaml also hold its task vocabulary (`tasks`:
 the embedding size and, in embedding order, each task's id, sizes and pretraining transitions), and the weights a
 `task_emb.weight`. A single-task agent's is written as format 2, as before multi-task agents existed.
+
+One door in: `read_checkpoint_info(path)` takes a run folder, a checkpoint folder or `hf://USER/NAME[@REV]`, reads
+and checks every field once, and returns the `CheckpointInfo` a command passes down: what it checks (`check_fits`,
+`check_acts_for`, `check_resumable`), its replay buffer (`replay_arrays`), and the agent built from it
+(agent.agent.load_checkpoint / load_agent, which take it as well as a path).
 """
 
 from __future__ import annotations
@@ -74,6 +79,38 @@ class CheckpointInfo:
         if self.tasks is not None and "env_steps" not in self.extra:
             return self.tasks.ids
         return (self.env_id,)
+
+    # What a command checks of the checkpoint it opened, on the one reading of it (`read_checkpoint_info`).
+    def check_fits(self, spec: EnvSpec, given: str | Path | None = None) -> None:
+        """Its agent acts in `spec`'s environment only if its observation and action sizes are the env's."""
+        check_sizes(f"checkpoint {given or self.path}", self.obs_dim, self.act_dim, spec)
+
+    def check_acts_for(self, task: str, given: str | Path | None = None) -> None:
+        """A multi-task checkpoint acts for the tasks of its vocabulary only (fine-tuning adds one)."""
+        if self.tasks is not None and task not in self.tasks:
+            raise DcwmError(f"checkpoint {given or self.path} learned {len(self.tasks)} tasks, not {task} "
+                            f"({', '.join(self.tasks.ids[:5])}{', …' if len(self.tasks) > 5 else ''}); fine-tune it for "
+                            f"{task} first (dcwm finetune --checkpoint … --task {task})")
+
+    def check_resumable(self, run_dir: str | Path) -> CheckpointInfo:
+        """The last checkpoint of a fine-tuning run holds the loop's counters (env_steps, episode, …)."""
+        missing = [k for k in ("env_steps", "episode", "next_eval", "next_checkpoint", "stats_set", "numpy_rng")
+                   if k not in self.extra]
+        if missing:
+            raise DcwmError(f"{run_dir} holds no fine-tuning run to resume (its checkpoint lacks {', '.join(missing)})")
+        return self
+
+    def replay_arrays(self) -> dict[str, np.ndarray] | None:
+        """The online buffer saved with it (None when it has none), checked against the schema."""
+        f = self.path / "replay.safetensors"
+        if not f.exists():
+            return None
+        try:
+            arrays = load_numpy(str(schema.regular_file(f, "a checkpoint file")))
+        except (SafetensorError, OSError, ValueError) as exc:
+            raise DcwmError(f"{f} is not a readable replay buffer ({type(exc).__name__}: {short(exc)})") from None
+        schema.replay_arrays(arrays, self.obs_dim, self.act_dim, str(f))
+        return arrays
 
 
 def _optim_to_flat(name: str, optim: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
@@ -275,19 +312,6 @@ def check_sizes(what: str, obs_dim: int, act_dim: int, spec: Any) -> None:
                         f"(obs {spec.obs_dim}, action {spec.act_dim})")
 
 
-def check_fits(info: CheckpointInfo, spec: EnvSpec, given: str | Path | None = None) -> None:
-    """A checkpoint's agent acts in `spec`'s environment only if its observation and action sizes are the env's."""
-    check_sizes(f"checkpoint {given or info.path}", info.obs_dim, info.act_dim, spec)
-
-
-def check_acts_for(info: CheckpointInfo, task: str, given: str | Path | None = None) -> None:
-    """A multi-task checkpoint acts for the tasks of its vocabulary only (fine-tuning adds one)."""
-    if info.tasks is not None and task not in info.tasks:
-        raise DcwmError(f"checkpoint {given or info.path} learned {len(info.tasks)} tasks, not {task} "
-                        f"({', '.join(info.tasks.ids[:5])}{', …' if len(info.tasks) > 5 else ''}); fine-tune it for "
-                        f"{task} first (dcwm finetune --checkpoint … --task {task})")
-
-
 def _tasks_of(tasks: TaskVocabulary | None) -> str:
     return "one task" if tasks is None else f"{len(tasks)} tasks (embedding {tasks.embedding_dim})"
 
@@ -324,26 +348,3 @@ def load_state(agent: DCWMAgent, info: CheckpointInfo, with_training_state: bool
         raise DcwmError(f"{where}: cannot load checkpoint ({exc})") from None
     except (SafetensorError, RuntimeError, KeyError, OSError, ValueError, TypeError, IndexError, AttributeError) as exc:
         raise DcwmError(f"{info.path}: cannot load checkpoint ({type(exc).__name__}: {short(exc)})") from None
-
-
-def check_resumable(run_dir: str | Path) -> CheckpointInfo:
-    """The last checkpoint of a fine-tuning run, which holds the loop's counters (env_steps, episode, …)."""
-    info = read_checkpoint_info(run_dir)
-    missing = [k for k in ("env_steps", "episode", "next_eval", "next_checkpoint", "stats_set", "numpy_rng") if k not in info.extra]
-    if missing:
-        raise DcwmError(f"{run_dir} holds no fine-tuning run to resume (its checkpoint lacks {', '.join(missing)})")
-    return info
-
-
-def load_replay_arrays(path: str | Path) -> dict[str, np.ndarray] | None:
-    """The online buffer saved with a checkpoint (None when it has none), checked against the schema."""
-    info = read_checkpoint_info(path)
-    f = info.path / "replay.safetensors"
-    if not f.exists():
-        return None
-    try:
-        arrays = load_numpy(str(schema.regular_file(f, "a checkpoint file")))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise DcwmError(f"{f} is not a readable replay buffer ({type(exc).__name__}: {short(exc)})") from None
-    schema.replay_arrays(arrays, info.obs_dim, info.act_dim, str(f))
-    return arrays

@@ -7,17 +7,15 @@ from typing import Any
 import numpy as np
 
 
-def agent_policy(path: str, spec: Any, planner: dict[str, Any] | None = None) -> AgentPolicy:
-    """A trained DCWM agent (a run folder's last checkpoint, or a checkpoint folder) acting its own way (its `plan`)
+def agent_policy(info: Any, spec: Any, planner: dict[str, Any] | None = None, given: str | None = None) -> AgentPolicy:
+    """The trained DCWM agent of the checkpoint `info` (read_checkpoint_info of `given`) acting its own way (its `plan`)
     in `spec`'s environment (a multi-task agent: for that task, which must be in its vocabulary), with `planner`
     settings other than its checkpoint's (--plan), on the CPU (collection runs many at once)."""
     from dcwm_pipeline.agent.agent import load_agent
-    from dcwm_pipeline.agent.checkpoint import check_acts_for, check_fits, read_checkpoint_info
 
-    info = read_checkpoint_info(path)
-    check_fits(info, spec, path)
-    check_acts_for(info, spec.env_id, path)
-    agent = load_agent(info.path, "cpu")
+    info.check_fits(spec, given)
+    info.check_acts_for(spec.env_id, given)
+    agent = load_agent(info, "cpu")
     if planner:
         agent.set_planner(**planner)
     return AgentPolicy(agent, source=str(info.path), task=spec.env_id if agent.tasks is not None else None)

@@ -138,15 +138,13 @@ def evaluation_tasks(cfg: EvaluateConfig, trained: Any = None) -> list[tuple[str
     else:
         raise DcwmError("--policy needs --task or --tasks (mw/<task> or dmc/<domain>-<task>)")
     if trained is not None:
-        from dcwm_pipeline.agent.checkpoint import check_acts_for
-
         tasks = [t for _, ids in groups for t in ids]
         if trained.tasks is None and cfg.tasks and tasks != [trained.env_id]:
             other = next(t for t in tasks if t != trained.env_id)
             raise DcwmError(f"checkpoint {cfg.checkpoint} learned one task ({trained.env_id}), not {other}: --tasks "
                             f"evaluates a multi-task checkpoint's tasks (--task {other} runs this one there anyway)")
         for t in tasks:
-            check_acts_for(trained, t, cfg.checkpoint)
+            trained.check_acts_for(t, cfg.checkpoint)
     return groups
 
 
@@ -180,19 +178,20 @@ class TaskResult:
     label: str  # what acted, as the plots name it
 
 
-def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
+def evaluate(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], None] | None = None,
+             trained: Any = None) -> dict[str, Any]:
     """cfg.episodes seeded episodes (seed, seed + 1, …) of each task → <out>/metrics.csv, eval_info.json, videos/,
     plots/; with a checkpoint also its baselines on the same seeds. `on_episode(i, row)` after each episode (i counts
     over all tasks). One task writes the single-task eval_info.json; several, one with every task's rows (`by_task`).
+    `trained`: cfg.checkpoint's CheckpointInfo when the caller has read it already (else it is read here, once).
     The output folder is claimed until it returns."""
     with ExitStack() as held:
-        return _evaluate_all(cfg, on_episode, held)
+        return _evaluate_all(cfg, on_episode, held, trained)
 
 
 def _evaluate_all(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]], None] | None,
-                  held: ExitStack) -> dict[str, Any]:
+                  held: ExitStack, trained: Any = None) -> dict[str, Any]:
     check_evaluate(cfg)
-    trained = None
     if cfg.checkpoint is not None:
         from dcwm_pipeline.peers import is_peer_run
 
@@ -200,7 +199,7 @@ def _evaluate_all(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]
             return _evaluate_peer(cfg, on_episode, held)
         from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
 
-        trained = read_checkpoint_info(cfg.checkpoint)
+        trained = trained if trained is not None else read_checkpoint_info(cfg.checkpoint)
         if cfg.mode is None:  # the agent's own way: planning, or its prior policy alone (its `plan` setting)
             cfg = dataclasses.replace(cfg, mode=own_mode(trained.config))
     groups = evaluation_tasks(cfg, trained)
@@ -214,9 +213,7 @@ def _evaluate_all(cfg: EvaluateConfig, on_episode: Callable[[int, dict[str, Any]
             if (cfg.videos or cfg.log_model) and cfg.camera not in env.spec.cameras:
                 raise DcwmError(f"unknown camera {cfg.camera!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}")
             if trained is not None:
-                from dcwm_pipeline.agent.checkpoint import check_fits
-
-                check_fits(trained, env.spec, cfg.checkpoint)
+                trained.check_fits(env.spec, cfg.checkpoint)
         agent = _load(cfg, trained)
         first = tasks[0][2]
         label = first if len(tasks) == 1 else f"{parse_env_id(first)[0]}/{len(tasks)}tasks"
@@ -312,7 +309,7 @@ def _load(cfg: EvaluateConfig, trained: Any) -> Any:
         return None
     from dcwm_pipeline.agent import load_agent
 
-    agent = load_agent(trained.path, cfg.device)
+    agent = load_agent(trained, cfg.device)
     if cfg.planner:
         agent.set_planner(**cfg.planner)
     return agent

@@ -250,6 +250,7 @@ def finetune_evaluations(run_dir: Path) -> list[dict[str, float]]:
 
 def _finetune(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None,
               tick: Callable[..., None]) -> dict[str, Any]:
+    from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
     from dcwm_pipeline.training.online import finetune, finetune_config
 
     if "peer" in options:  # a model-free peer arm (sweep/peer_jobs.py)
@@ -266,9 +267,11 @@ def _finetune(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[s
     else:
         start = {"from_scratch": True}
     options = {k: v for k, v in options.items() if k not in start}
-    cfg = finetune_config(**options, **start, task=job.task, out=str(job_dir), seed=job.seed, resume=resume,
+    checkpoint = start.get("checkpoint") or options.get("checkpoint")
+    info = read_checkpoint_info(checkpoint) if checkpoint else None  # read once, for the config and the run
+    cfg = finetune_config(info, **options, **start, task=job.task, out=str(job_dir), seed=job.seed, resume=resume,
                           overwrite=not resume)
-    res = finetune(cfg, on_episode=tick)
+    res = finetune(cfg, on_episode=tick, start=info)
     return {"run_dir": str(Path(res["run_dir"]).resolve()), "env_steps": res["env_steps"], "episodes": res["episodes"],
             "from_scratch": cfg.from_scratch, "resumed": resume, "act": res["act"], "evaluations": finetune_evaluations(job_dir)}
 

@@ -172,7 +172,7 @@ def _pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]
         mean, std = train.obs_stats()
         agent.model.set_obs_stats(torch.as_tensor(mean, device=device), torch.as_tensor(std, device=device))
     if start_step:
-        agent, info = load_checkpoint(run_dir, agent=agent)
+        agent, info = load_checkpoint(info, agent=agent)  # the checkpoint read above, once
         rng.bit_generator.state = info.extra["numpy_rng"]
     heldout_batch = heldout.sample(512, np.random.default_rng(cfg.seed + 1)) if heldout.num_slices else None
 

@@ -32,9 +32,6 @@ from dcwm_pipeline.agent import DCWMAgent, act_modes, load_checkpoint, own_mode,
 from dcwm_pipeline.agent.agent import POLICY_MODE
 from dcwm_pipeline.agent.checkpoint import (
     CheckpointInfo,
-    check_fits,
-    check_resumable,
-    load_replay_arrays,
     read_checkpoint_info,
     resolve_checkpoint,
     save_checkpoint,
@@ -91,11 +88,12 @@ def check_act(act: str | None) -> None:
         raise DcwmError(f"--act must be one of {', '.join(act_modes())}, got {act!r}")
 
 
-def finetune_config(**given: Any) -> FinetuneConfig:
+def finetune_config(start: CheckpointInfo | None = None, **given: Any) -> FinetuneConfig:
     """A FinetuneConfig from the values a user gave; the rest from the recipe's `finetune` section, then the defaults.
 
-    The recipe is the one named, else the checkpoint's (it is recorded in its agent config), else `paper`."""
-    info = read_checkpoint_info(given["checkpoint"]) if given.get("checkpoint") else None
+    The recipe is the one named, else the checkpoint's (it is recorded in its agent config), else `paper`. `start`:
+    the checkpoint `given["checkpoint"]` names, when the caller has read it already (else it is read here)."""
+    info = start if start is not None else read_checkpoint_info(given["checkpoint"]) if given.get("checkpoint") else None
     recipe = given.get("recipe") or (info.config.recipe if info else SCRATCH_RECIPE)
     if info is not None and not given.get("task") and len(info.own_tasks) > 1:
         raise DcwmError(f"{given['checkpoint']} learned {len(info.own_tasks)} tasks ({', '.join(info.own_tasks[:5])}"
@@ -137,18 +135,23 @@ def check_finetune(cfg: FinetuneConfig) -> None:
     check_act(cfg.act)
 
 
-def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None] | None = None) -> dict[str, Any]:
+def finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None] | None = None,
+             start: CheckpointInfo | None = None) -> dict[str, Any]:
     """Act → step → update (after each step, in `rollout`'s hook) → store → evaluate → checkpoint, episode by episode,
-    until `cfg.steps` env steps; `on_episode(row)` after each episode's row is logged. The run folder is claimed
+    until `cfg.steps` env steps; `on_episode(row)` after each episode's row is logged. `start`: cfg.checkpoint's
+    CheckpointInfo when the caller has read it already (else it is read here, once). The run folder is claimed
     until it returns."""
     with ExitStack() as held:
-        return _finetune(cfg, on_episode, held)
+        return _finetune(cfg, on_episode, held, start)
 
 
-def _finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None] | None, held: ExitStack) -> dict[str, Any]:
+def _finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None] | None, held: ExitStack,
+              start: CheckpointInfo | None) -> dict[str, Any]:
     check_finetune(cfg)
     prefix, task = parse_env_id(cfg.task)
-    info = read_checkpoint_info(cfg.checkpoint) if cfg.checkpoint is not None else None
+    info = None
+    if cfg.checkpoint is not None:
+        info = start if start is not None else read_checkpoint_info(cfg.checkpoint)
     # The protocol: configs/env/ < the checkpoint's (a fine-tuned one's) < --env; checked before a folder is made.
     protocol = load_env_config(prefix, cfg.env, trained=info.env if info else None)
     few_shot = None
@@ -158,18 +161,19 @@ def _finetune(cfg: FinetuneConfig, on_episode: Callable[[dict[str, float]], None
     agent_cfg = _agent_config(cfg, info)  # a bad --set or recipe is refused before a folder is made
     kind = "scratch" if cfg.from_scratch else "finetune"
     run_dir = run_folder.run_dir(cfg.out, "finetune", f"{prefix}/{task}", kind, cfg.seed)
-    resuming = run_folder.prepare_run_dir(run_dir, cfg.resume, cfg.overwrite, resolve_checkpoint, "finetune", held)
-    if resuming:
-        done = check_resumable(run_dir)
-        if done.extra["env_steps"] >= cfg.steps:  # a complete run: nothing to do and nothing written, so re-running is safe
-            return {"run_dir": run_dir, "env_steps": done.extra["env_steps"], "episodes": done.extra["episode"], "last": {},
+    resumed = None  # the run's last checkpoint, read once, when it is resumed
+    if run_folder.prepare_run_dir(run_dir, cfg.resume, cfg.overwrite, resolve_checkpoint, "finetune", held):
+        resumed = read_checkpoint_info(run_dir).check_resumable(run_dir)
+        if resumed.extra["env_steps"] >= cfg.steps:  # a complete run: nothing to do and nothing written, so re-running is safe
+            return {"run_dir": run_dir, "env_steps": resumed.extra["env_steps"], "episodes": resumed.extra["episode"], "last": {},
                     "act": own_mode(agent_cfg),
                     "seconds": 0.0, "complete": True}
-        protocol = _resumed_protocol(cfg, prefix, run_dir, done.env, protocol)
+        protocol = _resumed_protocol(cfg, prefix, run_dir, resumed.env, protocol)
+    resuming = resumed is not None
     env = make_env(f"{prefix}/{task}", protocol)
     pool = [env]  # and the environments of batched evaluations, made when first needed
     try:
-        run = _set_up(cfg, info, agent_cfg, env, pool, protocol, run_dir, resuming, few_shot)  # refused: no folder left
+        run = _set_up(cfg, info, agent_cfg, env, pool, protocol, run_dir, resumed, few_shot)  # refused: no folder left
         logger = MetricsLogger(run_dir, METRICS, resume_step=run.state["env_steps"] if resuming else None, loggers=cfg.loggers,
                                wandb=cfg.wandb, config=yaml.safe_load((run_dir / "config.yaml").read_text()))
         recorder = _recorder(run, resuming)
@@ -270,7 +274,8 @@ def _agent_config(cfg: FinetuneConfig, info: CheckpointInfo | None) -> AgentConf
 
 
 def _set_up(cfg: FinetuneConfig, info: CheckpointInfo | None, agent_cfg: AgentConfig, env: Env, pool: list[Env],
-            protocol: EnvConfig, run_dir: Path, resuming: bool, few_shot: LoadedDatasets | None = None) -> OnlineRun:
+            protocol: EnvConfig, run_dir: Path, resumed: CheckpointInfo | None, few_shot: LoadedDatasets | None = None
+            ) -> OnlineRun:
     """The agent (from the checkpoint, or new), its offline data, the online buffer and the loop state; a resumed
     run's from its last checkpoint. Then the run's config.yaml."""
     spec, device = env.spec, resolve_device(cfg.device)
@@ -289,8 +294,8 @@ def _set_up(cfg: FinetuneConfig, info: CheckpointInfo | None, agent_cfg: AgentCo
              "stats_set": cfg.checkpoint is not None}  # the start-up is done (name kept: earlier runs' checkpoints hold it)
     run = OnlineRun(cfg, run_dir, env, pool, protocol, device, agent, agent_cfg, offline, _buffer(spec, agent_cfg, task),
                     datasets, np.random.default_rng(cfg.seed), state, task=task)
-    if resuming:
-        _resume(run)
+    if resumed is not None:
+        _resume(run, resumed)
     run.log_block = state["env_steps"] // cfg.log_model_every if cfg.log_model_every else 0
     tasks = {"tasks": run.agent.tasks.to_dict()} if run.agent.tasks is not None else {}
     (run_dir / "config.yaml").write_text(yaml.safe_dump(
@@ -308,9 +313,9 @@ def _load_pretrained(cfg: FinetuneConfig, info: CheckpointInfo, agent_cfg: Agent
     """The pretrained agent with `agent_cfg` (`_agent_config`), the offline data it was trained on (a buffer
     of it, None when --offline-ratio is 0 or it has none) and their records. A multi-task agent is for `spec`'s task:
     its vocabulary grows by it when it is new, and its offline data is that task's datasets alone."""
-    check_fits(info, spec, cfg.checkpoint)
+    info.check_fits(spec, cfg.checkpoint)
     agent = DCWMAgent(spec.obs_dim, spec.act_dim, agent_cfg, device, seed=cfg.seed, tasks=info.tasks)
-    agent, _ = load_checkpoint(info.path, agent=agent)
+    agent, _ = load_checkpoint(info, agent=agent)
     records = info.datasets
     task = None
     if agent.tasks is not None:
@@ -326,14 +331,14 @@ def _load_pretrained(cfg: FinetuneConfig, info: CheckpointInfo, agent_cfg: Agent
 
 
 
-def _resume(run: OnlineRun) -> None:
-    """The agent, online buffer, counters and numpy stream of the run's last checkpoint (same task and settings only)."""
+def _resume(run: OnlineRun, rinfo: CheckpointInfo) -> None:
+    """The agent, online buffer, counters and numpy stream of the run's last checkpoint `rinfo` (same task and
+    settings only)."""
     spec = run.spec
-    rinfo = read_checkpoint_info(run.run_dir)
     if rinfo.env_id != spec.env_id or replace(rinfo.config, planner=run.agent_cfg.planner) != run.agent_cfg:  # the radius: scheduled
         raise DcwmError(f"{run.run_dir} holds a run of {rinfo.env_id} with other settings; resume with the same task and options")
-    run.agent, _ = load_checkpoint(run.run_dir, agent=run.agent)
-    run.online.load_state_arrays(load_replay_arrays(run.run_dir) or {
+    run.agent, _ = load_checkpoint(rinfo, agent=run.agent)
+    run.online.load_state_arrays(rinfo.replay_arrays() or {
         "obs": np.zeros((0, spec.obs_dim)), "act": np.zeros((0, spec.act_dim)), "rew": np.zeros(0), "term": np.zeros(0, bool),
         "lengths": np.zeros(0, int)})
     run.state.update({k: rinfo.extra[k] for k in run.state})
