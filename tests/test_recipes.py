@@ -8,7 +8,7 @@ from conftest import TINY, toy_buffer
 
 from dcwm_pipeline.agent import DCWMAgent, agent_config, load_agent_config
 from dcwm_pipeline.agent.planners import MPPIConfig
-from dcwm_pipeline.config import CONFIGS_DIR, load_recipe
+from dcwm_pipeline.config import CONFIGS_DIR, load_recipe, read_yaml
 from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.training.offline import PretrainConfig, auto_steps, pretrain_config
 
@@ -35,9 +35,15 @@ def test_paper_recipe_at_the_paper_preset_is_the_published_agent_key_by_key():
 @pytest.mark.parametrize("recipe", sorted(p.stem for p in (CONFIGS_DIR / "recipe").glob("*.yaml")))
 @pytest.mark.parametrize("preset", sorted(p.stem for p in (CONFIGS_DIR / "agent").glob("*.yaml")))
 def test_every_recipe_loads_and_validates_with_every_preset(recipe, preset):
+    """Each key the preset file or the recipe's agent section sets is the agent's value (the recipe's where both
+    set it), read from the files here, not from the loader."""
     cfg = load_agent_config(preset, recipe=recipe)
-    assert cfg.recipe == recipe and cfg.preset == preset
     r = load_recipe(recipe)
+    expected = {**read_yaml(CONFIGS_DIR / "agent" / f"{preset}.yaml"), **r.agent}
+    assert expected
+    for key, value in expected.items():
+        got = getattr(cfg.planner if hasattr(cfg.planner, key) else cfg, key)
+        assert (list(got) if isinstance(got, tuple) else got) == value, key
     PretrainConfig(datasets=("x.hdf5",), **r.pretrain)  # the schedule keys are real fields
     from dcwm_pipeline.training.online import FinetuneConfig
 
