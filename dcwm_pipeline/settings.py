@@ -31,8 +31,19 @@ SCRATCH_RECIPE = "paper"  # the recipe of a from-scratch finetune that names non
 # How evaluation episodes are filmed: `evaluate --videos` unless --camera / --video-size say otherwise, and finetune's
 # in-loop evaluations (`eval_videos`; an environment without this camera: its first one).
 VIDEO_CAMERA, VIDEO_SIZE = "corner2", 256
-WANDB_HELP = ("A W&B run setting, KEY=VALUE: project, entity, group, name (else W&B's WANDB_* variables; project dcwm, "
-              "name the run folder's). Offline unless logged in or WANDB_MODE says otherwise.")
+
+
+def loggers_setting() -> Any:
+    """`loggers` of a training command (pretrain, finetune): where metrics go besides metrics.csv, --logger."""
+    return setting(DEFAULT_LOGGERS, kind="csv", names=("--logger",), help=(
+        "Where metrics go besides metrics.csv, comma-separated: tensorboard, wandb (csv alone: only metrics.csv)"))
+
+
+def wandb_setting() -> Any:
+    """`wandb` of a training command: the W&B run's settings, --wandb KEY=VALUE."""
+    return setting(kind="keyvalue", factory=dict, help=(
+        "A W&B run setting, KEY=VALUE: project, entity, group, name (else W&B's WANDB_* variables; project dcwm, name "
+        "the run folder's). Offline unless logged in or WANDB_MODE says otherwise."))
 
 
 def check_loggers(loggers: tuple[str, ...], wandb: dict[str, Any]) -> None:
@@ -123,9 +134,8 @@ class PretrainConfig(Settings):
     task_dim: int = setting(64, low=1, high=4096, help="Several tasks: the task embedding's size")
     resume: bool = setting(False, help="Continue the run in --out from its last checkpoint.")
     overwrite: bool = setting(False, help="Replace an existing --out.")
-    loggers: tuple[str, ...] = setting(DEFAULT_LOGGERS, kind="csv", names=("--logger",), help=(
-        "Where metrics go besides metrics.csv, comma-separated: tensorboard, wandb (csv alone: only metrics.csv)"))
-    wandb: dict[str, str] = setting(kind="keyvalue", factory=dict, help=WANDB_HELP)
+    loggers: tuple[str, ...] = loggers_setting()
+    wandb: dict[str, str] = wandb_setting()
     overrides: dict[str, Any] = setting(kind="channel", factory=dict, names=("--set",), help=(
         "An agent setting, over the preset and the recipe (planner keys included: what the run trains and acts with), "
         "e.g. --set bc_alpha=0 --set latent_dim=128."))
@@ -190,9 +200,8 @@ class FinetuneConfig(Settings):
         "ones or at a random unit row from --seed: mean | random"))
     resume: bool = setting(False, help="Continue the run in --out from its last checkpoint.")
     overwrite: bool = setting(False, help="Replace an existing --out (and --record file).")
-    loggers: tuple[str, ...] = setting(DEFAULT_LOGGERS, kind="csv", names=("--logger",), help=(
-        "Where metrics go besides metrics.csv, comma-separated: tensorboard, wandb (csv alone: only metrics.csv)"))
-    wandb: dict[str, str] = setting(kind="keyvalue", factory=dict, help=WANDB_HELP)
+    loggers: tuple[str, ...] = loggers_setting()
+    wandb: dict[str, str] = wandb_setting()
     overrides: dict[str, Any] = setting(kind="channel", factory=dict, names=("--set",), help=(
         "An agent setting, over the checkpoint's (or preset and recipe; planner keys included), e.g. --set "
         "explore_episodes=50."))
