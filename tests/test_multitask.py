@@ -104,6 +104,32 @@ def test_balanced_sampling_gives_every_task_its_share_whatever_its_size():
     assert list(TaskMixture(buffers).shares(34, rng)) in ([12, 11, 11], [11, 12, 11], [11, 11, 12])
 
 
+def test_a_mixture_batch_is_each_tasks_own_slices_gathered_at_once():
+    """The mixture pools its buffers (one gather per batch, whatever the number of tasks): each row is a slice of
+    its own task's buffer, with that buffer's n-step target, episode return and best return."""
+    cfg = agent_config(TINY)
+    buffers = []
+    for task in range(3):
+        buf = ReplayBuffer(3, 2, cfg.horizon, cfg.n_step, cfg.gamma, task)
+        for i in range(2 + task):
+            buf.add(make_episode(T=20, seed=50 * task + i))
+        buffers.append(buf)
+    mixture = TaskMixture(buffers, "proportional")
+    batch = mixture.sample(64, np.random.default_rng(1))
+    for k, buf in enumerate(buffers):
+        buf._consolidate()
+        own = buf.arrays.gather(np.arange(buf.arrays.num_slices), cfg.horizon)  # every slice the buffer holds
+        for row in np.flatnonzero(batch.task == k):
+            hit = np.flatnonzero((own.obs == batch.obs[row]).all(axis=(1, 2)))
+            assert len(hit) == 1, (k, row)
+            for name in ("actions", "rewards", "nstep_return", "nstep_discount", "nstep_obs", "episode_return"):
+                np.testing.assert_array_equal(getattr(own, name)[hit[0]], getattr(batch, name)[row], err_msg=name)
+            assert batch.best_return[row] == buf.best_return
+    buffers[0].add(make_episode(T=20, seed=999))  # a buffer that grows is pooled again
+    assert mixture.sample(8, np.random.default_rng(2)).obs.shape == (8, cfg.horizon + 1, 3)
+    assert mixture._pooled.num_slices == mixture.num_slices
+
+
 # ---- the agent and its save format ------------------------------------------------------------------
 
 def test_the_vocabulary_round_trips_through_save_and_load_and_each_task_acts_through_its_embedding(tmp_path):

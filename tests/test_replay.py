@@ -38,14 +38,14 @@ def test_nstep_returns_stop_at_termination_and_bootstrap_after_truncation():
     buf.add(episode(4, 1, terminated=False))  # same rewards; time limit after step 3
     buf._consolidate()
     # episode 0
-    np.testing.assert_allclose(buf.ret[:4], [1 + 2 * gamma + 3 * gamma**2, 2 + 3 * gamma + 4 * gamma**2, 3 + 4 * gamma, 4], rtol=1e-6)
-    np.testing.assert_allclose(buf.disc[:4], [gamma**3, 0.0, 0.0, 0.0], rtol=1e-6)
-    np.testing.assert_array_equal(buf.obs[buf.next_row[:4]][:, 1], [3, 4, 4, 4])
+    np.testing.assert_allclose(buf.arrays.ret[:4], [1 + 2 * gamma + 3 * gamma**2, 2 + 3 * gamma + 4 * gamma**2, 3 + 4 * gamma, 4], rtol=1e-6)
+    np.testing.assert_allclose(buf.arrays.disc[:4], [gamma**3, 0.0, 0.0, 0.0], rtol=1e-6)
+    np.testing.assert_array_equal(buf.arrays.obs[buf.arrays.next_row[:4]][:, 1], [3, 4, 4, 4])
     # episode 1: truncation bootstraps from the final observation with the right power of gamma
-    np.testing.assert_allclose(buf.ret[4:], buf.ret[:4], rtol=1e-6)
-    np.testing.assert_allclose(buf.disc[4:], [gamma**3, gamma**3, gamma**2, gamma], rtol=1e-6)
-    np.testing.assert_array_equal(buf.obs[buf.next_row[4:]][:, 1], [3, 4, 4, 4])
-    np.testing.assert_array_equal(buf.obs[buf.next_row[4:]][:, 0], [1, 1, 1, 1])
+    np.testing.assert_allclose(buf.arrays.ret[4:], buf.arrays.ret[:4], rtol=1e-6)
+    np.testing.assert_allclose(buf.arrays.disc[4:], [gamma**3, gamma**3, gamma**2, gamma], rtol=1e-6)
+    np.testing.assert_array_equal(buf.arrays.obs[buf.arrays.next_row[4:]][:, 1], [3, 4, 4, 4])
+    np.testing.assert_array_equal(buf.arrays.obs[buf.arrays.next_row[4:]][:, 0], [1, 1, 1, 1])
 
 
 def test_observation_statistics_and_state_round_trip():
@@ -58,7 +58,7 @@ def test_observation_statistics_and_state_round_trip():
     clone.load_state_arrays(buf.state_arrays())
     clone._consolidate()
     for name in ("obs", "act", "rew", "ret", "disc", "next_row", "starts"):
-        np.testing.assert_array_equal(getattr(clone, name), getattr(buf, name))
+        np.testing.assert_array_equal(getattr(clone.arrays, name), getattr(buf.arrays, name))
 
 
 def test_bad_episodes_and_empty_replay_are_user_errors():

@@ -5,6 +5,7 @@ once per episode, not per sample: sampling is a few vectorised gathers.
 
 Several tasks' data stay in one buffer per task (`ReplayBuffer(task=i)`), sampled together by `TaskMixture`: each
 task its share of every batch, each sample with its own task's best return (return weighting never compares tasks).
+The mixture pools its buffers' arrays once, so a batch of 50 tasks' slices is one gather, as a single task's is.
 """
 
 from __future__ import annotations
@@ -46,6 +47,58 @@ def concat_batches(parts: list[Batch]) -> Batch:
         else:
             values[f.name] = np.concatenate(arrays)
     return Batch(**values)
+
+
+@dataclass
+class _Pooled:
+    """One or more buffers' episodes in flat arrays, with every valid slice start and, per slice, the best return
+    and task of the buffer it came from: a batch of any mix of them is one gather (`gather`), however many tasks."""
+
+    obs: np.ndarray
+    act: np.ndarray
+    rew: np.ndarray
+    ret: np.ndarray
+    disc: np.ndarray
+    next_row: np.ndarray  # absolute obs row of each step's bootstrap observation
+    starts: np.ndarray  # [S, 2] (obs row, step row) of every valid slice start
+    slice_return: np.ndarray  # [S] its episode's return
+    slice_best: np.ndarray  # [S] its buffer's best episode return
+    slice_task: np.ndarray | None  # [S] its buffer's task; None: the buffers name none
+
+    @property
+    def num_slices(self) -> int:
+        return len(self.starts)
+
+    @classmethod
+    def of(cls, buffers: list[ReplayBuffer]) -> _Pooled:
+        obs_off = np.cumsum([0] + [b._obs_rows for b in buffers])
+        step_off = np.cumsum([0] + [b._step_rows for b in buffers])
+
+        def cat(parts: list[np.ndarray], empty: np.ndarray) -> np.ndarray:
+            return np.concatenate(parts) if parts else empty
+
+        starts = [s + (obs_off[i], step_off[i]) for i, b in enumerate(buffers) for s in b._starts]
+        per_buffer = [sum(len(s) for s in b._starts) for b in buffers]
+        tasks = None if any(b.task is None for b in buffers) else np.repeat([b.task for b in buffers], per_buffer).astype(np.int64)
+        return cls(cat([o for b in buffers for o in b._obs], np.zeros((0, buffers[0].obs_dim), np.float32)),
+                   cat([a for b in buffers for a in b._act], np.zeros((0, buffers[0].act_dim), np.float32)),
+                   cat([r for b in buffers for r in b._rew], np.zeros(0, np.float32)),
+                   cat([r for b in buffers for r in b._ret], np.zeros(0, np.float32)),
+                   cat([d for b in buffers for d in b._disc], np.zeros(0, np.float32)),
+                   cat([n + obs_off[i] for i, b in enumerate(buffers) for n in b._next], np.zeros(0, np.int64)),
+                   cat(starts, np.zeros((0, 2), np.int64)),
+                   cat([r for b in buffers for r in b._slice_return], np.zeros(0, np.float32)),
+                   np.repeat(np.array([b.best_return for b in buffers], np.float32), per_buffer), tasks)
+
+    def gather(self, rows: np.ndarray, horizon: int) -> Batch:
+        """The batch of slices `rows` (indices into `starts`)."""
+        pick = self.starts[rows]
+        o, s = pick[:, 0], pick[:, 1]
+        obs = self.obs[o[:, None] + np.arange(horizon + 1)]
+        actions = self.act[s[:, None] + np.arange(horizon)]
+        rewards = self.rew[s[:, None] + np.arange(horizon)]
+        return Batch(obs, actions, rewards, self.ret[s], self.disc[s], self.obs[self.next_row[s]], self.slice_return[rows],
+                     self.slice_best[rows], None if self.slice_task is None else self.slice_task[rows])
 
 
 class ReplayBuffer:
@@ -115,41 +168,25 @@ class ReplayBuffer:
     def _consolidate(self) -> None:
         if not self._dirty:
             return
-        self.obs = np.concatenate(self._obs)
-        self.act = np.concatenate(self._act)
-        self.rew = np.concatenate(self._rew)
-        self.ret = np.concatenate(self._ret)
-        self.disc = np.concatenate(self._disc)
-        self.next_row = np.concatenate(self._next)
-        self.starts = np.concatenate(self._starts) if self._starts else np.zeros((0, 2), np.int64)
-        self.slice_return = np.concatenate(self._slice_return) if self._slice_return else np.zeros(0, np.float32)
+        self.arrays = _Pooled.of([self])
         self._dirty = False
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
         self._consolidate()
-        if len(self.starts) == 0:
+        if self.arrays.num_slices == 0:
             raise DcwmError(f"replay holds no episode of at least {self.horizon} steps")
-        rows = rng.integers(0, len(self.starts), batch_size)
-        pick = self.starts[rows]
-        o, s = pick[:, 0], pick[:, 1]
-        H = self.horizon
-        obs = self.obs[o[:, None] + np.arange(H + 1)]
-        actions = self.act[s[:, None] + np.arange(H)]
-        rewards = self.rew[s[:, None] + np.arange(H)]
-        return Batch(obs, actions, rewards, self.ret[s], self.disc[s], self.obs[self.next_row[s]], self.slice_return[rows],
-                     np.full(batch_size, self.best_return, np.float32),
-                     None if self.task is None else np.full(batch_size, self.task, np.int64))
+        return self.arrays.gather(rng.integers(0, self.arrays.num_slices, batch_size), self.horizon)
 
     def obs_stats(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-dimension mean and std of every stored observation (for input normalisation)."""
         self._consolidate()
-        return self.obs.mean(0), self.obs.std(0)
+        return self.arrays.obs.mean(0), self.arrays.obs.std(0)
 
     def state_arrays(self) -> dict[str, np.ndarray]:
         """Everything needed to rebuild this buffer exactly (saved inside online checkpoints)."""
         self._consolidate()
         lengths = np.array([len(a) for a in self._act], dtype=np.int64)
-        return {"obs": self.obs, "act": self.act, "rew": self.rew,
+        return {"obs": self.arrays.obs, "act": self.arrays.act, "rew": self.arrays.rew,
                 "term": np.concatenate(self._term) if self._term else np.zeros(0, bool), "lengths": lengths}
 
     def load_state_arrays(self, arrays: dict[str, np.ndarray]) -> None:
@@ -178,6 +215,8 @@ class TaskMixture:
         if not buffers:
             raise ValueError("a TaskMixture needs at least one buffer")
         self.buffers, self.sampling = list(buffers), sampling
+        self._pooled: _Pooled | None = None
+        self._pooled_at: tuple[int, ...] = ()  # each buffer's episode count when pooled
 
     def __len__(self) -> int:
         return sum(len(b) for b in self.buffers)
@@ -198,8 +237,24 @@ class TaskMixture:
             counts[rng.choice(len(counts), left, replace=False, p=frac / frac.sum())] += 1
         return counts
 
+    def _pool(self) -> _Pooled:
+        """Every buffer's episodes in one set of arrays (rebuilt when a buffer has grown): a batch is one gather,
+        not one per task."""
+        at = tuple(b.episodes for b in self.buffers)
+        if self._pooled is None or at != self._pooled_at:
+            self._pooled, self._pooled_at = _Pooled.of(self.buffers), at
+        return self._pooled
+
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
         if self.num_slices == 0:
             raise DcwmError("replay holds no episode long enough for a horizon slice")
-        parts = [b.sample(int(n), rng) for b, n in zip(self.buffers, self.shares(batch_size, rng)) if n > 0]
-        return concat_batches(parts)
+        pooled, counts = self._pool(), self.shares(batch_size, rng)
+        slices = np.array([b.num_slices for b in self.buffers], np.int64)
+        owner = np.repeat(np.arange(len(self.buffers)), counts)  # each row's buffer, in buffer order
+        rows = (np.cumsum(slices) - slices)[owner] + rng.integers(0, slices[owner])  # a slice of its buffer, uniformly
+        return pooled.gather(rows, self.buffers[0].horizon)
+
+    def obs_stats(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-dimension mean and std of every task's stored observations."""
+        obs = self._pool().obs
+        return obs.mean(0), obs.std(0)
