@@ -198,9 +198,9 @@ def test_an_option_added_as_one_field_is_a_flag_with_its_help_default_and_conver
     does not take is hidden and names the right one."""
     import dataclasses
 
+    from dcwm_pipeline.cli.options import settings_command
     from typer.testing import CliRunner
 
-    from dcwm_pipeline.cli.options import settings_command
     from dcwm_pipeline.config import Settings, setting
 
     @dataclasses.dataclass(frozen=True)
