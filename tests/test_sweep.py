@@ -320,3 +320,25 @@ def _yaml(tmp_path: Path, values: dict) -> Path:
     path = tmp_path / "sweep.yaml"
     path.write_text(yaml.safe_dump({k: v for k, v in values.items() if v is not None}))
     return path
+
+
+def test_fifty_tasks_are_tabled_furthest_below_the_expert_first_and_drawn_a_row_each(tmp_path):
+    """The report over many tasks stays readable: the arms table sorted by the default's gap to the scripted
+    expert, and tasks.png one row per task (its height grows with the tasks)."""
+    from PIL import Image
+
+    from dcwm_pipeline.sweep.report import SeedResult, SweepReport, arm_table, plot_tasks
+
+    def report(n: int) -> SweepReport:
+        tasks = [f"mw/task{i:02d}-v3" for i in range(n)]
+        seeds = [SeedResult(t, 0, arm, v, v / 2, 100 * v) for i, t in enumerate(tasks)
+                 for arm, v in (("bc", 0.3), ("default", i / n), ("expert", 1.0))]
+        return SweepReport(tmp_path, seeds, [], {}, {}, {}, [], [], arms=arm_table(seeds, tasks))
+
+    fifty = report(50)
+    assert [r["task"] for r in fifty.arms.rows[:2]] == ["mw/task00-v3", "mw/task01-v3"]  # the default furthest below
+    assert fifty.arms.rows[-1]["task"] == "mw/task49-v3"
+    assert fifty.arms.mean["default.success_any"] == pytest.approx(0.49)
+    small, large = plot_tasks(report(4), tmp_path / "four.png"), plot_tasks(fifty, tmp_path / "fifty.png")
+    assert Image.open(large).height > 5 * Image.open(small).height
+    assert plot_tasks(report(1), tmp_path / "one.png") is None

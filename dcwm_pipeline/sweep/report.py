@@ -2,7 +2,8 @@
 
 It reads only the `done` records (the jobs' summaries), so it runs at any time, on a sweep still going or killed:
 what is finished is reported, what is not is counted as missing. Writes report/summary.csv, summary.json and
-report.png (mean success against online env steps beside the published DCWM / TD-MPC2 curves of the same tasks).
+report.png (mean success against online env steps beside the published DCWM / TD-MPC2 curves of the same tasks),
+tasks.png (each task's success per arm, furthest below the scripted expert first).
 
 With arms (spec.Arm), every arm is a column set of its own: success_any / success_final / return per task, the mean
 over tasks with its bootstrap 95 % CI, rliable's IQM over runs and its probability that the default arm improves on
@@ -291,6 +292,8 @@ def arm_table(seeds: list[SeedResult], tasks: list[str]) -> ArmTable:
             for m in METRICS:
                 row[f"{arm}.{m}"] = float(np.mean([getattr(s, m) for s in scored])) if scored else float("nan")
         rows.append(row)
+    if DEFAULT_ARM in names and EXPERT_ARM in names:  # the tasks furthest below the scripted expert first
+        rows.sort(key=lambda r: -_gap(r))
     for arm in names:
         for m in METRICS:
             key = f"{arm}.{m}"
@@ -304,6 +307,12 @@ def arm_table(seeds: list[SeedResult], tasks: list[str]) -> ArmTable:
                 x, y = _run_matrix(seeds, DEFAULT_ARM, arm, m)
                 better[key] = float(rl.probability_of_improvement(x, y)) if x.size and y.size else float("nan")
     return ArmTable(names, rows, mean, ci, iqms, better, job_minutes(seeds))
+
+
+def _gap(row: dict[str, Any]) -> float:
+    """How far the default arm's success_any is below the scripted expert's on a task (0 where either is missing)."""
+    gap = row.get(f"{EXPERT_ARM}.success_any", np.nan) - row.get(f"{DEFAULT_ARM}.success_any", np.nan)
+    return float(gap) if np.isfinite(gap) else 0.0
 
 
 def _run_matrix(seeds: list[SeedResult], a: str, b: str, metric: str) -> tuple[np.ndarray, np.ndarray]:
@@ -347,9 +356,9 @@ def write_report(report: SweepReport) -> SweepReport:
     (folder / "summary.json").write_text(json.dumps(
         {"arm": report.arm, "against": report.against, "rows": report.rows, "mean": report.mean, "ci95": report.ci95, "iqm": report.iqm,
          "missing": report.missing, "arms": arms, "seeds": [vars(s) for s in report.seeds]}, indent=1, default=float))
-    png = plot_report(report, folder / "report.png")
-    if png is not None:
-        report.files.append(png)
+    for png in (plot_report(report, folder / "report.png"), plot_tasks(report, folder / "tasks.png")):
+        if png is not None:
+            report.files.append(png)
     return report
 
 
@@ -437,6 +446,41 @@ def plot_report(report: SweepReport, path: Path) -> Path | None:
     fig.suptitle(f"{names_shown}: success against online env steps (0 = the pretrained agent)")
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def plot_tasks(report: SweepReport, path: Path) -> Path | None:
+    """Per task, each arm's success_any (bar) and success_final (tick), tasks in the arms table's order (furthest
+    below the scripted expert first): one row per task, so 50 tasks stay readable. None with one task or one arm."""
+    from dcwm_pipeline.evaluation.plots import plt
+
+    a = report.arms
+    if a is None or len(a.rows) < 2:
+        return None
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    n, k = len(a.rows), len(a.names)
+    per_task = 0.12 * max(k, 2)  # inches of each task's row
+    fig, ax = plt.subplots(figsize=(8, 0.8 + per_task * n))
+    height = 0.8 / k
+    tick = 0.8 * height * per_task * 72  # a success_final tick as tall as its bar, in points
+    for j, arm in enumerate(a.names):
+        base, _, folder = arm.partition(FOLDER_SEP)
+        y = np.arange(n) + (j - (k - 1) / 2) * height
+        ax.barh(y, [100 * r.get(f"{arm}.success_any", np.nan) for r in a.rows], height=height * 0.9,
+                color=colors[j % len(colors)], label=f"{ARM_LABELS.get(base, base)}{f' [{folder}]' if folder else ''}")
+        ax.plot([100 * r.get(f"{arm}.success_final", np.nan) for r in a.rows], y, "|", color="black", markersize=tick,
+                markeredgewidth=1.2)
+    ax.plot([], [], "|", color="black", label="success_final")
+    ax.set_yticks(np.arange(n), [r["task"].split("/", 1)[-1] for r in a.rows], fontsize=7 if n > 20 else 9)
+    ax.set_ylim(n - 0.5, -0.5)
+    ax.set_xlim(0, 102)
+    ax.set_xlabel("success_any (bars) and success_final (ticks), %, mean over seeds")
+    order = "furthest below the scripted expert first" if EXPERT_ARM in a.names and DEFAULT_ARM in a.names else "by name"
+    ax.set_title(f"{n} tasks, {order}", fontsize=10, pad=18)
+    ax.grid(axis="x", alpha=0.3)
+    ax.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=min(k + 1, 4), frameon=False)
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
