@@ -216,7 +216,8 @@ def report_command(
                                        "its arms join the arms table as ARM@FOLDER-NAME, with P(default > each) and "
                                        "the core-minutes behind each; written to FOLDER/report/against-NAME/."),
 ) -> None:
-    """Table per task, mean over tasks (bootstrap 95% CI, IQM), report/summary.csv, report.png and (with arms) tasks.png, from finished jobs.
+    """Table per task, mean over tasks (bootstrap 95% CI, IQM), report/summary.csv, report.png and (with arms)
+    tasks.png, from finished jobs.
 
     Example: dcwm sweep report runs/sweep/two
 
