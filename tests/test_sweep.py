@@ -342,3 +342,20 @@ def test_fifty_tasks_are_tabled_furthest_below_the_expert_first_and_drawn_a_row_
     small, large = plot_tasks(report(4), tmp_path / "four.png"), plot_tasks(fifty, tmp_path / "fifty.png")
     assert Image.open(large).height > 5 * Image.open(small).height
     assert plot_tasks(report(1), tmp_path / "one.png") is None
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (Path(__file__).parent.parent / "configs" / "sweep").glob("*.yaml")))
+def test_every_sweep_file_builds_its_grid(name):
+    """Each shipped sweep file is a valid grid (its keys real, its tasks known); mt50's is fifty tasks' collections,
+    one multi-task pretrain and fifty fine-tunes."""
+    import collections
+
+    import yaml
+
+    from dcwm_pipeline.config import CONFIGS_DIR
+
+    spec = build_spec(yaml.safe_load((CONFIGS_DIR / "sweep" / f"{name}.yaml").read_text()), Path("/nonexistent/out"))
+    stages = collections.Counter(job.stage for job, _ in plan(spec, None))
+    assert stages and set(stages) <= {"collect", "pretrain", "finetune", "evaluate"}
+    if name == "mt50":
+        assert stages == {"collect": 50, "pretrain": 1, "finetune": 50, "evaluate": 50}
