@@ -77,4 +77,5 @@ nav:
   - Reference:
       - CLI: reference/cli.md
       - Python API: reference/python-api.md
+      - Agent and planner settings: reference/settings.md
   - Architecture and layout: architecture.md

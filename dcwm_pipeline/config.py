@@ -97,8 +97,9 @@ BIG = 10**9
 
 @dataclasses.dataclass(frozen=True)
 class Flag:
-    """A settings field as a command-line option, declared once on the field (`setting(…, help=…)`); the commands
-    of a settings class build their options from these (cli/options.py).
+    """What a settings field is to a user, declared once on the field (`setting(…, help=…)`): a command's settings
+    class builds its flags from these (cli/options.py), and the docs' settings reference is read from them (the
+    `--set` / `--plan` keys of AgentConfig and the planners' configs, docs/hooks.py).
 
     `help` may name defaults as `{default}` (the field's) or `{field_name}` (another field's); without "(default"
     in it, "(default: …)." follows, read from the class, unless the default is None, False or empty. `names`: the

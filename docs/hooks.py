@@ -1,5 +1,5 @@
-"""mkdocs hooks: serve the result plots from benchmarks/results without copying them into docs/, and make the
-CLI shim (docs/cli_click.py) importable for mkdocs-click.
+"""mkdocs hooks: serve the result plots from benchmarks/results without copying them into docs/, make the CLI
+shim (docs/cli_click.py) importable for mkdocs-click, and write the settings reference from the settings classes.
 
 A page refers to a plot by its real path relative to the page (`../../benchmarks/results/…/report.png`), so the same
 Markdown shows the image on GitHub; the build adds each such PNG as a file at `benchmarks/results/…` in the site and
@@ -8,6 +8,8 @@ points the page's link there.
 
 from __future__ import annotations
 
+import dataclasses
+import importlib
 import posixpath
 import re
 from pathlib import Path
@@ -20,6 +22,8 @@ from mkdocs.structure.files import File, Files
 from mkdocs.structure.pages import Page
 
 IMAGE = re.compile(r"(!\[[^\]]*\]\()([^)\s]+\.png)(\))")
+PIPE = "\\|"  # a | inside a Markdown table cell
+SETTINGS = re.compile(r"<!-- settings: ([\w.]+) -->")  # a table of that class's documented fields
 SERVED = "benchmarks/results"  # the only folder outside docs/ the site takes files from
 
 
@@ -63,4 +67,41 @@ def on_page_markdown(markdown: str, page: Page, config: MkDocsConfig, **_: Any) 
         rel = _plot(path, match[2], repo)
         return match[0] if rel is None else f"{match[1]}{posixpath.relpath(rel, here or '.')}{match[3]}"
 
-    return IMAGE.sub(site_ref, markdown)
+    return SETTINGS.sub(lambda m: settings_table(m[1]), IMAGE.sub(site_ref, markdown))
+
+
+def _shown(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, tuple):
+        return "[" + ", ".join(map(str, value)) + "]"
+    return str(value)
+
+
+def _values(f: dataclasses.Field) -> str:
+    """The values a field may take, from its metadata (`setting`'s range or choices)."""
+    if "choices" in f.metadata:
+        return f" {PIPE} ".join(f"`{c}`" for c in f.metadata["choices"])
+    if "range" in f.metadata:
+        low, high, low_open = f.metadata["range"]
+        return f"{'>' if low_open else '≥'} {low:g}" + (f", ≤ {high:g}" if high < 10**9 else "")
+    return ""
+
+
+def settings_table(path: str) -> str:
+    """A Markdown table of the class at `path` (module.Class): each field with help, its default and values."""
+    module, _, name = path.rpartition(".")
+    cls = getattr(importlib.import_module(module), name)
+    rows = ["| key | default | values | what it does |", "|---|---|---|---|"]
+    for f in dataclasses.fields(cls):
+        flag = f.metadata.get("flag")
+        if flag is None or not dataclasses.is_dataclass(cls) or f.name == "planner":
+            continue
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        text = flag.help.replace("|", PIPE)
+        rows.append(f"| `{f.name}` | `{_shown(default)}` | {_values(f)} | {text} |")
+    if len(rows) == 2:
+        raise PluginError(f"settings table: {path} has no documented field")
+    return "\n".join(rows)

@@ -48,6 +48,16 @@ def test_docs_build_strictly_with_the_cli_reference_and_the_plots(site: Path) ->
     api = (site / "reference/python-api/index.html").read_text(encoding="utf-8")
     for name in ("DCWMAgent", "load_agent", "open_dataset", "load_datasets", "run_sweep", "make_env"):
         assert name in api, f"the Python API page lacks {name}"
+    settings = (site / "reference/settings/index.html").read_text(encoding="utf-8")
+    import dataclasses
+
+    from dcwm_pipeline.agent.config import AgentConfig
+    from dcwm_pipeline.agent.planners.mppi import MPPIConfig
+
+    for cls in (AgentConfig, MPPIConfig):  # every key a user may --set or --plan, read from the classes
+        for f in dataclasses.fields(cls):
+            if f.name not in ("planner", "name"):
+                assert f"<code>{f.name}</code>" in settings, f"the settings reference lacks {f.name}"
     plots = list((site / "benchmarks/results").rglob("*.png"))
     assert plots, "no result plot was added to the site"
     assert not list(site.rglob("*.py")), "docs/*.py (the build's hooks) must not be published"

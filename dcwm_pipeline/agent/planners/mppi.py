@@ -28,36 +28,38 @@ class MPPIConfig(PlannerConfig):
     """MPPI's settings. Defaults are the published (`paper`) values; a preset or recipe gives them flat."""
 
     name: str = "mppi"
-    mppi_horizon: int = setting(3, low=1, high=1000)
-    iterations: int = setting(6, low=1, high=1000)
-    num_samples: int = setting(512, low=1, high=65536)
-    num_pi_trajs: int = setting(24, low=0, high=65536)
-    num_elites: int = setting(64, low=1, high=65536 * 2)
-    min_std: float = setting(0.05, low=0, high=100)
-    max_std: float = setting(2.0, low=0, high=100)
-    temperature: float = setting(0.5, low=0, high=1e6, low_open=True)
-    # Rewards and the terminal value are discounted with ρ (the reference's `_single_estimate_value`), not with the
-    # critic's γ: at horizon 3 the terminal Q weighs 0.73, not 0.97.
-    plan_discount: float = setting(0.9, low=0, high=1, low_open=True)
-    # The action taken: "sample" (an elite drawn by its score, as published: use_mppi_mean False) or "mean"
-    # (the score-weighted mean of the elites, which no elite may have proposed).
-    mppi_action: str = setting("sample", choices=("sample", "mean"))
-    # Where each plan starts: "shift" (the previous plan shifted one step; zeros at an episode start, as
-    # published) or "policy" (the prior policy's trajectory, searched within mppi_init_std of it). A model
-    # learned from narrow offline data cannot rank actions far from that data, so planning from it
-    # needs the second; None for mppi_init_std means max_std.
-    mppi_mean_init: str = setting("shift", choices=("shift", "policy"))
-    mppi_init_std: float | None = setting(None, low=0, high=100, low_open=True)
-    # A trust region: every sampled action stays within this distance (per dimension) of the prior policy's
-    # trajectory, so the planner only ranks actions the data supports (offline, cf. MBOP and LOOP's ARC).
-    # None: unconstrained, as published. Refits are convex combinations of samples, so they stay inside too.
-    mppi_trust_radius: float | None = setting(None, low=0, high=100, low_open=True)
-    # The matmuls of every head a plan runs: "float32"; "bfloat16" (3–4x the fp32 GEMM rate on a CPU with AMX, and on
-    # recent GPUs; a `paper` plan in half the time), or "auto": bfloat16 where the device multiplies it natively and the
-    # model is large enough for it to pay (`WorldModel.bf16_plans_faster`: `paper`, not `small`). float32 by default:
-    # bf16 ranks candidates almost alike but not alike enough to hold a reached goal (reach, one checkpoint, 20 unseen
-    # seeds: success_final 100 % in fp32, 40 % in bf16; benchmarks/README.md). Training is always float32.
-    plan_precision: str = setting("float32", choices=("auto", "float32", "bfloat16"))
+    mppi_horizon: int = setting(3, low=1, high=1000, help="Planning horizon in agent steps.")
+    iterations: int = setting(6, low=1, high=1000, help="Rounds of sample, score and refit per plan.")
+    num_samples: int = setting(512, low=1, high=65536, help="Action sequences sampled around the mean each round.")
+    num_pi_trajs: int = setting(24, low=0, high=65536, help=(
+        "Trajectories of the prior policy among the candidates (the first noiseless, the rest with policy_noise)."))
+    num_elites: int = setting(64, low=1, high=65536 * 2, help="Best candidates the mean and std are refitted to.")
+    min_std: float = setting(0.05, low=0, high=100, help="Floor of the sampling std.")
+    max_std: float = setting(2.0, low=0, high=100, help="Sampling std of the first round.")
+    temperature: float = setting(0.5, low=0, high=1e6, low_open=True, help=(
+        "The elites' weights are exp(temperature · (J − max J))."))
+    plan_discount: float = setting(0.9, low=0, high=1, low_open=True, help=(
+        "ρ: rewards and the terminal value of a plan are discounted with it (the reference's `_single_estimate_value`),"
+        " not with the critic's γ: at horizon 3 the terminal Q weighs 0.73, not 0.97."))
+    mppi_action: str = setting("sample", choices=("sample", "mean"), help=(
+        "The action taken: sample (an elite drawn by its score, as published: use_mppi_mean False) or mean (the "
+        "score-weighted mean of the elites, which no elite may have proposed)."))
+    mppi_mean_init: str = setting("shift", choices=("shift", "policy"), help=(
+        "Where each plan starts: shift (the previous plan shifted one step; zeros at an episode start, as published) "
+        "or policy (the prior policy's trajectory, searched within mppi_init_std of it). A model learned from narrow "
+        "offline data cannot rank actions far from that data, so planning from it needs the second."))
+    mppi_init_std: float | None = setting(None, low=0, high=100, low_open=True, help=(
+        "With mppi_mean_init policy: the sampling std around the prior's trajectory; null: max_std."))
+    mppi_trust_radius: float | None = setting(None, low=0, high=100, low_open=True, help=(
+        "A trust region: every sampled action stays within this distance (per dimension) of the prior policy's "
+        "trajectory, so the planner only ranks actions the data supports (offline, cf. MBOP and LOOP's ARC); refits "
+        "are convex combinations of samples, so they stay inside too. null: unconstrained, as published."))
+    plan_precision: str = setting("float32", choices=("auto", "float32", "bfloat16"), help=(
+        "The matmuls of every head a plan runs: float32; bfloat16 (3–4x the fp32 GEMM rate on a CPU with AMX, and on "
+        "recent GPUs; a `paper` plan in half the time); or auto: bfloat16 where the device multiplies it natively and "
+        "the model is large enough for it to pay (`paper`, not `small`). float32 by default: bf16 ranks candidates "
+        "almost alike but not alike enough to hold a reached goal (reach, one checkpoint, 20 unseen seeds: "
+        "success_final 100 % in fp32, 40 % in bf16). Training is always float32."))
 
     def __post_init__(self) -> None:
         checks = [
