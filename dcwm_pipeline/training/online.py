@@ -106,11 +106,8 @@ def finetune_config(start: CheckpointInfo | None = None, **given: Any) -> Finetu
 
 
 def mixed_batch(offline: ReplayBuffer | None, online: ReplayBuffer, size: int, ratio: float, rng: np.random.Generator) -> Batch:
-    """A batch from offline data and the online buffer in proportion to their sizes, with at least `ratio` offline.
-
-    A fixed 50/50 split draws half of every batch from the first online episode: on drawer-close, 100 such
-    updates took a pretrained prior policy from returns of 1,200 to 5, where 100 offline-only updates kept 1,180.
-    """
+    """A batch from offline data and the online buffer in proportion to their sizes, with at least `ratio` offline
+    (not a fixed split: why, docs/guide/finetune-evaluate.md)."""
     if offline is None or online.num_slices == 0:
         n_off = 0 if offline is None else size
     else:
