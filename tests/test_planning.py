@@ -231,3 +231,30 @@ def test_a_registered_planner_trains_from_the_cli_over_a_preset_written_for_mppi
     assert cfg.planner == RandomShootingConfig(rs_samples=8) and cfg.latent_dim == 8
     with pytest.raises(DcwmError, match="num_samples"):  # given explicitly, another planner's key is still refused
         load_agent_config("tiny", {**given, "num_samples": 4}, recipe="paper")
+
+
+class DisputedReward(StepTargets):
+    """r = a₀ (the first action dimension, so +1 is best), but the critic's heads disagree by |a₀ + 1| · 0.5 at every
+    step: the higher the reward, the less the ensemble agrees."""
+
+    def predict_reward(self, feat, action, next_feat):
+        return action[:, 0]
+
+    def q(self, feat, action, heads=None):
+        spread = 0.5 * (action[:, 0] + 1.0)
+        return torch.stack([spread, -spread])  # std over the two heads grows with a₀; their mean is 0
+
+
+def test_uncertainty_cost_steers_plans_away_from_where_the_critics_disagree():
+    """FOWM's penalty: without it MPPI takes the highest reward (a₀ = 1); with cost 2 each unit of a₀ costs more
+    in disagreement (std = 0.71 · (a₀ + 1)) than it earns, so the plan goes to a₀ = −1; J is lowered by exactly
+    cost · Σ ρʰ std of every step's heads and the end's."""
+    chosen = {}
+    for cost in (0.0, 2.0):
+        cfg = cfg_with(uncertainty_cost=cost, plan_discount=0.5)
+        planner = MPPIPlanner(DisputedReward(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
+        chosen[cost] = float(planner.plan(torch.zeros(1, 3))[0][0, 0])
+        a = torch.zeros(1, 3, 3)  # a₀ = 0 everywhere: std of (0.5, −0.5) = 0.707 at each of 3 steps and at the end
+        expected = -cost * 0.5 ** 0.5 * (1 + 0.5 + 0.25 + 0.125)
+        assert float(planner.value(torch.zeros(1, 3), a, None)) == pytest.approx(expected, abs=1e-5)
+    assert chosen[0.0] > 0.9 and chosen[2.0] < -0.9, chosen

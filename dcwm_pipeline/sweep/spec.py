@@ -50,6 +50,10 @@ ARMS: dict[str, dict[str, Any]] = {
     # the default arm's fine-tuned agent acting with its prior policy: the same weights with and without plans
     "default-policy": {"agent_of": DEFAULT_ARM, "evaluate": {"mode": "policy", "baselines": False}},
     "scratch": {"from_scratch": True, "finetune": {"recipe": "paper"}, "evaluate": {"baselines": False}},  # no offline data
+    # Planning that leaves the prior where the critics agree: FOWM's uncertainty penalty (its manipulation cost, 1)
+    # with a 4x wider trust region than the default's, fine-tuned and evaluated that way (issue: the planner's keep)
+    "uncertainty": {"finetune": {"overrides": {"uncertainty_cost": 1.0, "mppi_trust_radius": 0.2}},
+                    "evaluate": {"baselines": False}},
     # Model-free peers (dcwm_pipeline.peers) from the collect stage's files, no pretrain; at dcwm's update-to-data
     # ratio (the finetune stage's updates_per_step) and at the published one
     "rlpd": {"peer": "rlpd", "evaluate": {"baselines": False}},

@@ -8,7 +8,8 @@ J = Σₕ ρʰ R(ĉₕ, aₕ) + ρᴴ Q(ĉ_H, π(ĉ_H)) on expected codes (Q: me
 keep `num_elites`, and refit mean/std with weights exp(temperature·(J − max J)). The mean is warm-started
 by shifting the previous plan one step. The action taken is an elite drawn by its score (`mppi_action`
 sample, as published) or the weighted mean; ρ is `plan_discount`. Optionally (`mppi_trust_radius`) every candidate is kept within a box
-around the prior policy's trajectory: a model learned offline can rank only actions its data supports.
+around the prior policy's trajectory: a model learned offline can rank only actions its data supports; and
+(`uncertainty_cost`, FOWM's) J is lowered where the critic ensemble disagrees.
 """
 
 from __future__ import annotations
@@ -54,6 +55,10 @@ class MPPIConfig(PlannerConfig):
         "A trust region: every sampled action stays within this distance (per dimension) of the prior policy's "
         "trajectory, so the planner only ranks actions the data supports (offline, cf. MBOP and LOOP's ARC); refits "
         "are convex combinations of samples, so they stay inside too. null: unconstrained, as published."))
+    uncertainty_cost: float = setting(0.0, low=0, high=1e6, help=(
+        "FOWM's test-time penalty (Feng et al., CoRL 2023): J less this times the std over the critic ensemble's heads "
+        "of Q at every planned step and at the plan's end, discounted as J is, so plans avoid where the critics "
+        "disagree (off the data). FOWM runs 1 on its xArm manipulation tasks, 20 on Hopper. 0: off (published)."))
     plan_precision: str = setting("float32", choices=("auto", "float32", "bfloat16"), help=(
         "The matmuls of every head a plan runs: float32; bfloat16 (3–4x the fp32 GEMM rate on a CPU with AMX, and on "
         "recent GPUs; a `paper` plan in half the time); or auto: bfloat16 where the device multiplies it natively and "
@@ -109,16 +114,20 @@ class MPPIPlanner:
               model: LatentModel | None = None) -> torch.Tensor:
         """J of action sequences actions [B, H, A] from features feat [B, F] (`model`: the one to score with, e.g.
         the bf16 `planning_model`; default the planner's own)."""
-        model = model or self.model
+        model, cost = model or self.model, self.cfg.uncertainty_cost
         G = torch.zeros(feat.shape[0], device=feat.device)
         discount = 1.0
         for h in range(actions.shape[1]):
             a = actions[:, h]
+            if cost > 0:  # the whole ensemble's disagreement where the plan goes (FOWM's estimate_value)
+                G = G - discount * cost * model.q(feat, a).std(0)
             next_feat = model.next_features(feat, a)
             G = G + discount * model.predict_reward(feat, a, next_feat)
             feat = next_feat
             discount *= self.cfg.plan_discount
-        return G + discount * model.q(feat, model.pi(feat), heads).mean(0)
+        pi = model.pi(feat)
+        G = G + discount * model.q(feat, pi, heads).mean(0)
+        return G - discount * cost * model.q(feat, pi).std(0) if cost > 0 else G
 
     @torch.no_grad()
     def plan(self, obs: torch.Tensor, explore_std: float = 0.0, record: bool = False) -> tuple[torch.Tensor, PlanRecord | None]:
