@@ -8,6 +8,7 @@ does not take is a hidden option whose use is one line naming the right one (dcw
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import types
 import typing
@@ -40,7 +41,7 @@ def help_text(cls: type, f: dataclasses.Field) -> str:
     """The option's help, its `{default}`/`{field}` placeholders filled from the class's defaults, then
     "(default: …)." unless it says its default itself or the default is None, False or empty."""
     flag: Flag = f.metadata["flag"]
-    defaults = {g.name: default_of(cls, g.name) for g in dataclasses.fields(cls) if _has_default(g)}
+    defaults = _defaults(cls)
     text = flag.help.format(default=defaults.get(f.name), **defaults)
     default = _default(f) if _has_default(f) else None
     if "(default" in text or default is None or default is False or isinstance(default, tuple | dict) and not default:
@@ -50,6 +51,12 @@ def help_text(cls: type, f: dataclasses.Field) -> str:
 
 def _default(f: dataclasses.Field) -> Any:
     return f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+
+
+@functools.cache
+def _defaults(cls: type) -> dict[str, str]:
+    """Every defaulted field's default as --help shows it, read once per class."""
+    return {g.name: default_of(cls, g.name) for g in dataclasses.fields(cls) if _has_default(g)}
 
 
 def _has_default(f: dataclasses.Field) -> bool:

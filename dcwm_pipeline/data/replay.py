@@ -217,6 +217,7 @@ class TaskMixture:
         self.buffers, self.sampling = list(buffers), sampling
         self._pooled: _Pooled | None = None
         self._pooled_at: tuple[int, ...] = ()  # each buffer's episode count when pooled
+        self._slices = np.zeros(0, np.int64)  # each buffer's horizon slices when pooled
 
     def __len__(self) -> int:
         return sum(len(b) for b in self.buffers)
@@ -227,7 +228,8 @@ class TaskMixture:
 
     def shares(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
         """How many rows of a batch each buffer gives."""
-        slices = np.array([b.num_slices for b in self.buffers], np.float64)
+        self._pool()
+        slices = self._slices.astype(np.float64)
         weights = (slices > 0) / max((slices > 0).sum(), 1) if self.sampling == "balanced" else slices / max(slices.sum(), 1)
         exact = batch_size * weights
         counts = np.floor(exact).astype(np.int64)
@@ -243,13 +245,14 @@ class TaskMixture:
         at = tuple(b.episodes for b in self.buffers)
         if self._pooled is None or at != self._pooled_at:
             self._pooled, self._pooled_at = _Pooled.of(self.buffers), at
+            self._slices = np.array([b.num_slices for b in self.buffers], np.int64)
         return self._pooled
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
-        if self.num_slices == 0:
+        pooled = self._pool()
+        if pooled.num_slices == 0:
             raise DcwmError("replay holds no episode long enough for a horizon slice")
-        pooled, counts = self._pool(), self.shares(batch_size, rng)
-        slices = np.array([b.num_slices for b in self.buffers], np.int64)
+        counts, slices = self.shares(batch_size, rng), self._slices
         owner = np.repeat(np.arange(len(self.buffers)), counts)  # each row's buffer, in buffer order
         rows = (np.cumsum(slices) - slices)[owner] + rng.integers(0, slices[owner])  # a slice of its buffer, uniformly
         return pooled.gather(rows, self.buffers[0].horizon)
