@@ -4,7 +4,8 @@ Prints, per case, the exit codes seen, how often work ran twice, and how often a
 that does not validate or lacks episodes, a run folder with two writers' logs or a checkpoint short of its steps).
 
     python benchmarks/claim_races.py --reps 20 --out /tmp/races
-    python benchmarks/claim_races.py --reps 3 --out /tmp/races-old --python /tmp/old/.venv/bin/python   # another checkout
+    python benchmarks/claim_races.py --reps 3 --out /tmp/races-old --python /tmp/old/.venv/bin/python   # another
+    checkout
 """
 
 from __future__ import annotations
@@ -26,8 +27,14 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200"}
 
 
 def start(python: str, args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([python, "-m", "dcwm_pipeline.cli.app", *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=ENV, start_new_session=True)
+    return subprocess.Popen(
+        [python, "-m", "dcwm_pipeline.cli.app", *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+        start_new_session=True,
+    )
 
 
 def pair(python: str, args: list[str], offset: float) -> list[tuple[int, str, str]]:
@@ -47,8 +54,12 @@ def pair(python: str, args: list[str], offset: float) -> list[tuple[int, str, st
 
 
 def validates(python: str, path: Path, episodes: int) -> bool:
-    res = subprocess.run([python, "-m", "dcwm_pipeline.cli.app", "datasets", "inspect", "--json", str(path)],
-                         capture_output=True, text=True, env=ENV)
+    res = subprocess.run(
+        [python, "-m", "dcwm_pipeline.cli.app", "datasets", "inspect", "--json", str(path)],
+        capture_output=True,
+        text=True,
+        env=ENV,
+    )
     try:
         summary = json.loads(res.stdout)
     except json.JSONDecodeError:
@@ -71,20 +82,61 @@ def step_column_ok(metrics: Path, key: str, last: int) -> bool:
 
 def case_pretrain(python: str, root: Path, rep: int, offset: float, data: Path) -> tuple[list, int, bool]:
     out = root / f"pretrain-{rep}"
-    res = pair(python, ["pretrain", "--dataset", data, "--preset", "tiny", "--steps", 40, "--prior-steps", 5,
-                        "--log-every", 10, "--out", out], offset)
+    res = pair(
+        python,
+        [
+            "pretrain",
+            "--dataset",
+            data,
+            "--preset",
+            "tiny",
+            "--steps",
+            40,
+            "--prior-steps",
+            5,
+            "--log-every",
+            10,
+            "--out",
+            out,
+        ],
+        offset,
+    )
     ran = sum(code == 0 for code, _, _ in res)
     state = out / "checkpoints" / "last" / "state.json"
-    ok = (len(list(out.glob("events.out.tfevents.*"))) <= 1 and step_column_ok(out / "metrics.csv", "step", 40)
-          and state.is_file() and json.loads(state.read_text())["step"] == 40)
+    ok = (
+        len(list(out.glob("events.out.tfevents.*"))) <= 1
+        and step_column_ok(out / "metrics.csv", "step", 40)
+        and state.is_file()
+        and json.loads(state.read_text())["step"] == 40
+    )
     return res, ran, ok
 
 
-def case_finetune_resume(python: str, root: Path, rep: int, offset: float, agent: Path, started: Path) -> tuple[list, int, bool]:
+def case_finetune_resume(
+    python: str, root: Path, rep: int, offset: float, agent: Path, started: Path
+) -> tuple[list, int, bool]:
     out = root / f"finetune-{rep}"
     shutil.copytree(started, out, symlinks=True)
-    res = pair(python, ["finetune", "--checkpoint", agent, "--task", "mw/reach-v3", "--steps", 600, "--eval-every", 100000,
-                        "--checkpoint-every", 200, "--resume", "--out", out], offset)
+    res = pair(
+        python,
+        [
+            "finetune",
+            "--checkpoint",
+            agent,
+            "--task",
+            "mw/reach-v3",
+            "--steps",
+            600,
+            "--eval-every",
+            100000,
+            "--checkpoint-every",
+            200,
+            "--resume",
+            "--out",
+            out,
+        ],
+        offset,
+    )
     ran = sum(code == 0 and " is complete: " not in stdout for code, stdout, _ in res)
     state = json.loads((out / "checkpoints" / "last" / "state.json").read_text())
     ok = step_column_ok(out / "metrics.csv", "env_step", 600) and state["extra"]["env_steps"] == 600
@@ -99,9 +151,31 @@ def case_collect(python: str, root: Path, rep: int, offset: float) -> tuple[list
 
 def case_sweep(python: str, root: Path, rep: int, offset: float) -> tuple[list, int, bool]:
     out = root / f"sweep-{rep}"
-    res = pair(python, ["sweep", "--tasks", "mw/reach-v3", "--seeds", "0,1", "--stages", "collect,pretrain", "--preset", "tiny",
-                        "--set", "collect.episodes=2", "--set", "pretrain.steps=20", "--set", "pretrain.prior_steps=5",
-                        "--workers", 1, "--out", out], offset)
+    res = pair(
+        python,
+        [
+            "sweep",
+            "--tasks",
+            "mw/reach-v3",
+            "--seeds",
+            "0,1",
+            "--stages",
+            "collect,pretrain",
+            "--preset",
+            "tiny",
+            "--set",
+            "collect.episodes=2",
+            "--set",
+            "pretrain.steps=20",
+            "--set",
+            "pretrain.prior_steps=5",
+            "--workers",
+            1,
+            "--out",
+            out,
+        ],
+        offset,
+    )
     ran = 0
     for _, stdout, _ in res:
         line = next((x for x in stdout.splitlines() if " jobs in " in x), None)
@@ -114,9 +188,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=20)
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--python", default=sys.executable, help="the interpreter whose dcwm runs (another checkout's venv)")
+    ap.add_argument(
+        "--python", default=sys.executable, help="the interpreter whose dcwm runs (another checkout's venv)"
+    )
     ap.add_argument("--cases", default="collect,pretrain,finetune,sweep")
-    ap.add_argument("--max-offset", type=float, default=1.5, help="the second process starts U(0, this) s after the first")
+    ap.add_argument(
+        "--max-offset", type=float, default=1.5, help="the second process starts U(0, this) s after the first"
+    )
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     rng = random.Random(args.seed)
@@ -133,8 +211,21 @@ def main() -> None:
     agent, started = root / "setup" / "agent", root / "setup" / "ft200"
     if "finetune" in args.cases and not started.exists():
         dcwm("pretrain", "--dataset", data, "--preset", "tiny", "--steps", 20, "--prior-steps", 5, "--out", agent)
-        dcwm("finetune", "--checkpoint", agent, "--task", "mw/reach-v3", "--steps", 200, "--eval-every", 100000,
-             "--checkpoint-every", 200, "--out", started)
+        dcwm(
+            "finetune",
+            "--checkpoint",
+            agent,
+            "--task",
+            "mw/reach-v3",
+            "--steps",
+            200,
+            "--eval-every",
+            100000,
+            "--checkpoint-every",
+            200,
+            "--out",
+            started,
+        )
     cases: dict[str, Callable[[int, float], tuple[list, int, bool]]] = {
         "collect": lambda rep, off: case_collect(py, root, rep, off),
         "pretrain": lambda rep, off: case_pretrain(py, root, rep, off, data),
@@ -142,8 +233,11 @@ def main() -> None:
         "sweep": lambda rep, off: case_sweep(py, root, rep, off),
     }
     once = {"collect": 1, "pretrain": 1, "finetune": 1, "sweep": 4}  # the work one run of the command does
-    print(f"{'case':<10} {'reps':>4}  {'exit codes (first+second)':<28} {'work ran twice':>14} {'files lost or mixed':>20} "
-          f"{'s/rep':>6}")
+    print(
+        f"{'case':<10} {'reps':>4}  {'exit codes (first+second)':<28} {'work ran twice':>14} "
+        f"{'files lost or mixed':>20} "
+        f"{'s/rep':>6}"
+    )
     for name in args.cases.split(","):
         codes: collections.Counter[str] = collections.Counter()
         twice = lost = 0
@@ -157,10 +251,19 @@ def main() -> None:
             for code, _, stderr in res:
                 if code == 2:
                     line = (stderr.strip().splitlines() or [""])[-1]
-                    refusals["in use by" if "is in use by" in line else "already exists" if "already exists" in line else line[:60]] += 1
+                    refusals[
+                        "in use by"
+                        if "is in use by" in line
+                        else "already exists"
+                        if "already exists" in line
+                        else line[:60]
+                    ] += 1
         shown = ", ".join(f"{k}: {v}" for k, v in sorted(codes.items()))
-        print(f"{name:<10} {args.reps:>4}  {shown:<28} {twice:>14} {lost:>20} {(time.perf_counter() - t0) / args.reps:>6.1f}"
-              + (f"   refusals: {dict(refusals)}" if refusals else ""), flush=True)
+        print(
+            f"{name:<10} {args.reps:>4}  {shown:<28} {twice:>14} {lost:>20} "
+            f"{(time.perf_counter() - t0) / args.reps:>6.1f}" + (f"   refusals: {dict(refusals)}" if refusals else ""),
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -49,7 +49,9 @@ def collector(task: str, episodes: int, formats: tuple[str, ...]) -> float:
     from dcwm_pipeline.collect import CollectConfig, collect
 
     with tempfile.TemporaryDirectory() as out:
-        result = collect(CollectConfig(task=f"mw/{task}", policy="scripted", episodes=episodes, formats=formats, out=out))
+        result = collect(
+            CollectConfig(task=f"mw/{task}", policy="scripted", episodes=episodes, formats=formats, out=out)
+        )
         return result.steps / result.seconds
 
 
@@ -60,18 +62,22 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
 
-    sides = {"bare loop": lambda: bare_loop(args.task, args.episodes),
-             "dcwm hdf5": lambda: collector(args.task, args.episodes, ("hdf5",)),
-             "dcwm mcap": lambda: collector(args.task, args.episodes, ("mcap",)),
-             "dcwm hdf5+mcap": lambda: collector(args.task, args.episodes, ("hdf5", "mcap"))}
+    sides = {
+        "bare loop": lambda: bare_loop(args.task, args.episodes),
+        "dcwm hdf5": lambda: collector(args.task, args.episodes, ("hdf5",)),
+        "dcwm mcap": lambda: collector(args.task, args.episodes, ("mcap",)),
+        "dcwm hdf5+mcap": lambda: collector(args.task, args.episodes, ("hdf5", "mcap")),
+    }
     collector(args.task, 2, ("hdf5", "mcap"))  # warm imports and caches outside the timings
     rates: dict[str, list[float]] = {name: [] for name in sides}
     for _ in range(args.repeats):
         for name, run in sides.items():
             rates[name].append(run())
     bare = statistics.median(rates["bare loop"])
-    print(f"mw/{args.task}, scripted expert, {args.episodes} episodes x 100 agent steps (action repeat 2), "
-          f"median of {args.repeats} alternating runs")
+    print(
+        f"mw/{args.task}, scripted expert, {args.episodes} episodes x 100 agent steps (action repeat 2), "
+        f"median of {args.repeats} alternating runs"
+    )
     print(f"{'side':<16}{'agent steps/s':>14}{'env steps/s':>13}{'ratio':>8}")
     for name, values in rates.items():
         rate = statistics.median(values)

@@ -47,15 +47,31 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        src = collect(CollectConfig(task=args.task, episodes=args.episodes, formats=("hdf5",), out=str(tmp),
-                                    cameras=("corner2",), image_size=args.image_size)).paths[0]
+        src = collect(
+            CollectConfig(
+                task=args.task,
+                episodes=args.episodes,
+                formats=("hdf5",),
+                out=str(tmp),
+                cameras=("corner2",),
+                image_size=args.image_size,
+            )
+        ).paths[0]
         with open_dataset(src) as reader:
             steps = sum(reader.episode(i).length for i in range(len(reader)))
         made = {"hdf5": src}
-        print(f"{args.episodes} episodes of {args.task}, {steps} steps, camera corner2 at {args.image_size} px, "
-              f"median of {args.repeats}")
+        print(
+            f"{args.episodes} episodes of {args.task}, {steps} steps, camera corner2 at {args.image_size} px, "
+            f"median of {args.repeats}"
+        )
         print(f"{'conversion':<22}{'steps/s':>10}{'seconds':>10}")
-        for source, target in (("hdf5", "mcap"), ("hdf5", "lerobot"), ("lerobot", "hdf5"), ("lerobot", "mcap"), ("mcap", "lerobot")):
+        for source, target in (
+            ("hdf5", "mcap"),
+            ("hdf5", "lerobot"),
+            ("lerobot", "hdf5"),
+            ("lerobot", "mcap"),
+            ("mcap", "lerobot"),
+        ):
             out = tmp / f"{source}_to.{target}"
 
             def run(source=source, target=target, out=out) -> None:
@@ -66,6 +82,7 @@ def main() -> None:
             print(f"{source + ' → ' + target:<22}{steps / seconds:>10.0f}{seconds:>10.2f}")
         print(f"{'format':<22}{'bytes':>12}{'ratio':>8}{'read all s':>12}")
         for fmt, path in made.items():
+
             def read(path=path) -> None:
                 with open_dataset(path) as reader:
                     for i in range(len(reader)):

@@ -33,10 +33,16 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=2_500)
     parser.add_argument("--eval-episodes", type=int, default=5)
     parser.add_argument("--out", default="runs/bench/finetune_vs_scratch")
-    parser.add_argument("--set", dest="agent_set", action="append", default=[],
-                        help="an agent setting given to both runs, e.g. --set explore_episodes=50")
-    parser.add_argument("--summarize", nargs="+", metavar="RESULTS_JSON",
-                        help="pool earlier results.json files (runs nothing)")
+    parser.add_argument(
+        "--set",
+        dest="agent_set",
+        action="append",
+        default=[],
+        help="an agent setting given to both runs, e.g. --set explore_episodes=50",
+    )
+    parser.add_argument(
+        "--summarize", nargs="+", metavar="RESULTS_JSON", help="pool earlier results.json files (runs nothing)"
+    )
     args = parser.parse_args()
     out = Path(args.out)
     if args.summarize:
@@ -45,9 +51,13 @@ def main() -> None:
             keys = {(s["task"], s["steps"]) for s in saved}
             pooled = pool(saved)
         except (OSError, ValueError, TypeError, KeyError, AttributeError) as err:
-            raise SystemExit(f"--summarize: not a results.json of this benchmark ({type(err).__name__}: {err})") from None
+            raise SystemExit(
+                f"--summarize: not a results.json of this benchmark ({type(err).__name__}: {err})"
+            ) from None
         if len(keys) > 1:
-            raise SystemExit("--summarize: the results are for different tasks or budgets; pool one (task, steps) at a time")
+            raise SystemExit(
+                "--summarize: the results are for different tasks or budgets; pool one (task, steps) at a time"
+            )
         report(saved[0]["task"], saved[0]["steps"], pooled, out)
         return
     if not args.checkpoint:
@@ -59,19 +69,38 @@ def main() -> None:
     ckpt_cfg = to_dict(read_checkpoint_info(args.checkpoint).config)
     preset, recipe = ckpt_cfg["preset"], ckpt_cfg["recipe"]
     base_cfg = to_dict(load_agent_config(preset, recipe=recipe))
-    # the scratch agent gets exactly the checkpoint's settings (preset and recipe plus whatever --set it was trained with)
+    # the scratch agent gets exactly the checkpoint's settings (preset and recipe plus whatever --set it was trained
+    # with)
     same_agent = [f"--set={k}={v}" for k, v in ckpt_cfg.items() if base_cfg[k] != v]
     jobs = {}
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     for seed in args.seeds.split(","):
-        common = ["--task", args.task, "--steps", str(args.steps), "--seed", seed, "--eval-every", str(args.eval_every),
-                  "--eval-episodes", str(args.eval_episodes), "--checkpoint-every", str(args.steps), "--overwrite",
-                  *[f"--set={kv}" for kv in args.agent_set]]
-        for kind, extra in (("finetuned", ["--checkpoint", args.checkpoint]), ("scratch", ["--from-scratch", "--recipe", recipe, "--preset", preset,
-                                                                                           *same_agent])):
+        common = [
+            "--task",
+            args.task,
+            "--steps",
+            str(args.steps),
+            "--seed",
+            seed,
+            "--eval-every",
+            str(args.eval_every),
+            "--eval-episodes",
+            str(args.eval_episodes),
+            "--checkpoint-every",
+            str(args.steps),
+            "--overwrite",
+            *[f"--set={kv}" for kv in args.agent_set],
+        ]
+        for kind, extra in (
+            ("finetuned", ["--checkpoint", args.checkpoint]),
+            ("scratch", ["--from-scratch", "--recipe", recipe, "--preset", preset, *same_agent]),
+        ):
             run_dir = out / f"{kind}_seed{seed}"
             cmd = [sys.executable, "-m", "dcwm_pipeline.cli.app", "finetune", *extra, *common, "--out", str(run_dir)]
-            jobs[(kind, seed)] = (subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE), run_dir)
+            jobs[(kind, seed)] = (
+                subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE),
+                run_dir,
+            )
     results: dict[str, dict] = {}
     for (kind, seed), (proc, run_dir) in jobs.items():
         _, err = proc.communicate()
@@ -79,9 +108,19 @@ def main() -> None:
             raise SystemExit(f"{kind} seed {seed} failed: {err.decode()[-2000:]}")
         results[f"{kind}_seed{seed}"] = run_result(run_dir)
     print(f"preset {preset}, eval {args.eval_episodes} episodes every {args.eval_every}")
-    (out / "results.json").write_text(json.dumps({"task": args.task, "steps": args.steps, "checkpoint": args.checkpoint,
-                                                     "set": args.agent_set, "eval_episodes": args.eval_episodes,
-                                                     "runs": results}, indent=2))
+    (out / "results.json").write_text(
+        json.dumps(
+            {
+                "task": args.task,
+                "steps": args.steps,
+                "checkpoint": args.checkpoint,
+                "set": args.agent_set,
+                "eval_episodes": args.eval_episodes,
+                "runs": results,
+            },
+            indent=2,
+        )
+    )
     report(args.task, args.steps, results, out)
 
 
@@ -107,8 +146,10 @@ def run_result(run_dir: Path) -> dict:
         all_rows = list(csv.DictReader(fh))
     rows = [r for r in all_rows if r["eval_success_any"]]
     return {
-        "curve": [(int(r["env_step"]), float(r["eval_success_any"]), float(r["eval_success_final"]), float(r["eval_return"]))
-                  for r in rows],
+        "curve": [
+            (int(r["env_step"]), float(r["eval_success_any"]), float(r["eval_success_final"]), float(r["eval_return"]))
+            for r in rows
+        ],
         "seconds": float(all_rows[-1]["elapsed_s"]),  # the run's own clock, not when we got round to collecting it
     }
 
@@ -137,8 +178,10 @@ def report(task: str, steps: int, results: dict[str, dict], out: Path) -> None:
             if sc in final:
                 sa, sf, sr, sm = final[sc]
                 name = "fine-tuned minus scratch" if (ft, sc) == ("finetuned", "scratch") else f"{ft} minus {sc}"
-                print(f"at the end, {name}: success_any {fa - sa:+.0%}, success_final {ff - sf:+.0%}, "
-                      f"return {fr - sr:+.0f}; wall clock {fm - sm:+.1f} min per run ({fm / sm - 1:+.0%})")
+                print(
+                    f"at the end, {name}: success_any {fa - sa:+.0%}, success_final {ff - sf:+.0%}, "
+                    f"return {fr - sr:+.0f}; wall clock {fm - sm:+.1f} min per run ({fm / sm - 1:+.0%})"
+                )
     out.mkdir(parents=True, exist_ok=True)
     print(f"plot: {plot_finetune_vs_scratch(task, results, out / 'finetune_vs_scratch.png')}")
 

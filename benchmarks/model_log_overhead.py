@@ -34,20 +34,32 @@ def main() -> None:
     results = {}
     for _ in range(args.repeats):
         for log_model in (False, True):
-            cfg = EvaluateConfig(checkpoint=args.checkpoint, episodes=args.episodes, baselines=False, log_model=log_model,
-                                 video_size=args.video_size, out=f"{args.out}/{'logged' if log_model else 'plain'}", overwrite=True,
-                                 device="cpu")
+            cfg = EvaluateConfig(
+                checkpoint=args.checkpoint,
+                episodes=args.episodes,
+                baselines=False,
+                log_model=log_model,
+                video_size=args.video_size,
+                out=f"{args.out}/{'logged' if log_model else 'plain'}",
+                overwrite=True,
+                device="cpu",
+            )
             t0 = time.perf_counter()
             info = evaluate(cfg)
             times[log_model].append(time.perf_counter() - t0)
             results[log_model] = info
-    same = [{k: v for k, v in e.items() if k != "model_log"} for e in results[True]["episodes"]] == results[False]["episodes"]
+    same = [{k: v for k, v in e.items() if k != "model_log"} for e in results[True]["episodes"]] == results[False][
+        "episodes"
+    ]
     paths = [Path(results[True]["out"]) / e["model_log"] for e in results[True]["episodes"]]
     sizes = [p.stat().st_size for p in paths]
     plain, logged = np.median(times[False]), np.median(times[True])
     print(f"{args.checkpoint}: {args.episodes} episodes, {args.repeats} alternating pairs, images {args.video_size} px")
-    print(f"evaluate {plain:.1f} s, with --log-model {logged:.1f} s: ratio {logged / plain:.2f}x "
-          f"(all: plain {[round(t, 1) for t in times[False]]}, logged {[round(t, 1) for t in times[True]]}); same results: {same}")
+    print(
+        f"evaluate {plain:.1f} s, with --log-model {logged:.1f} s: ratio {logged / plain:.2f}x "
+        f"(all: plain {[round(t, 1) for t in times[False]]}, logged {[round(t, 1) for t in times[True]]}); same "
+        f"results: {same}"
+    )
     print(f"model log: {np.mean(sizes) / 1e6:.2f} MB per episode ({min(sizes)}–{max(sizes)} bytes)")
     # the post-episode work alone (predictions in one pass + writing the file), redone on the logged episodes
     from dcwm_pipeline.agent import load_agent
@@ -57,10 +69,15 @@ def main() -> None:
     agent, spec = load_agent(args.checkpoint, device="cpu"), make_env(results[True]["task"]).spec
     t0 = time.perf_counter()
     for p in paths:
-        log_episode(Path(args.out) / "again" / p.name, agent, read_model_log(p).episode, [], spec, "corner2", {}, overwrite=True)
+        log_episode(
+            Path(args.out) / "again" / p.name, agent, read_model_log(p).episode, [], spec, "corner2", {}, overwrite=True
+        )
     per_episode = logged / args.episodes
-    print(f"post-episode logging (predictions + write, no plan): {(time.perf_counter() - t0) / len(paths):.2f} s per episode, "
-          f"of {per_episode:.1f} s per logged episode")
+    print(
+        f"post-episode logging (predictions + write, no plan): {(time.perf_counter() - t0) / len(paths):.2f} s per "
+        "episode, "
+        f"of {per_episode:.1f} s per logged episode"
+    )
     for p in paths:
         s = read_model_log(p).summary()
         print(json.dumps({"file": p.name, **{k: round(v, 3) for k, v in s.items()}}))

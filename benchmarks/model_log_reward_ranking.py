@@ -33,14 +33,28 @@ def main() -> None:
             dp, dr = np.diff(pred[peak:]), np.diff(real[peak:])
             falling = dr < -1e-3
             s = log.summary()
-            rows.append([s["reward_corr"], s["reward_mae"], real[peak:].mean(), pred[peak:].mean(),
-                         np.mean(dp[falling] > 0) if falling.any() else np.nan, s["surprise_mean"], s["next_code_acc"],
-                         np.nanmean(log["value.planner_return"] - log["value.return_to_go"])])
+            rows.append(
+                [
+                    s["reward_corr"],
+                    s["reward_mae"],
+                    real[peak:].mean(),
+                    pred[peak:].mean(),
+                    np.mean(dp[falling] > 0) if falling.any() else np.nan,
+                    s["surprise_mean"],
+                    s["next_code_acc"],
+                    np.nanmean(log["value.planner_return"] - log["value.return_to_go"]),
+                ]
+            )
         r = np.nanmean(np.array(rows, dtype=float), axis=0) if rows else [np.nan] * 8
         mode = read_model_log(paths[0]).info.get("mode") if paths else "?"
-        print(f"{folder} ({mode}, {len(rows)} episodes): corr(predicted, real reward) {r[0]:+.2f}, reward MAE {r[1]:.2f}; "
-              f"after the real reward's peak: real {r[2]:.2f}, predicted {r[3]:.2f}, predicted rising at {r[4]:.0%} of the steps "
-              f"where the real one falls; surprise {r[5]:.2f}, next-code accuracy {r[6]:.0%}; best J − real return-to-go {r[7]:+.1f}")
+        print(
+            f"{folder} ({mode}, {len(rows)} episodes): corr(predicted, real reward) {r[0]:+.2f}, reward MAE "
+            f"{r[1]:.2f}; "
+            f"after the real reward's peak: real {r[2]:.2f}, predicted {r[3]:.2f}, predicted rising at {r[4]:.0%} of "
+            "the steps "
+            f"where the real one falls; surprise {r[5]:.2f}, next-code accuracy {r[6]:.0%}; best J − real return-to-go "
+            f"{r[7]:+.1f}"
+        )
 
 
 if __name__ == "__main__":

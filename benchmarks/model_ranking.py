@@ -70,8 +70,12 @@ def main() -> None:
                 f0 = m.features(m.encode(t(obs[None]))).expand(len(acts), -1)
                 a_t, next_codes = t(acts), m.encode(t(np.array(nxt)))
                 f_true, f_pred = m.features(next_codes), m.next_features(f0, a_t)
-                scores = {"reward": m.predict_reward(f0, a_t, f_pred), "value_pred": m.q(f_pred, m.pi(f_pred)).mean(0),
-                          "value_true": m.q(f_true, m.pi(f_true)).mean(0), "q_direct": m.q(f0, a_t).mean(0)}
+                scores = {
+                    "reward": m.predict_reward(f0, a_t, f_pred),
+                    "value_pred": m.q(f_pred, m.pi(f_pred)).mean(0),
+                    "value_true": m.q(f_true, m.pi(f_true)).mean(0),
+                    "q_direct": m.q(f0, a_t).mean(0),
+                }
                 hits = m.dynamics_logits(f0, a_t).argmax(-1) == m.fsq.codes_to_indices(next_codes)
             acc.append(float(hits.float().mean()))
             if np.std(rew) > 1e-6:
@@ -83,8 +87,10 @@ def main() -> None:
     print(f"{args.task}, {args.checkpoint}: {len(acc)} states x {args.actions} actions (expert ± {args.spread})")
     print(f"next-code accuracy under perturbed actions: {np.mean(acc):.3f}")
     for k, v in corr.items():
-        print(f"corr(true reward, {k:<10}) = {np.nanmean([c for _, c in v]):+.2f}   (first 10 states of each episode: "
-              f"{np.nanmean([c for i, c in v if i < 10]):+.2f})")
+        print(
+            f"corr(true reward, {k:<10}) = {np.nanmean([c for _, c in v]):+.2f}   (first 10 states of each episode: "
+            f"{np.nanmean([c for i, c in v if i < 10]):+.2f})"
+        )
 
 
 if __name__ == "__main__":

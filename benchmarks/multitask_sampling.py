@@ -24,8 +24,14 @@ from dcwm_pipeline.data.replay import ReplayBuffer, TaskMixture, concat_batches
 
 def episode(rng: np.random.Generator, steps: int) -> Episode:
     ends = np.arange(steps) == steps - 1
-    return Episode(rng.standard_normal((steps + 1, 39)).astype(np.float32), rng.uniform(-1, 1, (steps, 4)).astype(np.float32),
-                   rng.standard_normal(steps).astype(np.float32), np.zeros(steps, bool), ends, np.zeros(steps, bool))
+    return Episode(
+        rng.standard_normal((steps + 1, 39)).astype(np.float32),
+        rng.uniform(-1, 1, (steps, 4)).astype(np.float32),
+        rng.standard_normal(steps).astype(np.float32),
+        np.zeros(steps, bool),
+        ends,
+        np.zeros(steps, bool),
+    )
 
 
 def per_task_batch(mixture: TaskMixture, size: int, rng: np.random.Generator):
@@ -43,7 +49,10 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=256)
     args = ap.parse_args()
     rng = np.random.default_rng(0)
-    print(f"{'tasks':>5} {'episodes':>8} {'per task + concat (ms)':>23} {'pooled gather (ms)':>19} {'ratio':>6}  (a batch)")
+    print(
+        f"{'tasks':>5} {'episodes':>8} {'per task + concat (ms)':>23} {'pooled gather (ms)':>19} {'ratio':>6}  (a "
+        "batch)"
+    )
     for k in (int(t) for t in args.tasks.split(",")):
         before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         buffers = []
@@ -66,8 +75,10 @@ def main() -> None:
             mixture.sample(args.batch_size, rng)
             times["new"] += time.perf_counter() - t
         old, new = (1e3 * times[w] / args.batches for w in ("old", "new"))
-        print(f"{k:>5} {k * args.episodes:>8} {old:>23.2f} {new:>19.2f} {old / new:>5.1f}x   "
-              f"(the buffers and their pool: {pooled:.0f} MB of peak memory)")
+        print(
+            f"{k:>5} {k * args.episodes:>8} {old:>23.2f} {new:>19.2f} {old / new:>5.1f}x   "
+            f"(the buffers and their pool: {pooled:.0f} MB of peak memory)"
+        )
 
 
 if __name__ == "__main__":

@@ -42,10 +42,16 @@ def sweep_values(args: argparse.Namespace) -> dict[str, Any]:
     if args.tasks:
         values["tasks"] = [t if "/" in t else f"mw/{t}" for t in (s.strip() for s in args.tasks.split(",")) if t]
     if args.online_steps > 0:
-        values.update({"finetune.steps": args.online_steps, "finetune.eval_every": args.eval_every,
-                       "finetune.checkpoint_every": args.eval_every, "finetune.eval_episodes": args.eval_episodes,
-                       # the offline arm evaluates the pretrained agent; the fine-tuned one's baselines would repeat it
-                       "arms": {"offline": None, "default": {"evaluate": {"baselines": False}}}})
+        values.update(
+            {
+                "finetune.steps": args.online_steps,
+                "finetune.eval_every": args.eval_every,
+                "finetune.checkpoint_every": args.eval_every,
+                "finetune.eval_episodes": args.eval_episodes,
+                # the offline arm evaluates the pretrained agent; the fine-tuned one's baselines would repeat it
+                "arms": {"offline": None, "default": {"evaluate": {"baselines": False}}},
+            }
+        )
         if args.finetune_set:
             values["finetune.overrides"] = parse_overrides(args.finetune_set)
     else:  # the offline stages only
@@ -70,23 +76,44 @@ def keep_results(out: Path, results: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tasks", default=None, help="comma-separated MetaWorld tasks (bare names or mw/<task>) "
-                        "[default: the sweep file's 8]")
+    parser.add_argument(
+        "--tasks",
+        default=None,
+        help="comma-separated MetaWorld tasks (bare names or mw/<task>) [default: the sweep file's 8]",
+    )
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--online-steps", type=int, default=10_000, help="0: the offline stages only")
     parser.add_argument("--eval-every", type=int, default=5_000)
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--out", default="runs/bench/offline_to_online", help="the sweep folder (data, checkpoints, records)")
-    parser.add_argument("--results", default=str(Path(__file__).parent / "results" / "offline_to_online"),
-                        help="where the report, sweep.yaml and jobs.json are copied")
+    parser.add_argument(
+        "--out", default="runs/bench/offline_to_online", help="the sweep folder (data, checkpoints, records)"
+    )
+    parser.add_argument(
+        "--results",
+        default=str(Path(__file__).parent / "results" / "offline_to_online"),
+        help="where the report, sweep.yaml and jobs.json are copied",
+    )
     parser.add_argument("--summarize", action="store_true", help="only report the finished jobs in --out")
-    parser.add_argument("--pretrain-steps", type=int, default=None, help="[default: pretrain's own, by data size] (smoke checks)")
-    parser.add_argument("--finetune-set", action="append", default=[], metavar="KEY=VALUE",
-                        help="an agent setting for the online stage only (e.g. to fine-tune existing checkpoints otherwise)")
-    parser.add_argument("--set", dest="sweep_set", action="append", default=[], metavar="KEY=VALUE",
-                        help="any key of the sweep file, as `dcwm sweep --set` (e.g. preset=tiny, collect.episodes=5); wins "
-                             "over the flags above")
+    parser.add_argument(
+        "--pretrain-steps", type=int, default=None, help="[default: pretrain's own, by data size] (smoke checks)"
+    )
+    parser.add_argument(
+        "--finetune-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an agent setting for the online stage only (e.g. to fine-tune existing checkpoints otherwise)",
+    )
+    parser.add_argument(
+        "--set",
+        dest="sweep_set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any key of the sweep file, as `dcwm sweep --set` (e.g. preset=tiny, collect.episodes=5); wins "
+        "over the flags above",
+    )
     args = parser.parse_args()
 
     from dcwm_pipeline.cli.common import guarded
@@ -103,8 +130,12 @@ def main() -> None:
         if not args.summarize:
             spec = load_spec(CONFIGS_DIR / SWEEP_FILE, sweep_values(args), out)
             sweep = run_sweep(spec, out, args.workers, on_update=_print_finished({}))
-            print(f"{len(sweep.jobs)} jobs in {sweep.seconds:.0f} s: {sweep.count('done')} run, {sweep.count('skipped')} already "
-                  f"done, {sweep.count('failed')} failed, {sweep.count('blocked')} not started (upstream failed)", flush=True)
+            print(
+                f"{len(sweep.jobs)} jobs in {sweep.seconds:.0f} s: {sweep.count('done')} run, {sweep.count('skipped')} "
+                "already "
+                f"done, {sweep.count('failed')} failed, {sweep.count('blocked')} not started (upstream failed)",
+                flush=True,
+            )
         print_report(write_report(build_report(out)))
         keep_results(out, results)
         if not args.summarize and (sweep.failed or sweep.count("blocked")):
@@ -121,6 +152,7 @@ def _print_finished(seen: dict[str, str]) -> Any:
                 secs = f" in {j.record['seconds']:.0f} s" if j.record else ""
                 print(f"{j.state} {j.job.key}{secs}{why}", flush=True)
             seen[j.job.key] = j.state
+
     return on_update
 
 

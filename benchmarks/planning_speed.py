@@ -65,7 +65,9 @@ def _record_shapes(agent, run) -> list[tuple[int, int, int, int, bool, bool]]:
         else:
             shapes.append((output.shape[0], x.shape[-2], module.weight.shape[1], module.weight.shape[2], *grads))
 
-    handles = [m.register_forward_hook(hook) for m in agent.model.modules() if isinstance(m, torch.nn.Linear | EnsembleLinear)]
+    handles = [
+        m.register_forward_hook(hook) for m in agent.model.modules() if isinstance(m, torch.nn.Linear | EnsembleLinear)
+    ]
     run()
     for h in handles:
         h.remove()
@@ -84,8 +86,12 @@ def _time_gemms(gemms, repeats: int) -> float:
     """Median seconds of one pass of torch.mm/bmm over `gemms` (inputs and outputs preallocated)."""
     import torch
 
-    ops = [(torch.randn(b, m, k), torch.randn(b, k, n), torch.empty(b, m, n)) if b > 1
-           else (torch.randn(m, k), torch.randn(k, n), torch.empty(m, n)) for b, m, k, n in gemms]
+    ops = [
+        (torch.randn(b, m, k), torch.randn(b, k, n), torch.empty(b, m, n))
+        if b > 1
+        else (torch.randn(m, k), torch.randn(k, n), torch.empty(m, n))
+        for b, m, k, n in gemms
+    ]
 
     def one_pass():
         for a, w, o in ops:
@@ -126,6 +132,7 @@ def worker(preset: str, plans: int, updates: int) -> dict:
 
     try:  # the process settings the tree's `dcwm` CLI applies (absent from older trees)
         from dcwm_pipeline.runtime import keep_freed_memory
+
         keep_freed_memory()
     except ImportError:
         pass
@@ -137,8 +144,16 @@ def worker(preset: str, plans: int, updates: int) -> dict:
     for _ in range(20):
         trunc = np.zeros(100, bool)
         trunc[-1] = True
-        buf.add(Episode(rng.normal(size=(101, 39)).astype(np.float32), rng.uniform(-1, 1, (100, 4)).astype(np.float32),
-                        rng.uniform(0, 10, 100).astype(np.float32), np.zeros(100, bool), trunc, np.zeros(100, bool)))
+        buf.add(
+            Episode(
+                rng.normal(size=(101, 39)).astype(np.float32),
+                rng.uniform(-1, 1, (100, 4)).astype(np.float32),
+                rng.uniform(0, 10, 100).astype(np.float32),
+                np.zeros(100, bool),
+                trunc,
+                np.zeros(100, bool),
+            )
+        )
     # The loop's updates between logged ones skip the metrics, where this tree can.
     quiet = {"log": False} if "log" in inspect.signature(agent.update).parameters else {}
     batches = itertools.cycle([buf.sample(cfg.batch_size, rng) for _ in range(4)])
@@ -151,8 +166,12 @@ def worker(preset: str, plans: int, updates: int) -> dict:
         agent.set_planner(plan_precision="float32")
     plan_shapes = _record_shapes(agent, lambda: (agent.reset(), agent.act(obs)))
     update_shapes = _record_shapes(agent, update)
-    result = {"preset": preset, "params": sum(p.numel() for n, p in agent.model.named_parameters() if "target" not in n),
-              "threads": torch.get_num_threads(), "torch": torch.__version__}
+    result = {
+        "preset": preset,
+        "params": sum(p.numel() for n, p in agent.model.named_parameters() if "target" not in n),
+        "threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+    }
     plan_gemms, update_gemms = _gemms(plan_shapes), _gemms(update_shapes)
     result["plan_gflop"] = sum(2 * b * m * k * n for b, m, k, n in plan_gemms) / 1e9
     result["update_gflop"] = sum(2 * b * m * k * n for b, m, k, n in update_gemms) / 1e9
@@ -196,7 +215,8 @@ def summarise(runs: list[dict]) -> dict:
     merged["env_steps_per_s"] = 2000 / (merged["update_ms"] + merged[f"plan_ms_{merged.get('plan_default', 'auto')}"])
     merged["env_steps_per_s_float32"] = 2000 / (merged["update_ms"] + merged["plan_ms_float32"])
     merged["env_steps_per_s_auto"] = 2000 / (merged["update_ms"] + merged["plan_ms_auto"])
-    # The most any fp32 implementation of these FLOPs reaches here: plan and update at the plain GEMM rate, nothing else.
+    # The most any fp32 implementation of these FLOPs reaches here: plan and update at the plain GEMM rate, nothing
+    # else.
     merged["env_steps_per_s_gemm_floor"] = 2000 / (merged["update_gemm_ms"] + merged["plan_gemm_ms"])
     ref = REFERENCE_MS.get(merged["preset"])
     if ref:
@@ -211,8 +231,12 @@ def main() -> None:
     parser.add_argument("--presets", default="small,paper")
     parser.add_argument("--plans", type=int, default=10)
     parser.add_argument("--updates", type=int, default=10)
-    parser.add_argument("--rounds", type=int, default=1, help="Alternate the trees this many times; medians are reported.")
-    parser.add_argument("--baseline", default=None, help="A git revision to measure beside the working tree (e.g. HEAD~3).")
+    parser.add_argument(
+        "--rounds", type=int, default=1, help="Alternate the trees this many times; medians are reported."
+    )
+    parser.add_argument(
+        "--baseline", default=None, help="A git revision to measure beside the working tree (e.g. HEAD~3)."
+    )
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -224,7 +248,11 @@ def main() -> None:
     tmp = None
     if args.baseline:
         tmp = Path(tempfile.mkdtemp(prefix="dcwm-baseline-"))
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tmp), args.baseline], check=True, capture_output=True)
+        subprocess.run(
+            ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tmp), args.baseline],
+            check=True,
+            capture_output=True,
+        )
         trees = {f"baseline {args.baseline}": tmp, **trees}
     runs: dict[tuple[str, str], list[dict]] = {}
     try:
@@ -238,32 +266,51 @@ def main() -> None:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tmp)], capture_output=True)
     rows = {key: summarise(v) for key, v in runs.items()}
     first = next(iter(rows.values()))
-    print(f"torch {first['torch']}, {first['threads']} thread(s), MetaWorld sizes (obs 39, action 4), medians of {args.rounds} round(s)")
-    head = (f"{'tree':<22}{'preset':<7}{'params':>7}{'ms/update':>10}{'upd %GEMM':>10}{'ms/plan fp32':>13}{'plan %GEMM':>11}"
-            f"{'ms/plan auto':>13}{'per env of 4':>13}{'env steps/s':>12}{'(auto)':>7}{'vs ref*':>8}{'floor':>7}{'(vs ref)':>9}"
-            f"{'peak RSS':>10}")
+    print(
+        f"torch {first['torch']}, {first['threads']} thread(s), MetaWorld sizes (obs 39, action 4), medians of "
+        f"{args.rounds} round(s)"
+    )
+    head = (
+        f"{'tree':<22}{'preset':<7}{'params':>7}{'ms/update':>10}{'upd %GEMM':>10}{'ms/plan fp32':>13}"
+        f"{'plan %GEMM':>11}{'ms/plan auto':>13}{'per env of 4':>13}{'env steps/s':>12}{'(auto)':>7}{'vs ref*':>8}"
+        f"{'floor':>7}{'(vs ref)':>9}"
+        f"{'peak RSS':>10}"
+    )
     print(head)
     for (name, preset), m in rows.items():
-        print(f"{name:<22}{preset:<7}{m['params'] / 1e6:>6.2f}M{m['update_ms']:>10.1f}{m['update_pct_gemm']:>9.0f}%"
-              f"{m['plan_ms_float32']:>13.1f}{m['plan_pct_gemm']:>10.0f}%{m['plan_ms_auto']:>13.1f}"
-              f"{m.get('plan_ms_per_env_of_4', float('nan')):>13.1f}{m['env_steps_per_s']:>12.2f}"
-              f"{m.get('env_steps_per_s_auto', float('nan')):>7.2f}{m.get('vs_reference_issue15', float('nan')):>7.1f}×"
-              f"{m['env_steps_per_s_gemm_floor']:>7.2f}{m.get('gemm_floor_vs_reference_issue15', float('nan')):>8.1f}×"
-              f"{m.get('peak_rss_mb', float('nan')):>7.0f} MB")
+        print(
+            f"{name:<22}{preset:<7}{m['params'] / 1e6:>6.2f}M{m['update_ms']:>10.1f}{m['update_pct_gemm']:>9.0f}%"
+            f"{m['plan_ms_float32']:>13.1f}{m['plan_pct_gemm']:>10.0f}%{m['plan_ms_auto']:>13.1f}"
+            f"{m.get('plan_ms_per_env_of_4', float('nan')):>13.1f}{m['env_steps_per_s']:>12.2f}"
+            f"{m.get('env_steps_per_s_auto', float('nan')):>7.2f}{m.get('vs_reference_issue15', float('nan')):>7.1f}×"
+            f"{m['env_steps_per_s_gemm_floor']:>7.2f}{m.get('gemm_floor_vs_reference_issue15', float('nan')):>8.1f}×"
+            f"{m.get('peak_rss_mb', float('nan')):>7.0f} MB"
+        )
     if args.baseline:
         base_name = next(iter(trees))
         for preset in args.presets.split(","):
             b, w = rows[(base_name, preset)], rows[("working tree", preset)]
-            print(f"speed-up at {preset}, working tree ÷ {args.baseline}: update {b['update_ms'] / w['update_ms']:.2f}×, "
-                  f"plan fp32 {b['plan_ms_float32'] / w['plan_ms_float32']:.2f}×, plan {b['plan_ms_auto'] / w['plan_ms_auto']:.2f}×, "
-                  f"env steps/s {w['env_steps_per_s'] / b['env_steps_per_s']:.2f}×")
-    print("% GEMM: plain torch.mm/bmm time of the same matmul shapes ÷ the measured time (100 % = the step costs only its "
-          "matmuls at this machine's fp32 rate). ms/plan auto: plan_precision auto (bf16 where it pays). env steps/s: with "
-          "the tree's default plan_precision (auto at stop 13, float32 since); (auto): with auto. *vs ref: env steps/s ÷ the "
-          "reference implementation's, from issue 15's numbers (2 threads, another run), not measured here. per env of 4: "
-          "ms of a float32 plan of 4 environments at once, per environment (evaluation's CPU default). floor: env steps/s "
-          "if the update and the fp32 plan cost only their matmuls at the plain GEMM rate, the most any fp32 implementation "
-          "of these FLOPs reaches on this machine; (vs ref): that ÷ the reference's.")
+            print(
+                f"speed-up at {preset}, working tree ÷ {args.baseline}: update {b['update_ms'] / w['update_ms']:.2f}×, "
+                f"plan fp32 {b['plan_ms_float32'] / w['plan_ms_float32']:.2f}×, plan "
+                f"{b['plan_ms_auto'] / w['plan_ms_auto']:.2f}×, "
+                f"env steps/s {w['env_steps_per_s'] / b['env_steps_per_s']:.2f}×"
+            )
+    print(
+        "% GEMM: plain torch.mm/bmm time of the same matmul shapes ÷ the measured time (100 % = the step costs only "
+        "its "
+        "matmuls at this machine's fp32 rate). ms/plan auto: plan_precision auto (bf16 where it pays). env steps/s: "
+        "with "
+        "the tree's default plan_precision (auto at stop 13, float32 since); (auto): with auto. *vs ref: env steps/s ÷ "
+        "the "
+        "reference implementation's, from issue 15's numbers (2 threads, another run), not measured here. per env of "
+        "4: "
+        "ms of a float32 plan of 4 environments at once, per environment (evaluation's CPU default). floor: env "
+        "steps/s "
+        "if the update and the fp32 plan cost only their matmuls at the plain GEMM rate, the most any fp32 "
+        "implementation "
+        "of these FLOPs reaches on this machine; (vs ref): that ÷ the reference's."
+    )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({f"{n} | {p}": m for (n, p), m in rows.items()}, indent=2))

@@ -2,7 +2,8 @@
 
 For each task: 50 scripted + 50 noisy-scripted (σ = 0.3) episodes, `dcwm pretrain` for --steps updates of
 the chosen preset, then held-out next-code accuracy / reward error and the success rate of the MPPI agent
-and of the prior policy over 20 evaluation episodes (seeds --eval-seed…, default 10_000, never in the data). Protocol: MetaWorld
+and of the prior policy over 20 evaluation episodes (seeds --eval-seed…, default 10_000, never in the data). Protocol:
+MetaWorld
 v3, action repeat 2, 100 agent steps per episode.
 
 Planners evaluated: the prior policy; MPPI with the checkpoint's (published) settings; and MPPI inside a trust
@@ -47,6 +48,7 @@ def main() -> None:
     parser.add_argument("--runs", default="", help="TASK=RUN_DIR,… : evaluate these runs, skip collect and pretrain")
     args = parser.parse_args()
     from dcwm_pipeline.config import parse_overrides
+
     existing = dict(item.split("=", 1) for item in args.runs.split(",") if item)
 
     out = Path(args.out)
@@ -59,16 +61,28 @@ def main() -> None:
             m = {k: float(v) for k, v in m.items() if v}
         else:
             run_dir, m, train_s = _collect_and_pretrain(args, out, task, parse_overrides(args.agent_set))
-        print(f"[{task}] held-out next-code acc {m['heldout_next_code_acc']:.3f} (horizon {m['heldout_horizon_code_acc']:.3f}), "
-              f"reward MAE {m['heldout_reward_mae']:.3f}, Q {m['q_mean']:.1f}", flush=True)
+        print(
+            f"[{task}] held-out next-code acc {m['heldout_next_code_acc']:.3f} (horizon "
+            f"{m['heldout_horizon_code_acc']:.3f}), "
+            f"reward MAE {m['heldout_reward_mae']:.3f}, Q {m['q_mean']:.1f}",
+            flush=True,
+        )
         agent = load_agent(run_dir, device="cpu")
         env = make_env(f"mw/{task}")
-        row = {"run_dir": str(run_dir), "pretrain_seconds": train_s,
-               **{k: m[k] for k in ("heldout_next_code_acc", "heldout_horizon_code_acc", "heldout_reward_mae", "q_mean")}}
+        row = {
+            "run_dir": str(run_dir),
+            "pretrain_seconds": train_s,
+            **{k: m[k] for k in ("heldout_next_code_acc", "heldout_horizon_code_acc", "heldout_reward_mae", "q_mean")},
+        }
         trained = agent.cfg.planner
-        trust = dataclasses.replace(trained, mppi_trust_radius=args.trust_radius, mppi_init_std=args.trust_radius,
-                                    mppi_mean_init="policy")
-        for name, mode, planner_cfg in (("policy", "policy", trained), ("mppi", "mppi", trained), ("mppi_trust", "mppi", trust)):
+        trust = dataclasses.replace(
+            trained, mppi_trust_radius=args.trust_radius, mppi_init_std=args.trust_radius, mppi_mean_init="policy"
+        )
+        for name, mode, planner_cfg in (
+            ("policy", "policy", trained),
+            ("mppi", "mppi", trained),
+            ("mppi_trust", "mppi", trust),
+        ):
             agent.planner.cfg = planner_cfg
             t1 = time.perf_counter()
             eps = [rollout(env, AgentPolicy(agent, mode), args.eval_seed + i) for i in range(args.eval_episodes)]
@@ -76,9 +90,12 @@ def main() -> None:
             row[f"{name}_success_final"] = sum(e.success_final for e in eps) / len(eps)
             row[f"{name}_return"] = sum(e.total_return for e in eps) / len(eps)
             row[f"{name}_ms_per_action"] = 1000 * (time.perf_counter() - t1) / sum(e.length for e in eps)
-            print(f"[{task}] {name}: success_any {row[f'{name}_success_any']:.0%}, success_final "
-                  f"{row[f'{name}_success_final']:.0%}, return {row[f'{name}_return']:.0f} "
-                  f"({row[f'{name}_ms_per_action']:.1f} ms/action)", flush=True)
+            print(
+                f"[{task}] {name}: success_any {row[f'{name}_success_any']:.0%}, success_final "
+                f"{row[f'{name}_success_final']:.0%}, return {row[f'{name}_return']:.0f} "
+                f"({row[f'{name}_ms_per_action']:.1f} ms/action)",
+                flush=True,
+            )
         results[task] = row
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(results, indent=2))
@@ -92,15 +109,34 @@ def _collect_and_pretrain(args: argparse.Namespace, out: Path, task: str, overri
     data_dir = out / task / "data"
     paths = []
     for noise, seed in ((0.0, 0), (0.3, 1000)):
-        cfg = CollectConfig(task=f"mw/{task}", policy="scripted", episodes=args.episodes, seed=seed, noise=noise,
-                            formats=("hdf5",), out=str(data_dir), overwrite=True)
+        cfg = CollectConfig(
+            task=f"mw/{task}",
+            policy="scripted",
+            episodes=args.episodes,
+            seed=seed,
+            noise=noise,
+            formats=("hdf5",),
+            out=str(data_dir),
+            overwrite=True,
+        )
         r = collect(cfg)
         paths.append(str(r.paths[0]))
         print(f"[{task}] collected {r.episodes} episodes noise={noise}: success_any {r.success_rate:.0%}", flush=True)
     t0 = time.perf_counter()
-    res = pretrain(PretrainConfig(datasets=tuple(paths), preset=args.preset, steps=args.steps, out=str(out / task / "run"),
-                                  seed=args.seed, overwrite=True, recipe=args.recipe, log_every=100, eval_every=500,
-                                  overrides=overrides))
+    res = pretrain(
+        PretrainConfig(
+            datasets=tuple(paths),
+            preset=args.preset,
+            steps=args.steps,
+            out=str(out / task / "run"),
+            seed=args.seed,
+            overwrite=True,
+            recipe=args.recipe,
+            log_every=100,
+            eval_every=500,
+            overrides=overrides,
+        )
+    )
     train_s = time.perf_counter() - t0
     print(f"[{task}] pretrain {args.steps} steps in {train_s:.0f} s ({args.steps / train_s:.1f} updates/s)", flush=True)
     return res.run_dir, res.metrics, train_s

@@ -13,7 +13,8 @@ arm (one numpy stream seeded 0). Episodes: the evaluation seeds (10,000,000 + k)
 with `prior_average=D` acts with the running average of the prior's weights; its live prior is evaluated beside it.
 
     python benchmarks/prior_drift.py --checkpoint runs/sweep/weak/mw/pick-place-v3/0/pretrain \
-        --online runs/sweep/weak/mw/pick-place-v3/0/finetune --arm prior_average=0 --arm prior_average=0.998 --eval-every 500
+        --online runs/sweep/weak/mw/pick-place-v3/0/finetune --arm prior_average=0 --arm prior_average=0.998
+        --eval-every 500
 """
 
 from __future__ import annotations
@@ -47,19 +48,28 @@ def prior_success(agent: DCWMAgent, env, episodes: int, live: bool = False) -> s
         eps = [rollout(env, AgentPolicy(agent, "policy"), EVAL_SEED_BASE + k) for k in range(episodes)]
     finally:
         m.prior_avg = average
-    return (f"{np.mean([e.success_any for e in eps]):4.0%} / {np.mean([e.success_final for e in eps]):4.0%} "
-            f"({np.mean([e.total_return for e in eps]):,.0f})")
+    return (
+        f"{np.mean([e.success_any for e in eps]):4.0%} / {np.mean([e.success_final for e in eps]):4.0%} "
+        f"({np.mean([e.total_return for e in eps]):,.0f})"
+    )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", required=True, help="a pretrained run or checkpoint folder")
     parser.add_argument("--online", help="a fine-tuned run whose online buffer joins the batches (offline_ratio 0.5)")
-    parser.add_argument("--arm", action="append", default=[], metavar="KEY=VALUE[,KEY=VALUE]",
-                        help="agent settings over the checkpoint's for one arm (repeatable; none: the checkpoint's own)")
+    parser.add_argument(
+        "--arm",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE[,KEY=VALUE]",
+        help="agent settings over the checkpoint's for one arm (repeatable; none: the checkpoint's own)",
+    )
     parser.add_argument("--updates", type=int, default=3000, help="joint updates (3,000: one per env step of 3k steps)")
     parser.add_argument("--episodes", type=int, default=50)
-    parser.add_argument("--eval-every", type=int, default=0, help="also evaluate the prior every N updates (0: at the end only)")
+    parser.add_argument(
+        "--eval-every", type=int, default=0, help="also evaluate the prior every N updates (0: at the end only)"
+    )
     args = parser.parse_args()
 
     info = read_checkpoint_info(args.checkpoint)
@@ -82,8 +92,10 @@ def main() -> None:
         agent = DCWMAgent(spec.obs_dim, spec.act_dim, cfg, torch.device("cpu"), seed=0)
         return load_checkpoint(info.path, agent=agent)[0]
 
-    print(f"{info.env_id}: {offline.episodes} offline episodes, {online.episodes} online; {args.updates} updates; "
-          f"prior policy over {args.episodes} episodes: success_any / success_final (return)")
+    print(
+        f"{info.env_id}: {offline.episodes} offline episodes, {online.episodes} online; {args.updates} updates; "
+        f"prior policy over {args.episodes} episodes: success_any / success_final (return)"
+    )
     print(f"  {'pretrained':<31} {prior_success(pretrained({}), env, args.episodes)}", flush=True)
     for arm in args.arm or [""]:
         overrides = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in arm.split(",") if kv)}

@@ -19,7 +19,7 @@ from dcwm_pipeline.data.sources import load_datasets
 
 
 def effective_episodes(w: np.ndarray) -> float:
-    return float(w.sum() ** 2 / (w ** 2).sum())
+    return float(w.sum() ** 2 / (w**2).sum())
 
 
 def weights(kind: str, temperature: float, returns: np.ndarray) -> np.ndarray:
@@ -31,12 +31,20 @@ def weights(kind: str, temperature: float, returns: np.ndarray) -> np.ndarray:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--group", nargs="+", action="append", required=True, metavar=("NAME", "DATASET"),
-                        help="a name, then its dataset files")
+    parser.add_argument(
+        "--group",
+        nargs="+",
+        action="append",
+        required=True,
+        metavar=("NAME", "DATASET"),
+        help="a name, then its dataset files",
+    )
     parser.add_argument("--weightings", default="ratio:0.2,ratio:0.1,std:0.5,std:1")
     args = parser.parse_args()
     kinds = [(k, float(t)) for k, t in (w.split(":") for w in args.weightings.split(","))]
-    print(f"{'group':<24} {'episodes':>8} {'return mean ± std':>18} " + " ".join(f"{k}:{t:g}".rjust(10) for k, t in kinds))
+    print(
+        f"{'group':<24} {'episodes':>8} {'return mean ± std':>18} " + " ".join(f"{k}:{t:g}".rjust(10) for k, t in kinds)
+    )
     for name, *paths in args.group:
         returns = np.array([ep.rewards.sum() for ep in load_datasets(paths).episodes], np.float64)
         row = " ".join(f"{effective_episodes(weights(k, t, returns)):10.0f}" for k, t in kinds)

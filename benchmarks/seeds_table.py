@@ -6,7 +6,8 @@ this pools them the way `dcwm sweep report` pools the seeds of one folder (its `
 
     python benchmarks/seeds_table.py \
         results/regimes/demos-online-seeds/arms.csv=0 results/regimes/demos-seed1=1 results/regimes/demos-seed2=2 \
-        results/regimes/demos-online-seeds/default-policy.csv --arms bc,default-policy,default --write results/regimes/demos-seeds.csv
+        results/regimes/demos-online-seeds/default-policy.csv --arms bc,default-policy,default --write
+        results/regimes/demos-seeds.csv
 
 Each input is `ARMS_CSV=SEED` (a folder: every arms*.csv in it, one per task), or a CSV with a `seed` column (the
 `--write` output, to table it again). A CSV of one arm's evaluations (columns task, seed, success_any, success_final,
@@ -40,7 +41,8 @@ def read(spec: str, arms: list[str]) -> list[SeedResult]:
                     continue
                 if "success_any" in row:  # one arm's evaluations, named by the file: <arm>.csv
                     row = {"task": row["task"], "seed": row.get("seed", "")} | {
-                        f"{f.stem}.{k}": v for k, v in row.items() if k not in ("task", "seed")}
+                        f"{f.stem}.{k}": v for k, v in row.items() if k not in ("task", "seed")
+                    }
                 out += results(row, arms, seed)
         except (UnicodeDecodeError, csv.Error, KeyError, TypeError, ValueError) as e:
             raise SystemExit(f"error: {f} is not an arms table with task and seed ({type(e).__name__}: {e})") from None
@@ -73,8 +75,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("inputs", nargs="+", help="ARMS_CSV=SEED or FOLDER=SEED, or a CSV with a seed column")
     ap.add_argument("--arms", default=f"bc,{DEFAULT_ARM}", help="arms to table, comma-separated, in column order")
-    ap.add_argument("--tasks", help="only these tasks, in this order (comma-separated; default: all, as first read). "
-                    "P(default > arm) counts the seeds scored on every task tabled, so table the tasks that share seeds")
+    ap.add_argument(
+        "--tasks",
+        help="only these tasks, in this order (comma-separated; default: all, as first read). "
+        "P(default > arm) counts the seeds scored on every task tabled, so table the tasks that share seeds",
+    )
     ap.add_argument("--write", type=Path, help="also write the pooled runs, one row per (task, seed)")
     args = ap.parse_args()
     arms = args.arms.split(",")
@@ -97,20 +102,31 @@ def main() -> None:
         t = row["task"]
         runs = sorted({k for (task, k, arm) in index if task == t and arm in (first, last)})
         trail = ", ".join(f"{any_pct(t, k, first)} → {any_pct(t, k, last)}" for k in runs)
-        print(f"| {t.removeprefix('mw/')} | {','.join(map(str, runs))} | " + " | ".join(cell(row, a) for a in arms)
-              + f" | {trail} |")
+        print(
+            f"| {t.removeprefix('mw/')} | {','.join(map(str, runs))} | "
+            + " | ".join(cell(row, a) for a in arms)
+            + f" | {trail} |"
+        )
     means = {f"{a}.{m}": table.mean[f"{a}.{m}"] for a in arms for m in METRICS}
-    print(f"| **mean of {len(table.rows)} tasks** ({sum(1 for s in seeds if s.arm == last)} runs) | | "
-          + " | ".join(cell(means, a) for a in arms) + " | |")
+    print(
+        f"| **mean of {len(table.rows)} tasks** ({sum(1 for s in seeds if s.arm == last)} runs) | | "
+        + " | ".join(cell(means, a) for a in arms)
+        + " | |"
+    )
     print()
     for m in METRICS:
         iqm = ", ".join(f"{a} {table.iqm[f'{a}.{m}']:.3g}" for a in arms)
-        better = ", ".join(f"> {a} {table.improvement[f'{a}.{m}']:.2f}" for a in arms if f"{a}.{m}" in table.improvement)
+        better = ", ".join(
+            f"> {a} {table.improvement[f'{a}.{m}']:.2f}" for a in arms if f"{a}.{m}" in table.improvement
+        )
         print(f"- {m}: IQM {iqm}" + (f"; P({DEFAULT_ARM} {better})" if better else ""))
     for a in (a for a in arms if a != DEFAULT_ARM and f"{a}.success_any" in table.improvement):
         x, _ = _run_matrix(seeds, DEFAULT_ARM, a, "success_any")
-        print(f"- P({DEFAULT_ARM} > {a}) counts {x.shape[0]} seed(s) × {x.shape[1]} task(s): the seeds both arms scored on "
-              "every task tabled")
+        print(
+            f"- P({DEFAULT_ARM} > {a}) counts {x.shape[0]} seed(s) × {x.shape[1]} task(s): the seeds both arms scored "
+            "on "
+            "every task tabled"
+        )
     if args.write:
         args.write.parent.mkdir(parents=True, exist_ok=True)
         with open(args.write, "w", newline="") as fh:
@@ -118,8 +134,14 @@ def main() -> None:
             w.writerow(["task", "seed"] + [f"{a}.{m}" for a in arms for m in METRICS])
             for t in tasks:
                 for k in sorted({s.seed for s in seeds if s.task == t}):
-                    w.writerow([t, k] + [("" if (t, k, a) not in index else getattr(index[(t, k, a)], m))
-                                         for a in arms for m in METRICS])
+                    w.writerow(
+                        [t, k]
+                        + [
+                            ("" if (t, k, a) not in index else getattr(index[(t, k, a)], m))
+                            for a in arms
+                            for m in METRICS
+                        ]
+                    )
         print(f"\nwrote {args.write}")
 
 

@@ -24,9 +24,15 @@ import tempfile
 import time
 from pathlib import Path
 
-GRID = {"tasks": ["mw/reach-v3", "mw/push-v3"], "seeds": [0, 1], "stages": ["collect", "pretrain", "finetune"],
-        "preset": "tiny", "collect": {"episodes": 20}, "pretrain": {"steps": 1000},
-        "finetune": {"steps": 2000, "eval_every": 2000, "eval_episodes": 2, "checkpoint_every": 2000}}
+GRID = {
+    "tasks": ["mw/reach-v3", "mw/push-v3"],
+    "seeds": [0, 1],
+    "stages": ["collect", "pretrain", "finetune"],
+    "preset": "tiny",
+    "collect": {"episodes": 20},
+    "pretrain": {"steps": 1000},
+    "finetune": {"steps": 2000, "eval_every": 2000, "eval_episodes": 2, "checkpoint_every": 2000},
+}
 
 
 def side(mode: str, out: Path) -> dict:
@@ -50,7 +56,12 @@ def side(mode: str, out: Path) -> dict:
         def empty(x):
             return x
 
-        opts = {"num_cpus": 1, "max_retries": 2, "retry_exceptions": True, "runtime_env": {"env_vars": {"OMP_NUM_THREADS": "1"}}}
+        opts = {
+            "num_cpus": 1,
+            "max_retries": 2,
+            "retry_exceptions": True,
+            "runtime_env": {"env_vars": {"OMP_NUM_THREADS": "1"}},
+        }
         ray.get([empty.options(**opts).remote(i) for i in range(20)])  # warm
         t = time.perf_counter()
         for i in range(50):
@@ -64,8 +75,9 @@ def side(mode: str, out: Path) -> dict:
     bad = [(j.job.key, j.state, j.error) for j in run.jobs if j.state != "done"]
     if bad:
         raise SystemExit(f"jobs did not finish: {bad}")
-    result.update(wall_s=time.perf_counter() - t0, jobs=len(run.jobs),
-                  job_s={j.job.key: j.record["seconds"] for j in run.jobs})
+    result.update(
+        wall_s=time.perf_counter() - t0, jobs=len(run.jobs), job_s={j.job.key: j.record["seconds"] for j in run.jobs}
+    )
     return result
 
 
@@ -74,8 +86,12 @@ def main() -> None:
     parser.add_argument("--side", choices=["ray", "seq"], help=argparse.SUPPRESS)  # one side, in a child process
     parser.add_argument("--out", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--json", default=None, help="also write the numbers to this JSON file")
-    parser.add_argument("--ray-niceness", dest="niceness_0", action="store_false",
-                        help="keep Ray's own worker niceness (15) instead of 0, the sequential side's")
+    parser.add_argument(
+        "--ray-niceness",
+        dest="niceness_0",
+        action="store_false",
+        help="keep Ray's own worker niceness (15) instead of 0, the sequential side's",
+    )
     args = parser.parse_args()
     os.environ["OMP_NUM_THREADS"] = "1"
     if args.side:
@@ -90,8 +106,12 @@ def main() -> None:
             # Ray starts its workers at nice 15 (its `worker_niceness`); at 0 here, so that both sides compete for
             # the cores at the same priority as everything else on the machine.
             env = {**os.environ, "OMP_NUM_THREADS": "1", **({"RAY_worker_niceness": "0"} if args.niceness_0 else {})}
-            proc = subprocess.run([sys.executable, __file__, "--side", name, "--out", str(root / name)], capture_output=True,
-                                  text=True, env=env)
+            proc = subprocess.run(
+                [sys.executable, __file__, "--side", name, "--out", str(root / name)],
+                capture_output=True,
+                text=True,
+                env=env,
+            )
             if proc.returncode != 0:
                 raise SystemExit(f"{name} failed:\n{proc.stderr[-2000:]}")
             sides[name] = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -103,20 +123,34 @@ def main() -> None:
     busy = sum(ray_["job_s"].values())
     overhead_ms = (ray_["process_s"] - seq["process_s"] / 2) / jobs * 1000
     speedup = seq["process_s"] / ray_["process_s"]
-    print(f"grid: {len(GRID['tasks'])} tasks × {len(GRID['seeds'])} seeds × {'+'.join(GRID['stages'])} = {jobs} jobs, "
-          f"preset tiny; 1-min load average before: {load:.2f} on {os.cpu_count()} CPUs; Ray workers at nice "
-          f"{0 if args.niceness_0 else 15}")
+    print(
+        f"grid: {len(GRID['tasks'])} tasks × {len(GRID['seeds'])} seeds × {'+'.join(GRID['stages'])} = {jobs} jobs, "
+        f"preset tiny; 1-min load average before: {load:.2f} on {os.cpu_count()} CPUs; Ray workers at nice "
+        f"{0 if args.niceness_0 else 15}"
+    )
     print(f"{'':34}{'sequential, 1 process':>24}{'Ray, 2 workers':>18}")
     print(f"{'wall clock (process, s)':34}{seq['process_s']:>24.1f}{ray_['process_s']:>18.1f}")
     print(f"{'the grid alone (s)':34}{seq['grid_s']:>24.1f}{ray_['grid_s']:>18.1f}")
     print(f"{'jobs own seconds (sum)':34}{sum(seq['job_s'].values()):>24.1f}{busy:>18.1f}")
-    print(f"speed-up: {speedup:.2f}× (the grid alone, Ray started: {seq['grid_s'] / ray_['grid_s']:.2f}×)   Ray start-up {ray_['ray_init_s']:.1f} s; overhead per job {overhead_ms:.0f} ms "
-          f"(Ray's wall − sequential/2, over {jobs} jobs); an empty Ray task's round trip {ray_['empty_task_ms']:.1f} ms")
+    print(
+        f"speed-up: {speedup:.2f}× (the grid alone, Ray started: {seq['grid_s'] / ray_['grid_s']:.2f}×)   Ray start-up "
+        f"{ray_['ray_init_s']:.1f} s; overhead per job {overhead_ms:.0f} ms "
+        f"(Ray's wall − sequential/2, over {jobs} jobs); an empty Ray task's round trip {ray_['empty_task_ms']:.1f} ms"
+    )
     if args.json:
-        Path(args.json).write_text(json.dumps({"grid": GRID, "load_before": load, "speedup": speedup,
-                                               "ray_worker_niceness": 0 if args.niceness_0 else 15,
-                                               "overhead_per_job_ms": overhead_ms, **{f"{k}_side": v for k, v in sides.items()}},
-                                              indent=1))
+        Path(args.json).write_text(
+            json.dumps(
+                {
+                    "grid": GRID,
+                    "load_before": load,
+                    "speedup": speedup,
+                    "ray_worker_niceness": 0 if args.niceness_0 else 15,
+                    "overhead_per_job_ms": overhead_ms,
+                    **{f"{k}_side": v for k, v in sides.items()},
+                },
+                indent=1,
+            )
+        )
 
 
 if __name__ == "__main__":

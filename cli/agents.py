@@ -8,8 +8,10 @@ import typer
 
 from .common import console, user_errors
 
-app = typer.Typer(help="Share trained agents: push a run's checkpoint with a model card; hf://USER/NAME works as --checkpoint.",
-                  no_args_is_help=True)
+app = typer.Typer(
+    help="Share trained agents: push a run's checkpoint with a model card; hf://USER/NAME works as --checkpoint.",
+    no_args_is_help=True,
+)
 
 
 @app.command("push")
@@ -17,8 +19,12 @@ app = typer.Typer(help="Share trained agents: push a run's checkpoint with a mod
 def push_command(
     run: Path = typer.Argument(..., help="A run folder (its last checkpoint) or a checkpoint folder."),
     repo_id: str = typer.Argument(..., help="USER/NAME of the Hub model repository (created if missing)."),
-    evaluation: Path = typer.Option(None, "--eval", help="An evaluate run folder (its eval_info.json) that scored this "
-                                    "checkpoint: its results go into the card and the upload."),
+    evaluation: Path = typer.Option(
+        None,
+        "--eval",
+        help="An evaluate run folder (its eval_info.json) that scored this "
+        "checkpoint: its results go into the card and the upload.",
+    ),
     private: bool = typer.Option(False, "--private", help="Create the repository as private."),
 ) -> None:
     """Upload a trained agent to the Hugging Face Hub: weights, optimiser state, state.json, config.yaml, a model card
@@ -33,8 +39,11 @@ def push_command(
 
     result = push_agent(run, repo_id, private=private, evaluation=evaluation)
     removed = f", {len(result.deleted)} stale removed" if result.deleted else ""
-    console.print(f"pushed {len(result.files)} files to {result.url} (commit {result.commit[:10]}{removed}); "
-                  f"use it as --checkpoint hf://{repo_id}", highlight=False)
+    console.print(
+        f"pushed {len(result.files)} files to {result.url} (commit {result.commit[:10]}{removed}); "
+        f"use it as --checkpoint hf://{repo_id}",
+        highlight=False,
+    )
 
 
 @app.command("pull")

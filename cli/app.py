@@ -13,7 +13,8 @@ from .pretrain import pretrain_command
 
 app = typer.Typer(
     name="dcwm",
-    help="Discrete Codebook World Models: collect data, pretrain, fine-tune, evaluate, share datasets and agents, sweep grids on Ray.",
+    help="Discrete Codebook World Models: collect data, pretrain, fine-tune, evaluate, share datasets and agents, "
+    "sweep grids on Ray.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_show_locals=False,
@@ -29,7 +30,8 @@ app.add_typer(sweep.app, name="sweep")
 
 
 def main() -> None:
-    """The `dcwm` entry point: nothing escapes as a traceback (exit codes: docs/guide/dataset-format.md, "Exit codes")."""
+    """The `dcwm` entry point: nothing escapes as a traceback (exit codes: docs/guide/dataset-format.md, "Exit
+    codes")."""
     from dcwm_pipeline.runtime import keep_freed_memory
 
     from .common import guarded

@@ -35,14 +35,24 @@ def collect_command(given: dict[str, Any]) -> None:
     """
     config = CollectConfig(**given)
     if config.seed + config.episodes - 1 > SEED_MAX:
-        raise DcwmError(f"--seed {config.seed} + --episodes {config.episodes} passes the last seed {SEED_MAX} (episode i uses SEED+i)")
+        raise DcwmError(
+            f"--seed {config.seed} + --episodes {config.episodes} passes the last seed {SEED_MAX} (episode i uses "
+            "SEED+i)"
+        )
     out = Path(config.out)
     check_out_folder(out)
     note_output(out)
     progress = Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]:>6.0f} steps/s"),
-        TextColumn("success {task.fields[success]:>5.1%}"), TimeElapsedColumn(), TimeRemainingColumn(),
-        console=console, disable=not console.is_terminal, transient=False,
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]:>6.0f} steps/s"),
+        TextColumn("success {task.fields[success]:>5.1%}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        disable=not console.is_terminal,
+        transient=False,
     )
     stats = {"steps": 0, "success": 0}
     start = time.perf_counter()

@@ -1,6 +1,7 @@
 """What every command shares: consoles, the one-line error convention and exit codes, small formatting helpers.
 
-Exit codes (docs/guide/dataset-format.md, "Exit codes"): 0 success; 1 `validate` found problems in the data (`doctor`: a check
+Exit codes (docs/guide/dataset-format.md, "Exit codes"): 0 success; 1 `validate` found problems in the data (`doctor`: a
+check
 failed); 2 a user error — a bad flag value, a bad file, a full disk, a read-only folder; 3 an internal error (a
 bug), reported in one line that names a log file holding the traceback; 130 interrupted.
 """
@@ -61,8 +62,10 @@ def traceback_log(exc: BaseException) -> str:
     text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
     header = f"dcwm {' '.join(sys.argv[1:])}\n{datetime.now().isoformat()}\n\n"
     name = f"{datetime.now():%Y%m%d-%H%M%S}-{os.getpid()}.log"
-    roots = [Path(os.environ.get("DCWM_CACHE") or Path.home() / ".cache" / "dcwm") / "errors",
-             Path(tempfile.gettempdir()) / "dcwm-errors"]
+    roots = [
+        Path(os.environ.get("DCWM_CACHE") or Path.home() / ".cache" / "dcwm") / "errors",
+        Path(tempfile.gettempdir()) / "dcwm-errors",
+    ]
     for root in roots:
         try:
             root.mkdir(parents=True, exist_ok=True)
@@ -115,8 +118,10 @@ def user_errors(func: F) -> F:
 def _is_cli_exit(exc: BaseException) -> bool:
     """typer/click's own ways out (an exit code, a usage error they print themselves): Typer vendors click, so its
     classes are not click's."""
-    return isinstance(exc, typer.Exit | typer.Abort | SystemExit | click.exceptions.Exit | click.exceptions.Abort
-                      | click.ClickException) or type(exc).__module__.startswith(("typer.", "click."))
+    return isinstance(
+        exc,
+        typer.Exit | typer.Abort | SystemExit | click.exceptions.Exit | click.exceptions.Abort | click.ClickException,
+    ) or type(exc).__module__.startswith(("typer.", "click."))
 
 
 def guarded(app: Callable[[], Any]) -> None:

@@ -15,9 +15,13 @@ from dcwm_pipeline.data.summary import dataset_size, summarize, validate
 
 from .common import check_out_folder, console, err_console, human_bytes, note_output, split_list, user_errors
 
-app = typer.Typer(help="Inspect, validate, convert, merge and share datasets (HDF5, MCAP, LeRobot v3, hf://USER/NAME).",
-                  no_args_is_help=True)
-DATASET_HELP = "A dataset: an .hdf5 or .mcap file, a LeRobot v3.0 or Minari folder, or hf://USER/NAME[@REVISION] on the Hub."
+app = typer.Typer(
+    help="Inspect, validate, convert, merge and share datasets (HDF5, MCAP, LeRobot v3, hf://USER/NAME).",
+    no_args_is_help=True,
+)
+DATASET_HELP = (
+    "A dataset: an .hdf5 or .mcap file, a LeRobot v3.0 or Minari folder, or hf://USER/NAME[@REVISION] on the Hub."
+)
 
 
 @app.command("inspect")
@@ -27,7 +31,8 @@ def inspect_command(
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     recover: bool = typer.Option(False, "--recover", help="Show the intact episodes of a file cut inside a record."),
 ) -> None:
-    """Episodes, steps, success rate, returns, shapes and metadata of a dataset; of a model log (`evaluate --log-model`),
+    """Episodes, steps, success rate, returns, shapes and metadata of a dataset; of a model log (`evaluate
+    --log-model`),
     also what the model predicted against what happened (surprise, next-code accuracy, reward error).
 
     It runs validate's checks but reads no image frame (sizes come from headers;
@@ -49,30 +54,55 @@ def inspect_command(
     md = s.metadata
     rows = [
         ("format", f"{s.format} ({human_bytes(s.size_bytes)})"),
-        ("status", ("complete" if s.complete else f"[yellow]interrupted[/]: {s.note}")
-         + ("" if s.valid else f"; [red]invalid[/]: {len(s.problems)} problems")),
-        ("environment", f"{md['env_id']} (action repeat {md['action_repeat']}, {md['control_freq']:g} Hz, ≤ {md['max_episode_steps']} steps)"),
+        (
+            "status",
+            ("complete" if s.complete else f"[yellow]interrupted[/]: {s.note}")
+            + ("" if s.valid else f"; [red]invalid[/]: {len(s.problems)} problems"),
+        ),
+        (
+            "environment",
+            f"{md['env_id']} (action repeat {md['action_repeat']}, {md['control_freq']:g} Hz, ≤ "
+            f"{md['max_episode_steps']} steps)",
+        ),
         ("policy", ", ".join(f"{k}={v}" for k, v in md["policy"].items())),
         ("episodes", str(s.episodes)),
         ("steps", f"{s.steps} (episode length {s.length_min}–{s.length_max})"),
         ("success", f"any {s.success_any:.1%}, final {s.success_final:.1%}" if md.get("has_success", True) else "n/a"),
-        ("return", f"{s.return_mean:.2f} ± {s.return_std:.2f}"
-                   + (f" ({s.nonfinite_returns} episode(s) with non-finite rewards left out)" if s.nonfinite_returns else "")),
-        ("observations", f"float32 {[ 'T+1', *s.observation_shape]}"),
+        (
+            "return",
+            f"{s.return_mean:.2f} ± {s.return_std:.2f}"
+            + (f" ({s.nonfinite_returns} episode(s) with non-finite rewards left out)" if s.nonfinite_returns else ""),
+        ),
+        ("observations", f"float32 {['T+1', *s.observation_shape]}"),
         ("actions", f"float32 {['T', *s.action_shape]} in [-1, 1]"),
     ]
     rows += [(f"images/{cam}", f"uint8 {['T+1', *shape]}") for cam, shape in s.image_shapes.items()]
     rows += [("seed", str(md.get("seed"))), ("dcwm", f"{md['dcwm_version']} (schema {md['schema_version']})")]
     if model:
-        rows += [("model: surprise", f"{model['surprise_mean']:.3f} nats per code position (mean)"),
-                 ("model: next code", f"accuracy {model['next_code_acc']:.1%} one step, {_num(model['horizon_code_acc'], '.1%')} "
-                                      f"{model['horizon']} steps ahead; codebook usage {model['codebook_usage']:.1%}"),
-                 ("model: reward", f"MAE {model['reward_mae']:.3f}, corr(predicted, real) {_num(model['reward_corr'])}, "
-                                   f"moves against the real one at {_num(model['reward_opposite_moves'], '.0%')} of its changes"),
-                 ("model: value", f"corr(Q of the action, real return-to-go) {_num(model['value_corr'])}")]
+        rows += [
+            ("model: surprise", f"{model['surprise_mean']:.3f} nats per code position (mean)"),
+            (
+                "model: next code",
+                f"accuracy {model['next_code_acc']:.1%} one step, {_num(model['horizon_code_acc'], '.1%')} "
+                f"{model['horizon']} steps ahead; codebook usage {model['codebook_usage']:.1%}",
+            ),
+            (
+                "model: reward",
+                f"MAE {model['reward_mae']:.3f}, corr(predicted, real) {_num(model['reward_corr'])}, "
+                f"moves against the real one at {_num(model['reward_opposite_moves'], '.0%')} of its changes",
+            ),
+            ("model: value", f"corr(Q of the action, real return-to-go) {_num(model['value_corr'])}"),
+        ]
         if "elite_std_mean" in model:
-            rows.append(("model: planner", f"elite spread {model['elite_std_mean']:.3f}"
-                         + (f", |chosen − prior| {model['chosen_minus_prior']:.3f}" if "chosen_minus_prior" in model else "")))
+            rows.append(
+                (
+                    "model: planner",
+                    f"elite spread {model['elite_std_mean']:.3f}"
+                    + (
+                        f", |chosen − prior| {model['chosen_minus_prior']:.3f}" if "chosen_minus_prior" in model else ""
+                    ),
+                )
+            )
     for field, value in rows:
         table.add_row(field, value)
     console.print(table)
@@ -84,8 +114,12 @@ def _invalid_exit(problems: list[str], path: str) -> None:
     if not problems:
         return
     more = f" (first: {problems[0]})" if len(problems) > 1 else f": {problems[0]}"
-    err_console.print(f"[red]invalid:[/] {len(problems)} problem{'s' if len(problems) > 1 else ''}{more}; "
-                      f"dcwm datasets validate {path} lists them", highlight=False, soft_wrap=True)
+    err_console.print(
+        f"[red]invalid:[/] {len(problems)} problem{'s' if len(problems) > 1 else ''}{more}; "
+        f"dcwm datasets validate {path} lists them",
+        highlight=False,
+        soft_wrap=True,
+    )
     raise typer.Exit(1)
 
 
@@ -138,10 +172,18 @@ def _formats_help() -> str:
 def convert_command(
     src: str = typer.Argument(..., help=DATASET_HELP),
     to: str = typer.Option(..., "--to", help=f"Output format: {_formats_help()}."),
-    out: Path = typer.Option(..., "--out", "-o", help="Output file (.hdf5/.mcap) or folder (lerobot; minari: <name>-v<version>)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output (only once the new one is complete)."),
-    force: bool = typer.Option(False, "--force", help="Convert episodes that validate calls invalid (e.g. longer than "
-                               "max_episode_steps) as far as the output format holds them; the output is as invalid."),
+    out: Path = typer.Option(
+        ..., "--out", "-o", help="Output file (.hdf5/.mcap) or folder (lerobot; minari: <name>-v<version>)."
+    ),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Replace an existing output (only once the new one is complete)."
+    ),
+    force: bool = typer.Option(
+        False,
+        "--force",
+        help="Convert episodes that validate calls invalid (e.g. longer than "
+        "max_episode_steps) as far as the output format holds them; the output is as invalid.",
+    ),
 ) -> None:
     """Convert a dataset to another format, losslessly (arrays, images, metadata, config, per-episode info).
 
@@ -149,44 +191,62 @@ def convert_command(
     conversion (exit 2, no output is left) unless --force. Frames of another
     size than the metadata's are refused even then, before decoding.
 
-    Example: dcwm datasets convert datasets/reach/reach-v3_scripted.hdf5 --to lerobot --out datasets/reach/reach-v3.lerobot
+    Example: dcwm datasets convert datasets/reach/reach-v3_scripted.hdf5 --to lerobot --out
+    datasets/reach/reach-v3.lerobot
     """
     from dcwm_pipeline.data.convert import convert_dataset
 
     note_output(out)
     result = convert_dataset(src, to, out, overwrite=overwrite, force=force)
-    console.print(f"converted {result.episodes} episodes ({result.steps} steps) to {result.format} in {result.seconds:.1f} s: "
-                  f"{result.path} ({human_bytes(dataset_size(result.path))})", highlight=False)
+    console.print(
+        f"converted {result.episodes} episodes ({result.steps} steps) to {result.format} in {result.seconds:.1f} s: "
+        f"{result.path} ({human_bytes(dataset_size(result.path))})",
+        highlight=False,
+    )
 
 
 @app.command("merge")
 @user_errors
 def merge_command(
     sources: list[str] = typer.Argument(..., help="Two or more datasets of the same environment and protocol."),
-    out: Path = typer.Option(..., "--out", "-o", help="Output file (.hdf5/.mcap) or folder (lerobot; minari: <name>-v<version>)."),
-    to: str = typer.Option(None, "--to", help=f"Output format: {_formats_help()} (default: named by --out's suffix, else the first source's)."),
+    out: Path = typer.Option(
+        ..., "--out", "-o", help="Output file (.hdf5/.mcap) or folder (lerobot; minari: <name>-v<version>)."
+    ),
+    to: str = typer.Option(
+        None,
+        "--to",
+        help=f"Output format: {_formats_help()} (default: named by --out's suffix, else the first source's).",
+    ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
-    force: bool = typer.Option(False, "--force", help="Merge episodes that validate calls invalid; the output is as invalid."),
+    force: bool = typer.Option(
+        False, "--force", help="Merge episodes that validate calls invalid; the output is as invalid."
+    ),
 ) -> None:
     """Merge datasets into one: every episode of every source, in order (policies may differ).
 
     Each episode is checked as validate checks it: one with problems stops the
     merge (exit 2, no output is left) unless --force.
 
-    Example: dcwm datasets merge datasets/reach/reach-v3_scripted.hdf5 datasets/reach/reach-v3_random.hdf5 --out datasets/reach/mixed.hdf5
+    Example: dcwm datasets merge datasets/reach/reach-v3_scripted.hdf5 datasets/reach/reach-v3_random.hdf5 --out
+    datasets/reach/mixed.hdf5
     """
     from dcwm_pipeline.data.merge import merge_datasets
 
     result = merge_datasets(sources, out, to, overwrite=overwrite, force=force)
-    console.print(f"merged {len(sources)} datasets: {result.episodes} episodes ({result.steps} steps) → {result.path} "
-                  f"({result.format}, {human_bytes(dataset_size(result.path))})", highlight=False)
+    console.print(
+        f"merged {len(sources)} datasets: {result.episodes} episodes ({result.steps} steps) → {result.path} "
+        f"({result.format}, {human_bytes(dataset_size(result.path))})",
+        highlight=False,
+    )
 
 
 @app.command("stats")
 @user_errors
 def stats_command(
     path: str = typer.Argument(..., help=DATASET_HELP),
-    out: Path = typer.Option(None, "--out", "-o", help="Folder for the PNG histograms (default <dataset>_stats next to it)."),
+    out: Path = typer.Option(
+        None, "--out", "-o", help="Folder for the PNG histograms (default <dataset>_stats next to it)."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the statistics as JSON."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing histogram files."),
 ) -> None:
@@ -216,8 +276,10 @@ def stats_command(
     if as_json:
         print(json.dumps({**stats.to_dict(), "plots": [str(p) for p in plots]}, indent=2))
         return
-    table = Table(title=f"{path}: {len(stats.lengths)} episodes, {sum(stats.lengths)} steps "
-                        "(mean/std averaged over dimensions; --json for each)")
+    table = Table(
+        title=f"{path}: {len(stats.lengths)} episodes, {sum(stats.lengths)} steps "
+        "(mean/std averaged over dimensions; --json for each)"
+    )
     for column in ("feature", "dims", "mean", "std", "min", "max"):
         table.add_column(column, justify="left" if column == "feature" else "right")
     for name, f in stats.features.items():
@@ -227,12 +289,20 @@ def stats_command(
         if dims == 1:
             cells = [f"{f[k][0]:.4g}" for k in ("mean", "std", "min", "max")]
         else:  # one line per feature: mean and std averaged over dimensions, min and max over all; --json has each
-            cells = [f"{np.mean(f['mean']):.4g}", f"{np.mean(f['std']):.4g}", f"{np.min(f['min']):.4g}", f"{np.max(f['max']):.4g}"]
+            cells = [
+                f"{np.mean(f['mean']):.4g}",
+                f"{np.mean(f['std']):.4g}",
+                f"{np.min(f['min']):.4g}",
+                f"{np.max(f['max']):.4g}",
+            ]
         table.add_row(name, str(dims), *cells)
     console.print(table)
     s_any = np.mean(stats.success_any) if stats.success_any else 0.0
-    console.print(f"episode length {min(stats.lengths)}–{max(stats.lengths)}, success_any {s_any:.1%}; "
-                  f"histograms: {', '.join(str(p) for p in plots)}", highlight=False)
+    console.print(
+        f"episode length {min(stats.lengths)}–{max(stats.lengths)}, success_any {s_any:.1%}; "
+        f"histograms: {', '.join(str(p) for p in plots)}",
+        highlight=False,
+    )
 
 
 @app.command("push")
@@ -241,9 +311,13 @@ def push_command(
     path: str = typer.Argument(..., help="A local dataset (HDF5/MCAP is converted to LeRobot v3.0 for the upload)."),
     repo_id: str = typer.Option(..., "--repo-id", help="USER/NAME of the Hub dataset repository (created if missing)."),
     private: bool = typer.Option(False, "--private", help="Create the repository as private."),
-    include: str = typer.Option(None, "--include", help="Also upload these formats under dcwm/: hdf5, mcap (comma-separated)."),
+    include: str = typer.Option(
+        None, "--include", help="Also upload these formats under dcwm/: hdf5, mcap (comma-separated)."
+    ),
     license: str = typer.Option(None, "--license", help=f"License named in the dataset card (default: {LICENSE})."),
-    force: bool = typer.Option(False, "--force", help="Push episodes that validate calls invalid; the shared dataset is as invalid."),
+    force: bool = typer.Option(
+        False, "--force", help="Push episodes that validate calls invalid; the shared dataset is as invalid."
+    ),
 ) -> None:
     """Upload a dataset to the Hugging Face Hub: LeRobot v3.0 layout + dataset card, tagged v3.0.
 
@@ -257,8 +331,10 @@ def push_command(
     from dcwm_pipeline.data.hub_push import push
 
     result = push(path, repo_id, private=private, include=split_list(include), license=license, force=force)
-    console.print(f"pushed {len(result.files)} files to {result.url} (commit {result.commit[:10]}, tag {result.tag})",
-                  highlight=False)
+    console.print(
+        f"pushed {len(result.files)} files to {result.url} (commit {result.commit[:10]}, tag {result.tag})",
+        highlight=False,
+    )
 
 
 @app.command("pull")
@@ -267,7 +343,9 @@ def pull_command(
     repo_id: str = typer.Argument(..., help="USER/NAME of a Hub dataset (hf://USER/NAME also accepted)."),
     out: Path = typer.Option(..., "--out", "-o", help="Folder to download into."),
     revision: str = typer.Option(None, "--revision", help="Branch, tag (e.g. v3.0) or commit; default main."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing folder (only once the download is complete)."),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Replace an existing folder (only once the download is complete)."
+    ),
 ) -> None:
     """Download a dataset from the Hugging Face Hub and check that it is a LeRobot v3.0 dataset.
 
@@ -280,5 +358,9 @@ def pull_command(
         revision = revision or at
     result = pull(repo_id, out, revision=revision, overwrite=overwrite)
     if not result.version_tag:
-        err_console.print(f"[yellow]warning:[/] {repo_id} has no v3.0 tag (LeRobot looks datasets up by it)", highlight=False)
-    console.print(f"pulled {result.repo_id}@{result.revision}: {result.files} files into {result.path}", highlight=False)
+        err_console.print(
+            f"[yellow]warning:[/] {repo_id} has no v3.0 tag (LeRobot looks datasets up by it)", highlight=False
+        )
+    console.print(
+        f"pulled {result.repo_id}@{result.revision}: {result.files} files into {result.path}", highlight=False
+    )

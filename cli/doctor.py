@@ -11,7 +11,20 @@ from rich.table import Table
 
 from .common import console, user_errors
 
-PACKAGES = ("dcwm", "torch", "lerobot", "mujoco", "metaworld", "dm-control", "gymnasium", "numpy", "h5py", "mcap", "minari", "typer")
+PACKAGES = (
+    "dcwm",
+    "torch",
+    "lerobot",
+    "mujoco",
+    "metaworld",
+    "dm-control",
+    "gymnasium",
+    "numpy",
+    "h5py",
+    "mcap",
+    "minari",
+    "typer",
+)
 
 
 @user_errors
@@ -82,7 +95,11 @@ def doctor_command(tasks: bool = typer.Option(False, "--tasks", help="Also list 
     def device() -> str:
         import torch
 
-        return f"cuda ({torch.cuda.get_device_name(0)})" if torch.cuda.is_available() else "cpu (no CUDA device; the CPU is used)"
+        return (
+            f"cuda ({torch.cuda.get_device_name(0)})"
+            if torch.cuda.is_available()
+            else "cpu (no CUDA device; the CPU is used)"
+        )
 
     run("MetaWorld steps", step_mw)
     run("DMControl steps", step_dmc)

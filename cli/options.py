@@ -102,13 +102,21 @@ def settings_command(cls: type, command: str) -> Callable[[Callable[[dict[str, A
         for f in fields:
             flag: Flag = f.metadata["flag"]
             kind = CLI_TYPES.get(flag.kind) or _value_type(hints[f.name])
-            option = typer.Option(... if flag.required else None, *flag_names(f), help=help_text(cls, f), hidden=flag.hidden)
+            option = typer.Option(
+                ... if flag.required else None, *flag_names(f), help=help_text(cls, f), hidden=flag.hidden
+            )
             params.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=option, annotation=kind))
             annotations[f.name] = kind
         for flag in wrong:
             name = f"wrong_{flag.lstrip('-')}"
-            params.append(inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=list[str],
-                                            default=typer.Option(None, flag, hidden=True, help=WRONG_CHANNEL)))
+            params.append(
+                inspect.Parameter(
+                    name,
+                    inspect.Parameter.KEYWORD_ONLY,
+                    annotation=list[str],
+                    default=typer.Option(None, flag, hidden=True, help=WRONG_CHANNEL),
+                )
+            )
             annotations[name] = list[str]
 
         def run(**options: Any) -> Any:

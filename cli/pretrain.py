@@ -35,31 +35,52 @@ def pretrain_command(given: dict[str, Any]) -> None:
     note_output(given.get("out"))
     cfg = pretrain_config(**given)
     progress = Progress(
-        TextColumn("[bold]pretrain"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-        TimeElapsedColumn(), TimeRemainingColumn(), console=console, disable=not console.is_terminal,
+        TextColumn("[bold]pretrain"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        disable=not console.is_terminal,
     )
     with progress:
         bar = progress.add_task("pretrain", total=None, info="")
 
         def on_step(step: int, total: int, metrics: dict[str, float]) -> None:
-            info = f"CE {metrics.get('consistency_loss', float('nan')):.3f} acc {metrics.get('next_code_acc', float('nan')):.2f}"
+            ce, acc = metrics.get("consistency_loss", float("nan")), metrics.get("next_code_acc", float("nan"))
+            info = f"CE {ce:.3f} acc {acc:.2f}"
             progress.update(bar, completed=step, total=total, info=info)
 
         result = pretrain(cfg, on_step)
     if result.complete:
-        console.print(f"{result.run_dir} has done its {result.step} updates already: nothing to train "
-                      f"(give a larger --steps to train on)", highlight=False)
+        console.print(
+            f"{result.run_dir} has done its {result.step} updates already: nothing to train "
+            f"(give a larger --steps to train on)",
+            highlight=False,
+        )
         return
     m = result.metrics
     prior = f" + {result.prior_steps} policy-only updates" if result.prior_steps else ""
     tasks = f" on {len(result.tasks)} tasks" if result.tasks else ""
-    scores = [f"{label} {m[key]:{fmt}}" for label, key, fmt in (("held-out next-code accuracy", "heldout_next_code_acc", ".3f"),
-              ("reward MAE", "heldout_reward_mae", ".3f"), ("Q", "q_mean", ".1f")) if math.isfinite(m.get(key, math.nan))]
+    scores = [
+        f"{label} {m[key]:{fmt}}"
+        for label, key, fmt in (
+            ("held-out next-code accuracy", "heldout_next_code_acc", ".3f"),
+            ("reward MAE", "heldout_reward_mae", ".3f"),
+            ("Q", "q_mean", ".1f"),
+        )
+        if math.isfinite(m.get(key, math.nan))
+    ]
     console.print(
-        f"pretrained {result.step} updates{prior} ({cfg.recipe} recipe){tasks} in {result.seconds:.0f} s → {result.run_dir}/checkpoints/last\n"
+        f"pretrained {result.step} updates{prior} ({cfg.recipe} recipe){tasks} in {result.seconds:.0f} s → "
+        f"{result.run_dir}/checkpoints/last\n"
         f"{', '.join(scores) + '; ' if scores else ''}metrics in {result.run_dir}/metrics.csv",
         highlight=False,
     )
     for task, h in (result.heldout_per_task or {}).items():
-        console.print(f"  {task}: held-out next-code accuracy {h['heldout_next_code_acc']:.3f}, reward MAE "
-                      f"{h['heldout_reward_mae']:.3f}", highlight=False)
+        console.print(
+            f"  {task}: held-out next-code accuracy {h['heldout_next_code_acc']:.3f}, reward MAE "
+            f"{h['heldout_reward_mae']:.3f}",
+            highlight=False,
+        )

@@ -51,8 +51,14 @@ def parse_channel(flag: str, pairs: list[str] | None, command: str) -> dict[str,
         right, kind = hit
         commands = CHANNELS[right][1]
         where = "" if command in commands else f" on {', '.join(commands[:-1])} or {commands[-1]}"
-        why = {"--set": " (a trained agent keeps the settings it was trained with; --plan changes how it plans)",
-               "--env": " (pretrain learns the protocol its datasets were collected with)"}.get(right, "") if where else ""
+        why = (
+            {
+                "--set": " (a trained agent keeps the settings it was trained with; --plan changes how it plans)",
+                "--env": " (pretrain learns the protocol its datasets were collected with)",
+            }.get(right, "")
+            if where
+            else ""
+        )
         if kind == "a planner setting" and right == "--set":
             why = " (while training, the planner is part of the agent)"
         raise DcwmError(f"{key} is {kind}: use {right} {key}={raw}{where}{why}")

@@ -60,8 +60,10 @@ def holder(lock: Path) -> str:
     """Who a lock file says holds it, in words: `dcwm finetune (pid 123 on host-a, since 2026-12-25 08:00:00 UTC)`."""
     try:
         info = json.loads(Path(lock).read_text())
-        return (f"dcwm {info.get('command', '?')} (pid {info.get('pid', '?')} on {info.get('host', '?')}, "
-                f"since {info.get('since', '?')})")
+        return (
+            f"dcwm {info.get('command', '?')} (pid {info.get('pid', '?')} on {info.get('host', '?')}, "
+            f"since {info.get('since', '?')})"
+        )
     except (OSError, ValueError):
         return "another process (it has not written its name yet)"
 
@@ -133,19 +135,28 @@ def _acquire(lock: Path, command: str, wait: bool, what: str | None) -> int | No
             if exc.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS):
                 if not _unguarded_warned:
                     _unguarded_warned.append(True)
-                    print(f"warning: {lock.parent} is on a filesystem without file locks; two dcwm commands on one "
-                          "folder there are not told apart", file=sys.stderr)
+                    print(
+                        f"warning: {lock.parent} is on a filesystem without file locks; two dcwm commands on one "
+                        "folder there are not told apart",
+                        file=sys.stderr,
+                    )
                 return None
             raise
         if not got:
             os.close(fd)
-            name = what or (str(lock.parent) if lock.name == FOLDER_CLAIM else str(lock.with_name(lock.name[1:-len(SUFFIX)])))
+            name = what or (
+                str(lock.parent) if lock.name == FOLDER_CLAIM else str(lock.with_name(lock.name[1 : -len(SUFFIX)]))
+            )
             raise ClaimedError(f"{name} is in use by {holder(lock)}; wait for it to finish, or give another --out")
         if _same_file(fd, lock):
             break
         os.close(fd)  # the holder we waited for removed the file: lock the one now there
-    record = {"command": command, "pid": os.getpid(), "host": socket.gethostname(),
-              "since": f"{datetime.now(UTC):%Y-%m-%d %H:%M:%S} UTC"}
+    record = {
+        "command": command,
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "since": f"{datetime.now(UTC):%Y-%m-%d %H:%M:%S} UTC",
+    }
     os.ftruncate(fd, 0)
     os.pwrite(fd, json.dumps(record).encode(), 0)
     return fd

@@ -46,7 +46,7 @@ def _policy(config: CollectConfig, spec: EnvSpec, trained: Any = None) -> Policy
         return make_policy(config.policy, spec, config.noise, config.epsilon, config.seed)
     from dcwm_pipeline.agent.policy import agent_policy
 
-    agent = agent_policy(trained, spec, config.planner, given=config.policy[len("agent:"):])
+    agent = agent_policy(trained, spec, config.planner, given=config.policy[len("agent:") :])
     return with_noise(agent, spec, config.noise, config.epsilon, config.seed)
 
 
@@ -60,21 +60,32 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
     if config.policy.startswith("agent:"):  # a fine-tuned agent acts in the protocol it was trained in, unless --env
         from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
 
-        trained = read_checkpoint_info(config.policy[len("agent:"):])  # read and checked once, passed down
+        trained = read_checkpoint_info(config.policy[len("agent:") :])  # read and checked once, passed down
     env_config = load_env_config(prefix, config.env, trained=trained.env if trained is not None else None)
     env = make_env(f"{prefix}/{task}", env_config)
     try:
         unknown = [c for c in config.cameras if c not in env.spec.cameras]
         if unknown:
-            raise DcwmError(f"unknown camera {unknown[0]!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}")
+            raise DcwmError(
+                f"unknown camera {unknown[0]!r} for {env.spec.env_id}; choose from {', '.join(env.spec.cameras)}"
+            )
         policy = _policy(config, env.spec, trained)
         spec = env.spec
         metadata = DatasetMetadata(
-            env_id=spec.env_id, suite=spec.suite, task=spec.task, obs_dim=spec.obs_dim, act_dim=spec.act_dim,
-            action_repeat=spec.action_repeat, control_freq=spec.control_freq, max_episode_steps=spec.episode_length,
-            has_success=spec.has_success, cameras=tuple(config.cameras),
+            env_id=spec.env_id,
+            suite=spec.suite,
+            task=spec.task,
+            obs_dim=spec.obs_dim,
+            act_dim=spec.act_dim,
+            action_repeat=spec.action_repeat,
+            control_freq=spec.control_freq,
+            max_episode_steps=spec.episode_length,
+            has_success=spec.has_success,
+            cameras=tuple(config.cameras),
             image_size=(config.image_size, config.image_size) if config.cameras else None,
-            policy=policy.describe(), env_config=to_dict(env_config), seed=config.seed,
+            policy=policy.describe(),
+            env_config=to_dict(env_config),
+            seed=config.seed,
         )
         config_text = yaml.safe_dump({"collect": to_dict(config), "env": to_dict(env_config)}, sort_keys=False)
         out = Path(config.out)

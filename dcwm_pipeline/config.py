@@ -36,7 +36,9 @@ def read_yaml(path: Path) -> dict[str, Any]:
     except FileNotFoundError:
         raise DcwmError(f"config file not found: {path}") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise DcwmError(f"cannot read config file {path}: {getattr(exc, 'strerror', None) or 'not UTF-8 text'}") from None
+        raise DcwmError(
+            f"cannot read config file {path}: {getattr(exc, 'strerror', None) or 'not UTF-8 text'}"
+        ) from None
     except yaml.YAMLError as exc:
         raise DcwmError(f"config file {path} is not valid YAML: {yaml_error(exc)}") from None
     if data is None:
@@ -115,10 +117,20 @@ class Flag:
     required: bool = False
 
 
-def setting(default: Any = dataclasses.MISSING, *, low: float | None = None, high: float = BIG, low_open: bool = False,
-            choices: tuple[str, ...] | None = None, factory: Callable[[], Any] | None = None, help: str | None = None,
-            names: tuple[str, ...] = (), kind: str = "value", hidden: bool = False,
-            required: bool = False) -> Any:
+def setting(
+    default: Any = dataclasses.MISSING,
+    *,
+    low: float | None = None,
+    high: float = BIG,
+    low_open: bool = False,
+    choices: tuple[str, ...] | None = None,
+    factory: Callable[[], Any] | None = None,
+    help: str | None = None,
+    names: tuple[str, ...] = (),
+    kind: str = "value",
+    hidden: bool = False,
+    required: bool = False,
+) -> Any:
     """A dataclass field with the values it may take: a number in [low, high] (low excluded with `low_open`) or one
     of `choices`. Far outside its range a value is a typo or hostile (`--seed -1`, a batch of 10¹⁰, a 10¹² latent).
     With `help`, it is also a command-line option (`Flag`: the other keywords after `help`)."""
@@ -152,8 +164,10 @@ def build(cls: type[T], values: dict[str, Any], others: Sequence[type] = ()) -> 
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(values) - names)
     if unknown:
-        raise DcwmError(f"unknown config key(s) {', '.join(unknown)} for {cls.__name__}{belongs_elsewhere(unknown, others)}; "
-                        f"known: {', '.join(sorted(names))}")
+        raise DcwmError(
+            f"unknown config key(s) {', '.join(unknown)} for {cls.__name__}{belongs_elsewhere(unknown, others)}; "
+            f"known: {', '.join(sorted(names))}"
+        )
     kwargs = {k: _coerce(v, hints[k], k) for k, v in values.items()}
     return check_values(cls(**kwargs))
 
@@ -184,7 +198,11 @@ def check_values(config: T) -> T:
             raise DcwmError(f"{label} must be a finite number, got {value}")
         if value < lo or value > hi or (lo_open and value == lo):
             high = hi if isinstance(hi, int) else format(hi, "g")
-            rule = (f"> {lo:g}" if lo_open else f"≥ {lo:g}") if hi == BIG else f"in {'(' if lo_open else '['}{lo:g}, {high}]"
+            rule = (
+                (f"> {lo:g}" if lo_open else f"≥ {lo:g}")
+                if hi == BIG
+                else f"in {'(' if lo_open else '['}{lo:g}, {high}]"
+            )
             raise DcwmError(f"{label} must be {rule}, got {value if isinstance(value, int) else format(value, 'g')}")
     return config
 
@@ -225,7 +243,9 @@ def config_file(kind: str, name: str) -> Path:
     known = sorted(p.stem for p in folder.glob("*.yaml"))  # only names listed here: `../../x` names nothing
     path = folder / f"{name}.yaml"
     if name not in known or not path.resolve().is_relative_to(folder.resolve()):
-        raise DcwmError(f"unknown {kind} {name!r}; choose from {', '.join(known)} (a name from configs/{folder.name}/, not a path)")
+        raise DcwmError(
+            f"unknown {kind} {name!r}; choose from {', '.join(known)} (a name from configs/{folder.name}/, not a path)"
+        )
     return path
 
 

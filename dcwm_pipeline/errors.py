@@ -62,8 +62,10 @@ def environment_problem(exc: BaseException, path: object = None) -> str | None:
             where = path
         at = f" ({where})" if where else ""
         if code in (E.ENOSPC, E.EDQUOT) or any(s in text for s in _DISK_FULL):
-            return f"disk full: no space left on device{' writing ' + str(where) if where else ''}; free some space and " \
-                   "run it again (finished episodes and checkpoints are kept)"
+            return (
+                f"disk full: no space left on device{' writing ' + str(where) if where else ''}; free some space and "
+                "run it again (finished episodes and checkpoints are kept)"
+            )
         if code == E.EROFS or any(s in text for s in _READ_ONLY):
             return f"read-only file system{at}: give an --out on a writable disk"
         if code in (E.EACCES, E.EPERM) or any(s in text for s in _DENIED):

@@ -17,8 +17,14 @@ from dcwm_pipeline.policies.base import Policy
 OnStep = Callable[[int, np.ndarray, np.ndarray, StepResult], None]  # (t, observation acted on, action, step result)
 
 
-def rollout(env: Env, policy: Policy, seed: int, cameras: Sequence[str] = (), image_size: int = 128,
-            on_step: OnStep | None = None) -> Episode:
+def rollout(
+    env: Env,
+    policy: Policy,
+    seed: int,
+    cameras: Sequence[str] = (),
+    image_size: int = 128,
+    on_step: OnStep | None = None,
+) -> Episode:
     """One seeded episode; arrays are preallocated so the loop costs little beyond env and policy. `on_step(t,
     observation, action, step)` after each env step (and its frames), before the next act."""
     return rollout_batch([env], policy, [seed], cameras, image_size, on_step)[0]
@@ -29,8 +35,14 @@ def batchable(policy: Policy) -> bool:
     return hasattr(policy, "reset_batch")
 
 
-def rollout_batch(envs: Sequence[Env], policy: Policy, seeds: Sequence[int], cameras: Sequence[str] = (),
-                  image_size: int = 128, on_step: OnStep | None = None) -> list[Episode]:
+def rollout_batch(
+    envs: Sequence[Env],
+    policy: Policy,
+    seeds: Sequence[int],
+    cameras: Sequence[str] = (),
+    image_size: int = 128,
+    on_step: OnStep | None = None,
+) -> list[Episode]:
     """Seeded episodes of several environments in lockstep, the policy acting on all their observations at once
     (one batched plan a step instead of one per environment). A policy with `reset_batch` gives each episode its own
     random stream, so each is the episode `rollout` gives alone; an environment that ends early waits, its rows
@@ -61,7 +73,11 @@ def rollout_batch(envs: Sequence[Env], policy: Policy, seeds: Sequence[int], cam
             step = env.step(act[e])
             obs[e, t + 1] = step.observation
             rewards[e, t], terminations[e, t], truncations[e, t], success[e, t] = (
-                step.reward, step.terminated, step.truncated, step.success)
+                step.reward,
+                step.terminated,
+                step.truncated,
+                step.success,
+            )
             for cam in cameras:
                 frames[e][cam][t + 1] = env.render(cam, image_size)
             if on_step is not None:
@@ -76,10 +92,18 @@ def rollout_batch(envs: Sequence[Env], policy: Policy, seeds: Sequence[int], cam
         n = int(length[e])
         if not (terminations[e, n - 1] or truncations[e, n - 1]):  # env length shorter than the spec said: mark the cut
             truncations[e, n - 1] = True
-        episodes.append(Episode(
-            observations=obs[e, : n + 1].copy(), actions=actions[e, :n].copy(), rewards=rewards[e, :n].copy(),
-            terminations=terminations[e, :n].copy(), truncations=truncations[e, :n].copy(), success=success[e, :n].copy(),
-            images={c: f[: n + 1] for c, f in frames[e].items()}, info={"seed": int(seeds[e]), **policy.describe()}))
+        episodes.append(
+            Episode(
+                observations=obs[e, : n + 1].copy(),
+                actions=actions[e, :n].copy(),
+                rewards=rewards[e, :n].copy(),
+                terminations=terminations[e, :n].copy(),
+                truncations=truncations[e, :n].copy(),
+                success=success[e, :n].copy(),
+                images={c: f[: n + 1] for c, f in frames[e].items()},
+                info={"seed": int(seeds[e]), **policy.describe()},
+            )
+        )
     return episodes
 
 
@@ -91,13 +115,20 @@ def batch_size_for(device: object) -> int:
     return 10 if str(device).startswith("cuda") else 4
 
 
-def rollout_seeds(pool: list[Env], make_env: Callable[[], Env], policy: Policy, seeds: Sequence[int], batch: int,
-                  cameras: Sequence[str] = (), image_size: int = 128) -> Iterator[Episode]:
+def rollout_seeds(
+    pool: list[Env],
+    make_env: Callable[[], Env],
+    policy: Policy,
+    seeds: Sequence[int],
+    batch: int,
+    cameras: Sequence[str] = (),
+    image_size: int = 128,
+) -> Iterator[Episode]:
     """The episodes of `seeds`, in order, `batch` at a time where the policy plans a batch. `pool` holds the
     environments (at least one), grown with `make_env()` when a batch needs more; the caller closes them."""
     k = max(1, min(batch, len(seeds))) if batchable(policy) else 1
     while len(pool) < k:
         pool.append(make_env())
     for i in range(0, len(seeds), k):
-        chunk = list(seeds[i: i + k])
+        chunk = list(seeds[i : i + k])
         yield from rollout_batch(pool[: len(chunk)], policy, chunk, cameras, image_size)

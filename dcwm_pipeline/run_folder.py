@@ -74,8 +74,9 @@ def clear(folder: Path) -> None:
             p.unlink()
 
 
-def prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool, check_resumable: Callable[[Path], Any], command: str,
-                    held: ExitStack) -> bool:
+def prepare_run_dir(
+    run_dir: Path, resume: bool, overwrite: bool, check_resumable: Callable[[Path], Any], command: str, held: ExitStack
+) -> bool:
     """Claim a training run's folder until `held` closes, and create it; an existing one needs `resume` (returns
     True; it must be `command`'s run and `check_resumable(run_dir)` must pass) or `overwrite` (it is emptied)."""
     claimed(run_dir, command, held)
@@ -84,8 +85,10 @@ def prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool, check_resumabl
         if resume:
             owner = made_by(run_dir)
             if owner is not None and owner != command:
-                raise DcwmError(f"{run_dir} is a {owner} run: `dcwm {command} --resume` continues {command} runs only; "
-                                f"give another --out (or `dcwm {owner} --resume`)")
+                raise DcwmError(
+                    f"{run_dir} is a {owner} run: `dcwm {command} --resume` continues {command} runs only; "
+                    f"give another --out (or `dcwm {owner} --resume`)"
+                )
             check_resumable(run_dir)  # a folder without a checkpoint cannot be resumed
             resuming = True
         elif overwrite:

@@ -29,8 +29,10 @@ def _as_terminal_shows(text: str) -> str:
 def _literal_markdown(text: str) -> str:
     """Text that Markdown shows as written; `code spans` stay code."""
     parts = re.split(r"(`[^`]*`)", text)
-    return "".join(part if part.startswith("`") else
-                   part.replace("&", "&amp;").replace("<", "&lt;").replace("*", r"\*") for part in parts)
+    return "".join(
+        part if part.startswith("`") else part.replace("&", "&amp;").replace("<", "&lt;").replace("*", r"\*")
+        for part in parts
+    )
 
 
 def _for_docs(command: Any) -> Any:

@@ -15,7 +15,8 @@ import re
 from pathlib import Path
 from typing import Any
 
-import cli_click  # noqa: F401  (mkdocs puts this folder on sys.path only while it loads hooks; mkdocs-click imports it later)
+# mkdocs puts this folder on sys.path only while it loads hooks; mkdocs-click imports cli_click later
+import cli_click  # noqa: F401
 from mkdocs.config.defaults import MkDocsConfig
 from mkdocs.exceptions import PluginError
 from mkdocs.structure.files import File, Files
@@ -52,8 +53,9 @@ def on_files(files: Files, config: MkDocsConfig) -> Files:
                 continue
             if not (repo / rel).is_file():
                 raise PluginError(f"{page.src_uri}: no plot at {rel}")
-            files.append(File(rel, src_dir=str(repo), dest_dir=config.site_dir,
-                              use_directory_urls=config.use_directory_urls))
+            files.append(
+                File(rel, src_dir=str(repo), dest_dir=config.site_dir, use_directory_urls=config.use_directory_urls)
+            )
     return files
 
 

@@ -1,6 +1,7 @@
 """The package's import graph against its layers: every import (module-level or inside a function) of a module
 of a higher layer, and every cycle of imports — deferred ones (inside a function) counted too: an import moved into
-a function still makes two modules that cannot be understood, tested or moved apart. `python scripts/import_layers.py` prints the report
+a function still makes two modules that cannot be understood, tested or moved apart. `python scripts/import_layers.py`
+prints the report
 (exit 1 when there is either); tests/test_layers.py runs the same check.
 
 Layers, lowest first (docs/architecture.md): a module imports only from its own layer or lower ones.
@@ -84,8 +85,10 @@ def check() -> tuple[list[str], list[list[str]], dict[str, set[str]]]:
     for module, path in mods.items():
         for target, line, _at_top in imports(module, path, known):
             if layer_of(target) > layer_of(module):
-                upward.append(f"{path.relative_to(ROOT)}:{line}: {module} (layer {layer_of(module)}) imports {target} "
-                              f"(layer {layer_of(target)})")
+                upward.append(
+                    f"{path.relative_to(ROOT)}:{line}: {module} (layer {layer_of(module)}) imports {target} "
+                    f"(layer {layer_of(target)})"
+                )
             graph[module].add(target)
     return upward, cycles(graph), graph
 
@@ -129,8 +132,10 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 def main() -> int:
     upward, circles, graph = check()
     edges = sum(len(v) for v in graph.values())
-    print(f"{len(graph)} modules, {edges} imports between them (module-level or deferred); layers: "
-          + " → ".join("/".join(parts) for parts in LAYERS))
+    print(
+        f"{len(graph)} modules, {edges} imports between them (module-level or deferred); layers: "
+        + " → ".join("/".join(parts) for parts in LAYERS)
+    )
     print(f"upward imports: {len(upward)}")
     for line in upward:
         print(f"  {line}")

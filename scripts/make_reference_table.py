@@ -16,8 +16,11 @@ def main(src: str, dst: str) -> None:
         df = pd.read_csv(Path(src) / name)
         df = df[df["env"].str.startswith("mw-")]
         df = df.assign(method=method, task=df["env"].str[3:] + "-v3")
-        frames.append(df.groupby(["task", "method", "env_step"], as_index=False).agg(
-            success=("episode_success", "mean"), seeds=("seed", "nunique")))
+        frames.append(
+            df.groupby(["task", "method", "env_step"], as_index=False).agg(
+                success=("episode_success", "mean"), seeds=("seed", "nunique")
+            )
+        )
     table = pd.concat(frames).sort_values(["task", "method", "env_step"])
     table["env_step"] = table["env_step"].astype(int)
     table.to_csv(dst, index=False, float_format="%.4f")

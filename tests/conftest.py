@@ -40,8 +40,14 @@ DCWM = [sys.executable, "-m", "dcwm_pipeline.cli.app"]  # this interpreter, so t
 
 def run(*args, cwd=None, timeout=600) -> subprocess.CompletedProcess:
     """`dcwm ARGS` as a user runs it: a new process through the entry point (`main()`, its guard and exit codes)."""
-    return subprocess.run([*DCWM, *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=timeout,
-                          env={**os.environ, "COLUMNS": "200"})
+    return subprocess.run(
+        [*DCWM, *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=timeout,
+        env={**os.environ, "COLUMNS": "200"},
+    )
 
 
 @dataclass
@@ -89,9 +95,16 @@ class _LogsOnStderr:
 
     def __enter__(self):
         err = (sys.stderr, sys.__stderr__)
-        loggers = [logging.getLogger(), *(v for v in logging.Logger.manager.loggerDict.values() if isinstance(v, logging.Logger))]
-        self.swapped = [(h, h.stream) for lg in loggers for h in lg.handlers
-                        if type(h) is logging.StreamHandler and _own_handler(h) and h.stream in err]
+        loggers = [
+            logging.getLogger(),
+            *(v for v in logging.Logger.manager.loggerDict.values() if isinstance(v, logging.Logger)),
+        ]
+        self.swapped = [
+            (h, h.stream)
+            for lg in loggers
+            for h in lg.handlers
+            if type(h) is logging.StreamHandler and _own_handler(h) and h.stream in err
+        ]
         for handler, _ in self.swapped:
             handler.stream = _CurrentStderr()
         self.last_resort = _LastResort()
@@ -124,7 +137,9 @@ def invoke(*args, env: dict[str, str] | None = None) -> Invoked:
         for category in (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning):
             warnings.simplefilter("ignore", category)  # the interpreter's default filters
         warnings.showwarning = _show_warning  # pytest records warnings; a user sees them on stderr
-        result = CliRunner().invoke(app, [str(a) for a in args], env={"COLUMNS": "200", **(env or {})}, prog_name="dcwm")
+        result = CliRunner().invoke(
+            app, [str(a) for a in args], env={"COLUMNS": "200", **(env or {})}, prog_name="dcwm"
+        )
     if result.exception is not None and not isinstance(result.exception, SystemExit):
         raise result.exception
     return Invoked(result.exit_code, result.stdout, result.stderr)
@@ -159,12 +174,25 @@ def pytest_collection_modifyitems(config, items):
 
 # ------------------------------------------------------------------------------------------ fixtures
 
+
 @pytest.fixture(scope="session")
 def small_datasets(tmp_path_factory) -> dict[str, Path]:
     """3 scripted, noisy episodes of mw/reach-v3 with one 32 px camera, written to HDF5 and MCAP."""
     out = tmp_path_factory.mktemp("datasets")
-    result = collect(CollectConfig(task="mw/reach-v3", policy="scripted", episodes=3, seed=7, noise=0.1, epsilon=0.05,
-                                   formats=("hdf5", "mcap"), out=str(out), cameras=("corner2",), image_size=32))
+    result = collect(
+        CollectConfig(
+            task="mw/reach-v3",
+            policy="scripted",
+            episodes=3,
+            seed=7,
+            noise=0.1,
+            epsilon=0.05,
+            formats=("hdf5", "mcap"),
+            out=str(out),
+            cameras=("corner2",),
+            image_size=32,
+        )
+    )
     return {p.suffix[1:]: p for p in result.paths}
 
 
@@ -191,16 +219,31 @@ def isolated_hf_caches(tmp_path_factory):
 
 FIELDS = ("observations", "actions", "rewards", "terminations", "truncations", "success")
 
-METADATA = DatasetMetadata(env_id="mw/test", suite="metaworld", task="test", obs_dim=3, act_dim=2, action_repeat=2,
-                           control_freq=40.0, max_episode_steps=5)
+METADATA = DatasetMetadata(
+    env_id="mw/test",
+    suite="metaworld",
+    task="test",
+    obs_dim=3,
+    act_dim=2,
+    action_repeat=2,
+    control_freq=40.0,
+    max_episode_steps=5,
+)
 
 
 def make_episode(T=5, obs_dim=3, act_dim=2, seed=0) -> Episode:
     rng = np.random.default_rng(seed)
     trunc = np.zeros(T, bool)
     trunc[-1] = True
-    return Episode(rng.normal(size=(T + 1, obs_dim)).astype(np.float32), rng.uniform(-1, 1, (T, act_dim)).astype(np.float32),
-                   rng.normal(size=T).astype(np.float32), np.zeros(T, bool), trunc, rng.random(T) < 0.5, info={"seed": seed})
+    return Episode(
+        rng.normal(size=(T + 1, obs_dim)).astype(np.float32),
+        rng.uniform(-1, 1, (T, act_dim)).astype(np.float32),
+        rng.normal(size=T).astype(np.float32),
+        np.zeros(T, bool),
+        trunc,
+        rng.random(T) < 0.5,
+        info={"seed": seed},
+    )
 
 
 def assert_same_episode(a: Episode, b: Episode) -> None:
@@ -216,11 +259,14 @@ def assert_same_episode(a: Episode, b: Episode) -> None:
 
 # ------------------------------------------------------------------------------------------ a small agent
 
-TINY = dict(latent_dim=8, mlp_dim=32, enc_dim=32, batch_size=32, num_samples=32, num_pi_trajs=4, num_elites=8, iterations=2)
+TINY = dict(
+    latent_dim=8, mlp_dim=32, enc_dim=32, batch_size=32, num_samples=32, num_pi_trajs=4, num_elites=8, iterations=2
+)
 
 
 def toy_buffer(cfg, episodes: int = 8, T: int = 30) -> ReplayBuffer:
-    """A deterministic linear system for an AgentConfig `cfg`: the next observation is a fixed function of (obs, action)."""
+    """A deterministic linear system for an AgentConfig `cfg`: the next observation is a fixed function of (obs,
+    action)."""
     rng = np.random.default_rng(0)
     buf = ReplayBuffer(6, 2, cfg.horizon, cfg.n_step, cfg.gamma)
     A = rng.normal(size=(6, 6)) * 0.3
@@ -233,7 +279,16 @@ def toy_buffer(cfg, episodes: int = 8, T: int = 30) -> ReplayBuffer:
         obs = np.array(obs, np.float32)
         trunc = np.zeros(T, bool)
         trunc[-1] = True
-        buf.add(Episode(obs, acts.astype(np.float32), -np.abs(obs[1:, 0]).astype(np.float32), np.zeros(T, bool), trunc, np.zeros(T, bool)))
+        buf.add(
+            Episode(
+                obs,
+                acts.astype(np.float32),
+                -np.abs(obs[1:, 0]).astype(np.float32),
+                np.zeros(T, bool),
+                trunc,
+                np.zeros(T, bool),
+            )
+        )
     return buf
 
 
@@ -268,7 +323,18 @@ def pretrained(tmp_path_factory):
     """A tiny reach agent pretrained by the CLI (`<root>/pre`, its data in `<root>/data`), read-only for the tests."""
     root = tmp_path_factory.mktemp("pipeline")
     assert run("collect", "--episodes", 2, "--out", root / "data").returncode == 0
-    res = run("pretrain", "--dataset", root / "data" / "reach-v3_scripted.hdf5", "--preset", "tiny", "--steps", 5, "--prior-steps", 5,
-              "--out", root / "pre")
+    res = run(
+        "pretrain",
+        "--dataset",
+        root / "data" / "reach-v3_scripted.hdf5",
+        "--preset",
+        "tiny",
+        "--steps",
+        5,
+        "--prior-steps",
+        5,
+        "--out",
+        root / "pre",
+    )
     assert res.returncode == 0, res.stderr
     return root

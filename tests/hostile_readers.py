@@ -52,8 +52,13 @@ def dataset_readers(path: Path, out: Path) -> list[tuple[str, Callable[[], Any]]
         fmt = "mcap" if path.suffix == ".hdf5" else "hdf5"
         convert_dataset(path, fmt, out / f"converted.{fmt}")
 
-    return [("inspect", inspect), ("validate", check), ("stats", stats), ("load_datasets", lambda: load_datasets([path])),
-            ("convert", convert)]
+    return [
+        ("inspect", inspect),
+        ("validate", check),
+        ("stats", stats),
+        ("load_datasets", lambda: load_datasets([path])),
+        ("convert", convert),
+    ]
 
 
 def checkpoint_readers(path: Path, out: Path) -> list[tuple[str, Callable[[], Any]]]:
@@ -67,9 +72,12 @@ def checkpoint_readers(path: Path, out: Path) -> list[tuple[str, Callable[[], An
 
             ReplayBuffer(OBS, ACT, 1, 1, 0.9).load_state_arrays(arrays)
 
-    return [("read_checkpoint_info", lambda: ck.read_checkpoint_info(path)),
-            ("load_checkpoint", lambda: ag.load_checkpoint(path, device="cpu")),
-            ("load_agent", lambda: ag.load_agent(path, device="cpu")), ("load_replay", replay)]
+    return [
+        ("read_checkpoint_info", lambda: ck.read_checkpoint_info(path)),
+        ("load_checkpoint", lambda: ag.load_checkpoint(path, device="cpu")),
+        ("load_agent", lambda: ag.load_agent(path, device="cpu")),
+        ("load_replay", replay),
+    ]
 
 
 def config_readers(case: Case, out: Path) -> list[tuple[str, Callable[[], Any]]]:
@@ -77,7 +85,9 @@ def config_readers(case: Case, out: Path) -> list[tuple[str, Callable[[], Any]]]
     from dcwm_pipeline.config import build, parse_overrides
 
     if case.kind == "agent_set":
-        return [("agent --set", lambda: load_agent_config("tiny", parse_overrides([case.values["set"]]), recipe="paper"))]
+        return [
+            ("agent --set", lambda: load_agent_config("tiny", parse_overrides([case.values["set"]]), recipe="paper"))
+        ]
     values = {k: v for k, v in case.values.items() if k != "command"}
     command = case.values["command"]
 
@@ -187,7 +197,9 @@ def _fifo_watchdog(case: Case, timeout: float):
     has_fifo = any(st.S_ISFIFO(os.lstat(os.path.join(d, n)).st_mode) for d, _s, files in os.walk(folder) for n in files)
     if not has_fifo:
         return None
-    return subprocess.Popen([sys.executable, "-c", _WATCHDOG, str(folder), str(timeout)], stdout=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-c", _WATCHDOG, str(folder), str(timeout)], stdout=subprocess.PIPE, text=True
+    )
 
 
 def _fired(helper) -> bool:

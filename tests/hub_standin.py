@@ -170,8 +170,11 @@ class _Handler(BaseHTTPRequestHandler):
         repos = state.repos if kind == "dataset" else state.models
         url = f"{self.server.base_url}/{'datasets/' if kind == 'dataset' else ''}{repo_id}"
         if repo_id in repos:  # the Hub names the existing repo's url; huggingface_hub reads it
-            return self._send(409, {"error": f"You already created this {kind} repo", "url": url},
-                              {"X-Error-Message": f"You already created this {kind} repo"})
+            return self._send(
+                409,
+                {"error": f"You already created this {kind} repo", "url": url},
+                {"X-Error-Message": f"You already created this {kind} repo"},
+            )
         repo = Repo(repo_id, bool(request.get("private")))
         initial = Commit(state.new_oid(repo_id), "initial commit", {".gitattributes": (GITATTRIBUTES, False)})
         repo.commits.append(initial)
@@ -199,15 +202,30 @@ class _Handler(BaseHTTPRequestHandler):
     def _repo_info(self, repo: Repo, _body, rev: str = "main") -> None:
         commit = self._commit_of(repo, rev)
         if commit:
-            self._send(200, {"id": repo.repo_id, "sha": commit.oid, "private": repo.private, "xetEnabled": False,
-                             "siblings": [{"rfilename": p} for p in sorted(commit.files)], "tags": []})
+            self._send(
+                200,
+                {
+                    "id": repo.repo_id,
+                    "sha": commit.oid,
+                    "private": repo.private,
+                    "xetEnabled": False,
+                    "siblings": [{"rfilename": p} for p in sorted(commit.files)],
+                    "tags": [],
+                },
+            )
 
     def _refs(self, repo: Repo, _body) -> None:
         def ref(kind: str, name: str, oid: str) -> dict:
             return {"name": name, "ref": f"refs/{kind}/{name}", "targetCommit": oid}
 
-        self._send(200, {"branches": [ref("heads", n, o) for n, o in repo.branches.items()],
-                         "tags": [ref("tags", n, o) for n, o in repo.tags.items()], "converts": []})
+        self._send(
+            200,
+            {
+                "branches": [ref("heads", n, o) for n, o in repo.branches.items()],
+                "tags": [ref("tags", n, o) for n, o in repo.tags.items()],
+                "converts": [],
+            },
+        )
 
     def _tree(self, repo: Repo, _body, rev: str, path: str = "") -> None:
         commit = self._commit_of(repo, rev)
@@ -228,7 +246,9 @@ class _Handler(BaseHTTPRequestHandler):
         for f in json.loads(body)["files"]:
             sample = base64.b64decode(f.get("sample", ""))
             lfs = f["size"] >= 10 * 1024 * 1024 or b"\0" in sample or f["path"].endswith(LFS_SUFFIXES)
-            files.append({"path": f["path"], "uploadMode": "lfs" if lfs else "regular", "shouldIgnore": False, "oid": None})
+            files.append(
+                {"path": f["path"], "uploadMode": "lfs" if lfs else "regular", "shouldIgnore": False, "oid": None}
+            )
         self._send(200, {"files": files, "commitOid": repo.branches.get(rev, rev)})
 
     def _lfs_batch(self, _repo: Repo, body: bytes) -> None:
@@ -272,8 +292,14 @@ class _Handler(BaseHTTPRequestHandler):
         commit = Commit(self.server.state.new_oid(repo.repo_id), message, files)
         repo.commits.append(commit)
         repo.branches[rev if rev in repo.branches else "main"] = commit.oid
-        self._send(200, {"commitUrl": f"{self.server.base_url}/datasets/{repo.repo_id}/commit/{commit.oid}",
-                         "commitOid": commit.oid, "pullRequestUrl": None})
+        self._send(
+            200,
+            {
+                "commitUrl": f"{self.server.base_url}/datasets/{repo.repo_id}/commit/{commit.oid}",
+                "commitOid": commit.oid,
+                "pullRequestUrl": None,
+            },
+        )
 
     def _create_tag(self, repo: Repo, body: bytes, rev: str) -> None:
         commit = self._commit_of(repo, rev)

@@ -15,12 +15,16 @@ from dcwm_pipeline.agent.checkpoint import FORMAT_VERSION, SINGLE_TASK_FORMAT, r
 from dcwm_pipeline.envs import make_env
 from dcwm_pipeline.errors import DcwmError
 
-FORMAT1 = Path(__file__).parent / "fixtures" / "checkpoint_format1"  # `dcwm pretrain --preset tiny --steps 20` at 0bffc87
+FORMAT1 = (
+    Path(__file__).parent / "fixtures" / "checkpoint_format1"
+)  # `dcwm pretrain --preset tiny --steps 20` at 0bffc87
 OBS = np.random.default_rng(0).normal(size=(3, 39)).astype(np.float32)
 # What the code that wrote FORMAT1 answered (load_agent(FORMAT1, "cpu"), then the calls of the test below).
-POLICY_THEN = [[0.2669183313846588, -0.5343961119651794, 0.20792992413043976, 0.20248335599899292],
-               [-0.26415690779685974, 0.805432140827179, 0.2931988537311554, 0.3196757733821869],
-               [0.3106066584587097, -0.7425090074539185, 0.33008915185928345, -0.06130377948284149]]
+POLICY_THEN = [
+    [0.2669183313846588, -0.5343961119651794, 0.20792992413043976, 0.20248335599899292],
+    [-0.26415690779685974, 0.805432140827179, 0.2931988537311554, 0.3196757733821869],
+    [0.3106066584587097, -0.7425090074539185, 0.33008915185928345, -0.06130377948284149],
+]
 PLAN_THEN = [0.24605557322502136, -0.5644740462303162, 0.21571192145347595, 0.23315516114234924]
 
 
@@ -52,7 +56,9 @@ def test_save_writes_the_format_version_and_nested_planner_and_a_newer_format_is
     np.testing.assert_array_equal(again.act(OBS, mode="policy"), agent.act(OBS, mode="policy"))
     state["format_version"] = FORMAT_VERSION + 1
     (ckpt / "state.json").write_text(json.dumps(state))
-    with pytest.raises(DcwmError, match=r"written by a newer dcwm \(checkpoint format 4; this one reads formats up to 3\)"):
+    with pytest.raises(
+        DcwmError, match=r"written by a newer dcwm \(checkpoint format 4; this one reads formats up to 3\)"
+    ):
         read_checkpoint_info(tmp_path / "run")
     state["format_version"] = "2"
     (ckpt / "state.json").write_text(json.dumps(state))
@@ -64,7 +70,9 @@ def test_an_agent_refuses_an_environment_of_other_sizes():
     agent = DCWMAgent(39, 4, agent_config({"latent_dim": 8, "mlp_dim": 32, "enc_dim": 32}), "cpu")
     env = make_env("dmc/cartpole-swingup")
     try:
-        with pytest.raises(DcwmError, match=r"sizes \(obs 39, action 4\) that do not fit dmc/cartpole-swingup \(obs 5, action 1\)"):
+        with pytest.raises(
+            DcwmError, match=r"sizes \(obs 39, action 4\) that do not fit dmc/cartpole-swingup \(obs 5, action 1\)"
+        ):
             agent.check_fits(env.spec)
     finally:
         env.close()
@@ -77,7 +85,9 @@ def test_acting_reads_the_averaged_prior_and_learning_trains_the_live_one(prior_
 
     from dcwm_pipeline.agent import load_checkpoint
 
-    cfg = agent_config({**TINY, "prior_input": prior_input, "prior_average": 0.9, "bc_alpha": 0.1, "actor_update_freq": 1})
+    cfg = agent_config(
+        {**TINY, "prior_input": prior_input, "prior_average": 0.9, "bc_alpha": 0.1, "actor_update_freq": 1}
+    )
     agent = DCWMAgent(6, 2, cfg, seed=0)
     m, buf, rng = agent.model, toy_buffer(cfg), np.random.default_rng(0)
     live, avg = m.live_prior, m.prior_avg
@@ -85,7 +95,9 @@ def test_acting_reads_the_averaged_prior_and_learning_trains_the_live_one(prior_
     expected = [p.detach().clone() for p in avg.parameters()]
     for _ in range(3):
         agent.update(buf.sample(16, rng))
-        expected = [e + 0.1 * (p.detach() - e) for e, p in zip(expected, live.parameters())]  # a' = a + (1 − decay)(live − a)
+        expected = [
+            e + 0.1 * (p.detach() - e) for e, p in zip(expected, live.parameters())
+        ]  # a' = a + (1 − decay)(live − a)
     for e, a in zip(expected, avg.parameters()):
         torch.testing.assert_close(a, e)
     assert not any(p.requires_grad for p in avg.parameters())
@@ -109,7 +121,10 @@ def test_acting_reads_the_averaged_prior_and_learning_trains_the_live_one(prior_
     grown, _ = load_checkpoint(tmp_path / "plain", agent=DCWMAgent(6, 2, cfg, seed=0), with_training_state=False)
     for a, b in zip(grown.model.prior_avg.parameters(), plain.model.live_prior.parameters()):
         torch.testing.assert_close(a, b)
-    dropped, _ = load_checkpoint(tmp_path / "with", agent=DCWMAgent(6, 2, dataclasses.replace(cfg, prior_average=0.0), seed=0),
-                                 with_training_state=False)
+    dropped, _ = load_checkpoint(
+        tmp_path / "with",
+        agent=DCWMAgent(6, 2, dataclasses.replace(cfg, prior_average=0.0), seed=0),
+        with_training_state=False,
+    )
     with torch.no_grad():  # the average it was saved with is not what it acts with now
         torch.testing.assert_close(dropped.model.prior_action(o, feat), dropped.model.prior_action(o, feat, live=True))

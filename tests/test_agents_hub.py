@@ -25,10 +25,23 @@ pytestmark = pytest.mark.usefixtures("isolated_hf_caches")
 def trained(tmp_path_factory, small_datasets):
     """A tiny pretrained run on 3 reach episodes and its evaluation (2 episodes)."""
     root = tmp_path_factory.mktemp("agent")
-    result = invoke("pretrain", "--dataset", small_datasets["hdf5"], "--preset", "tiny", "--steps", "20", "--prior-steps", "5",
-                    "--out", root / "run")
+    result = invoke(
+        "pretrain",
+        "--dataset",
+        small_datasets["hdf5"],
+        "--preset",
+        "tiny",
+        "--steps",
+        "20",
+        "--prior-steps",
+        "5",
+        "--out",
+        root / "run",
+    )
     assert result.returncode == 0, result.stderr
-    result = invoke("evaluate", "--checkpoint", root / "run", "--episodes", "2", "--no-baselines", "--out", root / "eval")
+    result = invoke(
+        "evaluate", "--checkpoint", root / "run", "--episodes", "2", "--no-baselines", "--out", root / "eval"
+    )
     assert result.returncode == 0, result.stderr
     return root
 
@@ -43,7 +56,9 @@ def test_push_then_evaluate_and_collect_from_hf_give_the_local_numbers(hub, trai
     assert "use it as --checkpoint hf://alice/reach-agent" in result.stdout
     files = hub.state.models["alice/reach-agent"].resolve("main").files
     assert set(files) == {".gitattributes", *AGENT_FILES, "README.md", "eval_info.json"}
-    assert files["model.safetensors"][0] == (trained / "run" / "checkpoints" / "last" / "model.safetensors").read_bytes()
+    assert (
+        files["model.safetensors"][0] == (trained / "run" / "checkpoints" / "last" / "model.safetensors").read_bytes()
+    )
     assert "alice/reach-agent" not in hub.state.repos  # a model repository, not a dataset one
 
     card = files["README.md"][0].decode()
@@ -51,20 +66,53 @@ def test_push_then_evaluate_and_collect_from_hf_give_the_local_numbers(hub, trai
     assert meta["library_name"] == "dcwm" and "reach-v3" in meta["tags"]
     agg = json.loads((trained / "eval" / "eval_info.json").read_text())["aggregate"]
     metrics = {m["type"]: m["value"] for m in meta["model-index"][0]["results"][0]["metrics"]}
-    assert metrics["success_any"] == round(agg["success_any"], 4) and metrics["return_mean"] == round(agg["return_mean"], 4)
+    assert metrics["success_any"] == round(agg["success_any"], 4) and metrics["return_mean"] == round(
+        agg["return_mean"], 4
+    )
     state = json.loads((trained / "run" / "checkpoints" / "last" / "state.json").read_text())
     assert state["datasets"][0]["sha256"] in card  # what it learned from, by content
-    assert "dcwm pretrain --dataset" in card and "--preset tiny" in card and "recipe / preset | offline-to-online / tiny" in card
+    assert (
+        "dcwm pretrain --dataset" in card
+        and "--preset tiny" in card
+        and "recipe / preset | offline-to-online / tiny" in card
+    )
 
-    result = invoke("evaluate", "--checkpoint", "hf://alice/reach-agent", "--episodes", "2", "--no-baselines", "--out", tmp_path / "e")
+    result = invoke(
+        "evaluate",
+        "--checkpoint",
+        "hf://alice/reach-agent",
+        "--episodes",
+        "2",
+        "--no-baselines",
+        "--out",
+        tmp_path / "e",
+    )
     assert result.returncode == 0, result.stderr
     assert _returns(tmp_path / "e") == _returns(trained / "eval")
 
     monkeypatch.setenv("HF_ENDPOINT", "http://127.0.0.1:9")  # nothing listens: the cached copy is enough
-    result = invoke("collect", "--policy", "agent:hf://alice/reach-agent", "--task", "mw/reach-v3", "--episodes", "1",
-                    "--out", tmp_path / "data")
+    result = invoke(
+        "collect",
+        "--policy",
+        "agent:hf://alice/reach-agent",
+        "--task",
+        "mw/reach-v3",
+        "--episodes",
+        "1",
+        "--out",
+        tmp_path / "data",
+    )
     assert result.returncode == 0, result.stderr
-    result = invoke("evaluate", "--checkpoint", "hf://alice/reach-agent", "--episodes", "2", "--no-baselines", "--out", tmp_path / "e2")
+    result = invoke(
+        "evaluate",
+        "--checkpoint",
+        "hf://alice/reach-agent",
+        "--episodes",
+        "2",
+        "--no-baselines",
+        "--out",
+        tmp_path / "e2",
+    )
     assert result.returncode == 0 and _returns(tmp_path / "e2") == _returns(trained / "eval")
 
 
@@ -74,8 +122,16 @@ def test_a_second_push_replaces_the_first_and_a_revision_pins_one(hub, trained, 
     assert invoke("agents", "push", trained / "run", "alice/agent").returncode == 0  # no evaluation this time
     files = hub.state.models["alice/agent"].resolve("main").files
     assert "eval_info.json" not in files and "Not evaluated" in files["README.md"][0].decode()
-    result = invoke("evaluate", "--checkpoint", f"hf://alice/agent@{first}", "--episodes", "2", "--no-baselines",
-                    "--out", tmp_path / "e")
+    result = invoke(
+        "evaluate",
+        "--checkpoint",
+        f"hf://alice/agent@{first}",
+        "--episodes",
+        "2",
+        "--no-baselines",
+        "--out",
+        tmp_path / "e",
+    )
     assert result.returncode == 0, result.stderr
     assert _returns(tmp_path / "e") == _returns(trained / "eval")
 
@@ -93,7 +149,9 @@ def test_bad_agent_names_revisions_and_repositories_are_one_line(hub, trained, s
 
     api = HfApi(endpoint=hub.url)
     api.create_repo("alice/other-model", repo_type="model")
-    api.upload_file(path_or_fileobj=b"weights of some other library", path_in_repo="pytorch_model.bin", repo_id="alice/other-model")
+    api.upload_file(
+        path_or_fileobj=b"weights of some other library", path_in_repo="pytorch_model.bin", repo_id="alice/other-model"
+    )
     assert_user_error(invoke(*evaluate, "hf://alice/other-model"), "holds no dcwm agent")
     assert not list((Path(os.environ["DCWM_CACHE"]) / "hub").rglob("*.partial"))  # no half-downloaded agent is left
 
@@ -102,7 +160,9 @@ def test_bad_agent_names_revisions_and_repositories_are_one_line(hub, trained, s
     info = json.loads((trained / "eval" / "eval_info.json").read_text())
     another = Path(__file__).parent / "fixtures" / "checkpoint_format1"  # an evaluation of some other checkpoint
     (other / "eval_info.json").write_text(json.dumps({**info, "checkpoint": str(another)}))
-    assert_user_error(invoke("agents", "push", trained / "run", "alice/agent", "--eval", other), "not the checkpoint pushed")
+    assert_user_error(
+        invoke("agents", "push", trained / "run", "alice/agent", "--eval", other), "not the checkpoint pushed"
+    )
     assert_user_error(invoke("agents", "push", trained / "run", "not a name"), "invalid Hub agent name")
     assert_user_error(invoke("agents", "push", "hf://alice/agent", "alice/copy"), "local run or checkpoint folder")
 
@@ -112,9 +172,16 @@ TINY_FINETUNE = {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoin
 
 def _sweep_file(tmp_path: Path, **values) -> Path:
     """A tiny sweep of fine-tune → evaluate jobs (and the offline arm's evaluation) from a start agent."""
-    spec = {"tasks": ["mw/reach-v3"], "seeds": [0, 1], "stages": ["finetune", "evaluate"], "arms": ["default", "offline"],
-            "retries": 0, "finetune": TINY_FINETUNE,
-            "evaluate": {"episodes": 1, "baselines": False}, **values}
+    spec = {
+        "tasks": ["mw/reach-v3"],
+        "seeds": [0, 1],
+        "stages": ["finetune", "evaluate"],
+        "arms": ["default", "offline"],
+        "retries": 0,
+        "finetune": TINY_FINETUNE,
+        "evaluate": {"episodes": 1, "baselines": False},
+        **values,
+    }
     path = tmp_path / "sweep.yaml"
     path.write_text(yaml.safe_dump(spec))
     return path
@@ -124,12 +191,18 @@ def _sweep_file(tmp_path: Path, **values) -> Path:
 def _fetch_at_once(tmp_path, code: str) -> list[str]:
     """`code` (printing a path) in two processes started together once both have imported; what each printed."""
     go = tmp_path / "go"
-    code = ("import pathlib, sys, time, huggingface_hub\nimport dcwm_pipeline.agent.hub\n"
-            "pathlib.Path(sys.argv[1]).touch()\n"
-            f"while not pathlib.Path({str(go)!r}).exists(): time.sleep(0.005)\n" + code)
+    code = (
+        "import pathlib, sys, time, huggingface_hub\nimport dcwm_pipeline.agent.hub\n"
+        "pathlib.Path(sys.argv[1]).touch()\n"
+        f"while not pathlib.Path({str(go)!r}).exists(): time.sleep(0.005)\n" + code
+    )
     ready = [tmp_path / f"ready-{i}" for i in range(2)]
-    procs = [subprocess.Popen([sys.executable, "-c", code, str(r)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for r in ready]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", code, str(r)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for r in ready
+    ]
     deadline = time.time() + 120
     while not all(r.exists() for r in ready) and time.time() < deadline:
         time.sleep(0.01)
@@ -140,25 +213,36 @@ def _fetch_at_once(tmp_path, code: str) -> list[str]:
 
 
 @pytest.mark.parametrize("kind", ["agent", "dataset"])
-def test_two_processes_fetching_one_revision_at_once_download_it_once_and_both_read_it(hub, trained, small_datasets,
-                                                                                      tmp_path, kind):
+def test_two_processes_fetching_one_revision_at_once_download_it_once_and_both_read_it(
+    hub, trained, small_datasets, tmp_path, kind
+):
     """The cache entry's claim (claims.py) orders them: the second waits for the first download, then reads its copy
     (without it, both download into the same temporary folder and one of them fails)."""
     if kind == "agent":
         assert invoke("agents", "push", trained / "run", "alice/agent").returncode == 0
-        code, big = "from dcwm_pipeline.agent.checkpoint import resolve_checkpoint as r; print(r('hf://alice/agent'))", "/model.safetensors"
+        code, big = (
+            "from dcwm_pipeline.agent.checkpoint import resolve_checkpoint as r; print(r('hf://alice/agent'))",
+            "/model.safetensors",
+        )
         cache = Path(os.environ["DCWM_CACHE"]) / "hub" / "agents" / "alice" / "agent" / "main"
     else:
         push(small_datasets["hdf5"], "alice/data")
-        code, big = "from dcwm_pipeline.data.hub import resolve_hub_path as r; print(r('hf://alice/data'))", "/meta/info.json"
+        code, big = (
+            "from dcwm_pipeline.data.hub import resolve_hub_path as r; print(r('hf://alice/data'))",
+            "/meta/info.json",
+        )
         cache = Path(os.environ["DCWM_CACHE"]) / "hub" / "datasets" / "alice" / "data" / "main"
     hub.state.log.clear()
     assert set(_fetch_at_once(tmp_path, code)) == {str(cache)}
-    downloads = [c for c in hub.state.calls() if c.startswith("GET ") and "alice/" in c and "/resolve/" in c and c.endswith(big)]
+    downloads = [
+        c for c in hub.state.calls() if c.startswith("GET ") and "alice/" in c and "/resolve/" in c and c.endswith(big)
+    ]
     assert len(downloads) == 1, hub.state.calls()
     assert sorted(p.name for p in cache.parent.iterdir()) == ["main"]  # no download folder or claim left beside it
     if kind == "agent":
-        assert (cache / "model.safetensors").read_bytes() == (trained / "run/checkpoints/last/model.safetensors").read_bytes()
+        assert (cache / "model.safetensors").read_bytes() == (
+            trained / "run/checkpoints/last/model.safetensors"
+        ).read_bytes()
     else:
         from dcwm_pipeline.data import open_dataset
 
@@ -180,7 +264,9 @@ def test_a_sweep_fine_tunes_and_evaluates_an_hf_agent_downloaded_once(hub, train
     file = _sweep_file(tmp_path, checkpoint="hf://alice/agent", finetune={**TINY_FINETUNE, "eval_at_start": False})
     res = run("sweep", "--file", file, "--workers", 2, "--out", out)
     assert res.returncode == 0, res.stdout + res.stderr
-    downloads = [c for c in hub.state.calls() if c.startswith("GET /alice/agent/resolve/") and c.endswith("/model.safetensors")]
+    downloads = [
+        c for c in hub.state.calls() if c.startswith("GET /alice/agent/resolve/") and c.endswith("/model.safetensors")
+    ]
     assert len(downloads) == 1, hub.state.calls()  # once, before the jobs; six jobs read the cached copy
 
     cached = (Path(os.environ["DCWM_CACHE"]) / "hub" / "agents" / "alice" / "agent" / "main").resolve()
@@ -191,8 +277,13 @@ def test_a_sweep_fine_tunes_and_evaluates_an_hf_agent_downloaded_once(hub, train
             assert [r["env_step"] for r in csv.DictReader(fh) if r["eval_success_any"]] == ["200"]  # no row at 0
         offline = json.loads((out / f"mw/reach-v3/{seed}/evaluate-offline/eval_info.json").read_text())
         assert offline["protocol"]["online_env_steps"] == 0 and offline["checkpoint"] == "hf://alice/agent"
-        assert json.loads((out / f"mw/reach-v3/{seed}/evaluate-offline/done").read_text())["options"]["checkpoint"] == "hf://alice/agent"
-    assert (cached / "model.safetensors").read_bytes() == (trained / "run/checkpoints/last/model.safetensors").read_bytes()
+        assert (
+            json.loads((out / f"mw/reach-v3/{seed}/evaluate-offline/done").read_text())["options"]["checkpoint"]
+            == "hf://alice/agent"
+        )
+    assert (cached / "model.safetensors").read_bytes() == (
+        trained / "run/checkpoints/last/model.safetensors"
+    ).read_bytes()
 
     report = build_report(out)
     curve = arm_curve(report.seeds, "default", "success_any")
@@ -216,6 +307,8 @@ def test_a_sweep_from_a_bad_agent_is_one_line_before_anything_runs(hub, trained,
     assert_user_error(invoke(*sweep, tmp_path / "nowhere"), "checkpoint not found")
     assert_user_error(invoke(*sweep, "hf://alice/agent", "--stages", "pretrain,finetune"), "not both")
     assert_user_error(invoke(*sweep, "hf://alice/agent", "--tasks", "dmc/walker-walk"), "cannot act in dmc/walker-walk")
-    assert_user_error(invoke("sweep", "--file", _sweep_file(tmp_path, finetune={"checkpoint": "hf://alice/agent"}), "--out", out),
-                      "the agent a sweep starts from is its own `checkpoint:`")
+    assert_user_error(
+        invoke("sweep", "--file", _sweep_file(tmp_path, finetune={"checkpoint": "hf://alice/agent"}), "--out", out),
+        "the agent a sweep starts from is its own `checkpoint:`",
+    )
     assert not out.exists()

@@ -31,7 +31,9 @@ with claims.claim(Path(sys.argv[1]), sys.argv[2]):
 
 def hold(lock: Path, command: str, release: Path) -> subprocess.Popen:
     """Another process holding the claim `lock` until `release` exists."""
-    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(lock), command, str(release)], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(lock), command, str(release)], stdout=subprocess.PIPE, text=True
+    )
     assert proc.stdout.readline() == "held\n"
     return proc
 
@@ -47,8 +49,9 @@ def test_a_held_claim_is_refused_naming_its_holder_and_is_free_the_moment_it_is_
         with pytest.raises(claims.ClaimedError) as refused:
             with claims.claim(lock, "pretrain"):
                 pass
-        assert str(refused.value).startswith(f"{tmp_path / 'run'} is in use by dcwm finetune (pid {proc.pid} on "
-                                             f"{socket.gethostname()}, since ")
+        assert str(refused.value).startswith(
+            f"{tmp_path / 'run'} is in use by dcwm finetune (pid {proc.pid} on {socket.gethostname()}, since "
+        )
         assert json.loads(lock.read_text())["pid"] == proc.pid  # the refused one wrote nothing
     finally:
         proc.kill()  # SIGKILL: no clean-up of its own
@@ -67,7 +70,9 @@ def test_a_waiting_claim_gets_the_lock_when_its_holder_ends(tmp_path):
     release = tmp_path / "release"
     proc = hold(lock, "agents pull", release)
     t0 = time.perf_counter()
-    subprocess.Popen([sys.executable, "-c", f"import time, pathlib; time.sleep(1); pathlib.Path({str(release)!r}).touch()"])
+    subprocess.Popen(
+        [sys.executable, "-c", f"import time, pathlib; time.sleep(1); pathlib.Path({str(release)!r}).touch()"]
+    )
     with claims.claim(lock, "agents pull", wait=True):
         assert time.perf_counter() - t0 >= 0.9 and proc.wait(5) == 0
         assert json.loads(lock.read_text())["pid"] == os.getpid()
@@ -76,23 +81,81 @@ def test_a_waiting_claim_gets_the_lock_when_its_holder_ends(tmp_path):
 def test_every_command_refuses_an_output_another_process_holds_and_writes_nothing(tmp_path, small_datasets):
     held = tmp_path / "held"
     release = tmp_path / "release"
-    procs = [hold(claims.folder_claim(held / name), name, release) for name in ("pretrain", "finetune", "evaluate", "sweep")]
+    procs = [
+        hold(claims.folder_claim(held / name), name, release) for name in ("pretrain", "finetune", "evaluate", "sweep")
+    ]
     procs.append(hold(claims.file_claim(held / "data" / "mine"), "collect", release))
     before = listing(held)
     try:
         pid = procs[0].pid
-        assert_user_error(invoke("pretrain", "--dataset", small_datasets["hdf5"], "--preset", "tiny", "--steps", 5,
-                                 "--out", held / "pretrain"), f"{held / 'pretrain'} is in use by dcwm pretrain (pid {pid} on ")
-        assert_user_error(invoke("pretrain", "--dataset", small_datasets["hdf5"], "--preset", "tiny", "--steps", 5,
-                                 "--overwrite", "--out", held / "pretrain"), "is in use by dcwm pretrain")
-        assert_user_error(invoke("finetune", "--from-scratch", "--task", "mw/reach-v3", "--steps", 100, "--preset", "tiny",
-                                 "--out", held / "finetune"), f"{held / 'finetune'} is in use by dcwm finetune")
-        assert_user_error(invoke("evaluate", "--policy", "random", "--task", "mw/reach-v3", "--episodes", 1,
-                                 "--out", held / "evaluate"), f"{held / 'evaluate'} is in use by dcwm evaluate")
-        assert_user_error(invoke("collect", "--task", "mw/reach-v3", "--episodes", 1, "--name", "mine",
-                                 "--out", held / "data"), f"{held / 'data' / 'mine'}.hdf5 is in use by dcwm collect")
-        assert_user_error(invoke("sweep", "--tasks", "mw/reach-v3", "--stages", "collect", "--set", "collect.episodes=1",
-                                 "--out", held / "sweep"), f"{held / 'sweep'} is in use by dcwm sweep")
+        assert_user_error(
+            invoke(
+                "pretrain",
+                "--dataset",
+                small_datasets["hdf5"],
+                "--preset",
+                "tiny",
+                "--steps",
+                5,
+                "--out",
+                held / "pretrain",
+            ),
+            f"{held / 'pretrain'} is in use by dcwm pretrain (pid {pid} on ",
+        )
+        assert_user_error(
+            invoke(
+                "pretrain",
+                "--dataset",
+                small_datasets["hdf5"],
+                "--preset",
+                "tiny",
+                "--steps",
+                5,
+                "--overwrite",
+                "--out",
+                held / "pretrain",
+            ),
+            "is in use by dcwm pretrain",
+        )
+        assert_user_error(
+            invoke(
+                "finetune",
+                "--from-scratch",
+                "--task",
+                "mw/reach-v3",
+                "--steps",
+                100,
+                "--preset",
+                "tiny",
+                "--out",
+                held / "finetune",
+            ),
+            f"{held / 'finetune'} is in use by dcwm finetune",
+        )
+        assert_user_error(
+            invoke(
+                "evaluate", "--policy", "random", "--task", "mw/reach-v3", "--episodes", 1, "--out", held / "evaluate"
+            ),
+            f"{held / 'evaluate'} is in use by dcwm evaluate",
+        )
+        assert_user_error(
+            invoke("collect", "--task", "mw/reach-v3", "--episodes", 1, "--name", "mine", "--out", held / "data"),
+            f"{held / 'data' / 'mine'}.hdf5 is in use by dcwm collect",
+        )
+        assert_user_error(
+            invoke(
+                "sweep",
+                "--tasks",
+                "mw/reach-v3",
+                "--stages",
+                "collect",
+                "--set",
+                "collect.episodes=1",
+                "--out",
+                held / "sweep",
+            ),
+            f"{held / 'sweep'} is in use by dcwm sweep",
+        )
         assert listing(held) == before  # nothing written, not even a log
         other = invoke("collect", "--task", "mw/reach-v3", "--episodes", 1, "--name", "theirs", "--out", held / "data")
         assert other.returncode == 0, other.stderr  # another name in the same folder is another claim
@@ -103,9 +166,26 @@ def test_every_command_refuses_an_output_another_process_holds_and_writes_nothin
 
 
 def _pretrain(out: Path, dataset: Path) -> subprocess.Popen:
-    return subprocess.Popen([*DCWM, "pretrain", "--dataset", str(dataset), "--preset", "tiny", "--steps", "40",
-                             "--prior-steps", "5", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200"})
+    return subprocess.Popen(
+        [
+            *DCWM,
+            "pretrain",
+            "--dataset",
+            str(dataset),
+            "--preset",
+            "tiny",
+            "--steps",
+            "40",
+            "--prior-steps",
+            "5",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200"},
+    )
 
 
 def test_two_pretrains_started_at_once_on_one_folder_one_trains_and_the_other_writes_nothing(tmp_path, small_datasets):
@@ -123,11 +203,36 @@ def test_two_pretrains_started_at_once_on_one_folder_one_trains_and_the_other_wr
 
 
 def _sweep(out: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([*DCWM, "sweep", "--tasks", "mw/reach-v3", "--seeds", "0,1", "--stages", "collect,pretrain",
-                             "--set", "collect.episodes=2", "--set", "pretrain.steps=40", "--set", "pretrain.prior_steps=5",
-                             "--preset", "tiny", "--workers", "1", "--out", str(out), *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200"})
+    return subprocess.Popen(
+        [
+            *DCWM,
+            "sweep",
+            "--tasks",
+            "mw/reach-v3",
+            "--seeds",
+            "0,1",
+            "--stages",
+            "collect,pretrain",
+            "--set",
+            "collect.episodes=2",
+            "--set",
+            "pretrain.steps=40",
+            "--set",
+            "pretrain.prior_steps=5",
+            "--preset",
+            "tiny",
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+            *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200"},
+    )
 
 
 def _ran(stdout: str) -> int:
@@ -154,8 +259,10 @@ def test_two_sweeps_on_one_folder_never_run_a_job_twice_and_a_killed_driver_is_t
         _end(a), _end(b)
     assert sorted(code for code, _, _ in results) == [0, 2], results
     refused = next(err for code, _, err in results if code == 2).strip().splitlines()
-    assert refused == [f"error: {out} is in use by dcwm sweep (pid {a.pid if results[1][0] == 2 else b.pid} on "
-                       f"{socket.gethostname()}, since {refused[0].split('since ')[1]}"], refused
+    assert refused == [
+        f"error: {out} is in use by dcwm sweep (pid {a.pid if results[1][0] == 2 else b.pid} on "
+        f"{socket.gethostname()}, since {refused[0].split('since ')[1]}"
+    ], refused
     assert _ran(next(o for code, o, _ in results if code == 0)) == 4
     for seed in (0, 1):
         path = out / "mw/reach-v3" / str(seed) / "collect" / "reach-v3_scripted.hdf5"

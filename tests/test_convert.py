@@ -77,12 +77,23 @@ def test_merge_concatenates_episodes_and_refuses_other_environments(sources, tmp
         for i in range(6):
             assert_same_episode(a.episode(i % 3), m.episode(i))
         assert "merged:" in m.config_text and m.config_text.count("source:") == 2
-    random = collect(CollectConfig(task="mw/reach-v3", policy="random", episodes=1, seed=100, out=str(tmp_path),
-                                   cameras=("corner2",), image_size=32))
+    random = collect(
+        CollectConfig(
+            task="mw/reach-v3",
+            policy="random",
+            episodes=1,
+            seed=100,
+            out=str(tmp_path),
+            cameras=("corner2",),
+            image_size=32,
+        )
+    )
     mixed = merge_datasets([sources["mcap"], random.paths[0]], tmp_path / "mixed", fmt="lerobot")
     with open_dataset(mixed.path) as m:
         assert m.metadata.policy["policy"] == "mixed" and len(m.metadata.policy["sources"]) == 2
-        assert m.metadata.seed is None and [m.episode(i).info["policy"] for i in range(4)] == ["scripted"] * 3 + ["random"]
+        assert m.metadata.seed is None and [m.episode(i).info["policy"] for i in range(4)] == ["scripted"] * 3 + [
+            "random"
+        ]
     other = collect(CollectConfig(task="mw/push-v3", policy="random", episodes=1, out=str(tmp_path)))
     with pytest.raises(DcwmError, match="env_id differs"):
         merge_datasets([sources["hdf5"], other.paths[0]], tmp_path / "no.hdf5")
@@ -110,13 +121,17 @@ def test_stats_match_numpy_over_all_episodes(sources):
 
 
 def test_cli_convert_stats_merge_and_collect_lerobot(sources, tmp_path):
-    converted = invoke("datasets", "convert", str(sources["mcap"]), "--to", "lerobot", "--out", str(tmp_path / "r.lerobot"))
+    converted = invoke(
+        "datasets", "convert", str(sources["mcap"]), "--to", "lerobot", "--out", str(tmp_path / "r.lerobot")
+    )
     assert converted.returncode == 0, converted.stderr
     assert "converted 3 episodes (300 steps) to lerobot" in converted.stdout
     inspect = invoke("datasets", "inspect", str(tmp_path / "r.lerobot"))
     assert inspect.returncode == 0 and "lerobot (" in inspect.stdout and "images/corner2" in inspect.stdout
-    assert_user_error(invoke("datasets", "convert", str(sources["mcap"]), "--to", "lerobot", "--out", str(tmp_path / "r.lerobot")),
-                      "already exists; pass --overwrite")
+    assert_user_error(
+        invoke("datasets", "convert", str(sources["mcap"]), "--to", "lerobot", "--out", str(tmp_path / "r.lerobot")),
+        "already exists; pass --overwrite",
+    )
     stats = invoke("datasets", "stats", str(tmp_path / "r.lerobot"), "--json")
     assert stats.returncode == 0, stats.stderr
     data = json.loads(stats.stdout)
@@ -125,10 +140,23 @@ def test_cli_convert_stats_merge_and_collect_lerobot(sources, tmp_path):
         assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [p.split("/")[-1] for p in data["plots"]] == ["episode_lengths.png", "success.png"]
     assert_user_error(invoke("datasets", "stats", str(tmp_path / "r.lerobot")), "already exists; pass --overwrite")
-    merged = invoke("datasets", "merge", str(sources["hdf5"]), str(tmp_path / "r.lerobot"), "--out", str(tmp_path / "m.hdf5"))
+    merged = invoke(
+        "datasets", "merge", str(sources["hdf5"]), str(tmp_path / "r.lerobot"), "--out", str(tmp_path / "m.hdf5")
+    )
     assert merged.returncode == 0 and "6 episodes (600 steps)" in merged.stdout and "(hdf5," in merged.stdout
-    collected = invoke("collect", "--episodes", "1", "--format", "lerobot,hdf5", "--out", str(tmp_path / "c"),
-                    "--cameras", "corner2", "--image-size", "32")
+    collected = invoke(
+        "collect",
+        "--episodes",
+        "1",
+        "--format",
+        "lerobot,hdf5",
+        "--out",
+        str(tmp_path / "c"),
+        "--cameras",
+        "corner2",
+        "--image-size",
+        "32",
+    )
     assert collected.returncode == 0, collected.stderr
     folder = tmp_path / "c/reach-v3_scripted.lerobot"
     valid = invoke("datasets", "validate", str(folder))

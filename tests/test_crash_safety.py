@@ -29,8 +29,22 @@ def _finished_episodes(path) -> int:
 
 @pytest.mark.slow
 def test_sigkill_mid_collect_keeps_finished_episodes(tmp_path):
-    cmd = [*DCWM, "collect", "--task", "mw/reach-v3", "--episodes", "500",
-           "--noise", "0.2", "--format", "hdf5,mcap", "--out", str(tmp_path), "--name", "killed"]
+    cmd = [
+        *DCWM,
+        "collect",
+        "--task",
+        "mw/reach-v3",
+        "--episodes",
+        "500",
+        "--noise",
+        "0.2",
+        "--format",
+        "hdf5,mcap",
+        "--out",
+        str(tmp_path),
+        "--name",
+        "killed",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     mcap = tmp_path / "killed.mcap"
     deadline = time.time() + 120

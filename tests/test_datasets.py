@@ -15,7 +15,12 @@ def test_hdf5_and_mcap_hold_equal_arrays_and_metadata(small_datasets):
         assert h.complete and m.complete
         assert h.metadata == m.metadata
         assert h.metadata.cameras == ("corner2",) and h.metadata.image_size == (32, 32)
-        assert h.metadata.policy == {"policy": "scripted", "expert": "SawyerReachV3Policy", "noise": 0.1, "epsilon": 0.05}
+        assert h.metadata.policy == {
+            "policy": "scripted",
+            "expert": "SawyerReachV3Policy",
+            "noise": 0.1,
+            "epsilon": 0.05,
+        }
         assert h.config_text == m.config_text and "action_repeat: 2" in h.config_text
         assert len(h) == len(m) == 3
         for i in range(3):
@@ -42,8 +47,13 @@ def test_mcap_has_topics_summary_attachment_and_metadata_records(small_datasets)
         reader = make_reader(fh)
         summary = reader.get_summary()
         topics = {c.topic: reader.get_summary().schemas[c.schema_id].name for c in summary.channels.values()}
-        assert topics == {"/observation/state": "dcwm.Vector", "/action": "dcwm.Vector", "/reward": "dcwm.Reward",
-                          "/episode": "dcwm.EpisodeEvent", "/observation/images/corner2": "foxglove.CompressedImage"}
+        assert topics == {
+            "/observation/state": "dcwm.Vector",
+            "/action": "dcwm.Vector",
+            "/reward": "dcwm.Reward",
+            "/episode": "dcwm.EpisodeEvent",
+            "/observation/images/corner2": "foxglove.CompressedImage",
+        }
         counts = {summary.channels[k].topic: v for k, v in summary.statistics.channel_message_counts.items()}
         assert counts["/action"] == 300 and counts["/observation/state"] == 303 and counts["/episode"] == 6
         assert all(ci.compression == "zstd" for ci in summary.chunk_indexes)
@@ -126,7 +136,8 @@ def test_validate_reports_nan_written_behind_our_back(tmp_path, small_datasets):
     with open_dataset(path, allow_damaged=True) as reader:
         report = validate(reader)
     assert not report.ok and report.problems == [
-        "damaged: episode_1: the sha256 of rewards differs from the one recorded when it was written"]
+        "damaged: episode_1: the sha256 of rewards differs from the one recorded when it was written"
+    ]
     with h5py.File(path, "r+") as f:  # a file from before the digests: the values themselves are checked
         for name in f:
             del f[name].attrs["sha256"]

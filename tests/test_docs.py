@@ -25,17 +25,30 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 
 
 @pytest.fixture(scope="module")
 def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The site as `mkdocs build --strict` writes it (a warning, e.g. a broken link or anchor, fails the build)."""
     out = tmp_path_factory.mktemp("site")
-    done = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-d", str(out)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
+    done = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "-d", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "NO_MKDOCS_2_WARNING": "1"},
+    )
     assert done.returncode == 0, f"mkdocs build --strict failed:\n{done.stdout}\n{done.stderr}"
     return out
 
@@ -121,8 +134,7 @@ def _browser():
     pytest.skip(missing)
 
 
-def test_every_page_loads_in_chromium_with_no_broken_link_or_image(site: Path, served: str,
-                                                                    tmp_path: Path) -> None:
+def test_every_page_loads_in_chromium_with_no_broken_link_or_image(site: Path, served: str, tmp_path: Path) -> None:
     sync_playwright = _browser()
     pages = _pages(site)
     origin = urlsplit(served).netloc
@@ -134,11 +146,15 @@ def test_every_page_loads_in_chromium_with_no_broken_link_or_image(site: Path, s
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 900})
             # nothing leaves localhost (material asks api.github.com for the repository's facts)
-            page.route("**/*", lambda route: route.continue_() if urlsplit(route.request.url).netloc == origin
-                       else route.abort())
+            page.route(
+                "**/*",
+                lambda route: route.continue_() if urlsplit(route.request.url).netloc == origin else route.abort(),
+            )
             page.on("response", lambda r: failed.append(f"{r.status} {r.url}") if r.status >= 400 else None)
-            page.on("requestfailed", lambda r: failed.append(f"failed {r.url}")
-                    if urlsplit(r.url).netloc == origin else None)
+            page.on(
+                "requestfailed",
+                lambda r: failed.append(f"failed {r.url}") if urlsplit(r.url).netloc == origin else None,
+            )
 
             nav: set[str] = set()
             for path in pages:
@@ -151,13 +167,18 @@ def test_every_page_loads_in_chromium_with_no_broken_link_or_image(site: Path, s
                     page.screenshot(path=str(shot), full_page=True)
                     if os.environ.get("DCWM_DOCS_SCREENSHOT"):
                         page.screenshot(path=os.environ["DCWM_DOCS_SCREENSHOT"], full_page=True)
-                    nav = {urlsplit(h).path for h in page.eval_on_selector_all(
-                        "nav.md-nav--primary a.md-nav__link[href]", "els => els.map(e => e.href)")}
+                    nav = {
+                        urlsplit(h).path
+                        for h in page.eval_on_selector_all(
+                            "nav.md-nav--primary a.md-nav__link[href]", "els => els.map(e => e.href)"
+                        )
+                    }
                 for href in page.eval_on_selector_all("a[href]", "els => els.map(e => e.href)"):
                     if urlsplit(href).netloc == origin:
                         links.setdefault(href, url)
                 images = page.eval_on_selector_all(
-                    "img", "els => els.map(e => [e.currentSrc || e.src, e.complete && e.naturalWidth > 0])")
+                    "img", "els => els.map(e => [e.currentSrc || e.src, e.complete && e.naturalWidth > 0])"
+                )
                 broken = [src for src, loaded in images if not loaded]
                 assert not broken, f"{url}: images that did not load: {broken}"
         finally:
@@ -170,5 +191,6 @@ def test_every_page_loads_in_chromium_with_no_broken_link_or_image(site: Path, s
         target, fragment = urldefrag(href)
         assert _status(target) == 200, f"{source} links to {href}, which answers {_status(target)}"
         if fragment:
-            assert fragment in _ids(site, urlsplit(target).path.lstrip("/")), \
+            assert fragment in _ids(site, urlsplit(target).path.lstrip("/")), (
                 f"{source} links to {href}, and that page has no #{fragment}"
+            )

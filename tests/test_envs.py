@@ -24,7 +24,9 @@ def test_every_metaworld_task_resets_and_steps(task):
 
 def test_metaworld_protocol_defaults_fixed_length_and_truncation():
     env = make_env("mw/reach-v3")
-    assert env.spec.episode_length == 100 and env.spec.action_repeat == 2 and env.spec.control_freq == pytest.approx(40.0)
+    assert (
+        env.spec.episode_length == 100 and env.spec.action_repeat == 2 and env.spec.control_freq == pytest.approx(40.0)
+    )
     env.reset(0)
     steps = [env.step(np.zeros(4)) for _ in range(100)]
     assert [s.truncated for s in steps] == [False] * 99 + [True]

@@ -21,8 +21,12 @@ def test_the_step_hook_sees_every_step_after_it_is_taken_and_before_the_next_act
     env = make_env("mw/reach-v3", load_env_config("mw", {"max_env_steps": 20}))
     seen = []
     try:
-        ep = rollout(env, make_policy("scripted", env.spec, noise=0.1, seed=3), 3,
-                     on_step=lambda t, obs, act, step: seen.append((t, obs.copy(), act.copy(), step.observation, step.reward)))
+        ep = rollout(
+            env,
+            make_policy("scripted", env.spec, noise=0.1, seed=3),
+            3,
+            on_step=lambda t, obs, act, step: seen.append((t, obs.copy(), act.copy(), step.observation, step.reward)),
+        )
         plain = rollout(env, make_policy("scripted", env.spec, noise=0.1, seed=3), 3)
         with pytest.raises(ValueError, match="one environment"):
             rollout_batch([env, env], AgentPolicy(None, "mppi"), [0, 1], on_step=lambda *a: None)
@@ -32,7 +36,9 @@ def test_the_step_hook_sees_every_step_after_it_is_taken_and_before_the_next_act
     for t, obs, act, next_obs, reward in seen:
         assert np.array_equal(obs, ep.observations[t]) and np.array_equal(act, ep.actions[t])
         assert np.array_equal(next_obs, ep.observations[t + 1]) and reward == ep.rewards[t]
-    assert np.array_equal(ep.observations, plain.observations) and np.array_equal(ep.actions, plain.actions)  # it only watches
+    assert np.array_equal(ep.observations, plain.observations) and np.array_equal(
+        ep.actions, plain.actions
+    )  # it only watches
 
 
 def test_the_step_hook_stops_where_the_episode_ends():
@@ -61,17 +67,28 @@ def _hand_written_episode(env, agent, offline, online, cfg, seed, std, rng, lear
     for t in range(T):
         act[t] = policy.act(obs[t])
         step = env.step(act[t])
-        obs[t + 1], rew[t], term[t], trunc[t], succ[t] = step.observation, step.reward, step.terminated, step.truncated, step.success
+        obs[t + 1], rew[t], term[t], trunc[t], succ[t] = (
+            step.observation,
+            step.reward,
+            step.terminated,
+            step.truncated,
+            step.success,
+        )
         ends = step.terminated or step.truncated or t == T - 1
         if learning:
             for i in range(cfg.updates_per_step):
                 logs = ends and i == cfg.updates_per_step - 1
-                metrics = agent.update(mixed_batch(offline, online, agent.cfg.batch_size, cfg.offline_ratio, rng), log=logs) or metrics
+                metrics = (
+                    agent.update(mixed_batch(offline, online, agent.cfg.batch_size, cfg.offline_ratio, rng), log=logs)
+                    or metrics
+                )
         if ends:
             break
     n = t + 1
     trunc[t] = trunc[t] or not term[t]
-    ep = Episode(obs[: n + 1], act[:n], rew[:n], term[:n], trunc[:n], succ[:n], info={"seed": int(seed), "explore_std": std})
+    ep = Episode(
+        obs[: n + 1], act[:n], rew[:n], term[:n], trunc[:n], succ[:n], info={"seed": int(seed), "explore_std": std}
+    )
     return ep, metrics
 
 

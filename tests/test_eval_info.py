@@ -23,12 +23,18 @@ def lerobot_eval_keys() -> dict[str, list[str]]:
     tree = ast.parse(source)
     funcs = {f.name: f for f in tree.body if isinstance(f, ast.FunctionDef)}
     found: dict[str, list[str]] = {}
-    for node in ast.walk(funcs["eval_policy"]):  # the single-env summary: info = {"per_episode": [...], "aggregated": {...}}
+    for node in ast.walk(
+        funcs["eval_policy"]
+    ):  # the single-env summary: info = {"per_episode": [...], "aggregated": {...}}
         if isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name) and node.targets[0].id == "info":
             found["info"] = _keys(node.value)
             for key, value in zip(node.value.keys, node.value.values):
                 found[key.value] = _keys(value.elt if isinstance(value, ast.ListComp) else value)
-        if isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Subscript) and node.targets[0].value.id == "info":
+        if (
+            isinstance(node, ast.Assign)
+            and isinstance(node.targets[0], ast.Subscript)
+            and node.targets[0].value.id == "info"
+        ):
             found["info"].append(node.targets[0].slice.value)  # info["video_paths"] = ...
     for node in ast.walk(funcs["eval_policy_all"]):  # what eval_main writes: per_task, per_group, overall
         if isinstance(node, ast.Return) and isinstance(node.value, ast.Dict):
@@ -37,8 +43,13 @@ def lerobot_eval_keys() -> dict[str, list[str]]:
             target = node.targets[0]
             name = target.id if isinstance(target, ast.Name) else target.value.id
             found[name] = _keys(node.value)  # overall_agg, groups_aggregated[group]
-        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "append"
-                and isinstance(node.func.value, ast.Name) and node.func.value.id == "per_task_infos"):
+        if (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Attribute)
+            and node.func.attr == "append"
+            and isinstance(node.func.value, ast.Name)
+            and node.func.value.id == "per_task_infos"
+        ):
             found["per_task_infos"] = _keys(node.args[0])
     metrics = next(c for c in tree.body if isinstance(c, ast.ClassDef) and c.name == "TaskMetrics")
     found["metrics"] = [a.target.id for a in metrics.body if isinstance(a, ast.AnnAssign)]
@@ -53,8 +64,17 @@ def test_lerobot_keys_are_read_from_its_source():
 
 
 def test_eval_info_is_a_superset_of_lerobot_eval_info(tmp_path):
-    info = evaluate(EvaluateConfig(task="mw/reach-v3", policy="scripted", episodes=2, videos=1, video_size=32,
-                                   out=str(tmp_path / "ev"), env={"max_env_steps": 40}))
+    info = evaluate(
+        EvaluateConfig(
+            task="mw/reach-v3",
+            policy="scripted",
+            episodes=2,
+            videos=1,
+            video_size=32,
+            out=str(tmp_path / "ev"),
+            env={"max_env_steps": 40},
+        )
+    )
     data = json.loads((tmp_path / "ev" / "eval_info.json").read_text())
     keys = lerobot_eval_keys()
     assert set(data) >= set(keys["info"]) | set(keys["all"]) | {"task", "mode", "protocol", "episodes", "aggregate"}
@@ -69,7 +89,9 @@ def test_eval_info_is_a_superset_of_lerobot_eval_info(tmp_path):
     # the same meanings: sums and maxima of the per-step rewards, success at any step in percent, one path per video
     episodes, per_episode = data["episodes"], data["per_episode"]
     assert [set(e) >= set(keys["per_episode"]) for e in per_episode] == [True, True]
-    assert [e["episode_ix"] for e in per_episode] == [0, 1] and [e["seed"] for e in per_episode] == [e["seed"] for e in episodes]
+    assert [e["episode_ix"] for e in per_episode] == [0, 1] and [e["seed"] for e in per_episode] == [
+        e["seed"] for e in episodes
+    ]
     assert [e["sum_reward"] for e in per_episode] == [e["return"] for e in episodes]
     assert all(0 < e["max_reward"] <= e["sum_reward"] for e in per_episode)
     assert [e["success"] for e in per_episode] == [e["success_any"] for e in episodes]

@@ -63,8 +63,13 @@ main()
 
 def test_an_internal_error_in_a_real_process_exits_3_naming_its_log(tmp_path, dataset):
     env = {**os.environ, "DCWM_CACHE": str(tmp_path / "cache"), "COLUMNS": "200"}
-    result = subprocess.run([sys.executable, "-c", _BROKEN_MAIN, "datasets", "inspect", str(dataset)], capture_output=True,
-                            text=True, env=env, timeout=300)
+    result = subprocess.run(
+        [sys.executable, "-c", _BROKEN_MAIN, "datasets", "inspect", str(dataset)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert result.returncode == 3, result.stdout + result.stderr
     (line,) = stderr_lines(result)
     assert line.startswith("internal error: RuntimeError: boom (details: ") and "Traceback" not in result.stdout
@@ -75,8 +80,12 @@ def test_an_internal_error_in_a_real_process_exits_3_naming_its_log(tmp_path, da
 def test_sigint_to_a_running_collect_exits_130_and_keeps_what_it_finished(tmp_path):
     from dcwm_pipeline.data import open_dataset
 
-    proc = subprocess.Popen([*DCWM, "collect", "--episodes", "500", "--format", "mcap", "--out", str(tmp_path), "--name", "d"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [*DCWM, "collect", "--episodes", "500", "--format", "mcap", "--out", str(tmp_path), "--name", "d"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     path, deadline = tmp_path / "d.mcap", time.time() + 300  # generous: a loaded 2-core machine
 
     def finished() -> int:
@@ -97,25 +106,33 @@ def test_sigint_to_a_running_collect_exits_130_and_keeps_what_it_finished(tmp_pa
     assert finished() >= 2
 
 
-@pytest.mark.parametrize("code, fragment", [
-    (errno.ENOSPC, "disk full: no space left on device writing"),
-    (errno.EROFS, "read-only file system"),
-    (errno.EACCES, "permission denied"),
-])
-def test_disk_full_read_only_and_permission_are_user_errors_naming_the_path(tmp_path, monkeypatch, dataset, code, fragment):
+@pytest.mark.parametrize(
+    "code, fragment",
+    [
+        (errno.ENOSPC, "disk full: no space left on device writing"),
+        (errno.EROFS, "read-only file system"),
+        (errno.EACCES, "permission denied"),
+    ],
+)
+def test_disk_full_read_only_and_permission_are_user_errors_naming_the_path(
+    tmp_path, monkeypatch, dataset, code, fragment
+):
     def failing(*args, **kwargs):
         raise OSError(code, "simulated", str(tmp_path / "out.mcap"))
 
     monkeypatch.setattr("dcwm_pipeline.data.convert.convert_dataset", failing)
-    result = CliRunner().invoke(app, ["datasets", "convert", str(dataset), "--to", "mcap", "--out", str(tmp_path / "out.mcap")])
+    result = CliRunner().invoke(
+        app, ["datasets", "convert", str(dataset), "--to", "mcap", "--out", str(tmp_path / "out.mcap")]
+    )
     assert result.exit_code == 2
     (line,) = stderr_lines(result)
     assert line.startswith("error: ") and fragment in line and str(tmp_path / "out.mcap") in line
 
 
 def test_library_errors_without_an_errno_are_recognised_by_their_text(tmp_path):
-    h5py_style = RuntimeError("Can't write data (file write failed: time = Wed, errno = 28, error message = "
-                              "'No space left on device')")
+    h5py_style = RuntimeError(
+        "Can't write data (file write failed: time = Wed, errno = 28, error message = 'No space left on device')"
+    )
     assert "disk full" in environment_problem(h5py_style, tmp_path)
     wrapped = ValueError("writer failed")
     wrapped.__cause__ = OSError(errno.EROFS, "Read-only file system", "/ro/x")
@@ -167,11 +184,25 @@ def test_finetune_resume_of_a_finished_run_says_it_is_complete_and_touches_nothi
     assert read_checkpoint_info(tmp_path / "run").check_resumable(tmp_path / "run").extra["env_steps"] == 12
     before = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in (tmp_path / "run").rglob("*") if p.is_file()}
     for steps in ("12", "10"):
-        result = CliRunner().invoke(app, ["finetune", "--from-scratch", "--task", "mw/reach-v3", "--steps", steps, "--resume",
-                                          "--out", str(tmp_path / "run")])
+        result = CliRunner().invoke(
+            app,
+            [
+                "finetune",
+                "--from-scratch",
+                "--task",
+                "mw/reach-v3",
+                "--steps",
+                steps,
+                "--resume",
+                "--out",
+                str(tmp_path / "run"),
+            ],
+        )
         assert result.exit_code == 0 and result.stderr == "", result.output
-        assert result.stdout.splitlines() == [f"{tmp_path / 'run'} is complete: it ran 12 of --steps {steps} env steps; "
-                                              "give a larger --steps to continue it"]
+        assert result.stdout.splitlines() == [
+            f"{tmp_path / 'run'} is complete: it ran 12 of --steps {steps} env steps; "
+            "give a larger --steps to continue it"
+        ]
     assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in (tmp_path / "run").rglob("*") if p.is_file()} == before
 
 
@@ -189,6 +220,7 @@ def test_a_video_appears_only_whole_and_a_failed_one_leaves_nothing(tmp_path, mo
 
         def append(frame):
             raise OSError(errno.ENOSPC, "No space left on device")
+
         writer.append_data = append
         return writer
 
@@ -220,8 +252,19 @@ def test_a_disk_full_collect_with_images_leaves_every_format_readable(small_disk
     from dcwm_pipeline.data import open_dataset
 
     out = small_disk / "d"
-    result = invoke("collect", "--episodes", "20", "--cameras", "corner2", "--image-size", "64", "--format", "hdf5,mcap,lerobot",
-                 "--out", out)
+    result = invoke(
+        "collect",
+        "--episodes",
+        "20",
+        "--cameras",
+        "corner2",
+        "--image-size",
+        "64",
+        "--format",
+        "hdf5,mcap,lerobot",
+        "--out",
+        out,
+    )
     assert result.returncode == 2 and "Traceback" not in result.stderr + result.stdout
     errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and errors[0].startswith("error: disk full: no space left on device writing"), result.stderr

@@ -29,8 +29,16 @@ def _buffer(cfg, seed=0):
     for _ in range(4):
         trunc = np.zeros(60, bool)
         trunc[-1] = True
-        buf.add(Episode(rng.normal(size=(61, 39)).astype(np.float32), rng.uniform(-1, 1, (60, 4)).astype(np.float32),
-                        rng.uniform(0, 10, 60).astype(np.float32), np.zeros(60, bool), trunc, np.zeros(60, bool)))
+        buf.add(
+            Episode(
+                rng.normal(size=(61, 39)).astype(np.float32),
+                rng.uniform(-1, 1, (60, 4)).astype(np.float32),
+                rng.uniform(0, 10, 60).astype(np.float32),
+                np.zeros(60, bool),
+                trunc,
+                np.zeros(60, bool),
+            )
+        )
     return buf
 
 
@@ -44,7 +52,9 @@ def test_fused_expectations_equal_softmax_then_matmul_even_where_rows_underflow(
     torch.testing.assert_close(m.expected_codes(logits), probs @ m.fsq.codebook)
     torch.testing.assert_close(fast_softmax(logits), probs)
     target = torch.randint(0, 15, (6, 8))
-    torch.testing.assert_close(code_cross_entropy(logits, target), F.cross_entropy(logits.reshape(-1, 15), target.reshape(-1)))
+    torch.testing.assert_close(
+        code_cross_entropy(logits, target), F.cross_entropy(logits.reshape(-1, 15), target.reshape(-1))
+    )
     assert float(code_accuracy(logits, target)) == pytest.approx(float((logits.argmax(-1) == target).float().mean()))
     for encoding in ("label", "onehot"):
         e = _agent(encoding=encoding).model
@@ -87,7 +97,9 @@ def test_gumbel_samples_follow_the_softmax():
     index = m.fsq.codes_to_indices(m.sample_codes(logits, torch.Generator().manual_seed(0)))
     freq = torch.bincount(index[:, 0], minlength=15).float() / len(index)
     torch.testing.assert_close(freq, torch.softmax(logits[0, 0], -1), atol=4e-3, rtol=0)
-    torch.testing.assert_close(torch.bincount(index[:, 1], minlength=15).float() / len(index), torch.full((15,), 1 / 15), atol=4e-3, rtol=0)
+    torch.testing.assert_close(
+        torch.bincount(index[:, 1], minlength=15).float() / len(index), torch.full((15,), 1 / 15), atol=4e-3, rtol=0
+    )
 
 
 def test_mish_matches_torch_in_value_and_gradient():
@@ -112,7 +124,9 @@ def test_updates_without_metrics_learn_exactly_the_same():
         a.update(batch)
         assert b.update(batch, log=False) == {}
     metrics_a, metrics_b = a.update(batches[-1]), b.update(batches[-1])
-    assert metrics_a == metrics_b and {"consistency_loss", "next_code_acc", "codebook_usage", "actor_loss"} <= set(metrics_a)
+    assert metrics_a == metrics_b and {"consistency_loss", "next_code_acc", "codebook_usage", "actor_loss"} <= set(
+        metrics_a
+    )
     for (name, pa), pb in zip(a.model.named_parameters(), b.model.parameters()):
         assert torch.equal(pa, pb), name
 
@@ -127,8 +141,11 @@ def test_fast_world_model_loss_learns_what_the_textbook_formulas_do(monkeypatch)
     cfg = fast.cfg
     batches = [_buffer(cfg).sample(cfg.batch_size, np.random.default_rng(i)) for i in range(8)]
     fast_metrics = [fast.update(batch) for batch in batches]
-    monkeypatch.setattr(agent_module, "code_cross_entropy", lambda logits, target: F.cross_entropy(
-        logits.reshape(-1, logits.shape[-1]), target.reshape(-1)))
+    monkeypatch.setattr(
+        agent_module,
+        "code_cross_entropy",
+        lambda logits, target: F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1)),
+    )
     monkeypatch.setattr(WorldModel, "sample_codes", _textbook_sample)
     slow_metrics = [slow.update(batch) for batch in batches]
     for got, expected in zip(fast_metrics, slow_metrics):

@@ -32,19 +32,47 @@ def test_the_corpus_covers_every_reader_and_the_issues_examples(corpus):
     kinds = {case.kind for case in cases.values()}
     assert kinds == {"hdf5", "mcap", "lerobot", "path", "checkpoint", "agent_set", "flags"}
     assert len(cases) >= 300
-    for name in ("hdf5/images_a_dataset", "hdf5/episodes_past_max_episode_steps", "hdf5/images_larger_than_metadata",
-                 "mcap/decompression_bomb", "mcap/frames_other_size", "mcap/wrong_obs_dim", "lerobot/decompression_bomb", "hdf5/string_observations", "hdf5/scalar_actions", "hdf5/huge_declared_observations",
-                 "hdf5/metadata_not_utf8", "hdf5/metadata_obs_dim_str_3", "mcap/no_action_topic", "mcap/no_state_topic",
-                 "mcap/no_reward_topic", "mcap/ragged_observations", "lerobot/episodes_a_string",
-                 "lerobot/camera_listed_absent", "lerobot/parquet_other_columns", "path/fifo_named_hdf5",
-                 "checkpoint/config_python_tag", "checkpoint/config_invalid_yaml", "checkpoint/agent_latent_dim_10000000",
-                 "checkpoint/weights_nan", "checkpoint/replay_garbage", "checkpoint/state_no_numpy_rng"):
+    for name in (
+        "hdf5/images_a_dataset",
+        "hdf5/episodes_past_max_episode_steps",
+        "hdf5/images_larger_than_metadata",
+        "mcap/decompression_bomb",
+        "mcap/frames_other_size",
+        "mcap/wrong_obs_dim",
+        "lerobot/decompression_bomb",
+        "hdf5/string_observations",
+        "hdf5/scalar_actions",
+        "hdf5/huge_declared_observations",
+        "hdf5/metadata_not_utf8",
+        "hdf5/metadata_obs_dim_str_3",
+        "mcap/no_action_topic",
+        "mcap/no_state_topic",
+        "mcap/no_reward_topic",
+        "mcap/ragged_observations",
+        "lerobot/episodes_a_string",
+        "lerobot/camera_listed_absent",
+        "lerobot/parquet_other_columns",
+        "path/fifo_named_hdf5",
+        "checkpoint/config_python_tag",
+        "checkpoint/config_invalid_yaml",
+        "checkpoint/agent_latent_dim_10000000",
+        "checkpoint/weights_nan",
+        "checkpoint/replay_garbage",
+        "checkpoint/state_no_numpy_rng",
+    ):
         assert name in cases, name
 
 
 def test_the_unharmed_bases_read_cleanly(corpus):
     root, cases = corpus
-    for name in ("hdf5/base", "mcap/base", "mcap/handmade_good", "lerobot/base", "lerobot/base_with_camera", "checkpoint/base"):
+    for name in (
+        "hdf5/base",
+        "mcap/base",
+        "mcap/handmade_good",
+        "lerobot/base",
+        "lerobot/base_with_camera",
+        "checkpoint/base",
+    ):
         assert run_case(cases[name], root) == [], name
 
 
@@ -56,6 +84,7 @@ def test_every_reader_answers_every_hostile_input_in_one_line(corpus, kind):
 
 
 # ------------------------------------------------------------------------------- the CLI, on a sample
+
 
 def assert_one_line(code, stderr, stdout="", codes=(2,)):
     """Exit 2: exactly one `error:` line. Exit 1 (validate's verdict): only `warning:`/`invalid:` lines."""
@@ -69,10 +98,20 @@ def assert_one_line(code, stderr, stdout="", codes=(2,)):
         assert len(lines) == 1 and lines[0].startswith("error:"), stderr
 
 
-DATASET_SAMPLE = ["hdf5/images_a_dataset", "hdf5/string_observations", "hdf5/scalar_actions", "hdf5/huge_declared_observations",
-                  "hdf5/metadata_not_utf8", "hdf5/metadata_cameras_int_5", "mcap/no_action_topic", "mcap/ragged_observations",
-                  "mcap/metadata_act_dim_2", "lerobot/episodes_a_string", "lerobot/parquet_other_columns",
-                  "lerobot/camera_listed_absent"]
+DATASET_SAMPLE = [
+    "hdf5/images_a_dataset",
+    "hdf5/string_observations",
+    "hdf5/scalar_actions",
+    "hdf5/huge_declared_observations",
+    "hdf5/metadata_not_utf8",
+    "hdf5/metadata_cameras_int_5",
+    "mcap/no_action_topic",
+    "mcap/ragged_observations",
+    "mcap/metadata_act_dim_2",
+    "lerobot/episodes_a_string",
+    "lerobot/parquet_other_columns",
+    "lerobot/camera_listed_absent",
+]
 
 
 @pytest.mark.parametrize("name", DATASET_SAMPLE)
@@ -82,8 +121,11 @@ def test_cli_datasets_commands_refuse_a_hostile_file_in_one_line(corpus, name, t
     before = snapshot(root, root / "out")
     verdict = invoke("datasets", "validate", str(path))
     assert_one_line(verdict.returncode, verdict.stderr, verdict.stdout, codes=(1, 2))
-    for args in (["inspect", path], ["stats", path, "--out", tmp_path / "stats"],
-                 ["convert", path, "--to", "hdf5", "--out", tmp_path / "c.hdf5"]):
+    for args in (
+        ["inspect", path],
+        ["stats", path, "--out", tmp_path / "stats"],
+        ["convert", path, "--to", "hdf5", "--out", tmp_path / "c.hdf5"],
+    ):
         result = invoke("datasets", *map(str, args))
         if args[0] == "inspect" and verdict.returncode == 1 and result.returncode == 1:
             # a readable file whose episodes have problems: inspect summarises it and says, in one line, it is invalid
@@ -100,13 +142,29 @@ def test_cli_subprocess_sample_exit_codes_and_no_hang(corpus, tmp_path):
     root, cases = corpus
     checks = [
         (["datasets", "inspect", cases["path/fifo_named_hdf5"].path], (2,), "FIFO"),
-        (["datasets", "convert", cases["path/fifo_named_mcap"].path, "--to", "hdf5", "--out", tmp_path / "f.hdf5"], (2,), "FIFO"),
+        (
+            ["datasets", "convert", cases["path/fifo_named_mcap"].path, "--to", "hdf5", "--out", tmp_path / "f.hdf5"],
+            (2,),
+            "FIFO",
+        ),
         (["datasets", "validate", cases["hdf5/nan_observation_undigested"].path], (1,), "non-finite"),
         (["datasets", "validate", cases["mcap/no_reward_topic"].path], (1,), "rewards"),
-        (["finetune", "--checkpoint", cases["checkpoint/config_python_tag"].path, "--out", tmp_path / "ft"], (2,), "not valid YAML"),
-        (["finetune", "--checkpoint", cases["checkpoint/agent_latent_dim_10000000"].path, "--out", tmp_path / "ft"], (2,), "latent_dim"),
+        (
+            ["finetune", "--checkpoint", cases["checkpoint/config_python_tag"].path, "--out", tmp_path / "ft"],
+            (2,),
+            "not valid YAML",
+        ),
+        (
+            ["finetune", "--checkpoint", cases["checkpoint/agent_latent_dim_10000000"].path, "--out", tmp_path / "ft"],
+            (2,),
+            "latent_dim",
+        ),
         (["collect", "--seed", "-1", "--out", tmp_path], (2,), "--seed must be in [0, 4294967295]"),
-        (["pretrain", "--dataset", cases["hdf5/base"].path, "--set", "gamma=[", "--out", tmp_path / "p"], (2,), "plain YAML value"),
+        (
+            ["pretrain", "--dataset", cases["hdf5/base"].path, "--set", "gamma=[", "--out", tmp_path / "p"],
+            (2,),
+            "plain YAML value",
+        ),
     ]
     for args, codes, fragment in checks:
         result = run(*args, timeout=60)
@@ -125,9 +183,15 @@ BAD_FLAGS = [
     (["pretrain", "--set", "fsq_levels=5"], "expects a list"),
     (["pretrain", "--set", "lr_wm=-1"], "lr_wm (--set lr_wm=…) must be in (0, 1]"),
     (["pretrain", "--set", "latent_dim=!!python/object/apply:os.system [ls]"], "plain YAML value"),
-    (["finetune", "--from-scratch", "--task", "mw/reach-v3", "--updates-per-step", "0"], "--updates-per-step must be in [1, 1000]"),
+    (
+        ["finetune", "--from-scratch", "--task", "mw/reach-v3", "--updates-per-step", "0"],
+        "--updates-per-step must be in [1, 1000]",
+    ),
     (["finetune", "--from-scratch", "--task", "mw/reach-v3", "--eval-episodes", "0"], "--eval-episodes must be in"),
-    (["evaluate", "--policy", "scripted", "--task", "mw/reach-v3", "--video-size", "100000"], "--video-size must be in [16, 1024]"),
+    (
+        ["evaluate", "--policy", "scripted", "--task", "mw/reach-v3", "--video-size", "100000"],
+        "--video-size must be in [16, 1024]",
+    ),
     (["evaluate", "--policy", "scripted", "--task", "mw/reach-v3", "--seed", "-5"], "--seed must be in"),
 ]
 
@@ -146,9 +210,12 @@ def test_an_existing_file_as_an_output_folder_is_refused(corpus, tmp_path):
     root, cases = corpus
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    for args in (["collect", "--episodes", "1"], ["pretrain", "--dataset", str(cases["hdf5/base"].path)],
-                 ["evaluate", "--policy", "scripted", "--task", "mw/reach-v3"],
-                 ["datasets", "stats", str(cases["hdf5/base"].path)]):
+    for args in (
+        ["collect", "--episodes", "1"],
+        ["pretrain", "--dataset", str(cases["hdf5/base"].path)],
+        ["evaluate", "--policy", "scripted", "--task", "mw/reach-v3"],
+        ["datasets", "stats", str(cases["hdf5/base"].path)],
+    ):
         result = invoke(*args, "--out", str(blocker))
         assert_one_line(result.returncode, result.stderr, result.stdout)
         assert "is a file, not a folder" in result.stderr
@@ -178,6 +245,7 @@ def test_case_names_are_unique_and_paths_stay_in_the_corpus(built):
 
 # ------------------------------------------------------------------------------- checked before acted on
 
+
 @pytest.fixture
 def decoded(monkeypatch):
     """The sizes of the images PIL decodes, one entry per `ImageFile.load` call: every PNG or JPEG decoding, dcwm's
@@ -204,20 +272,36 @@ def test_image_headers_give_the_size_that_decoding_would(decoded):
     from dcwm_pipeline.errors import DcwmError
 
     for h, w in ((1, 1), (8, 13), (480, 640), (64, 3000)):
-        for mode, fmt, options in (("RGB", "PNG", {}), ("L", "PNG", {}), ("RGBA", "PNG", {}), ("RGB", "JPEG", {}),
-                                   ("RGB", "JPEG", {"progressive": True}), ("L", "JPEG", {})):
+        for mode, fmt, options in (
+            ("RGB", "PNG", {}),
+            ("L", "PNG", {}),
+            ("RGBA", "PNG", {}),
+            ("RGB", "JPEG", {}),
+            ("RGB", "JPEG", {"progressive": True}),
+            ("L", "JPEG", {}),
+        ):
             buf = io.BytesIO()
             Image.new(mode, (w, h), 9).save(buf, format=fmt, **options)
             assert encoded_image_size(buf.getvalue(), "frame") == (h, w), (mode, fmt, options)
     assert decoded == []
-    for data, fragment in ((b"GIF89a" + bytes(20), "neither PNG nor JPEG"), (b"\x89PNG\r\n\x1a\n" + bytes(4), "IHDR"),
-                           (b"\xff\xd8\xff\xda\x00\x08" + bytes(20), "SOF"), (b"", "neither PNG nor JPEG")):
+    for data, fragment in (
+        (b"GIF89a" + bytes(20), "neither PNG nor JPEG"),
+        (b"\x89PNG\r\n\x1a\n" + bytes(4), "IHDR"),
+        (b"\xff\xd8\xff\xda\x00\x08" + bytes(20), "SOF"),
+        (b"", "neither PNG nor JPEG"),
+    ):
         with pytest.raises(DcwmError, match=fragment):
             encoded_image_size(data, "frame")
 
 
-@pytest.mark.parametrize("name, size", [("mcap/decompression_bomb", "3000×3000"), ("lerobot/decompression_bomb", "3000×3000"),
-                                        ("mcap/frames_other_size", "16×16")])
+@pytest.mark.parametrize(
+    "name, size",
+    [
+        ("mcap/decompression_bomb", "3000×3000"),
+        ("lerobot/decompression_bomb", "3000×3000"),
+        ("mcap/frames_other_size", "16×16"),
+    ],
+)
 def test_frames_larger_than_the_metadata_are_refused_before_a_pixel_is_decoded(corpus, decoded, tmp_path, name, size):
     from dcwm_pipeline.data import open_dataset
     from dcwm_pipeline.data.convert import convert_dataset
@@ -280,8 +364,13 @@ def test_hdf5_frames_larger_than_the_metadata_are_refused_before_they_are_read(c
     assert "/episode_0/images/cam" not in reads and "/episode_1/images/cam" in reads  # episode 1's frames are fine
 
 
-INVALID_BUT_READABLE = ["mcap/no_action_topic", "mcap/no_reward_topic", "mcap/wrong_obs_dim",
-                        "hdf5/episodes_past_max_episode_steps", "mcap/decompression_bomb"]
+INVALID_BUT_READABLE = [
+    "mcap/no_action_topic",
+    "mcap/no_reward_topic",
+    "mcap/wrong_obs_dim",
+    "hdf5/episodes_past_max_episode_steps",
+    "mcap/decompression_bomb",
+]
 
 
 @pytest.mark.parametrize("name", INVALID_BUT_READABLE)
@@ -325,12 +414,19 @@ def test_convert_refuses_invalid_input_unless_forced(corpus, tmp_path):
     out = tmp_path / "c.mcap"
     refused = invoke("datasets", "convert", path, "--to", "mcap", "--out", str(out))
     assert_one_line(refused.returncode, refused.stderr, refused.stdout)
-    assert "episode 0: episode has 6 steps, more than max_episode_steps 3" in refused.stderr and "--force" in refused.stderr
+    assert (
+        "episode 0: episode has 6 steps, more than max_episode_steps 3" in refused.stderr
+        and "--force" in refused.stderr
+    )
     assert not list(tmp_path.iterdir())
     forced = invoke("datasets", "convert", path, "--to", "mcap", "--out", str(out), "--force")
     assert forced.returncode == 0, forced.stderr
     with open_dataset(out) as reader:
-        assert len(reader) == 2 and reader.metadata.max_episode_steps == 3 and reader.episode(0).images["cam"].shape == (7, 8, 8, 3)
+        assert (
+            len(reader) == 2
+            and reader.metadata.max_episode_steps == 3
+            and reader.episode(0).images["cam"].shape == (7, 8, 8, 3)
+        )
     verdict = invoke("datasets", "validate", str(out))
     assert verdict.returncode == 1 and "more than max_episode_steps 3" in verdict.stderr  # as invalid as its source
 
@@ -356,7 +452,10 @@ def test_merge_and_push_refuse_invalid_episodes_unless_forced(corpus, tmp_path, 
     out = tmp_path / "m.hdf5"
     refused = invoke("datasets", "merge", path, path, "--out", str(out))
     assert_one_line(refused.returncode, refused.stderr, refused.stdout)
-    assert "episode 0: episode has 6 steps, more than max_episode_steps 3" in refused.stderr and "--force" in refused.stderr
+    assert (
+        "episode 0: episode has 6 steps, more than max_episode_steps 3" in refused.stderr
+        and "--force" in refused.stderr
+    )
     assert not out.exists()
     forced = invoke("datasets", "merge", path, path, "--out", str(out), "--force")
     assert forced.returncode == 0 and "4 episodes" in forced.stdout, forced.stderr
@@ -376,7 +475,10 @@ def test_state_based_training_decodes_no_frame(corpus, small_datasets, decoded, 
     _, cases = corpus
     loaded = load_datasets([cases["lerobot/base_with_camera"].path, cases["hdf5/base"].path])
     assert len(loaded.episodes) == 4 and all(ep.images == {} for ep in loaded.episodes)
-    res = pretrain(PretrainConfig(datasets=(str(small_datasets["mcap"]),), preset="tiny", steps=2, out=str(tmp_path / "run"),
-                                  eval_every=1000))
+    res = pretrain(
+        PretrainConfig(
+            datasets=(str(small_datasets["mcap"]),), preset="tiny", steps=2, out=str(tmp_path / "run"), eval_every=1000
+        )
+    )
     assert (res.run_dir / "checkpoints" / "last").exists()
     assert decoded == []

@@ -38,11 +38,11 @@ def files_under(folder):
 
 # ------------------------------------------------------------------------------- hf:// names and the cache
 
+
 def test_hub_revisions_are_branch_tag_or_commit_names():
     for good in ("main", "v3.0", "refs/pr/1", "refs/convert/parquet", "0123456789abcdef0123456789abcdef01234567"):
         assert hub.parse_hub_path(f"hf://alice/reach@{good}") == ("alice/reach", good)
-    for bad in ("../../x", "a/../b", "/abs", "a//b", "a/", ".hidden", "v1.", "a b", "a\\b", "x@{1}", "",
-                "r" * 201):
+    for bad in ("../../x", "a/../b", "/abs", "a//b", "a/", ".hidden", "v1.", "a b", "a\\b", "x@{1}", "", "r" * 201):
         with pytest.raises(DcwmError, match="invalid revision"):
             hub.parse_hub_path(f"hf://alice/reach@{bad}")
     for bad in ("hf://a..b/c", "hf://a--b/c", "hf://a/b.git", "hf://-a/b", "hf://a/b.", "hf://a/" + "b" * 95):
@@ -70,24 +70,32 @@ def test_hf_paths_never_create_delete_or_read_outside_the_cache(tmp_path, monkey
     (cache / "hub" / "datasets" / "a" / "b" / "main").symlink_to(elsewhere / "planted")
     with pytest.raises(DcwmError, match="leads outside the cache"):
         open_dataset("hf://a/b")
-    assert hub.cache_entry("a/b", "refs/pr/1").parent == cache / "hub" / "datasets" / "a" / "b"  # one folder per revision
+    assert (
+        hub.cache_entry("a/b", "refs/pr/1").parent == cache / "hub" / "datasets" / "a" / "b"
+    )  # one folder per revision
 
 
 def test_cli_refuses_a_revision_that_is_a_path_in_one_line(tmp_path, monkeypatch):
     monkeypatch.setenv("DCWM_CACHE", str(tmp_path / "cache"))  # invoke() runs in this process: it sees the environment
     monkeypatch.setenv("HF_ENDPOINT", "http://127.0.0.1:9")
     assert_user_error(invoke("datasets", "inspect", "hf://a/b@../../../../../escaped"), "invalid revision")
-    assert_user_error(invoke("datasets", "pull", "a/b", "--revision", "../x", "--out", tmp_path / "p"), "invalid revision")
+    assert_user_error(
+        invoke("datasets", "pull", "a/b", "--revision", "../x", "--out", tmp_path / "p"), "invalid revision"
+    )
     assert files_under(tmp_path) == []
 
 
 # ------------------------------------------------------------------------------- file and preset names
 
+
 def test_collect_names_are_file_names_not_paths(tmp_path):
     out = tmp_path / "out"
-    assert_user_error(invoke("collect", "--episodes", "1", "--name", "../escaped", "--out", out), "must be a plain file name")
-    assert_user_error(invoke("collect", "--episodes", "1", "--name", tmp_path / "absolute", "--out", out),
-                      "must be a plain file name")
+    assert_user_error(
+        invoke("collect", "--episodes", "1", "--name", "../escaped", "--out", out), "must be a plain file name"
+    )
+    assert_user_error(
+        invoke("collect", "--episodes", "1", "--name", tmp_path / "absolute", "--out", out), "must be a plain file name"
+    )
     for name in ("a/b", "..", "", "a\\b"):
         with pytest.raises(DcwmError, match="must be a plain file name"):
             collect(CollectConfig(episodes=1, name=name, out=str(out)))
@@ -104,6 +112,7 @@ def test_presets_are_names_under_configs_agent(tmp_path):
 
 
 # ------------------------------------------------------------------------------- damaged HDF5
+
 
 @pytest.mark.parametrize("fraction", [0.5, 0.75, 0.98])
 def test_overwritten_blocks_of_a_finished_file_are_damage_not_an_unfinished_episode(tmp_path, fraction):
@@ -165,11 +174,14 @@ def test_files_without_digests_still_read_with_a_warning(tmp_path):
     with open_dataset(path) as reader:
         report = validate(reader)
         assert len(reader) == 2 and reader.complete
-    assert report.ok and report.warnings == ["2 episodes carry no sha256 digests (written by an older dcwm), so damage "
-                                             "inside their arrays cannot be detected"]
+    assert report.ok and report.warnings == [
+        "2 episodes carry no sha256 digests (written by an older dcwm), so damage "
+        "inside their arrays cannot be detected"
+    ]
 
 
 # ------------------------------------------------------------------------------- 'complete' only when it is
+
 
 def _disk_full(*args, **kwargs):
     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))

@@ -34,7 +34,7 @@ def test_the_walk_sees_an_upward_import_inside_a_function_and_cycles_deferred_or
         "dcwm_pipeline/agent/__init__.py": "from dcwm_pipeline.agent import b\nx = 1\n",
         "dcwm_pipeline/agent/b.py": "from dcwm_pipeline.agent import c\n",
         "dcwm_pipeline/agent/c.py": "import dcwm_pipeline.agent.b\nfrom typing import TYPE_CHECKING\n"
-                                    "if TYPE_CHECKING:\n    from dcwm_pipeline.sweep import y\n",
+        "if TYPE_CHECKING:\n    from dcwm_pipeline.sweep import y\n",
         "dcwm_pipeline/sweep/__init__.py": "y = 1\n",
         "dcwm_pipeline/data/d.py": "from dcwm_pipeline.data.e import z\n",
         "dcwm_pipeline/data/e.py": "def z():\n    from dcwm_pipeline.data import d\n",
@@ -45,5 +45,9 @@ def test_the_walk_sees_an_upward_import_inside_a_function_and_cycles_deferred_or
     monkeypatch.setattr(layers, "ROOT", tmp_path)
     upward, circles, _ = layers.check()
     assert [line.split(": ", 1)[1] for line in upward] == [
-        "dcwm_pipeline.envs (layer 1) imports dcwm_pipeline.agent (layer 5)"]  # not the TYPE_CHECKING one
-    assert circles == [["dcwm_pipeline.agent.b", "dcwm_pipeline.agent.c"], ["dcwm_pipeline.data.d", "dcwm_pipeline.data.e"]]
+        "dcwm_pipeline.envs (layer 1) imports dcwm_pipeline.agent (layer 5)"
+    ]  # not the TYPE_CHECKING one
+    assert circles == [
+        ["dcwm_pipeline.agent.b", "dcwm_pipeline.agent.c"],
+        ["dcwm_pipeline.data.d", "dcwm_pipeline.data.e"],
+    ]

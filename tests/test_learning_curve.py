@@ -13,8 +13,15 @@ from dcwm_pipeline.evaluation.metrics import wilson_ci
 from dcwm_pipeline.sweep.report import arm_curve, build_report, plot_report, write_report
 from dcwm_pipeline.training.online import finetune, finetune_config
 
-EVAL_OR_TIMING = {"eval_success_any", "eval_success_final", "eval_return", "eval_episodes", "eval_s", "elapsed_s",
-                  "env_steps_per_s"}
+EVAL_OR_TIMING = {
+    "eval_success_any",
+    "eval_success_final",
+    "eval_return",
+    "eval_episodes",
+    "eval_s",
+    "elapsed_s",
+    "env_steps_per_s",
+}
 
 
 def _rows(run_dir):
@@ -23,8 +30,14 @@ def _rows(run_dir):
 
 
 def test_evaluating_at_start_leaves_training_bit_identical(pretrained, tmp_path):
-    opts = {"checkpoint": str(pretrained / "pre"), "steps": 400, "eval_every": 200, "eval_episodes": 2, "checkpoint_every": 200,
-            "loggers": ("csv",)}
+    opts = {
+        "checkpoint": str(pretrained / "pre"),
+        "steps": 400,
+        "eval_every": 200,
+        "eval_episodes": 2,
+        "checkpoint_every": 200,
+        "loggers": ("csv",),
+    }
     with_eval = finetune(finetune_config(**opts, out=str(tmp_path / "with"), eval_at_start=True))["run_dir"]
     without = finetune(finetune_config(**opts, out=str(tmp_path / "without"), eval_at_start=False))["run_dir"]
     a, b = _rows(with_eval), _rows(without)
@@ -32,23 +45,45 @@ def test_evaluating_at_start_leaves_training_bit_identical(pretrained, tmp_path)
     assert a[0]["eval_episodes"] == "2" and a[0]["eval_success_any"] != "" and float(a[0]["eval_s"]) > 0
     assert a[0]["wm_loss"] == a[0]["episode_return"] == ""  # no episode, no update: an evaluation only
     for ra, rb in zip(a[1:], b):
-        assert {k: v for k, v in ra.items() if k not in EVAL_OR_TIMING} == {k: v for k, v in rb.items() if k not in EVAL_OR_TIMING}
+        assert {k: v for k, v in ra.items() if k not in EVAL_OR_TIMING} == {
+            k: v for k, v in rb.items() if k not in EVAL_OR_TIMING
+        }
     for name in ("model.safetensors", "optim.safetensors"):  # weights, optimiser moments and the agent's generator
         ta, tb = (load_file(str(d / "checkpoints" / "last" / name)) for d in (with_eval, without))
         assert ta.keys() == tb.keys() and all(np.array_equal(ta[k], tb[k]) for k in ta), name
 
 
 def test_resuming_does_not_evaluate_at_start_again(pretrained, tmp_path):
-    opts = {"checkpoint": str(pretrained / "pre"), "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200,
-            "loggers": ("csv",), "out": str(tmp_path / "ft")}
+    opts = {
+        "checkpoint": str(pretrained / "pre"),
+        "eval_every": 200,
+        "eval_episodes": 1,
+        "checkpoint_every": 200,
+        "loggers": ("csv",),
+        "out": str(tmp_path / "ft"),
+    }
     finetune(finetune_config(**opts, steps=200))
     finetune(finetune_config(**opts, steps=400, resume=True))
     assert [r["env_step"] for r in _rows(tmp_path / "ft")] == ["0", "200", "400"]
 
 
 def test_no_eval_at_start_flag(pretrained, tmp_path):
-    res = run("finetune", "--checkpoint", pretrained / "pre", "--steps", 200, "--eval-every", 200, "--eval-episodes", 1,
-              "--no-eval-at-start", "--logger", "csv", "--out", tmp_path / "ft")
+    res = run(
+        "finetune",
+        "--checkpoint",
+        pretrained / "pre",
+        "--steps",
+        200,
+        "--eval-every",
+        200,
+        "--eval-episodes",
+        1,
+        "--no-eval-at-start",
+        "--logger",
+        "csv",
+        "--out",
+        tmp_path / "ft",
+    )
     assert res.returncode == 0, res.stderr
     assert [r["env_step"] for r in _rows(tmp_path / "ft")] == ["200"]
 
@@ -65,20 +100,41 @@ def test_wilson_interval_is_wide_where_few_episodes_all_succeed():
 def _done(out, task, seed, folder, stage, arm, result, upstream=None, options=None):
     job = out / task / str(seed) / folder
     job.mkdir(parents=True)
-    (job / "done").write_text(json.dumps({"task": task, "seed": seed, "stage": stage, "arm": arm, "options": options or {},
-                                          "upstream": upstream, "dir": str(job), "seconds": 60.0, "result": result}))
+    (job / "done").write_text(
+        json.dumps(
+            {
+                "task": task,
+                "seed": seed,
+                "stage": stage,
+                "arm": arm,
+                "options": options or {},
+                "upstream": upstream,
+                "dir": str(job),
+                "seconds": 60.0,
+                "result": result,
+            }
+        )
+    )
 
 
 def _evaluation(success, online_env_steps, baselines):
-    return {"aggregate": {"success_any": success, "success_final": success, "return_mean": 100.0 * success},
-            "online_env_steps": online_env_steps,
-            "baselines": {name: {"success_any": v, "success_final": v, "return_mean": 100.0 * v, "episodes": 10}
-                          for name, v in baselines.items()}}
+    return {
+        "aggregate": {"success_any": success, "success_final": success, "return_mean": 100.0 * success},
+        "online_env_steps": online_env_steps,
+        "baselines": {
+            name: {"success_any": v, "success_final": v, "return_mean": 100.0 * v, "episodes": 10}
+            for name, v in baselines.items()
+        },
+    }
 
 
 def _finetune(curve):
-    return {"env_steps": max(curve), "evaluations": [{"env_step": s, "success_any": v, "success_final": v, "return": 100.0 * v}
-                                                     for s, v in curve.items()]}
+    return {
+        "env_steps": max(curve),
+        "evaluations": [
+            {"env_step": s, "success_any": v, "success_final": v, "return": 100.0 * v} for s, v in curve.items()
+        ],
+    }
 
 
 def test_the_report_starts_the_fine_tuned_curve_at_its_step_0_evaluation(tmp_path):
@@ -94,8 +150,15 @@ def test_the_report_starts_the_fine_tuned_curve_at_its_step_0_evaluation(tmp_pat
 def test_the_report_takes_the_offline_arm_as_the_point_at_0_and_the_prior_policy_as_a_level(tmp_path, monkeypatch):
     out = tmp_path / "sweep"
     _done(out, "mw/reach-v3", 0, "finetune", "finetune", "default", _finetune({0: 0.4, 200: 0.8}), upstream="pre")
-    _done(out, "mw/reach-v3", 0, "evaluate-offline", "evaluate", "offline",
-          _evaluation(0.5, 0, {"prior policy": 0.3, "scripted expert": 1.0}))
+    _done(
+        out,
+        "mw/reach-v3",
+        0,
+        "evaluate-offline",
+        "evaluate",
+        "offline",
+        _evaluation(0.5, 0, {"prior policy": 0.3, "scripted expert": 1.0}),
+    )
     report = build_report(out)
     assert report.arms.names == ["bc", "offline", "default", "expert"]
     assert arm_curve(report.seeds, "default", "success_any")[0] == {"mw/reach-v3": 0.5}  # the offline arm's evaluation

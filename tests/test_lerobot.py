@@ -27,7 +27,11 @@ def test_format_to_lerobot_and_back_gives_equal_arrays_and_metadata(small_datase
     src = small_datasets[fmt]
     convert_dataset(src, "lerobot", tmp_path / "mid.lerobot")
     convert_dataset(tmp_path / "mid.lerobot", fmt, tmp_path / f"back.{fmt}")
-    with open_dataset(src) as a, open_dataset(tmp_path / "mid.lerobot") as m, open_dataset(tmp_path / f"back.{fmt}") as b:
+    with (
+        open_dataset(src) as a,
+        open_dataset(tmp_path / "mid.lerobot") as m,
+        open_dataset(tmp_path / f"back.{fmt}") as b,
+    ):
         assert type(a) is type(b) and b.complete
         assert a.metadata == m.metadata == b.metadata
         assert a.config_text == m.config_text == b.config_text
@@ -58,8 +62,14 @@ def test_lerobot_dataset_loads_in_lerobots_own_loader(lerobot_dataset, small_dat
     assert first["task"] == "mw/reach-v3" and first["episode_index"].item() == 1
     image = first["observation.images.corner2"]  # lerobot's CHW float in [0, 1]
     assert tuple(image.shape) == (3, 32, 32)
-    np.testing.assert_array_equal((image.numpy() * 255).round().astype(np.uint8).transpose(1, 2, 0), ep.images["corner2"][0])
-    assert last_step["next.done"].item() and last_step["next.truncated"].item() and not last_step["final_observation"].item()
+    np.testing.assert_array_equal(
+        (image.numpy() * 255).round().astype(np.uint8).transpose(1, 2, 0), ep.images["corner2"][0]
+    )
+    assert (
+        last_step["next.done"].item()
+        and last_step["next.truncated"].item()
+        and not last_step["final_observation"].item()
+    )
     assert final["final_observation"].item() and not final["next.done"].item()
     np.testing.assert_array_equal(final["observation.state"].numpy(), ep.observations[-1])
     np.testing.assert_array_equal(final["action"].numpy(), np.zeros(4, np.float32))
@@ -108,8 +118,10 @@ def test_damaged_lerobot_folders_are_one_line_errors(lerobot_dataset, tmp_path):
     cases = {
         "no-info": (lambda f: (f / "meta/info.json").unlink(), "meta/info.json is missing"),
         "bad-info": (lambda f: (f / "meta/info.json").write_text("{"), "not valid JSON"),
-        "old-version": (lambda f: (f / "meta/info.json").write_text(json.dumps({"codebase_version": "v2.1"})),
-                        "LeRobot v2.1; dcwm reads LeRobot v3.0"),
+        "old-version": (
+            lambda f: (f / "meta/info.json").write_text(json.dumps({"codebase_version": "v2.1"})),
+            "LeRobot v2.1; dcwm reads LeRobot v3.0",
+        ),
         "cut-parquet": (lambda f: _cut(f / "data/chunk-000/file-000.parquet"), "not a finished parquet file"),
         "no-data": (lambda f: shutil.rmtree(f / "data"), "no parquet files in data/"),
         "foreign": (lambda f: (f / "meta/dcwm.json").unlink(), "not one dcwm wrote"),

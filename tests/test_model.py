@@ -52,7 +52,9 @@ def test_fast_softmax_and_cross_entropy_match_torch():
     torch.testing.assert_close(fast_softmax(x), torch.softmax(x, -1))
     torch.testing.assert_close(fast_log_softmax(x), torch.log_softmax(x, -1))
     t = torch.randint(0, 15, (7, 11))
-    torch.testing.assert_close(code_cross_entropy(x, t), torch.nn.functional.cross_entropy(x.reshape(-1, 15), t.reshape(-1)))
+    torch.testing.assert_close(
+        code_cross_entropy(x, t), torch.nn.functional.cross_entropy(x.reshape(-1, 15), t.reshape(-1))
+    )
 
 
 def test_presets_load_and_bad_settings_are_user_errors():
@@ -67,13 +69,25 @@ def test_presets_load_and_bad_settings_are_user_errors():
     with pytest.raises(DcwmError, match="unknown config key") as typo:
         load_agent_config("small", {"latentdim": 3})
     assert " is an " not in str(typo.value)  # a typo belongs nowhere
-    with pytest.raises(DcwmError, match=r"max_env_steps is an environment protocol setting \(--env on collect, finetune and "
-                                        r"evaluate, configs/env/\); known: actor_update_freq"):
+    with pytest.raises(
+        DcwmError,
+        match=r"max_env_steps is an environment protocol setting \(--env on collect, finetune and "
+        r"evaluate, configs/env/\); known: actor_update_freq",
+    ):
         load_agent_config("small", {"max_env_steps": 40})  # the unknown key named where it belongs, in the one line
 
 
-@pytest.mark.parametrize("overrides", [{}, {"encoding": "onehot"}, {"encoding": "label"}, {"dynamics": "deterministic"}, {"consistency": "mse"},
-                                       {"reward_input": "next_code"}])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {},
+        {"encoding": "onehot"},
+        {"encoding": "label"},
+        {"dynamics": "deterministic"},
+        {"consistency": "mse"},
+        {"reward_input": "next_code"},
+    ],
+)
 def test_dynamics_cross_entropy_falls_on_a_fixed_small_dataset(overrides):
     cfg = agent_config({**TINY, **overrides, "lr_wm": 1e-3})
     buf = toy_buffer(cfg)
@@ -159,7 +173,9 @@ def test_obs_prior_policy_acts_from_the_observation_learns_by_td3_bc_and_propose
     feat = m.features(m.encode(obs))
     torch.testing.assert_close(m.prior_action(obs, feat), torch.tanh(m.obs_actor(obs)))
     assert not torch.allclose(m.prior_action(obs, feat), m.pi(feat))
-    np.testing.assert_allclose(agent.act(obs.numpy(), mode="policy"), torch.tanh(m.obs_actor(obs)).detach().numpy(), atol=1e-6)
+    np.testing.assert_allclose(
+        agent.act(obs.numpy(), mode="policy"), torch.tanh(m.obs_actor(obs)).detach().numpy(), atol=1e-6
+    )
     batch = buf.sample(64, np.random.default_rng(0))
     first = agent.update(batch)["obs_bc_loss"]
     for _ in range(150):

@@ -23,8 +23,19 @@ def logged(tmp_path_factory):
     """A tiny checkpoint evaluated twice on the same seeds: with --log-model and without."""
     root = tmp_path_factory.mktemp("model_log")
     assert run("collect", "--episodes", 2, "--format", "hdf5,mcap", "--out", root / "data").returncode == 0
-    res = run("pretrain", "--dataset", root / "data" / "reach-v3_scripted.hdf5", "--preset", "tiny", "--steps", 20, "--prior-steps", 5,
-              "--out", root / "pre")
+    res = run(
+        "pretrain",
+        "--dataset",
+        root / "data" / "reach-v3_scripted.hdf5",
+        "--preset",
+        "tiny",
+        "--steps",
+        20,
+        "--prior-steps",
+        5,
+        "--out",
+        root / "pre",
+    )
     assert res.returncode == 0, res.stderr
     common = ("evaluate", "--checkpoint", root / "pre", "--episodes", 2, "--no-baselines", "--video-size", 32)
     res = run(*common, "--log-model", "--videos", 1, "--out", root / "logged")
@@ -71,11 +82,16 @@ def test_read_model_log_gives_the_real_episode_and_predictions_on_one_step_axis(
     to_go = log["value.return_to_go"]
     np.testing.assert_allclose(to_go[:-1], ep.rewards[:-1] + gamma * to_go[1:], rtol=1e-5)
     np.testing.assert_allclose(log["reward.error"], log["reward.predicted"] - log["reward.real"], atol=1e-4)
-    assert np.isnan(log["dynamics.horizon_code_acc"][: H - 1]).all() and np.isfinite(log["dynamics.horizon_code_acc"][H - 1:]).all()
+    assert (
+        np.isnan(log["dynamics.horizon_code_acc"][: H - 1]).all()
+        and np.isfinite(log["dynamics.horizon_code_acc"][H - 1 :]).all()
+    )
     usage = log["dynamics.codebook_usage"]
     assert (np.diff(usage) >= 0).all() and 0 < usage[-1] <= 1
     # the recipe's trust region: every chosen action inside its box, the box around the prior policy's action
-    assert (log["plan.trust_low"] <= log["plan.chosen"] + 1e-6).all() and (log["plan.chosen"] <= log["plan.trust_high"] + 1e-6).all()
+    assert (log["plan.trust_low"] <= log["plan.chosen"] + 1e-6).all() and (
+        log["plan.chosen"] <= log["plan.trust_high"] + 1e-6
+    ).all()
     np.testing.assert_allclose(np.clip(log["plan.prior"] + 0.05, -1, 1), log["plan.trust_high"], atol=1e-6)
     returns = log["plan.elite_returns"]
     assert returns.shape[0] == T and (np.diff(returns, axis=1) <= 1e-5).all()  # best first
@@ -90,19 +106,21 @@ def test_the_logged_predictions_are_the_models_own_step_by_step(logged):
     obs, act = torch.as_tensor(log.episode.observations), torch.as_tensor(log.episode.actions)
     with torch.no_grad():
         for t in (0, 37, 99):
-            feat = m.features(m.encode(obs[t: t + 1]))
-            target = m.fsq.codes_to_indices(m.encode(obs[t + 1: t + 2]))
-            logits = m.dynamics_logits(feat, act[t: t + 1])
-            reward = m.predict_reward(feat, act[t: t + 1], m.expected_features(fast_softmax(logits)))
+            feat = m.features(m.encode(obs[t : t + 1]))
+            target = m.fsq.codes_to_indices(m.encode(obs[t + 1 : t + 2]))
+            logits = m.dynamics_logits(feat, act[t : t + 1])
+            reward = m.predict_reward(feat, act[t : t + 1], m.expected_features(fast_softmax(logits)))
             assert log["reward.predicted"][t] == pytest.approx(float(reward), abs=1e-4)
             assert log["dynamics.surprise"][t] == pytest.approx(float(code_cross_entropy(logits, target)), abs=1e-4)
-            assert log["dynamics.next_code_acc"][t] == pytest.approx(float((logits.argmax(-1) == target).float().mean()))
-            assert log["value.q_chosen"][t] == pytest.approx(float(m.q(feat, act[t: t + 1]).mean()), abs=1e-4)
+            assert log["dynamics.next_code_acc"][t] == pytest.approx(
+                float((logits.argmax(-1) == target).float().mean())
+            )
+            assert log["value.q_chosen"][t] == pytest.approx(float(m.q(feat, act[t : t + 1]).mean()), abs=1e-4)
             if t < H - 1:
                 continue
-            f = m.features(m.encode(obs[t + 1 - H: t + 2 - H]))
+            f = m.features(m.encode(obs[t + 1 - H : t + 2 - H]))
             for h in range(H):
-                lg = m.dynamics_logits(f, act[t + 1 - H + h: t + 2 - H + h])
+                lg = m.dynamics_logits(f, act[t + 1 - H + h : t + 2 - H + h])
                 f = m.expected_features(fast_softmax(lg))
             hits = lg.argmax(-1) == target
             assert log["dynamics.horizon_code_acc"][t] == pytest.approx(float(hits.float().mean()))
@@ -123,31 +141,45 @@ def test_datasets_inspect_summarises_the_model_topics(logged):
 
 
 def test_log_model_without_a_checkpoint_and_reading_a_plain_dataset_are_one_line_errors(logged, tmp_path):
-    assert_user_error(invoke("evaluate", "--policy", "scripted", "--task", "mw/reach-v3", "--log-model", "--out", tmp_path / "e"),
-                      "--log-model")
+    assert_user_error(
+        invoke("evaluate", "--policy", "scripted", "--task", "mw/reach-v3", "--log-model", "--out", tmp_path / "e"),
+        "--log-model",
+    )
     from dcwm_pipeline.errors import DcwmError
 
     with pytest.raises(DcwmError, match="episodes; a model log holds one"):
         read_model_log(logged / "data" / "reach-v3_scripted.mcap")
 
 
-@pytest.mark.skipif(shutil.which("rerun") is None and not Path(__import__("sys").executable).with_name("rerun").exists(),
-                    reason="rerun-sdk is not installed")
+@pytest.mark.skipif(
+    shutil.which("rerun") is None and not Path(__import__("sys").executable).with_name("rerun").exists(),
+    reason="rerun-sdk is not installed",
+)
 def test_rerun_reads_the_model_log(logged, tmp_path):
-    """Rerun's MCAP loader (rerun-sdk 0.26: `rerun mcap convert`) decodes every topic from the embedded protobuf schemas."""
+    """Rerun's MCAP loader (rerun-sdk 0.26: `rerun mcap convert`) decodes every topic from the embedded protobuf
+    schemas."""
     rerun_dataframe = pytest.importorskip("rerun.dataframe")
     import sys
 
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     path = logged / "logged" / "videos" / "episode_000_seed10000000.mcap"
-    subprocess.run([exe, "mcap", "convert", str(path), "-o", str(tmp_path / "log.rrd")], check=True, capture_output=True, timeout=120)
+    subprocess.run(
+        [exe, "mcap", "convert", str(path), "-o", str(tmp_path / "log.rrd")],
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
     rec = rerun_dataframe.load_recording(str(tmp_path / "log.rrd"))
     table = rec.view(index="log_time", contents="/model/reward").select().read_all()
     messages = [row[0] for row in table.column("/model/reward:dcwm.RewardStep:message").to_pylist() if row]
     assert len(messages) == 100
     np.testing.assert_allclose([m["predicted"] for m in messages], read_model_log(path)["reward.predicted"], rtol=1e-6)
     images = rec.view(index="log_time", contents="/observation/images/corner2").select().read_all()
-    frames = [row[0] for row in images.column("/observation/images/corner2:foxglove.CompressedImage:message").to_pylist() if row]
+    frames = [
+        row[0]
+        for row in images.column("/observation/images/corner2:foxglove.CompressedImage:message").to_pylist()
+        if row
+    ]
     assert len(frames) == 101 and frames[0]["format"] == "jpeg"
 
 
@@ -170,8 +202,21 @@ def test_the_foxglove_layout_plots_only_logged_fields_and_places_every_panel():
 
 
 def test_finetune_logs_its_evaluation_episodes_every_k_env_steps(logged, tmp_path):
-    res = run("finetune", "--checkpoint", logged / "pre", "--steps", 400, "--eval-every", 200, "--eval-episodes", 1,
-              "--log-model-every", 400, "--out", tmp_path / "ft")
+    res = run(
+        "finetune",
+        "--checkpoint",
+        logged / "pre",
+        "--steps",
+        400,
+        "--eval-every",
+        200,
+        "--eval-episodes",
+        1,
+        "--log-model-every",
+        400,
+        "--out",
+        tmp_path / "ft",
+    )
     assert res.returncode == 0, res.stderr
     assert sorted(p.name for p in (tmp_path / "ft" / "model_logs").iterdir()) == ["400"]  # not at 200: K is 400
     log = read_model_log(tmp_path / "ft" / "model_logs" / "400" / "episode_000_seed10000000.mcap")

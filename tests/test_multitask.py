@@ -38,8 +38,18 @@ def task_data(tmp_path_factory) -> dict[str, Path]:
 @pytest.fixture(scope="module")
 def two_task_run(task_data, tmp_path_factory) -> Path:
     run = tmp_path_factory.mktemp("mt_runs") / "two"
-    result = invoke("pretrain", "--dataset", task_data[TASKS[0]], "--dataset", task_data[TASKS[1]], *FAST, "--steps", 20,
-                    "--out", run)
+    result = invoke(
+        "pretrain",
+        "--dataset",
+        task_data[TASKS[0]],
+        "--dataset",
+        task_data[TASKS[1]],
+        *FAST,
+        "--steps",
+        20,
+        "--out",
+        run,
+    )
     assert result.returncode == 0, result.stderr
     assert "on 2 tasks" in result.stdout and f"{TASKS[1]}: held-out next-code accuracy" in result.stdout
     return run
@@ -50,6 +60,7 @@ def tiny_vocabulary(*ids: str, dim: int = 8) -> TaskVocabulary:
 
 
 # ---- pretraining ------------------------------------------------------------------------------------
+
 
 def test_a_two_task_pretrain_records_its_vocabulary_and_learns_one_embedding(two_task_run):
     info = read_checkpoint_info(two_task_run)
@@ -70,8 +81,18 @@ def test_a_two_task_pretrain_records_its_vocabulary_and_learns_one_embedding(two
 
 
 def test_one_tasks_datasets_build_no_embedding_and_the_format_of_before(task_data, tmp_path):
-    result = invoke("pretrain", "--dataset", task_data[TASKS[0]], *FAST, "--set", "prior_input=obs", "--steps", 2,
-                    "--out", tmp_path / "one")  # the fixture's heads: an obs_actor too
+    result = invoke(
+        "pretrain",
+        "--dataset",
+        task_data[TASKS[0]],
+        *FAST,
+        "--set",
+        "prior_input=obs",
+        "--steps",
+        2,
+        "--out",
+        tmp_path / "one",
+    )  # the fixture's heads: an obs_actor too
     assert result.returncode == 0, result.stderr
     info = read_checkpoint_info(tmp_path / "one")
     assert info.tasks is None and info.own_tasks == (TASKS[0],)
@@ -132,6 +153,7 @@ def test_a_mixture_batch_is_each_tasks_own_slices_gathered_at_once():
 
 # ---- the agent and its save format ------------------------------------------------------------------
 
+
 def test_the_vocabulary_round_trips_through_save_and_load_and_each_task_acts_through_its_embedding(tmp_path):
     agent = DCWMAgent(39, 4, agent_config(TINY), "cpu", seed=3, tasks=tiny_vocabulary(*TASKS))
     obs = np.random.default_rng(0).normal(size=(2, 39)).astype(np.float32)
@@ -139,7 +161,9 @@ def test_the_vocabulary_round_trips_through_save_and_load_and_each_task_acts_thr
     again = DCWMAgent.load(tmp_path / "run", "cpu")
     assert again.tasks == agent.tasks and read_checkpoint_info(ckpt).tasks == agent.tasks
     for task in TASKS:
-        np.testing.assert_array_equal(again.act(obs, mode="policy", task=task), agent.act(obs, mode="policy", task=task))
+        np.testing.assert_array_equal(
+            again.act(obs, mode="policy", task=task), agent.act(obs, mode="policy", task=task)
+        )
     assert not np.allclose(again.act(obs, mode="policy", task=0), again.act(obs, mode="policy", task=1))
     again.generator.manual_seed(1)
     planned = again.act(obs[0], task=TASKS[1])
@@ -155,8 +179,11 @@ def test_a_task_not_in_the_vocabulary_gets_a_new_row_at_the_mean_and_only_the_em
     obs = torch.zeros(2, 39)
     agent.model.encode(obs, torch.tensor([0, 1]))  # a lookup renormalises the rows it reads (max_norm 1)
     before = {k: v.clone() for k, v in agent.model.state_dict().items()}
-    agent.wm_optim.state[agent.model.task_emb.weight] = {"step": torch.tensor(3.0), "exp_avg": torch.ones(2, 8),
-                                                       "exp_avg_sq": torch.ones(2, 8)}
+    agent.wm_optim.state[agent.model.task_emb.weight] = {
+        "step": torch.tensor(3.0),
+        "exp_avg": torch.ones(2, 8),
+        "exp_avg_sq": torch.ones(2, 8),
+    }
     assert agent.add_task("mw/button-press-v3", "mean") == 2 and agent.add_task(TASKS[1], "mean") == 1
     after = agent.model.state_dict()
     changed = [k for k in after if after[k].shape != before[k].shape]
@@ -197,8 +224,11 @@ def test_a_format1_checkpoint_still_loads_and_acts_without_a_task():
 
 # ---- evaluate and fine-tune per task ----------------------------------------------------------------
 
+
 def test_evaluate_runs_every_task_of_a_multi_task_checkpoint_into_one_eval_info(two_task_run, tmp_path):
-    result = invoke("evaluate", "--checkpoint", two_task_run, "--episodes", 2, "--batch-envs", 2, "--out", tmp_path / "ev")
+    result = invoke(
+        "evaluate", "--checkpoint", two_task_run, "--episodes", 2, "--batch-envs", 2, "--out", tmp_path / "ev"
+    )
     assert result.returncode == 0, result.stderr
     assert "mean of 2 tasks (mppi), 4 episodes" in result.stdout and f"{TASKS[1]}: success_any" in result.stdout
     data = json.loads((tmp_path / "ev" / "eval_info.json").read_text())
@@ -210,12 +240,24 @@ def test_evaluate_runs_every_task_of_a_multi_task_checkpoint_into_one_eval_info(
     assert set(data["by_task"][TASKS[0]]["baselines"]) == {"prior policy", "scripted expert"}
     assert data["baselines"]["scripted expert"]["tasks"] == 2 and data["aggregate"]["tasks"] == 2
     # one task of it: the single-task layout, the same episodes as in the run of both
-    one = invoke("evaluate", "--checkpoint", two_task_run, "--task", TASKS[1], "--episodes", 2, "--no-baselines",
-                 "--out", tmp_path / "one")
+    one = invoke(
+        "evaluate",
+        "--checkpoint",
+        two_task_run,
+        "--task",
+        TASKS[1],
+        "--episodes",
+        2,
+        "--no-baselines",
+        "--out",
+        tmp_path / "one",
+    )
     assert one.returncode == 0, one.stderr
     single = json.loads((tmp_path / "one" / "eval_info.json").read_text())
     assert single["task"] == TASKS[1] and single["per_task"][0]["task_group"] == TASKS[1]
-    assert [e["return"] for e in single["episodes"]] == pytest.approx([e["return"] for e in data["episodes"][2:]], rel=1e-4)
+    assert [e["return"] for e in single["episodes"]] == pytest.approx(
+        [e["return"] for e in data["episodes"][2:]], rel=1e-4
+    )
 
 
 def test_a_reference_policy_evaluates_a_metaworld_task_set_as_one_lerobot_group(tmp_path):
@@ -226,33 +268,85 @@ def test_a_reference_policy_evaluates_a_metaworld_task_set_as_one_lerobot_group(
     assert [t["task_id"] for t in data["per_task"]] == list(range(10)) and data["per_group"]["mt10"]["n_episodes"] == 10
 
 
-def test_finetune_for_a_new_task_grows_the_vocabulary_and_mixes_its_few_shot_episodes(two_task_run, task_data, tmp_path):
+def test_finetune_for_a_new_task_grows_the_vocabulary_and_mixes_its_few_shot_episodes(
+    two_task_run, task_data, tmp_path
+):
     new = "mw/button-press-v3"
-    result = invoke("finetune", "--checkpoint", two_task_run, "--task", new, "--dataset", task_data[new], "--steps", 200,
-                    "--eval-every", 200, "--eval-episodes", 1, "--out", tmp_path / "ft")
+    result = invoke(
+        "finetune",
+        "--checkpoint",
+        two_task_run,
+        "--task",
+        new,
+        "--dataset",
+        task_data[new],
+        "--steps",
+        200,
+        "--eval-every",
+        200,
+        "--eval-episodes",
+        1,
+        "--out",
+        tmp_path / "ft",
+    )
     assert result.returncode == 0, result.stderr
     assert f"{new} is not among the 2 tasks" in result.stdout
     info = read_checkpoint_info(tmp_path / "ft")
     assert info.tasks.ids == (*TASKS, new) and info.env_id == new and info.own_tasks == (new,)
-    assert [d["env_id"] for d in info.datasets] == [*TASKS, new]  # its lineage: the pretraining data, then the few shots
+    assert [d["env_id"] for d in info.datasets] == [
+        *TASKS,
+        new,
+    ]  # its lineage: the pretraining data, then the few shots
     pretrained = load_file(str(read_checkpoint_info(two_task_run).path / "model.safetensors"))
     tuned = load_file(str(info.path / "model.safetensors"))
     assert [k for k in tuned if tuned[k].shape != pretrained[k].shape] == ["task_emb.weight"]
     assert tuned["task_emb.weight"].shape == (3, 64)
-    more = invoke("finetune", "--checkpoint", two_task_run, "--task", new, "--dataset", task_data[new], "--steps", 400,
-                  "--eval-every", 200, "--eval-episodes", 1, "--out", tmp_path / "ft", "--resume")
+    more = invoke(
+        "finetune",
+        "--checkpoint",
+        two_task_run,
+        "--task",
+        new,
+        "--dataset",
+        task_data[new],
+        "--steps",
+        400,
+        "--eval-every",
+        200,
+        "--eval-episodes",
+        1,
+        "--out",
+        tmp_path / "ft",
+        "--resume",
+    )
     assert more.returncode == 0, more.stderr  # the grown vocabulary is the run's: it resumes
     assert read_checkpoint_info(tmp_path / "ft").extra["env_steps"] == 400
     # a task it learned: no new row, and the fine-tuned checkpoint evaluates for it by default
-    seen = invoke("finetune", "--checkpoint", two_task_run, "--task", TASKS[1], "--steps", 200, "--eval-every", 200,
-                  "--eval-episodes", 1, "--out", tmp_path / "seen")
+    seen = invoke(
+        "finetune",
+        "--checkpoint",
+        two_task_run,
+        "--task",
+        TASKS[1],
+        "--steps",
+        200,
+        "--eval-every",
+        200,
+        "--eval-episodes",
+        1,
+        "--out",
+        tmp_path / "seen",
+    )
     assert seen.returncode == 0, seen.stderr
     assert read_checkpoint_info(tmp_path / "seen").tasks.ids == TASKS
-    ev = invoke("evaluate", "--checkpoint", tmp_path / "seen", "--episodes", 1, "--no-baselines", "--out", tmp_path / "ev")
+    ev = invoke(
+        "evaluate", "--checkpoint", tmp_path / "seen", "--episodes", 1, "--no-baselines", "--out", tmp_path / "ev"
+    )
     assert ev.returncode == 0 and json.loads((tmp_path / "ev" / "eval_info.json").read_text())["task"] == TASKS[1]
 
 
 # ---- bad input: one line, exit 2 ------------------------------------------------------------------
+
 
 def test_a_damaged_vocabulary_is_one_line(two_task_run, tmp_path):
     import shutil
@@ -265,73 +359,179 @@ def test_a_damaged_vocabulary_is_one_line(two_task_run, tmp_path):
         (ckpt / "state.json").write_text(json.dumps(state))
         return ckpt
 
-    cases = [(lambda s: s["tasks"]["vocabulary"][1].update(obs_dim=12), "has sizes (obs 12, action 4), the agent (obs 39"),
-             (lambda s: s["tasks"]["vocabulary"][1].update(id=TASKS[0]), "names a task twice"),
-             (lambda s: s["tasks"].update(vocabulary=[]), "must be a list of 1 to"),
-             (lambda s: s["tasks"].update(embedding_dim=32), "cannot load checkpoint"),
-             (lambda s: s["tasks"]["vocabulary"].pop(), "cannot load checkpoint"),
-             (lambda s: s.update(format_version=2), "a vocabulary is format 3")]
+    cases = [
+        (lambda s: s["tasks"]["vocabulary"][1].update(obs_dim=12), "has sizes (obs 12, action 4), the agent (obs 39"),
+        (lambda s: s["tasks"]["vocabulary"][1].update(id=TASKS[0]), "names a task twice"),
+        (lambda s: s["tasks"].update(vocabulary=[]), "must be a list of 1 to"),
+        (lambda s: s["tasks"].update(embedding_dim=32), "cannot load checkpoint"),
+        (lambda s: s["tasks"]["vocabulary"].pop(), "cannot load checkpoint"),
+        (lambda s: s.update(format_version=2), "a vocabulary is format 3"),
+    ]
     for i, (change, fragment) in enumerate(cases):
         ckpt = damaged(f"c{i}", change)
-        assert_user_error(invoke("evaluate", "--checkpoint", ckpt, "--task", TASKS[0], "--episodes", 1, "--no-baselines",
-                                 "--out", tmp_path / f"e{i}"), fragment)
+        assert_user_error(
+            invoke(
+                "evaluate",
+                "--checkpoint",
+                ckpt,
+                "--task",
+                TASKS[0],
+                "--episodes",
+                1,
+                "--no-baselines",
+                "--out",
+                tmp_path / f"e{i}",
+            ),
+            fragment,
+        )
 
 
 def test_datasets_of_sizes_that_cannot_be_mixed_are_refused_naming_them(task_data, tmp_path):
     dmc = collect(CollectConfig(task="dmc/cartpole-swingup", policy="random", episodes=1, out=str(tmp_path))).paths[0]
-    result = invoke("pretrain", "--dataset", task_data[TASKS[0]], "--dataset", dmc, *FAST, "--steps", 2, "--out", tmp_path / "r")
+    result = invoke(
+        "pretrain", "--dataset", task_data[TASKS[0]], "--dataset", dmc, *FAST, "--steps", 2, "--out", tmp_path / "r"
+    )
     assert_user_error(result, "datasets of different observation or action sizes cannot be mixed")
     assert str(dmc) in result.stderr and "dmc/cartpole-swingup: obs 5, action 1" in result.stderr
     assert "mw/reach-v3: obs 39, action 4" in result.stderr and not (tmp_path / "r").exists()
-    assert_user_error(invoke("pretrain", "--dataset", task_data[TASKS[0]], "--dataset", task_data[TASKS[1]],
-                             "--task-sampling", "by-size", "--out", tmp_path / "s"), "--task-sampling must be one of balanced, proportional")
+    assert_user_error(
+        invoke(
+            "pretrain",
+            "--dataset",
+            task_data[TASKS[0]],
+            "--dataset",
+            task_data[TASKS[1]],
+            "--task-sampling",
+            "by-size",
+            "--out",
+            tmp_path / "s",
+        ),
+        "--task-sampling must be one of balanced, proportional",
+    )
 
 
 def test_tasks_a_checkpoint_cannot_act_for_are_one_line(two_task_run, task_data, tmp_path):
-    assert_user_error(invoke("evaluate", "--checkpoint", two_task_run, "--tasks", "mw/reach-v3,mw/not-a-task-v3",
-                             "--out", tmp_path / "a"), "unknown task 'mw/not-a-task-v3'")
-    assert_user_error(invoke("evaluate", "--checkpoint", two_task_run, "--tasks", "mw/reach-v3,mw/hammer-v3",
-                             "--out", tmp_path / "b"), "learned 2 tasks, not mw/hammer-v3")
-    assert_user_error(invoke("evaluate", "--checkpoint", two_task_run, "--tasks", "mt11", "--out", tmp_path / "c"),
-                      "unknown task or task set 'mt11'")
-    assert_user_error(invoke("evaluate", "--checkpoint", two_task_run, "--task", TASKS[0], "--tasks", TASKS[1],
-                             "--out", tmp_path / "d"), "either --task (one task) or --tasks")
-    assert_user_error(invoke("evaluate", "--checkpoint", FORMAT1, "--tasks", "mw/reach-v3,mw/push-v3", "--out", tmp_path / "e"),
-                      "learned one task (mw/reach-v3), not mw/push-v3")
-    assert_user_error(invoke("finetune", "--checkpoint", two_task_run, "--steps", 10, "--out", tmp_path / "f"),
-                      "learned 2 tasks (mw/reach-v3, mw/push-v3): give --task")
-    assert_user_error(invoke("finetune", "--checkpoint", two_task_run, "--task", TASKS[0], "--dataset", task_data[TASKS[1]],
-                             "--steps", 10, "--out", tmp_path / "g"), "is from mw/push-v3, expected mw/reach-v3")
-    assert_user_error(invoke("finetune", "--checkpoint", two_task_run, "--task", "mw/hammer-v3", "--new-task-embedding",
-                             "zero", "--steps", 10, "--out", tmp_path / "g"), "--new-task-embedding must be one of mean, random, got 'zero'")
-    assert_user_error(invoke("collect", "--task", "mw/hammer-v3", "--policy", f"agent:{two_task_run}", "--episodes", 1,
-                             "--out", tmp_path / "h"), "learned 2 tasks, not mw/hammer-v3")
+    assert_user_error(
+        invoke(
+            "evaluate", "--checkpoint", two_task_run, "--tasks", "mw/reach-v3,mw/not-a-task-v3", "--out", tmp_path / "a"
+        ),
+        "unknown task 'mw/not-a-task-v3'",
+    )
+    assert_user_error(
+        invoke(
+            "evaluate", "--checkpoint", two_task_run, "--tasks", "mw/reach-v3,mw/hammer-v3", "--out", tmp_path / "b"
+        ),
+        "learned 2 tasks, not mw/hammer-v3",
+    )
+    assert_user_error(
+        invoke("evaluate", "--checkpoint", two_task_run, "--tasks", "mt11", "--out", tmp_path / "c"),
+        "unknown task or task set 'mt11'",
+    )
+    assert_user_error(
+        invoke(
+            "evaluate", "--checkpoint", two_task_run, "--task", TASKS[0], "--tasks", TASKS[1], "--out", tmp_path / "d"
+        ),
+        "either --task (one task) or --tasks",
+    )
+    assert_user_error(
+        invoke("evaluate", "--checkpoint", FORMAT1, "--tasks", "mw/reach-v3,mw/push-v3", "--out", tmp_path / "e"),
+        "learned one task (mw/reach-v3), not mw/push-v3",
+    )
+    assert_user_error(
+        invoke("finetune", "--checkpoint", two_task_run, "--steps", 10, "--out", tmp_path / "f"),
+        "learned 2 tasks (mw/reach-v3, mw/push-v3): give --task",
+    )
+    assert_user_error(
+        invoke(
+            "finetune",
+            "--checkpoint",
+            two_task_run,
+            "--task",
+            TASKS[0],
+            "--dataset",
+            task_data[TASKS[1]],
+            "--steps",
+            10,
+            "--out",
+            tmp_path / "g",
+        ),
+        "is from mw/push-v3, expected mw/reach-v3",
+    )
+    assert_user_error(
+        invoke(
+            "finetune",
+            "--checkpoint",
+            two_task_run,
+            "--task",
+            "mw/hammer-v3",
+            "--new-task-embedding",
+            "zero",
+            "--steps",
+            10,
+            "--out",
+            tmp_path / "g",
+        ),
+        "--new-task-embedding must be one of mean, random, got 'zero'",
+    )
+    assert_user_error(
+        invoke(
+            "collect",
+            "--task",
+            "mw/hammer-v3",
+            "--policy",
+            f"agent:{two_task_run}",
+            "--episodes",
+            1,
+            "--out",
+            tmp_path / "h",
+        ),
+        "learned 2 tasks, not mw/hammer-v3",
+    )
     assert not any((tmp_path / n).exists() for n in "abcdefgh")
 
 
 # ---- in a sweep ---------------------------------------------------------------------------------------
 
-MT_SWEEP = {"tasks": list(TASKS), "seeds": [0], "preset": "tiny", "recipe": "paper", "retries": 0,
-            "collect": {"episodes": 2}, "pretrain": {"multitask": True, "steps": 10},
-            "finetune": {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200},
-            "evaluate": {"episodes": 1, "baselines": False}, "arms": ["default", "offline"]}
+MT_SWEEP = {
+    "tasks": list(TASKS),
+    "seeds": [0],
+    "preset": "tiny",
+    "recipe": "paper",
+    "retries": 0,
+    "collect": {"episodes": 2},
+    "pretrain": {"multitask": True, "steps": 10},
+    "finetune": {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200},
+    "evaluate": {"episodes": 1, "baselines": False},
+    "arms": ["default", "offline"],
+}
 
 
 def test_a_multitask_sweep_pretrains_once_per_seed_after_every_tasks_collect():
     from dcwm_pipeline.sweep.spec import build_spec, extra_upstreams, load_spec, plan
 
     spec = build_spec(MT_SWEEP)
-    pairs = [(j.key, u.key if u else None, [e.key for e in extra_upstreams(spec, j, None)]) for j, u in plan(spec, None)]
-    assert pairs[:3] == [("mw/reach-v3/0/collect", None, []), ("mw/push-v3/0/collect", None, []),
-                         ("mw/multitask/0/pretrain", "mw/reach-v3/0/collect", ["mw/push-v3/0/collect"])]
+    pairs = [
+        (j.key, u.key if u else None, [e.key for e in extra_upstreams(spec, j, None)]) for j, u in plan(spec, None)
+    ]
+    assert pairs[:3] == [
+        ("mw/reach-v3/0/collect", None, []),
+        ("mw/push-v3/0/collect", None, []),
+        ("mw/multitask/0/pretrain", "mw/reach-v3/0/collect", ["mw/push-v3/0/collect"]),
+    ]
     assert {k: u for k, u, _ in pairs[3:]} == {
-        "mw/reach-v3/0/finetune": "mw/multitask/0/pretrain", "mw/reach-v3/0/evaluate": "mw/reach-v3/0/finetune",
-        "mw/reach-v3/0/evaluate-offline": "mw/multitask/0/pretrain", "mw/push-v3/0/finetune": "mw/multitask/0/pretrain",
-        "mw/push-v3/0/evaluate": "mw/push-v3/0/finetune", "mw/push-v3/0/evaluate-offline": "mw/multitask/0/pretrain"}
+        "mw/reach-v3/0/finetune": "mw/multitask/0/pretrain",
+        "mw/reach-v3/0/evaluate": "mw/reach-v3/0/finetune",
+        "mw/reach-v3/0/evaluate-offline": "mw/multitask/0/pretrain",
+        "mw/push-v3/0/finetune": "mw/multitask/0/pretrain",
+        "mw/push-v3/0/evaluate": "mw/push-v3/0/finetune",
+        "mw/push-v3/0/evaluate-offline": "mw/multitask/0/pretrain",
+    }
     mt10 = load_spec(Path(__file__).parents[1] / "configs" / "sweep" / "mt10.yaml", {})
     assert len(mt10.tasks) == 10 and mt10.multitask and sum(j.stage == "pretrain" for j, _ in plan(mt10, None)) == 1
-    for bad, message in (({"multitask": "yes"}, "pretrain.multitask must be true or false"),
-                         ({"multitask": True, "task_sampling": "by-size"}, "task-sampling must be one of")):
+    for bad, message in (
+        ({"multitask": "yes"}, "pretrain.multitask must be true or false"),
+        ({"multitask": True, "task_sampling": "by-size"}, "task-sampling must be one of"),
+    ):
         with pytest.raises(DcwmError, match=message):
             build_spec({**MT_SWEEP, "pretrain": bad})
     with pytest.raises(DcwmError, match="tasks of one suite"):
@@ -365,21 +565,35 @@ def test_a_multitask_sweep_runs_and_reports_each_task_from_the_shared_pretrain(t
     assert a.names == ["offline", "offline@mt-again", "default", "default@mt-again"], a.names
     for row in a.rows:
         for m in ("success_any", "success_final", "final_return"):
-            assert row[f"default@mt-again.{m}"] == row[f"default.{m}"] and row[f"offline@mt-again.{m}"] == row[f"offline.{m}"]
+            assert (
+                row[f"default@mt-again.{m}"] == row[f"default.{m}"]
+                and row[f"offline@mt-again.{m}"] == row[f"offline.{m}"]
+            )
     assert a.improvement["default@mt-again.success_any"] == 0.5  # the same runs: neither improves on the other
     jobs = [json.loads(p.read_text()) for p in (tmp_path / "mt").glob("*/*/*/*/done")]
-    data = sum(job_seconds(r) for r in jobs if r["stage"] in ("collect", "pretrain")) / 60  # the shared pretrain counted once
-    assert a.minutes["collect+pretrain"] == pytest.approx(data) and a.minutes["collect+pretrain@mt-again"] == pytest.approx(data)
+    data = (
+        sum(job_seconds(r) for r in jobs if r["stage"] in ("collect", "pretrain")) / 60
+    )  # the shared pretrain counted once
+    assert a.minutes["collect+pretrain"] == pytest.approx(data) and a.minutes[
+        "collect+pretrain@mt-again"
+    ] == pytest.approx(data)
     tuned = sum(job_seconds(r) for r in jobs if r["stage"] == "finetune" or r["dir"].endswith("/evaluate")) / 60
-    assert a.minutes["default"] == pytest.approx(tuned) and list(a.minutes)[:2] == ["collect+pretrain", "collect+pretrain@mt-again"]
+    assert a.minutes["default"] == pytest.approx(tuned) and list(a.minutes)[:2] == [
+        "collect+pretrain",
+        "collect+pretrain@mt-again",
+    ]
     assert both.folder == tmp_path / "mt" / "report" / "against-mt-again" and (both.folder / "arms.csv").is_file()
     assert (tmp_path / "mt" / "report" / "arms.csv").read_text() == own  # the folder's own report untouched
     res = invoke("sweep", "report", tmp_path / "mt", "--against", tmp_path / "mt-again")
     assert res.returncode == 0 and "default@mt-again" in res.stdout and "job core-minutes" in res.stdout, res.stdout
-    assert_user_error(invoke("sweep", "report", tmp_path / "mt", "--against", tmp_path / "nowhere"), "sweep folder not found")
+    assert_user_error(
+        invoke("sweep", "report", tmp_path / "mt", "--against", tmp_path / "nowhere"), "sweep folder not found"
+    )
     (tmp_path / "other").mkdir()
     shutil.copytree(tmp_path / "mt", tmp_path / "other" / "mt")
-    assert_user_error(invoke("sweep", "report", tmp_path / "mt", "--against", tmp_path / "other" / "mt"), "different names")
+    assert_user_error(
+        invoke("sweep", "report", tmp_path / "mt", "--against", tmp_path / "other" / "mt"), "different names"
+    )
 
 
 @pytest.mark.slow
@@ -390,14 +604,27 @@ def test_a_sweep_from_a_multitask_checkpoint_fine_tunes_a_new_task_on_its_own_fe
     from dcwm_pipeline.sweep.spec import build_spec, job_options, plan
 
     new = "mw/button-press-v3"
-    spec = build_spec({"tasks": [new], "seeds": [0], "stages": ["collect", "finetune", "evaluate"], "retries": 0,
-                       "checkpoint": str(two_task_run), "collect": {"episodes": 2},
-                       "finetune": {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200},
-                       "evaluate": {"episodes": 1, "baselines": False},
-                       "arms": {"default": None, "scratch": {"from_scratch": True, "finetune": {"recipe": "paper", "preset": "tiny"}}}})
+    spec = build_spec(
+        {
+            "tasks": [new],
+            "seeds": [0],
+            "stages": ["collect", "finetune", "evaluate"],
+            "retries": 0,
+            "checkpoint": str(two_task_run),
+            "collect": {"episodes": 2},
+            "finetune": {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200},
+            "evaluate": {"episodes": 1, "baselines": False},
+            "arms": {
+                "default": None,
+                "scratch": {"from_scratch": True, "finetune": {"recipe": "paper", "preset": "tiny"}},
+            },
+        }
+    )
     k = f"{new}/0/"
     jobs = {j.key: (u.key if u else None, job_options(spec, j, u)) for j, u in plan(spec, tmp_path / "sw")}
-    assert jobs[k + "finetune"][0] == k + "collect" and jobs[k + "finetune"][1]["checkpoint"] == str(two_task_run.resolve())
+    assert jobs[k + "finetune"][0] == k + "collect" and jobs[k + "finetune"][1]["checkpoint"] == str(
+        two_task_run.resolve()
+    )
     assert jobs[k + "finetune-scratch"][0] is None and "checkpoint" not in jobs[k + "finetune-scratch"][1]
     run = run_sequential(spec, tmp_path / "sw")
     assert [j.state for j in run.jobs] == ["done"] * 5, [(j.job.key, j.state, j.error) for j in run.jobs]
@@ -419,14 +646,22 @@ def test_the_ml10_sweep_file_runs_each_test_task_three_ways(two_task_run):
     given = load_spec(ml10, {"checkpoint": str(two_task_run)})
     assert given.tasks == resolve_tasks(["ml10-test"]) and len(given.tasks) == 5
     assert {(j.stage, j.arm, u.stage if u else None) for j, u in plan(given, None)} == {
-        ("collect", "default", None), ("finetune", "default", "collect"), ("finetune", "random-embedding", "collect"),
-        ("finetune", "scratch", None)}
+        ("collect", "default", None),
+        ("finetune", "default", "collect"),
+        ("finetune", "random-embedding", "collect"),
+        ("finetune", "scratch", None),
+    }
     single = load_spec(ml10, {"stages": "collect,pretrain,finetune", "arms": "default"})
     assert {(j.stage, u.stage if u else None) for j, u in plan(single, None)} == {
-        ("collect", None), ("pretrain", "collect"), ("finetune", "pretrain")}
+        ("collect", None),
+        ("pretrain", "collect"),
+        ("finetune", "pretrain"),
+    }
     # --arms picks the file's own arms by name, with the file's settings, beside built-in ones
     picked = load_spec(ml10, {"checkpoint": str(two_task_run), "arms": "random-embedding,offline"})
     assert [a.name for a in picked.arms] == ["random-embedding", "offline"]
     assert picked.arm("random-embedding").finetune_options == {"new_task_embedding": "random"}
-    with pytest.raises(DcwmError, match="unknown arm 'nope': the sweep file defines default, random-embedding, scratch"):
+    with pytest.raises(
+        DcwmError, match="unknown arm 'nope': the sweep file defines default, random-embedding, scratch"
+    ):
         load_spec(ml10, {"checkpoint": str(two_task_run), "arms": "default,nope"})

@@ -17,13 +17,35 @@ from dcwm_pipeline.peers import D3RLPY_INSTALL, PEERS
 from dcwm_pipeline.sweep.spec import build_spec, plan
 
 TASK = "mw/reach-v3"
-TINY_RLPD = ["--set", "collect.episodes=3", "--set", "collect.formats=[mcap]",  # the peer reads MCAP through dcwm's readers
-             "--set", "finetune.steps=400", "--set", "finetune.eval_every=400", "--set", "finetune.eval_episodes=1",
-             "--set", "evaluate.episodes=3", "--set", "finetune.overrides.hidden_dims=[32,32]",
-             "--set", "finetune.overrides.batch_size=64"]
-TINY_D3RLPY = [*TINY_RLPD[:-4], "--set", "finetune.overrides.actor_hidden_dims=[32,32]",  # a few hundred steps each
-               "--set", "finetune.overrides.critic_hidden_dims=[32,32]", "--set", "finetune.overrides.batch_size=64",
-               "--set", "finetune.overrides.offline_steps=200"]
+TINY_RLPD = [
+    "--set",
+    "collect.episodes=3",
+    "--set",
+    "collect.formats=[mcap]",  # the peer reads MCAP through dcwm's readers
+    "--set",
+    "finetune.steps=400",
+    "--set",
+    "finetune.eval_every=400",
+    "--set",
+    "finetune.eval_episodes=1",
+    "--set",
+    "evaluate.episodes=3",
+    "--set",
+    "finetune.overrides.hidden_dims=[32,32]",
+    "--set",
+    "finetune.overrides.batch_size=64",
+]
+TINY_D3RLPY = [
+    *TINY_RLPD[:-4],
+    "--set",
+    "finetune.overrides.actor_hidden_dims=[32,32]",  # a few hundred steps each
+    "--set",
+    "finetune.overrides.critic_hidden_dims=[32,32]",
+    "--set",
+    "finetune.overrides.batch_size=64",
+    "--set",
+    "finetune.overrides.offline_steps=200",
+]
 
 
 def test_symmetric_buffer_draws_half_its_batch_from_the_offline_data():
@@ -32,9 +54,13 @@ def test_symmetric_buffer_draws_half_its_batch_from_the_offline_data():
     from dcwm_pipeline.peers.sb3_parts import SymmetricReplayBuffer
 
     box = gym.spaces.Box(-1, 1, (3,), np.float32)
-    offline = {"observations": np.full((50, 3), 7, np.float32), "actions": np.zeros((50, 3), np.float32),
-               "rewards": np.zeros((50, 1), np.float32), "next_observations": np.full((50, 3), 7, np.float32),
-               "dones": np.zeros((50, 1), np.float32)}
+    offline = {
+        "observations": np.full((50, 3), 7, np.float32),
+        "actions": np.zeros((50, 3), np.float32),
+        "rewards": np.zeros((50, 1), np.float32),
+        "next_observations": np.full((50, 3), 7, np.float32),
+        "dones": np.zeros((50, 1), np.float32),
+    }
     buf = SymmetricReplayBuffer(100, box, box, "cpu", offline=offline, offline_ratio=0.5, seed=0)
     assert (buf.sample(8).observations == 7).all()  # no online step yet: all offline
     for _ in range(5):
@@ -49,8 +75,9 @@ def test_critic_ensemble_has_layer_norm_a_subset_target_and_a_mean_for_the_actor
     from dcwm_pipeline.peers.sb3_parts import RLPDPolicy
 
     box = gym.spaces.Box(-1, 1, (4,), np.float32)
-    policy = RLPDPolicy(box, box, lambda _: 3e-4, net_arch=[16, 16], n_critics=10, n_min_critics=2,
-                        share_features_extractor=False)
+    policy = RLPDPolicy(
+        box, box, lambda _: 3e-4, net_arch=[16, 16], n_critics=10, n_min_critics=2, share_features_extractor=False
+    )
     assert sum(isinstance(m, th.nn.LayerNorm) for m in policy.critic.modules()) == 20
     obs, act = th.zeros(5, 4), th.zeros(5, 4)
     qs = policy.critic(obs, act)
@@ -62,8 +89,20 @@ def test_critic_ensemble_has_layer_norm_a_subset_target_and_a_mean_for_the_actor
 @pytest.mark.slow
 def test_rlpd_arm_runs_through_the_sweep_into_the_report_and_dcwm_evaluate_reads_it(tmp_path):
     out = tmp_path / "sweep"
-    res = run("sweep", "--tasks", TASK, "--stages", "collect,finetune,evaluate", "--arms", "rlpd", "--workers", "1",
-              "--out", out, *TINY_RLPD)
+    res = run(
+        "sweep",
+        "--tasks",
+        TASK,
+        "--stages",
+        "collect,finetune,evaluate",
+        "--arms",
+        "rlpd",
+        "--workers",
+        "1",
+        "--out",
+        out,
+        *TINY_RLPD,
+    )
     assert res.returncode == 0, res.stdout + res.stderr
     job = out / TASK / "0"
     assert not (job / "pretrain").exists()  # a peer has no pretraining phase
@@ -89,8 +128,14 @@ def test_d3rlpy_dataset_keeps_every_step_and_ends_each_episode_as_it_ended():
 
     def episode(n: int, terminated: bool, value: float) -> Episode:
         ends = np.arange(n) == n - 1
-        return Episode(np.full((n + 1, 3), value, np.float32), np.zeros((n, 2), np.float32), np.ones(n, np.float32),
-                       ends & terminated, ends & (not terminated), np.zeros(n, bool))
+        return Episode(
+            np.full((n + 1, 3), value, np.float32),
+            np.zeros((n, 2), np.float32),
+            np.ones(n, np.float32),
+            ends & terminated,
+            ends & (not terminated),
+            np.zeros(n, bool),
+        )
 
     data = mdp_dataset([episode(5, False, 1.0), episode(4, True, 2.0)])
     first, second = data.episodes
@@ -102,8 +147,20 @@ def test_d3rlpy_dataset_keeps_every_step_and_ends_each_episode_as_it_ended():
 @pytest.mark.slow
 def test_iql_and_calql_arms_pretrain_offline_then_fine_tune_through_the_sweep_and_dcwm_evaluate_reads_them(tmp_path):
     out = tmp_path / "sweep"
-    res = run("sweep", "--tasks", TASK, "--stages", "collect,finetune,evaluate", "--arms", "iql,calql", "--workers", "1",
-              "--out", out, *TINY_D3RLPY)
+    res = run(
+        "sweep",
+        "--tasks",
+        TASK,
+        "--stages",
+        "collect,finetune,evaluate",
+        "--arms",
+        "iql,calql",
+        "--workers",
+        "1",
+        "--out",
+        out,
+        *TINY_D3RLPY,
+    )
     assert res.returncode == 0, res.stdout + res.stderr
     job = out / TASK / "0"
     with open(out / "report" / "arms.csv", newline="") as fh:
@@ -146,7 +203,10 @@ def test_a_peer_arm_without_its_library_is_one_line_naming_the_install_command(t
 def test_an_unknown_peer_or_arm_is_one_line_listing_the_known_ones(tmp_path):
     file = tmp_path / "sweep.yaml"
     file.write_text(yaml.safe_dump({"tasks": [TASK], "arms": {"mine": {"peer": "iql-nope"}}}))
-    assert_user_error(invoke("sweep", "--file", file, "--out", tmp_path / "a"), "unknown peer 'iql-nope'; known peers: rlpd, iql, calql")
+    assert_user_error(
+        invoke("sweep", "--file", file, "--out", tmp_path / "a"),
+        "unknown peer 'iql-nope'; known peers: rlpd, iql, calql",
+    )
     assert_user_error(invoke("sweep", "--tasks", TASK, "--arms", "rlpdd", "--out", tmp_path / "b"), "rlpd, rlpd-utd20")
 
 
@@ -176,8 +236,19 @@ def test_a_dcwm_minari_export_opens_in_minari_and_d3rlpy_and_the_iql_peer_reads_
     from dcwm_pipeline.data.sources import load_datasets
     from dcwm_pipeline.peers.d3rlpy_peers import mdp_dataset
 
-    result = collect(CollectConfig(task=TASK, policy="scripted", episodes=2, seed=5, epsilon=0.2, formats=("hdf5", "minari"),
-                                   out=str(tmp_path), name="reach", env={"max_env_steps": 60}))
+    result = collect(
+        CollectConfig(
+            task=TASK,
+            policy="scripted",
+            episodes=2,
+            seed=5,
+            epsilon=0.2,
+            formats=("hdf5", "minari"),
+            out=str(tmp_path),
+            name="reach",
+            env={"max_env_steps": 60},
+        )
+    )
     hdf5, folder = result.paths
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(folder.parent))
     with open_dataset(hdf5) as ref:
@@ -203,8 +274,17 @@ def test_a_dcwm_minari_export_opens_in_minari_and_d3rlpy_and_the_iql_peer_reads_
 
     data = mdp_dataset(load_datasets([folder], expect_env=TASK).episodes)  # what the iql and calql arms train on
     for episode, mine in zip(data.episodes, ours, strict=True):
-        assert np.array_equal(episode.observations, mine.observations[:-1]) and np.array_equal(episode.actions, mine.actions)
+        assert np.array_equal(episode.observations, mine.observations[:-1]) and np.array_equal(
+            episode.actions, mine.actions
+        )
     iql = d3rlpy.algos.IQLConfig(batch_size=32).create(device="cpu:0")
-    iql.fit(data, n_steps=20, n_steps_per_epoch=20, show_progress=False, save_interval=10**9,
-            experiment_name="minari", logger_adapter=d3rlpy.logging.NoopAdapterFactory())
+    iql.fit(
+        data,
+        n_steps=20,
+        n_steps_per_epoch=20,
+        show_progress=False,
+        save_interval=10**9,
+        experiment_name="minari",
+        logger_adapter=d3rlpy.logging.NoopAdapterFactory(),
+    )
     assert iql.predict(obs[None]).shape == (1, 4)

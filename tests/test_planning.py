@@ -44,8 +44,18 @@ class StepTargets:
         return self.pi(feat)
 
 
-CFG = agent_config(dict(mppi_horizon=3, iterations=6, num_samples=256, num_pi_trajs=8, num_elites=32, plan_discount=1.0,
-                        temperature=0.5, mppi_action="mean"))
+CFG = agent_config(
+    dict(
+        mppi_horizon=3,
+        iterations=6,
+        num_samples=256,
+        num_pi_trajs=8,
+        num_elites=32,
+        plan_discount=1.0,
+        temperature=0.5,
+        mppi_action="mean",
+    )
+)
 
 
 def cfg_with(**changes):
@@ -98,7 +108,10 @@ def test_trust_radius_keeps_every_candidate_near_the_prior_policy():
     planner = MPPIPlanner(StepTargets(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
     seen = []
     value = planner.value
-    planner.value = lambda feat, actions, heads, step=None: (seen.append(actions.clone()), value(feat, actions, heads, step))[1]
+    planner.value = lambda feat, actions, heads, step=None: (
+        seen.append(actions.clone()),
+        value(feat, actions, heads, step),
+    )[1]
     first = planner.plan(torch.zeros(1, 3))[0]
     assert max(float(a.abs().max()) for a in seen) <= 0.2 + 1e-6
     torch.testing.assert_close(planner._mean[0], TARGETS.clamp(-0.2, 0.2), atol=0.08, rtol=0)
@@ -129,7 +142,10 @@ def test_sample_mode_acts_with_an_elite_and_mean_mode_with_the_weighted_mean():
     planner = MPPIPlanner(StepTargets(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
     seen = []
     value = planner.value
-    planner.value = lambda feat, actions, heads, step=None: (seen.append(actions[:, 0].clone()), value(feat, actions, heads, step))[1]
+    planner.value = lambda feat, actions, heads, step=None: (
+        seen.append(actions[:, 0].clone()),
+        value(feat, actions, heads, step),
+    )[1]
     first = planner.plan(torch.zeros(1, 3))[0][0]
     candidates = torch.cat([seen[0], seen[-1]])  # the prior trajectories (scored once) and the last round's samples
     assert (candidates - first).abs().sum(-1).min() < 1e-6  # one of them, exactly
@@ -160,7 +176,9 @@ def test_recording_a_plan_keeps_it_without_changing_the_action():
     torch.testing.assert_close(a_plain, a_kept, atol=0, rtol=0)
     assert none is None  # off on the normal path
     torch.testing.assert_close(rec.chosen, a_kept)
-    assert rec.elite_returns.shape == (2, cfg.planner.num_elites) and (rec.elite_returns.diff(dim=1) <= 0).all()  # best first
+    assert (
+        rec.elite_returns.shape == (2, cfg.planner.num_elites) and (rec.elite_returns.diff(dim=1) <= 0).all()
+    )  # best first
     torch.testing.assert_close(rec.trust_high - rec.trust_low, torch.full((2, 3), 0.2))  # the prior is 0: a box of ±0.1
     assert (rec.elite_std >= 0).all() and ((rec.trust_low <= rec.chosen) & (rec.chosen <= rec.trust_high)).all()
 
@@ -205,8 +223,12 @@ def random_shooting(monkeypatch):
 
 
 def test_a_registered_planner_is_named_by_config_acts_saves_and_loads(random_shooting, tmp_path):
-    planner = RandomShooting(StepTargets(), agent_config({"planner": "random-shooting", "rs_samples": 4096}), 3,
-                             torch.Generator().manual_seed(0))
+    planner = RandomShooting(
+        StepTargets(),
+        agent_config({"planner": "random-shooting", "rs_samples": 4096}),
+        3,
+        torch.Generator().manual_seed(0),
+    )
     torch.testing.assert_close(planner.plan(torch.zeros(1, 3))[0][0], GOAL, atol=0.35, rtol=0)  # the optimum, roughly
     cfg = agent_config({"latent_dim": 8, "mlp_dim": 32, "enc_dim": 32, "planner": "random-shooting", "rs_samples": 16})
     assert cfg.planner == RandomShootingConfig(rs_samples=16)
@@ -218,11 +240,14 @@ def test_a_registered_planner_is_named_by_config_acts_saves_and_loads(random_sho
     assert isinstance(agent.planner, RandomShooting) and agent.act(np.zeros(6, np.float32)).shape == (3,)
     agent.set_planner(rs_horizon=2)
     loaded = DCWMAgent.load(agent.save(tmp_path, 1, "mw/reach-v3"), "cpu")
-    assert isinstance(loaded.planner, RandomShooting) and loaded.cfg.planner == RandomShootingConfig(rs_horizon=2, rs_samples=16)
+    assert isinstance(loaded.planner, RandomShooting) and loaded.cfg.planner == RandomShootingConfig(
+        rs_horizon=2, rs_samples=16
+    )
 
 
 def test_a_registered_planner_trains_from_the_cli_over_a_preset_written_for_mppi(random_shooting, tmp_path):
-    """`--set planner=random-shooting --set rs_samples=…`: the preset's MPPI keys are not this planner's and stay out."""
+    """`--set planner=random-shooting --set rs_samples=…`: the preset's MPPI keys are not this planner's and stay
+    out."""
     from dcwm_pipeline.agent import load_agent_config
     from dcwm_pipeline.channels import parse_channel
 
@@ -255,6 +280,6 @@ def test_uncertainty_cost_steers_plans_away_from_where_the_critics_disagree():
         planner = MPPIPlanner(DisputedReward(), cfg, act_dim=3, generator=torch.Generator().manual_seed(0))
         chosen[cost] = float(planner.plan(torch.zeros(1, 3))[0][0, 0])
         a = torch.zeros(1, 3, 3)  # a₀ = 0 everywhere: std of (0.5, −0.5) = 0.707 at each of 3 steps and at the end
-        expected = -cost * 0.5 ** 0.5 * (1 + 0.5 + 0.25 + 0.125)
+        expected = -cost * 0.5**0.5 * (1 + 0.5 + 0.25 + 0.125)
         assert float(planner.value(torch.zeros(1, 3), a, None)) == pytest.approx(expected, abs=1e-5)
     assert chosen[0.0] > 0.9 and chosen[2.0] < -0.9, chosen

@@ -8,7 +8,9 @@ from dcwm_pipeline.rollout import rollout
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", ["reach-v3", "push-v3", "button-press-v3", "drawer-open-v3", "door-open-v3", "pick-place-v3"])
+@pytest.mark.parametrize(
+    "task", ["reach-v3", "push-v3", "button-press-v3", "drawer-open-v3", "door-open-v3", "pick-place-v3"]
+)
 def test_scripted_experts_succeed_in_at_least_90_percent_of_10_episodes(task):
     env = make_env(f"mw/{task}")
     policy = make_policy("scripted", env.spec)

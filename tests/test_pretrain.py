@@ -25,15 +25,32 @@ def metrics_rows(run_dir):
 
 @pytest.mark.slow
 def test_pretrain_writes_run_folder_checkpoints_and_metrics(tmp_path, small_datasets):
-    res = pretrain(PretrainConfig(datasets=(str(small_datasets["hdf5"]), str(small_datasets["mcap"])), preset="tiny", steps=30,
-                                  out=str(tmp_path / "run"), checkpoint_every=10, log_every=10, eval_every=10))
+    res = pretrain(
+        PretrainConfig(
+            datasets=(str(small_datasets["hdf5"]), str(small_datasets["mcap"])),
+            preset="tiny",
+            steps=30,
+            out=str(tmp_path / "run"),
+            checkpoint_every=10,
+            log_every=10,
+            eval_every=10,
+        )
+    )
     run_dir = res.run_dir
     assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["10", "20", "30", "last"]
     assert (run_dir / "checkpoints" / "last").resolve().name == "30"
     assert (run_dir / "config.yaml").exists() and any((run_dir / "tensorboard").iterdir())
     rows = metrics_rows(run_dir)
     assert [int(r["step"]) for r in rows] == [10, 20, 30]
-    for key in ("consistency_loss", "next_code_acc", "reward_loss", "q_mean", "codebook_usage", "updates_per_s", "heldout_next_code_acc"):
+    for key in (
+        "consistency_loss",
+        "next_code_acc",
+        "reward_loss",
+        "q_mean",
+        "codebook_usage",
+        "updates_per_s",
+        "heldout_next_code_acc",
+    ):
         assert rows[-1][key] != "" and np.isfinite(float(rows[-1][key])), key
     info = read_checkpoint_info(run_dir)
     assert info.step == 30 and info.env_id == "mw/reach-v3" and info.config.preset == "tiny"
@@ -42,7 +59,9 @@ def test_pretrain_writes_run_folder_checkpoints_and_metrics(tmp_path, small_data
 
 
 def test_save_then_load_gives_identical_actions(tmp_path, small_datasets):
-    res = pretrain(PretrainConfig(datasets=(str(small_datasets["hdf5"]),), preset="tiny", steps=5, out=str(tmp_path / "r")))
+    res = pretrain(
+        PretrainConfig(datasets=(str(small_datasets["hdf5"]),), preset="tiny", steps=5, out=str(tmp_path / "r"))
+    )
     agent, info = load_checkpoint(res.run_dir)
     save_checkpoint(tmp_path / "copy", info.step, agent, info.env_id, info.datasets)
     obs = HDF5Reader(small_datasets["hdf5"]).episode(0).observations[:5]
@@ -57,12 +76,30 @@ def test_save_then_load_gives_identical_actions(tmp_path, small_datasets):
 
 @pytest.mark.slow
 def test_resume_after_sigkill_continues_step_count_metrics_and_results(tmp_path, small_datasets):
-    args = ["pretrain", "--dataset", str(small_datasets["hdf5"]), "--preset", "tiny", "--checkpoint-every", "10",
-            "--log-every", "5", "--eval-every", "1000", "--seed", "3", "--prior-steps", "5"]
+    args = [
+        "pretrain",
+        "--dataset",
+        str(small_datasets["hdf5"]),
+        "--preset",
+        "tiny",
+        "--checkpoint-every",
+        "10",
+        "--log-every",
+        "5",
+        "--eval-every",
+        "1000",
+        "--seed",
+        "3",
+        "--prior-steps",
+        "5",
+    ]
     reference = run(*args, "--steps", "60", "--out", str(tmp_path / "ref"))
     assert reference.returncode == 0, reference.stderr
-    proc = subprocess.Popen([*DCWM, *args, "--steps", "100000", "--out", str(tmp_path / "killed")],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [*DCWM, *args, "--steps", "100000", "--out", str(tmp_path / "killed")],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     last = tmp_path / "killed" / "checkpoints" / "last"
     deadline = time.time() + 120
     while time.time() < deadline and not (last.exists() and int(last.resolve().name) >= 20):
@@ -89,14 +126,30 @@ def test_resume_after_sigkill_continues_step_count_metrics_and_results(tmp_path,
 def _write(path, episodes, obs_dim=39, nan=False):
     from dcwm_pipeline.data.episode import DatasetMetadata, Episode
 
-    md = DatasetMetadata(env_id="mw/reach-v3", suite="metaworld", task="reach-v3", obs_dim=obs_dim, act_dim=4, action_repeat=2,
-                         control_freq=40.0, max_episode_steps=10)
+    md = DatasetMetadata(
+        env_id="mw/reach-v3",
+        suite="metaworld",
+        task="reach-v3",
+        obs_dim=obs_dim,
+        act_dim=4,
+        action_repeat=2,
+        control_freq=40.0,
+        max_episode_steps=10,
+    )
     with HDF5Writer(path, md) as w:
         for _ in range(episodes):
             trunc = np.zeros(10, bool)
             trunc[-1] = True
-            w.write(Episode(np.zeros((11, obs_dim), np.float32), np.zeros((10, 4), np.float32), np.zeros(10, np.float32),
-                            np.zeros(10, bool), trunc, np.zeros(10, bool)))
+            w.write(
+                Episode(
+                    np.zeros((11, obs_dim), np.float32),
+                    np.zeros((10, 4), np.float32),
+                    np.zeros(10, np.float32),
+                    np.zeros(10, bool),
+                    trunc,
+                    np.zeros(10, bool),
+                )
+            )
     if nan:
         import h5py
 
@@ -112,26 +165,39 @@ def test_bad_pretrain_input_is_one_line_and_exit_2(tmp_path, small_datasets):
     other = _write(tmp_path / "other.hdf5", 2, obs_dim=12)
     empty = _write(tmp_path / "empty.hdf5", 0)
     nan = _write(tmp_path / "nan.hdf5", 2, nan=True)
-    assert_user_error(invoke(*base, "--dataset", good, "--dataset", str(other), "--out", str(tmp_path / "a")), "(mw/reach-v3: obs 12, action 4) beside")
+    assert_user_error(
+        invoke(*base, "--dataset", good, "--dataset", str(other), "--out", str(tmp_path / "a")),
+        "(mw/reach-v3: obs 12, action 4) beside",
+    )
     assert_user_error(invoke(*base, "--dataset", str(empty), "--out", str(tmp_path / "b")), "holds no episodes")
     assert_user_error(invoke(*base, "--dataset", str(nan), "--out", str(tmp_path / "c")), "non-finite")
-    assert_user_error(invoke(*base, "--dataset", str(tmp_path / "nope.hdf5"), "--out", str(tmp_path / "d")), "dataset not found")
-    assert_user_error(invoke(*base, "--dataset", good, "--preset", "huge", "--out", str(tmp_path / "e")), "unknown preset")
+    assert_user_error(
+        invoke(*base, "--dataset", str(tmp_path / "nope.hdf5"), "--out", str(tmp_path / "d")), "dataset not found"
+    )
+    assert_user_error(
+        invoke(*base, "--dataset", good, "--preset", "huge", "--out", str(tmp_path / "e")), "unknown preset"
+    )
     assert invoke(*base, "--dataset", good, "--out", str(tmp_path / "f")).returncode == 0
     assert_user_error(invoke(*base, "--dataset", good, "--out", str(tmp_path / "f")), "pass --resume")
-    assert_user_error(invoke(*base, "--dataset", good, "--out", str(tmp_path / "f"), "--resume", "--set", "latent_dim=16"),
-                      "trained with preset 'tiny' and other settings")
+    assert_user_error(
+        invoke(*base, "--dataset", good, "--out", str(tmp_path / "f"), "--resume", "--set", "latent_dim=16"),
+        "trained with preset 'tiny' and other settings",
+    )
     assert_user_error(invoke(*base, "--dataset", good, "--out", str(tmp_path / "g"), "--resume"), "nothing to resume")
     assert invoke(*base, "--dataset", good, "--out", str(tmp_path / "f"), "--overwrite").returncode == 0
     if not __import__("torch").cuda.is_available():
-        assert_user_error(invoke(*base, "--dataset", good, "--out", str(tmp_path / "h"), "--device", "cuda"), "no CUDA device")
+        assert_user_error(
+            invoke(*base, "--dataset", good, "--out", str(tmp_path / "h"), "--device", "cuda"), "no CUDA device"
+        )
     assert not any((tmp_path / k).exists() for k in "abcdegh")  # refused before a run folder is made
 
 
 def test_corrupt_checkpoint_is_a_user_error(tmp_path, small_datasets):
     from dcwm_pipeline.errors import DcwmError
 
-    res = pretrain(PretrainConfig(datasets=(str(small_datasets["hdf5"]),), preset="tiny", steps=2, out=str(tmp_path / "r")))
+    res = pretrain(
+        PretrainConfig(datasets=(str(small_datasets["hdf5"]),), preset="tiny", steps=2, out=str(tmp_path / "r"))
+    )
     (res.run_dir / "checkpoints" / "2" / "model.safetensors").write_bytes(b"garbage")
     with pytest.raises(DcwmError, match="cannot load checkpoint"):
         load_agent(res.run_dir)
@@ -161,7 +227,8 @@ def test_prior_epochs_train_only_the_prior_policy_after_the_model_and_run_once(t
 
 
 def test_prior_steps_scale_with_the_data_within_a_floor_and_the_cap():
-    """Policy-only updates: prior_epochs passes over the data, at least prior_min_steps, at most max_steps; none unless asked;
+    """Policy-only updates: prior_epochs passes over the data, at least prior_min_steps, at most max_steps; none unless
+    asked;
     exactly prior_steps where given."""
     from dcwm_pipeline.training.offline import prior_steps
 

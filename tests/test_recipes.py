@@ -14,13 +14,48 @@ from dcwm_pipeline.training.offline import PretrainConfig, auto_steps, pretrain_
 
 # The published DC-MPC settings (paper + aidanscannell/dcmpc), written out here independently of the code.
 PUBLISHED = {
-    "latent_dim": 512, "fsq_levels": (5, 3), "enc_dim": 256, "mlp_dim": 512, "num_q": 5, "horizon": 5, "rho": 0.9,
-    "consistency_coef": 1.0, "reward_coef": 1.0, "reward_input": "code_action", "obs_norm": False, "encoding": "codebook",
-    "dynamics": "stochastic", "consistency": "ce", "gamma": 0.99, "n_step": 3, "tau": 0.005, "policy_noise": 0.2,
-    "noise_clip": 0.3, "actor_update_freq": 2, "bc_alpha": 0.0, "bc_encoder_coef": 0.0, "prior_input": "latent", "lr_wm": 1e-4, "lr_ac": 3e-4, "grad_clip": 20.0,
-    "batch_size": 512, "mppi_horizon": 3, "iterations": 6, "num_samples": 512, "num_pi_trajs": 24, "num_elites": 64,
-    "min_std": 0.05, "max_std": 2.0, "temperature": 0.5, "plan_discount": 0.9, "mppi_action": "sample",
-    "mppi_mean_init": "shift", "mppi_trust_radius": None, "explore_start": 1.0, "explore_end": 0.05, "explore_episodes": 250,
+    "latent_dim": 512,
+    "fsq_levels": (5, 3),
+    "enc_dim": 256,
+    "mlp_dim": 512,
+    "num_q": 5,
+    "horizon": 5,
+    "rho": 0.9,
+    "consistency_coef": 1.0,
+    "reward_coef": 1.0,
+    "reward_input": "code_action",
+    "obs_norm": False,
+    "encoding": "codebook",
+    "dynamics": "stochastic",
+    "consistency": "ce",
+    "gamma": 0.99,
+    "n_step": 3,
+    "tau": 0.005,
+    "policy_noise": 0.2,
+    "noise_clip": 0.3,
+    "actor_update_freq": 2,
+    "bc_alpha": 0.0,
+    "bc_encoder_coef": 0.0,
+    "prior_input": "latent",
+    "lr_wm": 1e-4,
+    "lr_ac": 3e-4,
+    "grad_clip": 20.0,
+    "batch_size": 512,
+    "mppi_horizon": 3,
+    "iterations": 6,
+    "num_samples": 512,
+    "num_pi_trajs": 24,
+    "num_elites": 64,
+    "min_std": 0.05,
+    "max_std": 2.0,
+    "temperature": 0.5,
+    "plan_discount": 0.9,
+    "mppi_action": "sample",
+    "mppi_mean_init": "shift",
+    "mppi_trust_radius": None,
+    "explore_start": 1.0,
+    "explore_end": 0.05,
+    "explore_episodes": 250,
 }
 
 
@@ -56,7 +91,12 @@ def test_precedence_preset_then_recipe_then_overrides():
     assert small.gamma == 0.99 and o2o.gamma == 0.95  # the recipe wins over the preset
     assert o2o.latent_dim == small.latent_dim  # sizes stay the preset's
     assert load_agent_config("small", {"gamma": 0.9}, recipe="offline-to-online").gamma == 0.9  # --set wins over both
-    assert o2o.planner.mppi_trust_radius == 0.05 and o2o.trust_radius_end is None and o2o.bc_alpha == 0.1 and o2o.prior_input == "obs"
+    assert (
+        o2o.planner.mppi_trust_radius == 0.05
+        and o2o.trust_radius_end is None
+        and o2o.bc_alpha == 0.1
+        and o2o.prior_input == "obs"
+    )
     cfg = pretrain_config(datasets=("x.hdf5",))
     assert cfg.recipe == "offline-to-online" and cfg.steps is None
     assert pretrain_config(datasets=("x.hdf5",), steps=7).steps == 7
@@ -114,16 +154,25 @@ def test_help_states_the_dataclass_defaults(command):
     from dcwm_pipeline import settings
     from dcwm_pipeline.sweep.spec import SweepSpec
 
-    cls = {"collect": settings.CollectConfig, "pretrain": settings.PretrainConfig, "finetune": settings.FinetuneConfig,
-           "evaluate": settings.EvaluateConfig, "sweep": SweepSpec}[command]
+    cls = {
+        "collect": settings.CollectConfig,
+        "pretrain": settings.PretrainConfig,
+        "finetune": settings.FinetuneConfig,
+        "evaluate": settings.EvaluateConfig,
+        "sweep": SweepSpec,
+    }[command]
+
     def shown(value) -> str:  # how a default reads in --help: a tuple comma-joined ("none" if empty), None "none"
         if isinstance(value, tuple):
             return ",".join(map(str, value)) or "none"
         return "none" if value is None else str(value)
 
     # the field's own default, read here from the dataclass, not through default_of (which wrote the help text)
-    fields = {f.name: f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
-              for f in dataclasses.fields(cls) if f.default is not None}  # None: it depends (on the checkpoint, the data)
+    fields = {
+        f.name: f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        for f in dataclasses.fields(cls)
+        if f.default is not None
+    }  # None: it depends (on the checkpoint, the data)
     checked = 0
     for param in typer.main.get_command(app).commands[command].params:
         name = {"fmt": "formats"}.get(param.name, param.name)
@@ -138,6 +187,7 @@ def test_help_states_the_dataclass_defaults(command):
 
 # ---- where each setting comes from, read back from what the commands write: one order on every command,
 # dataclass default < preset < recipe < checkpoint < flags (--set agent, --env protocol, --plan planner).
+
 
 def _dcwm(*args):
     """`dcwm ARGS` in this process (typer's CliRunner), so the configs/ a test patches in is the one read."""
@@ -164,16 +214,51 @@ def layers(tmp_path_factory):
     shutil.copytree(CONFIGS_DIR, root / "configs")
     preset = {**read_yaml(CONFIGS_DIR / "agent" / "tiny.yaml"), "gamma": 0.5, "explore_episodes": 3, "num_samples": 16}
     (root / "configs" / "agent" / "layers.yaml").write_text(yaml.safe_dump(preset))
-    recipe = {"agent": {"gamma": 0.95, "explore_episodes": 25, "mppi_mean_init": "policy", "mppi_trust_radius": 0.05},
-              "pretrain": {"log_every": 1}, "finetune": {"offline_ratio": 0.25}}
+    recipe = {
+        "agent": {"gamma": 0.95, "explore_episodes": 25, "mppi_mean_init": "policy", "mppi_trust_radius": 0.05},
+        "pretrain": {"log_every": 1},
+        "finetune": {"offline_ratio": 0.25},
+    }
     (root / "configs" / "recipe" / "layers.yaml").write_text(yaml.safe_dump(recipe))
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(config, "CONFIGS_DIR", root / "configs")
         _dcwm("collect", "--episodes", 2, "--env", "max_env_steps=20", "--out", root / "data")
-        _dcwm("pretrain", "--dataset", root / "data" / "reach-v3_scripted.hdf5", "--preset", "layers", "--recipe", "layers",
-              "--steps", 2, "--set", "gamma=0.9", "--device", "cpu", "--out", root / "pre")
-        ft_args = ["finetune", "--checkpoint", root / "pre", "--eval-every", 40, "--eval-episodes", 1, "--checkpoint-every", 20,
-                   "--set", "explore_episodes=9", "--set", "mppi_trust_radius=0.1", "--device", "cpu", "--out", root / "ft"]
+        _dcwm(
+            "pretrain",
+            "--dataset",
+            root / "data" / "reach-v3_scripted.hdf5",
+            "--preset",
+            "layers",
+            "--recipe",
+            "layers",
+            "--steps",
+            2,
+            "--set",
+            "gamma=0.9",
+            "--device",
+            "cpu",
+            "--out",
+            root / "pre",
+        )
+        ft_args = [
+            "finetune",
+            "--checkpoint",
+            root / "pre",
+            "--eval-every",
+            40,
+            "--eval-episodes",
+            1,
+            "--checkpoint-every",
+            20,
+            "--set",
+            "explore_episodes=9",
+            "--set",
+            "mppi_trust_radius=0.1",
+            "--device",
+            "cpu",
+            "--out",
+            root / "ft",
+        ]
         _dcwm(*ft_args, "--steps", 40, "--env", "max_env_steps=20")
         yield root, ft_args
 
@@ -204,14 +289,51 @@ def test_planner_keys_trained_with_set_then_the_checkpoints_then_plan(layers, tm
 
     root, _ = layers
     assert read_checkpoint_info(root / "pre").config.planner.mppi_trust_radius == 0.05  # the recipe's
-    assert read_checkpoint_info(root / "ft").config.planner.mppi_trust_radius == 0.1  # finetune --set: the planner it trained with
-    _dcwm("evaluate", "--checkpoint", root / "ft", "--episodes", 1, "--no-baselines", "--device", "cpu", "--out", tmp_path / "a")
-    _dcwm("evaluate", "--checkpoint", root / "ft", "--episodes", 1, "--no-baselines", "--device", "cpu",
-          "--plan", "mppi_trust_radius=0.3", "--out", tmp_path / "b")
+    assert (
+        read_checkpoint_info(root / "ft").config.planner.mppi_trust_radius == 0.1
+    )  # finetune --set: the planner it trained with
+    _dcwm(
+        "evaluate",
+        "--checkpoint",
+        root / "ft",
+        "--episodes",
+        1,
+        "--no-baselines",
+        "--device",
+        "cpu",
+        "--out",
+        tmp_path / "a",
+    )
+    _dcwm(
+        "evaluate",
+        "--checkpoint",
+        root / "ft",
+        "--episodes",
+        1,
+        "--no-baselines",
+        "--device",
+        "cpu",
+        "--plan",
+        "mppi_trust_radius=0.3",
+        "--out",
+        tmp_path / "b",
+    )
     a, b = (json.loads((tmp_path / k / "eval_info.json").read_text()) for k in "ab")
     assert a["agent"]["planner"]["mppi_trust_radius"] == 0.1 and a["planner"] == {}  # the checkpoint's
-    assert b["agent"]["planner"]["mppi_trust_radius"] == 0.3 and b["planner"] == {"mppi_trust_radius": 0.3}  # --plan over it
-    _dcwm("collect", "--policy", f"agent:{root / 'ft'}", "--episodes", 1, "--plan", "mppi_trust_radius=0.3", "--out", tmp_path)
+    assert b["agent"]["planner"]["mppi_trust_radius"] == 0.3 and b["planner"] == {
+        "mppi_trust_radius": 0.3
+    }  # --plan over it
+    _dcwm(
+        "collect",
+        "--policy",
+        f"agent:{root / 'ft'}",
+        "--episodes",
+        1,
+        "--plan",
+        "mppi_trust_radius=0.3",
+        "--out",
+        tmp_path,
+    )
     with open_dataset(tmp_path / "reach-v3_agent.hdf5") as ds:
         assert ds.metadata.env_config["max_env_steps"] == 20  # a fine-tuned agent acts in its protocol
         assert "mppi_trust_radius: 0.3" in ds.config_text
@@ -232,9 +354,32 @@ def test_env_keys_configs_env_then_finetune_env_then_evaluate_env(layers, tmp_pa
     assert load_env_config("mw").max_env_steps == 200 and read_checkpoint_info(root / "pre").env == {}  # configs/env/
     assert read_checkpoint_info(root / "ft").env["max_env_steps"] == 20  # finetune --env, recorded with the checkpoint
     assert yaml.safe_load((root / "ft" / "config.yaml").read_text())["env"]["max_env_steps"] == 20
-    _dcwm("evaluate", "--checkpoint", root / "ft", "--episodes", 1, "--no-baselines", "--device", "cpu", "--out", tmp_path / "a")
-    _dcwm("evaluate", "--checkpoint", root / "ft", "--episodes", 1, "--no-baselines", "--device", "cpu",
-          "--env", "max_env_steps=10", "--out", tmp_path / "b")
+    _dcwm(
+        "evaluate",
+        "--checkpoint",
+        root / "ft",
+        "--episodes",
+        1,
+        "--no-baselines",
+        "--device",
+        "cpu",
+        "--out",
+        tmp_path / "a",
+    )
+    _dcwm(
+        "evaluate",
+        "--checkpoint",
+        root / "ft",
+        "--episodes",
+        1,
+        "--no-baselines",
+        "--device",
+        "cpu",
+        "--env",
+        "max_env_steps=10",
+        "--out",
+        tmp_path / "b",
+    )
     a, b = (json.loads((tmp_path / k / "eval_info.json").read_text()) for k in "ab")
     assert a["protocol"]["max_env_steps"] == 20 and a["episodes"][0]["length"] == 10  # the checkpoint's protocol
     assert b["protocol"]["max_env_steps"] == 10 and b["episodes"][0]["length"] == 5  # evaluate --env over it
@@ -243,7 +388,9 @@ def test_env_keys_configs_env_then_finetune_env_then_evaluate_env(layers, tmp_pa
     _dcwm(*ft_args, "--steps", 60, "--resume")  # --resume keeps the run's protocol without --env
     info = read_checkpoint_info(root / "ft")
     assert info.extra["env_steps"] == 60 and info.extra["episode"] == 3 and info.env["max_env_steps"] == 20
-    other = CliRunner().invoke(app, [str(a) for a in (*ft_args, "--steps", 80, "--resume", "--env", "max_env_steps=30")])
+    other = CliRunner().invoke(
+        app, [str(a) for a in (*ft_args, "--steps", 80, "--resume", "--env", "max_env_steps=30")]
+    )
     assert other.exit_code == 2 and "ran with max_env_steps=20; resume it with the same --env values" in other.stderr
     assert read_checkpoint_info(root / "ft").extra["env_steps"] == 60
 
@@ -258,9 +405,11 @@ def test_a_checkpoints_protocol_is_checked_when_it_is_read(layers, tmp_path):
     root, _ = layers
     ckpt = tmp_path / "ckpt"
     shutil.copytree(read_checkpoint_info(root / "ft").path, ckpt)
-    for env, fragment in (({"frame_skip": 2}, "unknown config key(s) frame_skip for EnvConfig"),
-                          ({"max_env_steps": 0}, "max_env_steps (--env max_env_steps=…) must be in [1, 1000000]"),
-                          ({"max_env_steps": [20]}, "env holds a value that is not a plain number")):
+    for env, fragment in (
+        ({"frame_skip": 2}, "unknown config key(s) frame_skip for EnvConfig"),
+        ({"max_env_steps": 0}, "max_env_steps (--env max_env_steps=…) must be in [1, 1000000]"),
+        ({"max_env_steps": [20]}, "env holds a value that is not a plain number"),
+    ):
         state = json.loads((ckpt / "state.json").read_text())
         (ckpt / "state.json").write_text(json.dumps({**state, "env": env}))
         with pytest.raises(DcwmError, match=f"^{re.escape(str(ckpt.resolve()))}: state.json env") as err:

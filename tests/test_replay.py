@@ -11,7 +11,9 @@ def episode(T: int, index: int, terminated: bool = False) -> Episode:
     obs = np.stack([np.full(T + 1, index), np.arange(T + 1)], 1).astype(np.float32)
     term, trunc = np.zeros(T, bool), np.zeros(T, bool)
     (term if terminated else trunc)[-1] = True
-    return Episode(obs, np.zeros((T, 1), np.float32), np.arange(T, dtype=np.float32) + 1, term, trunc, np.zeros(T, bool))
+    return Episode(
+        obs, np.zeros((T, 1), np.float32), np.arange(T, dtype=np.float32) + 1, term, trunc, np.zeros(T, bool)
+    )
 
 
 def test_slices_never_cross_episode_boundaries():
@@ -38,7 +40,9 @@ def test_nstep_returns_stop_at_termination_and_bootstrap_after_truncation():
     buf.add(episode(4, 1, terminated=False))  # same rewards; time limit after step 3
     buf._consolidate()
     # episode 0
-    np.testing.assert_allclose(buf.arrays.ret[:4], [1 + 2 * gamma + 3 * gamma**2, 2 + 3 * gamma + 4 * gamma**2, 3 + 4 * gamma, 4], rtol=1e-6)
+    np.testing.assert_allclose(
+        buf.arrays.ret[:4], [1 + 2 * gamma + 3 * gamma**2, 2 + 3 * gamma + 4 * gamma**2, 3 + 4 * gamma, 4], rtol=1e-6
+    )
     np.testing.assert_allclose(buf.arrays.disc[:4], [gamma**3, 0.0, 0.0, 0.0], rtol=1e-6)
     np.testing.assert_array_equal(buf.arrays.obs[buf.arrays.next_row[:4]][:, 1], [3, 4, 4, 4])
     # episode 1: truncation bootstraps from the final observation with the right power of gamma
@@ -80,8 +84,16 @@ def test_mixed_batches_draw_online_data_in_proportion_until_the_ratio_caps_it():
         buf = ReplayBuffer(3, 2, 2, 1, 0.9)
         for _ in range(episodes):
             T = 11
-            buf.add(Episode(np.full((T + 1, 3), value, np.float32), np.zeros((T, 2), np.float32), np.zeros(T, np.float32),
-                            np.zeros(T, bool), np.arange(T) == T - 1, np.zeros(T, bool)))
+            buf.add(
+                Episode(
+                    np.full((T + 1, 3), value, np.float32),
+                    np.zeros((T, 2), np.float32),
+                    np.zeros(T, np.float32),
+                    np.zeros(T, bool),
+                    np.arange(T) == T - 1,
+                    np.zeros(T, bool),
+                )
+            )
         return buf
 
     rng = np.random.default_rng(0)

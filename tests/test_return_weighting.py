@@ -16,8 +16,14 @@ def _episode(rng: np.random.Generator, action: float, reward: float, T: int = 20
     obs = rng.normal(size=(T + 1, 4)).astype(np.float32)
     trunc = np.zeros(T, bool)
     trunc[-1] = True
-    return Episode(obs, np.full((T, 2), action, np.float32), np.full(T, reward, np.float32), np.zeros(T, bool), trunc,
-                   np.zeros(T, bool))
+    return Episode(
+        obs,
+        np.full((T, 2), action, np.float32),
+        np.full(T, reward, np.float32),
+        np.zeros(T, bool),
+        trunc,
+        np.zeros(T, bool),
+    )
 
 
 def test_weights_follow_the_return_ratio_and_are_off_without_a_positive_best():
@@ -33,9 +39,9 @@ def test_weights_follow_the_return_ratio_and_are_off_without_a_positive_best():
 def test_batches_carry_each_slice_episode_return_and_the_best_of_every_buffer_sampled():
     rng = np.random.default_rng(0)
     offline, online = ReplayBuffer(4, 2, 3, 1, 0.9), ReplayBuffer(4, 2, 3, 1, 0.9)
-    offline.add(_episode(rng, 0.5, 2.0))   # return 40
+    offline.add(_episode(rng, 0.5, 2.0))  # return 40
     offline.add(_episode(rng, -0.5, 1.0))  # return 20
-    online.add(_episode(rng, 0.0, 3.0))    # return 60: better than anything logged
+    online.add(_episode(rng, 0.0, 3.0))  # return 60: better than anything logged
     b = offline.sample(256, rng)
     assert (b.best_return == 40.0).all()
     assert set(np.unique(b.episode_return)) == {20.0, 40.0}

@@ -16,15 +16,24 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_every_command_names_its_default_folder_one_way():
     now = datetime(2026, 12, 17, 13, 30, 5)
-    assert default_run_dir("pretrain", "mw/reach-v3", "small", 0, now) == Path("runs/pretrain/20261217-133005_mw-reach-v3_small_0")
-    assert default_run_dir("finetune", "dmc/walker-walk", "scratch", 2, now) == \
-        Path("runs/finetune/20261217-133005_dmc-walker-walk_scratch_2")
-    assert default_run_dir("evaluate", "mw/push-v3", "mppi", 10_000_000, now).name == "20261217-133005_mw-push-v3_mppi_10000000"
+    assert default_run_dir("pretrain", "mw/reach-v3", "small", 0, now) == Path(
+        "runs/pretrain/20261217-133005_mw-reach-v3_small_0"
+    )
+    assert default_run_dir("finetune", "dmc/walker-walk", "scratch", 2, now) == Path(
+        "runs/finetune/20261217-133005_dmc-walker-walk_scratch_2"
+    )
+    assert (
+        default_run_dir("evaluate", "mw/push-v3", "mppi", 10_000_000, now).name
+        == "20261217-133005_mw-push-v3_mppi_10000000"
+    )
 
 
 def test_the_refusal_of_an_existing_output_is_written_once():
     assert str(already_exists(Path("a/b"))) == "a/b already exists; pass --overwrite to replace it"
-    assert str(already_exists("run", resumable=True)) == "run already exists; pass --resume to continue it or --overwrite to replace it"
+    assert (
+        str(already_exists("run", resumable=True))
+        == "run already exists; pass --resume to continue it or --overwrite to replace it"
+    )
     writers = [p for p in (ROOT / "dcwm_pipeline").rglob("*.py") if "already exists;" in p.read_text()]
     writers += [p for p in (ROOT / "cli").rglob("*.py") if "already exists;" in p.read_text()]
     assert [p.relative_to(ROOT).as_posix() for p in writers] == ["dcwm_pipeline/run_folder.py"]
@@ -56,7 +65,9 @@ def test_a_run_folder_is_refused_resumed_or_replaced(tmp_path):
     assert _prepare(run, resume=True, check=checked.append) is True and checked == [run]
     assert [p.name for p in run.iterdir()] == ["metrics.csv"]  # the claim is gone with its run
     (run / "config.yaml").write_text("command: finetune\n")
-    with pytest.raises(DcwmError, match=f"^{run} is a finetune run: `dcwm pretrain --resume` continues pretrain runs only"):
+    with pytest.raises(
+        DcwmError, match=f"^{run} is a finetune run: `dcwm pretrain --resume` continues pretrain runs only"
+    ):
         _prepare(run, resume=True, check=checked.append)
     assert checked == [run]  # refused before its checkpoint is read
     assert _prepare(run, overwrite=True) is False

@@ -18,10 +18,16 @@ from dcwm_pipeline.sweep.runner import blind_nodes, run_sequential, run_sweep
 from dcwm_pipeline.sweep.spec import STAGES, build_spec, job_options, load_spec, plan, resolve_tasks
 from dcwm_pipeline.sweep.transfer import FILES_KEY, unpack
 
-TINY = {"tasks": ["mw/reach-v3", "mw/push-v3"], "seeds": [0, 1], "preset": "tiny", "retries": 2,
-        "collect": {"episodes": 2}, "pretrain": {"steps": 10, "prior_steps": 5},
-        "finetune": {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200},
-        "evaluate": {"episodes": 1, "baselines": False}}
+TINY = {
+    "tasks": ["mw/reach-v3", "mw/push-v3"],
+    "seeds": [0, 1],
+    "preset": "tiny",
+    "retries": 2,
+    "collect": {"episodes": 2},
+    "pretrain": {"steps": 10, "prior_steps": 5},
+    "finetune": {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200},
+    "evaluate": {"episodes": 1, "baselines": False},
+}
 KILLED = "mw/push-v3/1/pretrain"
 
 
@@ -62,8 +68,10 @@ def test_sweep_results_equal_the_same_jobs_run_one_by_one(grid, tmp_path):
         assert a.job == b.job and _comparable(a.record) == _comparable(b.record), a.job.key
     for task in ("mw/reach-v3", "mw/push-v3"):
         for seed in (0, 1):
-            weights = [(d / task / str(seed) / "finetune" / "checkpoints" / "last" / "model.safetensors").read_bytes()
-                       for d in (root / "ray", tmp_path / "seq")]
+            weights = [
+                (d / task / str(seed) / "finetune" / "checkpoints" / "last" / "model.safetensors").read_bytes()
+                for d in (root / "ray", tmp_path / "seq")
+            ]
             assert weights[0] == weights[1]
     ev = json.loads((root / "ray" / "mw/reach-v3/0/evaluate/eval_info.json").read_text())  # the stage's own run layout
     assert ev["task"] == "mw/reach-v3" and ev["protocol"]["online_env_steps"] == 200
@@ -116,10 +124,15 @@ def test_without_shared_storage_each_job_gets_its_upstream_folders_from_the_reco
 def test_report_has_a_row_per_task_the_mean_with_ci_and_iqm_a_csv_and_a_plot(grid):
     root, _, _ = grid
     report = write_report(build_report(root / "ray"))
-    assert [r["task"] for r in report.rows] == ["mw/push-v3", "mw/reach-v3"] and report.eval_steps == [0, 200]  # 0: the pretrained agent
+    assert [r["task"] for r in report.rows] == ["mw/push-v3", "mw/reach-v3"] and report.eval_steps == [
+        0,
+        200,
+    ]  # 0: the pretrained agent
     assert all(r["seeds"] == 2 and "return@200" in r and r["minutes"] > 0 for r in report.rows)
     lo, hi = report.ci95["success_any"]
-    assert 0 <= lo <= report.mean["success_any"] <= hi <= 1 and 0 <= report.iqm["success_any"] <= 1 and not report.missing
+    assert (
+        0 <= lo <= report.mean["success_any"] <= hi <= 1 and 0 <= report.iqm["success_any"] <= 1 and not report.missing
+    )
     assert (root / "ray" / "report" / "summary.csv").read_text().count("\n") == 4  # header, 2 tasks, mean
     assert (root / "ray" / "report" / "report.png").stat().st_size > 1000
     res = run("sweep", "report", root / "ray")
@@ -128,8 +141,21 @@ def test_report_has_a_row_per_task_the_mean_with_ci_and_iqm_a_csv_and_a_plot(gri
 
 @pytest.mark.slow
 def test_a_failing_job_is_retried_then_reported_in_one_line_and_the_rest_goes_on(tmp_path):
-    res = run("sweep", "--tasks", "mw/reach-v3,dmc/cartpole-swingup", "--stages", "collect", "--set", "collect.episodes=1",
-              "--retries", 1, "--workers", 2, "--out", tmp_path / "sw")
+    res = run(
+        "sweep",
+        "--tasks",
+        "mw/reach-v3,dmc/cartpole-swingup",
+        "--stages",
+        "collect",
+        "--set",
+        "collect.episodes=1",
+        "--retries",
+        1,
+        "--workers",
+        2,
+        "--out",
+        tmp_path / "sw",
+    )
     assert res.returncode == 1, res.stdout + res.stderr
     assert "Traceback" not in res.stdout + res.stderr
     line = next(x for x in res.stdout.splitlines() if x.startswith("failed dmc/cartpole-swingup/0/collect:"))
@@ -144,8 +170,15 @@ def test_a_sweep_runs_its_arms_on_the_users_own_datasets(tmp_path, small_dataset
     logs = tmp_path / "logs"
     logs.mkdir()
     shutil.copy(small_datasets["hdf5"], logs / "reach-v3_0.hdf5")
-    sets = {"tasks": "mw/reach-v3", "seeds": "0", "stages": "collect,pretrain", "preset": "tiny",
-            "collect.dataset": str(logs / "{task}_{seed}.hdf5"), "pretrain.steps": 5, "pretrain.prior_steps": 2}
+    sets = {
+        "tasks": "mw/reach-v3",
+        "seeds": "0",
+        "stages": "collect,pretrain",
+        "preset": "tiny",
+        "collect.dataset": str(logs / "{task}_{seed}.hdf5"),
+        "pretrain.steps": 5,
+        "pretrain.prior_steps": 2,
+    }
     run = run_sequential(load_spec(None, sets), tmp_path / "sw")
     assert [j.state for j in run.jobs] == ["done", "done"], [j.error for j in run.jobs]
     collected = run.jobs[0].record["result"]
@@ -155,28 +188,47 @@ def test_a_sweep_runs_its_arms_on_the_users_own_datasets(tmp_path, small_dataset
     assert [d["episodes"] for d in trained["datasets"]] == [3]
 
     shutil.copy(small_datasets["hdf5"], logs / "push-v3_0.hdf5")  # reach episodes under push's name
-    for given, message in (({"seeds": "0,1"}, f"collect dataset for mw/reach-v3 seed 1: {logs / 'reach-v3_1.hdf5'} not found"),
-                           ({"tasks": "mw/push-v3"}, "holds mw/reach-v3 episodes"),
-                           ({"collect.episodes": 5}, "a collect source with a dataset rolls nothing out: episodes")):
+    for given, message in (
+        ({"seeds": "0,1"}, f"collect dataset for mw/reach-v3 seed 1: {logs / 'reach-v3_1.hdf5'} not found"),
+        ({"tasks": "mw/push-v3"}, "holds mw/reach-v3 episodes"),
+        ({"collect.episodes": 5}, "a collect source with a dataset rolls nothing out: episodes"),
+    ):
         with pytest.raises(DcwmError, match=re.escape(message)):
             load_spec(None, {**sets, **given})
-    assert_user_error(invoke("sweep", "--tasks", "mw/reach-v3", "--seeds", "0,1", "--set", f"collect.dataset={logs}/{{task}}_{{seed}}.hdf5",
-                             "--out", tmp_path / "sw2"), "seed 1: ")
+    assert_user_error(
+        invoke(
+            "sweep",
+            "--tasks",
+            "mw/reach-v3",
+            "--seeds",
+            "0,1",
+            "--set",
+            f"collect.dataset={logs}/{{task}}_{{seed}}.hdf5",
+            "--out",
+            tmp_path / "sw2",
+        ),
+        "seed 1: ",
+    )
     assert not (tmp_path / "sw2").exists()
 
 
 def test_bad_input_fails_fast_with_one_line_before_anything_starts(tmp_path):
     out = tmp_path / "sw"
     assert_user_error(invoke("sweep", "--tasks", "mw/reach-v3,mw/nope-v3", "--out", out), "unknown task 'mw/nope-v3'")
-    assert_user_error(invoke("sweep", "--tasks", "mw/reach-v3", "--set", "pretrain.stepz=5", "--out", out), "unknown pretrain option(s) stepz")
+    assert_user_error(
+        invoke("sweep", "--tasks", "mw/reach-v3", "--set", "pretrain.stepz=5", "--out", out),
+        "unknown pretrain option(s) stepz",
+    )
     assert not out.exists()
-    bad = {"unknown task or task set 'mt11'": {"tasks": ["mt11"]},
-           "set by the sweep": {"finetune": {"seed": 5}},
-           "needs collect": {"stages": ["pretrain"]},
-           "seeds must be integers": {"seeds": "0,x"},
-           "unknown config key(s) explore_epsiodes for AgentConfig": {"finetune": {"overrides": {"explore_epsiodes": 3}}},
-           "the same dataset name 'reach-v3_scripted'": {"collect": {"sources": [{}, {"seed_offset": 5}]}},
-           "unknown sweep key(s) bogus": {"bogus": 1}}
+    bad = {
+        "unknown task or task set 'mt11'": {"tasks": ["mt11"]},
+        "set by the sweep": {"finetune": {"seed": 5}},
+        "needs collect": {"stages": ["pretrain"]},
+        "seeds must be integers": {"seeds": "0,x"},
+        "unknown config key(s) explore_epsiodes for AgentConfig": {"finetune": {"overrides": {"explore_epsiodes": 3}}},
+        "the same dataset name 'reach-v3_scripted'": {"collect": {"sources": [{}, {"seed_offset": 5}]}},
+        "unknown sweep key(s) bogus": {"bogus": 1},
+    }
     for message, values in bad.items():
         with pytest.raises(DcwmError, match=re.escape(message)):
             build_spec({"tasks": ["mw/reach-v3"], **values})
@@ -199,27 +251,46 @@ def test_the_offline_to_online_sweep_file_is_the_benchmarks_protocol():
     assert len(spec.tasks) == 8 and spec.stages == STAGES and "mw/assembly-v3" in spec.tasks
     sources = spec.collect.source_configs("mw/push-v3", 2)
     assert [(s["episodes"], s["seed"], s.get("noise", 0.0), s["policy"]) for s in sources] == [
-        (50, 200_000, 0.0, "scripted"), (50, 201_000, 0.3, "scripted")]
+        (50, 200_000, 0.0, "scripted"),
+        (50, 201_000, 0.3, "scripted"),
+    ]
 
 
-@pytest.mark.parametrize("regime, sources", [
-    ("expert", [(50, 0.0, 0.0), (50, 0.3, 0.0)]),  # (episodes, σ, ε)
-    ("weak", [(10, 0.0, 0.0), (90, 1.0, 0.3)]),
-    ("demos", [(5, 0.0, 0.0)]),
-])
+@pytest.mark.parametrize(
+    "regime, sources",
+    [
+        ("expert", [(50, 0.0, 0.0), (50, 0.3, 0.0)]),  # (episodes, σ, ε)
+        ("weak", [(10, 0.0, 0.0), (90, 1.0, 0.3)]),
+        ("demos", [(5, 0.0, 0.0)]),
+    ],
+)
 def test_the_data_regimes_differ_only_in_what_they_collect(regime, sources):
     root = Path(__file__).resolve().parent.parent / "configs" / "sweep"
-    spec, ref = load_spec(root / f"{regime}.yaml", {"arms": "ablation"}), load_spec(root / "expert.yaml", {"arms": "ablation"})
+    spec, ref = (
+        load_spec(root / f"{regime}.yaml", {"arms": "ablation"}),
+        load_spec(root / "expert.yaml", {"arms": "ablation"}),
+    )
     got = spec.collect.source_configs("mw/push-v3", 1)
     assert [(s["episodes"], s.get("noise", 0.0), s.get("epsilon", 0.0)) for s in got] == sources
     assert all(s["policy"] == "scripted" and s["seed"] >= 100_000 for s in got)
-    assert (spec.tasks, spec.stages, spec.pretrain, spec.finetune, spec.evaluate, spec.arms) == \
-        (ref.tasks, ref.stages, ref.pretrain, ref.finetune, ref.evaluate, ref.arms)
+    assert (spec.tasks, spec.stages, spec.pretrain, spec.finetune, spec.evaluate, spec.arms) == (
+        ref.tasks,
+        ref.stages,
+        ref.pretrain,
+        ref.finetune,
+        ref.evaluate,
+        ref.arms,
+    )
 
 
-ARMS_TINY = {**TINY, "tasks": ["mw/reach-v3"], "seeds": [0], "arms": "ablation",
-             "finetune": {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200},
-             "evaluate": {"episodes": 1}}
+ARMS_TINY = {
+    **TINY,
+    "tasks": ["mw/reach-v3"],
+    "seeds": [0],
+    "arms": "ablation",
+    "finetune": {"steps": 200, "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200},
+    "evaluate": {"episodes": 1},
+}
 
 
 @pytest.mark.slow
@@ -227,45 +298,82 @@ def test_arms_share_collect_and_pretrain_and_start_where_they_say(tmp_path):
     spec = build_spec(ARMS_TINY)
     jobs = {job.key: (up.key if up else None, job_options(spec, job, up)) for job, up in plan(spec, tmp_path)}
     k = "mw/reach-v3/0/"
-    assert list(jobs) == [k + s for s in ("collect", "pretrain", "finetune", "evaluate", "evaluate-offline",
-                                          "finetune-prior-only", "evaluate-prior-only", "finetune-scratch", "evaluate-scratch",
-                                          "evaluate-default-policy")]  # after the finetune it evaluates, whatever the arms' order
+    assert list(jobs) == [
+        k + s
+        for s in (
+            "collect",
+            "pretrain",
+            "finetune",
+            "evaluate",
+            "evaluate-offline",
+            "finetune-prior-only",
+            "evaluate-prior-only",
+            "finetune-scratch",
+            "evaluate-scratch",
+            "evaluate-default-policy",
+        )
+    ]  # after the finetune it evaluates, whatever the arms' order
     # the default arm's own fine-tuned agent, acting with its prior policy: no fine-tune of its own
-    assert jobs[k + "evaluate-default-policy"] == (k + "finetune", {"episodes": 1, "mode": "policy", "baselines": False})
+    assert jobs[k + "evaluate-default-policy"] == (
+        k + "finetune",
+        {"episodes": 1, "mode": "policy", "baselines": False},
+    )
     assert jobs[k + "evaluate-offline"][0] == k + "pretrain"  # the pretrained agent, before any online step
     assert jobs[k + "finetune-prior-only"] == (k + "pretrain", {**ARMS_TINY["finetune"], "act": "policy"})
-    assert jobs[k + "evaluate-prior-only"] == (k + "finetune-prior-only", {"episodes": 1, "mode": "policy", "baselines": False})
+    assert jobs[k + "evaluate-prior-only"] == (
+        k + "finetune-prior-only",
+        {"episodes": 1, "mode": "policy", "baselines": False},
+    )
     assert jobs[k + "finetune-scratch"] == (None, {"preset": "tiny", **ARMS_TINY["finetune"], "recipe": "paper"})
     assert jobs[k + "evaluate-scratch"][0] == k + "finetune-scratch"
     # the default arm's jobs are those of a sweep without arms: a grid run before keeps its results
     plain_spec = build_spec({**ARMS_TINY, "arms": None})
-    assert [(j.key, job_options(plain_spec, j, u)) for j, u in plan(plain_spec, tmp_path)] == \
-        [(key, jobs[key][1]) for key in (k + "collect", k + "pretrain", k + "finetune", k + "evaluate")]
-    own = build_spec({**ARMS_TINY, "arms": {"default": None, "wide": {"finetune": {"overrides": {"mppi_trust_radius": 0.2}}}}})
-    assert [a.name for a in own.arms] == ["default", "wide"] and own.arm("wide").finetune_options["overrides"] == {"mppi_trust_radius": 0.2}
+    assert [(j.key, job_options(plain_spec, j, u)) for j, u in plan(plain_spec, tmp_path)] == [
+        (key, jobs[key][1]) for key in (k + "collect", k + "pretrain", k + "finetune", k + "evaluate")
+    ]
+    own = build_spec(
+        {**ARMS_TINY, "arms": {"default": None, "wide": {"finetune": {"overrides": {"mppi_trust_radius": 0.2}}}}}
+    )
+    assert [a.name for a in own.arms] == ["default", "wide"] and own.arm("wide").finetune_options["overrides"] == {
+        "mppi_trust_radius": 0.2
+    }
     bc = build_spec({**ARMS_TINY, "arms": ["bc"]})  # behaviour cloning alone: the pretrained agent's prior policy
     assert [(j.key, u.key if u else None, job_options(bc, j, u)) for j, u in plan(bc, tmp_path)][2:] == [
-        (k + "evaluate-bc", k + "pretrain", {"episodes": 1, "mode": "policy", "baselines": False})]
+        (k + "evaluate-bc", k + "pretrain", {"episodes": 1, "mode": "policy", "baselines": False})
+    ]
     # an arm run on its own, later, on the grid's folder: the shared collect and pretrain plan as before
     alone = build_spec({**ARMS_TINY, "arms": ["prior-only"]})
     assert [(j.key, u.key if u else None) for j, u in plan(alone, tmp_path)] == [
-        (k + "collect", None), (k + "pretrain", k + "collect"), (k + "finetune-prior-only", k + "pretrain"),
-        (k + "evaluate-prior-only", k + "finetune-prior-only")]
+        (k + "collect", None),
+        (k + "pretrain", k + "collect"),
+        (k + "finetune-prior-only", k + "pretrain"),
+        (k + "evaluate-prior-only", k + "finetune-prior-only"),
+    ]
 
 
-@pytest.mark.parametrize("arms, message", [
-    ("nope", "unknown arm 'nope'"),
-    ({"x": {"finetune": False, "from_scratch": True}}, "from_scratch needs a finetune"),
-    ({"x": {"evalute": {}}}, "unknown key(s) evalute"),
-    ({"x": None}, "arm 'x' is not built in"),
-    ({"bad/name": {}}, "letters, digits"),
-    ({"default": None, "x": {"finetune": {"act": "plan"}}}, "arm x: --act must be"),
-    ({"default": None, "x": {"evaluate": {"mode": "mppi", "bogus": 1}}}, "arm x: unknown evaluate option(s) bogus"),
-    ({"x": {"agent_of": "x"}}, "agent_of names another arm"),
-    ({"default": None, "x": {"agent_of": "default", "finetune": {}}}, "agent_of names another arm"),
-    (["default-policy"], "arm default-policy evaluates arm default's fine-tuned agent: run that arm too (--arms default,default-policy)"),
-    ({"offline": None, "x": {"agent_of": "offline"}}, "arm x evaluates arm offline's fine-tuned agent"),  # offline fine-tunes nothing
-])
+@pytest.mark.parametrize(
+    "arms, message",
+    [
+        ("nope", "unknown arm 'nope'"),
+        ({"x": {"finetune": False, "from_scratch": True}}, "from_scratch needs a finetune"),
+        ({"x": {"evalute": {}}}, "unknown key(s) evalute"),
+        ({"x": None}, "arm 'x' is not built in"),
+        ({"bad/name": {}}, "letters, digits"),
+        ({"default": None, "x": {"finetune": {"act": "plan"}}}, "arm x: --act must be"),
+        ({"default": None, "x": {"evaluate": {"mode": "mppi", "bogus": 1}}}, "arm x: unknown evaluate option(s) bogus"),
+        ({"x": {"agent_of": "x"}}, "agent_of names another arm"),
+        ({"default": None, "x": {"agent_of": "default", "finetune": {}}}, "agent_of names another arm"),
+        (
+            ["default-policy"],
+            "arm default-policy evaluates arm default's fine-tuned agent: run that arm too (--arms "
+            "default,default-policy)",
+        ),
+        (
+            {"offline": None, "x": {"agent_of": "offline"}},
+            "arm x evaluates arm offline's fine-tuned agent",
+        ),  # offline fine-tunes nothing
+    ],
+)
 def test_bad_arms_are_one_line_errors_before_anything_runs(arms, message):
     with pytest.raises(DcwmError, match=re.escape(message)):
         build_spec({**ARMS_TINY, "arms": arms})
@@ -274,8 +382,17 @@ def test_bad_arms_are_one_line_errors_before_anything_runs(arms, message):
 @pytest.mark.slow
 def test_an_ablation_sweep_reports_every_arm_with_rliable_aggregates(tmp_path):
     out = tmp_path / "arms"
-    res = run("sweep", "--file", _yaml(tmp_path, {**ARMS_TINY, "arms": None}), "--arms",
-              "default-policy,default,offline,prior-only,scratch,bc", "--workers", 2, "--out", out)
+    res = run(
+        "sweep",
+        "--file",
+        _yaml(tmp_path, {**ARMS_TINY, "arms": None}),
+        "--arms",
+        "default-policy,default,offline,prior-only,scratch,bc",
+        "--workers",
+        2,
+        "--out",
+        out,
+    )
     assert res.returncode == 0, res.stderr
     assert "P(default > arm)" in res.stdout and "bc" in res.stdout
     ev = json.loads((out / "mw/reach-v3/0/evaluate-prior-only/eval_info.json").read_text())
@@ -284,8 +401,13 @@ def test_an_ablation_sweep_reports_every_arm_with_rliable_aggregates(tmp_path):
     assert offline["protocol"]["online_env_steps"] == 0 and "prior policy" in offline["baselines"]
     report = build_report(out)
     a = report.arms
-    assert a.names == ["bc", "offline", "prior-only", "default", "default-policy", "scratch", "expert"] and not report.missing
-    own = json.loads((out / "mw/reach-v3/0/evaluate-default-policy/eval_info.json").read_text())  # the default's agent, no plans
+    assert (
+        a.names == ["bc", "offline", "prior-only", "default", "default-policy", "scratch", "expert"]
+        and not report.missing
+    )
+    own = json.loads(
+        (out / "mw/reach-v3/0/evaluate-default-policy/eval_info.json").read_text()
+    )  # the default's agent, no plans
     assert own["mode"] == "policy" and own["checkpoint"] == str(out / "mw/reach-v3/0/finetune")
     assert own["protocol"]["online_env_steps"] == 200 and not (out / "mw/reach-v3/0/finetune-default-policy").exists()
     prior = offline["baselines"]["prior policy"]  # the offline arm's baseline is what the bc arm measures on its own
@@ -293,14 +415,22 @@ def test_an_ablation_sweep_reports_every_arm_with_rliable_aggregates(tmp_path):
     assert bc["mode"] == "policy" and not bc["baselines"] and bc["aggregate"]["return_mean"] == prior["return_mean"]
     assert a.rows[0]["bc.success_any"] == prior["success_any"] and a.rows[0]["bc.final_return"] == prior["return_mean"]
     assert a.rows[0]["expert.success_any"] == 1.0  # the scripted expert reaches on reach
-    assert set(a.improvement) == {f"{n}.{m}" for n in a.names if n != "default" for m in ("success_any", "success_final", "final_return")}
+    assert set(a.improvement) == {
+        f"{n}.{m}" for n in a.names if n != "default" for m in ("success_any", "success_final", "final_return")
+    }
     assert all(0 <= v <= 1 for v in a.improvement.values())
     rows = (out / "report" / "arms.csv").read_text().splitlines()
-    assert rows[0].startswith("task,bc.success_any") and [r.split(",")[0] for r in rows[1:]] == ["mw/reach-v3", "mean", "iqm", "P(default > arm)"]
+    assert rows[0].startswith("task,bc.success_any") and [r.split(",")[0] for r in rows[1:]] == [
+        "mw/reach-v3",
+        "mean",
+        "iqm",
+        "P(default > arm)",
+    ]
 
 
 def test_the_probability_of_improvement_compares_two_arms_on_the_runs_both_have():
-    """The default on three seeds against an arm on one: P(default > arm) is seed 0's, not seed 0's against all three."""
+    """The default on three seeds against an arm on one: P(default > arm) is seed 0's, not seed 0's against all
+    three."""
     from dcwm_pipeline.sweep.report import SeedResult, arm_table
 
     def run(task: str, seed: int, arm: str, success: float) -> SeedResult:
@@ -311,7 +441,9 @@ def test_the_probability_of_improvement_compares_two_arms_on_the_runs_both_have(
     seeds += [run(t, s, "default", 1.0) for t in tasks for s in (1, 2)]  # seeds the other arm was never run on
     a = arm_table(seeds, tasks)
     assert a.improvement["prior-only.success_any"] == 0.0  # seed 0: 0.4 < 0.5 on both tasks; pooled it would be 2/3
-    assert a.mean["default.success_any"] == pytest.approx(0.8) and a.mean["prior-only.success_any"] == 0.5  # each arm's own runs
+    assert (
+        a.mean["default.success_any"] == pytest.approx(0.8) and a.mean["prior-only.success_any"] == 0.5
+    )  # each arm's own runs
 
 
 def _yaml(tmp_path: Path, values: dict) -> Path:
@@ -331,8 +463,11 @@ def test_fifty_tasks_are_tabled_furthest_below_the_expert_first_and_drawn_a_row_
 
     def report(n: int) -> SweepReport:
         tasks = [f"mw/task{i:02d}-v3" for i in range(n)]
-        seeds = [SeedResult(t, 0, arm, v, v / 2, 100 * v) for i, t in enumerate(tasks)
-                 for arm, v in (("bc", 0.3), ("default", i / n), ("expert", 1.0))]
+        seeds = [
+            SeedResult(t, 0, arm, v, v / 2, 100 * v)
+            for i, t in enumerate(tasks)
+            for arm, v in (("bc", 0.3), ("default", i / n), ("expert", 1.0))
+        ]
         return SweepReport(tmp_path, seeds, [], {}, {}, {}, [], [], arms=arm_table(seeds, tasks))
 
     fifty = report(50)
@@ -344,7 +479,9 @@ def test_fifty_tasks_are_tabled_furthest_below_the_expert_first_and_drawn_a_row_
     assert plot_tasks(report(1), tmp_path / "one.png") is None
 
 
-@pytest.mark.parametrize("name", sorted(p.stem for p in (Path(__file__).parent.parent / "configs" / "sweep").glob("*.yaml")))
+@pytest.mark.parametrize(
+    "name", sorted(p.stem for p in (Path(__file__).parent.parent / "configs" / "sweep").glob("*.yaml"))
+)
 def test_every_sweep_file_builds_its_grid(name):
     """Each shipped sweep file is a valid grid (its keys real, its tasks known); mt50's is fifty tasks' collections,
     one multi-task pretrain and fifty fine-tunes."""

@@ -17,4 +17,14 @@ from dcwm_pipeline.agent.agent import (
 )
 from dcwm_pipeline.agent.config import AgentConfig, agent_config, load_agent_config
 
-__all__ = ["DCWMAgent", "load_agent", "load_checkpoint", "AgentConfig", "agent_config", "load_agent_config", "act_modes", "own_mode", "resolve_device"]
+__all__ = [
+    "DCWMAgent",
+    "load_agent",
+    "load_checkpoint",
+    "AgentConfig",
+    "agent_config",
+    "load_agent_config",
+    "act_modes",
+    "own_mode",
+    "resolve_device",
+]

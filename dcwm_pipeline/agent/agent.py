@@ -67,21 +67,34 @@ TaskLike = int | str | None
 
 
 class DCWMAgent:
-    def __init__(self, obs_dim: int, act_dim: int, cfg: AgentConfig, device: torch.device | str = "cpu", seed: int = 0,
-                 tasks: TaskVocabulary | None = None) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        cfg: AgentConfig,
+        device: torch.device | str = "cpu",
+        seed: int = 0,
+        tasks: TaskVocabulary | None = None,
+    ) -> None:
         self.cfg, self.obs_dim, self.act_dim = cfg, obs_dim, act_dim
         self.tasks = tasks  # None: a single-task agent (no task embedding)
         self.device = torch.device(device)
         init = torch.Generator().manual_seed(seed)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=init)))
-            self.model = WorldModel(obs_dim, act_dim, cfg, len(tasks) if tasks else 0,
-                                    tasks.embedding_dim if tasks else 0).to(self.device)
+            self.model = WorldModel(
+                obs_dim, act_dim, cfg, len(tasks) if tasks else 0, tasks.embedding_dim if tasks else 0
+            ).to(self.device)
         m = self.model
-        fused = True if self.device.type in ("cpu", "cuda") else None  # one kernel per step, not ~10 passes: 2.8x on CPU
+        fused = (
+            True if self.device.type in ("cpu", "cuda") else None
+        )  # one kernel per step, not ~10 passes: 2.8x on CPU
         embedding = [*m.task_emb.parameters()] if m.task_emb is not None else []  # learned by the world-model loss
-        self.wm_optim = torch.optim.AdamW([*m.encoder.parameters(), *m.dynamics.parameters(), *m.reward.parameters(),
-                                           *embedding], lr=cfg.lr_wm, fused=fused)
+        self.wm_optim = torch.optim.AdamW(
+            [*m.encoder.parameters(), *m.dynamics.parameters(), *m.reward.parameters(), *embedding],
+            lr=cfg.lr_wm,
+            fused=fused,
+        )
         self.critic_optim = torch.optim.Adam(m.critic.parameters(), lr=cfg.lr_ac, fused=fused)
         self._actor_params = [*m.actor.parameters(), *(m.obs_actor.parameters() if m.obs_actor is not None else [])]
         self.actor_optim = torch.optim.Adam(self._actor_params, lr=cfg.lr_ac, fused=fused)
@@ -90,16 +103,25 @@ class DCWMAgent:
         self._bound = TaskBound(m) if m.task_emb is not None else None
         self.planner = planner_entry(cfg.planner.name).planner(self._bound or m, cfg, act_dim, self.generator)
         self.updates = 0
-        self._actor_metrics: dict[str, torch.Tensor] = {}  # the actor steps every other update; report its latest values
+        self._actor_metrics: dict[
+            str, torch.Tensor
+        ] = {}  # the actor steps every other update; report its latest values
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         """The optimisers by the names the save format keeps their state under."""
         return {"wm": self.wm_optim, "critic": self.critic_optim, "actor": self.actor_optim}
 
     # ---- saving and loading (the format: agent.checkpoint) ---------------------------------------------
-    def save(self, run_dir: str | Path, step: int, env_id: str, datasets: list[dict[str, Any]] | None = None,
-             loop_state: dict[str, Any] | None = None, replay: dict[str, np.ndarray] | None = None,
-             env: dict[str, Any] | None = None) -> Path:
+    def save(
+        self,
+        run_dir: str | Path,
+        step: int,
+        env_id: str,
+        datasets: list[dict[str, Any]] | None = None,
+        loop_state: dict[str, Any] | None = None,
+        replay: dict[str, np.ndarray] | None = None,
+        env: dict[str, Any] | None = None,
+    ) -> Path:
         """Write <run_dir>/checkpoints/<step>/ (weights, optimisers, config, `loop_state`, the online `replay`
         buffer, the environment protocol `env`) atomically and point checkpoints/last at it."""
         return save_checkpoint(Path(run_dir), step, self, env_id, datasets or [], loop_state, replay, env)
@@ -121,8 +143,10 @@ class DCWMAgent:
         if self.tasks is None:
             return None
         if task is None:
-            raise DcwmError(f"this agent learned {len(self.tasks)} tasks ({', '.join(self.tasks.ids[:5])}"
-                            f"{', …' if len(self.tasks) > 5 else ''}): say which one it acts for")
+            raise DcwmError(
+                f"this agent learned {len(self.tasks)} tasks ({', '.join(self.tasks.ids[:5])}"
+                f"{', …' if len(self.tasks) > 5 else ''}): say which one it acts for"
+            )
         if isinstance(task, str):
             return self.tasks.index(task)
         if not 0 <= int(task) < len(self.tasks):
@@ -173,12 +197,18 @@ class DCWMAgent:
     def effective_config(self) -> AgentConfig:
         """The config the agent acts with now (what a checkpoint and an evaluation record): its own, with the planner
         settings `set_planner` gave."""
-        return self.cfg if self.planner.cfg == self.cfg.planner else dataclasses.replace(self.cfg, planner=self.planner.cfg)
+        return (
+            self.cfg
+            if self.planner.cfg == self.cfg.planner
+            else dataclasses.replace(self.cfg, planner=self.planner.cfg)
+        )
 
     def reset(self) -> None:
         self.planner.reset()
 
-    def act(self, obs: np.ndarray, mode: str | None = None, explore_std: float = 0.0, task: TaskLike = None) -> np.ndarray:
+    def act(
+        self, obs: np.ndarray, mode: str | None = None, explore_std: float = 0.0, task: TaskLike = None
+    ) -> np.ndarray:
         """obs [obs_dim] or [E, obs_dim] → action(s) in [-1, 1]; explore_std > 0 adds exploration. `mode`: the
         agent's planner (its name), "policy" (the prior policy alone), or None: the agent's own way (its config's
         `plan`). `task`: the task acted for (an id of a multi-task agent's vocabulary, or its index; every head the
@@ -186,8 +216,14 @@ class DCWMAgent:
         return self.act_recorded(obs, mode, explore_std, task=task)[0]
 
     @torch.no_grad()
-    def act_recorded(self, obs: np.ndarray, mode: str | None = None, explore_std: float = 0.0,
-                     record: bool = False, task: TaskLike = None) -> tuple[np.ndarray, PlanRecord | None]:
+    def act_recorded(
+        self,
+        obs: np.ndarray,
+        mode: str | None = None,
+        explore_std: float = 0.0,
+        record: bool = False,
+        task: TaskLike = None,
+    ) -> tuple[np.ndarray, PlanRecord | None]:
         """As `act`, with the plan's record when `record` (None when acting with the policy)."""
         single = obs.ndim == 1
         o = torch.as_tensor(np.atleast_2d(obs), dtype=torch.float32, device=self.device)
@@ -210,8 +246,14 @@ class DCWMAgent:
     def _tensors(self, batch: Batch) -> dict[str, torch.Tensor]:
         s = self.cfg.reward_scale
         t = lambda x: torch.as_tensor(x, dtype=torch.float32, device=self.device)  # noqa: E731
-        out = {"obs": t(batch.obs), "act": t(batch.actions), "rew": t(batch.rewards) * s, "ret": t(batch.nstep_return) * s,
-               "disc": t(batch.nstep_discount), "next": t(batch.nstep_obs)}
+        out = {
+            "obs": t(batch.obs),
+            "act": t(batch.actions),
+            "rew": t(batch.rewards) * s,
+            "ret": t(batch.nstep_return) * s,
+            "disc": t(batch.nstep_discount),
+            "next": t(batch.nstep_obs),
+        }
         weights = return_weights(batch.episode_return, batch.best_return, self.cfg.bc_return_temperature)
         if weights is not None:
             out["weight"] = t(weights)
@@ -239,8 +281,10 @@ class DCWMAgent:
         encoder_bc = 0.0
         if cfg.bc_encoder_coef > 0:  # the actor's weights are held fixed here: only the encoder learns from it
             frozen = {k: v.detach() for k, v in m.actor.named_parameters()}
-            bc = F.mse_loss(torch.tanh(torch.func.functional_call(m.actor, frozen, (m.with_task(feat, task, detach=True),))),
-                            b["act"][:, 0])
+            bc = F.mse_loss(
+                torch.tanh(torch.func.functional_call(m.actor, frozen, (m.with_task(feat, task, detach=True),))),
+                b["act"][:, 0],
+            )
             encoder_bc = cfg.bc_encoder_coef * bc
             if log:
                 metrics["encoder_bc_loss"] = float(bc.detach())
@@ -257,7 +301,7 @@ class DCWMAgent:
                 next_codes = m.expected_codes(logits)
             next_feat = m.features(next_codes)
             rew = F.mse_loss(m.predict_reward(feat, a, next_feat, task), b["rew"][:, t])
-            w = cfg.rho ** t
+            w = cfg.rho**t
             total = total + w * (cfg.consistency_coef * cons + cfg.reward_coef * rew)
             weight_sum += w
             if log:
@@ -269,7 +313,9 @@ class DCWMAgent:
             d, C = cfg.latent_dim, cfg.num_codes  # codes used at each position, from one bincount over (position, code)
             flat = (target_idx[:, 0] + torch.arange(d, device=target_idx.device) * C).flatten()
             used = (torch.bincount(flat, minlength=d * C).view(d, C) > 0).float().sum(-1).mean() / C
-            means = torch.stack([torch.stack(cons_sum).mean(), torch.stack(rew_sum).mean(), torch.stack(acc_sum).mean(), used]).tolist()
+            means = torch.stack(
+                [torch.stack(cons_sum).mean(), torch.stack(rew_sum).mean(), torch.stack(acc_sum).mean(), used]
+            ).tolist()
             metrics.update(zip(("consistency_loss", "reward_loss", "next_code_acc", "codebook_usage"), means))
         return total / weight_sum + encoder_bc, metrics
 
@@ -292,7 +338,7 @@ class DCWMAgent:
         with torch.no_grad():  # critic and actor learn on detached codes: no value gradient reaches the encoder
             feat0 = m.features(m.encode(b["obs"][:, 0], task))
             featn = m.features(m.encode(b["next"], task))
-            noise = (torch.randn(b["act"][:, 0].shape, generator=self.generator, device=self.device) * cfg.policy_noise)
+            noise = torch.randn(b["act"][:, 0].shape, generator=self.generator, device=self.device) * cfg.policy_noise
             an = (m.pi(featn, target=True, task=task) + noise.clamp(-cfg.noise_clip, cfg.noise_clip)).clamp(-1, 1)
             heads = torch.randperm(cfg.num_q, generator=self.generator, device=self.device)[:2]
             y = b["ret"] + b["disc"] * m.q(featn, an, heads, target=True, task=task).min(0).values
@@ -342,8 +388,16 @@ class DCWMAgent:
             m.soft_update(m.live_prior, m.prior_avg, 1.0 - cfg.prior_average)
         self._actor_metrics["actor_loss"] = actor_loss.detach()  # a tensor: read only when a step logs
 
-    def _actor_loss(self, a: torch.Tensor, feat: torch.Tensor, heads: torch.Tensor, data_act: torch.Tensor,
-                    weight: torch.Tensor | None, bc_key: str, task: torch.Tensor | None = None) -> torch.Tensor:
+    def _actor_loss(
+        self,
+        a: torch.Tensor,
+        feat: torch.Tensor,
+        heads: torch.Tensor,
+        data_act: torch.Tensor,
+        weight: torch.Tensor | None,
+        bc_key: str,
+        task: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """TD3(+BC): −Q of the mean of 2 random heads, as the reference's actor, plus the BC term when bc_alpha > 0;
         each sample's loss times its return weight when there is one (`bc_return_temperature`)."""
         qa = self.model.q(feat, a, heads, task=task).mean(0)
@@ -368,14 +422,25 @@ class DCWMAgent:
             logits = m.dynamics_logits(feat, a, task)
             accs.append(float(code_accuracy(logits, target_idx[:, t])))
             next_feat = m.expected_features_of(logits)
-            errs.append(float((m.predict_reward(feat, a, next_feat, task) - b["rew"][:, t]).abs().mean()) / self.cfg.reward_scale)
+            errs.append(
+                float((m.predict_reward(feat, a, next_feat, task) - b["rew"][:, t]).abs().mean())
+                / self.cfg.reward_scale
+            )
             feat = next_feat
-        return {"heldout_next_code_acc": accs[0], "heldout_horizon_code_acc": float(np.mean(accs)),
-                "heldout_reward_mae": errs[0], "heldout_horizon_reward_mae": float(np.mean(errs))}
+        return {
+            "heldout_next_code_acc": accs[0],
+            "heldout_horizon_code_acc": float(np.mean(accs)),
+            "heldout_reward_mae": errs[0],
+            "heldout_horizon_reward_mae": float(np.mean(errs)),
+        }
 
 
-def load_checkpoint(source: str | Path | CheckpointInfo, device: str = "auto", agent: DCWMAgent | None = None,
-                    with_training_state: bool = True) -> tuple[DCWMAgent, CheckpointInfo]:
+def load_checkpoint(
+    source: str | Path | CheckpointInfo,
+    device: str = "auto",
+    agent: DCWMAgent | None = None,
+    with_training_state: bool = True,
+) -> tuple[DCWMAgent, CheckpointInfo]:
     """Rebuild the agent of a checkpoint (or load it into `agent`), with optimisers and RNG when
     `with_training_state`. `source` is a path (read and checked here) or the `CheckpointInfo` a command already read."""
     info = source if isinstance(source, CheckpointInfo) else read_checkpoint_info(source)

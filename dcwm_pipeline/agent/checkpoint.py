@@ -68,7 +68,8 @@ class CheckpointInfo:
     datasets: list[dict[str, Any]] = field(default_factory=list)
     extra: dict[str, Any] = field(default_factory=dict)  # loop state: RNG, counters, …
     # The environment protocol (EnvConfig) the agent was fine-tuned in; {} for a pretrained one (the suite's
-    # configs/env/ default). Later stages start from it: finetune, collect --policy agent:…, evaluate (docs/guide/finetune-evaluate.md).
+    # configs/env/ default). Later stages start from it: finetune, collect --policy agent:…, evaluate
+    # (docs/guide/finetune-evaluate.md).
     env: dict[str, Any] = field(default_factory=dict)
     tasks: TaskVocabulary | None = None  # a multi-task agent's vocabulary; None: a single-task agent (of env_id)
 
@@ -88,14 +89,19 @@ class CheckpointInfo:
     def check_acts_for(self, task: str, given: str | Path | None = None) -> None:
         """A multi-task checkpoint acts for the tasks of its vocabulary only (fine-tuning adds one)."""
         if self.tasks is not None and task not in self.tasks:
-            raise DcwmError(f"checkpoint {given or self.path} learned {len(self.tasks)} tasks, not {task} "
-                            f"({', '.join(self.tasks.ids[:5])}{', …' if len(self.tasks) > 5 else ''}); fine-tune it for "
-                            f"{task} first (dcwm finetune --checkpoint … --task {task})")
+            raise DcwmError(
+                f"checkpoint {given or self.path} learned {len(self.tasks)} tasks, not {task} "
+                f"({', '.join(self.tasks.ids[:5])}{', …' if len(self.tasks) > 5 else ''}); fine-tune it for "
+                f"{task} first (dcwm finetune --checkpoint … --task {task})"
+            )
 
     def check_resumable(self, run_dir: str | Path) -> CheckpointInfo:
         """The last checkpoint of a fine-tuning run holds the loop's counters (env_steps, episode, …)."""
-        missing = [k for k in ("env_steps", "episode", "next_eval", "next_checkpoint", "stats_set", "numpy_rng")
-                   if k not in self.extra]
+        missing = [
+            k
+            for k in ("env_steps", "episode", "next_eval", "next_checkpoint", "stats_set", "numpy_rng")
+            if k not in self.extra
+        ]
         if missing:
             raise DcwmError(f"{run_dir} holds no fine-tuning run to resume (its checkpoint lacks {', '.join(missing)})")
         return self
@@ -127,7 +133,9 @@ def _optim_to_flat(name: str, optim: torch.optim.Optimizer) -> tuple[dict[str, t
     return tensors, meta
 
 
-def _optim_from_flat(name: str, optim: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
+def _optim_from_flat(
+    name: str, optim: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict[str, Any]
+) -> None:
     state = {}
     for idx, entries in meta["state"].items():
         state[int(idx)] = {k: tensors[f"{name}/{idx}/{k}"] if v == "tensor" else v for k, v in entries.items()}
@@ -137,17 +145,28 @@ def _optim_from_flat(name: str, optim: torch.optim.Optimizer, tensors: dict[str,
             raise DcwmError(f"optimiser {name} has state for parameter {idx}, the model has {len(params)}")
         for key, value in entries.items():
             if torch.is_tensor(value) and value.dim() > 0 and value.shape != params[idx].shape:
-                raise DcwmError(f"optimiser {name} state {idx}/{key} has shape {tuple(value.shape)}, its parameter "
-                                f"{tuple(params[idx].shape)}")
+                raise DcwmError(
+                    f"optimiser {name} state {idx}/{key} has shape {tuple(value.shape)}, its parameter "
+                    f"{tuple(params[idx].shape)}"
+                )
     how = [{k: g[k] for k in ("fused", "foreach") if k in g} for g in optim.param_groups]
     optim.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
-    for group, kept in zip(optim.param_groups, how, strict=True):  # hyperparameters from the file, the kernels from here
+    for group, kept in zip(
+        optim.param_groups, how, strict=True
+    ):  # hyperparameters from the file, the kernels from here
         group.update(kept)
 
 
-def save_checkpoint(run_dir: Path, step: int, agent: DCWMAgent, env_id: str, datasets: list[dict[str, Any]],
-                    extra: dict[str, Any] | None = None, replay: dict[str, np.ndarray] | None = None,
-                    env: dict[str, Any] | None = None) -> Path:
+def save_checkpoint(
+    run_dir: Path,
+    step: int,
+    agent: DCWMAgent,
+    env_id: str,
+    datasets: list[dict[str, Any]],
+    extra: dict[str, Any] | None = None,
+    replay: dict[str, np.ndarray] | None = None,
+    env: dict[str, Any] | None = None,
+) -> Path:
     """Write checkpoints/<step>/ via a temporary folder and rename, then point `last` at it."""
     root = Path(run_dir) / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
@@ -162,8 +181,17 @@ def save_checkpoint(run_dir: Path, step: int, agent: DCWMAgent, env_id: str, dat
         raise
 
 
-def _write_checkpoint(tmp: Path, root: Path, step: int, agent: DCWMAgent, env_id: str, datasets: list[dict[str, Any]],
-                      extra: dict[str, Any] | None, replay: dict[str, np.ndarray] | None, env: dict[str, Any]) -> Path:
+def _write_checkpoint(
+    tmp: Path,
+    root: Path,
+    step: int,
+    agent: DCWMAgent,
+    env_id: str,
+    datasets: list[dict[str, Any]],
+    extra: dict[str, Any] | None,
+    replay: dict[str, np.ndarray] | None,
+    env: dict[str, Any],
+) -> Path:
     state_dict = {k: v.detach().cpu().contiguous() for k, v in agent.model.state_dict().items()}
     save_file(state_dict, str(tmp / "model.safetensors"))
     tensors: dict[str, torch.Tensor] = {"rng/generator": agent.generator.get_state()}
@@ -175,12 +203,33 @@ def _write_checkpoint(tmp: Path, root: Path, step: int, agent: DCWMAgent, env_id
     save_file(tensors, str(tmp / "optim.safetensors"))
     tasks = {"tasks": agent.tasks.to_dict()} if agent.tasks is not None else {}
     version = FORMAT_VERSION if tasks else SINGLE_TASK_FORMAT
-    state = {"format_version": version, "step": step, "updates": agent.updates, "env_id": env_id, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
-             "datasets": datasets, "optimizers": optim_meta, "extra": extra or {}, **({"env": env} if env else {}), **tasks}
+    state = {
+        "format_version": version,
+        "step": step,
+        "updates": agent.updates,
+        "env_id": env_id,
+        "obs_dim": agent.obs_dim,
+        "act_dim": agent.act_dim,
+        "datasets": datasets,
+        "optimizers": optim_meta,
+        "extra": extra or {},
+        **({"env": env} if env else {}),
+        **tasks,
+    }
     (tmp / "state.json").write_text(json.dumps(state, indent=1))
-    (tmp / "config.yaml").write_text(yaml.safe_dump({"env_id": env_id, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
-                                                     "agent": to_dict(agent.effective_config()), **({"env": env} if env else {}),
-                                                     **tasks}, sort_keys=False))
+    (tmp / "config.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "env_id": env_id,
+                "obs_dim": agent.obs_dim,
+                "act_dim": agent.act_dim,
+                "agent": to_dict(agent.effective_config()),
+                **({"env": env} if env else {}),
+                **tasks,
+            },
+            sort_keys=False,
+        )
+    )
     if replay:
         save_numpy({k: np.ascontiguousarray(v) for k, v in replay.items()}, str(tmp / "replay.safetensors"))
     for f in tmp.iterdir():  # make the files durable before they become visible
@@ -220,10 +269,14 @@ def _checked_state(state: Any, where: str) -> dict[str, Any]:
     state = schema.mapping(state, f"{where}: state.json")
     version = state.get("format_version", 1)
     if isinstance(version, bool) or not isinstance(version, int) or version < 1:
-        raise DcwmError(f"{where}: state.json format_version must be a positive integer, got {schema.describe(version)}")
+        raise DcwmError(
+            f"{where}: state.json format_version must be a positive integer, got {schema.describe(version)}"
+        )
     if version > FORMAT_VERSION:
-        raise DcwmError(f"{where} was written by a newer dcwm (checkpoint format {version}; this one reads formats up to "
-                        f"{FORMAT_VERSION}): upgrade dcwm to load it")
+        raise DcwmError(
+            f"{where} was written by a newer dcwm (checkpoint format {version}; this one reads formats up to "
+            f"{FORMAT_VERSION}): upgrade dcwm to load it"
+        )
     for key in ("step", "env_id", "obs_dim", "act_dim"):
         if key not in state:
             raise DcwmError(f"{where}: state.json lacks {key}")
@@ -237,7 +290,9 @@ def _checked_state(state: Any, where: str) -> dict[str, Any]:
     if not isinstance(datasets, list) or not all(isinstance(d, dict) for d in datasets):
         raise DcwmError(f"{where}: state.json datasets must be a list of objects")
     extra = schema.mapping(state.get("extra", {}), f"{where}: state.json extra")
-    env = schema.mapping(state.get("env", {}), f"{where}: state.json env")  # its keys and values: checked when an EnvConfig is built
+    env = schema.mapping(
+        state.get("env", {}), f"{where}: state.json env"
+    )  # its keys and values: checked when an EnvConfig is built
     if not all(isinstance(v, bool | int | str) or isinstance(v, float) and math.isfinite(v) for v in env.values()):
         raise DcwmError(f"{where}: state.json env holds a value that is not a plain number, flag or name")
     for key in ("env_steps", "episode", "next_eval", "next_checkpoint"):
@@ -247,22 +302,38 @@ def _checked_state(state: Any, where: str) -> dict[str, Any]:
         _numpy_rng(extra["numpy_rng"], where)
     if "tasks" in state:
         if version < 3:
-            raise DcwmError(f"{where}: state.json has a task vocabulary but format_version {version} (a vocabulary is format 3)")
-        state["tasks"] = TaskVocabulary.from_dict(state["tasks"], f"{where}: state.json", state["obs_dim"], state["act_dim"])
+            raise DcwmError(
+                f"{where}: state.json has a task vocabulary but format_version {version} (a vocabulary is format 3)"
+            )
+        state["tasks"] = TaskVocabulary.from_dict(
+            state["tasks"], f"{where}: state.json", state["obs_dim"], state["act_dim"]
+        )
     optimizers = state.get("optimizers")
     if optimizers is not None:
         schema.mapping(optimizers, f"{where}: state.json optimizers")
         for name, meta in optimizers.items():
             meta = schema.mapping(meta, f"{where}: state.json optimizers.{name}")
             groups = meta.get("param_groups")
-            if not isinstance(groups, list) or not all(isinstance(g, dict) and isinstance(g.get("params"), list) for g in groups):
-                raise DcwmError(f"{where}: state.json optimizers.{name}.param_groups must be a list of parameter groups")
+            if not isinstance(groups, list) or not all(
+                isinstance(g, dict) and isinstance(g.get("params"), list) for g in groups
+            ):
+                raise DcwmError(
+                    f"{where}: state.json optimizers.{name}.param_groups must be a list of parameter groups"
+                )
             entries = schema.mapping(meta.get("state", {}), f"{where}: state.json optimizers.{name}.state")
             for idx, values in entries.items():
-                if not str(idx).isdigit() or not isinstance(values, dict) or not all(
-                        v == "tensor" or (isinstance(v, int | float) and not isinstance(v, bool)) for v in values.values()):
-                    raise DcwmError(f"{where}: state.json optimizers.{name}.state has a bad entry {schema.describe(idx)}: "
-                                    "values are tensors or numbers")
+                if (
+                    not str(idx).isdigit()
+                    or not isinstance(values, dict)
+                    or not all(
+                        v == "tensor" or (isinstance(v, int | float) and not isinstance(v, bool))
+                        for v in values.values()
+                    )
+                ):
+                    raise DcwmError(
+                        f"{where}: state.json optimizers.{name}.state has a bad entry {schema.describe(idx)}: "
+                        "values are tensors or numbers"
+                    )
     return state
 
 
@@ -270,8 +341,11 @@ def _numpy_rng(value: Any, where: str) -> dict[str, Any]:
     """A numpy bit generator's state as `bit_generator.state` gives it (PCG64)."""
     value = schema.mapping(value, f"{where}: state.json extra.numpy_rng")
     inner = value.get("state")
-    if value.get("bit_generator") != "PCG64" or not isinstance(inner, dict) or not all(
-            isinstance(inner.get(k), int) and not isinstance(inner.get(k), bool) for k in ("state", "inc")):
+    if (
+        value.get("bit_generator") != "PCG64"
+        or not isinstance(inner, dict)
+        or not all(isinstance(inner.get(k), int) and not isinstance(inner.get(k), bool) for k in ("state", "inc"))
+    ):
         raise DcwmError(f"{where}: state.json extra.numpy_rng is not a PCG64 generator state")
     for key in ("has_uint32", "uinteger"):
         schema.integer(value.get(key), f"{where}: state.json extra.numpy_rng.{key}", 0)
@@ -301,15 +375,27 @@ def read_checkpoint_info(path: str | Path) -> CheckpointInfo:
         build(EnvConfig, state.get("env", {}))  # the protocol it was fine-tuned in: known keys, values in range
     except DcwmError as exc:
         raise DcwmError(f"{ckpt}: state.json env: {exc}") from None
-    return CheckpointInfo(ckpt, state["step"], state["env_id"], state["obs_dim"], state["act_dim"], agent_cfg,
-                          state.get("datasets", []), state.get("extra", {}), state.get("env", {}), state.get("tasks"))
+    return CheckpointInfo(
+        ckpt,
+        state["step"],
+        state["env_id"],
+        state["obs_dim"],
+        state["act_dim"],
+        agent_cfg,
+        state.get("datasets", []),
+        state.get("extra", {}),
+        state.get("env", {}),
+        state.get("tasks"),
+    )
 
 
 def check_sizes(what: str, obs_dim: int, act_dim: int, spec: Any) -> None:
     """An agent (or a checkpoint of one) of these sizes acts in `spec`'s environment only if they are the env's."""
     if (obs_dim, act_dim) != (spec.obs_dim, spec.act_dim):
-        raise DcwmError(f"{what} has sizes (obs {obs_dim}, action {act_dim}) that do not fit {spec.env_id} "
-                        f"(obs {spec.obs_dim}, action {spec.act_dim})")
+        raise DcwmError(
+            f"{what} has sizes (obs {obs_dim}, action {act_dim}) that do not fit {spec.env_id} "
+            f"(obs {spec.obs_dim}, action {spec.act_dim})"
+        )
 
 
 def _tasks_of(tasks: TaskVocabulary | None) -> str:
@@ -329,11 +415,15 @@ def load_state(agent: DCWMAgent, info: CheckpointInfo, with_training_state: bool
     its optimisers, generator and update count when `with_training_state`."""
     where = str(info.path)
     if with_training_state and "numpy_rng" not in info.extra:
-        raise DcwmError(f"{where}: state.json lacks the training state (extra.numpy_rng) that resuming and fine-tuning need")
+        raise DcwmError(
+            f"{where}: state.json lacks the training state (extra.numpy_rng) that resuming and fine-tuning need"
+        )
     if agent.tasks != info.tasks:
         raise DcwmError(f"{where} holds an agent of {_tasks_of(info.tasks)}, this one is of {_tasks_of(agent.tasks)}")
     try:
-        weights = _finite(load_file(str(info.path / "model.safetensors"), device=str(agent.device)), f"{where}/model.safetensors")
+        weights = _finite(
+            load_file(str(info.path / "model.safetensors"), device=str(agent.device)), f"{where}/model.safetensors"
+        )
         agent.model.load_state_dict(agent.model.with_prior_average(weights))
         if with_training_state:
             state = json.loads(schema.read_text(info.path / "state.json", "state.json"))

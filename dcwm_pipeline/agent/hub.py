@@ -39,6 +39,7 @@ def hub_id(repo_id: str, revision: str | None) -> str:
 
 # ---------------------------------------------------------------------------------------------- pull
 
+
 def resolve_agent(text: str | Path, check: Callable[[Path], Any]) -> Path:
     """The local checkpoint folder of `hf://USER/NAME[@REV]`: the cached copy, downloaded on first use and cached
     only once `check(folder)` (agent.checkpoint.read_checkpoint_info) passes."""
@@ -67,12 +68,20 @@ def pull_agent(repo_id: str, out: Path, revision: str | None, check: Callable[[P
     try:
         with hub_errors("pull", repo_id, revision, kind="agent"), _progress_bars(sys.stderr.isatty()):
             try:
-                snapshot_download(repo_id, repo_type="model", revision=revision, local_dir=tmp, endpoint=endpoint(),
-                                  allow_patterns=[*AGENT_FILES, CARD, EVAL_INFO])
+                snapshot_download(
+                    repo_id,
+                    repo_type="model",
+                    revision=revision,
+                    local_dir=tmp,
+                    endpoint=endpoint(),
+                    allow_patterns=[*AGENT_FILES, CARD, EVAL_INFO],
+                )
             except RepositoryNotFoundError:
                 if api.repo_exists(repo_id, repo_type="dataset"):
-                    raise DcwmError(f"{repo_id} on the Hub is a dataset, not an agent: give it to pretrain as "
-                                    f"--dataset hf://{repo_id}") from None
+                    raise DcwmError(
+                        f"{repo_id} on the Hub is a dataset, not an agent: give it to pretrain as "
+                        f"--dataset hf://{repo_id}"
+                    ) from None
                 raise
         shutil.rmtree(tmp / ".cache", ignore_errors=True)  # huggingface_hub's download bookkeeping
         missing = [f for f in AGENT_FILES if not (tmp / f).is_file()]
@@ -81,7 +90,9 @@ def pull_agent(repo_id: str, out: Path, revision: str | None, check: Callable[[P
         try:
             check(tmp)  # every field checked before the copy is cached and trusted
         except DcwmError as exc:
-            raise DcwmError(f"{name} is not a usable dcwm agent: {str(exc).replace(str(tmp.resolve()), '').strip(': ')}") from None
+            raise DcwmError(
+                f"{name} is not a usable dcwm agent: {str(exc).replace(str(tmp.resolve()), '').strip(': ')}"
+            ) from None
         replace_path(tmp, out, overwrite=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

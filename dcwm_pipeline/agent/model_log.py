@@ -1,7 +1,8 @@
 """What the agent predicted beside what happened: one real episode and the model's per-step picture in one MCAP file.
 
 A decoder-free world model has nothing to look at; this is what there is instead. During the episode the
-planner returns its plan's record (`Planner.plan(…, record=True)`); after it, one batched pass over the real observations
+planner returns its plan's record (`Planner.plan(…, record=True)`); after it, one batched pass over the real
+observations
 and actions gives the codes of the real next observations and every prediction against them. The file is a
 one-episode dcwm MCAP dataset (so `dcwm datasets inspect/validate` and Foxglove/Rerun open it) with these topics
 on the same timeline (log time = simulated time, step t at t/control_freq):
@@ -37,11 +38,20 @@ _FLOATS, _FLOAT = (_F.TYPE_FLOAT, _F.LABEL_REPEATED), (_F.TYPE_FLOAT, _F.LABEL_O
 _IDS = [("episode", _F.TYPE_UINT32, _F.LABEL_OPTIONAL), ("step", _F.TYPE_UINT32, _F.LABEL_OPTIONAL)]
 # topic → (message, its fields after episode/step, log time offset in steps: 0 at the decision, 1 at the outcome)
 TOPICS: dict[str, tuple[str, list[str], list[tuple[int, int]], int]] = {
-    "/model/plan": ("PlanStep", ["chosen", "prior", "elite_mean", "elite_std", "elite_returns", "trust_low", "trust_high"],
-                    [_FLOATS] * 7, 0),
+    "/model/plan": (
+        "PlanStep",
+        ["chosen", "prior", "elite_mean", "elite_std", "elite_returns", "trust_low", "trust_high"],
+        [_FLOATS] * 7,
+        0,
+    ),
     "/model/value": ("ValueStep", ["q_chosen", "planner_return", "return_to_go"], [_FLOAT] * 3, 0),
     "/model/reward": ("RewardStep", ["predicted", "real", "error"], [_FLOAT] * 3, 1),
-    "/model/dynamics": ("DynamicsStep", ["next_code_acc", "horizon_code_acc", "surprise", "codebook_usage"], [_FLOAT] * 4, 1),
+    "/model/dynamics": (
+        "DynamicsStep",
+        ["next_code_acc", "horizon_code_acc", "surprise", "codebook_usage"],
+        [_FLOAT] * 4,
+        1,
+    ),
 }
 PREFIX = {topic: topic.removeprefix("/model/") for topic in TOPICS}  # "/model/reward" → columns "reward.<field>"
 
@@ -50,11 +60,16 @@ def _schema() -> tuple[bytes, dict[str, Any]]:
     proto = descriptor_pb2.FileDescriptorProto(name="dcwm/model_log.proto", package="dcwm", syntax="proto3")
     for name, fields, kinds, _ in TOPICS.values():
         msg = proto.message_type.add(name=name)
-        for number, (field_name, (ftype, label)) in enumerate([(n, (t, lab)) for n, t, lab in _IDS] + list(zip(fields, kinds)), 1):
+        for number, (field_name, (ftype, label)) in enumerate(
+            [(n, (t, lab)) for n, t, lab in _IDS] + list(zip(fields, kinds)), 1
+        ):
             msg.field.add(name=field_name, number=number, type=ftype, label=label)
     pool = descriptor_pool.DescriptorPool()
     pool.Add(proto)
-    classes = {name: message_factory.GetMessageClass(pool.FindMessageTypeByName(f"dcwm.{name}")) for name, *_ in TOPICS.values()}
+    classes = {
+        name: message_factory.GetMessageClass(pool.FindMessageTypeByName(f"dcwm.{name}"))
+        for name, *_ in TOPICS.values()
+    }
     fds = descriptor_pb2.FileDescriptorSet()
     fds.file.append(proto)
     return fds.SerializeToString(), classes
@@ -82,8 +97,9 @@ class PlanRecorder:
 
 
 @torch.no_grad()
-def episode_predictions(agent: Any, episode: Episode, plans: list[PlanRecord] = (), task: int | str | None = None
-                        ) -> dict[str, np.ndarray]:
+def episode_predictions(
+    agent: Any, episode: Episode, plans: list[PlanRecord] = (), task: int | str | None = None
+) -> dict[str, np.ndarray]:
     """Per-step predictions for a real episode, in one batched pass: columns "<topic>.<field>", each [T] or [T, n]
     (`task`: the task a multi-task agent acted for)."""
     m, cfg = agent.model, agent.cfg
@@ -106,9 +122,9 @@ def episode_predictions(agent: Any, episode: Episode, plans: list[PlanRecord] = 
     if T >= H:  # from obs s with the real actions s…s+H-1, as the planner rolls (expected codes), against obs s+H
         f = feat[: T - H + 1]
         for h in range(H):
-            lg = m.dynamics_logits(f, act[h: T - H + 1 + h], rows(T - H + 1))
+            lg = m.dynamics_logits(f, act[h : T - H + 1 + h], rows(T - H + 1))
             f = m.expected_features(fast_softmax(lg))
-        horizon_acc[H - 1:] = code_hits(lg, idx[H:]).float().mean(-1)
+        horizon_acc[H - 1 :] = code_hits(lg, idx[H:]).float().mean(-1)
     seen = torch.nn.functional.one_hot(idx[1:], cfg.num_codes).cumsum(0) > 0  # [T, d, C]
     rewards = np.asarray(episode.rewards, np.float64)
     to_go, g = np.empty(T), 0.0
@@ -116,32 +132,52 @@ def episode_predictions(agent: Any, episode: Episode, plans: list[PlanRecord] = 
         g = rewards[k] + cfg.gamma * g
         to_go[k] = g
     cols = {
-        "value.q_chosen": m.q(feat[:-1], act, task=rows(T)).mean(0) / scale, "value.return_to_go": to_go,
-        "reward.predicted": pred_reward, "reward.real": rewards, "reward.error": pred_reward.cpu().numpy() - rewards,
-        "dynamics.next_code_acc": code_hits(logits, idx[1:]).float().mean(-1), "dynamics.horizon_code_acc": horizon_acc,
-        "dynamics.surprise": surprise, "dynamics.codebook_usage": seen.sum(-1).float().mean(-1) / cfg.num_codes,
+        "value.q_chosen": m.q(feat[:-1], act, task=rows(T)).mean(0) / scale,
+        "value.return_to_go": to_go,
+        "reward.predicted": pred_reward,
+        "reward.real": rewards,
+        "reward.error": pred_reward.cpu().numpy() - rewards,
+        "dynamics.next_code_acc": code_hits(logits, idx[1:]).float().mean(-1),
+        "dynamics.horizon_code_acc": horizon_acc,
+        "dynamics.surprise": surprise,
+        "dynamics.codebook_usage": seen.sum(-1).float().mean(-1) / cfg.num_codes,
     }
     nan = np.full(T, np.nan)
     if plans:  # one record per step (E = 1)
         first = lambda name: np.stack([getattr(p, name)[0].cpu().numpy() for p in plans])  # noqa: E731
         returns = first("elite_returns") / scale
-        cols.update({"value.planner_return": returns[:, 0], "plan.chosen": first("chosen"), "plan.elite_mean": first("elite_mean"),
-                     "plan.elite_std": first("elite_std"), "plan.elite_returns": returns})
+        cols.update(
+            {
+                "value.planner_return": returns[:, 0],
+                "plan.chosen": first("chosen"),
+                "plan.elite_mean": first("elite_mean"),
+                "plan.elite_std": first("elite_std"),
+                "plan.elite_returns": returns,
+            }
+        )
         for name in ("prior", "trust_low", "trust_high"):
             if getattr(plans[0], name) is not None:
                 cols[f"plan.{name}"] = first(name)
     else:
         cols["value.planner_return"] = nan
-    return {k: (v.cpu().numpy() if isinstance(v, torch.Tensor) else np.asarray(v)).astype(np.float32) for k, v in cols.items()}
+    return {
+        k: (v.cpu().numpy() if isinstance(v, torch.Tensor) else np.asarray(v)).astype(np.float32)
+        for k, v in cols.items()
+    }
 
 
 def summarize_predictions(cols: dict[str, np.ndarray]) -> dict[str, float]:
-    """One line's worth: mean surprise and accuracies, reward error, and whether predicted and real rewards move together."""
+    """One line's worth: mean surprise and accuracies, reward error, and whether predicted and real rewards move
+    together."""
     pred, real = cols["reward.predicted"], cols["reward.real"]
 
     def corr(a: np.ndarray, b: np.ndarray) -> float:
         ok = np.isfinite(a) & np.isfinite(b)
-        return float(np.corrcoef(a[ok], b[ok])[0, 1]) if ok.sum() > 1 and a[ok].std() > 0 and b[ok].std() > 0 else float("nan")
+        return (
+            float(np.corrcoef(a[ok], b[ok])[0, 1])
+            if ok.sum() > 1 and a[ok].std() > 0 and b[ok].std() > 0
+            else float("nan")
+        )
 
     dp, dr = np.diff(pred), np.diff(real)
     moving = np.abs(dr) > 1e-6
@@ -149,12 +185,16 @@ def summarize_predictions(cols: dict[str, np.ndarray]) -> dict[str, float]:
         "steps": int(len(pred)),
         "surprise_mean": float(np.mean(cols["dynamics.surprise"])),
         "next_code_acc": float(np.mean(cols["dynamics.next_code_acc"])),
-        "horizon_code_acc": float(np.nanmean(cols["dynamics.horizon_code_acc"])) if np.isfinite(cols["dynamics.horizon_code_acc"]).any() else float("nan"),
+        "horizon_code_acc": float(np.nanmean(cols["dynamics.horizon_code_acc"]))
+        if np.isfinite(cols["dynamics.horizon_code_acc"]).any()
+        else float("nan"),
         "codebook_usage": float(cols["dynamics.codebook_usage"][-1]) if len(pred) else float("nan"),
         "reward_mae": float(np.mean(np.abs(pred - real))),
         "reward_corr": corr(pred, real),
         # of the steps where the real reward changes, the share where the prediction moves the other way
-        "reward_opposite_moves": float(np.mean(np.sign(dp[moving]) != np.sign(dr[moving]))) if moving.any() else float("nan"),
+        "reward_opposite_moves": float(np.mean(np.sign(dp[moving]) != np.sign(dr[moving])))
+        if moving.any()
+        else float("nan"),
         "value_corr": corr(cols["value.q_chosen"], cols["value.return_to_go"]),
     }
     if "plan.elite_std" in cols:
@@ -164,8 +204,14 @@ def summarize_predictions(cols: dict[str, np.ndarray]) -> dict[str, float]:
     return out
 
 
-def write_model_log(path: Path, episode: Episode, cols: dict[str, np.ndarray], metadata: DatasetMetadata, info: dict[str, Any],
-                    overwrite: bool = False) -> Path:
+def write_model_log(
+    path: Path,
+    episode: Episode,
+    cols: dict[str, np.ndarray],
+    metadata: DatasetMetadata,
+    info: dict[str, Any],
+    overwrite: bool = False,
+) -> Path:
     """The episode (state, action, reward, success, JPEG camera frames) and the predictions, as one MCAP file."""
     from dcwm_pipeline.data.mcap_io import MCAPWriter
 
@@ -181,10 +227,14 @@ def write_model_log(path: Path, episode: Episode, cols: dict[str, np.ndarray], m
             channel = writer.add_topic(topic, f"dcwm.{name}", schema)
             for k in range(episode.length):
                 values = {f: cols[f"{PREFIX[topic]}.{f}"][k] for f in present}
-                msg = classes[name](episode=0, step=k, **{f: (v.tolist() if v.ndim else float(v)) for f, v in values.items()})
+                msg = classes[name](
+                    episode=0, step=k, **{f: (v.tolist() if v.ndim else float(v)) for f, v in values.items()}
+                )
                 writer.add_message(channel, (k + offset) * dt, msg.SerializeToString(), k)
         summary = summarize_predictions(cols)
-        writer.add_metadata("dcwm.model_log", {"info": json.dumps(info, sort_keys=True), "summary": json.dumps(summary)})
+        writer.add_metadata(
+            "dcwm.model_log", {"info": json.dumps(info, sort_keys=True), "summary": json.dumps(summary)}
+        )
     except BaseException:
         writer.close(complete=False)
         raise
@@ -192,17 +242,44 @@ def write_model_log(path: Path, episode: Episode, cols: dict[str, np.ndarray], m
     return writer.path
 
 
-def log_episode(path: Path, agent: Any, episode: Episode, plans: list[PlanRecord], spec: Any, camera: str,
-                info: dict[str, Any], overwrite: bool = False) -> Path:
+def log_episode(
+    path: Path,
+    agent: Any,
+    episode: Episode,
+    plans: list[PlanRecord],
+    spec: Any,
+    camera: str,
+    info: dict[str, Any],
+    overwrite: bool = False,
+) -> Path:
     """Predictions for an episode rolled out with one camera (a PlanRecorder's plans), written next to its video."""
     image_size = tuple(episode.images[camera].shape[1:3])
-    md = DatasetMetadata(env_id=spec.env_id, suite=spec.suite, task=spec.task, obs_dim=spec.obs_dim, act_dim=spec.act_dim,
-                         action_repeat=spec.action_repeat, control_freq=spec.control_freq, max_episode_steps=spec.episode_length,
-                         has_success=spec.has_success, cameras=(camera,), image_size=image_size, policy=dict(episode.info),
-                         seed=episode.info.get("seed"))
+    md = DatasetMetadata(
+        env_id=spec.env_id,
+        suite=spec.suite,
+        task=spec.task,
+        obs_dim=spec.obs_dim,
+        act_dim=spec.act_dim,
+        action_repeat=spec.action_repeat,
+        control_freq=spec.control_freq,
+        max_episode_steps=spec.episode_length,
+        has_success=spec.has_success,
+        cameras=(camera,),
+        image_size=image_size,
+        policy=dict(episode.info),
+        seed=episode.info.get("seed"),
+    )
     c, p = agent.cfg, agent.planner_config
-    info = {**info, "seed": episode.info.get("seed"), "horizon": p.mppi_horizon, "gamma": c.gamma, "recipe": c.recipe,
-            "mppi_trust_radius": p.mppi_trust_radius, "mppi_action": p.mppi_action, "reward_input": c.reward_input}
+    info = {
+        **info,
+        "seed": episode.info.get("seed"),
+        "horizon": p.mppi_horizon,
+        "gamma": c.gamma,
+        "recipe": c.recipe,
+        "mppi_trust_radius": p.mppi_trust_radius,
+        "mppi_action": p.mppi_action,
+        "reward_input": c.reward_input,
+    }
     path.parent.mkdir(parents=True, exist_ok=True)
     task = spec.env_id if agent.tasks is not None else None
     return write_model_log(path, episode, episode_predictions(agent, episode, plans, task), md, info, overwrite)
@@ -210,7 +287,8 @@ def log_episode(path: Path, agent: Any, episode: Episode, plans: list[PlanRecord
 
 @dataclass
 class ModelLog:
-    """A model log read back: the real episode, the per-step columns ("reward.predicted", "plan.chosen", …), its info."""
+    """A model log read back: the real episode, the per-step columns ("reward.predicted", "plan.chosen", …), its
+    info."""
 
     episode: Episode
     columns: dict[str, np.ndarray]
@@ -241,7 +319,8 @@ def has_model_topics(path: Path) -> bool:
 
 
 def read_model_log(path: str | Path) -> ModelLog:
-    """Read a file `evaluate --log-model` wrote: one call, numpy columns indexed by step (NaN where nothing was logged)."""
+    """Read a file `evaluate --log-model` wrote: one call, numpy columns indexed by step (NaN where nothing was
+    logged)."""
     from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
 
@@ -279,5 +358,7 @@ def read_model_log(path: str | Path) -> ModelLog:
         if width is None:
             columns[key] = np.array([math.nan if v is None else v for v in values], np.float32)
         else:
-            columns[key] = np.array([list(v) if v is not None and len(v) == width else [math.nan] * width for v in values], np.float32)
+            columns[key] = np.array(
+                [list(v) if v is not None and len(v) == width else [math.nan] * width for v in values], np.float32
+            )
     return ModelLog(episode=episode, columns=columns, info=info, control_freq=control_freq)

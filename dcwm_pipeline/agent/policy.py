@@ -22,8 +22,14 @@ def agent_policy(info: Any, spec: Any, planner: dict[str, Any] | None = None, gi
 
 
 class AgentPolicy:
-    def __init__(self, agent: Any, mode: str | None = None, explore_std: float = 0.0, source: str = "",
-                 task: int | str | None = None) -> None:
+    def __init__(
+        self,
+        agent: Any,
+        mode: str | None = None,
+        explore_std: float = 0.0,
+        source: str = "",
+        task: int | str | None = None,
+    ) -> None:
         if mode is None:  # the agent's own way: its planner, or its prior policy alone (its `plan` setting)
             from dcwm_pipeline.agent.agent import own_mode
 
@@ -50,7 +56,9 @@ class AgentPolicy:
 
     def act_recorded(self, observation: np.ndarray) -> tuple[np.ndarray, Any]:
         """As `act`, with the plan's record (agent.planners.PlanRecord; None acting with the policy)."""
-        return self.agent.act_recorded(observation, mode=self.mode, explore_std=self.explore_std, record=True, task=self.task)
+        return self.agent.act_recorded(
+            observation, mode=self.mode, explore_std=self.explore_std, record=True, task=self.task
+        )
 
     def describe(self) -> dict[str, Any]:
         out = {"policy": self.name, "checkpoint": self.source, "explore_std": self.explore_std}

@@ -47,9 +47,13 @@ class TaskVocabulary:
         return replace(self, entries=(*self.entries, TaskEntry(task, obs_dim, act_dim, 0)))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"embedding_dim": self.embedding_dim,
-                "vocabulary": [{"id": e.id, "obs_dim": e.obs_dim, "act_dim": e.act_dim, "transitions": e.transitions}
-                               for e in self.entries]}
+        return {
+            "embedding_dim": self.embedding_dim,
+            "vocabulary": [
+                {"id": e.id, "obs_dim": e.obs_dim, "act_dim": e.act_dim, "transitions": e.transitions}
+                for e in self.entries
+            ],
+        }
 
     @classmethod
     def from_dict(cls, value: Any, where: str, obs_dim: int, act_dim: int) -> TaskVocabulary:
@@ -62,13 +66,17 @@ class TaskVocabulary:
         entries = []
         for i, row in enumerate(rows):
             row = schema.mapping(row, f"{where} tasks.vocabulary[{i}]")
-            entry = TaskEntry(schema.text(row.get("id"), f"{where} tasks.vocabulary[{i}].id"),
-                              schema.integer(row.get("obs_dim"), f"{where} tasks.vocabulary[{i}].obs_dim", 1),
-                              schema.integer(row.get("act_dim"), f"{where} tasks.vocabulary[{i}].act_dim", 1),
-                              schema.integer(row.get("transitions", 0), f"{where} tasks.vocabulary[{i}].transitions", 0))
+            entry = TaskEntry(
+                schema.text(row.get("id"), f"{where} tasks.vocabulary[{i}].id"),
+                schema.integer(row.get("obs_dim"), f"{where} tasks.vocabulary[{i}].obs_dim", 1),
+                schema.integer(row.get("act_dim"), f"{where} tasks.vocabulary[{i}].act_dim", 1),
+                schema.integer(row.get("transitions", 0), f"{where} tasks.vocabulary[{i}].transitions", 0),
+            )
             if (entry.obs_dim, entry.act_dim) != (obs_dim, act_dim):
-                raise DcwmError(f"{where} tasks.vocabulary[{i}] ({entry.id}) has sizes (obs {entry.obs_dim}, action "
-                                f"{entry.act_dim}), the agent (obs {obs_dim}, action {act_dim})")
+                raise DcwmError(
+                    f"{where} tasks.vocabulary[{i}] ({entry.id}) has sizes (obs {entry.obs_dim}, action "
+                    f"{entry.act_dim}), the agent (obs {obs_dim}, action {act_dim})"
+                )
             entries.append(entry)
         if len({e.id for e in entries}) != len(entries):
             raise DcwmError(f"{where} tasks.vocabulary names a task twice")

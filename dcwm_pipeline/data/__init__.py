@@ -14,9 +14,25 @@ from dcwm_pipeline.errors import DcwmError
 
 FORMATS = {"hdf5": HDF5Writer, "mcap": MCAPWriter, "lerobot": LeRobotWriter, "minari": MinariWriter}
 
-__all__ = ["Episode", "DatasetMetadata", "DatasetReader", "EpisodeWriter", "FORMATS", "open_dataset",
-           "create_writer", "parse_formats", "dataset_format", "HDF5Reader", "HDF5Writer", "MCAPReader", "MCAPWriter",
-           "LeRobotReader", "LeRobotWriter", "MinariReader", "MinariWriter"]
+__all__ = [
+    "Episode",
+    "DatasetMetadata",
+    "DatasetReader",
+    "EpisodeWriter",
+    "FORMATS",
+    "open_dataset",
+    "create_writer",
+    "parse_formats",
+    "dataset_format",
+    "HDF5Reader",
+    "HDF5Writer",
+    "MCAPReader",
+    "MCAPWriter",
+    "LeRobotReader",
+    "LeRobotWriter",
+    "MinariReader",
+    "MinariWriter",
+]
 
 
 class EpisodeWriter(Protocol):
@@ -52,13 +68,17 @@ def parse_formats(text: str) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-def create_writer(fmt: str, path: Path, metadata: DatasetMetadata, config_text: str = "", overwrite: bool = False) -> EpisodeWriter:
+def create_writer(
+    fmt: str, path: Path, metadata: DatasetMetadata, config_text: str = "", overwrite: bool = False
+) -> EpisodeWriter:
     return FORMATS[fmt](path, metadata, config_text=config_text, overwrite=overwrite)
 
 
 def dataset_format(reader: DatasetReader) -> str:
     """'hdf5', 'mcap', 'lerobot' or 'minari' for an open reader."""
-    return {HDF5Reader: "hdf5", MCAPReader: "mcap", LeRobotReader: "lerobot", MinariReader: "minari"}.get(type(reader), "unknown")
+    return {HDF5Reader: "hdf5", MCAPReader: "mcap", LeRobotReader: "lerobot", MinariReader: "minari"}.get(
+        type(reader), "unknown"
+    )
 
 
 def open_dataset(path: str | Path, recover: bool = False, allow_damaged: bool = False) -> DatasetReader:
@@ -85,8 +105,10 @@ def open_dataset(path: str | Path, recover: bool = False, allow_damaged: bool = 
             return MinariReader(path)
         if is_lerobot_folder(path):
             return LeRobotReader(path)
-        raise DcwmError(f"{path} is a folder but not a LeRobot dataset (no meta/ or data/) nor a Minari one "
-                        "(no data/metadata.json); give an .hdf5 or .mcap file")
+        raise DcwmError(
+            f"{path} is a folder but not a LeRobot dataset (no meta/ or data/) nor a Minari one "
+            "(no data/metadata.json); give an .hdf5 or .mcap file"
+        )
     try:
         with open(path, "rb") as fh:
             head = fh.read(8)

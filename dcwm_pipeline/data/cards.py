@@ -45,19 +45,29 @@ def dataset_card(summary: DatasetSummary, repo_id: str, extra_files: list[str] =
         "---",
     ]
     env_config = md.get("env_config") or {}
-    protocol = (f"action repeat {md['action_repeat']}, {md['control_freq']:g} Hz control, at most "
-                f"{md['max_episode_steps']} agent steps per episode")
+    protocol = (
+        f"action repeat {md['action_repeat']}, {md['control_freq']:g} Hz control, at most "
+        f"{md['max_episode_steps']} agent steps per episode"
+    )
     if env_config:
         protocol += "; " + ", ".join(f"`{k}={v}`" for k, v in sorted(env_config.items()))
     noise = ", ".join(f"{k}={v}" for k, v in policy.items() if k != "policy") or "none"
-    success = (f"{summary.success_any:.1%} of episodes succeed at some step (`success_any`), "
-               f"{summary.success_final:.1%} at the last step (`success_final`)") if md.get("has_success", True) else "n/a"
+    success = (
+        (
+            f"{summary.success_any:.1%} of episodes succeed at some step (`success_any`), "
+            f"{summary.success_final:.1%} at the last step (`success_final`)"
+        )
+        if md.get("has_success", True)
+        else "n/a"
+    )
     features = lerobot_features(DatasetMetadata.from_json(json.dumps(md)))
     schema = ["| column | dtype | shape | meaning |", "|---|---|---|---|"]
     for key, ft in features.items():
         meaning = _FEATURE_MEANING.get(key, f"camera `{key.rsplit('.', 1)[-1]}` at t, PNG (lossless)")
         schema.append(f"| `{key}` | {ft['dtype']} | {list(ft['shape'])} | {meaning} |")
     files = "\n".join(f"- `{f}`" for f in extra_files)
+    also = f"\nAlso in this repository (the same episodes in dcwm's other formats):\n\n{files}\n" if files else ""
+    # fmt: off
     body = f"""
 # {repo_id}
 
@@ -87,7 +97,7 @@ extra last frame keeps the final observation, as dcwm's HDF5 and MCAP files do. 
 
 `meta/dcwm.json` holds dcwm's dataset metadata, the resolved collection config and each episode's seed,
 policy and noise, so every episode can be regenerated.
-{f"{chr(10)}Also in this repository (the same episodes in dcwm's other formats):{chr(10)}{chr(10)}{files}{chr(10)}" if files else ""}
+{also}
 ## Load it
 
 With dcwm:
@@ -101,7 +111,8 @@ dcwm datasets inspect hf://{repo_id}
 from dcwm_pipeline.data import open_dataset
 
 with open_dataset("hf://{repo_id}") as ds:
-    episode = ds.episode(0)    # observations [T+1, {md['obs_dim']}], actions [T, {md['act_dim']}], rewards, success, images
+    episode = ds.episode(0)  # observations [T+1, {md['obs_dim']}], actions [T, {md['act_dim']}],
+                             # rewards, success, images
 ```
 
 With lerobot:
@@ -113,4 +124,6 @@ ds = LeRobotDataset("{repo_id}", revision="{CODEBASE_VERSION}")
 frame = ds[0]    # dict of tensors: observation.state, action, next.reward, …
 ```
 """
+    # fmt: on
+
     return "\n".join(header) + "\n" + body

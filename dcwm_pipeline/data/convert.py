@@ -35,8 +35,15 @@ def format_for_path(path: Path) -> str | None:
     return {".hdf5": "hdf5", ".h5": "hdf5", ".mcap": "mcap", ".lerobot": "lerobot"}.get(Path(path).suffix.lower())
 
 
-def write_dataset(episodes: Iterable[Episode], fmt: str, out: Path, metadata: DatasetMetadata, config_text: str = "",
-                  overwrite: bool = False, on_episode: Callable[[int, Episode], None] | None = None) -> ConvertResult:
+def write_dataset(
+    episodes: Iterable[Episode],
+    fmt: str,
+    out: Path,
+    metadata: DatasetMetadata,
+    config_text: str = "",
+    overwrite: bool = False,
+    on_episode: Callable[[int, Episode], None] | None = None,
+) -> ConvertResult:
     """Write `episodes` (an iterable of Episode) as a new `fmt` dataset at `out`, atomically; `out` is claimed
     (claims.py) meanwhile, so a second writer of it is refused rather than sharing its temporary files."""
     if fmt not in FORMATS:
@@ -46,8 +53,15 @@ def write_dataset(episodes: Iterable[Episode], fmt: str, out: Path, metadata: Da
         return _write_dataset(episodes, fmt, out, metadata, config_text, overwrite, on_episode)
 
 
-def _write_dataset(episodes: Iterable[Episode], fmt: str, out: Path, metadata: DatasetMetadata, config_text: str,
-                   overwrite: bool, on_episode: Callable[[int, Episode], None] | None) -> ConvertResult:
+def _write_dataset(
+    episodes: Iterable[Episode],
+    fmt: str,
+    out: Path,
+    metadata: DatasetMetadata,
+    config_text: str,
+    overwrite: bool,
+    on_episode: Callable[[int, Episode], None] | None,
+) -> ConvertResult:
     check_output(out, overwrite)
     start = time.perf_counter()
     tmp = out.with_name(f".{out.name}.partial")
@@ -83,13 +97,21 @@ def checked_episodes(reader: DatasetReader, name: str) -> Iterator[Episode]:
         problems = md.episode_problems(episode)
         if problems:
             more = f" (+{len(problems) - 1} more)" if len(problems) > 1 else ""
-            raise DcwmError(f"{name}: episode {i}: {problems[0]}{more}; `dcwm datasets validate` lists every problem, "
-                            "--force passes it on anyway")
+            raise DcwmError(
+                f"{name}: episode {i}: {problems[0]}{more}; `dcwm datasets validate` lists every problem, "
+                "--force passes it on anyway"
+            )
         yield episode
 
 
-def convert_dataset(src: str | Path, fmt: str, out: Path, overwrite: bool = False,
-                    on_episode: Callable[[int, Episode], None] | None = None, force: bool = False) -> ConvertResult:
+def convert_dataset(
+    src: str | Path,
+    fmt: str,
+    out: Path,
+    overwrite: bool = False,
+    on_episode: Callable[[int, Episode], None] | None = None,
+    force: bool = False,
+) -> ConvertResult:
     """Read every episode of `src` (any format, or hf://USER/NAME) and write them as `fmt` at `out`; an episode
     with problems stops it (no output is left) unless `force`."""
     fmt = fmt.lower()

@@ -45,8 +45,12 @@ class Episode:
     def total_return(self) -> float:
         return float(self.rewards.sum(dtype=np.float64))
 
-    def problems(self, obs_dim: int | None = None, act_dim: int | None = None,
-                 frame_shapes: dict[str, tuple[int, ...]] | None = None) -> list[str]:
+    def problems(
+        self,
+        obs_dim: int | None = None,
+        act_dim: int | None = None,
+        frame_shapes: dict[str, tuple[int, ...]] | None = None,
+    ) -> list[str]:
         """Everything wrong with this episode as short sentences (empty when it is valid).
 
         `frame_shapes` (camera → [n, H, W, C]) stands for frames a reader did not decode (`episode(images=False)`),
@@ -103,8 +107,13 @@ class Episode:
         """camera → the shape of its frames array."""
         return {cam: tuple(frames.shape) for cam, frames in self.images.items()}
 
-    def check(self, obs_dim: int | None = None, act_dim: int | None = None, where: str = "episode",
-              cameras: Sequence[str] | None = None) -> None:
+    def check(
+        self,
+        obs_dim: int | None = None,
+        act_dim: int | None = None,
+        where: str = "episode",
+        cameras: Sequence[str] | None = None,
+    ) -> None:
         """Raise the first problem; with `cameras`, also when the episode's cameras are not the dataset's."""
         problems = self.problems(obs_dim, act_dim)
         if problems:
@@ -113,8 +122,9 @@ class Episode:
             raise DcwmError(f"{where} has cameras {sorted(self.images)}, dataset has {sorted(cameras)}")
 
 
-def episode_from_arrays(arrays: dict[str, np.ndarray], images: dict[str, np.ndarray] | None = None,
-                        info: dict[str, Any] | None = None) -> Episode:
+def episode_from_arrays(
+    arrays: dict[str, np.ndarray], images: dict[str, np.ndarray] | None = None, info: dict[str, Any] | None = None
+) -> Episode:
     """Build an Episode from raw arrays with canonical dtypes (the readers' common path)."""
     return Episode(
         observations=np.asarray(arrays["observations"], dtype=np.float32),
@@ -171,7 +181,11 @@ class DatasetMetadata:
         if not isinstance(data, dict):
             raise DcwmError(f"{where}: dataset metadata must be a JSON object")
         names = {f.name for f in dataclasses.fields(cls)}
-        required = {f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING}
+        required = {
+            f.name
+            for f in dataclasses.fields(cls)
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        }
         missing = sorted(required - set(data))
         if missing:
             raise DcwmError(f"{where}: dataset metadata lacks {', '.join(missing)}")
@@ -185,7 +199,9 @@ class DatasetMetadata:
         for cam, shape in frame_shapes.items():
             if cam not in self.cameras:
                 if unlisted:
-                    out.append(f"images/{cam} is a camera the metadata does not list ({', '.join(self.cameras) or 'none'})")
+                    out.append(
+                        f"images/{cam} is a camera the metadata does not list ({', '.join(self.cameras) or 'none'})"
+                    )
             elif shape[0] and tuple(shape[1:3]) != tuple(self.image_size or ()):
                 h, w = self.image_size or (0, 0)
                 out.append(f"images/{cam} frames are {shape[1]}×{shape[2]} px, the metadata's image_size is {h}×{w}")

@@ -14,8 +14,9 @@ from dcwm_pipeline.run_folder import already_exists
 def check_file_name(name: str, what: str) -> str:
     """A name the user gives to a file is a name, not a path: joined to its folder it must stay there."""
     if not name or ".." in name or any(c in name for c in "/\\\0") or Path(name).is_absolute():
-        raise DcwmError(f"{what} {name!r} must be a plain file name (not empty; no '/', '\\' or '..'); "
-                        "the folder is given by --out")
+        raise DcwmError(
+            f"{what} {name!r} must be a plain file name (not empty; no '/', '\\' or '..'); the folder is given by --out"
+        )
     return name
 
 

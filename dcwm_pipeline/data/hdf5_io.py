@@ -37,8 +37,14 @@ from dcwm_pipeline.errors import DamagedDataError, DcwmError, short
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 _FLOAT_FILTERS = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
 _IMAGE_FILTERS = {"compression": "gzip", "compression_opts": 1}
-_STEP_DATASETS = {"observations": "observations", "actions": "actions", "rewards": "rewards",
-                  "terminations": "terminations", "truncations": "truncations", "infos/success": "success"}
+_STEP_DATASETS = {
+    "observations": "observations",
+    "actions": "actions",
+    "rewards": "rewards",
+    "terminations": "terminations",
+    "truncations": "truncations",
+    "infos/success": "success",
+}
 _FLOAT_DATASETS = ("observations", "actions", "rewards")
 _SPECS = {path: schema.EPISODE_ARRAYS[field] for path, field in _STEP_DATASETS.items()}
 
@@ -97,7 +103,9 @@ class HDF5Writer:
                 group.create_dataset(path, data=data, chunks=(1, *data.shape[1:]), **_IMAGE_FILTERS)
             else:
                 chunks = (min(len(data), 1024), *data.shape[1:]) if data.ndim > 0 and len(data) else None
-                group.create_dataset(path, data=data, chunks=chunks, **(_FLOAT_FILTERS if path in _FLOAT_DATASETS else {}))
+                group.create_dataset(
+                    path, data=data, chunks=chunks, **(_FLOAT_FILTERS if path in _FLOAT_DATASETS else {})
+                )
         info = json.dumps(episode.info, sort_keys=True)
         group.attrs["index"] = self._episodes
         group.attrs["length"] = T
@@ -125,7 +133,9 @@ class HDF5Writer:
         import errno
         import shutil
 
-        raw = sum(a.nbytes for a in _datasets(episode).values())  # uncompressed; compressed, it is what the last one took
+        raw = sum(
+            a.nbytes for a in _datasets(episode).values()
+        )  # uncompressed; compressed, it is what the last one took
         per_step = getattr(self, "_bytes_per_step", None)
         need = int(min(raw, 2 * per_step * (episode.length + 1)) if per_step else raw) + (1 << 20)  # + metadata
         try:
@@ -134,8 +144,12 @@ class HDF5Writer:
         except OSError:
             return
         if free < need:
-            raise OSError(errno.ENOSPC, f"No space left on device: episode {self._episodes} needs up to "
-                                        f"{need / 2**20:.1f} MB, {free / 2**20:.1f} MB are free", str(self.path))
+            raise OSError(
+                errno.ENOSPC,
+                f"No space left on device: episode {self._episodes} needs up to "
+                f"{need / 2**20:.1f} MB, {free / 2**20:.1f} MB are free",
+                str(self.path),
+            )
 
     def close(self, complete: bool = True) -> None:
         """Close the file, marking it complete only when every write succeeded, the caller finished
@@ -195,7 +209,9 @@ class HDF5Reader:
         if "metadata" not in attrs:
             raise DcwmError(f"{self.path} is HDF5 but not a dcwm dataset (no 'metadata' attribute)")
         where = str(self.path)
-        self.metadata = DatasetMetadata.from_json(schema.text(attrs["metadata"], f"{where}: the metadata attribute"), where=where)
+        self.metadata = DatasetMetadata.from_json(
+            schema.text(attrs["metadata"], f"{where}: the metadata attribute"), where=where
+        )
         self.config_text = schema.text(attrs.get("config", ""), f"{where}: the config attribute")
         self.complete = schema.boolean(attrs.get("complete", False), f"{where}: the complete attribute")
         self._names: list[str] = []
@@ -208,7 +224,9 @@ class HDF5Reader:
         """Finished, unfinished or damaged: a group the recorded count covers was finished, so if it cannot
         be read now it was damaged after writing; past the count it is the one the writer was busy with."""
         try:
-            recorded = schema.integer(self._file.attrs.get("total_episodes", 0), "total_episodes", 0, schema.LIMITS["episodes"])
+            recorded = schema.integer(
+                self._file.attrs.get("total_episodes", 0), "total_episodes", 0, schema.LIMITS["episodes"]
+            )
         except DcwmError:
             recorded = 0
             self.damaged.append("its total_episodes attribute is not a count")
@@ -229,7 +247,9 @@ class HDF5Reader:
         if len(present) < recorded:
             first = next(i for i in range(recorded) if i not in present)
             more = f" (and {recorded - len(present) - 1} more)" if recorded - len(present) > 1 else ""
-            self.damaged.append(f"episode_{first} is missing{more}, though the file records {recorded} finished episodes")
+            self.damaged.append(
+                f"episode_{first} is missing{more}, though the file records {recorded} finished episodes"
+            )
 
     def _group_problem(self, name: str) -> str | None:
         """Why the group `name` is not a finished episode, or None when it is."""
@@ -285,8 +305,14 @@ class HDF5Reader:
             obj = _member(images, cam)
             if not isinstance(obj, h5py.Dataset):
                 raise DcwmError(f"{where}: images/{cam} must be a dataset, not a group")
-            schema.check_array(f"images/{cam}", obj.shape or (), obj.dtype, schema.IMAGES, where,
-                               stored_bytes=obj.id.get_storage_size())
+            schema.check_array(
+                f"images/{cam}",
+                obj.shape or (),
+                obj.dtype,
+                schema.IMAGES,
+                where,
+                stored_bytes=obj.id.get_storage_size(),
+            )
             out[cam] = obj
         return out
 
@@ -306,8 +332,10 @@ class HDF5Reader:
                 if "length" in group.attrs:  # the writer records T: the actions hold T rows
                     length = schema.integer(group.attrs["length"], f"{where}: the length attribute", 0)
                     if length != len(arrays["actions"]):
-                        raise DcwmError(f"{where}: the length attribute says {length} steps, the actions hold "
-                                        f"{len(arrays['actions'])}")
+                        raise DcwmError(
+                            f"{where}: the length attribute says {length} steps, the actions hold "
+                            f"{len(arrays['actions'])}"
+                        )
             except DcwmError as exc:
                 if digested:  # it was finished, and written as the schema says: so it was changed since
                     raise DamagedDataError(self.path, str(exc).removeprefix(f"{self.path} ")) from None
@@ -326,8 +354,10 @@ class HDF5Reader:
                 written = {k: v for k, v in written.items() if not str(k).startswith("images/")}
             changed = sorted(k for k in written.keys() | actual.keys() if written.get(k) != actual.get(k))
             if changed:
-                raise DamagedDataError(self.path, f"{name}: the sha256 of {', '.join(changed)} differs from the one "
-                                                  "recorded when it was written")
+                raise DamagedDataError(
+                    self.path,
+                    f"{name}: the sha256 of {', '.join(changed)} differs from the one recorded when it was written",
+                )
         info_dict = schema.json_object(info, f"{where}: the info attribute")
         images = {path.removeprefix("images/"): a for path, a in arrays.items() if path.startswith("images/")}
         return episode_from_arrays({field: arrays[path] for path, field in _STEP_DATASETS.items()}, images, info_dict)

@@ -55,10 +55,17 @@ def cache_dir() -> Path:
 
 def check_repo_id(repo_id: str, kind: str = "dataset") -> str:
     """USER/NAME by the Hub's rules; it becomes two folders of the cache, so nothing else may pass."""
-    if (not _REPO_ID.fullmatch(repo_id or "") or len(repo_id) > MAX_REPO_ID
-            or ".." in repo_id or "--" in repo_id or repo_id.endswith(".git")):
-        raise DcwmError(f"invalid Hub {kind} name {repo_id!r}; use USER/NAME (letters, digits, '.', '_', '-'; "
-                        f"no '..' or '--'; at most {MAX_REPO_ID} characters)")
+    if (
+        not _REPO_ID.fullmatch(repo_id or "")
+        or len(repo_id) > MAX_REPO_ID
+        or ".." in repo_id
+        or "--" in repo_id
+        or repo_id.endswith(".git")
+    ):
+        raise DcwmError(
+            f"invalid Hub {kind} name {repo_id!r}; use USER/NAME (letters, digits, '.', '_', '-'; "
+            f"no '..' or '--'; at most {MAX_REPO_ID} characters)"
+        )
     return repo_id
 
 
@@ -66,11 +73,17 @@ def check_revision(revision: str | None) -> str | None:
     """A branch, tag or commit name (None: main); it names a cache folder, so it must not be a path."""
     if revision is None:
         return None
-    if (len(revision) > MAX_REVISION or ".." in revision or revision.endswith(".lock")
-            or not all(_REVISION_PART.fullmatch(part) for part in revision.split("/"))):
+    if (
+        len(revision) > MAX_REVISION
+        or ".." in revision
+        or revision.endswith(".lock")
+        or not all(_REVISION_PART.fullmatch(part) for part in revision.split("/"))
+    ):
         shown = revision if len(revision) <= 60 else revision[:60] + "…"
-        raise DcwmError(f"invalid revision {shown!r}: give a branch, tag or commit name (letters, digits, '.', '_', "
-                        f"'+', '-', parts joined by '/'; no '..'; at most {MAX_REVISION} characters)")
+        raise DcwmError(
+            f"invalid revision {shown!r}: give a branch, tag or commit name (letters, digits, '.', '_', "
+            f"'+', '-', parts joined by '/'; no '..'; at most {MAX_REVISION} characters)"
+        )
     return revision
 
 
@@ -88,9 +101,13 @@ def parse_hub_path(text: str | Path, kind: str = "dataset") -> tuple[str, str | 
 
 def _reason(exc: BaseException) -> str:
     text = str(exc)
-    for needle, reason in (("Failed to resolve", "name resolution failed"), ("Name or service not known", "name resolution failed"),
-                           ("Connection refused", "connection refused"), ("timed out", "timed out"),
-                           ("Network is unreachable", "network unreachable")):
+    for needle, reason in (
+        ("Failed to resolve", "name resolution failed"),
+        ("Name or service not known", "name resolution failed"),
+        ("Connection refused", "connection refused"),
+        ("timed out", "timed out"),
+        ("Network is unreachable", "network unreachable"),
+    ):
         if needle in text:
             return reason
     return type(exc).__name__
@@ -143,10 +160,14 @@ def _hub_message(exc: BaseException, action: str, repo_id: str, revision: str | 
     if isinstance(exc, HfHubHTTPError):
         status = exc.response.status_code if exc.response is not None else None
         if status in (401, 403):
-            return (f"the Hub refused to {action} {repo_id} (HTTP {status}): log in with `hf auth login` "
-                    "or set HF_TOKEN to a token with write access")
+            return (
+                f"the Hub refused to {action} {repo_id} (HTTP {status}): log in with `hf auth login` "
+                "or set HF_TOKEN to a token with write access"
+            )
         return f"the Hub answered HTTP {status} to {action} {repo_id}: {(str(exc).splitlines() or [''])[0]}"
-    if isinstance(exc, (requests.exceptions.InvalidURL, requests.exceptions.MissingSchema, requests.exceptions.InvalidSchema)):
+    if isinstance(
+        exc, (requests.exceptions.InvalidURL, requests.exceptions.MissingSchema, requests.exceptions.InvalidSchema)
+    ):
         return f"{unreachable}: the address is not a valid URL ({(str(exc).splitlines() or [''])[0][:120]})"
     if isinstance(exc, (requests.ConnectionError, requests.Timeout)):
         return f"{unreachable} ({_reason(exc)}); {offline_hint}"
@@ -170,6 +191,7 @@ def _progress_bars(enabled: bool) -> Iterator[None]:
 
 # ---------------------------------------------------------------------------------------------- pull
 
+
 @dataclass
 class PullResult:
     path: Path
@@ -179,8 +201,9 @@ class PullResult:
     version_tag: bool  # the repository carries LeRobot's v3.0 tag
 
 
-def pull(repo_id: str, out: Path, revision: str | None = None, overwrite: bool = False,
-         lerobot_only: bool = False) -> PullResult:
+def pull(
+    repo_id: str, out: Path, revision: str | None = None, overwrite: bool = False, lerobot_only: bool = False
+) -> PullResult:
     """Download one revision of a Hub dataset into `out` and check it is a LeRobot v3.0 dataset."""
     check_repo_id(repo_id)
     check_revision(revision)
@@ -203,14 +226,22 @@ def _pull(repo_id: str, out: Path, revision: str | None, overwrite: bool, lerobo
     try:
         with hub_errors("pull", repo_id, revision), _progress_bars(sys.stderr.isatty()):
             refs = api.list_repo_refs(repo_id, repo_type="dataset")
-            snapshot_download(repo_id, repo_type="dataset", revision=revision, local_dir=tmp, endpoint=endpoint(),
-                              allow_patterns=LEROBOT_PATTERNS if lerobot_only else None)
+            snapshot_download(
+                repo_id,
+                repo_type="dataset",
+                revision=revision,
+                local_dir=tmp,
+                endpoint=endpoint(),
+                allow_patterns=LEROBOT_PATTERNS if lerobot_only else None,
+            )
         shutil.rmtree(tmp / ".cache", ignore_errors=True)  # huggingface_hub's download bookkeeping
         try:
             check_lerobot_folder(tmp)
         except DcwmError as exc:
-            raise DcwmError(f"{repo_id}@{revision or 'main'} is not a usable LeRobot dataset: "
-                            f"{str(exc).replace(str(tmp), '').strip(': ')}") from None
+            raise DcwmError(
+                f"{repo_id}@{revision or 'main'} is not a usable LeRobot dataset: "
+                f"{str(exc).replace(str(tmp), '').strip(': ')}"
+            ) from None
         files = sum(1 for p in tmp.rglob("*") if p.is_file())
         replace_path(tmp, out, overwrite)
     finally:
@@ -226,8 +257,10 @@ def cache_entry(repo_id: str, revision: str | None, folder: str = "datasets") ->
     root = cache_dir() / "hub" / folder
     local = root / check_repo_id(repo_id) / urllib.parse.quote(check_revision(revision) or "main", safe="")
     if not local.resolve().is_relative_to(root.resolve()):
-        raise DcwmError(f"the cache folder of hf://{repo_id}@{revision or 'main'} ({local}) leads outside the cache "
-                        f"{root}; remove it")
+        raise DcwmError(
+            f"the cache folder of hf://{repo_id}@{revision or 'main'} ({local}) leads outside the cache "
+            f"{root}; remove it"
+        )
     return local
 
 

@@ -36,8 +36,14 @@ class PushResult:
     deleted: list[str] = field(default_factory=list)  # left by an earlier push, removed in the same commit
 
 
-def push(path: str | Path, repo_id: str, private: bool = False, include: tuple[str, ...] = (),
-         license: str | None = None, force: bool = False) -> PushResult:
+def push(
+    path: str | Path,
+    repo_id: str,
+    private: bool = False,
+    include: tuple[str, ...] = (),
+    license: str | None = None,
+    force: bool = False,
+) -> PushResult:
     """Upload a dataset (any format) to the Hub as LeRobot v3.0 + card (+ `include` formats), tag it v3.0. An episode
     `validate` would report stops it before the Hub is asked anything, unless `force`."""
     from huggingface_hub import CommitOperationAdd, CommitOperationDelete, HfApi
@@ -89,14 +95,22 @@ def push(path: str | Path, repo_id: str, private: bool = False, include: tuple[s
             # Files a previous push left in the dataset's folders would be read as part of this one (LeRobot
             # globs data/*/*.parquet): delete the ones this push does not replace, in the same commit.
             uploading = {op.path_in_repo for op in operations}
-            stale = [p for p in api.list_repo_files(repo_id, repo_type="dataset")
-                     if p.startswith(OWNED_FOLDERS) and p not in uploading]
+            stale = [
+                p
+                for p in api.list_repo_files(repo_id, repo_type="dataset")
+                if p.startswith(OWNED_FOLDERS) and p not in uploading
+            ]
             operations += [CommitOperationDelete(path_in_repo=p) for p in stale]
-            commit = api.create_commit(repo_id, operations, repo_type="dataset",
-                                       commit_message=f"dcwm: {summary.episodes} episodes of {reader.metadata.env_id} (LeRobot {VERSION_TAG})")
+            commit = api.create_commit(
+                repo_id,
+                operations,
+                repo_type="dataset",
+                commit_message=f"dcwm: {summary.episodes} episodes of {reader.metadata.env_id} (LeRobot {VERSION_TAG})",
+            )
             refs = api.list_repo_refs(repo_id, repo_type="dataset")
             if any(t.name == VERSION_TAG for t in refs.tags):  # the tag moves to the newest push, as lerobot does
                 api.delete_tag(repo_id, tag=VERSION_TAG, repo_type="dataset")
             api.create_tag(repo_id, tag=VERSION_TAG, revision=commit.oid, repo_type="dataset")
-        return PushResult(repo_id, f"{endpoint()}/datasets/{repo_id}", commit.oid, VERSION_TAG,
-                          sorted(uploading), sorted(stale))
+        return PushResult(
+            repo_id, f"{endpoint()}/datasets/{repo_id}", commit.oid, VERSION_TAG, sorted(uploading), sorted(stale)
+        )

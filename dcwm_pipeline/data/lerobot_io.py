@@ -43,7 +43,14 @@ CODEBASE_VERSION = "v3.0"
 DCWM_META = "meta/dcwm.json"
 INFO = "meta/info.json"
 STATE, ACTION, REWARD, DONE, TRUNCATED, SUCCESS, FINAL = (
-    "observation.state", "action", "next.reward", "next.done", "next.truncated", "next.success", "final_observation")
+    "observation.state",
+    "action",
+    "next.reward",
+    "next.done",
+    "next.truncated",
+    "next.success",
+    "final_observation",
+)
 IMAGE_PREFIX = "observation.images."
 
 
@@ -54,19 +61,27 @@ def is_lerobot_folder(path: Path) -> bool:
 
 def lerobot_features(metadata: DatasetMetadata) -> dict[str, dict]:
     """The LeRobot feature spec of a dcwm dataset: dtype, shape and names of every per-frame column."""
+
     def scalar(dtype: str) -> dict:
         return {"dtype": dtype, "shape": (1,), "names": None}
 
     features = {
         STATE: {"dtype": "float32", "shape": (metadata.obs_dim,), "names": None},
         ACTION: {"dtype": "float32", "shape": (metadata.act_dim,), "names": None},
-        REWARD: scalar("float32"), DONE: scalar("bool"), TRUNCATED: scalar("bool"), SUCCESS: scalar("bool"),
+        REWARD: scalar("float32"),
+        DONE: scalar("bool"),
+        TRUNCATED: scalar("bool"),
+        SUCCESS: scalar("bool"),
         FINAL: scalar("bool"),
     }
     if metadata.cameras:
         h, w = metadata.image_size or (0, 0)
         for cam in metadata.cameras:
-            features[IMAGE_PREFIX + cam] = {"dtype": "image", "shape": (h, w, 3), "names": ["height", "width", "channels"]}
+            features[IMAGE_PREFIX + cam] = {
+                "dtype": "image",
+                "shape": (h, w, 3),
+                "names": ["height", "width", "channels"],
+            }
     return features
 
 
@@ -98,8 +113,14 @@ class LeRobotWriter:
 
     extension = ".lerobot"
 
-    def __init__(self, path: Path, metadata: DatasetMetadata, config_text: str = "", overwrite: bool = False,
-                 repo_id: str | None = None) -> None:
+    def __init__(
+        self,
+        path: Path,
+        metadata: DatasetMetadata,
+        config_text: str = "",
+        overwrite: bool = False,
+        repo_id: str | None = None,
+    ) -> None:
         self.path = Path(path)
         if (self.path.exists() or self.path.is_symlink()) and not overwrite:
             raise already_exists(self.path)
@@ -116,8 +137,12 @@ class LeRobotWriter:
             from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
             self._ds = LeRobotDataset.create(
-                self.repo_id, fps=fps, features=lerobot_features(metadata), root=self._partial,
-                robot_type="sawyer" if metadata.suite == "metaworld" else None, use_videos=False,
+                self.repo_id,
+                fps=fps,
+                features=lerobot_features(metadata),
+                root=self._partial,
+                robot_type="sawyer" if metadata.suite == "metaworld" else None,
+                use_videos=False,
             )
         self._closed = False
 
@@ -136,7 +161,9 @@ class LeRobotWriter:
         md.check_writable(episode, where)
         T = episode.length
         zero_action = np.zeros(md.act_dim, np.float32)
-        printed = io.StringIO()  # LeRobot prints a failed frame write (a full disk) and goes on; dcwm stops at the first
+        printed = (
+            io.StringIO()
+        )  # LeRobot prints a failed frame write (a full disk) and goes on; dcwm stops at the first
         with _quiet(), contextlib.redirect_stdout(printed):
             for t in range(T + 1):
                 last = t == T
@@ -165,8 +192,13 @@ class LeRobotWriter:
         try:
             with _quiet():
                 self._ds.finalize()
-            record = {"format": "dcwm-lerobot", "repo_id": self.repo_id, "metadata": json.loads(self.metadata.to_json()),
-                      "config": self._config_text, "episodes": self._infos}
+            record = {
+                "format": "dcwm-lerobot",
+                "repo_id": self.repo_id,
+                "metadata": json.loads(self.metadata.to_json()),
+                "config": self._config_text,
+                "episodes": self._infos,
+            }
             (self._partial / DCWM_META).write_text(json.dumps(record, indent=1, sort_keys=True))
             images = self._partial / "images"  # LeRobot's per-frame PNG scratch space, already embedded in the parquet
             if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
@@ -224,8 +256,9 @@ def check_lerobot_folder(path: Path) -> dict:
             try:
                 pq.read_metadata(file)
             except Exception:  # pyarrow raises ArrowInvalid / OSError for a missing footer or a cut file
-                raise DcwmError(f"{file} is not a finished parquet file (the writer never called finalize(), "
-                                "or the file is cut)") from None
+                raise DcwmError(
+                    f"{file} is not a finished parquet file (the writer never called finalize(), or the file is cut)"
+                ) from None
     return info
 
 
@@ -258,12 +291,15 @@ class LeRobotReader:
                 self._frames = self.dataset.hf_dataset.with_format("numpy")
                 self._encoded = self.dataset.hf_dataset.with_format("arrow")  # image columns as stored: PNG bytes
                 self._states = self._frames.select_columns(
-                    [c for c in self._frames.column_names if not c.startswith(IMAGE_PREFIX)])
+                    [c for c in self._frames.column_names if not c.startswith(IMAGE_PREFIX)]
+                )
                 self._bounds = [(e["dataset_from_index"], e["dataset_to_index"]) for e in self.dataset.meta.episodes]
                 columns = set(self._frames.column_names)
         except DcwmError:
             raise
-        except Exception as exc:  # anything LeRobot trips on in a damaged folder: its message, short, never its traceback
+        except (
+            Exception
+        ) as exc:  # anything LeRobot trips on in a damaged folder: its message, short, never its traceback
             raise DcwmError(f"{self.path}: LeRobot cannot load it ({type(exc).__name__}: {short(exc)})") from None
         missing = sorted(set(lerobot_features(self.metadata)) - columns)
         if missing:
@@ -274,7 +310,9 @@ class LeRobotReader:
             b = schema.integer(b, f"{where}: episode {i}'s dataset_to_index", a + 1, frames)
             self._bounds[i] = (a, b)
         if len(self._infos) != len(self._bounds):
-            raise DcwmError(f"{self.path}: {DCWM_META} lists {len(self._infos)} episodes, LeRobot has {len(self._bounds)}")
+            raise DcwmError(
+                f"{self.path}: {DCWM_META} lists {len(self._infos)} episodes, LeRobot has {len(self._bounds)}"
+            )
 
     def __len__(self) -> int:
         return len(self._bounds)
@@ -295,8 +333,10 @@ class LeRobotReader:
                 raise DcwmError(f"{where} column {IMAGE_PREFIX + cam} holds {column.type}, not embedded images")
             frames = column.field("bytes").to_pylist()
             if any(frame is None for frame in frames):
-                raise DcwmError(f"{where} column {IMAGE_PREFIX + cam} names an image file instead of embedding it; "
-                                "dcwm embeds every frame and does not follow paths")
+                raise DcwmError(
+                    f"{where} column {IMAGE_PREFIX + cam} names an image file instead of embedding it; "
+                    "dcwm embeds every frame and does not follow paths"
+                )
             out[cam] = schema.encoded_frames_shape(frames, f"{where} {IMAGE_PREFIX + cam}")
         return out
 
@@ -315,8 +355,10 @@ class LeRobotReader:
                 continue
             kind = np.asarray(rows[column]).dtype.kind
             if kind not in ("u" if column.startswith(IMAGE_PREFIX) else "fiub"):
-                raise DcwmError(f"{self.path}: episode {index}'s column {column} holds {np.asarray(rows[column]).dtype} values, "
-                                "not numbers")
+                raise DcwmError(
+                    f"{self.path}: episode {index}'s column {column} holds {np.asarray(rows[column]).dtype} values, "
+                    "not numbers"
+                )
         final = np.asarray(rows[FINAL], bool).reshape(-1)
         if len(final) < 2 or not final[-1] or final[:-1].any():
             raise DcwmError(f"{self.path}: episode {index} does not end with exactly one final_observation frame")
@@ -331,7 +373,9 @@ class LeRobotReader:
             "truncations": truncated,
             "success": np.asarray(rows[SUCCESS], bool).reshape(-1)[steps],
         }
-        frames = {cam: np.asarray(rows[IMAGE_PREFIX + cam], np.uint8) for cam in self.metadata.cameras} if images else {}
+        frames = (
+            {cam: np.asarray(rows[IMAGE_PREFIX + cam], np.uint8) for cam in self.metadata.cameras} if images else {}
+        )
         return episode_from_arrays(arrays, frames, self._infos[index])
 
     def __iter__(self) -> Iterator[Episode]:

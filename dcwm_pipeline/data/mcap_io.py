@@ -51,10 +51,21 @@ def _dcwm_proto_file() -> descriptor_pb2.FileDescriptorProto:
 
     opt, rep = F.LABEL_OPTIONAL, F.LABEL_REPEATED
     message("Vector", [("episode", F.TYPE_UINT32, opt), ("step", F.TYPE_UINT32, opt), ("data", F.TYPE_FLOAT, rep)])
-    message("Reward", [("episode", F.TYPE_UINT32, opt), ("step", F.TYPE_UINT32, opt), ("reward", F.TYPE_FLOAT, opt),
-                       ("success", F.TYPE_BOOL, opt), ("terminated", F.TYPE_BOOL, opt), ("truncated", F.TYPE_BOOL, opt)])
-    message("EpisodeEvent", [("episode", F.TYPE_UINT32, opt), ("event", F.TYPE_STRING, opt),
-                             ("info_json", F.TYPE_STRING, opt)])
+    message(
+        "Reward",
+        [
+            ("episode", F.TYPE_UINT32, opt),
+            ("step", F.TYPE_UINT32, opt),
+            ("reward", F.TYPE_FLOAT, opt),
+            ("success", F.TYPE_BOOL, opt),
+            ("terminated", F.TYPE_BOOL, opt),
+            ("truncated", F.TYPE_BOOL, opt),
+        ],
+    )
+    message(
+        "EpisodeEvent",
+        [("episode", F.TYPE_UINT32, opt), ("event", F.TYPE_STRING, opt), ("info_json", F.TYPE_STRING, opt)],
+    )
     return proto
 
 
@@ -105,13 +116,21 @@ class MCAPWriter:
 
     extension = ".mcap"
 
-    def __init__(self, path: Path, metadata: DatasetMetadata, config_text: str = "", overwrite: bool = False,
-                 image_format: str = "png") -> None:
+    def __init__(
+        self,
+        path: Path,
+        metadata: DatasetMetadata,
+        config_text: str = "",
+        overwrite: bool = False,
+        image_format: str = "png",
+    ) -> None:
         self.path = prepare_output(Path(path), overwrite)
         self.metadata = metadata
         self._m = _Messages()
         # png for datasets (lossless, so conversions round-trip); jpeg for inspection logs, ~10x smaller
-        self._image_format, self._encode_image = {"png": ("png", _encode_png), "jpeg": ("jpeg", _encode_jpeg)}[image_format]
+        self._image_format, self._encode_image = {"png": ("png", _encode_png), "jpeg": ("jpeg", _encode_jpeg)}[
+            image_format
+        ]
         try:
             self._stream = open(self.path, "wb")
         except OSError as exc:
@@ -129,7 +148,9 @@ class MCAPWriter:
         if metadata.cameras:
             image_schema = self._writer.register_schema("foxglove.CompressedImage", "protobuf", self._m.image_schema)
             for cam in metadata.cameras:
-                self._ch_images[cam] = self._writer.register_channel(f"/observation/images/{cam}", "protobuf", image_schema)
+                self._ch_images[cam] = self._writer.register_channel(
+                    f"/observation/images/{cam}", "protobuf", image_schema
+                )
         self._writer.add_metadata("dcwm.dataset", {"metadata": metadata.to_json()})
         if config_text:
             self._writer.add_attachment(0, 0, "config.yaml", "application/yaml", config_text.encode())
@@ -155,28 +176,69 @@ class MCAPWriter:
         md, m, w = self.metadata, self._m, self._writer
         md.check_writable(episode, f"episode {self._episodes}")
         if set(episode.images) != set(self._ch_images):
-            raise DcwmError(f"episode {self._episodes} has cameras {sorted(episode.images)}, dataset has {sorted(self._ch_images)}")
+            raise DcwmError(
+                f"episode {self._episodes} has cameras {sorted(episode.images)}, dataset has {sorted(self._ch_images)}"
+            )
         e, T, t0, dt = self._episodes, episode.length, self._clock_ns, self._dt_ns
-        w.add_message(self._ch_episode, t0, m.EpisodeEvent(episode=e, event="start", info_json=json.dumps(episode.info, sort_keys=True)).SerializeToString(), t0, e)
+        w.add_message(
+            self._ch_episode,
+            t0,
+            m.EpisodeEvent(
+                episode=e, event="start", info_json=json.dumps(episode.info, sort_keys=True)
+            ).SerializeToString(),
+            t0,
+            e,
+        )
         obs, act, rew = episode.observations, episode.actions, episode.rewards
         term, trunc, succ = episode.terminations, episode.truncations, episode.success
         for k in range(T + 1):
             t = t0 + k * dt
             if k > 0:
-                w.add_message(self._ch_reward, t, m.Reward(episode=e, step=k - 1, reward=float(rew[k - 1]), success=bool(succ[k - 1]),
-                                                           terminated=bool(term[k - 1]), truncated=bool(trunc[k - 1])).SerializeToString(), t, k - 1)
+                w.add_message(
+                    self._ch_reward,
+                    t,
+                    m.Reward(
+                        episode=e,
+                        step=k - 1,
+                        reward=float(rew[k - 1]),
+                        success=bool(succ[k - 1]),
+                        terminated=bool(term[k - 1]),
+                        truncated=bool(trunc[k - 1]),
+                    ).SerializeToString(),
+                    t,
+                    k - 1,
+                )
             w.add_message(self._ch_state, t, m.Vector(episode=e, step=k, data=obs[k]).SerializeToString(), t, k)
             for cam, channel in self._ch_images.items():
-                image = m.CompressedImage(frame_id=cam, format=self._image_format, data=self._encode_image(episode.images[cam][k]))
+                image = m.CompressedImage(
+                    frame_id=cam, format=self._image_format, data=self._encode_image(episode.images[cam][k])
+                )
                 image.timestamp.FromNanoseconds(t)
                 w.add_message(channel, t, image.SerializeToString(), t, k)
             if k < T:
                 w.add_message(self._ch_action, t, m.Vector(episode=e, step=k, data=act[k]).SerializeToString(), t, k)
         t_end = t0 + T * dt
-        summary = {"length": T, "return": episode.total_return, "success_any": episode.success_any,
-                   "success_final": episode.success_final}
-        w.add_message(self._ch_episode, t_end, m.EpisodeEvent(episode=e, event="end", info_json=json.dumps(summary)).SerializeToString(), t_end, e)
-        w.add_metadata("dcwm.episode", {"index": str(e), "info": json.dumps(episode.info, sort_keys=True), **{k: str(v) for k, v in summary.items()}})
+        summary = {
+            "length": T,
+            "return": episode.total_return,
+            "success_any": episode.success_any,
+            "success_final": episode.success_final,
+        }
+        w.add_message(
+            self._ch_episode,
+            t_end,
+            m.EpisodeEvent(episode=e, event="end", info_json=json.dumps(summary)).SerializeToString(),
+            t_end,
+            e,
+        )
+        w.add_metadata(
+            "dcwm.episode",
+            {
+                "index": str(e),
+                "info": json.dumps(episode.info, sort_keys=True),
+                **{k: str(v) for k, v in summary.items()},
+            },
+        )
         self._writer.flush()  # close the chunk: this episode is now durable
         self._stream.flush()
         self._clock_ns = t_end + dt
@@ -184,7 +246,9 @@ class MCAPWriter:
 
     def add_topic(self, topic: str, schema_name: str, schema_data: bytes) -> int:
         """A channel for messages beyond the dataset's own (protobuf, `schema_data` a FileDescriptorSet)."""
-        return self._writer.register_channel(topic, "protobuf", self._writer.register_schema(schema_name, "protobuf", schema_data))
+        return self._writer.register_channel(
+            topic, "protobuf", self._writer.register_schema(schema_name, "protobuf", schema_data)
+        )
 
     def add_message(self, channel: int, log_time_ns: int, data: bytes, sequence: int = 0) -> None:
         self._writer.add_message(channel, log_time_ns, data, log_time_ns, sequence)
@@ -296,11 +360,19 @@ class MCAPReader:
                             event = m.EpisodeEvent.FromString(record.data)
                             if event.event == "start":
                                 n = len(self._episodes)
-                                current = _EpisodeBuffer(event.episode, schema.json_object(
-                                    event.info_json or "{}", f"{where}: episode {n}'s info"))
+                                current = _EpisodeBuffer(
+                                    event.episode,
+                                    schema.json_object(event.info_json or "{}", f"{where}: episode {n}'s info"),
+                                )
                             elif event.event == "end" and current is not None:
-                                self._episodes.append((current, schema.json_object(
-                                    event.info_json or "{}", f"{where}: episode {len(self._episodes)}'s summary")))
+                                self._episodes.append(
+                                    (
+                                        current,
+                                        schema.json_object(
+                                            event.info_json or "{}", f"{where}: episode {len(self._episodes)}'s summary"
+                                        ),
+                                    )
+                                )
                                 current = None
                         elif current is None:
                             continue
@@ -312,7 +384,7 @@ class MCAPReader:
                             r = m.Reward.FromString(record.data)
                             current.rewards.append((r.reward, r.terminated, r.truncated, r.success))
                         elif topic.startswith("/observation/images/"):
-                            cam = topic[len("/observation/images/"):]
+                            cam = topic[len("/observation/images/") :]
                             current.images.setdefault(cam, []).append(m.CompressedImage.FromString(record.data).data)
             except DcwmError:  # a record that reads but breaks the schema
                 raise
@@ -336,8 +408,10 @@ class MCAPReader:
     def frame_shapes(self, index: int) -> dict[str, tuple[int, ...]]:
         """camera → [n, H, W, 3] of episode `index`'s frames, from their PNG/JPEG headers: no pixel is decoded."""
         buf, _summary = self._episodes[index]
-        return {cam: schema.encoded_frames_shape(frames, f"{self.path}: episode {index}'s images/{cam}")
-                for cam, frames in buf.images.items()}
+        return {
+            cam: schema.encoded_frames_shape(frames, f"{self.path}: episode {index}'s images/{cam}")
+            for cam, frames in buf.images.items()
+        }
 
     def episode(self, index: int, images: bool = True) -> Episode:
         """Episode `index`; its frames are decoded only with `images`, and only once their headers show the size the
@@ -354,15 +428,21 @@ class MCAPReader:
         rewards = np.array([r[0] for r in buf.rewards], dtype=np.float32)
         flags = np.array([r[1:] for r in buf.rewards], dtype=bool).reshape(-1, 3)
         arrays = {  # a topic without messages is an empty array, which Episode.problems reports
-            "observations": np.array(buf.obs, dtype=np.float32).reshape(len(buf.obs), md.obs_dim if obs_dim is None else obs_dim),
-            "actions": np.array(buf.act, dtype=np.float32).reshape(len(buf.act), md.act_dim if act_dim is None else act_dim),
+            "observations": np.array(buf.obs, dtype=np.float32).reshape(
+                len(buf.obs), md.obs_dim if obs_dim is None else obs_dim
+            ),
+            "actions": np.array(buf.act, dtype=np.float32).reshape(
+                len(buf.act), md.act_dim if act_dim is None else act_dim
+            ),
             "rewards": rewards,
             "terminations": flags[:, 0],
             "truncations": flags[:, 1],
             "success": flags[:, 2],
         }
         try:
-            frames = {cam: np.stack([_decode_png(b) for b in data]) for cam, data in buf.images.items()} if images else {}
+            frames = (
+                {cam: np.stack([_decode_png(b) for b in data]) for cam, data in buf.images.items()} if images else {}
+            )
         except Exception as exc:
             raise DcwmError(f"{self.path}: episode {index} has an undecodable image ({short(exc)})") from None
         return episode_from_arrays(arrays, frames, buf.info)

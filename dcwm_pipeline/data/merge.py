@@ -25,8 +25,21 @@ from dcwm_pipeline.data.convert import (
 from dcwm_pipeline.data.files import check_output
 from dcwm_pipeline.errors import DcwmError
 
-MUST_AGREE = ("env_id", "suite", "task", "obs_dim", "act_dim", "action_repeat", "control_freq", "max_episode_steps",
-              "has_success", "cameras", "image_size", "env_config", "schema_version")
+MUST_AGREE = (
+    "env_id",
+    "suite",
+    "task",
+    "obs_dim",
+    "act_dim",
+    "action_repeat",
+    "control_freq",
+    "max_episode_steps",
+    "has_success",
+    "cameras",
+    "image_size",
+    "env_config",
+    "schema_version",
+)
 
 
 def merged_metadata(metadatas: list[DatasetMetadata], names: list[str]) -> DatasetMetadata:
@@ -35,16 +48,24 @@ def merged_metadata(metadatas: list[DatasetMetadata], names: list[str]) -> Datas
     for md, name in zip(metadatas[1:], names[1:]):
         for key in MUST_AGREE:
             if getattr(md, key) != getattr(first, key):
-                raise DcwmError(f"cannot merge {name} into {names[0]}: {key} differs "
-                                f"({getattr(md, key)!r} vs {getattr(first, key)!r})")
+                raise DcwmError(
+                    f"cannot merge {name} into {names[0]}: {key} differs "
+                    f"({getattr(md, key)!r} vs {getattr(first, key)!r})"
+                )
     policies = list({json.dumps(md.policy, sort_keys=True): md.policy for md in metadatas}.values())
     policy = policies[0] if len(policies) == 1 else {"policy": "mixed", "sources": policies}
     seeds = {md.seed for md in metadatas}
     return dataclasses.replace(first, policy=policy, seed=first.seed if len(seeds) == 1 else None)
 
 
-def merge_datasets(sources: list[str | Path], out: Path, fmt: str | None = None, overwrite: bool = False,
-                   on_episode: Callable[[int, Episode], None] | None = None, force: bool = False) -> ConvertResult:
+def merge_datasets(
+    sources: list[str | Path],
+    out: Path,
+    fmt: str | None = None,
+    overwrite: bool = False,
+    on_episode: Callable[[int, Episode], None] | None = None,
+    force: bool = False,
+) -> ConvertResult:
     """Write every episode of every source, in order, as one new dataset; an episode `validate` would report stops
     it (no output is left) unless `force`, as in a conversion.
 
@@ -59,8 +80,10 @@ def merge_datasets(sources: list[str | Path], out: Path, fmt: str | None = None,
             readers.append(open_dataset(src))
         names = [str(s) for s in sources]
         metadata = merged_metadata([r.metadata for r in readers], names)
-        config_text = yaml.safe_dump({"merged": [{"source": n, "episodes": len(r), "config": r.config_text}
-                                                 for n, r in zip(names, readers)]}, sort_keys=False)
+        config_text = yaml.safe_dump(
+            {"merged": [{"source": n, "episodes": len(r), "config": r.config_text} for n, r in zip(names, readers)]},
+            sort_keys=False,
+        )
 
         def episodes() -> Iterator[Episode]:
             for reader, name in zip(readers, names):

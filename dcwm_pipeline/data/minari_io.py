@@ -55,8 +55,10 @@ def check_dataset_id(name: str) -> str:
 
     match = DATASET_ID_RE.fullmatch(name)
     if not match or match.group("version") is None or match.group("namespace"):
-        raise DcwmError(f"a Minari dataset folder is named by its dataset id, <name>-v<version> with letters, digits, "
-                        f"- and _ in the name (e.g. reach-scripted-v0); got {name!r}")
+        raise DcwmError(
+            f"a Minari dataset folder is named by its dataset id, <name>-v<version> with letters, digits, "
+            f"- and _ in the name (e.g. reach-scripted-v0); got {name!r}"
+        )
     return name
 
 
@@ -94,11 +96,20 @@ class MinariWriter:
         observation_space, action_space = spaces(metadata)
         # The entry point and kwargs rebuild the env the data came from: `recover_environment()` works (d3rlpy's
         # get_minari too); the kwargs are the env id and the protocol (EnvConfig fields) of the episodes.
-        env_spec = EnvSpec(id=metadata.env_id, entry_point=GYMNASIUM_ENTRY_POINT, max_episode_steps=metadata.max_episode_steps,
-                           kwargs={"env_id": metadata.env_id, **metadata.env_config})
-        self._storage = MinariStorage.new(self._partial / "data", observation_space=observation_space,
-                                          action_space=action_space, env_spec=env_spec, data_format="hdf5",
-                                          jpeg_encoding=False)
+        env_spec = EnvSpec(
+            id=metadata.env_id,
+            entry_point=GYMNASIUM_ENTRY_POINT,
+            max_episode_steps=metadata.max_episode_steps,
+            kwargs={"env_id": metadata.env_id, **metadata.env_config},
+        )
+        self._storage = MinariStorage.new(
+            self._partial / "data",
+            observation_space=observation_space,
+            action_space=action_space,
+            env_spec=env_spec,
+            data_format="hdf5",
+            jpeg_encoding=False,
+        )
         self._closed = False
 
     def write(self, episode: Episode) -> None:
@@ -112,11 +123,20 @@ class MinariWriter:
             observations = {"state": episode.observations, "images": {cam: episode.images[cam] for cam in md.cameras}}
         seed = episode.info.get("seed")
         try:
-            self._storage.update_episodes([EpisodeBuffer(
-                id=len(self._infos), seed=seed if isinstance(seed, int) else None, observations=observations,
-                actions=episode.actions, rewards=episode.rewards, terminations=episode.terminations,
-                truncations=episode.truncations, infos={"success": np.concatenate([[False], episode.success])},
-            )])
+            self._storage.update_episodes(
+                [
+                    EpisodeBuffer(
+                        id=len(self._infos),
+                        seed=seed if isinstance(seed, int) else None,
+                        observations=observations,
+                        actions=episode.actions,
+                        rewards=episode.rewards,
+                        terminations=episode.terminations,
+                        truncations=episode.truncations,
+                        infos={"success": np.concatenate([[False], episode.success])},
+                    )
+                ]
+            )
         except BaseException:
             self.abort()  # a full disk: give the space back, so the other formats can close whole
             raise
@@ -129,11 +149,20 @@ class MinariWriter:
         from minari import __version__
 
         try:
-            self._storage.update_metadata({
-                "dataset_id": self.dataset_id, "minari_version": __version__, "algorithm_name": str(self.metadata.policy.get("policy", "")),
-                "requirements": [], "description": f"dcwm {self.metadata.env_id} dataset",
-                DCWM_KEY: {"metadata": json.loads(self.metadata.to_json()), "config": self._config_text, "episodes": self._infos},
-            })
+            self._storage.update_metadata(
+                {
+                    "dataset_id": self.dataset_id,
+                    "minari_version": __version__,
+                    "algorithm_name": str(self.metadata.policy.get("policy", "")),
+                    "requirements": [],
+                    "description": f"dcwm {self.metadata.env_id} dataset",
+                    DCWM_KEY: {
+                        "metadata": json.loads(self.metadata.to_json()),
+                        "config": self._config_text,
+                        "episodes": self._infos,
+                    },
+                }
+            )
             replace_path(self._partial, self.path, self._overwrite)
             self._closed = True
         except BaseException:
@@ -160,16 +189,30 @@ def _foreign_metadata(dataset, where: str) -> DatasetMetadata:
 
     obs, act = dataset.observation_space, dataset.action_space
     if not (isinstance(obs, S.Box) and len(obs.shape) == 1 and isinstance(act, S.Box) and len(act.shape) == 1):
-        raise DcwmError(f"{where}: dcwm reads Minari datasets with 1-D Box observations and actions, got {obs} and {act}")
+        raise DcwmError(
+            f"{where}: dcwm reads Minari datasets with 1-D Box observations and actions, got {obs} and {act}"
+        )
     spec = dataset.env_spec
     env_id = spec.id if spec is not None else dataset.id
     suite, _, task = env_id.rpartition("/")
-    max_steps = spec.max_episode_steps if spec is not None and spec.max_episode_steps else \
-        max((len(e.rewards) for e in dataset.iterate_episodes()), default=1)
+    max_steps = (
+        spec.max_episode_steps
+        if spec is not None and spec.max_episode_steps
+        else max((len(e.rewards) for e in dataset.iterate_episodes()), default=1)
+    )
     algorithm = dataset.storage.metadata.get("algorithm_name")
-    return DatasetMetadata(env_id=env_id, suite=suite or "minari", task=task, obs_dim=int(obs.shape[0]), act_dim=int(act.shape[0]),
-                           action_repeat=1, control_freq=1.0, max_episode_steps=int(max_steps), has_success=False,
-                           policy={"policy": str(algorithm or "unknown")})
+    return DatasetMetadata(
+        env_id=env_id,
+        suite=suite or "minari",
+        task=task,
+        obs_dim=int(obs.shape[0]),
+        act_dim=int(act.shape[0]),
+        action_repeat=1,
+        control_freq=1.0,
+        max_episode_steps=int(max_steps),
+        has_success=False,
+        policy={"policy": str(algorithm or "unknown")},
+    )
 
 
 class MinariReader:
@@ -196,7 +239,9 @@ class MinariReader:
             self._infos = [{} for _ in range(self.dataset.total_episodes)]
         self.complete = True  # a folder gets its final name only when its writer closed
         if len(self._infos) != self.dataset.total_episodes:
-            raise DcwmError(f"{where}: dcwm's record lists {len(self._infos)} episodes, Minari has {self.dataset.total_episodes}")
+            raise DcwmError(
+                f"{where}: dcwm's record lists {len(self._infos)} episodes, Minari has {self.dataset.total_episodes}"
+            )
 
     def __len__(self) -> int:
         return int(self.dataset.total_episodes)
@@ -218,15 +263,23 @@ class MinariReader:
                     obj = _member(f, f"{name}/observations/images/{cam}")
                     if not isinstance(obj, h5py.Dataset):
                         raise DcwmError(f"{where}: observations/images/{cam} must be a dataset, not a group")
-                    schema.check_array(f"images/{cam}", obj.shape or (), obj.dtype, schema.IMAGES, where,
-                                       stored_bytes=obj.id.get_storage_size())
+                    schema.check_array(
+                        f"images/{cam}",
+                        obj.shape or (),
+                        obj.dtype,
+                        schema.IMAGES,
+                        where,
+                        stored_bytes=obj.id.get_storage_size(),
+                    )
                     out[cam] = tuple(obj.shape)
                 return out
         except DcwmError:
             raise
         except Exception as exc:  # a missing group, a link, a damaged file: the data's problem, in one line
-            raise DcwmError(f"{self.path}: episode {index} cannot be read, a corrupt or truncated Minari file "
-                            f"({type(exc).__name__}: {short(exc)})") from None
+            raise DcwmError(
+                f"{self.path}: episode {index} cannot be read, a corrupt or truncated Minari file "
+                f"({type(exc).__name__}: {short(exc)})"
+            ) from None
 
     def episode(self, index: int, images: bool = True) -> Episode:
         """Episode `index`; Minari reads its frames in any case (raw arrays, not encoded ones), so their declared
@@ -237,8 +290,10 @@ class MinariReader:
         try:  # Minari opens main_data.hdf5 only now: a damaged one is the data's problem, as for dcwm's HDF5
             data = self.dataset[index]
         except (OSError, RuntimeError, ValueError, KeyError) as exc:
-            raise DcwmError(f"{self.path}: episode {index} cannot be read, a corrupt or truncated Minari file "
-                            f"({type(exc).__name__}: {short(exc)})") from None
+            raise DcwmError(
+                f"{self.path}: episode {index} cannot be read, a corrupt or truncated Minari file "
+                f"({type(exc).__name__}: {short(exc)})"
+            ) from None
         obs = data.observations
         frames = {}
         if isinstance(obs, dict):
@@ -248,8 +303,14 @@ class MinariReader:
         infos = data.infos or {}
         T = len(data.rewards)
         success = np.asarray(infos["success"], bool)[1:] if "success" in infos else np.zeros(T, bool)
-        arrays = {"observations": obs, "actions": data.actions, "rewards": data.rewards, "terminations": data.terminations,
-                  "truncations": data.truncations, "success": success}
+        arrays = {
+            "observations": obs,
+            "actions": data.actions,
+            "rewards": data.rewards,
+            "terminations": data.terminations,
+            "truncations": data.truncations,
+            "success": success,
+        }
         return episode_from_arrays(arrays, frames, self._infos[index])
 
     def __iter__(self) -> Iterator[Episode]:

@@ -79,16 +79,23 @@ class _Pooled:
 
         starts = [s + (obs_off[i], step_off[i]) for i, b in enumerate(buffers) for s in b._starts]
         per_buffer = [sum(len(s) for s in b._starts) for b in buffers]
-        tasks = None if any(b.task is None for b in buffers) else np.repeat([b.task for b in buffers], per_buffer).astype(np.int64)
-        return cls(cat([o for b in buffers for o in b._obs], np.zeros((0, buffers[0].obs_dim), np.float32)),
-                   cat([a for b in buffers for a in b._act], np.zeros((0, buffers[0].act_dim), np.float32)),
-                   cat([r for b in buffers for r in b._rew], np.zeros(0, np.float32)),
-                   cat([r for b in buffers for r in b._ret], np.zeros(0, np.float32)),
-                   cat([d for b in buffers for d in b._disc], np.zeros(0, np.float32)),
-                   cat([n + obs_off[i] for i, b in enumerate(buffers) for n in b._next], np.zeros(0, np.int64)),
-                   cat(starts, np.zeros((0, 2), np.int64)),
-                   cat([r for b in buffers for r in b._slice_return], np.zeros(0, np.float32)),
-                   np.repeat(np.array([b.best_return for b in buffers], np.float32), per_buffer), tasks)
+        tasks = (
+            None
+            if any(b.task is None for b in buffers)
+            else np.repeat([b.task for b in buffers], per_buffer).astype(np.int64)
+        )
+        return cls(
+            cat([o for b in buffers for o in b._obs], np.zeros((0, buffers[0].obs_dim), np.float32)),
+            cat([a for b in buffers for a in b._act], np.zeros((0, buffers[0].act_dim), np.float32)),
+            cat([r for b in buffers for r in b._rew], np.zeros(0, np.float32)),
+            cat([r for b in buffers for r in b._ret], np.zeros(0, np.float32)),
+            cat([d for b in buffers for d in b._disc], np.zeros(0, np.float32)),
+            cat([n + obs_off[i] for i, b in enumerate(buffers) for n in b._next], np.zeros(0, np.int64)),
+            cat(starts, np.zeros((0, 2), np.int64)),
+            cat([r for b in buffers for r in b._slice_return], np.zeros(0, np.float32)),
+            np.repeat(np.array([b.best_return for b in buffers], np.float32), per_buffer),
+            tasks,
+        )
 
     def gather(self, rows: np.ndarray, horizon: int) -> Batch:
         """The batch of slices `rows` (indices into `starts`)."""
@@ -97,12 +104,23 @@ class _Pooled:
         obs = self.obs[o[:, None] + np.arange(horizon + 1)]
         actions = self.act[s[:, None] + np.arange(horizon)]
         rewards = self.rew[s[:, None] + np.arange(horizon)]
-        return Batch(obs, actions, rewards, self.ret[s], self.disc[s], self.obs[self.next_row[s]], self.slice_return[rows],
-                     self.slice_best[rows], None if self.slice_task is None else self.slice_task[rows])
+        return Batch(
+            obs,
+            actions,
+            rewards,
+            self.ret[s],
+            self.disc[s],
+            self.obs[self.next_row[s]],
+            self.slice_return[rows],
+            self.slice_best[rows],
+            None if self.slice_task is None else self.slice_task[rows],
+        )
 
 
 class ReplayBuffer:
-    def __init__(self, obs_dim: int, act_dim: int, horizon: int, n_step: int, gamma: float, task: int | None = None) -> None:
+    def __init__(
+        self, obs_dim: int, act_dim: int, horizon: int, n_step: int, gamma: float, task: int | None = None
+    ) -> None:
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.task = task  # the task index its batches name (Batch.task); None: no task
         self.horizon, self.n_step, self.gamma = horizon, n_step, gamma
@@ -147,7 +165,7 @@ class ReplayBuffer:
         if term.any():
             terminated_within = t + m >= T  # the only terminal step is the last one
             terminated_within &= term[-1]
-        disc = np.where(terminated_within, 0.0, self.gamma ** m)
+        disc = np.where(terminated_within, 0.0, self.gamma**m)
         self._obs.append(episode.observations.astype(np.float32))
         self._act.append(episode.actions.astype(np.float32))
         self._rew.append(rewards)
@@ -186,15 +204,26 @@ class ReplayBuffer:
         """Everything needed to rebuild this buffer exactly (saved inside online checkpoints)."""
         self._consolidate()
         lengths = np.array([len(a) for a in self._act], dtype=np.int64)
-        return {"obs": self.arrays.obs, "act": self.arrays.act, "rew": self.arrays.rew,
-                "term": np.concatenate(self._term) if self._term else np.zeros(0, bool), "lengths": lengths}
+        return {
+            "obs": self.arrays.obs,
+            "act": self.arrays.act,
+            "rew": self.arrays.rew,
+            "term": np.concatenate(self._term) if self._term else np.zeros(0, bool),
+            "lengths": lengths,
+        }
 
     def load_state_arrays(self, arrays: dict[str, np.ndarray]) -> None:
         o = s = 0
         for T in arrays["lengths"].tolist():
-            term = arrays["term"][s: s + T]
-            ep = Episode(arrays["obs"][o: o + T + 1], arrays["act"][s: s + T], arrays["rew"][s: s + T],
-                         term, ~term & (np.arange(T) == T - 1), np.zeros(T, bool))
+            term = arrays["term"][s : s + T]
+            ep = Episode(
+                arrays["obs"][o : o + T + 1],
+                arrays["act"][s : s + T],
+                arrays["rew"][s : s + T],
+                term,
+                ~term & (np.arange(T) == T - 1),
+                np.zeros(T, bool),
+            )
             self.add(ep)
             o += T + 1
             s += T
@@ -230,7 +259,9 @@ class TaskMixture:
         """How many rows of a batch each buffer gives."""
         self._pool()
         slices = self._slices.astype(np.float64)
-        weights = (slices > 0) / max((slices > 0).sum(), 1) if self.sampling == "balanced" else slices / max(slices.sum(), 1)
+        weights = (
+            (slices > 0) / max((slices > 0).sum(), 1) if self.sampling == "balanced" else slices / max(slices.sum(), 1)
+        )
         exact = batch_size * weights
         counts = np.floor(exact).astype(np.int64)
         left = int(batch_size - counts.sum())

@@ -23,8 +23,16 @@ from typing import Any
 from dcwm_pipeline.errors import DcwmError
 
 # Bounds far above any real dataset, far below what would exhaust memory: a declared size past them is hostile.
-LIMITS = {"obs_dim": 100_000, "act_dim": 10_000, "action_repeat": 1_000, "max_episode_steps": 10_000_000,
-          "image_side": 4_096, "cameras": 64, "episodes": 10_000_000, "control_freq": 100_000.0}
+LIMITS = {
+    "obs_dim": 100_000,
+    "act_dim": 10_000,
+    "action_repeat": 1_000,
+    "max_episode_steps": 10_000_000,
+    "image_side": 4_096,
+    "cameras": 64,
+    "episodes": 10_000_000,
+    "control_freq": 100_000.0,
+}
 NAME = re.compile(r"^[A-Za-z0-9_.+-]{1,128}$")  # a camera name: a plain name (it becomes a path part and a topic)
 
 
@@ -36,6 +44,7 @@ def describe(value: Any) -> str:
 
 # ------------------------------------------------------------------------------------------------ scalars
 
+
 def integer(value: Any, what: str, lo: int | None = None, hi: int | None = None) -> int:
     """An int (not a bool, not a float, not a string) in [lo, hi]."""
     if isinstance(value, bool) or not isinstance(value, int):
@@ -44,7 +53,9 @@ def integer(value: Any, what: str, lo: int | None = None, hi: int | None = None)
         else:
             raise DcwmError(f"{what} must be an integer, got {describe(value)}")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise DcwmError(f"{what} must be in [{lo if lo is not None else '-∞'}, {hi if hi is not None else '∞'}], got {value}")
+        raise DcwmError(
+            f"{what} must be in [{lo if lo is not None else '-∞'}, {hi if hi is not None else '∞'}], got {value}"
+        )
     return value
 
 
@@ -59,13 +70,20 @@ def number(value: Any, what: str, lo: float | None = None, hi: float | None = No
         raise DcwmError(f"{what} must be a finite number, got {value}")
     if (lo is not None and (value < lo or (lo_open and value == lo))) or (hi is not None and value > hi):
         left = "(" if lo_open else "["
-        raise DcwmError(f"{what} must be in {left}{lo if lo is not None else '-∞'}, {hi if hi is not None else '∞'}], got {value:g}")
+        raise DcwmError(
+            f"{what} must be in {left}{lo if lo is not None else '-∞'}, {hi if hi is not None else '∞'}], got {value:g}"
+        )
     return float(value)
 
 
 def text(value: Any, what: str) -> str:
     """A string; bytes must be UTF-8 (HDF5 attributes come back as bytes, numpy strings or opaque blobs)."""
-    if hasattr(value, "tobytes") and getattr(value, "dtype", None) is not None and value.dtype.kind in "SVO" and value.shape == ():
+    if (
+        hasattr(value, "tobytes")
+        and getattr(value, "dtype", None) is not None
+        and value.dtype.kind in "SVO"
+        and value.shape == ()
+    ):
         value = value.item() if value.dtype.kind != "V" else value.tobytes()
     if isinstance(value, bytes):
         try:
@@ -108,6 +126,7 @@ def json_object(raw: Any, what: str) -> dict:
 
 # ------------------------------------------------------------------------------------------------ metadata
 
+
 def metadata_fields(data: Any, where: str) -> dict[str, Any]:
     """The DatasetMetadata fields of a JSON record, each of the type and in the range the writer gives it."""
     data = mapping(data, f"{where}: dataset metadata")
@@ -129,14 +148,20 @@ def metadata_fields(data: Any, where: str) -> dict[str, Any]:
     if "action_repeat" in data:
         out["action_repeat"] = integer(data["action_repeat"], what("action_repeat"), 1, LIMITS["action_repeat"])
     if "max_episode_steps" in data:
-        out["max_episode_steps"] = integer(data["max_episode_steps"], what("max_episode_steps"), 1, LIMITS["max_episode_steps"])
+        out["max_episode_steps"] = integer(
+            data["max_episode_steps"], what("max_episode_steps"), 1, LIMITS["max_episode_steps"]
+        )
     if "control_freq" in data:
-        out["control_freq"] = number(data["control_freq"], what("control_freq"), 0, LIMITS["control_freq"], lo_open=True)
+        out["control_freq"] = number(
+            data["control_freq"], what("control_freq"), 0, LIMITS["control_freq"], lo_open=True
+        )
     if "has_success" in data:
         out["has_success"] = boolean(data["has_success"], what("has_success"))
     cameras = data.get("cameras") or []
     if not isinstance(cameras, list | tuple) or len(cameras) > LIMITS["cameras"]:
-        raise DcwmError(f"{what('cameras')} must be a list of at most {LIMITS['cameras']} names, got {describe(cameras)}")
+        raise DcwmError(
+            f"{what('cameras')} must be a list of at most {LIMITS['cameras']} names, got {describe(cameras)}"
+        )
     for cam in cameras:
         if not isinstance(cam, str) or not NAME.match(cam):
             raise DcwmError(f"{what('cameras')} must hold plain names (letters, digits, _ . + -), got {describe(cam)}")
@@ -162,6 +187,7 @@ def metadata_fields(data: Any, where: str) -> dict[str, Any]:
 
 # ------------------------------------------------------------------------------------------------ arrays
 
+
 @dataclass(frozen=True)
 class ArraySpec:
     """What the writer writes for one per-episode array: its rank and the dtype kinds a reader accepts."""
@@ -171,8 +197,12 @@ class ArraySpec:
 
 
 EPISODE_ARRAYS = {
-    "observations": ArraySpec(2, "fiub"), "actions": ArraySpec(2, "fiub"), "rewards": ArraySpec(1, "fiub"),
-    "terminations": ArraySpec(1, "biu"), "truncations": ArraySpec(1, "biu"), "success": ArraySpec(1, "biu"),
+    "observations": ArraySpec(2, "fiub"),
+    "actions": ArraySpec(2, "fiub"),
+    "rewards": ArraySpec(1, "fiub"),
+    "terminations": ArraySpec(1, "biu"),
+    "truncations": ArraySpec(1, "biu"),
+    "success": ArraySpec(1, "biu"),
 }
 IMAGES = ArraySpec(4, "u")
 
@@ -188,16 +218,25 @@ def memory_budget() -> int:
     return 8 << 30
 
 
-def check_array(name: str, shape: tuple[int, ...], dtype: Any, spec: ArraySpec, where: str,
-                stored_bytes: int | None = None, max_ratio: int = 1100) -> None:
+def check_array(
+    name: str,
+    shape: tuple[int, ...],
+    dtype: Any,
+    spec: ArraySpec,
+    where: str,
+    stored_bytes: int | None = None,
+    max_ratio: int = 1100,
+) -> None:
     """Refuse an array a reader should not load: wrong rank or dtype, or a declared size that the file does
     not hold (`stored_bytes` × `max_ratio`, gzip's best ratio is ≈ 1030:1) or that memory cannot."""
     import numpy as np
 
     dtype = np.dtype(dtype)
     if dtype.kind not in spec.kinds or dtype.fields is not None:
-        raise DcwmError(f"{where}: {name} must be numeric ({'uint8' if spec is IMAGES else 'float, int or bool'}), "
-                        f"got dtype {dtype}")
+        raise DcwmError(
+            f"{where}: {name} must be numeric ({'uint8' if spec is IMAGES else 'float, int or bool'}), "
+            f"got dtype {dtype}"
+        )
     if len(shape) != spec.ndim:
         expect = {1: "[T]", 2: "[rows, size]", 4: "[T+1, H, W, 3]"}[spec.ndim]
         raise DcwmError(f"{where}: {name} must be {spec.ndim}-D {expect}, got shape {tuple(shape)}")
@@ -205,20 +244,26 @@ def check_array(name: str, shape: tuple[int, ...], dtype: Any, spec: ArraySpec, 
         raise DcwmError(f"{where}: {name} must be RGB frames [T+1, H, W, 3], got shape {tuple(shape)}")
     nbytes = math.prod(shape) * dtype.itemsize
     if stored_bytes is not None and nbytes > max_ratio * stored_bytes + (1 << 20):
-        raise DcwmError(f"{where}: {name} declares shape {tuple(shape)} ({nbytes / 2**30:.1f} GiB) but the file holds "
-                        f"only {stored_bytes} bytes of it")
+        raise DcwmError(
+            f"{where}: {name} declares shape {tuple(shape)} ({nbytes / 2**30:.1f} GiB) but the file holds "
+            f"only {stored_bytes} bytes of it"
+        )
     budget = memory_budget()
     if nbytes > budget:
-        raise DcwmError(f"{where}: {name} declares shape {tuple(shape)} ({nbytes / 2**30:.1f} GiB), more than the "
-                        f"{budget / 2**30:.1f} GiB of memory available")
+        raise DcwmError(
+            f"{where}: {name} declares shape {tuple(shape)} ({nbytes / 2**30:.1f} GiB), more than the "
+            f"{budget / 2**30:.1f} GiB of memory available"
+        )
 
 
 def equal_lengths(vectors: list, name: str, where: str) -> int | None:
     """The common length of a stream of vectors (MCAP messages), None when there are none."""
     sizes = {len(v) for v in vectors}
     if len(sizes) > 1:
-        raise DcwmError(f"{where}: {name} vectors have different sizes ({', '.join(map(str, sorted(sizes)[:4]))}): "
-                        "they are not one array")
+        raise DcwmError(
+            f"{where}: {name} vectors have different sizes ({', '.join(map(str, sorted(sizes)[:4]))}): "
+            "they are not one array"
+        )
     return sizes.pop() if sizes else None
 
 
@@ -248,11 +293,11 @@ def encoded_image_size(data: bytes, what: str) -> tuple[int, int]:
             if marker in (0x01, *range(0xD0, 0xD8)):  # markers without a length
                 at += 2
                 continue
-            length = int.from_bytes(data[at + 2:at + 4], "big")
+            length = int.from_bytes(data[at + 2 : at + 4], "big")
             if marker in _JPEG_SOF:
                 if length < 7 or at + 9 > len(data):
                     break
-                return int.from_bytes(data[at + 5:at + 7], "big"), int.from_bytes(data[at + 7:at + 9], "big")
+                return int.from_bytes(data[at + 5 : at + 7], "big"), int.from_bytes(data[at + 7 : at + 9], "big")
             if marker == 0xDA or length < 2:  # scan data before any frame header
                 break
             at += 2 + length
@@ -272,6 +317,7 @@ def encoded_frames_shape(frames: list[bytes], what: str) -> tuple[int, int, int,
 
 # ------------------------------------------------------------------------------------------------ files
 
+
 def regular_file(path: Path, what: str = "") -> Path:
     """`path` is a regular file (a FIFO, device or socket would block or never end when read)."""
     try:
@@ -281,8 +327,17 @@ def regular_file(path: Path, what: str = "") -> Path:
     except OSError as exc:
         raise DcwmError(f"cannot read {path}: {exc.strerror}") from None
     if not stat.S_ISREG(mode):
-        kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
-                else "a socket" if stat.S_ISSOCK(mode) else "a folder" if stat.S_ISDIR(mode) else "not a regular file")
+        kind = (
+            "a FIFO (named pipe)"
+            if stat.S_ISFIFO(mode)
+            else "a device"
+            if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+            else "a socket"
+            if stat.S_ISSOCK(mode)
+            else "a folder"
+            if stat.S_ISDIR(mode)
+            else "not a regular file"
+        )
         raise DcwmError(f"{path} is {kind}, not a regular file{' (' + what + ')' if what else ''}")
     return Path(path)
 
@@ -331,8 +386,10 @@ def lerobot_info(info: Any, where: str, metadata: Any, features: dict[str, dict]
         if not isinstance(got, dict):
             raise DcwmError(f"{where}: meta/info.json declares no feature {name!r}, which the dataset metadata needs")
         if got.get("dtype") != spec["dtype"] or list(got.get("shape") or []) != list(spec["shape"]):
-            raise DcwmError(f"{where}: feature {name!r} is {got.get('dtype')} {got.get('shape')}, expected "
-                            f"{spec['dtype']} {list(spec['shape'])}")
+            raise DcwmError(
+                f"{where}: feature {name!r} is {got.get('dtype')} {got.get('shape')}, expected "
+                f"{spec['dtype']} {list(spec['shape'])}"
+            )
     for key in ("total_episodes", "total_frames"):
         if key in info:
             integer(info[key], f"{where}: meta/info.json {key}", 0, LIMITS["episodes"] * 1000)
@@ -341,6 +398,7 @@ def lerobot_info(info: Any, where: str, metadata: Any, features: dict[str, dict]
 
 
 # ------------------------------------------------------------------------------------------------ checkpoints
+
 
 def replay_arrays(arrays: dict[str, Any], obs_dim: int, act_dim: int, where: str) -> None:
     """replay.safetensors: the online buffer, episodes of `lengths` transitions laid end to end."""

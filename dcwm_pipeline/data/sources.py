@@ -44,7 +44,9 @@ class LoadedDatasets:
         return [ep for ep, t in zip(self.episodes, self.episode_tasks) if t == task]
 
 
-def load_datasets(paths: list[str | Path], expect_env: str | None = None, expect_dims: tuple[int, int] | None = None) -> LoadedDatasets:
+def load_datasets(
+    paths: list[str | Path], expect_env: str | None = None, expect_dims: tuple[int, int] | None = None
+) -> LoadedDatasets:
     if not paths:
         raise DcwmError("give at least one --dataset")
     first: DatasetMetadata | None = None
@@ -58,15 +60,19 @@ def load_datasets(paths: list[str | Path], expect_env: str | None = None, expect
             if first is None:
                 first = md
             elif (md.obs_dim, md.act_dim) != (first.obs_dim, first.act_dim):
-                raise DcwmError(f"cannot train on {raw} ({md.env_id}: obs {md.obs_dim}, action {md.act_dim}) beside "
-                                f"{paths[0]} ({first.env_id}: obs {first.obs_dim}, action {first.act_dim}): datasets of "
-                                "different observation or action sizes cannot be mixed (no padding)")
+                raise DcwmError(
+                    f"cannot train on {raw} ({md.env_id}: obs {md.obs_dim}, action {md.act_dim}) beside "
+                    f"{paths[0]} ({first.env_id}: obs {first.obs_dim}, action {first.act_dim}): datasets of "
+                    "different observation or action sizes cannot be mixed (no padding)"
+                )
             elif md.action_repeat != first.action_repeat:
                 raise DcwmError(f"{raw} uses action repeat {md.action_repeat}, {paths[0]} uses {first.action_repeat}")
             if expect_env is not None and md.env_id != expect_env:
                 raise DcwmError(f"{raw} is from {md.env_id}, expected {expect_env}")
             if expect_dims is not None and (md.obs_dim, md.act_dim) != expect_dims:
-                raise DcwmError(f"{raw}: sizes ({md.obs_dim}, {md.act_dim}) do not fit the task/checkpoint {expect_dims}")
+                raise DcwmError(
+                    f"{raw}: sizes ({md.obs_dim}, {md.act_dim}) do not fit the task/checkpoint {expect_dims}"
+                )
             if len(reader) == 0:
                 raise DcwmError(f"{raw} holds no episodes")
             steps = 0
@@ -80,7 +86,14 @@ def load_datasets(paths: list[str | Path], expect_env: str | None = None, expect
                 episodes.append(ep)
                 episode_tasks.append(md.env_id)
                 steps += ep.length
-            records.append({"path": str(path.resolve()), "env_id": md.env_id, "episodes": len(reader), "steps": steps,
-                            "sha256": content_hash(path)})
+            records.append(
+                {
+                    "path": str(path.resolve()),
+                    "env_id": md.env_id,
+                    "episodes": len(reader),
+                    "steps": steps,
+                    "sha256": content_hash(path),
+                }
+            )
     assert first is not None
     return LoadedDatasets(first, episodes, records, episode_tasks)

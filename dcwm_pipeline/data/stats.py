@@ -42,7 +42,13 @@ class _Moments:
             return {"count": 0, "mean": [], "std": [], "min": [], "max": []}
         mean = self.sum / self.n
         std = np.sqrt(np.maximum(self.sumsq / self.n - mean**2, 0.0))
-        return {"count": self.n, "mean": mean.tolist(), "std": std.tolist(), "min": self.min.tolist(), "max": self.max.tolist()}
+        return {
+            "count": self.n,
+            "mean": mean.tolist(),
+            "std": std.tolist(),
+            "min": self.min.tolist(),
+            "max": self.max.tolist(),
+        }
 
 
 @dataclass

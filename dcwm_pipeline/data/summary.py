@@ -26,7 +26,8 @@ def interrupted_note(reader: DatasetReader) -> str | None:
     if reader.complete:
         return None
     reason = getattr(reader, "truncated_reason", None)
-    return f"the writer did not finish (killed or crashed{': ' + reason if reason else ''}); every finished episode is readable"
+    why = f": {reason}" if reason else ""
+    return f"the writer did not finish (killed or crashed{why}); every finished episode is readable"
 
 
 @dataclass
@@ -83,13 +84,24 @@ def summarize(reader: DatasetReader) -> DatasetSummary:
     n = len(lengths)
     finite = [r for r in returns if np.isfinite(r)]
     return DatasetSummary(
-        path=reader.path, format=dataset_format(reader), size_bytes=dataset_size(reader.path),
-        complete=reader.complete, episodes=n, steps=int(sum(lengths)),
-        success_any=float(np.mean(s_any)) if n else 0.0, success_final=float(np.mean(s_final)) if n else 0.0,
-        return_mean=float(np.mean(finite)) if finite else 0.0, return_std=float(np.std(finite)) if finite else 0.0,
-        length_min=min(lengths, default=0), length_max=max(lengths, default=0),
-        observation_shape=[md.obs_dim], action_shape=[md.act_dim], image_shapes=image_shapes,
-        metadata=json.loads(md.to_json()), note=interrupted_note(reader), problems=report.problems,
+        path=reader.path,
+        format=dataset_format(reader),
+        size_bytes=dataset_size(reader.path),
+        complete=reader.complete,
+        episodes=n,
+        steps=int(sum(lengths)),
+        success_any=float(np.mean(s_any)) if n else 0.0,
+        success_final=float(np.mean(s_final)) if n else 0.0,
+        return_mean=float(np.mean(finite)) if finite else 0.0,
+        return_std=float(np.std(finite)) if finite else 0.0,
+        length_min=min(lengths, default=0),
+        length_max=max(lengths, default=0),
+        observation_shape=[md.obs_dim],
+        action_shape=[md.act_dim],
+        image_shapes=image_shapes,
+        metadata=json.loads(md.to_json()),
+        note=interrupted_note(reader),
+        problems=report.problems,
         nonfinite_returns=n - len(finite),
     )
 
@@ -106,8 +118,11 @@ class ValidationReport:
         return not self.problems
 
 
-def validate(reader: DatasetReader, decode_images: bool = True,
-             visit: Callable[[Episode, dict[str, tuple[int, ...]]], None] | None = None) -> ValidationReport:
+def validate(
+    reader: DatasetReader,
+    decode_images: bool = True,
+    visit: Callable[[Episode, dict[str, tuple[int, ...]]], None] | None = None,
+) -> ValidationReport:
     """Check every field of every episode against the dataset metadata, plus episode boundaries.
 
     Frame sizes are checked from headers (or declared shapes) before any frame is decoded, and frames of the wrong
@@ -126,8 +141,10 @@ def validate(reader: DatasetReader, decode_images: bool = True,
         report.warnings.append(f"{name} was being written when the writer stopped; it is skipped")
     undigested = getattr(reader, "undigested", [])
     if undigested:
-        report.warnings.append(f"{len(undigested)} episodes carry no sha256 digests (written by an older dcwm), "
-                               "so damage inside their arrays cannot be detected")
+        report.warnings.append(
+            f"{len(undigested)} episodes carry no sha256 digests (written by an older dcwm), "
+            "so damage inside their arrays cannot be detected"
+        )
     damaged = getattr(reader, "damaged", [])
     report.problems += [f"damaged: {problem}" for problem in damaged]
     if len(reader) == 0 and not damaged:

@@ -20,8 +20,15 @@ def write_mp4(path: Path, frames: np.ndarray, fps: float) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".partial.mp4")  # the final name appears only once the video is whole
     try:
-        writer = imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, pixelformat="yuv420p", macro_block_size=16,
-                                    ffmpeg_log_level="quiet")  # its errors become one line here, not ffmpeg's log
+        writer = imageio.get_writer(
+            tmp,
+            fps=fps,
+            codec="libx264",
+            quality=7,
+            pixelformat="yuv420p",
+            macro_block_size=16,
+            ffmpeg_log_level="quiet",
+        )  # its errors become one line here, not ffmpeg's log
         try:
             for frame in frames:
                 writer.append_data(frame)

@@ -30,18 +30,27 @@ def parse_env_id(env_id: str) -> tuple[str, str]:
     """Split and check 'mw/reach-v3' → ('mw', 'reach-v3'); 'mw/reach' is accepted as 'reach-v3'."""
     prefix, sep, task = env_id.partition("/")
     if not sep or prefix not in SUITES or not task:
-        raise DcwmError(f"unknown environment {env_id!r}: use mw/<task> (e.g. mw/reach-v3) or dmc/<domain>-<task> (e.g. dmc/walker-walk)")
+        raise DcwmError(
+            f"unknown environment {env_id!r}: use mw/<task> (e.g. mw/reach-v3) or dmc/<domain>-<task> (e.g. "
+            "dmc/walker-walk)"
+        )
     tasks = list_tasks(prefix)
     if prefix == "mw" and task not in tasks and f"{task}-v3" in tasks:
         task = f"{task}-v3"
     if task not in tasks:
         close = difflib.get_close_matches(task, tasks, n=3)
-        hint = f"; did you mean {', '.join(f'{prefix}/{c}' for c in close)}?" if close else f"; {len(tasks)} tasks, see `dcwm doctor --tasks`"
+        hint = (
+            f"; did you mean {', '.join(f'{prefix}/{c}' for c in close)}?"
+            if close
+            else f"; {len(tasks)} tasks, see `dcwm doctor --tasks`"
+        )
         raise DcwmError(f"unknown task {env_id!r}{hint}")
     return prefix, task
 
 
-def load_env_config(prefix: str, overrides: dict[str, Any] | None = None, trained: dict[str, Any] | None = None) -> EnvConfig:
+def load_env_config(
+    prefix: str, overrides: dict[str, Any] | None = None, trained: dict[str, Any] | None = None
+) -> EnvConfig:
     """The protocol, lowest first: the suite's default (configs/env/<suite>.yaml) < the one a checkpoint was
     fine-tuned in (`trained`) < `overrides` (--env)."""
     values = read_yaml(CONFIGS_DIR / "env" / f"{SUITES[prefix]}.yaml")

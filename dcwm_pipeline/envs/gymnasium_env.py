@@ -29,15 +29,22 @@ class GymnasiumEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"]}
 
-    def __init__(self, env: Env, seed_of: Callable[[int], int] | None = None,
-                 on_step: Callable[[float, bool, bool], None] | None = None, render_mode: str | None = None) -> None:
+    def __init__(
+        self,
+        env: Env,
+        seed_of: Callable[[int], int] | None = None,
+        on_step: Callable[[float, bool, bool], None] | None = None,
+        render_mode: str | None = None,
+    ) -> None:
         spec = env.spec
         self.env, self.seed_of, self.on_step, self.episodes = env, seed_of, on_step, 0
         self.render_mode = render_mode
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (spec.obs_dim,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.act_dim,), np.float32)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         if seed is None:
             seed = self.seed_of(self.episodes) if self.seed_of is not None else int(self.np_random.integers(2**31 - 1))
@@ -49,8 +56,13 @@ class GymnasiumEnv(gym.Env):
         s = self.env.step(np.asarray(action, np.float32))
         if self.on_step is not None:
             self.on_step(float(s.reward), bool(s.success), bool(s.terminated or s.truncated))
-        return (np.asarray(s.observation, np.float32), float(s.reward), bool(s.terminated), bool(s.truncated),
-                {"success": bool(s.success)})
+        return (
+            np.asarray(s.observation, np.float32),
+            float(s.reward),
+            bool(s.terminated),
+            bool(s.truncated),
+            {"success": bool(s.success)},
+        )
 
     def render(self) -> np.ndarray:
         return self.env.render(self.env.spec.cameras[0] if self.env.spec.cameras else "corner2")

@@ -43,7 +43,9 @@ def check_gl_libraries(backend: str) -> None:
     """Raise a one-line DcwmError naming the Debian package when the chosen backend's library is absent."""
     needed = {"egl": ("EGL", "libegl1"), "osmesa": ("OSMesa", "libosmesa6")}.get(backend)
     if needed and not _library_present(needed[0]):
-        raise DcwmError(f"MUJOCO_GL={backend} but lib{needed[0]} is missing: apt-get install {needed[1]} ({_MISSING_GL_HINT})")
+        raise DcwmError(
+            f"MUJOCO_GL={backend} but lib{needed[0]} is missing: apt-get install {needed[1]} ({_MISSING_GL_HINT})"
+        )
 
 
 def _close_if_alive(ref: weakref.ref) -> None:
@@ -79,7 +81,9 @@ class OffscreenRenderer:
             try:
                 renderer = mujoco.Renderer(self._model, height, width)
             except Exception as exc:  # mujoco raises several types when no GL context can be made
-                raise DcwmError(f"cannot create a MuJoCo GL context with MUJOCO_GL={backend}: {exc} ({_MISSING_GL_HINT})") from None
+                raise DcwmError(
+                    f"cannot create a MuJoCo GL context with MUJOCO_GL={backend}: {exc} ({_MISSING_GL_HINT})"
+                ) from None
             renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
             renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
             if not self._renderers:

@@ -7,7 +7,8 @@ from dcwm_pipeline.errors import DcwmError
 
 
 def task_sets() -> dict[str, list[str]]:
-    """MetaWorld's own benchmark task sets, read from the `metaworld` package: mt10, mt50 (= all), ml10/ml45 train/test."""
+    """MetaWorld's own benchmark task sets, read from the `metaworld` package: mt10, mt50 (= all), ml10/ml45
+    train/test."""
     from metaworld import env_dict
 
     sets = {"mt10": list(env_dict.MT10_V3), "mt50": list(env_dict.MT50_V3), "all": list(env_dict.MT50_V3)}
@@ -32,8 +33,10 @@ def task_groups(items: list[str] | tuple[str, ...]) -> list[tuple[str, tuple[str
         if "/" not in name:
             sets = sets or task_sets()
             if name.lower() not in sets:
-                raise DcwmError(f"unknown task or task set {name!r}: give mw/<task>, dmc/<domain>-<task> or one of "
-                                f"{', '.join(sets)}")
+                raise DcwmError(
+                    f"unknown task or task set {name!r}: give mw/<task>, dmc/<domain>-<task> or one of "
+                    f"{', '.join(sets)}"
+                )
             group, ids = name.lower(), sets[name.lower()]
         else:
             prefix, task = parse_env_id(name)
@@ -46,8 +49,9 @@ def task_groups(items: list[str] | tuple[str, ...]) -> list[tuple[str, tuple[str
     return groups
 
 
-def resolve_tasks(items: list[str] | tuple[str, ...], what: str = "--tasks (e.g. mw/reach-v3,mw/push-v3 or mt10)"
-                  ) -> tuple[str, ...]:
+def resolve_tasks(
+    items: list[str] | tuple[str, ...], what: str = "--tasks (e.g. mw/reach-v3,mw/push-v3 or mt10)"
+) -> tuple[str, ...]:
     """Task ids and set names → canonical task ids, in order, each once; none or an unknown one is a one-line error."""
     out = tuple(t for _, ids in task_groups(items) for t in ids)
     if not out:

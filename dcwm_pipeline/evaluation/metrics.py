@@ -8,7 +8,9 @@ from typing import Any
 import numpy as np
 
 
-def bootstrap_ci(values: np.ndarray, seed: int = 0, resamples: int = 10_000, level: float = 0.95) -> tuple[float, float]:
+def bootstrap_ci(
+    values: np.ndarray, seed: int = 0, resamples: int = 10_000, level: float = 0.95
+) -> tuple[float, float]:
     """Percentile bootstrap interval of the mean of `values`."""
     values = np.asarray(values, dtype=np.float64)
     if len(values) == 0:

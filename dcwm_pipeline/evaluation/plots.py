@@ -1,4 +1,5 @@
-"""PNG plots: a run's learning curve and training curves, success per task, and the run beside the published DCWM / TD-MPC2 curves."""
+"""PNG plots: a run's learning curve and training curves, success per task, and the run beside the published DCWM /
+TD-MPC2 curves."""
 
 from __future__ import annotations
 
@@ -38,7 +39,9 @@ def _config_eval_episodes(run_dir: Path) -> int | None:
     try:
         import yaml
 
-        return int((yaml.safe_load((run_dir / "config.yaml").read_text()) or {}).get("finetune", {}).get("eval_episodes"))
+        return int(
+            (yaml.safe_load((run_dir / "config.yaml").read_text()) or {}).get("finetune", {}).get("eval_episodes")
+        )
     except (OSError, TypeError, ValueError, AttributeError):
         return None
 
@@ -59,8 +62,13 @@ def evaluation_points(metrics_csv: Path, metric: str) -> list[tuple[float, float
     return points
 
 
-def plot_learning_curve(metrics_csv: Path, out: Path, task: str | None = None, baselines: dict[str, Any] | None = None,
-                        evaluation: tuple[int, dict[str, Any]] | None = None) -> Path | None:
+def plot_learning_curve(
+    metrics_csv: Path,
+    out: Path,
+    task: str | None = None,
+    baselines: dict[str, Any] | None = None,
+    evaluation: tuple[int, dict[str, Any]] | None = None,
+) -> Path | None:
     """An online run: success_any and success_final against online env steps from 0 (the pretrained agent's
     evaluation, when finetune made one), each in-loop evaluation with its Wilson 95 % band; `baselines` (an
     evaluation's, on its seeds: the prior policy, the scripted expert) as levels, and `evaluation` (env steps, its
@@ -80,17 +88,38 @@ def plot_learning_curve(metrics_csv: Path, out: Path, task: str | None = None, b
             ax.plot(xs, ys, "-o", color="tab:blue", markersize=5, label=f"evaluations during fine-tuning{each}")
             banded = [p for p in pts if p[2] is not None]
             if banded:
-                ax.fill_between([p[0] for p in banded], [100 * p[2][0] for p in banded], [100 * p[2][1] for p in banded],
-                                color="tab:blue", alpha=0.15, linewidth=0, label="95 % CI (Wilson)")
+                ax.fill_between(
+                    [p[0] for p in banded],
+                    [100 * p[2][0] for p in banded],
+                    [100 * p[2][1] for p in banded],
+                    color="tab:blue",
+                    alpha=0.15,
+                    linewidth=0,
+                    label="95 % CI (Wilson)",
+                )
         if evaluation is not None:
             steps, agg = evaluation
             n = int(agg.get("episodes", 0))
             y = 100 * agg[metric]
             lo, hi = wilson_ci(round(agg[metric] * n), n)
-            ax.errorbar([steps], [y], yerr=[[y - 100 * lo], [100 * hi - y]], fmt="*", markersize=13, color="black",
-                        capsize=4, label=f"this evaluation ({n} episodes)")
+            ax.errorbar(
+                [steps],
+                [y],
+                yerr=[[y - 100 * lo], [100 * hi - y]],
+                fmt="*",
+                markersize=13,
+                color="black",
+                capsize=4,
+                label=f"this evaluation ({n} episodes)",
+            )
         for (name, b), (color, style) in zip((baselines or {}).items(), (("tab:orange", "-."), ("tab:green", "--"))):
-            level_line(ax, 100 * b[metric], color, style, f"{name} (this evaluation's seeds, {b.get('episodes', '?')} episodes)")
+            level_line(
+                ax,
+                100 * b[metric],
+                color,
+                style,
+                f"{name} (this evaluation's seeds, {b.get('episodes', '?')} episodes)",
+            )
         ax.set_xlim(left=0)
         ax.set_ylim(-3, 108)
         ax.set_xlabel("online env steps")
@@ -98,7 +127,9 @@ def plot_learning_curve(metrics_csv: Path, out: Path, task: str | None = None, b
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("success rate (%)")
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3)  # below: the bands stay clear
+    fig.legend(
+        handles, labels, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3
+    )  # below: the bands stay clear
     fig.suptitle(f"{task or metrics_csv.parent.name}: success during fine-tuning (0 = the pretrained agent)")
     fig.tight_layout()
     save_figure(fig, out, bbox_inches="tight")
@@ -110,13 +141,25 @@ def level_line(ax: Any, y: float, color: str, style: str, label: str) -> None:
     """A reference level across the axes, its value written at its right end (the legend is shared by panels whose
     levels differ)."""
     ax.axhline(y, color=color, linestyle=style, linewidth=1.5, label=label)
-    ax.annotate(f"{y:.0f} %", xy=(1, y), xycoords=("axes fraction", "data"), xytext=(-3, 2), textcoords="offset points",
-                ha="right", va="bottom", fontsize=8, color=color)
+    ax.annotate(
+        f"{y:.0f} %",
+        xy=(1, y),
+        xycoords=("axes fraction", "data"),
+        xytext=(-3, 2),
+        textcoords="offset points",
+        ha="right",
+        va="bottom",
+        fontsize=8,
+        color=color,
+    )
 
 
 def _plot_pretrain_curve(rows: list[dict[str, str]], metrics_csv: Path, out: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6, 4))
-    for key, label in (("next_code_acc", "next-code accuracy (train)"), ("heldout_next_code_acc", "next-code accuracy (held out)")):
+    for key, label in (
+        ("next_code_acc", "next-code accuracy (train)"),
+        ("heldout_next_code_acc", "next-code accuracy (held out)"),
+    ):
         pts = [(float(r["step"]), float(r[key])) for r in rows if r.get(key)]
         if pts:
             ax.plot(*zip(*pts), label=label)
@@ -135,10 +178,12 @@ def _plot_pretrain_curve(rows: list[dict[str, str]], metrics_csv: Path, out: Pat
     return out
 
 
-TRAINING_PANELS = (("world-model loss", (("wm_loss", "total"), ("consistency_loss", "code consistency (CE)"))),
-                   ("reward error", (("reward_loss", "reward MSE (train)"), ("heldout_reward_mae", "reward MAE (held out)"))),
-                   ("Q", (("q_mean", "mean Q"), ("q_target", "TD target"))),
-                   ("actor loss", (("actor_loss", "actor (TD3 + BC)"), ("bc_loss", "BC term"))))
+TRAINING_PANELS = (
+    ("world-model loss", (("wm_loss", "total"), ("consistency_loss", "code consistency (CE)"))),
+    ("reward error", (("reward_loss", "reward MSE (train)"), ("heldout_reward_mae", "reward MAE (held out)"))),
+    ("Q", (("q_mean", "mean Q"), ("q_target", "TD target"))),
+    ("actor loss", (("actor_loss", "actor (TD3 + BC)"), ("bc_loss", "BC term"))),
+)
 
 
 def plot_training_curves(metrics_csv: Path, out: Path, task: str | None = None) -> Path | None:
@@ -174,8 +219,10 @@ def plot_success_per_task(results: dict[str, dict[str, Any]], out: Path) -> Path
     xs = range(len(tasks))
     s_any = [results[t]["success_any"] for t in tasks]
     s_fin = [results[t]["success_final"] for t in tasks]
-    err = [[a - results[t]["success_any_ci95"][0] for a, t in zip(s_any, tasks)],
-           [results[t]["success_any_ci95"][1] - a for a, t in zip(s_any, tasks)]]
+    err = [
+        [a - results[t]["success_any_ci95"][0] for a, t in zip(s_any, tasks)],
+        [results[t]["success_any_ci95"][1] - a for a, t in zip(s_any, tasks)],
+    ]
     ax.bar([x - 0.2 for x in xs], s_any, 0.4, yerr=err, capsize=4, label="success_any")
     ax.bar([x + 0.2 for x in xs], s_fin, 0.4, label="success_final")
     ax.set_xticks(list(xs), tasks)
@@ -197,8 +244,16 @@ def plot_reference_comparison(task: str, ours: dict[str, Any], env_steps: int, l
     for method, pts in curves.items():
         ax.plot(*zip(*sorted(pts)), marker=".", label=f"{method} (published, online from scratch)")
     lo, hi = ours["success_any_ci95"]
-    ax.errorbar([env_steps], [ours["success_any"]], yerr=[[ours["success_any"] - lo], [hi - ours["success_any"]]],
-                fmt="*", markersize=14, color="black", capsize=4, label=label)
+    ax.errorbar(
+        [env_steps],
+        [ours["success_any"]],
+        yerr=[[ours["success_any"] - lo], [hi - ours["success_any"]]],
+        fmt="*",
+        markersize=14,
+        color="black",
+        capsize=4,
+        label=label,
+    )
     ax.set_xscale("symlog", linthresh=1e4)
     ax.set_xlabel("online env steps")
     ax.set_ylabel("success rate")
@@ -241,15 +296,24 @@ def plot_finetune_vs_scratch(task: str, results: dict[str, dict[str, Any]], out:
     colors = iter(["tab:blue", "tab:green", "tab:purple", "tab:red", "tab:brown"])
     for kind in sorted(kinds):
         curves = [run["curve"] for run in kinds[kind]]
-        color = "tab:orange" if kind == "scratch" else "tab:gray" if kind.startswith("scratch") else next(colors, "black")
+        color = (
+            "tab:orange" if kind == "scratch" else "tab:gray" if kind.startswith("scratch") else next(colors, "black")
+        )
         for curve in curves:
             ax.plot([c[0] for c in curve], [c[1] for c in curve], color=color, alpha=0.3, linewidth=1)
         if curves:
             mean = mean_curve(curves)
             seeds = f"{len(curves)} seed{'s' * (len(curves) > 1)}"
             for col, style, metric in ((1, "-", "success_any"), (2, "--", "success_final")):
-                ax.plot([m[0] for m in mean], [m[col] for m in mean], color=color, marker="o", linestyle=style,
-                        linewidth=2.5, label=f"{kind} {metric} (mean, {seeds})")
+                ax.plot(
+                    [m[0] for m in mean],
+                    [m[col] for m in mean],
+                    color=color,
+                    marker="o",
+                    linestyle=style,
+                    linewidth=2.5,
+                    label=f"{kind} {metric} (mean, {seeds})",
+                )
     ax.set_xlabel("online env steps")
     ax.set_ylabel("eval success rate")
     ax.set_ylim(-0.05, 1.05)

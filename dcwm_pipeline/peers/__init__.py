@@ -1,7 +1,8 @@
 """Model-free offline-to-online peers: what a user would pick instead of a world model, run as sweep arms.
 
 Each peer is a well-kept library's algorithm with only the pieces of its published recipe the library lacks
-written here (docs/guide/sweep.md, "Peers"). This module is light (no torch, no library import): the sweep checks a peer arm's
+written here (docs/guide/sweep.md, "Peers"). This module is light (no torch, no library import): the sweep checks a peer
+arm's
 name and library here before any job runs.
 """
 
@@ -36,12 +37,27 @@ SB3_INSTALL = "pip install -c constraints.txt -e '.[peers]'"
 # requirements, which the `peers` extra brings instead (docs/guide/sweep.md, "Peers"; scripts/setup.sh does both).
 D3RLPY_INSTALL = f"{SB3_INSTALL} && pip install --no-deps gym==0.26.2 d3rlpy==2.8.1"
 PEERS: dict[str, Peer] = {
-    "rlpd": Peer("rlpd", "stable_baselines3", SB3_INSTALL,
-                 "SAC in RLPD's recipe (Ball et al., ICML 2023) on Stable-Baselines3", "rlpd"),
-    "iql": Peer("iql", "d3rlpy", D3RLPY_INSTALL,
-                "IQL (Kostrikov et al., ICLR 2022) on d3rlpy: offline pretraining, then online", "d3rlpy_peers"),
-    "calql": Peer("calql", "d3rlpy", D3RLPY_INSTALL,
-                  "Cal-QL (Nakamoto et al., NeurIPS 2023) on d3rlpy: offline pretraining, then online", "d3rlpy_peers"),
+    "rlpd": Peer(
+        "rlpd",
+        "stable_baselines3",
+        SB3_INSTALL,
+        "SAC in RLPD's recipe (Ball et al., ICML 2023) on Stable-Baselines3",
+        "rlpd",
+    ),
+    "iql": Peer(
+        "iql",
+        "d3rlpy",
+        D3RLPY_INSTALL,
+        "IQL (Kostrikov et al., ICLR 2022) on d3rlpy: offline pretraining, then online",
+        "d3rlpy_peers",
+    ),
+    "calql": Peer(
+        "calql",
+        "d3rlpy",
+        D3RLPY_INSTALL,
+        "Cal-QL (Nakamoto et al., NeurIPS 2023) on d3rlpy: offline pretraining, then online",
+        "d3rlpy_peers",
+    ),
 }
 
 

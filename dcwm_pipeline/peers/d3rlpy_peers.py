@@ -40,21 +40,42 @@ def _algo(name: str, s: D3rlpyPeerConfig, device: str) -> Any:
     def encoder(dims: tuple[int, ...]) -> Any:
         return d3rlpy.models.encoders.VectorEncoderFactory([int(h) for h in dims])
 
-    common = {"actor_learning_rate": s.actor_learning_rate, "critic_learning_rate": s.critic_learning_rate,
-              "actor_encoder_factory": encoder(s.actor_hidden_dims), "critic_encoder_factory": encoder(s.critic_hidden_dims),
-              "batch_size": s.batch_size, "gamma": s.gamma, "tau": s.tau, "n_critics": s.n_critics}
+    common = {
+        "actor_learning_rate": s.actor_learning_rate,
+        "critic_learning_rate": s.critic_learning_rate,
+        "actor_encoder_factory": encoder(s.actor_hidden_dims),
+        "critic_encoder_factory": encoder(s.critic_hidden_dims),
+        "batch_size": s.batch_size,
+        "gamma": s.gamma,
+        "tau": s.tau,
+        "n_critics": s.n_critics,
+    }
     if isinstance(s, IQLConfig):
-        schedule = (d3rlpy.optimizers.CosineAnnealingLRFactory(T_max=s.offline_steps)
-                    if s.actor_cosine_decay and s.offline_steps else None)
-        config = d3rlpy.algos.IQLConfig(**common, value_encoder_factory=encoder(s.critic_hidden_dims),
-                                        actor_optim_factory=d3rlpy.optimizers.AdamFactory(lr_scheduler_factory=schedule),
-                                        expectile=s.expectile, weight_temp=s.weight_temp, max_weight=s.max_weight)
+        schedule = (
+            d3rlpy.optimizers.CosineAnnealingLRFactory(T_max=s.offline_steps)
+            if s.actor_cosine_decay and s.offline_steps
+            else None
+        )
+        config = d3rlpy.algos.IQLConfig(
+            **common,
+            value_encoder_factory=encoder(s.critic_hidden_dims),
+            actor_optim_factory=d3rlpy.optimizers.AdamFactory(lr_scheduler_factory=schedule),
+            expectile=s.expectile,
+            weight_temp=s.weight_temp,
+            max_weight=s.max_weight,
+        )
     elif isinstance(s, CalQLConfig):
-        config = d3rlpy.algos.CalQLConfig(**common, temp_learning_rate=s.temp_learning_rate,
-                                          alpha_learning_rate=s.alpha_learning_rate,
-                                          initial_temperature=s.initial_temperature, initial_alpha=s.initial_alpha,
-                                          alpha_threshold=s.alpha_threshold, conservative_weight=s.conservative_weight,
-                                          n_action_samples=s.n_action_samples, max_q_backup=s.max_q_backup)
+        config = d3rlpy.algos.CalQLConfig(
+            **common,
+            temp_learning_rate=s.temp_learning_rate,
+            alpha_learning_rate=s.alpha_learning_rate,
+            initial_temperature=s.initial_temperature,
+            initial_alpha=s.initial_alpha,
+            alpha_threshold=s.alpha_threshold,
+            conservative_weight=s.conservative_weight,
+            n_action_samples=s.n_action_samples,
+            max_q_backup=s.max_q_backup,
+        )
     else:  # pragma: no cover - CONFIGS maps only these two to this module
         raise AssertionError(name)
     return config.create(device=_device(device))
@@ -72,8 +93,10 @@ def mdp_dataset(episodes: list[Episode]) -> Any:
         np.concatenate([ep.observations[:-1] for ep in episodes]).astype(np.float32),
         np.concatenate([ep.actions for ep in episodes]).astype(np.float32),
         np.concatenate([ep.rewards for ep in episodes]).astype(np.float32)[:, None],
-        terminal.astype(np.float32), timeout.astype(np.float32),
-        action_space=d3rlpy.ActionSpace.CONTINUOUS)
+        terminal.astype(np.float32),
+        timeout.astype(np.float32),
+        action_space=d3rlpy.ActionSpace.CONTINUOUS,
+    )
 
 
 def _acting(algo: Any) -> Callable[[np.ndarray], np.ndarray]:
@@ -110,19 +133,33 @@ def finetune(run: PeerRun, on_episode: Callable[[dict[str, Any]], None] | None) 
         buffer = d3rlpy.dataset.MixedReplayBuffer(online, dataset, secondary_mix_ratio=cfg.offline_ratio)
         start = 1  # the online buffer holds its first transition after the second step
     else:  # IQL: the dataset's episodes seed the online buffer, sampled uniformly with the online steps
-        buffer = d3rlpy.dataset.create_fifo_replay_buffer(offline_size + run.agent_steps + 1,
-                                                         episodes=dataset.episodes, env=env)
+        buffer = d3rlpy.dataset.create_fifo_replay_buffer(
+            offline_size + run.agent_steps + 1, episodes=dataset.episodes, env=env
+        )
         start = 0
-    algo.fit_online(env, buffer=buffer, n_steps=run.agent_steps, n_steps_per_epoch=run.agent_steps,
-                    update_interval=1, n_updates=cfg.updates_per_step, update_start_step=start, **quiet)
+    algo.fit_online(
+        env,
+        buffer=buffer,
+        n_steps=run.agent_steps,
+        n_steps_per_epoch=run.agent_steps,
+        update_interval=1,
+        n_updates=cfg.updates_per_step,
+        update_start_step=start,
+        **quiet,
+    )
     policy = algo.impl.modules.policy
-    save_file({k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}, str(run.run_dir / WEIGHTS_FILE))
-    write_record(run, log, f"d3rlpy {d3rlpy.__version__}", offline_transitions=offline_size,
-                 offline_steps=s.offline_steps)
+    save_file(
+        {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}, str(run.run_dir / WEIGHTS_FILE)
+    )
+    write_record(
+        run, log, f"d3rlpy {d3rlpy.__version__}", offline_transitions=offline_size, offline_steps=s.offline_steps
+    )
     return log
 
 
-def load_policy(info: dict[str, Any], s: D3rlpyPeerConfig, weights: Path, device: str) -> Callable[[np.ndarray], np.ndarray]:
+def load_policy(
+    info: dict[str, Any], s: D3rlpyPeerConfig, weights: Path, device: str
+) -> Callable[[np.ndarray], np.ndarray]:
     """The actor rebuilt from the run's settings and sizes, its weights loaded."""
     from safetensors.torch import load_file
 

@@ -25,8 +25,13 @@ from dcwm_pipeline.peers.run import EpisodeLog, PeerPolicy, PeerRun, write_recor
 
 def _policy_kwargs(cfg: RLPDConfig) -> dict[str, Any]:
     hidden = [int(h) for h in cfg.hidden_dims]
-    return {"net_arch": {"pi": hidden, "qf": hidden}, "n_critics": cfg.n_critics, "n_min_critics": cfg.n_min_critics,
-            "critic_layer_norm": cfg.critic_layer_norm, "share_features_extractor": False}
+    return {
+        "net_arch": {"pi": hidden, "qf": hidden},
+        "n_critics": cfg.n_critics,
+        "n_min_critics": cfg.n_min_critics,
+        "critic_layer_norm": cfg.critic_layer_norm,
+        "share_features_extractor": False,
+    }
 
 
 def _acting(sb3_policy: Any) -> Callable[[np.ndarray], np.ndarray]:
@@ -53,26 +58,42 @@ def finetune(run: PeerRun, on_episode: Callable[[dict[str, Any]], None] | None) 
     cfg, peer_cfg, spec = run.cfg, run.settings, run.spec
     offline = offline_transitions(run.data.episodes)
     log = EpisodeLog(run, on_episode)
-    model = SAC(RLPDPolicy, GymnasiumEnv(run.pool[0], lambda i: online_seed(cfg.seed, i), log.step),
-                learning_rate=peer_cfg.learning_rate,
-                buffer_size=run.agent_steps + 1, learning_starts=peer_cfg.learning_starts,
-                batch_size=peer_cfg.batch_size, tau=peer_cfg.tau, gamma=peer_cfg.gamma, train_freq=1,
-                gradient_steps=cfg.updates_per_step, replay_buffer_class=SymmetricReplayBuffer,
-                replay_buffer_kwargs={"offline": offline, "offline_ratio": cfg.offline_ratio, "seed": cfg.seed},
-                ent_coef=f"auto_{peer_cfg.init_temperature}",
-                target_entropy=peer_cfg.target_entropy_per_action_dim * spec.act_dim,
-                policy_kwargs=_policy_kwargs(peer_cfg), seed=cfg.seed, device=cfg.device, verbose=0)
+    model = SAC(
+        RLPDPolicy,
+        GymnasiumEnv(run.pool[0], lambda i: online_seed(cfg.seed, i), log.step),
+        learning_rate=peer_cfg.learning_rate,
+        buffer_size=run.agent_steps + 1,
+        learning_starts=peer_cfg.learning_starts,
+        batch_size=peer_cfg.batch_size,
+        tau=peer_cfg.tau,
+        gamma=peer_cfg.gamma,
+        train_freq=1,
+        gradient_steps=cfg.updates_per_step,
+        replay_buffer_class=SymmetricReplayBuffer,
+        replay_buffer_kwargs={"offline": offline, "offline_ratio": cfg.offline_ratio, "seed": cfg.seed},
+        ent_coef=f"auto_{peer_cfg.init_temperature}",
+        target_entropy=peer_cfg.target_entropy_per_action_dim * spec.act_dim,
+        policy_kwargs=_policy_kwargs(peer_cfg),
+        seed=cfg.seed,
+        device=cfg.device,
+        verbose=0,
+    )
     # SB3 runs its actor in eval mode while it collects, which is when the episode log evaluates
     log.policy = PeerPolicy(_acting(model.policy), "rlpd", str(run.run_dir))
     model.learn(total_timesteps=run.agent_steps, progress_bar=False)
-    save_file({k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()},
-              str(run.run_dir / WEIGHTS_FILE))
-    write_record(run, log, f"stable-baselines3 {stable_baselines3.__version__}",
-                 offline_transitions=len(offline["observations"]))
+    save_file(
+        {k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()},
+        str(run.run_dir / WEIGHTS_FILE),
+    )
+    write_record(
+        run, log, f"stable-baselines3 {stable_baselines3.__version__}", offline_transitions=len(offline["observations"])
+    )
     return log
 
 
-def load_policy(info: dict[str, Any], cfg: RLPDConfig, weights: Path, device: str) -> Callable[[np.ndarray], np.ndarray]:
+def load_policy(
+    info: dict[str, Any], cfg: RLPDConfig, weights: Path, device: str
+) -> Callable[[np.ndarray], np.ndarray]:
     """The SAC actor rebuilt from the run's settings and sizes, its weights loaded."""
     import gymnasium as gym
     from safetensors.torch import load_file

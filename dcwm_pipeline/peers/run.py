@@ -1,6 +1,7 @@
 """What every peer's run shares, whatever library trains it: the run folder claimed and the data read as `dcwm
 finetune` reads them, the online budget in whole episodes (the env itself, seeded as dcwm's fine-tuning seeds it, is
-`envs.gymnasium_env.GymnasiumEnv`), each episode's row in metrics.csv with its evaluations, the run record (peer.json), and
+`envs.gymnasium_env.GymnasiumEnv`), each episode's row in metrics.csv with its evaluations, the run record (peer.json),
+and
 the policy that `dcwm evaluate` rebuilds from a run folder.
 
 No library is imported here: each peer's module (rlpd.py, d3rlpy_peers.py) brings its own.
@@ -32,8 +33,17 @@ from dcwm_pipeline.peers.config import load_peer_config, to_plain
 from dcwm_pipeline.rollout import rollout_seeds
 from dcwm_pipeline.settings import EVAL_SEED_BASE, FinetuneConfig
 
-COLUMNS = ["env_step", "episode", "episode_return", "episode_success", "eval_success_any", "eval_success_final",
-           "eval_return", "eval_episodes", "elapsed_s"]  # metrics.csv: the eval_* columns as dcwm finetune's
+COLUMNS = [
+    "env_step",
+    "episode",
+    "episode_return",
+    "episode_success",
+    "eval_success_any",
+    "eval_success_final",
+    "eval_return",
+    "eval_episodes",
+    "elapsed_s",
+]  # metrics.csv: the eval_* columns as dcwm finetune's
 
 
 class PeerPolicy:
@@ -100,9 +110,12 @@ def evaluate_policy(run: PeerRun, policy: PeerPolicy) -> dict[str, float]:
     cfg = run.cfg
     seeds = [EVAL_SEED_BASE + cfg.seed * 1000 + k for k in range(cfg.eval_episodes)]
     eps = list(rollout_seeds(run.pool[1:], lambda: make_env(run.task, run.protocol), policy, seeds, 1))
-    return {"eval_success_any": float(np.mean([e.success_any for e in eps])),
-            "eval_success_final": float(np.mean([e.success_final for e in eps])),
-            "eval_return": float(np.mean([e.total_return for e in eps])), "eval_episodes": len(eps)}
+    return {
+        "eval_success_any": float(np.mean([e.success_any for e in eps])),
+        "eval_success_final": float(np.mean([e.success_final for e in eps])),
+        "eval_return": float(np.mean([e.total_return for e in eps])),
+        "eval_episodes": len(eps),
+    }
 
 
 class EpisodeLog:
@@ -130,8 +143,12 @@ class EpisodeLog:
         if not done:
             return
         self.episode += 1
-        row: dict[str, Any] = {"env_step": self.env_steps, "episode": self.episode, "episode_return": self.ret,
-                               "episode_success": float(self.success)}
+        row: dict[str, Any] = {
+            "env_step": self.env_steps,
+            "episode": self.episode,
+            "episode_return": self.ret,
+            "episode_success": float(self.success),
+        }
         if self.env_steps >= self.next_eval or self.episode == self.run.episodes:
             assert self.policy is not None
             row.update(evaluate_policy(self.run, self.policy))
@@ -147,10 +164,23 @@ class EpisodeLog:
 def write_record(run: PeerRun, log: EpisodeLog, library: str, **extra: Any) -> None:
     """peer.json: what the peer is, its settings and sizes, its data and budget (what `dcwm evaluate` reads)."""
     spec, cfg = run.spec, run.cfg
-    info = {"peer": run.name, "library": library, "env_id": run.task, "obs_dim": spec.obs_dim, "act_dim": spec.act_dim,
-            "env": to_dict(run.protocol), "env_steps": log.env_steps, "episodes": log.episode, "seed": cfg.seed,
-            "updates_per_step": cfg.updates_per_step, "offline_ratio": cfg.offline_ratio, **extra,
-            "settings": to_plain(run.settings), "datasets": run.data.records, "seconds": time.perf_counter() - run.t0}
+    info = {
+        "peer": run.name,
+        "library": library,
+        "env_id": run.task,
+        "obs_dim": spec.obs_dim,
+        "act_dim": spec.act_dim,
+        "env": to_dict(run.protocol),
+        "env_steps": log.env_steps,
+        "episodes": log.episode,
+        "seed": cfg.seed,
+        "updates_per_step": cfg.updates_per_step,
+        "offline_ratio": cfg.offline_ratio,
+        **extra,
+        "settings": to_plain(run.settings),
+        "datasets": run.data.records,
+        "seconds": time.perf_counter() - run.t0,
+    }
     (run.run_dir / PEER_FILE).write_text(json.dumps(info, indent=1))
 
 
@@ -159,8 +189,9 @@ def _module(name: str) -> Any:
     return importlib.import_module(f"dcwm_pipeline.peers.{peer(name).module}")
 
 
-def finetune_peer(name: str, cfg: FinetuneConfig, datasets: list[str],
-                  on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+def finetune_peer(
+    name: str, cfg: FinetuneConfig, datasets: list[str], on_episode: Callable[[dict[str, Any]], None] | None = None
+) -> dict[str, Any]:
     """Peer `name` fine-tuned from `datasets` for cfg.steps env steps; the run folder is claimed until it returns."""
     with ExitStack() as held:
         run = start_run(name, cfg, datasets, held)

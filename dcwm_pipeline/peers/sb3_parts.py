@@ -28,18 +28,22 @@ from dcwm_pipeline.data.episode import Episode
 def offline_transitions(episodes: list[Episode]) -> dict[str, np.ndarray]:
     """Every step of the episodes as (obs, action, reward, next obs, done): done only where the episode terminated
     (a time limit is not an end of the task, as SB3's buffer treats an online timeout)."""
-    return {"observations": np.concatenate([ep.observations[:-1] for ep in episodes]).astype(np.float32),
-            "actions": np.concatenate([ep.actions for ep in episodes]).astype(np.float32),
-            "rewards": np.concatenate([ep.rewards for ep in episodes]).astype(np.float32)[:, None],
-            "next_observations": np.concatenate([ep.observations[1:] for ep in episodes]).astype(np.float32),
-            "dones": np.concatenate([ep.terminations for ep in episodes]).astype(np.float32)[:, None]}
+    return {
+        "observations": np.concatenate([ep.observations[:-1] for ep in episodes]).astype(np.float32),
+        "actions": np.concatenate([ep.actions for ep in episodes]).astype(np.float32),
+        "rewards": np.concatenate([ep.rewards for ep in episodes]).astype(np.float32)[:, None],
+        "next_observations": np.concatenate([ep.observations[1:] for ep in episodes]).astype(np.float32),
+        "dones": np.concatenate([ep.terminations for ep in episodes]).astype(np.float32)[:, None],
+    }
 
 
 class SymmetricReplayBuffer(ReplayBuffer):
     """SB3's replay buffer of the online steps, each sample `offline_ratio` of it drawn from the offline data
     (all of it before the first online step), uniformly and with its own seeded generator."""
 
-    def __init__(self, *args: Any, offline: dict[str, np.ndarray], offline_ratio: float, seed: int, **kwargs: Any) -> None:
+    def __init__(
+        self, *args: Any, offline: dict[str, np.ndarray], offline_ratio: float, seed: int, **kwargs: Any
+    ) -> None:
         super().__init__(*args, **kwargs)
         self.offline = {k: th.as_tensor(v, device=self.device) for k, v in offline.items()}
         self.offline_size = len(offline["observations"])
@@ -52,14 +56,25 @@ class SymmetricReplayBuffer(ReplayBuffer):
         if n_off:
             idx = th.as_tensor(self._rng.integers(0, self.offline_size, n_off), device=self.device)
             o = self.offline
-            parts.append(ReplayBufferSamples(o["observations"][idx], o["actions"][idx], o["next_observations"][idx],
-                                             o["dones"][idx], o["rewards"][idx]))
+            parts.append(
+                ReplayBufferSamples(
+                    o["observations"][idx],
+                    o["actions"][idx],
+                    o["next_observations"][idx],
+                    o["dones"][idx],
+                    o["rewards"][idx],
+                )
+            )
         if batch_size - n_off:
             parts.append(super().sample(batch_size - n_off, env))
         if len(parts) == 1:
             return parts[0]
-        return ReplayBufferSamples(*(th.cat([getattr(p, f) for p in parts]) for f in
-                                     ("observations", "actions", "next_observations", "dones", "rewards")))
+        return ReplayBufferSamples(
+            *(
+                th.cat([getattr(p, f) for p in parts])
+                for f in ("observations", "actions", "next_observations", "dones", "rewards")
+            )
+        )
 
 
 def layer_norm_mlp(in_dim: int, hidden: list[int], layer_norm: bool) -> nn.Sequential:

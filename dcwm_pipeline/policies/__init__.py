@@ -10,7 +10,16 @@ from dcwm_pipeline.policies.scripted import NoisyPolicy, ScriptedPolicy
 
 POLICY_NAMES = ("random", "scripted")
 
-__all__ = ["Policy", "RandomPolicy", "ScriptedPolicy", "NoisyPolicy", "make_policy", "with_noise", "policy_label", "POLICY_NAMES"]
+__all__ = [
+    "Policy",
+    "RandomPolicy",
+    "ScriptedPolicy",
+    "NoisyPolicy",
+    "make_policy",
+    "with_noise",
+    "policy_label",
+    "POLICY_NAMES",
+]
 
 
 def make_policy(name: str, spec: EnvSpec, noise: float = 0.0, epsilon: float = 0.0, seed: int = 0) -> Policy:
@@ -20,7 +29,9 @@ def make_policy(name: str, spec: EnvSpec, noise: float = 0.0, epsilon: float = 0
         policy: Policy = RandomPolicy(spec.act_dim, seed)
     elif name == "scripted":
         if spec.suite != "metaworld":
-            raise DcwmError(f"the scripted policy exists only for MetaWorld tasks, not {spec.env_id}; use --policy random")
+            raise DcwmError(
+                f"the scripted policy exists only for MetaWorld tasks, not {spec.env_id}; use --policy random"
+            )
         policy = ScriptedPolicy(spec.task)
     else:
         raise DcwmError(f"unknown policy {name!r}; choose one of: {', '.join(POLICY_NAMES)}, agent:<checkpoint>")

@@ -52,14 +52,19 @@ def _write_done(job_dir: Path, record: dict[str, Any]) -> None:
 
 
 def staging_log(job_dir: Path) -> Path:
-    """Where a job's log is until its stage has set up its folder (pretrain/finetune/evaluate may replace the folder)."""
+    """Where a job's log is until its stage has set up its folder (pretrain/finetune/evaluate may replace the
+    folder)."""
     return job_dir.parent / f".{job_dir.name}.log.txt"
 
 
 def log_path(job_dir: Path) -> Path:
     """The log of the job's latest attempt."""
     final, staging = job_dir / "log.txt", staging_log(job_dir)
-    return staging if staging.exists() and (not final.exists() or staging.stat().st_mtime > final.stat().st_mtime) else final
+    return (
+        staging
+        if staging.exists() and (not final.exists() or staging.stat().st_mtime > final.stat().st_mtime)
+        else final
+    )
 
 
 @contextlib.contextmanager
@@ -116,8 +121,14 @@ def _test_kill_once(job: Job) -> None:
         os._exit(137)
 
 
-def run_job(out: str, job: Job, options: dict[str, Any], upstream: dict[str, Any] | None,
-            ship: bool = False, *also: dict[str, Any]) -> dict[str, Any]:
+def run_job(
+    out: str,
+    job: Job,
+    options: dict[str, Any],
+    upstream: dict[str, Any] | None,
+    ship: bool = False,
+    *also: dict[str, Any],
+) -> dict[str, Any]:
     """Run one stage (or return its record if it is already done with these options); its record, also in `done`.
 
     `ship` (a cluster without shared storage): the record also carries this job's folder and its upstream's
@@ -135,8 +146,11 @@ def run_job(out: str, job: Job, options: dict[str, Any], upstream: dict[str, Any
         records.append(record)
     upstream = records[0]
     if also:
-        upstream = {**upstream, "upstreams": [r["dir"] for r in records],
-                    "result": {"datasets": [d for r in records for d in r["result"]["datasets"]]}}
+        upstream = {
+            **upstream,
+            "upstreams": [r["dir"] for r in records],
+            "result": {"datasets": [d for r in records for d in r["result"]["datasets"]]},
+        }
     # The job's folder is claimed for the job's life. The driver holds the sweep folder's, so another holder can only
     # be an attempt whose driver died and left it running: wait for it, then take its `done` if it wrote one.
     with claims.claim(claims.folder_claim(job_dir), f"sweep job {job.key}", wait=True):
@@ -158,7 +172,9 @@ def chain_files(upstream: dict[str, Any] | None) -> dict[str, bytes]:
         if record is None:
             continue
         dirs.append(Path(record["dir"]))
-        ups = record.get("upstreams") or ([record["upstream"]] if record.get("upstream") else [])  # a multi-task pretrain: several
+        ups = record.get("upstreams") or (
+            [record["upstream"]] if record.get("upstream") else []
+        )  # a multi-task pretrain: several
         todo += [read_done(Path(u)) for u in ups]
     return pack([d for d in dict.fromkeys(dirs) if (d / "done").is_file()])
 
@@ -184,18 +200,28 @@ def _run(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, A
 
         result = STAGES[job.stage](job, job_dir, options, upstream, tick)
         print(f"{job.key}: done in {time.perf_counter() - t0:.1f} s", flush=True)
-    record = {"task": job.task, "seed": job.seed, "stage": job.stage, "arm": job.arm, "options": plain(options),
-              "upstream": upstream["dir"] if upstream else None,
-              **({"upstreams": upstream["upstreams"]} if upstream and "upstreams" in upstream else {}),
-              "dir": str(job_dir), "seconds": time.perf_counter() - t0, "core_seconds": time.process_time() - cpu0,
-              "finished": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}", "host": socket.gethostname(),
-              "result": plain(result)}
+    record = {
+        "task": job.task,
+        "seed": job.seed,
+        "stage": job.stage,
+        "arm": job.arm,
+        "options": plain(options),
+        "upstream": upstream["dir"] if upstream else None,
+        **({"upstreams": upstream["upstreams"]} if upstream and "upstreams" in upstream else {}),
+        "dir": str(job_dir),
+        "seconds": time.perf_counter() - t0,
+        "core_seconds": time.process_time() - cpu0,
+        "finished": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}",
+        "host": socket.gethostname(),
+        "result": plain(result),
+    }
     _write_done(job_dir, record)
     return record
 
 
-def _collect(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None,
-             tick: Callable[..., None]) -> dict[str, Any]:
+def _collect(
+    job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None, tick: Callable[..., None]
+) -> dict[str, Any]:
     from dcwm_pipeline.collect import CollectConfig, collect
     from dcwm_pipeline.config import build
 
@@ -206,11 +232,19 @@ def _collect(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[st
             datasets += sources[-1]["paths"]
             tick()
             continue
-        cfg = build(CollectConfig, {**source, "out": str(job_dir), "overwrite": True})  # an unfinished attempt's files go
+        cfg = build(
+            CollectConfig, {**source, "out": str(job_dir), "overwrite": True}
+        )  # an unfinished attempt's files go
         res = collect(cfg, on_episode=tick)
         datasets += [str(p.resolve()) for p in res.paths]
-        sources.append({"paths": [str(p.resolve()) for p in res.paths], "episodes": res.episodes, "steps": res.steps,
-                        "success_rate": res.success_rate})
+        sources.append(
+            {
+                "paths": [str(p.resolve()) for p in res.paths],
+                "episodes": res.episodes,
+                "steps": res.steps,
+                "success_rate": res.success_rate,
+            }
+        )
     return {"datasets": datasets, "sources": sources}
 
 
@@ -220,36 +254,59 @@ def _given_dataset(job: Job, path: str) -> dict[str, Any]:
     from dcwm_pipeline.data.sources import load_datasets
 
     data = load_datasets([path], expect_env=job.task)
-    return {"paths": [path], "episodes": len(data.episodes), "steps": int(sum(ep.length for ep in data.episodes)),
-            "success_rate": float(sum(ep.success_any for ep in data.episodes) / max(1, len(data.episodes))),
-            "given": True}
+    return {
+        "paths": [path],
+        "episodes": len(data.episodes),
+        "steps": int(sum(ep.length for ep in data.episodes)),
+        "success_rate": float(sum(ep.success_any for ep in data.episodes) / max(1, len(data.episodes))),
+        "given": True,
+    }
 
 
-def _pretrain(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None,
-              tick: Callable[..., None]) -> dict[str, Any]:
+def _pretrain(
+    job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None, tick: Callable[..., None]
+) -> dict[str, Any]:
     from dcwm_pipeline.training.offline import pretrain, pretrain_config
 
     assert upstream is not None  # spec.check_options refuses a pretrain with no collect
     resume = (job_dir / "checkpoints" / "last").exists()  # an attempt killed after a checkpoint continues from it
-    cfg = pretrain_config(**options, datasets=tuple(upstream["result"]["datasets"]), out=str(job_dir), seed=job.seed,
-                          resume=resume, overwrite=not resume)
+    cfg = pretrain_config(
+        **options,
+        datasets=tuple(upstream["result"]["datasets"]),
+        out=str(job_dir),
+        seed=job.seed,
+        resume=resume,
+        overwrite=not resume,
+    )
     res = pretrain(cfg, on_step=tick)
     keep = ("heldout_next_code_acc", "heldout_reward_mae", "next_code_acc", "consistency_loss", "q_mean")
-    return {"run_dir": str(res.run_dir.resolve()), "steps": res.step, "resumed": resume,
-            "metrics": {k: float(res.metrics[k]) for k in keep if k in res.metrics},
-            **({"tasks": list(res.tasks), "heldout_per_task": res.heldout_per_task} if res.tasks else {})}
+    return {
+        "run_dir": str(res.run_dir.resolve()),
+        "steps": res.step,
+        "resumed": resume,
+        "metrics": {k: float(res.metrics[k]) for k in keep if k in res.metrics},
+        **({"tasks": list(res.tasks), "heldout_per_task": res.heldout_per_task} if res.tasks else {}),
+    }
 
 
 def finetune_evaluations(run_dir: Path) -> list[dict[str, float]]:
     """The evaluations a fine-tuning run logged: env step, success_any, success_final, return."""
     with open(run_dir / "metrics.csv", newline="") as fh:
-        return [{"env_step": int(float(r["env_step"])), "success_any": float(r["eval_success_any"]),
-                 "success_final": float(r["eval_success_final"]), "return": float(r["eval_return"])}
-                for r in csv.DictReader(fh) if r.get("eval_success_any")]
+        return [
+            {
+                "env_step": int(float(r["env_step"])),
+                "success_any": float(r["eval_success_any"]),
+                "success_final": float(r["eval_success_final"]),
+                "return": float(r["eval_return"]),
+            }
+            for r in csv.DictReader(fh)
+            if r.get("eval_success_any")
+        ]
 
 
-def _finetune(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None,
-              tick: Callable[..., None]) -> dict[str, Any]:
+def _finetune(
+    job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None, tick: Callable[..., None]
+) -> dict[str, Any]:
     from dcwm_pipeline.agent.checkpoint import read_checkpoint_info
     from dcwm_pipeline.training.online import finetune, finetune_config
 
@@ -269,26 +326,45 @@ def _finetune(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[s
     options = {k: v for k, v in options.items() if k not in start}
     checkpoint = start.get("checkpoint") or options.get("checkpoint")
     info = read_checkpoint_info(checkpoint) if checkpoint else None  # read once, for the config and the run
-    cfg = finetune_config(info, **options, **start, task=job.task, out=str(job_dir), seed=job.seed, resume=resume,
-                          overwrite=not resume)
+    cfg = finetune_config(
+        info, **options, **start, task=job.task, out=str(job_dir), seed=job.seed, resume=resume, overwrite=not resume
+    )
     res = finetune(cfg, on_episode=tick, start=info)
-    return {"run_dir": str(Path(res["run_dir"]).resolve()), "env_steps": res["env_steps"], "episodes": res["episodes"],
-            "from_scratch": cfg.from_scratch, "resumed": resume, "act": res["act"], "evaluations": finetune_evaluations(job_dir)}
+    return {
+        "run_dir": str(Path(res["run_dir"]).resolve()),
+        "env_steps": res["env_steps"],
+        "episodes": res["episodes"],
+        "from_scratch": cfg.from_scratch,
+        "resumed": resume,
+        "act": res["act"],
+        "evaluations": finetune_evaluations(job_dir),
+    }
 
 
-def _evaluate(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None,
-              tick: Callable[..., None]) -> dict[str, Any]:
+def _evaluate(
+    job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None, tick: Callable[..., None]
+) -> dict[str, Any]:
     from dcwm_pipeline.config import build
     from dcwm_pipeline.evaluation.evaluate import EvaluateConfig, evaluate
 
     # its upstream's agent, else the sweep's checkpoint (in its options); spec.check_options refuses one with neither
     checkpoint = upstream["result"]["run_dir"] if upstream else options["checkpoint"]
-    cfg = build(EvaluateConfig, {**options, "task": job.task, "checkpoint": checkpoint, "out": str(job_dir), "overwrite": True})
+    cfg = build(
+        EvaluateConfig, {**options, "task": job.task, "checkpoint": checkpoint, "out": str(job_dir), "overwrite": True}
+    )
     info = evaluate(cfg, on_episode=tick)
-    return {"aggregate": info["aggregate"], "baselines": info["baselines"], "online_env_steps": info["protocol"]["online_env_steps"],
-            "episodes": [{k: e[k] for k in ("seed", "success_any", "success_final", "return")} for e in info["episodes"]],
-            "checkpoint": checkpoint}
+    return {
+        "aggregate": info["aggregate"],
+        "baselines": info["baselines"],
+        "online_env_steps": info["protocol"]["online_env_steps"],
+        "episodes": [{k: e[k] for k in ("seed", "success_any", "success_final", "return")} for e in info["episodes"]],
+        "checkpoint": checkpoint,
+    }
 
 
-STAGES: dict[str, Callable[..., dict[str, Any]]] = {"collect": _collect, "pretrain": _pretrain, "finetune": _finetune,
-                                                    "evaluate": _evaluate}
+STAGES: dict[str, Callable[..., dict[str, Any]]] = {
+    "collect": _collect,
+    "pretrain": _pretrain,
+    "finetune": _finetune,
+    "evaluate": _evaluate,
+}

@@ -12,8 +12,9 @@ from typing import Any
 from dcwm_pipeline.sweep.spec import Job
 
 
-def finetune_peer(job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None,
-                  tick: Callable[..., None]) -> dict[str, Any]:
+def finetune_peer(
+    job: Job, job_dir: Path, options: dict[str, Any], upstream: dict[str, Any] | None, tick: Callable[..., None]
+) -> dict[str, Any]:
     from dcwm_pipeline.config import build
     from dcwm_pipeline.peers import check_installed
     from dcwm_pipeline.peers.run import finetune_peer as run_peer
@@ -27,5 +28,13 @@ def finetune_peer(job: Job, job_dir: Path, options: dict[str, Any], upstream: di
     cfg = build(FinetuneConfig, {**opts, "task": job.task, "out": str(job_dir), "seed": job.seed, "overwrite": True})
     res = run_peer(name, cfg, datasets, on_episode=tick)  # a killed attempt starts over (overwrite)
     # from_scratch: no pretrained agent, so the report draws no starting arm for it
-    return {"run_dir": str(Path(res["run_dir"]).resolve()), "env_steps": res["env_steps"], "episodes": res["episodes"],
-            "from_scratch": True, "resumed": False, "act": name, "peer": name, "updates_per_step": cfg.updates_per_step}
+    return {
+        "run_dir": str(Path(res["run_dir"]).resolve()),
+        "env_steps": res["env_steps"],
+        "episodes": res["episodes"],
+        "from_scratch": True,
+        "resumed": False,
+        "act": name,
+        "peer": name,
+        "updates_per_step": cfg.updates_per_step,
+    }

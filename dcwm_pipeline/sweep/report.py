@@ -30,17 +30,32 @@ from dcwm_pipeline.evaluation.metrics import bootstrap_ci
 from dcwm_pipeline.sweep.spec import DEFAULT_ARM, MULTITASK, SweepSpec, parse_arms, plan
 
 BC_ARM, EXPERT_ARM = "bc", "expert"  # the arms also read from an evaluation's baselines (see seed_results)
-ARM_ORDER = (BC_ARM, "offline", "prior-only", DEFAULT_ARM, "default-policy", "scratch", EXPERT_ARM)  # columns; other arms after these
+ARM_ORDER = (
+    BC_ARM,
+    "offline",
+    "prior-only",
+    DEFAULT_ARM,
+    "default-policy",
+    "scratch",
+    EXPERT_ARM,
+)  # columns; other arms after these
 METRICS = ("success_any", "success_final", "final_return")
 # In report.png: the references drawn as levels (line styles), and the names arms are shown by.
 LEVEL_ARMS = {BC_ARM: "-.", EXPERT_ARM: "--"}
 FOLDER_SEP = "@"  # an arm of another sweep folder in a comparison: <arm>@<folder name>
 DATA_JOBS = ("collect", "pretrain")  # the jobs every arm of a folder starts from, counted in `minutes` as DATA_KEY
 DATA_KEY = "+".join(DATA_JOBS)
-ARM_LABELS = {BC_ARM: "prior policy, offline", EXPERT_ARM: "scripted expert", "offline": "offline: pretrained agent, MPPI",
-              DEFAULT_ARM: "fine-tuned", "default-policy": "fine-tuned, acting with its prior policy",
-              "rlpd": "RLPD (SAC, SB3), dcwm's update ratio", "rlpd-utd20": "RLPD (SAC, SB3), its published update ratio 20",
-              "iql": "IQL (d3rlpy), offline then online", "calql": "Cal-QL (d3rlpy), offline then online"}
+ARM_LABELS = {
+    BC_ARM: "prior policy, offline",
+    EXPERT_ARM: "scripted expert",
+    "offline": "offline: pretrained agent, MPPI",
+    DEFAULT_ARM: "fine-tuned",
+    "default-policy": "fine-tuned, acting with its prior policy",
+    "rlpd": "RLPD (SAC, SB3), dcwm's update ratio",
+    "rlpd-utd20": "RLPD (SAC, SB3), its published update ratio 20",
+    "iql": "IQL (d3rlpy), offline then online",
+    "calql": "Cal-QL (d3rlpy), offline then online",
+}
 
 
 def iqm(values: np.ndarray) -> float:
@@ -49,7 +64,7 @@ def iqm(values: np.ndarray) -> float:
     if len(v) == 0:
         return float("nan")
     cut = int(0.25 * len(v))
-    return float(v[cut: len(v) - cut].mean())
+    return float(v[cut : len(v) - cut].mean())
 
 
 @dataclass
@@ -63,10 +78,14 @@ class SeedResult:
     success_final: float | None = None
     final_return: float | None = None
     source: str | None = None  # evaluate | finetune (its last evaluation)
-    evaluations: list[dict[str, float]] = field(default_factory=list)  # finetune's: env_step, success_any, success_final, return
+    evaluations: list[dict[str, float]] = field(
+        default_factory=list
+    )  # finetune's: env_step, success_any, success_final, return
     seconds: dict[str, float] = field(default_factory=dict)  # stage → core-seconds (job_seconds)
     online_env_steps: int = 0
-    start: str | None = None  # a fine-tuned arm: the arm that evaluated its starting agent (offline, or bc acting with it)
+    start: str | None = (
+        None  # a fine-tuned arm: the arm that evaluated its starting agent (offline, or bc acting with it)
+    )
 
 
 @dataclass
@@ -78,7 +97,9 @@ class ArmTable:
     mean: dict[str, float]  # "<arm>.<metric>" → mean over tasks
     ci95: dict[str, tuple[float, float]]
     iqm: dict[str, float]  # "<arm>.<metric>": rliable's IQM over every (task, seed) run
-    improvement: dict[str, float]  # "<arm>.<metric>": rliable's probability that the default arm improves on it (common tasks)
+    improvement: dict[
+        str, float
+    ]  # "<arm>.<metric>": rliable's probability that the default arm improves on it (common tasks)
     minutes: dict[str, float] = field(default_factory=dict)  # job core-minutes over the tasks (see job_minutes)
 
 
@@ -121,8 +142,14 @@ def _expected(out: Path) -> list[str]:
     import yaml
 
     raw = yaml.safe_load(path.read_text()) or {}
-    spec = SweepSpec(tasks=tuple(raw.get("tasks", [])), seeds=tuple(raw.get("seeds", [])), stages=tuple(raw.get("stages", [])),
-                     pretrain=dict(raw.get("pretrain") or {}), arms=parse_arms(raw.get("arms")), checkpoint=raw.get("checkpoint"))
+    spec = SweepSpec(
+        tasks=tuple(raw.get("tasks", [])),
+        seeds=tuple(raw.get("seeds", [])),
+        stages=tuple(raw.get("stages", [])),
+        pretrain=dict(raw.get("pretrain") or {}),
+        arms=parse_arms(raw.get("arms")),
+        checkpoint=raw.get("checkpoint"),
+    )
     return [job.key for job, _ in plan(spec, None)]
 
 
@@ -148,13 +175,19 @@ def seed_results(records: list[dict[str, Any]]) -> list[SeedResult]:
         res = r["result"]
         if r["stage"] == "finetune":
             sr.evaluations = res["evaluations"]
-            if not res.get("from_scratch", not r.get("upstream")):  # a trained start: the sweep's pretrain or checkpoint,
+            if not res.get(
+                "from_scratch", not r.get("upstream")
+            ):  # a trained start: the sweep's pretrain or checkpoint,
                 # evaluated by the offline arm (MPPI) or as its baseline bc (the prior policy)
                 sr.start = BC_ARM if res.get("act", r["options"].get("act")) == "policy" else "offline"
             sr.online_env_steps = max(sr.online_env_steps, int(res["env_steps"]))
             if sr.source != "evaluate" and sr.evaluations:
                 last = sr.evaluations[-1]
-                sr.success_any, sr.success_final, sr.final_return = last["success_any"], last["success_final"], last["return"]
+                sr.success_any, sr.success_final, sr.final_return = (
+                    last["success_any"],
+                    last["success_final"],
+                    last["return"],
+                )
                 sr.source = "finetune"
         elif r["stage"] == "evaluate":
             a = res["aggregate"]
@@ -167,7 +200,11 @@ def seed_results(records: list[dict[str, Any]]) -> list[SeedResult]:
                     continue
                 base = result(r["task"], r["seed"], arm)
                 if base.source is None:
-                    base.success_any, base.success_final, base.final_return = b["success_any"], b["success_final"], b["return_mean"]
+                    base.success_any, base.success_final, base.final_return = (
+                        b["success_any"],
+                        b["success_final"],
+                        b["return_mean"],
+                    )
                     base.source = "evaluate"
     order = {a: i for i, a in enumerate(ARM_ORDER)}
     return sorted(by.values(), key=lambda s: (s.task, s.seed, order.get(s.arm, len(order)), s.arm))
@@ -176,7 +213,11 @@ def seed_results(records: list[dict[str, Any]]) -> list[SeedResult]:
 def _main_arm(seeds: list[SeedResult]) -> str:
     """The arm of the per-task table: the default one, else the first that ran and was scored (a sweep of peer arms
     alone: its collect jobs count as the default arm's, unscored)."""
-    arms = [s.arm for s in seeds if s.arm not in (BC_ARM, EXPERT_ARM) and (s.arm == DEFAULT_ARM or s.success_any is not None)]
+    arms = [
+        s.arm
+        for s in seeds
+        if s.arm not in (BC_ARM, EXPERT_ARM) and (s.arm == DEFAULT_ARM or s.success_any is not None)
+    ]
     if DEFAULT_ARM in arms and not any(s.arm == DEFAULT_ARM and s.success_any is not None for s in seeds):
         arms = [a for a in arms if a != DEFAULT_ARM] or arms
     return DEFAULT_ARM if DEFAULT_ARM in arms or not arms else arms[0]
@@ -192,10 +233,13 @@ def _finished(out: Path) -> list[dict[str, Any]]:
 
 
 def other_folder_results(out: Path, against: list[Path]) -> tuple[list[str], list[SeedResult]]:
-    """The other sweep folders' names and results, each arm renamed `<arm>@<folder name>` (names must differ from `out`'s)."""
+    """The other sweep folders' names and results, each arm renamed `<arm>@<folder name>` (names must differ from
+    `out`'s)."""
     names = [out.resolve().name] + [Path(o).resolve().name for o in against]
     if len(set(names)) < len(names):
-        raise DcwmError(f"sweep folders to compare need different names (their arms are told apart by them): {', '.join(names)}")
+        raise DcwmError(
+            f"sweep folders to compare need different names (their arms are told apart by them): {', '.join(names)}"
+        )
     results = []
     for other, name in zip(against, names[1:]):
         for s in seed_results(_finished(Path(other))):
@@ -232,20 +276,25 @@ def build_report(out: Path, against: list[Path] | tuple[Path, ...] = ()) -> Swee
         row["minutes"] = sum(sum(s.seconds.values()) for s in every if s.task == task) / max(len(runs), 1) / 60
         rows.append(row)
     keys = [k for k in rows[0] if k not in ("task", "seeds", "scored_seeds")]
-    mean: dict[str, Any] = {"task": "mean", "seeds": sum(r["seeds"] for r in rows), "scored_seeds": sum(r["scored_seeds"] for r in rows)}
+    mean: dict[str, Any] = {
+        "task": "mean",
+        "seeds": sum(r["seeds"] for r in rows),
+        "scored_seeds": sum(r["scored_seeds"] for r in rows),
+    }
     ci: dict[str, tuple[float, float]] = {}
     for k in keys:
         vals = np.array([r[k] for r in rows], dtype=float)
         vals = vals[np.isfinite(vals)]
         mean[k] = float(vals.mean()) if len(vals) else float("nan")
         ci[k] = bootstrap_ci(vals) if len(vals) else (float("nan"), float("nan"))
-    iqms = {k: iqm(np.array([getattr(s, k) for s in seeds if s.success_any is not None]))
-            for k in ("success_any", "success_final")}  # over every (task, seed) run, as rliable pools them
+    iqms = {
+        k: iqm(np.array([getattr(s, k) for s in seeds if s.success_any is not None]))
+        for k in ("success_any", "success_final")
+    }  # over every (task, seed) run, as rliable pools them
     missing = [k for k in _expected(out) if k not in done]
     compared = every + others
     arms = arm_table(compared, sorted({s.task for s in compared})) if len({s.arm for s in compared}) > 1 else None
-    return SweepReport(out, compared, rows, mean, ci, iqms, steps, missing, main, arms,
-                       against=against_names)
+    return SweepReport(out, compared, rows, mean, ci, iqms, steps, missing, main, arms, against=against_names)
 
 
 def _arm_order(arm: str) -> tuple[int, str, str]:
@@ -319,8 +368,11 @@ def _run_matrix(seeds: list[SeedResult], a: str, b: str, metric: str) -> tuple[n
     """rliable's score matrices [runs, tasks] of two arms on the same runs: the tasks both scored, and the seeds both
     scored on every one of them — so an arm run on more seeds (e.g. the default on three, the others on one) is
     compared on the seeds they share, not pooled."""
+
     def scores(arm: str) -> dict[tuple[str, int], float]:
-        return {(s.task, s.seed): float(getattr(s, metric)) for s in seeds if s.arm == arm and s.success_any is not None}
+        return {
+            (s.task, s.seed): float(getattr(s, metric)) for s in seeds if s.arm == arm and s.success_any is not None
+        }
 
     sa, sb = scores(a), scores(b)
     tasks = sorted({t for t, _ in sa} & {t for t, _ in sb})
@@ -348,14 +400,41 @@ def write_report(report: SweepReport) -> SweepReport:
         with open(folder / "arms.csv", "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=list(a.rows[0]))
             w.writeheader()
-            w.writerows([*a.rows, {"task": "mean", **a.mean}, {"task": "iqm", **a.iqm},
-                         {"task": "P(default > arm)", **a.improvement}])
+            w.writerows(
+                [
+                    *a.rows,
+                    {"task": "mean", **a.mean},
+                    {"task": "iqm", **a.iqm},
+                    {"task": "P(default > arm)", **a.improvement},
+                ]
+            )
         report.files.insert(1, folder / "arms.csv")
-        arms = {"names": a.names, "rows": a.rows, "mean": a.mean, "ci95": a.ci95, "iqm": a.iqm, "improvement": a.improvement,
-                "minutes": a.minutes}
-    (folder / "summary.json").write_text(json.dumps(
-        {"arm": report.arm, "against": report.against, "rows": report.rows, "mean": report.mean, "ci95": report.ci95, "iqm": report.iqm,
-         "missing": report.missing, "arms": arms, "seeds": [vars(s) for s in report.seeds]}, indent=1, default=float))
+        arms = {
+            "names": a.names,
+            "rows": a.rows,
+            "mean": a.mean,
+            "ci95": a.ci95,
+            "iqm": a.iqm,
+            "improvement": a.improvement,
+            "minutes": a.minutes,
+        }
+    (folder / "summary.json").write_text(
+        json.dumps(
+            {
+                "arm": report.arm,
+                "against": report.against,
+                "rows": report.rows,
+                "mean": report.mean,
+                "ci95": report.ci95,
+                "iqm": report.iqm,
+                "missing": report.missing,
+                "arms": arms,
+                "seeds": [vars(s) for s in report.seeds],
+            },
+            indent=1,
+            default=float,
+        )
+    )
     for png in (plot_report(report, folder / "report.png"), plot_tasks(report, folder / "tasks.png")):
         if png is not None:
             report.files.append(png)
@@ -373,7 +452,14 @@ def arm_curve(seeds: list[SeedResult], arm: str, metric: str) -> dict[int, dict[
         if s.source == "evaluate":
             vals[s.online_env_steps] = getattr(s, metric)
         if s.start is not None:
-            start = next((b for b in seeds if (b.task, b.seed, b.arm) == (s.task, s.seed, s.start) and b.success_any is not None), None)
+            start = next(
+                (
+                    b
+                    for b in seeds
+                    if (b.task, b.seed, b.arm) == (s.task, s.seed, s.start) and b.success_any is not None
+                ),
+                None,
+            )
             if start is not None:
                 vals[0] = getattr(start, metric)
         for step, v in vals.items():
@@ -422,20 +508,34 @@ def plot_report(report: SweepReport, path: Path) -> Path | None:
             if base in LEVEL_ARMS:  # what the agent is measured against: a level across the whole axis
                 level_line(ax, ys[-1], color, LEVEL_ARMS[base], label)
             elif len(xs) == 1:
-                ax.errorbar(xs, ys, yerr=[[ys[0] - 100 * cis[0][0]], [100 * cis[0][1] - ys[0]]], fmt="D" if xs[0] == 0 else "o",
-                            color=color, markersize=7, capsize=4, label=label)
+                ax.errorbar(
+                    xs,
+                    ys,
+                    yerr=[[ys[0] - 100 * cis[0][0]], [100 * cis[0][1] - ys[0]]],
+                    fmt="D" if xs[0] == 0 else "o",
+                    color=color,
+                    markersize=7,
+                    capsize=4,
+                    label=label,
+                )
             else:
                 ax.plot(xs, ys, "-o", color=color, label=label, markersize=4)
-                ax.fill_between(xs, [100 * c[0] for c in cis], [100 * c[1] for c in cis], color=color, alpha=0.15, linewidth=0)
+                ax.fill_between(
+                    xs, [100 * c[0] for c in cis], [100 * c[1] for c in cis], color=color, alpha=0.15, linewidth=0
+                )
         mw = [t.split("/", 1)[1] for t in tasks if t.startswith("mw/")]
         for method, style in (("DCWM", "g:"), ("TD-MPC2", "r:")):
             curves = [c for c in (dict(reference_curves(t).get(method, [])) for t in mw) if c]
             common = sorted(set.intersection(*(set(c) for c in curves))) if curves else []
             if common:
-                ax.plot(common, [100 * float(np.mean([c[x] for c in curves])) for x in common], style,
-                        label=f"published {method}, from scratch ({len(curves)} task{'s' * (len(curves) > 1)})")
+                ax.plot(
+                    common,
+                    [100 * float(np.mean([c[x] for c in curves])) for x in common],
+                    style,
+                    label=f"published {method}, from scratch ({len(curves)} task{'s' * (len(curves) > 1)})",
+                )
         ax.set_xscale("symlog", linthresh=last, linscale=2)
-        decades = [10 ** k for k in range(int(np.ceil(np.log10(last * 1.5))), 7)]
+        decades = [10**k for k in range(int(np.ceil(np.log10(last * 1.5))), 7)]
         ax.set_xticks([0, last, *decades], ["0", *(_steps_label(x) for x in (last, *decades))])
         ax.set_xlabel("online env steps (linear to the sweep's budget, then log)")
         ax.set_title(metric)
@@ -468,16 +568,29 @@ def plot_tasks(report: SweepReport, path: Path) -> Path | None:
     for j, arm in enumerate(a.names):
         base, _, folder = arm.partition(FOLDER_SEP)
         y = np.arange(n) + (j - (k - 1) / 2) * height
-        ax.barh(y, [100 * r.get(f"{arm}.success_any", np.nan) for r in a.rows], height=height * 0.9,
-                color=colors[j % len(colors)], label=f"{ARM_LABELS.get(base, base)}{f' [{folder}]' if folder else ''}")
-        ax.plot([100 * r.get(f"{arm}.success_final", np.nan) for r in a.rows], y, "|", color="black", markersize=tick,
-                markeredgewidth=1.2)
+        ax.barh(
+            y,
+            [100 * r.get(f"{arm}.success_any", np.nan) for r in a.rows],
+            height=height * 0.9,
+            color=colors[j % len(colors)],
+            label=f"{ARM_LABELS.get(base, base)}{f' [{folder}]' if folder else ''}",
+        )
+        ax.plot(
+            [100 * r.get(f"{arm}.success_final", np.nan) for r in a.rows],
+            y,
+            "|",
+            color="black",
+            markersize=tick,
+            markeredgewidth=1.2,
+        )
     ax.plot([], [], "|", color="black", label="success_final")
     ax.set_yticks(np.arange(n), [r["task"].split("/", 1)[-1] for r in a.rows], fontsize=7 if n > 20 else 9)
     ax.set_ylim(n - 0.5, -0.5)
     ax.set_xlim(0, 102)
     ax.set_xlabel("success_any (bars) and success_final (ticks), %, mean over seeds")
-    order = "furthest below the scripted expert first" if EXPERT_ARM in a.names and DEFAULT_ARM in a.names else "by name"
+    order = (
+        "furthest below the scripted expert first" if EXPERT_ARM in a.names and DEFAULT_ARM in a.names else "by name"
+    )
     ax.set_title(f"{n} tasks, {order}", fontsize=10, pad=18)
     ax.grid(axis="x", alpha=0.3)
     ax.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=min(k + 1, 4), frameon=False)

@@ -48,7 +48,9 @@ class JobState:
     log: Path | None = None
     submitted: float = 0.0
     ref: Any = None  # its Ray ObjectRef, while it runs
-    also: tuple[Job, ...] = ()  # the jobs it needs beside its upstream (a multi-task pretrain: the other tasks' collects)
+    also: tuple[
+        Job, ...
+    ] = ()  # the jobs it needs beside its upstream (a multi-task pretrain: the other tasks' collects)
 
     @property
     def upstreams(self) -> tuple[Job, ...]:
@@ -107,8 +109,10 @@ def prepare(spec: SweepSpec, out: Path) -> SweepRun:
             st.state, st.record = "skipped", done
         states.append(st)
     if clash:
-        raise DcwmError(f"{out} holds {len(clash)} job(s) done with other options (first: {clash[0]}); give the same options "
-                        "or another --out")
+        raise DcwmError(
+            f"{out} holds {len(clash)} job(s) done with other options (first: {clash[0]}); give the same options "
+            "or another --out"
+        )
     return SweepRun(out, states)
 
 
@@ -131,8 +135,10 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
     try:
         socket.create_connection((host, int(port)), timeout=timeout_s).close()
     except OSError as exc:
-        raise DcwmError(f"cannot reach the Ray cluster at {address} ({exc.strerror or exc}); start it with "
-                        "`ray start --head` there, or leave out --address for a local Ray") from None
+        raise DcwmError(
+            f"cannot reach the Ray cluster at {address} ({exc.strerror or exc}); start it with "
+            "`ray start --head` there, or leave out --address for a local Ray"
+        ) from None
 
 
 def blind_nodes(out: Path) -> list[str]:
@@ -147,8 +153,10 @@ def blind_nodes(out: Path) -> list[str]:
     try:
         sees = ray.remote(num_cpus=0)(os.path.exists)
         nodes = [n for n in ray.nodes() if n.get("Alive")]
-        refs = [sees.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)).remote(str(probe))
-                for n in nodes]
+        refs = [
+            sees.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)).remote(str(probe))
+            for n in nodes
+        ]
         return [n["NodeManagerAddress"] for n, ok in zip(nodes, ray.get(refs, timeout=120)) if not ok]
     finally:
         probe.unlink(missing_ok=True)
@@ -163,8 +171,14 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(cause).__name__}: {text[-1] if text else ''}"[:300]
 
 
-def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: str | None = None,
-              on_update: Callable[[SweepRun], None] | None = None, poll_s: float = 0.5) -> SweepRun:
+def run_sweep(
+    spec: SweepSpec,
+    out: Path,
+    workers: int | None = None,
+    address: str | None = None,
+    on_update: Callable[[SweepRun], None] | None = None,
+    poll_s: float = 0.5,
+) -> SweepRun:
     """Run every unfinished job of the grid on Ray and wait for all; `on_update(run)` after each poll of the jobs.
     The sweep folder is claimed until it returns: a second driver on it is refused in one line."""
     with ExitStack() as held:
@@ -172,8 +186,14 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int | None = None, address: s
         return _run_sweep(spec, out, workers, address, on_update, poll_s)
 
 
-def _run_sweep(spec: SweepSpec, out: Path, workers: int | None, address: str | None,
-               on_update: Callable[[SweepRun], None] | None, poll_s: float) -> SweepRun:
+def _run_sweep(
+    spec: SweepSpec,
+    out: Path,
+    workers: int | None,
+    address: str | None,
+    on_update: Callable[[SweepRun], None] | None,
+    poll_s: float,
+) -> SweepRun:
     import ray
 
     t0 = time.perf_counter()
@@ -195,15 +215,22 @@ def _run_sweep(spec: SweepSpec, out: Path, workers: int | None, address: str | N
         elif not ray.is_initialized():
             # "local": a new Ray of our own, even where `ray start` left a cluster running. The jobs log to their
             # folders, so Ray's own start-up lines stay out of the console.
-            ray.init(address="local", num_cpus=workers or os.cpu_count() or 1, include_dashboard=False,
-                     log_to_driver=False, logging_level="ERROR")
+            ray.init(
+                address="local",
+                num_cpus=workers or os.cpu_count() or 1,
+                include_dashboard=False,
+                log_to_driver=False,
+                logging_level="ERROR",
+            )
             started_here = True
     try:
         if address and todo:
             run.blind_nodes = blind_nodes(run.out)  # then results travel in the records (transfer.py)
             if run.blind_nodes and spec.checkpoint is not None and not is_hub_path(spec.checkpoint):
-                raise DcwmError(f"{len(run.blind_nodes)} node(s) do not see {run.out}, so nor the local checkpoint "
-                                f"{spec.checkpoint}: push it (dcwm agents push) and give it as hf://USER/NAME")
+                raise DcwmError(
+                    f"{len(run.blind_nodes)} node(s) do not see {run.out}, so nor the local checkpoint "
+                    f"{spec.checkpoint}: push it (dcwm agents push) and give it as hf://USER/NAME"
+                )
         run.workers = int(ray.cluster_resources().get("CPU", 1)) if todo else (workers or 1)
         run.overhead["ray_start_s"] = time.perf_counter() - t0
         gpus = ray.cluster_resources().get("GPU", 0.0) if todo else 0.0
@@ -224,9 +251,14 @@ def _run_sweep(spec: SweepSpec, out: Path, workers: int | None, address: str | N
             upstream = handed(st.upstream) if st.upstream is not None else None
             also = [handed(j) for j in st.also]  # top-level arguments: Ray hands each job its upstreams' records
             num_gpus = min(1.0, gpus / max(run.workers, 1)) if gpus and st.job.stage != "collect" else 0.0
-            st.ref = task.options(num_cpus=1, num_gpus=num_gpus, max_retries=spec.retries, retry_exceptions=True,
-                                  runtime_env={"env_vars": _env_vars()}, name=st.job.key).remote(
-                str(run.out), st.job, st.options, upstream, ship, *also)
+            st.ref = task.options(
+                num_cpus=1,
+                num_gpus=num_gpus,
+                max_retries=spec.retries,
+                retry_exceptions=True,
+                runtime_env={"env_vars": _env_vars()},
+                name=st.job.key,
+            ).remote(str(run.out), st.job, st.options, upstream, ship, *also)
             st.submitted = time.time()
             refs[st.ref] = st
         if on_update:

@@ -44,16 +44,30 @@ DEFAULT_ARM = "default"  # the arm a sweep without `arms` runs: the stages' own 
 # Built-in arms (a sweep file's `arms:` names them, or defines its own with the same keys):
 ARMS: dict[str, dict[str, Any]] = {
     DEFAULT_ARM: {},  # fine-tune the pretrained agent with the defaults (MPPI in the trust region), evaluate it
-    "offline": {"finetune": False},  # evaluate the pretrained agent: MPPI offline; its prior-policy row is behaviour cloning
-    "bc": {"finetune": False, "evaluate": {"mode": "policy", "baselines": False}},  # behaviour cloning alone: no plans, cheap
-    "prior-only": {"finetune": {"act": "policy"}, "evaluate": {"mode": "policy", "baselines": False}},  # no planning at all
+    "offline": {
+        "finetune": False
+    },  # evaluate the pretrained agent: MPPI offline; its prior-policy row is behaviour cloning
+    "bc": {
+        "finetune": False,
+        "evaluate": {"mode": "policy", "baselines": False},
+    },  # behaviour cloning alone: no plans, cheap
+    "prior-only": {
+        "finetune": {"act": "policy"},
+        "evaluate": {"mode": "policy", "baselines": False},
+    },  # no planning at all
     # the default arm's fine-tuned agent acting with its prior policy: the same weights with and without plans
     "default-policy": {"agent_of": DEFAULT_ARM, "evaluate": {"mode": "policy", "baselines": False}},
-    "scratch": {"from_scratch": True, "finetune": {"recipe": "paper"}, "evaluate": {"baselines": False}},  # no offline data
+    "scratch": {
+        "from_scratch": True,
+        "finetune": {"recipe": "paper"},
+        "evaluate": {"baselines": False},
+    },  # no offline data
     # Planning that leaves the prior where the critics agree: FOWM's uncertainty penalty (its manipulation cost, 1)
     # with a 4x wider trust region than the default's, fine-tuned and evaluated that way (issue: the planner's keep)
-    "uncertainty": {"finetune": {"overrides": {"uncertainty_cost": 1.0, "mppi_trust_radius": 0.2}},
-                    "evaluate": {"baselines": False}},
+    "uncertainty": {
+        "finetune": {"overrides": {"uncertainty_cost": 1.0, "mppi_trust_radius": 0.2}},
+        "evaluate": {"baselines": False},
+    },
     # Model-free peers (dcwm_pipeline.peers) from the collect stage's files, no pretrain; at dcwm's update-to-data
     # ratio (the finetune stage's updates_per_step) and at the published one
     "rlpd": {"peer": "rlpd", "evaluate": {"baselines": False}},
@@ -62,8 +76,16 @@ ARMS: dict[str, dict[str, Any]] = {
     "iql": {"peer": "iql", "evaluate": {"baselines": False}},
     "calql": {"peer": "calql", "evaluate": {"baselines": False}},
 }
-ARM_SETS = {"ablation": (DEFAULT_ARM, "offline", "prior-only", "default-policy", "scratch"),  # what each part adds, on the same data and seeds
-            "peers": (DEFAULT_ARM, "bc", "rlpd", "iql", "calql")}  # dcwm beside what a user would pick instead, on the same data and seeds
+ARM_SETS = {
+    "ablation": (
+        DEFAULT_ARM,
+        "offline",
+        "prior-only",
+        "default-policy",
+        "scratch",
+    ),  # what each part adds, on the same data and seeds
+    "peers": (DEFAULT_ARM, "bc", "rlpd", "iql", "calql"),
+}  # dcwm beside what a user would pick instead, on the same data and seeds
 MULTITASK = "multitask"  # the task name of a multi-task pretrain job: <suite>/multitask
 SWEEP_PRETRAIN_KEYS = {"multitask"}  # the pretrain stage's own key; its other keys are pretrain_config's
 ARM_STAGES = ("finetune", "evaluate")  # the stages each arm runs for itself; collect and pretrain are shared
@@ -79,7 +101,8 @@ DATASET_KEY = "dataset"  # a collect source that is the user's own dataset, not 
 
 @dataclass(frozen=True)
 class CollectStage:
-    """The collect stage: one dataset per source (a CollectConfig's options); source seeds never overlap across sweep seeds.
+    """The collect stage: one dataset per source (a CollectConfig's options); source seeds never overlap across sweep
+    seeds.
 
     A source `{dataset: PATH}` is a dataset the user already has (any format dcwm reads, or hf://USER/NAME[@REV]),
     its path with `{task}` (e.g. push-v3) and `{seed}` (the sweep seed) filled in per job: the sweep then compares its
@@ -103,11 +126,14 @@ class CollectStage:
 
 
 def dataset_path(template: str, task: str, seed: int) -> str:
-    """A dataset source's path for one job: `{task}` (the task without its suite, e.g. push-v3) and `{seed}` filled in."""
+    """A dataset source's path for one job: `{task}` (the task without its suite, e.g. push-v3) and `{seed}` filled
+    in."""
     try:
         return template.format(task=task.partition("/")[2], seed=seed)
     except (KeyError, IndexError, ValueError) as exc:
-        raise DcwmError(f"collect dataset {template!r}: use {{task}} and {{seed}} only ({type(exc).__name__}: {exc})") from None
+        raise DcwmError(
+            f"collect dataset {template!r}: use {{task}} and {{seed}} only ({type(exc).__name__}: {exc})"
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -126,8 +152,11 @@ class Arm:
     peer: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        d = {"finetune": dict(self.finetune_options) if self.finetune else False, "from_scratch": self.from_scratch,
-             "evaluate": dict(self.evaluate_options)}
+        d = {
+            "finetune": dict(self.finetune_options) if self.finetune else False,
+            "from_scratch": self.from_scratch,
+            "evaluate": dict(self.evaluate_options),
+        }
         d = {**d, "agent_of": self.agent_of} if self.agent_of is not None else d
         return {**d, "peer": self.peer} if self.peer is not None else d
 
@@ -144,11 +173,15 @@ def parse_arms(value: Any) -> tuple[Arm, ...]:
         names = [str(v).strip() for v in _as_list(value, "arms")]
         unknown = [n for n in names if n not in ARMS]
         if unknown:
-            raise DcwmError(f"unknown arm {unknown[0]!r}: give an arm set ({', '.join(ARM_SETS)}), built-in arms "
-                            f"({', '.join(ARMS)}), or a mapping of arm names to their settings")
+            raise DcwmError(
+                f"unknown arm {unknown[0]!r}: give an arm set ({', '.join(ARM_SETS)}), built-in arms "
+                f"({', '.join(ARMS)}), or a mapping of arm names to their settings"
+            )
         value = {n: None for n in names}
     if not isinstance(value, dict) or not value:
-        raise DcwmError(f"arms must be an arm set ({', '.join(ARM_SETS)}), a list of arm names or a mapping, got {value!r}")
+        raise DcwmError(
+            f"arms must be an arm set ({', '.join(ARM_SETS)}), a list of arm names or a mapping, got {value!r}"
+        )
     arms = []
     for name, settings in value.items():
         name = str(name)
@@ -161,25 +194,48 @@ def parse_arms(value: Any) -> tuple[Arm, ...]:
         settings = _mapping(settings, f"arms.{name}")
         bad = sorted(set(settings) - {"finetune", "from_scratch", "evaluate", "agent_of", "peer"})
         if bad:
-            raise DcwmError(f"arms.{name}: unknown key(s) {', '.join(bad)}; known: agent_of, evaluate, finetune, from_scratch, peer")
+            raise DcwmError(
+                f"arms.{name}: unknown key(s) {', '.join(bad)}; known: agent_of, evaluate, finetune, from_scratch, peer"
+            )
         of_peer = settings.get("peer")
         if of_peer is not None:
             peer(str(of_peer))  # an unknown peer: one line listing the known ones
-            if settings.get("finetune") is False or settings.get("from_scratch") or settings.get("agent_of") is not None:
-                raise DcwmError(f"arms.{name}: a peer arm trains its peer in its finetune job (no finetune: false, "
-                                "from_scratch or agent_of)")
+            if (
+                settings.get("finetune") is False
+                or settings.get("from_scratch")
+                or settings.get("agent_of") is not None
+            ):
+                raise DcwmError(
+                    f"arms.{name}: a peer arm trains its peer in its finetune job (no finetune: false, "
+                    "from_scratch or agent_of)"
+                )
         of = settings.get("agent_of")
         ft = settings.get("finetune", False if of is not None else {})
         scratch = settings.get("from_scratch", False)
         if not isinstance(scratch, bool) or not (ft is False or ft is None or isinstance(ft, dict)):
-            raise DcwmError(f"arms.{name}: finetune must be false or a mapping of finetune options, from_scratch true or false")
+            raise DcwmError(
+                f"arms.{name}: finetune must be false or a mapping of finetune options, from_scratch true or false"
+            )
         if scratch and ft is False:
-            raise DcwmError(f"arms.{name}: from_scratch needs a finetune (finetune: false evaluates the pretrained agent)")
+            raise DcwmError(
+                f"arms.{name}: from_scratch needs a finetune (finetune: false evaluates the pretrained agent)"
+            )
         if of is not None and (not isinstance(of, str) or of == name or ft is not False or scratch):
-            raise DcwmError(f"arms.{name}: agent_of names another arm, whose fine-tuned agent it evaluates (with no "
-                            "finetune or from_scratch of its own)")
-        arms.append(Arm(name, ft is not False, scratch, dict(ft or {}), _mapping(settings.get("evaluate"), f"arms.{name}.evaluate"), of,
-                        None if of_peer is None else str(of_peer)))
+            raise DcwmError(
+                f"arms.{name}: agent_of names another arm, whose fine-tuned agent it evaluates (with no "
+                "finetune or from_scratch of its own)"
+            )
+        arms.append(
+            Arm(
+                name,
+                ft is not False,
+                scratch,
+                dict(ft or {}),
+                _mapping(settings.get("evaluate"), f"arms.{name}.evaluate"),
+                of,
+                None if of_peer is None else str(of_peer),
+            )
+        )
     return tuple(arms)
 
 
@@ -299,7 +355,9 @@ def build_spec(values: dict[str, Any], out: Path | None = None) -> SweepSpec:
     raw_sources = collect.get("sources", [{}])
     if not isinstance(raw_sources, list) or not raw_sources:
         raise DcwmError("collect.sources must be a non-empty list of collect options (one dataset each)")
-    sources = tuple(_dataset_source(src) for src in ({**shared, **_mapping(s, "collect.sources[]")} for s in raw_sources))
+    sources = tuple(
+        _dataset_source(src) for src in ({**shared, **_mapping(s, "collect.sources[]")} for s in raw_sources)
+    )
     stride = collect.get("seed_stride", CollectStage.seed_stride)
     if not isinstance(stride, int) or stride < 1:
         raise DcwmError(f"collect.seed_stride must be an integer ≥ 1, got {stride!r}")
@@ -308,13 +366,23 @@ def build_spec(values: dict[str, Any], out: Path | None = None) -> SweepSpec:
     if not isinstance(pretrain.get("multitask", False), bool):
         raise DcwmError(f"pretrain.multitask must be true or false, got {pretrain['multitask']!r}")
     if pretrain.get("multitask") and len({t.partition("/")[0] for t in tasks}) > 1:
-        raise DcwmError("pretrain.multitask trains one agent on tasks of one suite (one observation and action size); "
-                        f"these are of {', '.join(sorted({t.partition('/')[0] for t in tasks}))}")
+        raise DcwmError(
+            "pretrain.multitask trains one agent on tasks of one suite (one observation and action size); "
+            f"these are of {', '.join(sorted({t.partition('/')[0] for t in tasks}))}"
+        )
     checkpoint = _parse_checkpoint(values.get("checkpoint"), stages)
-    spec = SweepSpec(tasks=tasks, seeds=seeds, stages=stages, recipe=values.get("recipe"), preset=values.get("preset"),
-                     retries=retries, collect=CollectStage(sources, stride),
-                     **{s: _mapping(values.get(s), s) for s in ("pretrain", "finetune", "evaluate")},
-                     arms=parse_arms(values.get("arms")), checkpoint=checkpoint)
+    spec = SweepSpec(
+        tasks=tasks,
+        seeds=seeds,
+        stages=stages,
+        recipe=values.get("recipe"),
+        preset=values.get("preset"),
+        retries=retries,
+        collect=CollectStage(sources, stride),
+        **{s: _mapping(values.get(s), s) for s in ("pretrain", "finetune", "evaluate")},
+        arms=parse_arms(values.get("arms")),
+        checkpoint=checkpoint,
+    )
     check_options(spec, out)
     return spec
 
@@ -327,10 +395,14 @@ def _parse_checkpoint(value: Any, stages: tuple[str, ...]) -> str | None:
     if value is None:
         return None
     if not isinstance(value, str) or not value.strip():
-        raise DcwmError(f"checkpoint must be a run folder, a checkpoint folder or hf://USER/NAME[@REVISION], got {value!r}")
+        raise DcwmError(
+            f"checkpoint must be a run folder, a checkpoint folder or hf://USER/NAME[@REVISION], got {value!r}"
+        )
     if "pretrain" in stages:
-        raise DcwmError("a sweep starts from its pretrain stage or from `checkpoint` (--checkpoint), not both: drop pretrain "
-                        "from the stages (e.g. --stages finetune,evaluate), or the checkpoint")
+        raise DcwmError(
+            "a sweep starts from its pretrain stage or from `checkpoint` (--checkpoint), not both: drop pretrain "
+            "from the stages (e.g. --stages finetune,evaluate), or the checkpoint"
+        )
     value = value.strip()
     return value if is_hub_path(value) else str(Path(value).expanduser().resolve())
 
@@ -346,13 +418,19 @@ def load_spec(path: Path | None, overrides: dict[str, Any], out: Path | None = N
 def choose_arms(defined: Any, chosen: Any) -> Any:
     """--arms over a sweep file's `arms:`: names the file defines keep the file's settings, others are built-in (or an
     arm set), so a flag can pick some of a file's own arms."""
-    if not isinstance(defined, dict) or isinstance(chosen, dict) or (isinstance(chosen, str) and chosen.strip() in ARM_SETS):
+    if (
+        not isinstance(defined, dict)
+        or isinstance(chosen, dict)
+        or (isinstance(chosen, str) and chosen.strip() in ARM_SETS)
+    ):
         return chosen
     names = [str(n).strip() for n in _as_list(chosen, "arms")]
     unknown = [n for n in names if n not in defined and n not in ARMS]
     if unknown:
-        raise DcwmError(f"unknown arm {unknown[0]!r}: the sweep file defines {', '.join(map(str, defined))}; built in: "
-                        f"{', '.join(ARMS)}; arm sets: {', '.join(ARM_SETS)}")
+        raise DcwmError(
+            f"unknown arm {unknown[0]!r}: the sweep file defines {', '.join(map(str, defined))}; built in: "
+            f"{', '.join(ARMS)}; arm sets: {', '.join(ARM_SETS)}"
+        )
     return {n: defined.get(n) for n in names}
 
 
@@ -360,8 +438,11 @@ def _refuse(stage: str, options: dict[str, Any], cls: type) -> None:
     names = {f.name for f in dataclasses.fields(cls)} - MANAGED[stage]
     managed = sorted(set(options) & MANAGED[stage])
     if managed:
-        hint = (" (the agent a sweep starts from is its own `checkpoint:`, --checkpoint on the command line)"
-                if "checkpoint" in managed else "")
+        hint = (
+            " (the agent a sweep starts from is its own `checkpoint:`, --checkpoint on the command line)"
+            if "checkpoint" in managed
+            else ""
+        )
         raise DcwmError(f"{stage} option(s) {', '.join(managed)} are set by the sweep for each job; remove them{hint}")
     unknown = sorted(set(options) - names)
     if unknown:
@@ -369,7 +450,8 @@ def _refuse(stage: str, options: dict[str, Any], cls: type) -> None:
 
 
 def check_options(spec: SweepSpec, out: Path | None = None) -> None:
-    """Every stage's options build its config (names, types, recipe and preset names, agent keys) before any job starts."""
+    """Every stage's options build its config (names, types, recipe and preset names, agent keys) before any job
+    starts."""
     from dcwm_pipeline.agent.config import load_agent_config
     from dcwm_pipeline.collect import CollectConfig
     from dcwm_pipeline.config import build
@@ -410,16 +492,22 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
     for job, up in plan(spec, out):
         of = spec.job_arm(job).agent_of
         if job.stage == "evaluate" and of is not None and up is None:
-            raise DcwmError(f"arm {job.arm} evaluates arm {of}'s fine-tuned agent: run that arm too (--arms {of},{job.arm}), "
-                            "or have its finetune done in the sweep folder")
+            raise DcwmError(
+                f"arm {job.arm} evaluates arm {of}'s fine-tuned agent: run that arm too (--arms {of},{job.arm}), "
+                "or have its finetune done in the sweep folder"
+            )
         if job.stage == "finetune" and up is None and spec.job_arm(job).peer is not None:
-            raise DcwmError(f"arm {job.arm} trains its peer from the collect stage's files: put collect in the stages "
-                            "(or have it done in the sweep folder)")
+            raise DcwmError(
+                f"arm {job.arm} trains its peer from the collect stage's files: put collect in the stages "
+                "(or have it done in the sweep folder)"
+            )
         if job.stage in ("pretrain", "evaluate") and up is None and start_checkpoint(spec, job, up) is None:
             need = "collect" if job.stage == "pretrain" else "pretrain or finetune"
             raise DcwmError(f"stage {job.stage} needs {need} in the stages (or already done in the sweep folder)")
         if job.stage == "pretrain" and len(extra_upstreams(spec, job, out)) != len(spec.tasks) - 1 and spec.multitask:
-            raise DcwmError("a multi-task pretrain needs every task's collect in the stages (or already done in the sweep folder)")
+            raise DcwmError(
+                "a multi-task pretrain needs every task's collect in the stages (or already done in the sweep folder)"
+            )
 
 
 def _check_start(spec: SweepSpec) -> None:
@@ -431,8 +519,10 @@ def _check_start(spec: SweepSpec) -> None:
     suite = info.env_id.partition("/")[0]
     other = [t for t in spec.tasks if t.partition("/")[0] != suite]
     if other:
-        raise DcwmError(f"checkpoint {spec.checkpoint} is an agent for {info.env_id}: it cannot act in {other[0]} "
-                        "(another suite, other observation and action sizes)")
+        raise DcwmError(
+            f"checkpoint {spec.checkpoint} is an agent for {info.env_id}: it cannot act in {other[0]} "
+            "(another suite, other observation and action sizes)"
+        )
 
 
 def check_dataset_sources(spec: SweepSpec) -> None:
@@ -507,8 +597,11 @@ def _check_env_and_planner(stage: str, options: dict[str, Any], task: str) -> No
     keys = planner_keys()
     bad = sorted(set(options.get("planner", {})) - set(keys))
     if bad:
-        raise DcwmError(f"{stage} planner: {', '.join(bad)} {'is not a planner setting' if len(bad) == 1 else 'are not planner settings'} "
-                        f"(agent settings are a pretrain or finetune stage's `overrides`); choose from {', '.join(keys)}")
+        raise DcwmError(
+            f"{stage} planner: {', '.join(bad)} "
+            f"{'is not a planner setting' if len(bad) == 1 else 'are not planner settings'} "
+            f"(agent settings are a pretrain or finetune stage's `overrides`); choose from {', '.join(keys)}"
+        )
 
 
 def pretrain_options(spec: SweepSpec) -> dict[str, Any]:
@@ -518,7 +611,8 @@ def pretrain_options(spec: SweepSpec) -> dict[str, Any]:
 
 
 def finetune_options(spec: SweepSpec, from_scratch: bool) -> dict[str, Any]:
-    """finetune_config keyword arguments; the sweep's recipe and preset apply only from scratch (a checkpoint keeps its own)."""
+    """finetune_config keyword arguments; the sweep's recipe and preset apply only from scratch (a checkpoint keeps its
+    own)."""
     top = {k: v for k, v in (("recipe", spec.recipe), ("preset", spec.preset)) if v is not None} if from_scratch else {}
     return {**top, **spec.finetune}
 
@@ -535,7 +629,11 @@ class Job:
 
     @property
     def folder(self) -> str:
-        return self.stage if self.arm == DEFAULT_ARM or self.stage in ("collect", "pretrain") else f"{self.stage}-{self.arm}"
+        return (
+            self.stage
+            if self.arm == DEFAULT_ARM or self.stage in ("collect", "pretrain")
+            else f"{self.stage}-{self.arm}"
+        )
 
     @property
     def key(self) -> str:
@@ -569,7 +667,8 @@ def upstream_job(spec: SweepSpec, job: Job, out: Path | None) -> Job | None:
     """The job a job starts from: the nearest earlier stage of its chain that this sweep runs or that is done in `out`.
 
     collect has none; pretrain needs collect; finetune starts from pretrain (without one, or in a from-scratch arm, it
-    trains from scratch); evaluate takes the arm's fine-tuned agent, else (or in an arm without finetune) the pretrained one.
+    trains from scratch); evaluate takes the arm's fine-tuned agent, else (or in an arm without finetune) the pretrained
+    one.
     With the sweep's `checkpoint`, no job is a pretrain's: where the pretrain would be, the job starts from the
     checkpoint (start_checkpoint); a finetune's upstream is then the task's collect, whose episodes it mixes into its
     batches (few-shot, `finetune --dataset`), or none. An arm with `agent_of` evaluates that arm's finetune (one this
@@ -583,12 +682,22 @@ def upstream_job(spec: SweepSpec, job: Job, out: Path | None) -> Job | None:
         first = Job(spec.tasks[0], job.seed, "collect")
         return first if _runs(spec, first, out) else None
     start = ("collect",) if spec.checkpoint is not None or arm.peer is not None else ("pretrain",)  # a peer: the files
-    chain = {"collect": (), "pretrain": ("collect",), "finetune": () if arm.from_scratch else start,
-             "evaluate": ("finetune",) if arm.from_scratch else ("finetune", "pretrain") if arm.finetune else ("pretrain",)}
+    chain = {
+        "collect": (),
+        "pretrain": ("collect",),
+        "finetune": () if arm.from_scratch else start,
+        "evaluate": ("finetune",) if arm.from_scratch else ("finetune", "pretrain") if arm.finetune else ("pretrain",),
+    }
     for stage in chain[job.stage]:
-        if stage == "pretrain" and (spec.checkpoint is not None or arm.peer is not None):  # the sweep starts from its checkpoint instead
+        if stage == "pretrain" and (
+            spec.checkpoint is not None or arm.peer is not None
+        ):  # the sweep starts from its checkpoint instead
             continue
-        up = multitask_job(spec, job.seed) if stage == "pretrain" and spec.multitask else Job(job.task, job.seed, stage, job.arm)
+        up = (
+            multitask_job(spec, job.seed)
+            if stage == "pretrain" and spec.multitask
+            else Job(job.task, job.seed, stage, job.arm)
+        )
         if _runs(spec, up, out):
             return up
     return None
@@ -596,11 +705,17 @@ def upstream_job(spec: SweepSpec, job: Job, out: Path | None) -> Job | None:
 
 def _jobs(spec: SweepSpec, task: str, seed: int, out: Path | None) -> list[tuple[Job, Job | None]]:
     """One (task, seed)'s jobs with their upstream: collect and pretrain once (a multi-task sweep's pretrain is the
-    seed's, not the task's), then each arm's finetune and evaluate (an arm that evaluates another's agent after the others)."""
-    jobs = [Job(task, seed, s) for s in ("collect", "pretrain") if s in spec.stages and not (s == "pretrain" and spec.multitask)]
+    seed's, not the task's), then each arm's finetune and evaluate (an arm that evaluates another's agent after the
+    others)."""
+    jobs = [
+        Job(task, seed, s)
+        for s in ("collect", "pretrain")
+        if s in spec.stages and not (s == "pretrain" and spec.multitask)
+    ]
     for arm in sorted(spec.arms, key=lambda a: a.agent_of is not None):  # upstream jobs first
-        jobs += [Job(task, seed, s, arm.name) for s in ARM_STAGES
-                 if s in spec.stages and (s != "finetune" or arm.finetune)]
+        jobs += [
+            Job(task, seed, s, arm.name) for s in ARM_STAGES if s in spec.stages and (s != "finetune" or arm.finetune)
+        ]
     return [(job, upstream_job(spec, job, out)) for job in jobs]
 
 
@@ -631,5 +746,9 @@ def job_options(spec: SweepSpec, job: Job, upstream: Job | None) -> dict[str, An
     if job.stage == "finetune" and arm.peer is not None:  # the sweep's finetune options (the budget), the peer's name
         return {**finetune_options(spec, from_scratch=False), **arm.finetune_options, "peer": arm.peer}
     if job.stage == "finetune":
-        return {**finetune_options(spec, from_scratch=upstream is None and start is None), **arm.finetune_options, **given}
+        return {
+            **finetune_options(spec, from_scratch=upstream is None and start is None),
+            **arm.finetune_options,
+            **given,
+        }
     return {**spec.evaluate, **arm.evaluate_options, **given}

@@ -21,9 +21,15 @@ VIDEO_KEY = "eval_video"  # the W&B media key of an evaluation's videos
 
 
 class MetricsLogger:
-    def __init__(self, run_dir: Path, columns: list[str], resume_step: int | None = None,
-                 loggers: tuple[str, ...] = ("csv", "tensorboard"), wandb: dict[str, str] | None = None,
-                 config: dict[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        columns: list[str],
+        resume_step: int | None = None,
+        loggers: tuple[str, ...] = ("csv", "tensorboard"),
+        wandb: dict[str, str] | None = None,
+        config: dict[str, Any] | None = None,
+    ) -> None:
         self.path = Path(run_dir) / "metrics.csv"
         self.columns = ["step", *[c for c in columns if c != "step"]]
         kept: list[dict[str, str]] = []
@@ -47,7 +53,9 @@ class MetricsLogger:
     def log(self, step: int, metrics: dict[str, Any], videos: Sequence[Path] = ()) -> None:
         """One row; `videos` (mp4 files of an evaluation at this step) go to W&B as videos beside it (TensorBoard's
         video summaries would need moviepy: the files stay in the run folder)."""
-        self._writer.writerow({"step": step, **{k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in metrics.items()}})
+        self._writer.writerow(
+            {"step": step, **{k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in metrics.items()}}
+        )
         self._fh.flush()
         scalars = {k: v for k, v in metrics.items() if isinstance(v, int | float) and not isinstance(v, bool)}
         if self._tb is not None:
@@ -56,7 +64,9 @@ class MetricsLogger:
         if self._wandb is not None:
             import wandb
 
-            media = {VIDEO_KEY: [wandb.Video(str(p), caption=Path(p).stem, format="mp4") for p in videos]} if videos else {}
+            media = (
+                {VIDEO_KEY: [wandb.Video(str(p), caption=Path(p).stem, format="mp4") for p in videos]} if videos else {}
+            )
             self._wandb.log({**scalars, **media}, step=step)
 
     def close(self) -> None:
@@ -84,7 +94,15 @@ def _wandb_run(run_dir: Path, options: dict[str, str], config: dict[str, Any], r
     run_id = id_file.read_text().strip() if resume and id_file.is_file() else wandb.util.generate_id()
     id_file.write_text(run_id + "\n")
     mode = os.environ.get("WANDB_MODE") or ("online" if wandb_logged_in() else "offline")
-    return wandb.init(project=options.get("project") or os.environ.get("WANDB_PROJECT") or "dcwm",
-                      entity=options.get("entity"), group=options.get("group"), name=options.get("name") or run_dir.name,
-                      dir=str(run_dir), config=config, id=run_id, resume="allow" if resume and mode != "offline" else None, mode=mode,
-                      settings=wandb.Settings(console="off", silent=True))
+    return wandb.init(
+        project=options.get("project") or os.environ.get("WANDB_PROJECT") or "dcwm",
+        entity=options.get("entity"),
+        group=options.get("group"),
+        name=options.get("name") or run_dir.name,
+        dir=str(run_dir),
+        config=config,
+        id=run_id,
+        resume="allow" if resume and mode != "offline" else None,
+        mode=mode,
+        settings=wandb.Settings(console="off", silent=True),
+    )

@@ -40,9 +40,27 @@ from dcwm_pipeline.errors import DcwmError
 from dcwm_pipeline.settings import FinetuneConfig, PretrainConfig
 from dcwm_pipeline.training.logger import MetricsLogger
 
-METRICS = ["wm_loss", "consistency_loss", "reward_loss", "next_code_acc", "codebook_usage", "critic_loss", "q_mean",
-           "q_target", "actor_loss", "bc_loss", "obs_bc_loss", "encoder_bc_loss", "wm_grad_norm", "heldout_next_code_acc", "heldout_horizon_code_acc",
-           "heldout_reward_mae", "heldout_horizon_reward_mae", "updates_per_s", "elapsed_s"]
+METRICS = [
+    "wm_loss",
+    "consistency_loss",
+    "reward_loss",
+    "next_code_acc",
+    "codebook_usage",
+    "critic_loss",
+    "q_mean",
+    "q_target",
+    "actor_loss",
+    "bc_loss",
+    "obs_bc_loss",
+    "encoder_bc_loss",
+    "wm_grad_norm",
+    "heldout_next_code_acc",
+    "heldout_horizon_code_acc",
+    "heldout_reward_mae",
+    "heldout_horizon_reward_mae",
+    "updates_per_s",
+    "elapsed_s",
+]
 
 
 @dataclass
@@ -76,7 +94,9 @@ def _split(n: int, fraction: float, rng: np.random.Generator) -> tuple[np.ndarra
     return np.sort(order[k:]), np.sort(order[:k])
 
 
-def split_replays(data: LoadedDatasets, cfg: PretrainConfig, agent_cfg: AgentConfig, rng: np.random.Generator) -> Replays:
+def split_replays(
+    data: LoadedDatasets, cfg: PretrainConfig, agent_cfg: AgentConfig, rng: np.random.Generator
+) -> Replays:
     """Hold out `heldout_fraction` of the episodes and fill the replay: one buffer for one task; for several, one per
     task (each holding out its own share, so every task is measured), sampled by `task_sampling`."""
     md = data.metadata
@@ -108,9 +128,13 @@ def split_replays(data: LoadedDatasets, cfg: PretrainConfig, agent_cfg: AgentCon
         if trains[-1].num_slices == 0:
             raise DcwmError(f"no training episode of {task} has the {agent_cfg.horizon} steps a horizon slice needs")
         entries.append(TaskEntry(task, md.obs_dim, md.act_dim, len(trains[-1])))
-    return Replays(TaskMixture(trains, cfg.task_sampling), TaskMixture(heldouts, "balanced"), sorted(held),
-                   TaskVocabulary(tuple(entries), cfg.task_dim),
-                   {t: b for t, b in zip(data.tasks, heldouts) if b.num_slices})
+    return Replays(
+        TaskMixture(trains, cfg.task_sampling),
+        TaskMixture(heldouts, "balanced"),
+        sorted(held),
+        TaskVocabulary(tuple(entries), cfg.task_dim),
+        {t: b for t, b in zip(data.tasks, heldouts) if b.num_slices},
+    )
 
 
 def prior_steps(cfg: PretrainConfig, transitions: int, batch_size: int) -> int:
@@ -126,26 +150,33 @@ def auto_steps(cfg: PretrainConfig, transitions: int, batch_size: int) -> int:
 
 
 def pretrain_config(**given: Any) -> PretrainConfig:
-    """A PretrainConfig from the values a user gave; the rest from the recipe's `pretrain` section, then the defaults."""
+    """A PretrainConfig from the values a user gave; the rest from the recipe's `pretrain` section, then the
+    defaults."""
     recipe = given.get("recipe") or PretrainConfig.recipe
-    return build_with_recipe(PretrainConfig, {**given, "recipe": recipe}, recipe, "pretrain",
-                             (AgentConfig, EnvConfig, FinetuneConfig))
+    return build_with_recipe(
+        PretrainConfig, {**given, "recipe": recipe}, recipe, "pretrain", (AgentConfig, EnvConfig, FinetuneConfig)
+    )
 
 
-def pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]], None] | None = None) -> PretrainResult:
+def pretrain(
+    cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]], None] | None = None
+) -> PretrainResult:
     """Train; `on_step(step, total_steps, metrics)` after every update. The run folder is claimed until it returns."""
     with ExitStack() as held:
         return _pretrain(cfg, on_step, held)
 
 
-def _pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]], None] | None,
-              held: ExitStack) -> PretrainResult:
+def _pretrain(
+    cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]], None] | None, held: ExitStack
+) -> PretrainResult:
     agent_cfg = load_agent_config(cfg.preset, cfg.overrides, recipe=cfg.recipe)
     data = load_datasets(list(cfg.datasets))
     md = data.metadata
     label = md.env_id if len(data.tasks) == 1 else f"{md.env_id.partition('/')[0]}/{len(data.tasks)}tasks"
     run_dir = run_folder.run_dir(cfg.out, "pretrain", label, cfg.preset, cfg.seed)
-    device = resolve_device(cfg.device)  # these two refuse (no CUDA; data too short for a horizon) before a folder is made
+    device = resolve_device(
+        cfg.device
+    )  # these two refuse (no CUDA; data too short for a horizon) before a folder is made
     rng = np.random.default_rng(cfg.seed)
     replays = split_replays(data, cfg, agent_cfg, rng)
 
@@ -153,11 +184,15 @@ def _pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]
     if run_folder.prepare_run_dir(run_dir, cfg.resume, cfg.overwrite, resolve_checkpoint, "pretrain", held):
         info = read_checkpoint_info(run_dir)
         if info.config != agent_cfg:
-            raise DcwmError(f"{run_dir} was trained with preset {info.config.preset!r} and other settings; "
-                            "resume with the same --preset/--set, or start a new --out")
+            raise DcwmError(
+                f"{run_dir} was trained with preset {info.config.preset!r} and other settings; "
+                "resume with the same --preset/--set, or start a new --out"
+            )
         if info.env_id != md.env_id or (info.tasks.ids if info.tasks else (info.env_id,)) != data.tasks:
-            raise DcwmError(f"{run_dir} holds a checkpoint of {', '.join(info.tasks.ids if info.tasks else (info.env_id,))}, "
-                            f"the datasets are of {', '.join(data.tasks)}")
+            raise DcwmError(
+                f"{run_dir} holds a checkpoint of {', '.join(info.tasks.ids if info.tasks else (info.env_id,))}, "
+                f"the datasets are of {', '.join(data.tasks)}"
+            )
         start_step = info.step
         prior_done = bool(info.extra.get("prior_steps_done"))  # the last save came after the policy-only updates
 
@@ -177,12 +212,25 @@ def _pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]
     heldout_batch = heldout.sample(512, np.random.default_rng(cfg.seed + 1)) if heldout.num_slices else None
 
     tasks = {"tasks": replays.tasks.to_dict()} if replays.tasks else {}
-    resolved = {"command": "pretrain", "pretrain": {**to_dict(cfg), "steps": total_steps, "prior_steps": n_prior},
-                "agent": to_dict(agent_cfg), "env_id": md.env_id, **tasks, "datasets": data.records,
-                "heldout_episodes": replays.heldout_idx, "device": str(device)}
+    resolved = {
+        "command": "pretrain",
+        "pretrain": {**to_dict(cfg), "steps": total_steps, "prior_steps": n_prior},
+        "agent": to_dict(agent_cfg),
+        "env_id": md.env_id,
+        **tasks,
+        "datasets": data.records,
+        "heldout_episodes": replays.heldout_idx,
+        "device": str(device),
+    }
     (run_dir / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
-    logger = MetricsLogger(run_dir, METRICS, resume_step=start_step if start_step else None, loggers=cfg.loggers,
-                           wandb=cfg.wandb, config=resolved)
+    logger = MetricsLogger(
+        run_dir,
+        METRICS,
+        resume_step=start_step if start_step else None,
+        loggers=cfg.loggers,
+        wandb=cfg.wandb,
+        config=resolved,
+    )
 
     def checkpoint(step: int) -> None:
         save_checkpoint(run_dir, step, agent, md.env_id, data.records, extra={"numpy_rng": rng.bit_generator.state})
@@ -216,12 +264,21 @@ def _pretrain(cfg: PretrainConfig, on_step: Callable[[int, int, dict[str, float]
             metrics.update(agent.evaluate_model(heldout_batch))
         per_task = None
         if replays.heldout_by_task is not None:  # each task's own held-out episodes, as the pooled batch is drawn
-            per_task = {task: agent.evaluate_model(buf.sample(512, np.random.default_rng(cfg.seed + 1)))
-                        for task, buf in replays.heldout_by_task.items()}
+            per_task = {
+                task: agent.evaluate_model(buf.sample(512, np.random.default_rng(cfg.seed + 1)))
+                for task, buf in replays.heldout_by_task.items()
+            }
             (run_dir / "heldout_per_task.json").write_text(json.dumps(per_task, indent=1))
-        save_checkpoint(run_dir, step, agent, md.env_id, data.records,
-                        extra={"numpy_rng": rng.bit_generator.state, "prior_steps_done": n_prior > 0})
+        save_checkpoint(
+            run_dir,
+            step,
+            agent,
+            md.env_id,
+            data.records,
+            extra={"numpy_rng": rng.bit_generator.state, "prior_steps_done": n_prior > 0},
+        )
     finally:
         logger.close()
-    return PretrainResult(run_dir, step, metrics, time.perf_counter() - t0, n_prior, data.tasks if replays.tasks else (),
-                          per_task)
+    return PretrainResult(
+        run_dir, step, metrics, time.perf_counter() - t0, n_prior, data.tasks if replays.tasks else (), per_task
+    )

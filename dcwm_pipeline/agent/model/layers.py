@@ -11,7 +11,8 @@ from torch import nn
 
 
 def _tanh_softplus(x: torch.Tensor) -> torch.Tensor:
-    """tanh(softplus(x)) = n / (n + 2) with n = eˣ(eˣ + 2), in place on fresh tensors (x clamped at 20, where it is 1)."""
+    """tanh(softplus(x)) = n / (n + 2) with n = eˣ(eˣ + 2), in place on fresh tensors (x clamped at 20, where it is
+    1)."""
     e = x.clamp(max=20.0).exp_()
     n = (e + 2).mul_(e)
     return n.div_(n + 2)

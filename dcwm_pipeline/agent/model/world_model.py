@@ -106,7 +106,11 @@ def bf16_is_fast(device: torch.device) -> bool:
     if device.type == "cuda":
         return torch.cuda.is_bf16_supported()
     cpu = getattr(torch._C, "_cpu", None)
-    return device.type == "cpu" and cpu is not None and bool(cpu._is_amx_tile_supported() or cpu._is_avx512_bf16_supported())
+    return (
+        device.type == "cpu"
+        and cpu is not None
+        and bool(cpu._is_amx_tile_supported() or cpu._is_avx512_bf16_supported())
+    )
 
 
 class WorldModel(nn.Module):
@@ -142,7 +146,8 @@ class WorldModel(nn.Module):
 
     # ---- the task embedding -------------------------------------------------------------------------
     def with_task(self, x: torch.Tensor, task: torch.Tensor | None, detach: bool = False) -> torch.Tensor:
-        """x [B, ..., D] with each row's task embedding appended → [B, ..., D + task_dim] (x itself when single-task)."""
+        """x [B, ..., D] with each row's task embedding appended → [B, ..., D + task_dim] (x itself when
+        single-task)."""
         if self.task_emb is None:
             return x
         if task is None:
@@ -222,7 +227,9 @@ class WorldModel(nn.Module):
         return largest >= _BF16_MIN_WEIGHTS and bf16_is_fast(self.codebook_and_one.device)
 
     # ---- heads ------------------------------------------------------------------------------------
-    def dynamics_logits(self, feat: torch.Tensor, action: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
+    def dynamics_logits(
+        self, feat: torch.Tensor, action: torch.Tensor, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
         out = self.dynamics(self.with_task(torch.cat([feat, action], -1), task))
         return out.unflatten(-1, (self.cfg.latent_dim, self.cfg.num_codes))
 
@@ -278,8 +285,9 @@ class WorldModel(nn.Module):
         soft = out[..., :-1] / out[..., -1:]
         return hard + (soft - soft.detach())
 
-    def predict_reward(self, feat: torch.Tensor, action: torch.Tensor, next_feat: torch.Tensor,
-                       task: torch.Tensor | None = None) -> torch.Tensor:
+    def predict_reward(
+        self, feat: torch.Tensor, action: torch.Tensor, next_feat: torch.Tensor, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Reward of the step feat --action--> next_feat.
 
         `code_action` (published) reads (c, a). `next_code` reads only the predicted next code, so an action
@@ -290,8 +298,14 @@ class WorldModel(nn.Module):
             return self.reward(self.with_task(torch.cat([feat, action], -1), task)).squeeze(-1)
         return self.reward(self.with_task(next_feat, task)).squeeze(-1)
 
-    def q(self, feat: torch.Tensor, action: torch.Tensor, heads: torch.Tensor | None = None, target: bool = False,
-          task: torch.Tensor | None = None) -> torch.Tensor:
+    def q(
+        self,
+        feat: torch.Tensor,
+        action: torch.Tensor,
+        heads: torch.Tensor | None = None,
+        target: bool = False,
+        task: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Q values [E, B] of the ensemble (or of `heads`)."""
         net = self.critic_target if target else self.critic
         return net(self.with_task(torch.cat([feat, action], -1), task, detach=True), heads).squeeze(-1)
@@ -308,10 +322,12 @@ class WorldModel(nn.Module):
     def live_prior(self) -> nn.Module:
         return getattr(self, self.live_prior_name)
 
-    def prior_action(self, obs: torch.Tensor, feat: torch.Tensor, task: torch.Tensor | None = None,
-                     live: bool = False) -> torch.Tensor:
+    def prior_action(
+        self, obs: torch.Tensor, feat: torch.Tensor, task: torch.Tensor | None = None, live: bool = False
+    ) -> torch.Tensor:
         """The prior policy's action at a real observation (`prior_input`): from obs itself, or from its features;
-        with the averaged weights when there are some (`prior_average`) and not `live` (the loss trains the live ones)."""
+        with the averaged weights when there are some (`prior_average`) and not `live` (the loss trains the live
+        ones)."""
         net = self.live_prior if live or self.prior_avg is None else self.prior_avg
         x = feat if self.obs_actor is None else (obs - self.obs_mean) / self.obs_std
         return torch.tanh(net(self.with_task(x, task, detach=True)))
@@ -319,10 +335,15 @@ class WorldModel(nn.Module):
     def with_prior_average(self, weights: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """A checkpoint's weights fitted to this model's `prior_avg`: one saved without an average starts it at the
         live prior's weights; an average this model does not keep is dropped."""
-        weights = {k: v for k, v in weights.items() if not k.startswith("prior_avg.")} if self.prior_avg is None else weights
+        weights = (
+            {k: v for k, v in weights.items() if not k.startswith("prior_avg.")} if self.prior_avg is None else weights
+        )
         if self.prior_avg is not None and not any(k.startswith("prior_avg.") for k in weights):
             live = self.live_prior_name + "."
-            weights = {**weights, **{"prior_avg." + k[len(live):]: v for k, v in weights.items() if k.startswith(live)}}
+            weights = {
+                **weights,
+                **{"prior_avg." + k[len(live) :]: v for k, v in weights.items() if k.startswith(live)},
+            }
         return weights
 
     @staticmethod
@@ -368,7 +389,9 @@ class TaskBound:
     def predict_reward(self, feat: torch.Tensor, action: torch.Tensor, next_feat: torch.Tensor) -> torch.Tensor:
         return self.model.predict_reward(feat, action, next_feat, self._rows(feat))
 
-    def q(self, feat: torch.Tensor, action: torch.Tensor, heads: torch.Tensor | None = None, target: bool = False) -> torch.Tensor:
+    def q(
+        self, feat: torch.Tensor, action: torch.Tensor, heads: torch.Tensor | None = None, target: bool = False
+    ) -> torch.Tensor:
         return self.model.q(feat, action, heads, target, self._rows(feat))
 
     def pi(self, feat: torch.Tensor, target: bool = False) -> torch.Tensor:

@@ -37,5 +37,16 @@ def planner_keys(name: str | None = None) -> tuple[str, ...]:
     return tuple(dict.fromkeys(keys))
 
 
-__all__ = ["LatentModel", "MPPIConfig", "MPPIPlanner", "PLANNERS", "PlanRecord", "Planner", "PlannerConfig", "PlannerEntry",
-           "planner_entry", "planner_keys", "DEFAULT_PLANNER"]
+__all__ = [
+    "LatentModel",
+    "MPPIConfig",
+    "MPPIPlanner",
+    "PLANNERS",
+    "PlanRecord",
+    "Planner",
+    "PlannerConfig",
+    "PlannerEntry",
+    "planner_entry",
+    "planner_keys",
+    "DEFAULT_PLANNER",
+]

@@ -15,7 +15,8 @@ if TYPE_CHECKING:
 @dataclass(frozen=True)
 class PlannerConfig(Settings):
     """The base of a planner's settings: `name` is the planner's name in the registry (agent.planners.PLANNERS).
-    Its other fields are keys a user gives flat (`--set num_samples=64` while training, `--plan …` on a trained agent)."""
+    Its other fields are keys a user gives flat (`--set num_samples=64` while training, `--plan …` on a trained
+    agent)."""
 
     KIND: ClassVar[str] = "a planner setting (--set on pretrain and finetune, --plan on collect and evaluate)"
     CHANNEL: ClassVar[str] = "--set"
@@ -62,7 +63,8 @@ class Planner(Protocol):
     def seed_environments(self, seeds: list[int] | None) -> None:
         """One random stream per environment of the coming batched plans (None: the planner's generator for all)."""
 
-    def plan(self, obs: torch.Tensor, explore_std: float = 0.0, *, trust_radius: float | None = None,
-             record: bool = False) -> tuple[torch.Tensor, PlanRecord | None]:
+    def plan(
+        self, obs: torch.Tensor, explore_std: float = 0.0, *, trust_radius: float | None = None, record: bool = False
+    ) -> tuple[torch.Tensor, PlanRecord | None]:
         """obs [E, obs_dim] → first actions [E, A] in [-1, 1] (+ `explore_std` noise), and the plan's record when
         `record`. `trust_radius` overrides the configured one for this plan (an online schedule)."""
