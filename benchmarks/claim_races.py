@@ -235,8 +235,7 @@ def main() -> None:
     once = {"collect": 1, "pretrain": 1, "finetune": 1, "sweep": 4}  # the work one run of the command does
     print(
         f"{'case':<10} {'reps':>4}  {'exit codes (first+second)':<28} {'work ran twice':>14} "
-        f"{'files lost or mixed':>20} "
-        f"{'s/rep':>6}"
+        f"{'files lost or mixed':>20} {'s/rep':>6}"
     )
     for name in args.cases.split(","):
         codes: collections.Counter[str] = collections.Counter()

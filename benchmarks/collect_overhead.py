@@ -75,8 +75,8 @@ def main() -> None:
             rates[name].append(run())
     bare = statistics.median(rates["bare loop"])
     print(
-        f"mw/{args.task}, scripted expert, {args.episodes} episodes x 100 agent steps (action repeat 2), "
-        f"median of {args.repeats} alternating runs"
+        f"mw/{args.task}, scripted expert, {args.episodes} episodes x 100 agent steps (action repeat 2), median of "
+        f"{args.repeats} alternating runs"
     )
     print(f"{'side':<16}{'agent steps/s':>14}{'env steps/s':>13}{'ratio':>8}")
     for name, values in rates.items():

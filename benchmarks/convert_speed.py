@@ -61,8 +61,8 @@ def main() -> None:
             steps = sum(reader.episode(i).length for i in range(len(reader)))
         made = {"hdf5": src}
         print(
-            f"{args.episodes} episodes of {args.task}, {steps} steps, camera corner2 at {args.image_size} px, "
-            f"median of {args.repeats}"
+            f"{args.episodes} episodes of {args.task}, {steps} steps, camera corner2 at {args.image_size} px, median "
+            f"of {args.repeats}"
         )
         print(f"{'conversion':<22}{'steps/s':>10}{'seconds':>10}")
         for source, target in (

@@ -179,8 +179,8 @@ def report(task: str, steps: int, results: dict[str, dict], out: Path) -> None:
                 sa, sf, sr, sm = final[sc]
                 name = "fine-tuned minus scratch" if (ft, sc) == ("finetuned", "scratch") else f"{ft} minus {sc}"
                 print(
-                    f"at the end, {name}: success_any {fa - sa:+.0%}, success_final {ff - sf:+.0%}, "
-                    f"return {fr - sr:+.0f}; wall clock {fm - sm:+.1f} min per run ({fm / sm - 1:+.0%})"
+                    f"at the end, {name}: success_any {fa - sa:+.0%}, success_final {ff - sf:+.0%}, return "
+                    f"{fr - sr:+.0f}; wall clock {fm - sm:+.1f} min per run ({fm / sm - 1:+.0%})"
                 )
     out.mkdir(parents=True, exist_ok=True)
     print(f"plot: {plot_finetune_vs_scratch(task, results, out / 'finetune_vs_scratch.png')}")

@@ -56,9 +56,8 @@ def main() -> None:
     plain, logged = np.median(times[False]), np.median(times[True])
     print(f"{args.checkpoint}: {args.episodes} episodes, {args.repeats} alternating pairs, images {args.video_size} px")
     print(
-        f"evaluate {plain:.1f} s, with --log-model {logged:.1f} s: ratio {logged / plain:.2f}x "
-        f"(all: plain {[round(t, 1) for t in times[False]]}, logged {[round(t, 1) for t in times[True]]}); same "
-        f"results: {same}"
+        f"evaluate {plain:.1f} s, with --log-model {logged:.1f} s: ratio {logged / plain:.2f}x (all: plain "
+        f"{[round(t, 1) for t in times[False]]}, logged {[round(t, 1) for t in times[True]]}); same results: {same}"
     )
     print(f"model log: {np.mean(sizes) / 1e6:.2f} MB per episode ({min(sizes)}–{max(sizes)} bytes)")
     # the post-episode work alone (predictions in one pass + writing the file), redone on the logged episodes
@@ -75,8 +74,7 @@ def main() -> None:
     per_episode = logged / args.episodes
     print(
         f"post-episode logging (predictions + write, no plan): {(time.perf_counter() - t0) / len(paths):.2f} s per "
-        "episode, "
-        f"of {per_episode:.1f} s per logged episode"
+        f"episode, of {per_episode:.1f} s per logged episode"
     )
     for p in paths:
         s = read_model_log(p).summary()

@@ -49,11 +49,9 @@ def main() -> None:
         mode = read_model_log(paths[0]).info.get("mode") if paths else "?"
         print(
             f"{folder} ({mode}, {len(rows)} episodes): corr(predicted, real reward) {r[0]:+.2f}, reward MAE "
-            f"{r[1]:.2f}; "
-            f"after the real reward's peak: real {r[2]:.2f}, predicted {r[3]:.2f}, predicted rising at {r[4]:.0%} of "
-            "the steps "
-            f"where the real one falls; surprise {r[5]:.2f}, next-code accuracy {r[6]:.0%}; best J − real return-to-go "
-            f"{r[7]:+.1f}"
+            f"{r[1]:.2f}; after the real reward's peak: real {r[2]:.2f}, predicted {r[3]:.2f}, predicted rising at "
+            f"{r[4]:.0%} of the steps where the real one falls; surprise {r[5]:.2f}, next-code accuracy {r[6]:.0%}; "
+            f"best J − real return-to-go {r[7]:+.1f}"
         )
 
 

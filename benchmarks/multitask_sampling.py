@@ -76,8 +76,8 @@ def main() -> None:
             times["new"] += time.perf_counter() - t
         old, new = (1e3 * times[w] / args.batches for w in ("old", "new"))
         print(
-            f"{k:>5} {k * args.episodes:>8} {old:>23.2f} {new:>19.2f} {old / new:>5.1f}x   "
-            f"(the buffers and their pool: {pooled:.0f} MB of peak memory)"
+            f"{k:>5} {k * args.episodes:>8} {old:>23.2f} {new:>19.2f} {old / new:>5.1f}x   (the buffers and their "
+            f"pool: {pooled:.0f} MB of peak memory)"
         )
 
 

@@ -131,9 +131,9 @@ def main() -> None:
             spec = load_spec(CONFIGS_DIR / SWEEP_FILE, sweep_values(args), out)
             sweep = run_sweep(spec, out, args.workers, on_update=_print_finished({}))
             print(
-                f"{len(sweep.jobs)} jobs in {sweep.seconds:.0f} s: {sweep.count('done')} run, {sweep.count('skipped')} "
-                "already "
-                f"done, {sweep.count('failed')} failed, {sweep.count('blocked')} not started (upstream failed)",
+                f"{len(sweep.jobs)} jobs in {sweep.seconds:.0f} s: {sweep.count('done')} run, "
+                f"{sweep.count('skipped')} already done, {sweep.count('failed')} failed, {sweep.count('blocked')} not "
+                "started (upstream failed)",
                 flush=True,
             )
         print_report(write_report(build_report(out)))

@@ -99,8 +99,8 @@ def main() -> None:
         )
     s = log.summary()
     fig.suptitle(
-        f"{log.episode.info.get('checkpoint', '')} seed {log.info.get('seed')} ({log.info.get('recipe')}): "
-        f"surprise {s['surprise_mean']:.2f}, next-code acc {s['next_code_acc']:.0%}, reward MAE {s['reward_mae']:.2f}, "
+        f"{log.episode.info.get('checkpoint', '')} seed {log.info.get('seed')} ({log.info.get('recipe')}): surprise "
+        f"{s['surprise_mean']:.2f}, next-code acc {s['next_code_acc']:.0%}, reward MAE {s['reward_mae']:.2f}, "
         f"corr(pred, real reward) {s['reward_corr']:+.2f}",
         fontsize=10,
     )

@@ -63,8 +63,7 @@ def main() -> None:
             run_dir, m, train_s = _collect_and_pretrain(args, out, task, parse_overrides(args.agent_set))
         print(
             f"[{task}] held-out next-code acc {m['heldout_next_code_acc']:.3f} (horizon "
-            f"{m['heldout_horizon_code_acc']:.3f}), "
-            f"reward MAE {m['heldout_reward_mae']:.3f}, Q {m['q_mean']:.1f}",
+            f"{m['heldout_horizon_code_acc']:.3f}), reward MAE {m['heldout_reward_mae']:.3f}, Q {m['q_mean']:.1f}",
             flush=True,
         )
         agent = load_agent(run_dir, device="cpu")

@@ -93,8 +93,8 @@ def main() -> None:
         return load_checkpoint(info.path, agent=agent)[0]
 
     print(
-        f"{info.env_id}: {offline.episodes} offline episodes, {online.episodes} online; {args.updates} updates; "
-        f"prior policy over {args.episodes} episodes: success_any / success_final (return)"
+        f"{info.env_id}: {offline.episodes} offline episodes, {online.episodes} online; {args.updates} updates; prior "
+        f"policy over {args.episodes} episodes: success_any / success_final (return)"
     )
     print(f"  {'pretrained':<31} {prior_success(pretrained({}), env, args.episodes)}", flush=True)
     for arm in args.arm or [""]:

@@ -124,8 +124,7 @@ def main() -> None:
         x, _ = _run_matrix(seeds, DEFAULT_ARM, a, "success_any")
         print(
             f"- P({DEFAULT_ARM} > {a}) counts {x.shape[0]} seed(s) × {x.shape[1]} task(s): the seeds both arms scored "
-            "on "
-            "every task tabled"
+            "on every task tabled"
         )
     if args.write:
         args.write.parent.mkdir(parents=True, exist_ok=True)

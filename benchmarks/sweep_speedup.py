@@ -133,9 +133,9 @@ def main() -> None:
     print(f"{'the grid alone (s)':34}{seq['grid_s']:>24.1f}{ray_['grid_s']:>18.1f}")
     print(f"{'jobs own seconds (sum)':34}{sum(seq['job_s'].values()):>24.1f}{busy:>18.1f}")
     print(
-        f"speed-up: {speedup:.2f}× (the grid alone, Ray started: {seq['grid_s'] / ray_['grid_s']:.2f}×)   Ray start-up "
-        f"{ray_['ray_init_s']:.1f} s; overhead per job {overhead_ms:.0f} ms "
-        f"(Ray's wall − sequential/2, over {jobs} jobs); an empty Ray task's round trip {ray_['empty_task_ms']:.1f} ms"
+        f"speed-up: {speedup:.2f}× (the grid alone, Ray started: {seq['grid_s'] / ray_['grid_s']:.2f}×)   Ray "
+        f"start-up {ray_['ray_init_s']:.1f} s; overhead per job {overhead_ms:.0f} ms (Ray's wall − sequential/2, over "
+        f"{jobs} jobs); an empty Ray task's round trip {ray_['empty_task_ms']:.1f} ms"
     )
     if args.json:
         Path(args.json).write_text(

@@ -40,8 +40,8 @@ def push_command(
     result = push_agent(run, repo_id, private=private, evaluation=evaluation)
     removed = f", {len(result.deleted)} stale removed" if result.deleted else ""
     console.print(
-        f"pushed {len(result.files)} files to {result.url} (commit {result.commit[:10]}{removed}); "
-        f"use it as --checkpoint hf://{repo_id}",
+        f"pushed {len(result.files)} files to {result.url} (commit {result.commit[:10]}{removed}); use it as "
+        f"--checkpoint hf://{repo_id}",
         highlight=False,
     )
 

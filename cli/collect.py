@@ -75,7 +75,7 @@ def collect_command(given: dict[str, Any]) -> None:
     console.print(table)
     returns = np.asarray(result.returns)
     console.print(
-        f"{result.episodes} episodes, {result.steps} steps, success_any {result.success_rate:.1%}, "
-        f"return {returns.mean():.1f} ± {returns.std():.1f}, {result.steps / max(result.seconds, 1e-9):.0f} steps/s",
+        f"{result.episodes} episodes, {result.steps} steps, success_any {result.success_rate:.1%}, return "
+        f"{returns.mean():.1f} ± {returns.std():.1f}, {result.steps / max(result.seconds, 1e-9):.0f} steps/s",
         highlight=False,
     )

@@ -88,8 +88,8 @@ def inspect_command(
             ),
             (
                 "model: reward",
-                f"MAE {model['reward_mae']:.3f}, corr(predicted, real) {_num(model['reward_corr'])}, "
-                f"moves against the real one at {_num(model['reward_opposite_moves'], '.0%')} of its changes",
+                f"MAE {model['reward_mae']:.3f}, corr(predicted, real) {_num(model['reward_corr'])}, moves against "
+                f"the real one at {_num(model['reward_opposite_moves'], '.0%')} of its changes",
             ),
             ("model: value", f"corr(Q of the action, real return-to-go) {_num(model['value_corr'])}"),
         ]
@@ -115,8 +115,8 @@ def _invalid_exit(problems: list[str], path: str) -> None:
         return
     more = f" (first: {problems[0]})" if len(problems) > 1 else f": {problems[0]}"
     err_console.print(
-        f"[red]invalid:[/] {len(problems)} problem{'s' if len(problems) > 1 else ''}{more}; "
-        f"dcwm datasets validate {path} lists them",
+        f"[red]invalid:[/] {len(problems)} problem{'s' if len(problems) > 1 else ''}{more}; dcwm datasets validate "
+        f"{path} lists them",
         highlight=False,
         soft_wrap=True,
     )
@@ -299,8 +299,8 @@ def stats_command(
     console.print(table)
     s_any = np.mean(stats.success_any) if stats.success_any else 0.0
     console.print(
-        f"episode length {min(stats.lengths)}–{max(stats.lengths)}, success_any {s_any:.1%}; "
-        f"histograms: {', '.join(str(p) for p in plots)}",
+        f"episode length {min(stats.lengths)}–{max(stats.lengths)}, success_any {s_any:.1%}; histograms: "
+        f"{', '.join(str(p) for p in plots)}",
         highlight=False,
     )
 

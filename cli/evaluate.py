@@ -65,9 +65,8 @@ def evaluate_command(given: dict[str, Any]) -> None:
         )
     what = info["task"] if "task" in info else f"mean of {a['tasks']} tasks"
     console.print(
-        f"{what} ({info['mode']}), {a['episodes']} episodes: success_any {a['success_any']:.0%} "
-        f"(95% CI {a['success_any_ci95'][0]:.0%}–{a['success_any_ci95'][1]:.0%}), success_final "
-        f"{a['success_final']:.0%}, "
+        f"{what} ({info['mode']}), {a['episodes']} episodes: success_any {a['success_any']:.0%} (95% CI "
+        f"{a['success_any_ci95'][0]:.0%}–{a['success_any_ci95'][1]:.0%}), success_final {a['success_final']:.0%}, "
         f"return {a['return_mean']:.1f} ± {a['return_std']:.1f}\nresults: {info['out']}/eval_info.json, metrics.csv"
         + (f", videos/ ({cfg.videos})" if cfg.videos else "")
         + (f", videos/*.mcap ({cfg.episodes}, model log)" if cfg.log_model else "")
@@ -77,7 +76,6 @@ def evaluate_command(given: dict[str, Any]) -> None:
     for name, b in info["baselines"].items():
         console.print(
             f"  same seeds, {name}{' (mean over tasks)' if 'by_task' in info else ''}: success_any "
-            f"{b['success_any']:.0%}, success_final {b['success_final']:.0%}, "
-            f"return {b['return_mean']:.1f}",
+            f"{b['success_any']:.0%}, success_final {b['success_final']:.0%}, return {b['return_mean']:.1f}",
             highlight=False,
         )

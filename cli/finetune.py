@@ -33,9 +33,9 @@ def finetune_command(given: dict[str, Any]) -> None:
         if info.tasks is not None:
             if f"{task[0]}/{task[1]}" not in info.tasks:
                 console.print(
-                    f"{cfg.task} is not among the {len(info.tasks)} tasks of {cfg.checkpoint}: it starts from "
-                    f"their shared weights with a new task embedding ({cfg.new_task_embedding}"
-                    f"{' of the learned ones' if cfg.new_task_embedding == 'mean' else ''})",
+                    f"{cfg.task} is not among the {len(info.tasks)} tasks of {cfg.checkpoint}: it starts from their "
+                    "shared weights with a new task embedding "
+                    f"({cfg.new_task_embedding}{' of the learned ones' if cfg.new_task_embedding == 'mean' else ''})",
                     highlight=False,
                     soft_wrap=True,
                 )
@@ -43,8 +43,8 @@ def finetune_command(given: dict[str, Any]) -> None:
             task != trained and task[0] == trained[0] == "mw"
         ):  # MetaWorld tasks share sizes: nothing else would say it
             err_console.print(
-                f"[yellow]warning:[/] {cfg.checkpoint} was pretrained on {trained_on}; fine-tuning it on "
-                f"{cfg.task} starts from another task's model",
+                f"[yellow]warning:[/] {cfg.checkpoint} was pretrained on {trained_on}; fine-tuning it on {cfg.task} "
+                "starts from another task's model",
                 highlight=False,
                 soft_wrap=True,
             )
@@ -75,8 +75,8 @@ def finetune_command(given: dict[str, Any]) -> None:
         result = finetune(cfg, on_episode, info)
     if result["complete"]:
         console.print(
-            f"{result['run_dir']} is complete: it ran {result['env_steps']} of --steps {cfg.steps} env steps; "
-            "give a larger --steps to continue it",
+            f"{result['run_dir']} is complete: it ran {result['env_steps']} of --steps {cfg.steps} env steps; give a "
+            "larger --steps to continue it",
             highlight=False,
             soft_wrap=True,
         )
@@ -84,8 +84,8 @@ def finetune_command(given: dict[str, Any]) -> None:
     last = result["last"]
     console.print(
         f"{result['env_steps']} env steps, {result['episodes']} episodes in {result['seconds']:.0f} s → "
-        f"{result['run_dir']}/checkpoints/last\n"
-        f"last evaluation: success_any {last.get('eval_success_any', float('nan')):.0%}, "
-        f"success_final {last.get('eval_success_final', float('nan')):.0%}; metrics in {result['run_dir']}/metrics.csv",
+        f"{result['run_dir']}/checkpoints/last\nlast evaluation: success_any "
+        f"{last.get('eval_success_any', float('nan')):.0%}, success_final "
+        f"{last.get('eval_success_final', float('nan')):.0%}; metrics in {result['run_dir']}/metrics.csv",
         highlight=False,
     )

@@ -55,8 +55,8 @@ def pretrain_command(given: dict[str, Any]) -> None:
         result = pretrain(cfg, on_step)
     if result.complete:
         console.print(
-            f"{result.run_dir} has done its {result.step} updates already: nothing to train "
-            f"(give a larger --steps to train on)",
+            f"{result.run_dir} has done its {result.step} updates already: nothing to train (give a larger --steps to "
+            "train on)",
             highlight=False,
         )
         return
@@ -74,8 +74,8 @@ def pretrain_command(given: dict[str, Any]) -> None:
     ]
     console.print(
         f"pretrained {result.step} updates{prior} ({cfg.recipe} recipe){tasks} in {result.seconds:.0f} s → "
-        f"{result.run_dir}/checkpoints/last\n"
-        f"{', '.join(scores) + '; ' if scores else ''}metrics in {result.run_dir}/metrics.csv",
+        f"{result.run_dir}/checkpoints/last\n{', '.join(scores) + '; ' if scores else ''}metrics in "
+        f"{result.run_dir}/metrics.csv",
         highlight=False,
     )
     for task, h in (result.heldout_per_task or {}).items():

@@ -23,11 +23,10 @@ if TYPE_CHECKING:
 
 app = typer.Typer(
     help="Run tasks × seeds × stages as a grid of Ray tasks (local cores, or a cluster with --address); resumable.\n\n"
-    "Example: dcwm sweep --tasks mw/reach-v3,mw/push-v3 --seeds 0,1,2 --out runs/sweep/two\n\n"
-    "Example: dcwm sweep --file configs/sweep/offline-to-online.yaml --out runs/sweep/o2o\n\n"
-    "Example: dcwm sweep --tasks mw/reach-v3 --seeds 0,1 --stages finetune,evaluate --checkpoint hf://USER/NAME "
-    "--out runs/sweep/from-agent\n\n"
-    "Then: dcwm sweep report runs/sweep/two",
+    "Example: dcwm sweep --tasks mw/reach-v3,mw/push-v3 --seeds 0,1,2 --out runs/sweep/two\n\nExample: dcwm sweep "
+    "--file configs/sweep/offline-to-online.yaml --out runs/sweep/o2o\n\nExample: dcwm sweep --tasks mw/reach-v3 "
+    "--seeds 0,1 --stages finetune,evaluate --checkpoint hf://USER/NAME --out runs/sweep/from-agent\n\nThen: dcwm "
+    "sweep report runs/sweep/two",
     invoke_without_command=True,
     no_args_is_help=True,
     subcommand_metavar="[report FOLDER]",
@@ -85,10 +84,9 @@ def print_report(report: SweepReport) -> None:
     else:
         scored = sum(1 for r in report.rows if r["scored_seeds"])
         console.print(
-            f"mean over {scored} scored task{'s' * (scored != 1)}: success_any {_fmt(report.mean['success_any'])} (95% "
-            f"CI {_fmt(lo)}–{_fmt(hi)}), "
-            f"IQM {_fmt(report.iqm['success_any'])}; success_final {_fmt(report.mean['success_final'])}, "
-            f"IQM {_fmt(report.iqm['success_final'])}",
+            f"mean over {scored} scored task{'s' * (scored != 1)}: success_any {_fmt(report.mean['success_any'])} "
+            f"(95% CI {_fmt(lo)}–{_fmt(hi)}), IQM {_fmt(report.iqm['success_any'])}; success_final "
+            f"{_fmt(report.mean['success_final'])}, IQM {_fmt(report.iqm['success_final'])}",
             highlight=False,
         )
     if report.arms is not None:
@@ -175,9 +173,9 @@ def sweep_command(
         "--checkpoint",
         "-c",
         help="Start from this agent instead of a pretrain stage: a run "
-        "folder, a checkpoint folder or hf://USER/NAME\\[@REVISION] (downloaded once, before any "
-        "job starts). Every arm's finetune jobs fine-tune it (a from-scratch arm's aside); an "
-        "evaluate with no finetune before it evaluates it. E.g. --stages finetune,evaluate.",
+        "folder, a checkpoint folder or hf://USER/NAME\\[@REVISION] (downloaded once, before any job starts). Every "
+        "arm's finetune jobs fine-tune it (a from-scratch arm's aside); an evaluate with no finetune before it "
+        "evaluates it. E.g. --stages finetune,evaluate.",
     ),
     recipe: str = typer.Option(None, "--recipe", help="Recipe of pretrain (and of a from-scratch finetune)."),
     preset: str = typer.Option(None, "--preset", help="Size preset of pretrain (and of a from-scratch finetune)."),
@@ -186,17 +184,14 @@ def sweep_command(
         "--arms",
         help="Ways from the same data and seeds to an evaluated agent, compared in the "
         "report: ablation (= default,offline,prior-only,default-policy,scratch), peers (= default,bc,rlpd,iql,calql) "
-        "or a "
-        "comma-separated list of them. default: "
-        "fine-tune the pretrained agent as the defaults do; offline: evaluate it before any online step (MPPI; "
-        "its prior-policy row is behaviour cloning); bc: behaviour cloning alone (the pretrained agent's prior policy, "
-        "no plans: "
-        "the cheap way to add seeds to it); prior-only: fine-tune and act with the prior policy, no "
-        "planning; default-policy: the default arm's fine-tuned agent acting with its prior policy alone "
-        "(the same weights without plans, seconds a task); scratch: train from scratch (recipe paper) for "
-        "the same online budget; rlpd, rlpd-utd20, iql, calql: model-free peers (RLPD's SAC on Stable-Baselines3, "
-        "IQL and Cal-QL on d3rlpy) trained from the collect stage's files for the same online budget. A sweep file's "
-        "`arms:` may define others, which --arms picks by name too.",
+        "or a comma-separated list of them. default: fine-tune the pretrained agent as the defaults do; offline: "
+        "evaluate it before any online step (MPPI; its prior-policy row is behaviour cloning); bc: behaviour cloning "
+        "alone (the pretrained agent's prior policy, no plans: the cheap way to add seeds to it); prior-only: "
+        "fine-tune and act with the prior policy, no planning; default-policy: the default arm's fine-tuned agent "
+        "acting with its prior policy alone (the same weights without plans, seconds a task); scratch: train from "
+        "scratch (recipe paper) for the same online budget; rlpd, rlpd-utd20, iql, calql: model-free peers (RLPD's "
+        "SAC on Stable-Baselines3, IQL and Cal-QL on d3rlpy) trained from the collect stage's files for the same "
+        "online budget. A sweep file's `arms:` may define others, which --arms picks by name too.",
     ),
     retries: int = typer.Option(
         None,
@@ -207,8 +202,8 @@ def sweep_command(
         None,
         "--set",
         help="A key of the sweep file, STAGE.KEY=VALUE (a stage's `overrides`, "
-        "`env` and `planner` are what --set, --env and --plan set): e.g. --set finetune.steps=5000 "
-        "--set pretrain.overrides.bc_alpha=0 --set finetune.env.max_env_steps=500.",
+        "`env` and `planner` are what --set, --env and --plan set): e.g. --set finetune.steps=5000 --set "
+        "pretrain.overrides.bc_alpha=0 --set finetune.env.max_env_steps=500.",
     ),
 ) -> None:
     """Run a sweep: every (task, seed, stage) is one Ray task at one CPU and one torch thread."""
@@ -269,8 +264,8 @@ def _finish(run: SweepRun, out: Path, live: bool) -> None:
     from dcwm_pipeline.sweep.report import build_report, write_report
 
     console.print(
-        f"{len(run.jobs)} jobs in {run.seconds:.0f} s: {run.count('done')} run, {run.count('skipped')} "
-        f"already done, {run.count('failed')} failed, {run.count('blocked')} not started (upstream failed)",
+        f"{len(run.jobs)} jobs in {run.seconds:.0f} s: {run.count('done')} run, {run.count('skipped')} already done, "
+        f"{run.count('failed')} failed, {run.count('blocked')} not started (upstream failed)",
         highlight=False,
     )
     if run.blind_nodes:
@@ -296,8 +291,8 @@ def report_command(
         "--against",
         metavar="FOLDER",
         help="Another sweep folder of the same tasks and seeds (repeatable): "
-        "its arms join the arms table as ARM@FOLDER-NAME, with P(default > each) and "
-        "the core-minutes behind each; written to FOLDER/report/against-NAME/.",
+        "its arms join the arms table as ARM@FOLDER-NAME, with P(default > each) and the core-minutes behind each; "
+        "written to FOLDER/report/against-NAME/.",
     ),
 ) -> None:
     """Table per task, mean over tasks (bootstrap 95% CI, IQM), report/summary.csv, report.png and (with arms)

@@ -61,8 +61,8 @@ def holder(lock: Path) -> str:
     try:
         info = json.loads(Path(lock).read_text())
         return (
-            f"dcwm {info.get('command', '?')} (pid {info.get('pid', '?')} on {info.get('host', '?')}, "
-            f"since {info.get('since', '?')})"
+            f"dcwm {info.get('command', '?')} (pid {info.get('pid', '?')} on {info.get('host', '?')}, since "
+            f"{info.get('since', '?')})"
         )
     except (OSError, ValueError):
         return "another process (it has not written its name yet)"

@@ -86,8 +86,8 @@ def prepare_run_dir(
             owner = made_by(run_dir)
             if owner is not None and owner != command:
                 raise DcwmError(
-                    f"{run_dir} is a {owner} run: `dcwm {command} --resume` continues {command} runs only; "
-                    f"give another --out (or `dcwm {owner} --resume`)"
+                    f"{run_dir} is a {owner} run: `dcwm {command} --resume` continues {command} runs only; give "
+                    f"another --out (or `dcwm {owner} --resume`)"
                 )
             check_resumable(run_dir)  # a folder without a checkpoint cannot be resumed
             resuming = True

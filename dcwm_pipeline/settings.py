@@ -52,8 +52,7 @@ def wandb_setting() -> Any:
         factory=dict,
         help=(
             "A W&B run setting, KEY=VALUE: project, entity, group, name (else W&B's WANDB_* variables; project dcwm, "
-            "name "
-            "the run folder's). Offline unless logged in or WANDB_MODE says otherwise."
+            "name the run folder's). Offline unless logged in or WANDB_MODE says otherwise."
         ),
     )
 
@@ -96,8 +95,7 @@ class CollectConfig(Settings):
         names=("--format", "-f"),
         help=(
             "Comma-separated output formats: hdf5, mcap, lerobot (a LeRobot v3.0 folder <name>.lerobot), minari (a "
-            "Minari "
-            "dataset folder <name>-v0)"
+            "Minari dataset folder <name>-v0)"
         ),
     )
     out: str = setting("datasets", kind="path", names=("--out", "-o"), help="Output folder; one file per format")
@@ -161,8 +159,7 @@ class PretrainConfig(Settings):
         low=1,
         help=(  # None: `epochs` passes over the training transitions
             "Total gradient updates (a resumed run continues up to this) (default: {epochs} passes over the training "
-            "data, "
-            "within {min_steps}–{max_steps})."
+            "data, within {min_steps}–{max_steps})."
         ),
     )
     epochs: float = setting(
@@ -178,8 +175,8 @@ class PretrainConfig(Settings):
         None,
         low=0,
         help=(
-            "Prior-policy-only updates after the model's (0: none) (default: the recipe's prior_epochs passes over the "
-            "training data, at least its prior_min_steps)."
+            "Prior-policy-only updates after the model's (0: none) (default: the recipe's prior_epochs passes over "
+            "the training data, at least its prior_min_steps)."
         ),
     )
     prior_epochs: float = setting(0.0, low=0, high=10**6)
@@ -218,8 +215,7 @@ class PretrainConfig(Settings):
         names=("--set",),
         help=(
             "An agent setting, over the preset and the recipe (planner keys included: what the run trains and acts "
-            "with), "
-            "e.g. --set bc_alpha=0 --set latent_dim=128."
+            "with), e.g. --set bc_alpha=0 --set latent_dim=128."
         ),
     )
 
@@ -243,16 +239,14 @@ class FinetuneConfig(Settings):
         names=("--task", "-t"),
         help=(
             "mw/<task> or dmc/<domain>-<task> (default: the checkpoint's task; a multi-task checkpoint needs one: a "
-            "task it "
-            "learned, or a new one it then learns with a new task embedding)."
+            "task it learned, or a new one it then learns with a new task embedding)."
         ),
     )
     recipe: str | None = setting(
         None,
         help=(  # None: the checkpoint's recipe, or SCRATCH_RECIPE from scratch
             f"Algorithm recipe (configs/recipe/) for --from-scratch (default: {SCRATCH_RECIPE}); a checkpoint keeps "
-            "the one "
-            "it was pretrained with."
+            "the one it was pretrained with."
         ),
     )
     steps: int = setting(20_000, low=1, help="Online budget in env steps, action repeat included")
@@ -279,9 +273,8 @@ class FinetuneConfig(Settings):
         None,
         help=(
             "What the agent acts with online and in its evaluations: mppi (plan with the world model) or policy (the "
-            "prior "
-            "policy alone: no planning, to see what planning adds), recorded as its `plan` setting, which evaluate and "
-            "collect follow (default: the agent's own, mppi unless --set plan=false)."
+            "prior policy alone: no planning, to see what planning adds), recorded as its `plan` setting, which "
+            "evaluate and collect follow (default: the agent's own, mppi unless --set plan=false)."
         ),
     )
     # From scratch: random-action episodes, then a burst of one update per seed step.
@@ -299,8 +292,7 @@ class FinetuneConfig(Settings):
         high=10**5,
         help=(
             f"Film the first K episodes of each evaluation: <out>/videos/<env_step>/*.mp4 (camera {VIDEO_CAMERA}, "
-            f"{VIDEO_SIZE} "
-            "px, as `evaluate --videos`), and with --logger wandb as W&B videos at that env step"
+            f"{VIDEO_SIZE} px, as `evaluate --videos`), and with --logger wandb as W&B videos at that env step"
         ),
     )
     # The row at env_step 0 of metrics.csv; from scratch there is no such point (the untrained agent is not evaluated).
@@ -308,9 +300,8 @@ class FinetuneConfig(Settings):
         True,
         names=("--eval-at-start/--no-eval-at-start",),
         help=(
-            "With --checkpoint: evaluate the pretrained agent before the first online step, the learning curve's point "
-            "at 0 "
-            "env steps (training is the same either way)"
+            "With --checkpoint: evaluate the pretrained agent before the first online step, the learning curve's "
+            "point at 0 env steps (training is the same either way)"
         ),
     )
     checkpoint_every: int = setting(
@@ -335,8 +326,7 @@ class FinetuneConfig(Settings):
         names=("--dataset", "-d"),
         help=(
             "Episodes of the task (any dataset format) mixed into the offline share of each batch beside the "
-            "checkpoint's "
-            "(few-shot); repeat for more."
+            "checkpoint's (few-shot); repeat for more."
         ),
     )
     # A new embedding row at the mean of the learned rows (between the tasks it knows), or a random unit row.
@@ -345,8 +335,7 @@ class FinetuneConfig(Settings):
         choices=("mean", "random"),
         help=(
             "A multi-task checkpoint and a task it has not learned: its new embedding starts at the mean of the "
-            "learned "
-            "ones or at a random unit row from --seed: mean | random"
+            "learned ones or at a random unit row from --seed: mean | random"
         ),
     )
     resume: bool = setting(False, help="Continue the run in --out from its last checkpoint.")
@@ -367,8 +356,7 @@ class FinetuneConfig(Settings):
         factory=dict,
         help=(
             "An environment protocol setting, over configs/env/ and the checkpoint's; recorded in the run's "
-            "checkpoints, "
-            "so evaluate and --resume use it. E.g. --env max_env_steps=500."
+            "checkpoints, so evaluate and --resume use it. E.g. --env max_env_steps=500."
         ),
     )
 
@@ -387,8 +375,7 @@ class EvaluateConfig(Settings):
         names=("--checkpoint", "-c"),
         help=(
             "A run folder (its last checkpoint), a checkpoint folder, hf://USER/NAME\\[@REV] (an agent on the Hub) or "
-            "a "
-            "peer's run folder."
+            "a peer's run folder."
         ),
     )
     policy: str | None = setting(
@@ -411,8 +398,7 @@ class EvaluateConfig(Settings):
         kind="csv",
         help=(
             "Several tasks, comma-separated ids and/or MetaWorld sets (mt10, mt50, ml10-train, …), each evaluated on "
-            "the "
-            "same seeds into one eval_info.json (default: a multi-task checkpoint's own tasks)."
+            "the same seeds into one eval_info.json (default: a multi-task checkpoint's own tasks)."
         ),
     )
     episodes: int = setting(
@@ -436,8 +422,7 @@ class EvaluateConfig(Settings):
         None,
         help=(  # None: the agent's own way (its `plan` setting)
             "mppi (plan with the world model) | policy (the prior policy alone) (default: the agent's own way, its "
-            "`plan` "
-            "setting: mppi, or policy for an agent fine-tuned with --act policy)."
+            "`plan` setting: mppi, or policy for an agent fine-tuned with --act policy)."
         ),
     )
     videos: int = setting(0, low=0, high=10**5, help="Record mp4 videos of the first K episodes")
@@ -465,8 +450,7 @@ class EvaluateConfig(Settings):
         names=("--plan",),
         help=(
             "Plan with other MPPI settings than the checkpoint's, e.g. --plan mppi_trust_radius=0.2 (the offline "
-            "recipe; "
-            "docs/guide/finetune-evaluate.md)."
+            "recipe; docs/guide/finetune-evaluate.md)."
         ),
     )
     log_model: bool = setting(

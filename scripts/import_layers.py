@@ -86,8 +86,8 @@ def check() -> tuple[list[str], list[list[str]], dict[str, set[str]]]:
         for target, line, _at_top in imports(module, path, known):
             if layer_of(target) > layer_of(module):
                 upward.append(
-                    f"{path.relative_to(ROOT)}:{line}: {module} (layer {layer_of(module)}) imports {target} "
-                    f"(layer {layer_of(target)})"
+                    f"{path.relative_to(ROOT)}:{line}: {module} (layer {layer_of(module)}) imports {target} (layer "
+                    f"{layer_of(target)})"
                 )
             graph[module].add(target)
     return upward, cycles(graph), graph

@@ -1029,8 +1029,8 @@ def main(root: Path) -> int:
         print(f"FAIL {f.case} [{f.reader}]: {f.what}")
     runs = sum(len(readers_for(c, root / "out" / "x")) for c in cases)
     print(
-        f"{len(cases)} cases, {runs} reader runs: {len(failed_cases)} cases fail ({len(failures)} runs); "
-        f"built in {built:.1f} s, total {time.perf_counter() - t0:.1f} s; "
+        f"{len(cases)} cases, {runs} reader runs: {len(failed_cases)} cases fail ({len(failures)} runs); built in "
+        f"{built:.1f} s, total {time.perf_counter() - t0:.1f} s; "
         + ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items())
     )
     return 1 if failures else 0

@@ -192,8 +192,8 @@ def _fetch_at_once(tmp_path, code: str) -> list[str]:
     """`code` (printing a path) in two processes started together once both have imported; what each printed."""
     go = tmp_path / "go"
     code = (
-        "import pathlib, sys, time, huggingface_hub\nimport dcwm_pipeline.agent.hub\n"
-        "pathlib.Path(sys.argv[1]).touch()\n"
+        "import pathlib, sys, time, huggingface_hub\nimport "
+        "dcwm_pipeline.agent.hub\npathlib.Path(sys.argv[1]).touch()\n"
         f"while not pathlib.Path({str(go)!r}).exists(): time.sleep(0.005)\n" + code
     )
     ready = [tmp_path / f"ready-{i}" for i in range(2)]

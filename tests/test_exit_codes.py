@@ -200,8 +200,8 @@ def test_finetune_resume_of_a_finished_run_says_it_is_complete_and_touches_nothi
         )
         assert result.exit_code == 0 and result.stderr == "", result.output
         assert result.stdout.splitlines() == [
-            f"{tmp_path / 'run'} is complete: it ran 12 of --steps {steps} env steps; "
-            "give a larger --steps to continue it"
+            f"{tmp_path / 'run'} is complete: it ran 12 of --steps {steps} env steps; give a larger --steps to "
+            "continue it"
         ]
     assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in (tmp_path / "run").rglob("*") if p.is_file()} == before
 

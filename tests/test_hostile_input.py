@@ -175,8 +175,8 @@ def test_files_without_digests_still_read_with_a_warning(tmp_path):
         report = validate(reader)
         assert len(reader) == 2 and reader.complete
     assert report.ok and report.warnings == [
-        "2 episodes carry no sha256 digests (written by an older dcwm), so damage "
-        "inside their arrays cannot be detected"
+        "2 episodes carry no sha256 digests (written by an older dcwm), so damage inside their arrays cannot be "
+        "detected"
     ]
 
 

@@ -144,8 +144,8 @@ class DCWMAgent:
             return None
         if task is None:
             raise DcwmError(
-                f"this agent learned {len(self.tasks)} tasks ({', '.join(self.tasks.ids[:5])}"
-                f"{', …' if len(self.tasks) > 5 else ''}): say which one it acts for"
+                f"this agent learned {len(self.tasks)} tasks "
+                f"({', '.join(self.tasks.ids[:5])}{', …' if len(self.tasks) > 5 else ''}): say which one it acts for"
             )
         if isinstance(task, str):
             return self.tasks.index(task)

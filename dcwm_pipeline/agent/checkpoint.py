@@ -91,8 +91,8 @@ class CheckpointInfo:
         if self.tasks is not None and task not in self.tasks:
             raise DcwmError(
                 f"checkpoint {given or self.path} learned {len(self.tasks)} tasks, not {task} "
-                f"({', '.join(self.tasks.ids[:5])}{', …' if len(self.tasks) > 5 else ''}); fine-tune it for "
-                f"{task} first (dcwm finetune --checkpoint … --task {task})"
+                f"({', '.join(self.tasks.ids[:5])}{', …' if len(self.tasks) > 5 else ''}); fine-tune it for {task} "
+                f"first (dcwm finetune --checkpoint … --task {task})"
             )
 
     def check_resumable(self, run_dir: str | Path) -> CheckpointInfo:
@@ -331,8 +331,8 @@ def _checked_state(state: Any, where: str) -> dict[str, Any]:
                     )
                 ):
                     raise DcwmError(
-                        f"{where}: state.json optimizers.{name}.state has a bad entry {schema.describe(idx)}: "
-                        "values are tensors or numbers"
+                        f"{where}: state.json optimizers.{name}.state has a bad entry {schema.describe(idx)}: values "
+                        "are tensors or numbers"
                     )
     return state
 
@@ -393,8 +393,8 @@ def check_sizes(what: str, obs_dim: int, act_dim: int, spec: Any) -> None:
     """An agent (or a checkpoint of one) of these sizes acts in `spec`'s environment only if they are the env's."""
     if (obs_dim, act_dim) != (spec.obs_dim, spec.act_dim):
         raise DcwmError(
-            f"{what} has sizes (obs {obs_dim}, action {act_dim}) that do not fit {spec.env_id} "
-            f"(obs {spec.obs_dim}, action {spec.act_dim})"
+            f"{what} has sizes (obs {obs_dim}, action {act_dim}) that do not fit {spec.env_id} (obs {spec.obs_dim}, "
+            f"action {spec.act_dim})"
         )
 
 

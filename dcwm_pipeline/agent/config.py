@@ -29,8 +29,8 @@ class AgentConfig(Settings):
     """World model, critic, actor and planner settings. Defaults are the published (`paper`) values."""
 
     KIND: ClassVar[str] = (
-        "an agent setting (--set on pretrain and finetune, a preset or recipe; a planner key also --plan "
-        "on collect and evaluate)"
+        "an agent setting (--set on pretrain and finetune, a preset or recipe; a planner key also --plan on collect "
+        "and evaluate)"
     )
     CHANNEL: ClassVar[str] = "--set"
 
@@ -64,9 +64,8 @@ class AgentConfig(Settings):
         False,
         help=(
             "false: observations enter the encoder raw, as in the reference. true standardises them with the "
-            "statistics "
-            "of the first data (std floored at 1e-3): dimensions that never move in that data (object height, "
-            "quaternion) then jump by tens of σ at the first contact and scramble the codes."
+            "statistics of the first data (std floored at 1e-3): dimensions that never move in that data (object "
+            "height, quaternion) then jump by tens of σ at the first contact and scramble the codes."
         ),
     )
     # ablations
@@ -97,11 +96,9 @@ class AgentConfig(Settings):
         high=1e6,
         help=(
             "Return-weighted actor loss: each transition's TD3+BC loss weighs exp((R / R_best − 1) / temperature), R "
-            "its "
-            "episode's return and R_best the best episode's in the replay (weights rescaled to mean 1 in each batch), "
-            "so a "
-            "prior policy learned from mixed-quality logs copies their best episodes, not the average of all. 0: every "
-            "transition weighs the same (published; also when no episode's return is above 0)."
+            "its episode's return and R_best the best episode's in the replay (weights rescaled to mean 1 in each "
+            "batch), so a prior policy learned from mixed-quality logs copies their best episodes, not the average of "
+            "all. 0: every transition weighs the same (published; also when no episode's return is above 0)."
         ),
     )
     prior_input: str = setting(
@@ -109,9 +106,9 @@ class AgentConfig(Settings):
         choices=("latent", "obs"),
         help=(
             "What the prior policy reads when it acts and proposes the planner's first action: latent (published) its "
-            "codes; obs the observation itself, through a second actor head trained by the same TD3+BC loss (the codes "
-            "still drive the later plan steps). Offline, the codes lose the gripper-object geometry precise actions "
-            "need."
+            "codes; obs the observation itself, through a second actor head trained by the same TD3+BC loss (the "
+            "codes still drive the later plan steps). Offline, the codes lose the gripper-object geometry precise "
+            "actions need."
         ),
     )
     prior_average: float = setting(
@@ -121,12 +118,9 @@ class AgentConfig(Settings):
         help=(
             "> 0: acting reads a running average of the prior policy's weights (this decay per actor step), while the "
             "updates train the live ones. On a fixed buffer the live prior's success jumps between updates "
-            "(pick-place: "
-            "93 %, 53 %, 3 %, 93 % at 500, 1,000, 1,500, 2,000) and the average's holds (80–90 %); fine-tuned online "
-            "with "
-            "0.998 it did not end higher (pick-place 40 % against 60 %, coffee-pull 80 % / 70 % against 80 % / 80 %), "
-            "so "
-            "it is off by default. 0: act with the latest weights (published)."
+            "(pick-place: 93 %, 53 %, 3 %, 93 % at 500, 1,000, 1,500, 2,000) and the average's holds (80–90 %); "
+            "fine-tuned online with 0.998 it did not end higher (pick-place 40 % against 60 %, coffee-pull 80 % / 70 "
+            "% against 80 % / 80 %), so it is off by default. 0: act with the latest weights (published)."
         ),
     )
     bc_encoder_coef: float = setting(
@@ -134,9 +128,9 @@ class AgentConfig(Settings):
         low=0,
         high=1e6,
         help=(
-            "Weight of a behaviour-cloning loss through the encoder, in the world-model loss: the codes then keep what "
-            "the "
-            "data's actions depend on (gripper-object geometry), which dynamics and reward alone leave coarse."
+            "Weight of a behaviour-cloning loss through the encoder, in the world-model loss: the codes then keep "
+            "what the data's actions depend on (gripper-object geometry), which dynamics and reward alone leave "
+            "coarse."
         ),
     )
     # optimisation
@@ -152,10 +146,8 @@ class AgentConfig(Settings):
         True,
         help=(
             "How the agent acts when no one says otherwise: true plans with its planner (published), false acts with "
-            "its "
-            "prior policy alone. `finetune --act` sets it for the agent it fine-tunes (so `evaluate` and `collect "
-            "--policy "
-            "agent:` act as it was fine-tuned); `evaluate --mode` overrides it for one evaluation."
+            "its prior policy alone. `finetune --act` sets it for the agent it fine-tunes (so `evaluate` and `collect "
+            "--policy agent:` act as it was fine-tuned); `evaluate --mode` overrides it for one evaluation."
         ),
     )
     trust_radius_end: float | None = setting(
@@ -191,8 +183,8 @@ class AgentConfig(Settings):
         super().__post_init__()  # every number in its range, every choice one of its choices (config.check_values)
         if len(self.fsq_levels) > 16 or max(self.fsq_levels) > 1024 or self.num_codes > 65536:
             raise DcwmError(
-                f"agent config: fsq_levels {list(self.fsq_levels)} must be at most 16 levels of ≤ 1024, "
-                "≤ 65536 codes in all"
+                f"agent config: fsq_levels {list(self.fsq_levels)} must be at most 16 levels of ≤ 1024, ≤ 65536 codes "
+                "in all"
             )
         # What the sizes cost before anything is allocated: the code layer's weights, and one batch of codes.
         codes = self.latent_dim * self.num_codes

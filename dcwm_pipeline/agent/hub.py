@@ -79,8 +79,8 @@ def pull_agent(repo_id: str, out: Path, revision: str | None, check: Callable[[P
             except RepositoryNotFoundError:
                 if api.repo_exists(repo_id, repo_type="dataset"):
                     raise DcwmError(
-                        f"{repo_id} on the Hub is a dataset, not an agent: give it to pretrain as "
-                        f"--dataset hf://{repo_id}"
+                        f"{repo_id} on the Hub is a dataset, not an agent: give it to pretrain as --dataset "
+                        f"hf://{repo_id}"
                     ) from None
                 raise
         shutil.rmtree(tmp / ".cache", ignore_errors=True)  # huggingface_hub's download bookkeeping

@@ -171,8 +171,8 @@ def agent_card(info: Any, repo_id: str, eval_info: dict[str, Any] | None, run: d
         "",
         f"# {repo_id}",
         "",
-        f"A DCWM agent (Discrete Codebook World Model; it acts {acts}) for "
-        f"**{env_id}**, trained with dcwm: observation size {info.obs_dim}, action size {info.act_dim}.",
+        f"A DCWM agent (Discrete Codebook World Model; it acts {acts}) for **{env_id}**, trained with dcwm: "
+        f"observation size {info.obs_dim}, action size {info.act_dim}.",
         "",
         "| | |",
         "|---|---|",
@@ -212,8 +212,7 @@ def agent_card(info: Any, repo_id: str, eval_info: dict[str, Any] | None, run: d
         ci = agg.get("success_any_ci95", [None, None])
         lines += [
             f"`dcwm evaluate`, {agg.get('episodes')} episodes on seeds {seeds[0]}–{seeds[-1]} (never in the training "
-            "data), "
-            f"acting with `{eval_info.get('mode')}`:",
+            f"data), acting with `{eval_info.get('mode')}`:",
             "",
             "| policy | success_any | success_final | return |",
             "|---|---|---|---|",
@@ -235,8 +234,7 @@ def agent_card(info: Any, repo_id: str, eval_info: dict[str, Any] | None, run: d
         lines += ["| dataset | episodes | steps | sha256 |", "|---|---|---|---|"]
         lines += [
             f"| {hub_source(d.get('path', '')) or Path(d.get('path', '')).name} | {d.get('episodes')} | "
-            f"{d.get('steps')} | "
-            f"`{d.get('sha256', '')}` |"
+            f"{d.get('steps')} | `{d.get('sha256', '')}` |"
             for d in info.datasets
         ]
     else:

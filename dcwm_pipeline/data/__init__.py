@@ -106,8 +106,8 @@ def open_dataset(path: str | Path, recover: bool = False, allow_damaged: bool = 
         if is_lerobot_folder(path):
             return LeRobotReader(path)
         raise DcwmError(
-            f"{path} is a folder but not a LeRobot dataset (no meta/ or data/) nor a Minari one "
-            "(no data/metadata.json); give an .hdf5 or .mcap file"
+            f"{path} is a folder but not a LeRobot dataset (no meta/ or data/) nor a Minari one (no "
+            "data/metadata.json); give an .hdf5 or .mcap file"
         )
     try:
         with open(path, "rb") as fh:

@@ -46,16 +46,16 @@ def dataset_card(summary: DatasetSummary, repo_id: str, extra_files: list[str] =
     ]
     env_config = md.get("env_config") or {}
     protocol = (
-        f"action repeat {md['action_repeat']}, {md['control_freq']:g} Hz control, at most "
-        f"{md['max_episode_steps']} agent steps per episode"
+        f"action repeat {md['action_repeat']}, {md['control_freq']:g} Hz control, at most {md['max_episode_steps']} "
+        "agent steps per episode"
     )
     if env_config:
         protocol += "; " + ", ".join(f"`{k}={v}`" for k, v in sorted(env_config.items()))
     noise = ", ".join(f"{k}={v}" for k, v in policy.items() if k != "policy") or "none"
     success = (
         (
-            f"{summary.success_any:.1%} of episodes succeed at some step (`success_any`), "
-            f"{summary.success_final:.1%} at the last step (`success_final`)"
+            f"{summary.success_any:.1%} of episodes succeed at some step (`success_any`), {summary.success_final:.1%} "
+            "at the last step (`success_final`)"
         )
         if md.get("has_success", True)
         else "n/a"

@@ -98,8 +98,8 @@ def checked_episodes(reader: DatasetReader, name: str) -> Iterator[Episode]:
         if problems:
             more = f" (+{len(problems) - 1} more)" if len(problems) > 1 else ""
             raise DcwmError(
-                f"{name}: episode {i}: {problems[0]}{more}; `dcwm datasets validate` lists every problem, "
-                "--force passes it on anyway"
+                f"{name}: episode {i}: {problems[0]}{more}; `dcwm datasets validate` lists every problem, --force "
+                "passes it on anyway"
             )
         yield episode
 

@@ -146,8 +146,8 @@ class HDF5Writer:
         if free < need:
             raise OSError(
                 errno.ENOSPC,
-                f"No space left on device: episode {self._episodes} needs up to "
-                f"{need / 2**20:.1f} MB, {free / 2**20:.1f} MB are free",
+                f"No space left on device: episode {self._episodes} needs up to {need / 2**20:.1f} MB, "
+                f"{free / 2**20:.1f} MB are free",
                 str(self.path),
             )
 

@@ -63,8 +63,8 @@ def check_repo_id(repo_id: str, kind: str = "dataset") -> str:
         or repo_id.endswith(".git")
     ):
         raise DcwmError(
-            f"invalid Hub {kind} name {repo_id!r}; use USER/NAME (letters, digits, '.', '_', '-'; "
-            f"no '..' or '--'; at most {MAX_REPO_ID} characters)"
+            f"invalid Hub {kind} name {repo_id!r}; use USER/NAME (letters, digits, '.', '_', '-'; no '..' or '--'; at "
+            f"most {MAX_REPO_ID} characters)"
         )
     return repo_id
 
@@ -81,8 +81,8 @@ def check_revision(revision: str | None) -> str | None:
     ):
         shown = revision if len(revision) <= 60 else revision[:60] + "…"
         raise DcwmError(
-            f"invalid revision {shown!r}: give a branch, tag or commit name (letters, digits, '.', '_', "
-            f"'+', '-', parts joined by '/'; no '..'; at most {MAX_REVISION} characters)"
+            f"invalid revision {shown!r}: give a branch, tag or commit name (letters, digits, '.', '_', '+', '-', "
+            f"parts joined by '/'; no '..'; at most {MAX_REVISION} characters)"
         )
     return revision
 
@@ -161,8 +161,8 @@ def _hub_message(exc: BaseException, action: str, repo_id: str, revision: str | 
         status = exc.response.status_code if exc.response is not None else None
         if status in (401, 403):
             return (
-                f"the Hub refused to {action} {repo_id} (HTTP {status}): log in with `hf auth login` "
-                "or set HF_TOKEN to a token with write access"
+                f"the Hub refused to {action} {repo_id} (HTTP {status}): log in with `hf auth login` or set HF_TOKEN "
+                "to a token with write access"
             )
         return f"the Hub answered HTTP {status} to {action} {repo_id}: {(str(exc).splitlines() or [''])[0]}"
     if isinstance(
@@ -258,8 +258,8 @@ def cache_entry(repo_id: str, revision: str | None, folder: str = "datasets") ->
     local = root / check_repo_id(repo_id) / urllib.parse.quote(check_revision(revision) or "main", safe="")
     if not local.resolve().is_relative_to(root.resolve()):
         raise DcwmError(
-            f"the cache folder of hf://{repo_id}@{revision or 'main'} ({local}) leads outside the cache "
-            f"{root}; remove it"
+            f"the cache folder of hf://{repo_id}@{revision or 'main'} ({local}) leads outside the cache {root}; "
+            "remove it"
         )
     return local
 

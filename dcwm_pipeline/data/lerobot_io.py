@@ -334,8 +334,8 @@ class LeRobotReader:
             frames = column.field("bytes").to_pylist()
             if any(frame is None for frame in frames):
                 raise DcwmError(
-                    f"{where} column {IMAGE_PREFIX + cam} names an image file instead of embedding it; "
-                    "dcwm embeds every frame and does not follow paths"
+                    f"{where} column {IMAGE_PREFIX + cam} names an image file instead of embedding it; dcwm embeds "
+                    "every frame and does not follow paths"
                 )
             out[cam] = schema.encoded_frames_shape(frames, f"{where} {IMAGE_PREFIX + cam}")
         return out

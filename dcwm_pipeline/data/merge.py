@@ -49,8 +49,8 @@ def merged_metadata(metadatas: list[DatasetMetadata], names: list[str]) -> Datas
         for key in MUST_AGREE:
             if getattr(md, key) != getattr(first, key):
                 raise DcwmError(
-                    f"cannot merge {name} into {names[0]}: {key} differs "
-                    f"({getattr(md, key)!r} vs {getattr(first, key)!r})"
+                    f"cannot merge {name} into {names[0]}: {key} differs ({getattr(md, key)!r} vs "
+                    f"{getattr(first, key)!r})"
                 )
     policies = list({json.dumps(md.policy, sort_keys=True): md.policy for md in metadatas}.values())
     policy = policies[0] if len(policies) == 1 else {"policy": "mixed", "sources": policies}

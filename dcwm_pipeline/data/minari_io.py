@@ -56,8 +56,8 @@ def check_dataset_id(name: str) -> str:
     match = DATASET_ID_RE.fullmatch(name)
     if not match or match.group("version") is None or match.group("namespace"):
         raise DcwmError(
-            f"a Minari dataset folder is named by its dataset id, <name>-v<version> with letters, digits, "
-            f"- and _ in the name (e.g. reach-scripted-v0); got {name!r}"
+            "a Minari dataset folder is named by its dataset id, <name>-v<version> with letters, digits, - and _ in "
+            f"the name (e.g. reach-scripted-v0); got {name!r}"
         )
     return name
 

@@ -234,8 +234,8 @@ def check_array(
     dtype = np.dtype(dtype)
     if dtype.kind not in spec.kinds or dtype.fields is not None:
         raise DcwmError(
-            f"{where}: {name} must be numeric ({'uint8' if spec is IMAGES else 'float, int or bool'}), "
-            f"got dtype {dtype}"
+            f"{where}: {name} must be numeric ({'uint8' if spec is IMAGES else 'float, int or bool'}), got dtype "
+            f"{dtype}"
         )
     if len(shape) != spec.ndim:
         expect = {1: "[T]", 2: "[rows, size]", 4: "[T+1, H, W, 3]"}[spec.ndim]
@@ -245,8 +245,8 @@ def check_array(
     nbytes = math.prod(shape) * dtype.itemsize
     if stored_bytes is not None and nbytes > max_ratio * stored_bytes + (1 << 20):
         raise DcwmError(
-            f"{where}: {name} declares shape {tuple(shape)} ({nbytes / 2**30:.1f} GiB) but the file holds "
-            f"only {stored_bytes} bytes of it"
+            f"{where}: {name} declares shape {tuple(shape)} ({nbytes / 2**30:.1f} GiB) but the file holds only "
+            f"{stored_bytes} bytes of it"
         )
     budget = memory_budget()
     if nbytes > budget:
@@ -261,8 +261,8 @@ def equal_lengths(vectors: list, name: str, where: str) -> int | None:
     sizes = {len(v) for v in vectors}
     if len(sizes) > 1:
         raise DcwmError(
-            f"{where}: {name} vectors have different sizes ({', '.join(map(str, sorted(sizes)[:4]))}): "
-            "they are not one array"
+            f"{where}: {name} vectors have different sizes ({', '.join(map(str, sorted(sizes)[:4]))}): they are not "
+            "one array"
         )
     return sizes.pop() if sizes else None
 
@@ -387,8 +387,8 @@ def lerobot_info(info: Any, where: str, metadata: Any, features: dict[str, dict]
             raise DcwmError(f"{where}: meta/info.json declares no feature {name!r}, which the dataset metadata needs")
         if got.get("dtype") != spec["dtype"] or list(got.get("shape") or []) != list(spec["shape"]):
             raise DcwmError(
-                f"{where}: feature {name!r} is {got.get('dtype')} {got.get('shape')}, expected "
-                f"{spec['dtype']} {list(spec['shape'])}"
+                f"{where}: feature {name!r} is {got.get('dtype')} {got.get('shape')}, expected {spec['dtype']} "
+                f"{list(spec['shape'])}"
             )
     for key in ("total_episodes", "total_frames"):
         if key in info:

@@ -61,9 +61,9 @@ def load_datasets(
                 first = md
             elif (md.obs_dim, md.act_dim) != (first.obs_dim, first.act_dim):
                 raise DcwmError(
-                    f"cannot train on {raw} ({md.env_id}: obs {md.obs_dim}, action {md.act_dim}) beside "
-                    f"{paths[0]} ({first.env_id}: obs {first.obs_dim}, action {first.act_dim}): datasets of "
-                    "different observation or action sizes cannot be mixed (no padding)"
+                    f"cannot train on {raw} ({md.env_id}: obs {md.obs_dim}, action {md.act_dim}) beside {paths[0]} "
+                    f"({first.env_id}: obs {first.obs_dim}, action {first.act_dim}): datasets of different "
+                    "observation or action sizes cannot be mixed (no padding)"
                 )
             elif md.action_repeat != first.action_repeat:
                 raise DcwmError(f"{raw} uses action repeat {md.action_repeat}, {paths[0]} uses {first.action_repeat}")

@@ -142,8 +142,8 @@ def validate(
     undigested = getattr(reader, "undigested", [])
     if undigested:
         report.warnings.append(
-            f"{len(undigested)} episodes carry no sha256 digests (written by an older dcwm), "
-            "so damage inside their arrays cannot be detected"
+            f"{len(undigested)} episodes carry no sha256 digests (written by an older dcwm), so damage inside their "
+            "arrays cannot be detected"
         )
     damaged = getattr(reader, "damaged", [])
     report.problems += [f"damaged: {problem}" for problem in damaged]

@@ -13,8 +13,8 @@ import numpy as np
 from dcwm_pipeline.errors import DcwmError
 
 _MISSING_GL_HINT = (
-    "install Mesa's EGL (apt-get install libegl1 libgl1-mesa-dri) or OSMesa (apt-get install libosmesa6) "
-    "and set MUJOCO_GL=egl or MUJOCO_GL=osmesa"
+    "install Mesa's EGL (apt-get install libegl1 libgl1-mesa-dri) or OSMesa (apt-get install libosmesa6) and set "
+    "MUJOCO_GL=egl or MUJOCO_GL=osmesa"
 )
 
 

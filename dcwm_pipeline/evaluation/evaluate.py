@@ -193,8 +193,8 @@ def evaluation_tasks(cfg: EvaluateConfig, trained: Any = None) -> list[tuple[str
         if trained.tasks is None and cfg.tasks and tasks != [trained.env_id]:
             other = next(t for t in tasks if t != trained.env_id)
             raise DcwmError(
-                f"checkpoint {cfg.checkpoint} learned one task ({trained.env_id}), not {other}: --tasks "
-                f"evaluates a multi-task checkpoint's tasks (--task {other} runs this one there anyway)"
+                f"checkpoint {cfg.checkpoint} learned one task ({trained.env_id}), not {other}: --tasks evaluates a "
+                f"multi-task checkpoint's tasks (--task {other} runs this one there anyway)"
             )
         for t in tasks:
             trained.check_acts_for(t, cfg.checkpoint)
@@ -362,8 +362,8 @@ def _evaluate_peer(
     try:
         if (env.spec.obs_dim, env.spec.act_dim) != (info["obs_dim"], info["act_dim"]):
             raise DcwmError(
-                f"peer run {cfg.checkpoint} acts with observation {info['obs_dim']} and action {info['act_dim']}, "
-                f"not {env.spec.env_id}'s {env.spec.obs_dim} and {env.spec.act_dim}"
+                f"peer run {cfg.checkpoint} acts with observation {info['obs_dim']} and action {info['act_dim']}, not "
+                f"{env.spec.env_id}'s {env.spec.obs_dim} and {env.spec.act_dim}"
             )
         out = run_folder.run_dir(cfg.out, "evaluate", task, info["peer"], cfg.seed)
         run_folder.prepare_out_dir(out, cfg.overwrite, "evaluate", held)

@@ -110,8 +110,8 @@ def prepare(spec: SweepSpec, out: Path) -> SweepRun:
         states.append(st)
     if clash:
         raise DcwmError(
-            f"{out} holds {len(clash)} job(s) done with other options (first: {clash[0]}); give the same options "
-            "or another --out"
+            f"{out} holds {len(clash)} job(s) done with other options (first: {clash[0]}); give the same options or "
+            "another --out"
         )
     return SweepRun(out, states)
 
@@ -136,8 +136,8 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
         socket.create_connection((host, int(port)), timeout=timeout_s).close()
     except OSError as exc:
         raise DcwmError(
-            f"cannot reach the Ray cluster at {address} ({exc.strerror or exc}); start it with "
-            "`ray start --head` there, or leave out --address for a local Ray"
+            f"cannot reach the Ray cluster at {address} ({exc.strerror or exc}); start it with `ray start --head` "
+            "there, or leave out --address for a local Ray"
         ) from None
 
 

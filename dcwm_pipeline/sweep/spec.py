@@ -206,8 +206,8 @@ def parse_arms(value: Any) -> tuple[Arm, ...]:
                 or settings.get("agent_of") is not None
             ):
                 raise DcwmError(
-                    f"arms.{name}: a peer arm trains its peer in its finetune job (no finetune: false, "
-                    "from_scratch or agent_of)"
+                    f"arms.{name}: a peer arm trains its peer in its finetune job (no finetune: false, from_scratch "
+                    "or agent_of)"
                 )
         of = settings.get("agent_of")
         ft = settings.get("finetune", False if of is not None else {})
@@ -222,8 +222,8 @@ def parse_arms(value: Any) -> tuple[Arm, ...]:
             )
         if of is not None and (not isinstance(of, str) or of == name or ft is not False or scratch):
             raise DcwmError(
-                f"arms.{name}: agent_of names another arm, whose fine-tuned agent it evaluates (with no "
-                "finetune or from_scratch of its own)"
+                f"arms.{name}: agent_of names another arm, whose fine-tuned agent it evaluates (with no finetune or "
+                "from_scratch of its own)"
             )
         arms.append(
             Arm(
@@ -367,8 +367,8 @@ def build_spec(values: dict[str, Any], out: Path | None = None) -> SweepSpec:
         raise DcwmError(f"pretrain.multitask must be true or false, got {pretrain['multitask']!r}")
     if pretrain.get("multitask") and len({t.partition("/")[0] for t in tasks}) > 1:
         raise DcwmError(
-            "pretrain.multitask trains one agent on tasks of one suite (one observation and action size); "
-            f"these are of {', '.join(sorted({t.partition('/')[0] for t in tasks}))}"
+            "pretrain.multitask trains one agent on tasks of one suite (one observation and action size); these are "
+            f"of {', '.join(sorted({t.partition('/')[0] for t in tasks}))}"
         )
     checkpoint = _parse_checkpoint(values.get("checkpoint"), stages)
     spec = SweepSpec(
@@ -400,8 +400,8 @@ def _parse_checkpoint(value: Any, stages: tuple[str, ...]) -> str | None:
         )
     if "pretrain" in stages:
         raise DcwmError(
-            "a sweep starts from its pretrain stage or from `checkpoint` (--checkpoint), not both: drop pretrain "
-            "from the stages (e.g. --stages finetune,evaluate), or the checkpoint"
+            "a sweep starts from its pretrain stage or from `checkpoint` (--checkpoint), not both: drop pretrain from "
+            "the stages (e.g. --stages finetune,evaluate), or the checkpoint"
         )
     value = value.strip()
     return value if is_hub_path(value) else str(Path(value).expanduser().resolve())
@@ -493,13 +493,13 @@ def check_options(spec: SweepSpec, out: Path | None = None) -> None:
         of = spec.job_arm(job).agent_of
         if job.stage == "evaluate" and of is not None and up is None:
             raise DcwmError(
-                f"arm {job.arm} evaluates arm {of}'s fine-tuned agent: run that arm too (--arms {of},{job.arm}), "
-                "or have its finetune done in the sweep folder"
+                f"arm {job.arm} evaluates arm {of}'s fine-tuned agent: run that arm too (--arms {of},{job.arm}), or "
+                "have its finetune done in the sweep folder"
             )
         if job.stage == "finetune" and up is None and spec.job_arm(job).peer is not None:
             raise DcwmError(
-                f"arm {job.arm} trains its peer from the collect stage's files: put collect in the stages "
-                "(or have it done in the sweep folder)"
+                f"arm {job.arm} trains its peer from the collect stage's files: put collect in the stages (or have it "
+                "done in the sweep folder)"
             )
         if job.stage in ("pretrain", "evaluate") and up is None and start_checkpoint(spec, job, up) is None:
             need = "collect" if job.stage == "pretrain" else "pretrain or finetune"
@@ -520,8 +520,8 @@ def _check_start(spec: SweepSpec) -> None:
     other = [t for t in spec.tasks if t.partition("/")[0] != suite]
     if other:
         raise DcwmError(
-            f"checkpoint {spec.checkpoint} is an agent for {info.env_id}: it cannot act in {other[0]} "
-            "(another suite, other observation and action sizes)"
+            f"checkpoint {spec.checkpoint} is an agent for {info.env_id}: it cannot act in {other[0]} (another suite, "
+            "other observation and action sizes)"
         )
 
 
@@ -599,8 +599,8 @@ def _check_env_and_planner(stage: str, options: dict[str, Any], task: str) -> No
     if bad:
         raise DcwmError(
             f"{stage} planner: {', '.join(bad)} "
-            f"{'is not a planner setting' if len(bad) == 1 else 'are not planner settings'} "
-            f"(agent settings are a pretrain or finetune stage's `overrides`); choose from {', '.join(keys)}"
+            f"{'is not a planner setting' if len(bad) == 1 else 'are not planner settings'} (agent settings are a "
+            f"pretrain or finetune stage's `overrides`); choose from {', '.join(keys)}"
         )
 
 

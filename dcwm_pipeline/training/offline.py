@@ -185,13 +185,13 @@ def _pretrain(
         info = read_checkpoint_info(run_dir)
         if info.config != agent_cfg:
             raise DcwmError(
-                f"{run_dir} was trained with preset {info.config.preset!r} and other settings; "
-                "resume with the same --preset/--set, or start a new --out"
+                f"{run_dir} was trained with preset {info.config.preset!r} and other settings; resume with the same "
+                "--preset/--set, or start a new --out"
             )
         if info.env_id != md.env_id or (info.tasks.ids if info.tasks else (info.env_id,)) != data.tasks:
             raise DcwmError(
-                f"{run_dir} holds a checkpoint of {', '.join(info.tasks.ids if info.tasks else (info.env_id,))}, "
-                f"the datasets are of {', '.join(data.tasks)}"
+                f"{run_dir} holds a checkpoint of {', '.join(info.tasks.ids if info.tasks else (info.env_id,))}, the "
+                f"datasets are of {', '.join(data.tasks)}"
             )
         start_step = info.step
         prior_done = bool(info.extra.get("prior_steps_done"))  # the last save came after the policy-only updates

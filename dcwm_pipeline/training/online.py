@@ -120,8 +120,9 @@ def finetune_config(start: CheckpointInfo | None = None, **given: Any) -> Finetu
     recipe = given.get("recipe") or (info.config.recipe if info else SCRATCH_RECIPE)
     if info is not None and not given.get("task") and len(info.own_tasks) > 1:
         raise DcwmError(
-            f"{given['checkpoint']} learned {len(info.own_tasks)} tasks ({', '.join(info.own_tasks[:5])}"
-            f"{', …' if len(info.own_tasks) > 5 else ''}): give --task, one of them or a new one"
+            f"{given['checkpoint']} learned {len(info.own_tasks)} tasks "
+            f"({', '.join(info.own_tasks[:5])}{', …' if len(info.own_tasks) > 5 else ''}): give --task, one of them "
+            "or a new one"
         )
     task = given.get("task") or (info.env_id if info else None)
     if task is None:
@@ -320,8 +321,8 @@ def _resumed_protocol(
     changed = [k for k, v in to_dict(load_env_config(prefix, trained=trained)).items() if getattr(protocol, k) != v]
     if changed:
         raise DcwmError(
-            f"{run_dir} ran with {', '.join(f'{k}={trained.get(k)}' for k in changed)}; resume it with the "
-            "same --env values, or none"
+            f"{run_dir} ran with {', '.join(f'{k}={trained.get(k)}' for k in changed)}; resume it with the same --env "
+            "values, or none"
         )
     return protocol
 
@@ -334,8 +335,8 @@ def _agent_config(cfg: FinetuneConfig, info: CheckpointInfo | None) -> AgentConf
     else:
         if cfg.recipe is not None and cfg.recipe != info.config.recipe:
             raise DcwmError(
-                f"{cfg.checkpoint} was pretrained with the {info.config.recipe!r} recipe; a checkpoint keeps "
-                "its recipe (change single settings with --set)"
+                f"{cfg.checkpoint} was pretrained with the {info.config.recipe!r} recipe; a checkpoint keeps its "
+                "recipe (change single settings with --set)"
             )
         agent_cfg = load_agent_config(info.config.preset, {**to_dict(info.config), **cfg.overrides})
     if cfg.act is None:

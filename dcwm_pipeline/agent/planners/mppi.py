@@ -54,8 +54,7 @@ class MPPIConfig(PlannerConfig):
         low_open=True,
         help=(
             "ρ: rewards and the terminal value of a plan are discounted with it (the reference's "
-            "`_single_estimate_value`),"
-            " not with the critic's γ: at horizon 3 the terminal Q weighs 0.73, not 0.97."
+            "`_single_estimate_value`), not with the critic's γ: at horizon 3 the terminal Q weighs 0.73, not 0.97."
         ),
     )
     mppi_action: str = setting(
@@ -71,10 +70,9 @@ class MPPIConfig(PlannerConfig):
         choices=("shift", "policy"),
         help=(
             "Where each plan starts: shift (the previous plan shifted one step; zeros at an episode start, as "
-            "published) "
-            "or policy (the prior policy's trajectory, searched within mppi_init_std of it). A model learned from "
-            "narrow "
-            "offline data cannot rank actions far from that data, so planning from it needs the second."
+            "published) or policy (the prior policy's trajectory, searched within mppi_init_std of it). A model "
+            "learned from narrow offline data cannot rank actions far from that data, so planning from it needs the "
+            "second."
         ),
     )
     mppi_init_std: float | None = setting(
@@ -92,8 +90,7 @@ class MPPIConfig(PlannerConfig):
         help=(
             "A trust region: every sampled action stays within this distance (per dimension) of the prior policy's "
             "trajectory, so the planner only ranks actions the data supports (offline, cf. MBOP and LOOP's ARC); "
-            "refits "
-            "are convex combinations of samples, so they stay inside too. null: unconstrained, as published."
+            "refits are convex combinations of samples, so they stay inside too. null: unconstrained, as published."
         ),
     )
     uncertainty_cost: float = setting(
@@ -102,9 +99,9 @@ class MPPIConfig(PlannerConfig):
         high=1e6,
         help=(
             "FOWM's test-time penalty (Feng et al., CoRL 2023): J less this times the std over the critic ensemble's "
-            "heads "
-            "of Q at every planned step and at the plan's end, discounted as J is, so plans avoid where the critics "
-            "disagree (off the data). FOWM runs 1 on its xArm manipulation tasks, 20 on Hopper. 0: off (published)."
+            "heads of Q at every planned step and at the plan's end, discounted as J is, so plans avoid where the "
+            "critics disagree (off the data). FOWM runs 1 on its xArm manipulation tasks, 20 on Hopper. 0: off "
+            "(published)."
         ),
     )
     plan_precision: str = setting(
@@ -112,12 +109,10 @@ class MPPIConfig(PlannerConfig):
         choices=("auto", "float32", "bfloat16"),
         help=(
             "The matmuls of every head a plan runs: float32; bfloat16 (3–4x the fp32 GEMM rate on a CPU with AMX, and "
-            "on "
-            "recent GPUs; a `paper` plan in half the time); or auto: bfloat16 where the device multiplies it natively "
-            "and "
-            "the model is large enough for it to pay (`paper`, not `small`). float32 by default: bf16 ranks candidates "
-            "almost alike but not alike enough to hold a reached goal (reach, one checkpoint, 20 unseen seeds: "
-            "success_final 100 % in fp32, 40 % in bf16). Training is always float32."
+            "on recent GPUs; a `paper` plan in half the time); or auto: bfloat16 where the device multiplies it "
+            "natively and the model is large enough for it to pay (`paper`, not `small`). float32 by default: bf16 "
+            "ranks candidates almost alike but not alike enough to hold a reached goal (reach, one checkpoint, 20 "
+            "unseen seeds: success_final 100 % in fp32, 40 % in bf16). Training is always float32."
         ),
     )
 
