@@ -3,8 +3,7 @@
 For each task: 50 scripted + 50 noisy-scripted (σ = 0.3) episodes, `dcwm pretrain` for --steps updates of
 the chosen preset, then held-out next-code accuracy / reward error and the success rate of the MPPI agent
 and of the prior policy over 20 evaluation episodes (seeds --eval-seed…, default 10_000, never in the data). Protocol:
-MetaWorld
-v3, action repeat 2, 100 agent steps per episode.
+MetaWorld v3, action repeat 2, 100 agent steps per episode.
 
 Planners evaluated: the prior policy; MPPI with the checkpoint's (published) settings; and MPPI inside a trust
 region of --trust-radius around the prior policy's trajectory (the offline recipe, `mppi_trust_radius`).

@@ -1,10 +1,8 @@
 """What every command shares: consoles, the one-line error convention and exit codes, small formatting helpers.
 
 Exit codes (docs/guide/dataset-format.md, "Exit codes"): 0 success; 1 `validate` found problems in the data (`doctor`: a
-check
-failed); 2 a user error — a bad flag value, a bad file, a full disk, a read-only folder; 3 an internal error (a
-bug), reported in one line that names a log file holding the traceback; 130 interrupted.
-"""
+check failed); 2 a user error — a bad flag value, a bad file, a full disk, a read-only folder; 3 an internal error (a
+bug), reported in one line that names a log file holding the traceback; 130 interrupted."""
 
 from __future__ import annotations
 

@@ -32,8 +32,7 @@ def inspect_command(
     recover: bool = typer.Option(False, "--recover", help="Show the intact episodes of a file cut inside a record."),
 ) -> None:
     """Episodes, steps, success rate, returns, shapes and metadata of a dataset; of a model log (`evaluate
-    --log-model`),
-    also what the model predicted against what happened (surprise, next-code accuracy, reward error).
+    --log-model`), also what the model predicted against what happened (surprise, next-code accuracy, reward error).
 
     It runs validate's checks but reads no image frame (sizes come from headers;
     pixels are left to validate). Data it finds invalid is still summarised,

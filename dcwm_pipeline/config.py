@@ -105,10 +105,9 @@ class Flag:
 
     `help` may name defaults as `{default}` (the field's) or `{field_name}` (another field's); without "(default"
     in it, "(default: …)." follows, read from the class, unless the default is None, False or empty. `names`: the
-    option's names (default `--field-name`). `kind`: how the
-    given text becomes the field's value: value, path, repeat (the option repeated → a tuple), csv (comma-separated
-    → a tuple), keyvalue (KEY=VALUE pairs → a dict) or channel (`--set`/`--env`/`--plan` pairs, dcwm_pipeline.channels).
-    """
+    option's names (default `--field-name`). `kind`: how the given text becomes the field's value: value, path, repeat
+    (the option repeated → a tuple), csv (comma-separated → a tuple), keyvalue (KEY=VALUE pairs → a dict) or channel
+    (`--set`/`--env`/`--plan` pairs, dcwm_pipeline.channels)."""
 
     help: str
     names: tuple[str, ...] = ()

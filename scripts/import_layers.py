@@ -1,8 +1,7 @@
 """The package's import graph against its layers: every import (module-level or inside a function) of a module
 of a higher layer, and every cycle of imports — deferred ones (inside a function) counted too: an import moved into
 a function still makes two modules that cannot be understood, tested or moved apart. `python scripts/import_layers.py`
-prints the report
-(exit 1 when there is either); tests/test_layers.py runs the same check.
+prints the report (exit 1 when there is either); tests/test_layers.py runs the same check.
 
 Layers, lowest first (docs/architecture.md): a module imports only from its own layer or lower ones.
 """

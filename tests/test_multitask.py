@@ -637,8 +637,7 @@ def test_a_sweep_from_a_multitask_checkpoint_fine_tunes_a_new_task_on_its_own_fe
 
 def test_the_ml10_sweep_file_runs_each_test_task_three_ways(two_task_run):
     """configs/sweep/ml10.yaml: ML10's 5 test tasks; from a given agent with the few shots (a; its new embedding row
-    at the mean or at random) and from scratch (c);
-    with a pretrain of their own on the same episodes (b)."""
+    at the mean or at random) and from scratch (c); with a pretrain of their own on the same episodes (b)."""
     from dcwm_pipeline.envs.task_sets import resolve_tasks
     from dcwm_pipeline.sweep.spec import load_spec, plan
 

@@ -228,8 +228,7 @@ def test_prior_epochs_train_only_the_prior_policy_after_the_model_and_run_once(t
 
 def test_prior_steps_scale_with_the_data_within_a_floor_and_the_cap():
     """Policy-only updates: prior_epochs passes over the data, at least prior_min_steps, at most max_steps; none unless
-    asked;
-    exactly prior_steps where given."""
+    asked; exactly prior_steps where given."""
     from dcwm_pipeline.training.offline import prior_steps
 
     cfg = PretrainConfig(datasets=("x",), prior_epochs=150.0, prior_min_steps=5000, max_steps=10_000)

@@ -2,10 +2,9 @@
 
 A decoder-free world model has nothing to look at; this is what there is instead. During the episode the
 planner returns its plan's record (`Planner.plan(…, record=True)`); after it, one batched pass over the real
-observations
-and actions gives the codes of the real next observations and every prediction against them. The file is a
-one-episode dcwm MCAP dataset (so `dcwm datasets inspect/validate` and Foxglove/Rerun open it) with these topics
-on the same timeline (log time = simulated time, step t at t/control_freq):
+observations and actions gives the codes of the real next observations and every prediction against them. The file is a
+one-episode dcwm MCAP dataset (so `dcwm datasets inspect/validate` and Foxglove/Rerun open it) with these topics on the
+same timeline (log time = simulated time, step t at t/control_freq):
 
     /model/plan       dcwm.PlanStep        at t: chosen and prior actions, the elites' mean and spread, their returns,
                                            the trust region's box (MPPI only)

@@ -2,9 +2,7 @@
 
 Each peer is a well-kept library's algorithm with only the pieces of its published recipe the library lacks
 written here (docs/guide/sweep.md, "Peers"). This module is light (no torch, no library import): the sweep checks a peer
-arm's
-name and library here before any job runs.
-"""
+arm's name and library here before any job runs."""
 
 from __future__ import annotations
 

@@ -1,8 +1,7 @@
 """What every peer's run shares, whatever library trains it: the run folder claimed and the data read as `dcwm
 finetune` reads them, the online budget in whole episodes (the env itself, seeded as dcwm's fine-tuning seeds it, is
 `envs.gymnasium_env.GymnasiumEnv`), each episode's row in metrics.csv with its evaluations, the run record (peer.json),
-and
-the policy that `dcwm evaluate` rebuilds from a run folder.
+and the policy that `dcwm evaluate` rebuilds from a run folder.
 
 No library is imported here: each peer's module (rlpd.py, d3rlpy_peers.py) brings its own.
 """

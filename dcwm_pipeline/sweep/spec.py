@@ -668,8 +668,7 @@ def upstream_job(spec: SweepSpec, job: Job, out: Path | None) -> Job | None:
 
     collect has none; pretrain needs collect; finetune starts from pretrain (without one, or in a from-scratch arm, it
     trains from scratch); evaluate takes the arm's fine-tuned agent, else (or in an arm without finetune) the pretrained
-    one.
-    With the sweep's `checkpoint`, no job is a pretrain's: where the pretrain would be, the job starts from the
+    one. With the sweep's `checkpoint`, no job is a pretrain's: where the pretrain would be, the job starts from the
     checkpoint (start_checkpoint); a finetune's upstream is then the task's collect, whose episodes it mixes into its
     batches (few-shot, `finetune --dataset`), or none. An arm with `agent_of` evaluates that arm's finetune (one this
     sweep runs, or one done in `out`)."""

@@ -6,9 +6,8 @@ exploration noise (and the recipe's widening trust region), step, and after each
 a batch mixed from the offline datasets and the online buffer (the rollout's step hook) → store the episode →
 evaluate → checkpoint (with the online buffer and loop state, so `--resume` after a kill loses nothing but the
 unfinished episode). From a checkpoint, the pretrained agent is evaluated once before the first episode
-(`eval_at_start`:
-the row at env_step 0), with every random state it touches put back, so training is the same with or without it. The
-helpers below `finetune` follow in the order it calls them.
+(`eval_at_start`: the row at env_step 0), with every random state it touches put back, so training is the same with or
+without it. The helpers below `finetune` follow in the order it calls them.
 
 From a multi-task checkpoint the run is for one task (`--task`): a task of its vocabulary acts and learns through its
 own embedding; another gets a new embedding row (the mean of the learned ones, or a random one: `new_task_embedding`)

@@ -8,10 +8,8 @@ J = Σₕ ρʰ R(ĉₕ, aₕ) + ρᴴ Q(ĉ_H, π(ĉ_H)) on expected codes (Q: me
 keep `num_elites`, and refit mean/std with weights exp(temperature·(J − max J)). The mean is warm-started
 by shifting the previous plan one step. The action taken is an elite drawn by its score (`mppi_action`
 sample, as published) or the weighted mean; ρ is `plan_discount`. Optionally (`mppi_trust_radius`) every candidate is
-kept within a box
-around the prior policy's trajectory: a model learned offline can rank only actions its data supports; and
-(`uncertainty_cost`, FOWM's) J is lowered where the critic ensemble disagrees.
-"""
+kept within a box around the prior policy's trajectory: a model learned offline can rank only actions its data supports;
+and (`uncertainty_cost`, FOWM's) J is lowered where the critic ensemble disagrees."""
 
 from __future__ import annotations
 
