@@ -71,16 +71,8 @@ def collect(config: CollectConfig, on_episode: Callable[[int, Episode], None] | 
             )
         policy = _policy(config, env.spec, trained)
         spec = env.spec
-        metadata = DatasetMetadata(
-            env_id=spec.env_id,
-            suite=spec.suite,
-            task=spec.task,
-            obs_dim=spec.obs_dim,
-            act_dim=spec.act_dim,
-            action_repeat=spec.action_repeat,
-            control_freq=spec.control_freq,
-            max_episode_steps=spec.episode_length,
-            has_success=spec.has_success,
+        metadata = DatasetMetadata.for_env(
+            spec,
             cameras=tuple(config.cameras),
             image_size=(config.image_size, config.image_size) if config.cameras else None,
             policy=policy.describe(),

@@ -253,16 +253,8 @@ def log_episode(
 ) -> Path:
     """Predictions for an episode rolled out with one camera (a PlanRecorder's plans), written next to its video."""
     image_size = tuple(episode.images[camera].shape[1:3])
-    md = DatasetMetadata(
-        env_id=spec.env_id,
-        suite=spec.suite,
-        task=spec.task,
-        obs_dim=spec.obs_dim,
-        act_dim=spec.act_dim,
-        action_repeat=spec.action_repeat,
-        control_freq=spec.control_freq,
-        max_episode_steps=spec.episode_length,
-        has_success=spec.has_success,
+    md = DatasetMetadata.for_env(
+        spec,
         cameras=(camera,),
         image_size=image_size,
         policy=dict(episode.info),

@@ -6,12 +6,15 @@ import dataclasses
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from dcwm_pipeline import SCHEMA_VERSION, __version__
 from dcwm_pipeline.errors import DcwmError
+
+if TYPE_CHECKING:
+    from dcwm_pipeline.envs.base import EnvSpec
 
 STEP_FIELDS = ("actions", "rewards", "terminations", "truncations", "success")
 
@@ -158,6 +161,23 @@ class DatasetMetadata:
     seed: int | None = None
     dcwm_version: str = __version__
     schema_version: str = SCHEMA_VERSION
+
+    @classmethod
+    def for_env(cls, spec: EnvSpec, **fields: Any) -> DatasetMetadata:
+        """The metadata of episodes rolled out in the environment an `envs.EnvSpec` describes; `fields` gives the
+        rest (cameras, image size, policy, seed, …)."""
+        return cls(
+            env_id=spec.env_id,
+            suite=spec.suite,
+            task=spec.task,
+            obs_dim=spec.obs_dim,
+            act_dim=spec.act_dim,
+            action_repeat=spec.action_repeat,
+            control_freq=spec.control_freq,
+            max_episode_steps=spec.episode_length,
+            has_success=spec.has_success,
+            **fields,
+        )
 
     def to_json(self) -> str:
         data = dataclasses.asdict(self)

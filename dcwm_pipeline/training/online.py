@@ -474,16 +474,8 @@ def _recorder(run: OnlineRun, resuming: bool) -> Any:
     from dcwm_pipeline.data import create_writer
 
     fmt = "mcap" if cfg.record.endswith(".mcap") else "hdf5"
-    md = DatasetMetadata(
-        env_id=spec.env_id,
-        suite=spec.suite,
-        task=spec.task,
-        obs_dim=spec.obs_dim,
-        act_dim=spec.act_dim,
-        action_repeat=spec.action_repeat,
-        control_freq=spec.control_freq,
-        max_episode_steps=spec.episode_length,
-        has_success=spec.has_success,
+    md = DatasetMetadata.for_env(
+        spec,
         policy={"policy": "dcwm-finetune", "checkpoint": cfg.checkpoint},
         seed=cfg.seed,
     )
