@@ -190,8 +190,7 @@ def convert_command(
     conversion (exit 2, no output is left) unless --force. Frames of another
     size than the metadata's are refused even then, before decoding.
 
-    Example: dcwm datasets convert datasets/reach/reach-v3_scripted.hdf5 --to lerobot --out
-    datasets/reach/reach-v3.lerobot
+    Example: dcwm datasets convert datasets/reach/reach-v3_scripted.hdf5 --to lerobot --out datasets/reach/reach.lerobot
     """
     from dcwm_pipeline.data.convert import convert_dataset
 
@@ -226,8 +225,7 @@ def merge_command(
     Each episode is checked as validate checks it: one with problems stops the
     merge (exit 2, no output is left) unless --force.
 
-    Example: dcwm datasets merge datasets/reach/reach-v3_scripted.hdf5 datasets/reach/reach-v3_random.hdf5 --out
-    datasets/reach/mixed.hdf5
+    Example: dcwm datasets merge reach/reach-v3_scripted.hdf5 reach/reach-v3_random.hdf5 --out reach/mixed.hdf5
     """
     from dcwm_pipeline.data.merge import merge_datasets
 
