@@ -63,7 +63,7 @@ ARMS: dict[str, dict[str, Any]] = {
         "evaluate": {"baselines": False},
     },  # no offline data
     # Planning that leaves the prior where the critics agree: FOWM's uncertainty penalty (its manipulation cost, 1)
-    # with a 4x wider trust region than the default's, fine-tuned and evaluated that way (issue: the planner's keep)
+    # with a 4x wider trust region than the default's, fine-tuned and evaluated that way
     "uncertainty": {
         "finetune": {"overrides": {"uncertainty_cost": 1.0, "mppi_trust_radius": 0.2}},
         "evaluate": {"baselines": False},
