@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -80,6 +81,12 @@ def main() -> None:
         help="only these tasks, in this order (comma-separated; default: all, as first read). "
         "P(default > arm) counts the seeds scored on every task tabled, so table the tasks that share seeds",
     )
+    ap.add_argument(
+        "--runs-as-tasks",
+        action="store_true",
+        help="each (task, seed) its own row, one run each: P(default > arm) then pairs the runs themselves, for runs "
+        "that share no seed across tasks (e.g. a regime's weakest runs)",
+    )
     ap.add_argument("--write", type=Path, help="also write the pooled runs, one row per (task, seed)")
     args = ap.parse_args()
     arms = args.arms.split(",")
@@ -87,6 +94,8 @@ def main() -> None:
     for s in (s for spec in args.inputs for s in read(spec, arms)):
         unique.setdefault((s.task, s.seed, s.arm), s)  # a run in two inputs counts once, as the first gives it
     seeds = list(unique.values())
+    if args.runs_as_tasks:
+        seeds = [dataclasses.replace(s, task=f"{s.task}@{s.seed}", seed=0) for s in seeds]
     tasks = args.tasks.split(",") if args.tasks else list(dict.fromkeys(s.task for s in seeds))
     seeds = [s for s in seeds if s.task in tasks]
     table = arm_table(seeds, tasks)
