@@ -4,8 +4,9 @@
 # reproductions/finetuning/cal_ql_finetune.py (AntMaze, the only published d3rlpy recipe; not tuned for MetaWorld).
 # Its reward scaler and sparse-reward transition picker are AntMaze's and are not used: MetaWorld rewards are dense.
 # The published offline phase is 1,000,000 gradient steps, hours per run on a 2-core machine; dcwm's default is
-# 3,000, which is still slow here: over 7 minutes on 2 busy cores at these sizes (4 × 256 critics, 10 action samples,
-# max-Q backup), where IQL's 3,000 took about 3. A sweep sets its own: finetune.overrides.offline_steps.
+# 3,000, which is still slow here at these sizes (4 × 256 critics, 10 action samples, max-Q backup): a weak-regime
+# run (3,000 offline steps, then 3,000 online env steps) took 1,726 core-seconds (drawer-close, AMD EPYC), IQL's 134
+# and the dcwm default's whole pipeline about 2,065. A sweep sets its own: finetune.overrides.offline_steps.
 offline_steps: 3000
 # cal_ql_finetune.py: MixedReplayBuffer, half of each batch from the dataset (the paper's 50/50 mix); the share is
 # the finetune stage's offline_ratio (dcwm's default 0.5, the published one).
