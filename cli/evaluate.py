@@ -13,9 +13,8 @@ from .common import check_out_folder, console, note_output
 from .options import settings_command
 
 
-@settings_command(
-    EvaluateConfig, "evaluate"
-)  # --set sets the agent on pretrain/finetune: one line naming the right flag
+# --set sets the agent on pretrain/finetune: one line naming the right flag
+@settings_command(EvaluateConfig, "evaluate")
 def evaluate_command(given: dict[str, Any]) -> None:
     """Run seeded evaluation episodes; write eval_info.json, metrics.csv, videos/*.mp4 and plots/*.png.
 

@@ -16,9 +16,8 @@ import ctypes.util
 
 # mallopt parameters (glibc's malloc.h)
 _M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
-_KEEP_BYTES = (
-    2**31 - 1
-)  # the trim threshold: free memory at the heap's top is never handed back (an int: at most 2 GiB − 1)
+# the trim threshold: free memory at the heap's top is never handed back (an int: at most 2 GiB − 1)
+_KEEP_BYTES = 2**31 - 1
 
 
 def keep_freed_memory() -> bool:

@@ -162,9 +162,8 @@ class PretrainConfig(Settings):
             "data, within {min_steps}–{max_steps})."
         ),
     )
-    epochs: float = setting(
-        40.0, low=0, high=10**6, low_open=True
-    )  # with steps None: updates = epochs × transitions / batch size, within [min_steps, max_steps]
+    # with steps None: updates = epochs × transitions / batch size, within [min_steps, max_steps]
+    epochs: float = setting(40.0, low=0, high=10**6, low_open=True)
     min_steps: int = setting(1000, low=1)
     max_steps: int = setting(10_000, low=1)
     # Then prior-policy-only updates on the trained model (`DCWMAgent.update_prior`, ~8× cheaper than a full update):

@@ -15,9 +15,8 @@ from dcwm_pipeline.agent.checkpoint import FORMAT_VERSION, SINGLE_TASK_FORMAT, r
 from dcwm_pipeline.envs import make_env
 from dcwm_pipeline.errors import DcwmError
 
-FORMAT1 = (
-    Path(__file__).parent / "fixtures" / "checkpoint_format1"
-)  # `dcwm pretrain --preset tiny --steps 20` at 0bffc87
+# `dcwm pretrain --preset tiny --steps 20` at 0bffc87
+FORMAT1 = Path(__file__).parent / "fixtures" / "checkpoint_format1"
 OBS = np.random.default_rng(0).normal(size=(3, 39)).astype(np.float32)
 # What the code that wrote FORMAT1 answered (load_agent(FORMAT1, "cpu"), then the calls of the test below).
 POLICY_THEN = [
@@ -95,9 +94,8 @@ def test_acting_reads_the_averaged_prior_and_learning_trains_the_live_one(prior_
     expected = [p.detach().clone() for p in avg.parameters()]
     for _ in range(3):
         agent.update(buf.sample(16, rng))
-        expected = [
-            e + 0.1 * (p.detach() - e) for e, p in zip(expected, live.parameters())
-        ]  # a' = a + (1 − decay)(live − a)
+        # a' = a + (1 − decay)(live − a)
+        expected = [e + 0.1 * (p.detach() - e) for e, p in zip(expected, live.parameters())]
     for e, a in zip(expected, avg.parameters()):
         torch.testing.assert_close(a, e)
     assert not any(p.requires_grad for p in avg.parameters())

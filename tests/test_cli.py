@@ -124,10 +124,10 @@ def test_every_command_and_subcommand_has_help_with_its_options_and_an_example_t
         options = {
             o
             for p in command.params
-            if not getattr(p, "hidden", False)  # hidden: a flag of other commands, named
+            if not getattr(p, "hidden", False)  # hidden: a flag of other commands, named in its one-line error
             for o in (*p.opts, *p.secondary_opts)
             if o.startswith("-")
-        }  # in its one-line error
+        }
         assert {o for o in options if o.startswith("--")} <= set(re.findall(r"--[a-z][a-z-]*", out)), path
         for name in getattr(command, "commands", {}):
             assert re.search(rf"│ {name} ", out), (path, name)
@@ -240,13 +240,14 @@ FIELD_OF = {
     "plan": "planner",
     "logger": "loggers",
 }
+# how a sweep runs, and --set STAGE.KEY=VALUE: a sweep file's keys
 SWEEP_ONLY = {
     "file",
     "out",
     "workers",
     "address",
     "set",
-}  # how a sweep runs, and --set STAGE.KEY=VALUE: a sweep file's keys
+}
 
 
 def test_no_option_writes_a_default_its_dataclass_holds():

@@ -36,9 +36,8 @@ def test_the_step_hook_sees_every_step_after_it_is_taken_and_before_the_next_act
     for t, obs, act, next_obs, reward in seen:
         assert np.array_equal(obs, ep.observations[t]) and np.array_equal(act, ep.actions[t])
         assert np.array_equal(next_obs, ep.observations[t + 1]) and reward == ep.rewards[t]
-    assert np.array_equal(ep.observations, plain.observations) and np.array_equal(
-        ep.actions, plain.actions
-    )  # it only watches
+    # it only watches
+    assert np.array_equal(ep.observations, plain.observations) and np.array_equal(ep.actions, plain.actions)
 
 
 def test_the_step_hook_stops_where_the_episode_ends():

@@ -70,9 +70,8 @@ def test_hf_paths_never_create_delete_or_read_outside_the_cache(tmp_path, monkey
     (cache / "hub" / "datasets" / "a" / "b" / "main").symlink_to(elsewhere / "planted")
     with pytest.raises(DcwmError, match="leads outside the cache"):
         open_dataset("hf://a/b")
-    assert (
-        hub.cache_entry("a/b", "refs/pr/1").parent == cache / "hub" / "datasets" / "a" / "b"
-    )  # one folder per revision
+    # one folder per revision
+    assert hub.cache_entry("a/b", "refs/pr/1").parent == cache / "hub" / "datasets" / "a" / "b"
 
 
 def test_cli_refuses_a_revision_that_is_a_path_in_one_line(tmp_path, monkeypatch):

@@ -44,9 +44,10 @@ def test_the_walk_sees_an_upward_import_inside_a_function_and_cycles_deferred_or
         (tmp_path / path).write_text(textwrap.dedent(text))
     monkeypatch.setattr(layers, "ROOT", tmp_path)
     upward, circles, _ = layers.check()
+    # not the TYPE_CHECKING one
     assert [line.split(": ", 1)[1] for line in upward] == [
         "dcwm_pipeline.envs (layer 1) imports dcwm_pipeline.agent (layer 5)"
-    ]  # not the TYPE_CHECKING one
+    ]
     assert circles == [
         ["dcwm_pipeline.agent.b", "dcwm_pipeline.agent.c"],
         ["dcwm_pipeline.data.d", "dcwm_pipeline.data.e"],

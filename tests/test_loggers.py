@@ -62,14 +62,12 @@ def test_pretrain_logs_to_an_offline_wandb_run_by_default_when_not_logged_in(sma
     with open(out / "metrics.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert [h["_step"] for h in history] == [int(r["step"]) for r in rows] == [5, 10, 15, 20]
-    assert [h["wm_loss"] for h in history] == pytest.approx(
-        [float(r["wm_loss"]) for r in rows], rel=1e-5
-    )  # csv: 6 digits
+    # csv: 6 digits
+    assert [h["wm_loss"] for h in history] == pytest.approx([float(r["wm_loss"]) for r in rows], rel=1e-5)
     assert run.run_group == "smoke" and run.project == "dcwm-tests" and run.display_name == "run"
     config = {item.key or "/".join(item.nested_key): json.loads(item.value_json) for item in run.config.update}
-    assert (
-        config["agent"]["preset"] == "tiny" and config["command"] == "pretrain"
-    )  # the resolved config, as config.yaml
+    # the resolved config, as config.yaml
+    assert config["agent"]["preset"] == "tiny" and config["command"] == "pretrain"
 
 
 @pytest.mark.parametrize(
@@ -116,10 +114,11 @@ def test_finetune_films_its_evaluations_and_logs_them_as_wandb_videos_at_their_e
     )
     assert result.returncode == 0, result.stderr
     films = sorted(out.glob("videos/*/*.mp4"), key=lambda p: int(p.parent.name))
+    # the first of 2
     assert [p.relative_to(out).as_posix() for p in films] == [
         "videos/0/episode_000_seed10000000.mp4",
         "videos/200/episode_000_seed10000000.mp4",
-    ]  # the first of 2
+    ]
     assert all(read_frame_count(p) == 101 for p in films)  # 100 agent steps and the first frame
     history, _ = _wandb_records(out)
     logged = {h["_step"]: h["eval_video/videos"] for h in history if "eval_video/videos" in h}

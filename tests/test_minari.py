@@ -108,9 +108,8 @@ def test_we_read_a_dataset_minari_wrote(tmp_path, monkeypatch):
         assert reader.metadata.env_id == "foreign-v0" and reader.metadata.policy == {"policy": "random"}
         for buffer, episode in zip(buffers, reader):
             assert same_bits(episode.observations, buffer.observations) and same_bits(episode.actions, buffer.actions)
-            np.testing.assert_array_equal(
-                episode.rewards, buffer.rewards.astype(np.float32)
-            )  # dcwm keeps rewards float32
+            # dcwm keeps rewards float32
+            np.testing.assert_array_equal(episode.rewards, buffer.rewards.astype(np.float32))
             assert same_bits(episode.truncations, buffer.truncations) and not episode.success.any()
             assert episode.problems(6, 2) == []
 

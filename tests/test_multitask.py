@@ -81,6 +81,7 @@ def test_a_two_task_pretrain_records_its_vocabulary_and_learns_one_embedding(two
 
 
 def test_one_tasks_datasets_build_no_embedding_and_the_format_of_before(task_data, tmp_path):
+    # the fixture's heads: an obs_actor too
     result = invoke(
         "pretrain",
         "--dataset",
@@ -92,7 +93,7 @@ def test_one_tasks_datasets_build_no_embedding_and_the_format_of_before(task_dat
         2,
         "--out",
         tmp_path / "one",
-    )  # the fixture's heads: an obs_actor too
+    )
     assert result.returncode == 0, result.stderr
     info = read_checkpoint_info(tmp_path / "one")
     assert info.tasks is None and info.own_tasks == (TASKS[0],)
@@ -293,10 +294,11 @@ def test_finetune_for_a_new_task_grows_the_vocabulary_and_mixes_its_few_shot_epi
     assert f"{new} is not among the 2 tasks" in result.stdout
     info = read_checkpoint_info(tmp_path / "ft")
     assert info.tasks.ids == (*TASKS, new) and info.env_id == new and info.own_tasks == (new,)
+    # its lineage: the pretraining data, then the few shots
     assert [d["env_id"] for d in info.datasets] == [
         *TASKS,
         new,
-    ]  # its lineage: the pretraining data, then the few shots
+    ]
     pretrained = load_file(str(read_checkpoint_info(two_task_run).path / "model.safetensors"))
     tuned = load_file(str(info.path / "model.safetensors"))
     assert [k for k in tuned if tuned[k].shape != pretrained[k].shape] == ["task_emb.weight"]
@@ -571,9 +573,8 @@ def test_a_multitask_sweep_runs_and_reports_each_task_from_the_shared_pretrain(t
             )
     assert a.improvement["default@mt-again.success_any"] == 0.5  # the same runs: neither improves on the other
     jobs = [json.loads(p.read_text()) for p in (tmp_path / "mt").glob("*/*/*/*/done")]
-    data = (
-        sum(job_seconds(r) for r in jobs if r["stage"] in ("collect", "pretrain")) / 60
-    )  # the shared pretrain counted once
+    # the shared pretrain counted once
+    data = sum(job_seconds(r) for r in jobs if r["stage"] in ("collect", "pretrain")) / 60
     assert a.minutes["collect+pretrain"] == pytest.approx(data) and a.minutes[
         "collect+pretrain@mt-again"
     ] == pytest.approx(data)

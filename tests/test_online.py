@@ -39,15 +39,13 @@ def test_tiny_pipeline_collect_pretrain_finetune_evaluate(pretrained, tmp_path):
     assert ft.returncode == 0, ft.stderr
     rows = list(csv.DictReader(open(tmp_path / "ft" / "metrics.csv")))
     assert [int(r["env_step"]) for r in rows] == [0, 200, 400] and rows[-1]["eval_success_any"] != ""
-    assert (
-        rows[0]["eval_success_any"] != "" and rows[0]["episode"] == "0"
-    )  # the pretrained agent, before any online step
+    # the pretrained agent, before any online step
+    assert rows[0]["eval_success_any"] != "" and rows[0]["episode"] == "0"
     info = read_checkpoint_info(tmp_path / "ft")
     assert info.step == 400 and info.extra["episode"] == 2 and info.datasets[0]["episodes"] == 2
     cfg = info.config
-    assert (
-        cfg.recipe == "offline-to-online" and cfg.planner.mppi_trust_radius == 0.05
-    )  # the checkpoint keeps its recipe
+    # the checkpoint keeps its recipe
+    assert cfg.recipe == "offline-to-online" and cfg.planner.mppi_trust_radius == 0.05
     with open_dataset(tmp_path / "online.mcap") as rec:
         assert len(rec) == 2 and rec.metadata.policy["policy"] == "dcwm-finetune"
         online_seeds = [rec.episode(i).info["seed"] for i in range(len(rec))]
@@ -207,10 +205,11 @@ def test_finetune_killed_resumes_from_its_checkpoint_with_its_buffer(pretrained,
     resumed = run(*args, "--steps", killed_at + 400, "--resume")
     assert resumed.returncode == 0, resumed.stderr
     rows = list(csv.DictReader(open(tmp_path / "ft" / "metrics.csv")))
+    # 0: evaluated once, not on resume
     assert [int(r["env_step"]) for r in rows] == [
         0,
         *range(200, killed_at + 401, 200),
-    ]  # 0: evaluated once, not on resume
+    ]
     info = read_checkpoint_info(tmp_path / "ft")
     assert info.step == killed_at + 400 and info.extra["episode"] == (killed_at + 400) // 200
     assert len(read_checkpoint_info(tmp_path / "ft").replay_arrays()["lengths"]) == (killed_at + 400) // 200

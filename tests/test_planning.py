@@ -176,9 +176,8 @@ def test_recording_a_plan_keeps_it_without_changing_the_action():
     torch.testing.assert_close(a_plain, a_kept, atol=0, rtol=0)
     assert none is None  # off on the normal path
     torch.testing.assert_close(rec.chosen, a_kept)
-    assert (
-        rec.elite_returns.shape == (2, cfg.planner.num_elites) and (rec.elite_returns.diff(dim=1) <= 0).all()
-    )  # best first
+    # best first
+    assert rec.elite_returns.shape == (2, cfg.planner.num_elites) and (rec.elite_returns.diff(dim=1) <= 0).all()
     torch.testing.assert_close(rec.trust_high - rec.trust_low, torch.full((2, 3), 0.2))  # the prior is 0: a box of ±0.1
     assert (rec.elite_std >= 0).all() and ((rec.trust_low <= rec.chosen) & (rec.chosen <= rec.trust_high)).all()
 

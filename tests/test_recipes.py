@@ -168,11 +168,12 @@ def test_help_states_the_dataclass_defaults(command):
         return "none" if value is None else str(value)
 
     # the field's own default, read here from the dataclass, not through default_of (which wrote the help text)
+    # None: it depends (on the checkpoint, the data)
     fields = {
         f.name: f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
         for f in dataclasses.fields(cls)
         if f.default is not None
-    }  # None: it depends (on the checkpoint, the data)
+    }
     checked = 0
     for param in typer.main.get_command(app).commands[command].params:
         name = {"fmt": "formats"}.get(param.name, param.name)
@@ -289,9 +290,8 @@ def test_planner_keys_trained_with_set_then_the_checkpoints_then_plan(layers, tm
 
     root, _ = layers
     assert read_checkpoint_info(root / "pre").config.planner.mppi_trust_radius == 0.05  # the recipe's
-    assert (
-        read_checkpoint_info(root / "ft").config.planner.mppi_trust_radius == 0.1
-    )  # finetune --set: the planner it trained with
+    # finetune --set: the planner it trained with
+    assert read_checkpoint_info(root / "ft").config.planner.mppi_trust_radius == 0.1
     _dcwm(
         "evaluate",
         "--checkpoint",
@@ -320,9 +320,8 @@ def test_planner_keys_trained_with_set_then_the_checkpoints_then_plan(layers, tm
     )
     a, b = (json.loads((tmp_path / k / "eval_info.json").read_text()) for k in "ab")
     assert a["agent"]["planner"]["mppi_trust_radius"] == 0.1 and a["planner"] == {}  # the checkpoint's
-    assert b["agent"]["planner"]["mppi_trust_radius"] == 0.3 and b["planner"] == {
-        "mppi_trust_radius": 0.3
-    }  # --plan over it
+    # --plan over it
+    assert b["agent"]["planner"]["mppi_trust_radius"] == 0.3 and b["planner"] == {"mppi_trust_radius": 0.3}
     _dcwm(
         "collect",
         "--policy",

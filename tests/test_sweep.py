@@ -124,10 +124,11 @@ def test_without_shared_storage_each_job_gets_its_upstream_folders_from_the_reco
 def test_report_has_a_row_per_task_the_mean_with_ci_and_iqm_a_csv_and_a_plot(grid):
     root, _, _ = grid
     report = write_report(build_report(root / "ray"))
+    # 0: the pretrained agent
     assert [r["task"] for r in report.rows] == ["mw/push-v3", "mw/reach-v3"] and report.eval_steps == [
         0,
         200,
-    ]  # 0: the pretrained agent
+    ]
     assert all(r["seeds"] == 2 and "return@200" in r and r["minutes"] > 0 for r in report.rows)
     lo, hi = report.ci95["success_any"]
     assert (
@@ -298,6 +299,7 @@ def test_arms_share_collect_and_pretrain_and_start_where_they_say(tmp_path):
     spec = build_spec(ARMS_TINY)
     jobs = {job.key: (up.key if up else None, job_options(spec, job, up)) for job, up in plan(spec, tmp_path)}
     k = "mw/reach-v3/0/"
+    # after the finetune it evaluates, whatever the arms' order
     assert list(jobs) == [
         k + s
         for s in (
@@ -312,7 +314,7 @@ def test_arms_share_collect_and_pretrain_and_start_where_they_say(tmp_path):
             "evaluate-scratch",
             "evaluate-default-policy",
         )
-    ]  # after the finetune it evaluates, whatever the arms' order
+    ]
     # the default arm's own fine-tuned agent, acting with its prior policy: no fine-tune of its own
     assert jobs[k + "evaluate-default-policy"] == (
         k + "finetune",
@@ -368,10 +370,11 @@ def test_arms_share_collect_and_pretrain_and_start_where_they_say(tmp_path):
             "arm default-policy evaluates arm default's fine-tuned agent: run that arm too (--arms "
             "default,default-policy)",
         ),
+        # offline fine-tunes nothing
         (
             {"offline": None, "x": {"agent_of": "offline"}},
             "arm x evaluates arm offline's fine-tuned agent",
-        ),  # offline fine-tunes nothing
+        ),
     ],
 )
 def test_bad_arms_are_one_line_errors_before_anything_runs(arms, message):
@@ -405,9 +408,8 @@ def test_an_ablation_sweep_reports_every_arm_with_rliable_aggregates(tmp_path):
         a.names == ["bc", "offline", "prior-only", "default", "default-policy", "scratch", "expert"]
         and not report.missing
     )
-    own = json.loads(
-        (out / "mw/reach-v3/0/evaluate-default-policy/eval_info.json").read_text()
-    )  # the default's agent, no plans
+    # the default's agent, no plans
+    own = json.loads((out / "mw/reach-v3/0/evaluate-default-policy/eval_info.json").read_text())
     assert own["mode"] == "policy" and own["checkpoint"] == str(out / "mw/reach-v3/0/finetune")
     assert own["protocol"]["online_env_steps"] == 200 and not (out / "mw/reach-v3/0/finetune-default-policy").exists()
     prior = offline["baselines"]["prior policy"]  # the offline arm's baseline is what the bc arm measures on its own
@@ -441,9 +443,8 @@ def test_the_probability_of_improvement_compares_two_arms_on_the_runs_both_have(
     seeds += [run(t, s, "default", 1.0) for t in tasks for s in (1, 2)]  # seeds the other arm was never run on
     a = arm_table(seeds, tasks)
     assert a.improvement["prior-only.success_any"] == 0.0  # seed 0: 0.4 < 0.5 on both tasks; pooled it would be 2/3
-    assert (
-        a.mean["default.success_any"] == pytest.approx(0.8) and a.mean["prior-only.success_any"] == 0.5
-    )  # each arm's own runs
+    # each arm's own runs
+    assert a.mean["default.success_any"] == pytest.approx(0.8) and a.mean["prior-only.success_any"] == 0.5
 
 
 def _yaml(tmp_path: Path, values: dict) -> Path:

@@ -86,9 +86,8 @@ class DCWMAgent:
                 obs_dim, act_dim, cfg, len(tasks) if tasks else 0, tasks.embedding_dim if tasks else 0
             ).to(self.device)
         m = self.model
-        fused = (
-            True if self.device.type in ("cpu", "cuda") else None
-        )  # one kernel per step, not ~10 passes: 2.8x on CPU
+        # one kernel per step, not ~10 passes: 2.8x on CPU
+        fused = True if self.device.type in ("cpu", "cuda") else None
         embedding = [*m.task_emb.parameters()] if m.task_emb is not None else []  # learned by the world-model loss
         self.wm_optim = torch.optim.AdamW(
             [*m.encoder.parameters(), *m.dynamics.parameters(), *m.reward.parameters(), *embedding],

@@ -290,9 +290,8 @@ def _checked_state(state: Any, where: str) -> dict[str, Any]:
     if not isinstance(datasets, list) or not all(isinstance(d, dict) for d in datasets):
         raise DcwmError(f"{where}: state.json datasets must be a list of objects")
     extra = schema.mapping(state.get("extra", {}), f"{where}: state.json extra")
-    env = schema.mapping(
-        state.get("env", {}), f"{where}: state.json env"
-    )  # its keys and values: checked when an EnvConfig is built
+    # its keys and values: checked when an EnvConfig is built
+    env = schema.mapping(state.get("env", {}), f"{where}: state.json env")
     if not all(isinstance(v, bool | int | str) or isinstance(v, float) and math.isfinite(v) for v in env.values()):
         raise DcwmError(f"{where}: state.json env holds a value that is not a plain number, flag or name")
     for key in ("env_steps", "episode", "next_eval", "next_checkpoint"):

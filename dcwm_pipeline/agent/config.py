@@ -258,8 +258,9 @@ def _flatten(values: dict[str, Any]) -> dict[str, Any]:
     nested = values.get("planner")
     if not isinstance(nested, dict):
         return values
+    # a flat key beside the mapping is the later word
     return {
         **{k: v for k, v in nested.items() if k != "name"},
         **{k: v for k, v in values.items() if k != "planner"},
         "planner": nested.get("name", DEFAULT_PLANNER),
-    }  # a flat key beside the mapping is the later word
+    }

@@ -133,9 +133,8 @@ class HDF5Writer:
         import errno
         import shutil
 
-        raw = sum(
-            a.nbytes for a in _datasets(episode).values()
-        )  # uncompressed; compressed, it is what the last one took
+        # uncompressed; compressed, it is what the last one took
+        raw = sum(a.nbytes for a in _datasets(episode).values())
         per_step = getattr(self, "_bytes_per_step", None)
         need = int(min(raw, 2 * per_step * (episode.length + 1)) if per_step else raw) + (1 << 20)  # + metadata
         try:

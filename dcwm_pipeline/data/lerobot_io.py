@@ -161,9 +161,8 @@ class LeRobotWriter:
         md.check_writable(episode, where)
         T = episode.length
         zero_action = np.zeros(md.act_dim, np.float32)
-        printed = (
-            io.StringIO()
-        )  # LeRobot prints a failed frame write (a full disk) and goes on; dcwm stops at the first
+        # LeRobot prints a failed frame write (a full disk) and goes on; dcwm stops at the first
+        printed = io.StringIO()
         with _quiet(), contextlib.redirect_stdout(printed):
             for t in range(T + 1):
                 last = t == T

@@ -20,6 +20,7 @@ def write_mp4(path: Path, frames: np.ndarray, fps: float) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".partial.mp4")  # the final name appears only once the video is whole
     try:
+        # its errors become one line here, not ffmpeg's log
         writer = imageio.get_writer(
             tmp,
             fps=fps,
@@ -28,7 +29,7 @@ def write_mp4(path: Path, frames: np.ndarray, fps: float) -> Path:
             pixelformat="yuv420p",
             macro_block_size=16,
             ffmpeg_log_level="quiet",
-        )  # its errors become one line here, not ffmpeg's log
+        )
         try:
             for frame in frames:
                 writer.append_data(frame)

@@ -453,9 +453,8 @@ def _evaluate_task(
     from dcwm_pipeline.policies import make_policy
 
     prefix, _ = parse_env_id(task)
-    env_cfg = load_env_config(
-        prefix, cfg.env, trained=trained.env if trained else None
-    )  # configs/env/ < checkpoint < --env
+    # configs/env/ < checkpoint < --env
+    env_cfg = load_env_config(prefix, cfg.env, trained=trained.env if trained else None)
     spec = pool[0].spec
     if actor.policy is None:
         actor.policy = make_policy(cfg.policy, spec, seed=cfg.seed)

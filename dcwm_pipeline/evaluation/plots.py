@@ -127,9 +127,8 @@ def plot_learning_curve(
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("success rate (%)")
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(
-        handles, labels, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3
-    )  # below: the bands stay clear
+    # below: the bands stay clear
+    fig.legend(handles, labels, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3)
     fig.suptitle(f"{task or metrics_csv.parent.name}: success during fine-tuning (0 = the pretrained agent)")
     fig.tight_layout()
     save_figure(fig, out, bbox_inches="tight")

@@ -32,6 +32,7 @@ from dcwm_pipeline.peers.config import load_peer_config, to_plain
 from dcwm_pipeline.rollout import rollout_seeds
 from dcwm_pipeline.settings import EVAL_SEED_BASE, FinetuneConfig
 
+# metrics.csv: the eval_* columns as dcwm finetune's
 COLUMNS = [
     "env_step",
     "episode",
@@ -42,7 +43,7 @@ COLUMNS = [
     "eval_return",
     "eval_episodes",
     "elapsed_s",
-]  # metrics.csv: the eval_* columns as dcwm finetune's
+]
 
 
 class PeerPolicy:

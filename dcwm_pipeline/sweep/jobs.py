@@ -172,9 +172,8 @@ def chain_files(upstream: dict[str, Any] | None) -> dict[str, bytes]:
         if record is None:
             continue
         dirs.append(Path(record["dir"]))
-        ups = record.get("upstreams") or (
-            [record["upstream"]] if record.get("upstream") else []
-        )  # a multi-task pretrain: several
+        # a multi-task pretrain: several
+        ups = record.get("upstreams") or ([record["upstream"]] if record.get("upstream") else [])
         todo += [read_done(Path(u)) for u in ups]
     return pack([d for d in dict.fromkeys(dirs) if (d / "done").is_file()])
 
@@ -232,9 +231,8 @@ def _collect(
             datasets += sources[-1]["paths"]
             tick()
             continue
-        cfg = build(
-            CollectConfig, {**source, "out": str(job_dir), "overwrite": True}
-        )  # an unfinished attempt's files go
+        # an unfinished attempt's files go
+        cfg = build(CollectConfig, {**source, "out": str(job_dir), "overwrite": True})
         res = collect(cfg, on_episode=tick)
         datasets += [str(p.resolve()) for p in res.paths]
         sources.append(

@@ -30,6 +30,7 @@ from dcwm_pipeline.evaluation.metrics import bootstrap_ci
 from dcwm_pipeline.sweep.spec import DEFAULT_ARM, MULTITASK, SweepSpec, parse_arms, plan
 
 BC_ARM, EXPERT_ARM = "bc", "expert"  # the arms also read from an evaluation's baselines (see seed_results)
+# columns; other arms after these
 ARM_ORDER = (
     BC_ARM,
     "offline",
@@ -38,7 +39,7 @@ ARM_ORDER = (
     "default-policy",
     "scratch",
     EXPERT_ARM,
-)  # columns; other arms after these
+)
 METRICS = ("success_any", "success_final", "final_return")
 # In report.png: the references drawn as levels (line styles), and the names arms are shown by.
 LEVEL_ARMS = {BC_ARM: "-.", EXPERT_ARM: "--"}
@@ -78,9 +79,8 @@ class SeedResult:
     success_final: float | None = None
     final_return: float | None = None
     source: str | None = None  # evaluate | finetune (its last evaluation)
-    evaluations: list[dict[str, float]] = field(
-        default_factory=list
-    )  # finetune's: env_step, success_any, success_final, return
+    # finetune's: env_step, success_any, success_final, return
+    evaluations: list[dict[str, float]] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)  # stage → core-seconds (job_seconds)
     online_env_steps: int = 0
     start: str | None = (
@@ -97,9 +97,8 @@ class ArmTable:
     mean: dict[str, float]  # "<arm>.<metric>" → mean over tasks
     ci95: dict[str, tuple[float, float]]
     iqm: dict[str, float]  # "<arm>.<metric>": rliable's IQM over every (task, seed) run
-    improvement: dict[
-        str, float
-    ]  # "<arm>.<metric>": rliable's probability that the default arm improves on it (common tasks)
+    # "<arm>.<metric>": rliable's probability that the default arm improves on it (common tasks)
+    improvement: dict[str, float]
     minutes: dict[str, float] = field(default_factory=dict)  # job core-minutes over the tasks (see job_minutes)
 
 
@@ -287,10 +286,11 @@ def build_report(out: Path, against: list[Path] | tuple[Path, ...] = ()) -> Swee
         vals = vals[np.isfinite(vals)]
         mean[k] = float(vals.mean()) if len(vals) else float("nan")
         ci[k] = bootstrap_ci(vals) if len(vals) else (float("nan"), float("nan"))
+    # over every (task, seed) run, as rliable pools them
     iqms = {
         k: iqm(np.array([getattr(s, k) for s in seeds if s.success_any is not None]))
         for k in ("success_any", "success_final")
-    }  # over every (task, seed) run, as rliable pools them
+    }
     missing = [k for k in _expected(out) if k not in done]
     compared = every + others
     arms = arm_table(compared, sorted({s.task for s in compared})) if len({s.arm for s in compared}) > 1 else None

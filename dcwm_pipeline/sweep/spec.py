@@ -44,24 +44,26 @@ DEFAULT_ARM = "default"  # the arm a sweep without `arms` runs: the stages' own 
 # Built-in arms (a sweep file's `arms:` names them, or defines its own with the same keys):
 ARMS: dict[str, dict[str, Any]] = {
     DEFAULT_ARM: {},  # fine-tune the pretrained agent with the defaults (MPPI in the trust region), evaluate it
-    "offline": {
-        "finetune": False
-    },  # evaluate the pretrained agent: MPPI offline; its prior-policy row is behaviour cloning
+    # evaluate the pretrained agent: MPPI offline; its prior-policy row is behaviour cloning
+    "offline": {"finetune": False},
+    # behaviour cloning alone: no plans, cheap
     "bc": {
         "finetune": False,
         "evaluate": {"mode": "policy", "baselines": False},
-    },  # behaviour cloning alone: no plans, cheap
+    },
+    # no planning at all
     "prior-only": {
         "finetune": {"act": "policy"},
         "evaluate": {"mode": "policy", "baselines": False},
-    },  # no planning at all
+    },
     # the default arm's fine-tuned agent acting with its prior policy: the same weights with and without plans
     "default-policy": {"agent_of": DEFAULT_ARM, "evaluate": {"mode": "policy", "baselines": False}},
+    # no offline data
     "scratch": {
         "from_scratch": True,
         "finetune": {"recipe": "paper"},
         "evaluate": {"baselines": False},
-    },  # no offline data
+    },
     # Planning that leaves the prior where the critics agree: FOWM's uncertainty penalty (its manipulation cost, 1)
     # with a 4x wider trust region than the default's, fine-tuned and evaluated that way
     "uncertainty": {
@@ -76,16 +78,18 @@ ARMS: dict[str, dict[str, Any]] = {
     "iql": {"peer": "iql", "evaluate": {"baselines": False}},
     "calql": {"peer": "calql", "evaluate": {"baselines": False}},
 }
+# dcwm beside what a user would pick instead, on the same data and seeds
 ARM_SETS = {
+    # what each part adds, on the same data and seeds
     "ablation": (
         DEFAULT_ARM,
         "offline",
         "prior-only",
         "default-policy",
         "scratch",
-    ),  # what each part adds, on the same data and seeds
+    ),
     "peers": (DEFAULT_ARM, "bc", "rlpd", "iql", "calql"),
-}  # dcwm beside what a user would pick instead, on the same data and seeds
+}
 MULTITASK = "multitask"  # the task name of a multi-task pretrain job: <suite>/multitask
 SWEEP_PRETRAIN_KEYS = {"multitask"}  # the pretrain stage's own key; its other keys are pretrain_config's
 ARM_STAGES = ("finetune", "evaluate")  # the stages each arm runs for itself; collect and pretrain are shared

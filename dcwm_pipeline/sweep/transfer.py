@@ -24,9 +24,8 @@ def pack(dirs: list[Path]) -> dict[str, bytes]:
     for d in dirs:
         buf = io.BytesIO()
         with tarfile.open(fileobj=buf, mode="w:gz") as tar:
-            tar.add(
-                d, arcname=".", filter=lambda m: None if is_claim_file(Path(m.name)) else m
-            )  # a claim is this host's
+            # a claim is this host's
+            tar.add(d, arcname=".", filter=lambda m: None if is_claim_file(Path(m.name)) else m)
         out[str(d)] = buf.getvalue()
     return out
 

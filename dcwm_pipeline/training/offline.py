@@ -174,9 +174,8 @@ def _pretrain(
     md = data.metadata
     label = md.env_id if len(data.tasks) == 1 else f"{md.env_id.partition('/')[0]}/{len(data.tasks)}tasks"
     run_dir = run_folder.run_dir(cfg.out, "pretrain", label, cfg.preset, cfg.seed)
-    device = resolve_device(
-        cfg.device
-    )  # these two refuse (no CUDA; data too short for a horizon) before a folder is made
+    # these two refuse (no CUDA; data too short for a horizon) before a folder is made
+    device = resolve_device(cfg.device)
     rng = np.random.default_rng(cfg.seed)
     replays = split_replays(data, cfg, agent_cfg, rng)
 

@@ -370,13 +370,14 @@ def _set_up(
         for ep in few_shot.episodes:
             offline.add(ep)
         datasets = [*datasets, *few_shot.records]
+    # the start-up is done (name kept: earlier runs' checkpoints hold it)
     state = {
         "env_steps": 0,
         "episode": 0,
         "next_eval": cfg.eval_every,
         "next_checkpoint": cfg.checkpoint_every,
         "stats_set": cfg.checkpoint is not None,
-    }  # the start-up is done (name kept: earlier runs' checkpoints hold it)
+    }
     run = OnlineRun(
         cfg,
         run_dir,
@@ -617,6 +618,7 @@ def _evaluate(run: OnlineRun, log_dir: Path | None = None) -> tuple[dict[str, fl
         eps = []
         for k, seed in enumerate(seeds):
             eps.append(rollout(run.env, recorder, seed, (camera,), VIDEO_SIZE if k < filmed else 128))
+            # a resumed run redoes an evaluation its kill cut short
             log_episode(
                 log_dir / f"episode_{k:03d}_seed{seed}.mcap",
                 agent,
@@ -626,7 +628,7 @@ def _evaluate(run: OnlineRun, log_dir: Path | None = None) -> tuple[dict[str, fl
                 camera,
                 {"checkpoint": str(run.run_dir), "mode": policy.mode, "env_steps": run.state["env_steps"]},
                 overwrite=True,
-            )  # a resumed run redoes an evaluation its kill cut short
+            )
     else:  # planned together (`rollout.batch_size_for`); only the filmed episodes render
 
         def episodes(chunk: list[int], cameras: tuple[str, ...]) -> list[Episode]:
