@@ -200,6 +200,23 @@ def _dcwm(*args):
     return result
 
 
+def _evaluate_one(checkpoint, out, *extra):
+    """`dcwm evaluate` of one episode on the CPU without baselines: what a test reads back is its eval_info.json."""
+    return _dcwm(
+        "evaluate",
+        "--checkpoint",
+        checkpoint,
+        "--episodes",
+        1,
+        "--no-baselines",
+        "--device",
+        "cpu",
+        *extra,
+        "--out",
+        out,
+    )
+
+
 @pytest.fixture(scope="module")
 def layers(tmp_path_factory):
     """configs/ plus a preset and a recipe that set the same keys, so each layer's win shows; then a dataset of
@@ -292,32 +309,8 @@ def test_planner_keys_trained_with_set_then_the_checkpoints_then_plan(layers, tm
     assert read_checkpoint_info(root / "pre").config.planner.mppi_trust_radius == 0.05  # the recipe's
     # finetune --set: the planner it trained with
     assert read_checkpoint_info(root / "ft").config.planner.mppi_trust_radius == 0.1
-    _dcwm(
-        "evaluate",
-        "--checkpoint",
-        root / "ft",
-        "--episodes",
-        1,
-        "--no-baselines",
-        "--device",
-        "cpu",
-        "--out",
-        tmp_path / "a",
-    )
-    _dcwm(
-        "evaluate",
-        "--checkpoint",
-        root / "ft",
-        "--episodes",
-        1,
-        "--no-baselines",
-        "--device",
-        "cpu",
-        "--plan",
-        "mppi_trust_radius=0.3",
-        "--out",
-        tmp_path / "b",
-    )
+    _evaluate_one(root / "ft", tmp_path / "a")
+    _evaluate_one(root / "ft", tmp_path / "b", "--plan", "mppi_trust_radius=0.3")
     a, b = (json.loads((tmp_path / k / "eval_info.json").read_text()) for k in "ab")
     assert a["agent"]["planner"]["mppi_trust_radius"] == 0.1 and a["planner"] == {}  # the checkpoint's
     # --plan over it
@@ -353,32 +346,8 @@ def test_env_keys_configs_env_then_finetune_env_then_evaluate_env(layers, tmp_pa
     assert load_env_config("mw").max_env_steps == 200 and read_checkpoint_info(root / "pre").env == {}  # configs/env/
     assert read_checkpoint_info(root / "ft").env["max_env_steps"] == 20  # finetune --env, recorded with the checkpoint
     assert yaml.safe_load((root / "ft" / "config.yaml").read_text())["env"]["max_env_steps"] == 20
-    _dcwm(
-        "evaluate",
-        "--checkpoint",
-        root / "ft",
-        "--episodes",
-        1,
-        "--no-baselines",
-        "--device",
-        "cpu",
-        "--out",
-        tmp_path / "a",
-    )
-    _dcwm(
-        "evaluate",
-        "--checkpoint",
-        root / "ft",
-        "--episodes",
-        1,
-        "--no-baselines",
-        "--device",
-        "cpu",
-        "--env",
-        "max_env_steps=10",
-        "--out",
-        tmp_path / "b",
-    )
+    _evaluate_one(root / "ft", tmp_path / "a")
+    _evaluate_one(root / "ft", tmp_path / "b", "--env", "max_env_steps=10")
     a, b = (json.loads((tmp_path / k / "eval_info.json").read_text()) for k in "ab")
     assert a["protocol"]["max_env_steps"] == 20 and a["episodes"][0]["length"] == 10  # the checkpoint's protocol
     assert b["protocol"]["max_env_steps"] == 10 and b["episodes"][0]["length"] == 5  # evaluate --env over it
